@@ -1,0 +1,193 @@
+//! The `macca` binary as a user runs it: outputs, exit codes, one-line errors.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn macca(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_macca"))
+        .args(args)
+        .output()
+        .expect("macca runs")
+}
+
+fn reference() -> Option<PathBuf> {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/reference/mpe/omar_fork_trajectories.json");
+    if p.exists() {
+        Some(p)
+    } else {
+        eprintln!("SKIPPED: {} not found (../shared is absent)", p.display());
+        None
+    }
+}
+
+fn tmpdir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("macca-cli-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// A bad-input failure: exit 2, exactly one line on stderr, no panic.
+fn assert_bad_input(o: &Output, needle: &str) {
+    let err = stderr(o);
+    assert_eq!(o.status.code(), Some(2), "stderr: {err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "one line expected: {err}");
+    assert!(err.starts_with("error: "), "{err}");
+    assert!(err.contains(needle), "expected '{needle}' in: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn env_check_passes_on_the_shared_reference() {
+    let Some(r) = reference() else { return };
+    let o = macca(&["env", "check", "--reference", r.to_str().unwrap()]);
+    let out = stdout(&o);
+    assert!(o.status.success(), "{out}{}", stderr(&o));
+    assert!(out.contains("simple_spread (cn): 9/9 episodes within 1e-6"), "{out}");
+    assert!(out.contains("simple_tag (pp): 9/9"), "{out}");
+    assert!(out.contains("simple_world (world): 9/9"), "{out}");
+    let last = out.trim_end().lines().last().unwrap();
+    assert!(
+        last.starts_with("conformance: 27/27 episodes within 1e-6 (max abs error "),
+        "{last}"
+    );
+}
+
+#[test]
+fn env_check_fails_on_a_changed_reference_and_replay_round_trips() {
+    let Some(r) = reference() else { return };
+    let d = tmpdir("replay");
+    let ours = d.join("ours.json");
+    let o = macca(&[
+        "env",
+        "replay",
+        "--reference",
+        r.to_str().unwrap(),
+        "--out",
+        ours.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Our own replay passes at zero tolerance.
+    let o = macca(&[
+        "env",
+        "check",
+        "--reference",
+        ours.to_str().unwrap(),
+        "--tolerance",
+        "0",
+    ]);
+    assert!(o.status.success(), "{}", stdout(&o));
+    // Change one reward of one episode: exactly that episode fails, exit 1.
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(&r).unwrap()).unwrap();
+    let x = v["episodes"][13]["steps"][20]["rewards"][0].as_f64().unwrap();
+    v["episodes"][13]["steps"][20]["rewards"][0] = serde_json::json!(x + 0.01);
+    let changed = d.join("changed.json");
+    std::fs::write(&changed, serde_json::to_vec(&v).unwrap()).unwrap();
+    let o = macca(&["env", "check", "--reference", changed.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    let out = stdout(&o);
+    assert!(out.contains("simple_tag (pp): 8/9"), "{out}");
+    assert!(out.contains("steps[20].rewards[0]"), "{out}");
+    assert!(
+        out.trim_end().ends_with(&"(max abs error 1.000e-2)".to_string()) || out.contains("conformance: 26/27"),
+        "{out}"
+    );
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn bad_reference_files_are_one_line_errors_with_exit_2() {
+    let Some(r) = reference() else { return };
+    let d = tmpdir("bad");
+    let bytes = std::fs::read(&r).unwrap();
+    let trunc = d.join("trunc.json");
+    std::fs::write(&trunc, &bytes[..bytes.len() - 1000]).unwrap();
+    assert_bad_input(
+        &macca(&["env", "check", "--reference", trunc.to_str().unwrap()]),
+        "trunc.json",
+    );
+
+    let mut v: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+    v["episodes"][3]["steps"][2]["actions"][1] = serde_json::json!([0.1, 0.2, 0.3]);
+    let wrong = d.join("wrong.json");
+    std::fs::write(&wrong, serde_json::to_vec(&v).unwrap()).unwrap();
+    let out = d.join("never.json");
+    let o = macca(&[
+        "env",
+        "replay",
+        "--reference",
+        wrong.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_bad_input(&o, "episodes[3].steps[2].actions[1]: expected 2 values, got 3");
+    assert!(!out.exists(), "no partial output");
+
+    v["episodes"][3]["scenario"] = serde_json::json!("simple_adversary");
+    std::fs::write(&wrong, serde_json::to_vec(&v).unwrap()).unwrap();
+    assert_bad_input(
+        &macca(&["env", "check", "--reference", wrong.to_str().unwrap()]),
+        "simple_adversary",
+    );
+
+    assert_bad_input(
+        &macca(&["env", "check", "--reference", d.join("nope.json").to_str().unwrap()]),
+        "nope.json",
+    );
+    let o = macca(&["env", "check", "--reference", r.to_str().unwrap(), "--tolerance=-1"]);
+    assert_bad_input(&o, "--tolerance");
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn unknown_scenarios_are_rejected() {
+    assert_bad_input(
+        &macca(&["env", "info", "--scenario", "simple_crypto"]),
+        "unknown scenario 'simple_crypto'",
+    );
+    assert_bad_input(
+        &macca(&["bench", "env", "--scenario", "mmm2", "--seconds", "0.1"]),
+        "unknown scenario",
+    );
+    assert_bad_input(&macca(&["frobnicate"]), "unrecognized subcommand 'frobnicate'");
+    assert_bad_input(&macca(&["bench", "env", "--envs", "many"]), "--envs");
+}
+
+#[test]
+fn env_info_describes_cn() {
+    let o = macca(&["env", "info", "--scenario", "cn"]);
+    assert!(o.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["obs_dims"], serde_json::json!([18, 18, 18]));
+    assert_eq!(v["feature_names"][0][4], "landmark0.dx");
+    assert_eq!(v["episode_length"], 25);
+}
+
+#[test]
+fn bench_env_prints_a_rate() {
+    let o = macca(&[
+        "bench",
+        "env",
+        "--scenario",
+        "pp",
+        "--envs",
+        "64",
+        "--threads",
+        "2",
+        "--seconds",
+        "0.2",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    assert!(
+        out.starts_with("bench env: scenario pp, 64 envs, 2 thread(s): "),
+        "{out}"
+    );
+    assert!(out.contains("env steps/s"));
+}

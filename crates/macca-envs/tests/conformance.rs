@@ -1,0 +1,124 @@
+//! The simulator against trajectories recorded from the Python fork.
+
+mod common;
+
+use macca_envs::reference::{self, ReferenceFile};
+
+fn load() -> Option<ReferenceFile> {
+    common::reference_path().map(|p| ReferenceFile::load(&p).expect("reference file parses"))
+}
+
+#[test]
+fn every_reference_episode_matches_to_1e_6() {
+    let Some(file) = load() else { return };
+    assert!(!file.episodes.is_empty());
+    let results = reference::check(&file, 1e-6).unwrap();
+    for r in &results {
+        assert!(
+            r.passed,
+            "episode {} {} {}: {} at {}",
+            r.index, r.scenario, r.actions_kind, r.max_abs_error, r.worst
+        );
+    }
+    // All three scenarios are covered.
+    for name in ["simple_spread", "simple_tag", "simple_world"] {
+        assert!(results.iter().any(|r| r.scenario == name), "{name} missing");
+    }
+    // The port is exact up to last-bit differences of libm's exp.
+    let worst = results.iter().map(|r| r.max_abs_error).fold(0.0, f64::max);
+    assert!(worst < 1e-12, "worst error {worst}");
+}
+
+#[test]
+fn a_perturbed_reference_fails_where_it_was_changed() {
+    let Some(mut file) = load() else { return };
+    file.episodes[4].steps[7].rewards[1] += 1e-4;
+    file.episodes[12].steps[3].obs[2][5] -= 2e-6;
+    let results = reference::check(&file, 1e-6).unwrap();
+    let failed: Vec<_> = results.iter().filter(|r| !r.passed).collect();
+    assert_eq!(failed.len(), 2);
+    assert_eq!(failed[0].index, 4);
+    assert_eq!(failed[0].worst, "steps[7].rewards[1]");
+    assert!((failed[0].max_abs_error - 1e-4).abs() < 1e-9);
+    assert_eq!(failed[1].worst, "steps[3].obs[2][5]");
+}
+
+#[test]
+fn f64_actions_would_not_conform() {
+    // The float32 rounding of the action force is part of the specification:
+    // changing an action by less than float32 resolution changes nothing, while
+    // changing it by more shows up.
+    let Some(mut file) = load() else { return };
+    let a = file.episodes[1].steps[0].actions[0][0];
+    file.episodes[1].steps[0].actions[0][0] = a + 1e-12;
+    assert!(reference::check(&file, 1e-6).unwrap()[1].max_abs_error < 1e-12);
+    file.episodes[1].steps[0].actions[0][0] = a + 1e-3;
+    assert!(!reference::check(&file, 1e-6).unwrap()[1].passed);
+}
+
+#[test]
+fn replay_reproduces_the_reference_and_checks_against_itself() {
+    let Some(file) = load() else { return };
+    let ours = reference::replay(&file).unwrap();
+    assert_eq!(ours.episodes.len(), file.episodes.len());
+    let again = reference::check(&ours, 0.0).unwrap();
+    assert!(again.iter().all(|r| r.passed && r.max_abs_error == 0.0));
+    for (a, b) in ours.episodes.iter().zip(&file.episodes) {
+        assert_eq!(a.steps.len(), b.steps.len());
+        assert_eq!(a.initial_state, b.initial_state);
+        for (x, y) in a.steps.iter().zip(&b.steps) {
+            assert_eq!(x.actions, y.actions);
+        }
+    }
+}
+
+#[test]
+fn malformed_files_give_errors_naming_the_place() {
+    let Some(file) = load() else { return };
+    let mut f = file.clone();
+    f.episodes[2].steps[3].actions[1].push(0.5);
+    let e = reference::check(&f, 1e-6).unwrap_err().to_string();
+    assert_eq!(e, "episodes[2].steps[3].actions[1]: expected 2 values, got 3");
+
+    let mut f = file.clone();
+    f.episodes[10].steps[0].actions.pop();
+    let e = reference::check(&f, 1e-6).unwrap_err().to_string();
+    assert!(
+        e.starts_with("episodes[10].steps[0].actions: expected 4 actions"),
+        "{e}"
+    );
+
+    let mut f = file.clone();
+    f.episodes[0].scenario = "simple_crypto".into();
+    let e = reference::replay(&f).unwrap_err().to_string();
+    assert!(e.contains("episodes[0].scenario") && e.contains("simple_crypto"), "{e}");
+
+    let mut f = file.clone();
+    f.episodes[20].initial_obs[3].pop();
+    let e = reference::check(&f, 1e-6).unwrap_err().to_string();
+    assert!(e.starts_with("episodes[20].initial_obs[3]: expected 22"), "{e}");
+
+    let mut f = file;
+    f.episodes[0].initial_state.landmarks.pop();
+    let e = reference::check(&f, 1e-6).unwrap_err().to_string();
+    assert!(e.contains("initial_state.landmarks: expected 3 landmarks"), "{e}");
+}
+
+#[test]
+fn truncated_and_invalid_json_are_errors() {
+    let Some(p) = common::reference_path() else { return };
+    let bytes = std::fs::read(&p).unwrap();
+    let dir = std::env::temp_dir().join(format!("macca-ref-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let t = dir.join("truncated.json");
+    std::fs::write(&t, &bytes[..bytes.len() / 2]).unwrap();
+    let e = ReferenceFile::load(&t).unwrap_err().to_string();
+    assert!(e.contains("truncated.json") && e.contains("EOF"), "{e}");
+    let g = dir.join("garbage.json");
+    std::fs::write(&g, b"{\"episodes\": [{\"scenario\": \"simple_spread\"}]}").unwrap();
+    let e = ReferenceFile::load(&g).unwrap_err().to_string();
+    assert!(e.contains("missing field"), "{e}");
+    let e = ReferenceFile::load(&dir.join("absent.json")).unwrap_err().to_string();
+    assert!(e.contains("absent.json"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
