@@ -18,6 +18,10 @@
 # libtorch_nvshmem.so, libcaffe2_nvrtc.so) and libtorch_python.so are left
 # out: they need cuBLAS/cuDNN/NCCL/... which are not installed.  Without
 # libtorch_cuda.so in lib/, torch-sys does not link it, so tch is CPU-only.
+# (lib/libtorch.so still lists libtorch_cuda.so as NEEDED, so it cannot be
+# loaded by itself; Rust binaries never load it because rustc links with
+# --as-needed and tch uses no symbol from it.  Do not add
+# "-Wl,--no-as-needed -ltorch" link args.)
 #
 # Usage: scripts/setup-libtorch.sh        (idempotent; fast when cached)
 # Env:   MACCA_CACHE   cache root (default: $HOME/.cache/macca)
@@ -58,6 +62,15 @@ link_repo() {
     ln -sfn "$DEST" "$tmp_link"
     mv -Tf "$tmp_link" "$LINK"
 }
+
+# torch-sys settings that would bypass or alter this install (cargo's [env]
+# cannot unset variables, so just say so).
+for var in LIBTORCH_USE_PYTORCH LIBTORCH_LIB LIBTORCH_INCLUDE LIBTORCH_STATIC; do
+    if [[ -n "${!var+set}" ]]; then
+        printf 'setup-libtorch: warning: %s is set in the environment; unset it or torch-sys will not use %s\n' \
+            "$var" "$LINK" >&2
+    fi
+done
 
 # ---- fast path: complete install already cached --------------------------
 if [[ -f "$MARKER" ]]; then
@@ -182,6 +195,7 @@ rm -rf "$TMP/wheels"
 for lib in libtorch_cpu.so libc10.so libtorch.so libgomp.so.1 libcudart.so.13 libcupti.so.13; do
     [[ -f "$STAGE/lib/$lib" ]] || die "lib/$lib missing after unpacking"
 done
+# (libtorch.so is not checked: it NEEDs the omitted libtorch_cuda.so, see top.)
 for lib in libtorch_cpu.so libc10.so libgomp.so.1 libcudart.so.13 libcupti.so.13; do
     missing="$(ldd "$STAGE/lib/$lib" 2>&1 | grep 'not found' | tr -s ' \t\n' ' ' || true)"
     [[ -z "$missing" ]] || die "lib/$lib has unresolved dependencies:${missing}"

@@ -1,7 +1,11 @@
 //! `macca`: the command-line tool. Thin: parsing, printing, exit codes.
 
+mod behaviour_cmd;
 mod bench;
+mod config;
+mod dataset_cmd;
 mod env_cmd;
+mod progress;
 
 use std::process::ExitCode;
 
@@ -22,6 +26,14 @@ enum Command {
     /// Particle environments: conformance check, replay, description.
     #[command(subcommand)]
     Env(env_cmd::EnvCommand),
+    /// Behaviour policies (online MATD3) for the dataset tiers.
+    #[command(subcommand)]
+    Behaviour(behaviour_cmd::BehaviourCommand),
+    /// Collects a dataset tier with the behaviour policies.
+    Collect(behaviour_cmd::CollectArgs),
+    /// Datasets: inspect, validate, import, export.
+    #[command(subcommand)]
+    Dataset(dataset_cmd::DatasetCommand),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -43,6 +55,18 @@ pub fn bad_input(e: impl std::fmt::Display) -> anyhow::Error {
     anyhow::Error::new(BadInput(e.to_string()))
 }
 
+/// Whether an error is the user's input (exit 2) rather than a failure of the machine (exit 1).
+fn is_bad_input(e: &anyhow::Error) -> bool {
+    use macca_nn::NnError;
+    e.downcast_ref::<BadInput>().is_some()
+        || e.downcast_ref::<macca_envs::EnvError>().is_some()
+        || e.downcast_ref::<macca_data::DataError>().is_some()
+        || matches!(
+            e.downcast_ref::<NnError>(),
+            Some(NnError::BadInput(_) | NnError::Env(_))
+        )
+}
+
 fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(c) => c,
@@ -62,6 +86,9 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Quickstart(a) => env_cmd::quickstart(a),
         Command::Env(c) => env_cmd::run(c),
+        Command::Behaviour(c) => behaviour_cmd::run(c),
+        Command::Collect(a) => behaviour_cmd::collect(a),
+        Command::Dataset(c) => dataset_cmd::run(c),
         Command::Bench(c) => bench::run(c),
     };
     match result {
@@ -69,7 +96,7 @@ fn main() -> ExitCode {
         Err(e) => {
             let msg = format!("{e:#}").replace('\n', " ");
             eprintln!("error: {msg}");
-            if e.downcast_ref::<BadInput>().is_some() || e.downcast_ref::<macca_envs::EnvError>().is_some() {
+            if is_bad_input(&e) {
                 ExitCode::from(2)
             } else {
                 ExitCode::from(1)

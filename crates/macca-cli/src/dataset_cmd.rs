@@ -1,0 +1,202 @@
+//! `macca dataset ...`: describe, validate and convert offline datasets.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::Subcommand;
+use macca_data::{export_omar, import_omar, Dataset, ImportOptions, ReturnStats};
+
+use crate::bad_input;
+
+#[derive(Subcommand)]
+pub enum DatasetCommand {
+    /// Validates a dataset and prints its card with statistics computed from the arrays.
+    Info {
+        /// Dataset directory (card.json and data.npz).
+        dir: PathBuf,
+    },
+    /// Writes a dataset in another layout (omar: OMAR's obs_i/acs_i/rews_i/next_obs_i/dones_i.npy).
+    Export {
+        /// Output layout: omar.
+        #[arg(long)]
+        format: String,
+        /// Dataset directory to read.
+        dir: PathBuf,
+        /// Directory to create.
+        out: PathBuf,
+        /// Replace `out` if it exists.
+        #[arg(long)]
+        overwrite: bool,
+    },
+    /// Reads a dataset in another layout (omar) and writes it as a macca dataset.
+    Import {
+        /// Input layout: omar.
+        #[arg(long)]
+        format: String,
+        /// Directory to read.
+        dir: PathBuf,
+        /// Dataset directory to create.
+        out: PathBuf,
+        /// Environment id (cn, cn-sparse, pp, world, or any name for foreign data);
+        /// default: from macca_export.json, else inferred from the observation sizes.
+        #[arg(long)]
+        env: Option<String>,
+        /// Tier (random, medium-replay, medium, expert, synthetic); default: from
+        /// macca_export.json, else the parent directory's name.
+        #[arg(long)]
+        tier: Option<String>,
+        /// Seed; default: from macca_export.json, else N of a seed_N_data directory.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Replace `out` if it exists.
+        #[arg(long)]
+        overwrite: bool,
+    },
+}
+
+pub fn run(cmd: DatasetCommand) -> Result<ExitCode> {
+    match cmd {
+        DatasetCommand::Info { dir } => info(&dir),
+        DatasetCommand::Export {
+            format,
+            dir,
+            out,
+            overwrite,
+        } => {
+            check_format(&format)?;
+            let ds = Dataset::load(&dir).map_err(bad_input)?;
+            export_omar(&ds, &out, overwrite).map_err(bad_input)?;
+            let rews = if ds.individual_rewards.is_some() {
+                "agent i's individual reward"
+            } else {
+                "the team reward"
+            };
+            println!(
+                "exported {} transitions of {} agents to {} (OMAR layout, float32; rews_i = {rews}; dones_i = terminals)",
+                ds.len(),
+                ds.n_agents(),
+                out.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        DatasetCommand::Import {
+            format,
+            dir,
+            out,
+            env,
+            tier,
+            seed,
+            overwrite,
+        } => {
+            check_format(&format)?;
+            let ds = import_omar(&dir, &ImportOptions { env, tier, seed }).map_err(bad_input)?;
+            ds.save(&out, overwrite).map_err(bad_input)?;
+            let c = &ds.card;
+            println!(
+                "imported {} transitions ({} episodes, {} agents) as env '{}', tier '{}' into {}",
+                c.transitions,
+                c.episodes,
+                c.n_agents,
+                c.env,
+                c.tier,
+                out.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn check_format(format: &str) -> Result<()> {
+    if format != "omar" {
+        return Err(bad_input(format!("--format: expected omar, got '{format}'")));
+    }
+    Ok(())
+}
+
+fn stats_line(s: &ReturnStats) -> String {
+    format!(
+        "mean {:.4}, std {:.4}, min {:.4}, max {:.4}",
+        s.mean, s.std, s.min, s.max
+    )
+}
+
+fn info(dir: &Path) -> Result<ExitCode> {
+    let ds = Dataset::load(dir).map_err(bad_input)?;
+    let c = &ds.card;
+    let returns = ds.episode_returns();
+    let computed = returns.stats();
+    let (lo, hi) = (
+        returns.lengths.iter().min().copied().unwrap_or(0),
+        returns.lengths.iter().max().copied().unwrap_or(0),
+    );
+    let a = &c.action_space;
+    println!("dataset: {}", dir.display());
+    println!(
+        "format: {} version {} (written by macca {})",
+        c.format, c.version, c.macca_version
+    );
+    let seed = c.seed.map_or("none".to_string(), |s| s.to_string());
+    println!("env: {}   tier: {}   seed: {seed}", c.env, c.tier);
+    println!(
+        "agents: {}   observation sizes: {:?} (arrays padded to {})",
+        c.n_agents,
+        c.obs_dims,
+        c.obs_width()
+    );
+    println!("actions: {} {} per agent in [{}, {}]", a.kind, a.dim, a.low, a.high);
+    match c.state_dim {
+        Some(s) => println!("state: {s} dimensions (arrays 'state', 'next_state')"),
+        None => println!(
+            "state: none (joint state = the concatenated observations, {} dimensions)",
+            c.joint_state_dim()
+        ),
+    }
+    println!(
+        "transitions: {}   episodes: {} (lengths {lo}..={hi}, limit {})",
+        c.transitions, c.episodes, c.episode_length
+    );
+    let ends = |v: &[u8]| v.iter().filter(|&&x| x != 0).count();
+    println!(
+        "episode ends: {} terminals, {} truncations",
+        ends(&ds.terminals),
+        ends(&ds.truncations)
+    );
+    println!("team reward: {}", c.team_reward);
+    println!(
+        "individual rewards: {}",
+        if ds.individual_rewards.is_some() {
+            "present (ground truth for evaluation only)"
+        } else {
+            "absent"
+        }
+    );
+    println!("behaviour policy: {}", c.behaviour_policy);
+    println!("metric: {}", c.metric.name());
+    println!("returns on the metric: {}", stats_line(&computed.metric));
+    println!("returns on the team reward: {}", stats_line(&computed.team));
+    let r = &c.reference_scores;
+    let show = |v: Option<f64>| v.map_or("unknown".to_string(), |v| format!("{v}"));
+    match c.normalise(computed.metric.mean) {
+        Some(n) => println!(
+            "reference scores: random {}, expert {}; normalised mean return: {n:.2}",
+            show(r.random),
+            show(r.expert)
+        ),
+        None => println!("reference scores: random {}, expert {}", show(r.random), show(r.expert)),
+    }
+    if let Some(tp) = &c.true_parents {
+        let count = |l: &[Vec<usize>]| l.iter().map(Vec::len).collect::<Vec<_>>();
+        println!(
+            "true parents: state {:?}, action {:?} (per agent)",
+            count(&tp.state),
+            count(&tp.action)
+        );
+    }
+    if !c.extra.is_empty() {
+        let keys: Vec<&str> = c.extra.keys().map(String::as_str).collect();
+        println!("extra: {}", keys.join(", "));
+    }
+    println!("validation: ok");
+    Ok(ExitCode::SUCCESS)
+}

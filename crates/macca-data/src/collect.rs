@@ -1,0 +1,180 @@
+//! Collecting a dataset by running a policy in the batched simulator.
+
+use macca_envs::{AgentPolicy, BatchEnv, EPISODE_LENGTH};
+use serde_json::{Map, Value};
+
+use crate::card::{
+    ActionSpace, Card, Metric, ReferenceScores, ReturnStats, Returns, FORMAT_NAME, FORMAT_VERSION, TIERS,
+};
+use crate::dataset::Dataset;
+use crate::error::DataError;
+
+/// What the card records about a collection that the environment cannot tell.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CollectMeta {
+    /// One of [`TIERS`].
+    pub tier: String,
+    /// The environments are reset with this seed before collecting.
+    pub seed: u64,
+    /// The behaviour policy's description; `None` takes the policy's `describe()`.
+    pub behaviour: Option<String>,
+    pub reference_scores: ReferenceScores,
+    pub extra: Map<String, Value>,
+}
+
+impl CollectMeta {
+    pub fn new(tier: &str, seed: u64) -> Self {
+        CollectMeta {
+            tier: tier.to_string(),
+            seed,
+            behaviour: None,
+            reference_scores: ReferenceScores::default(),
+            extra: Map::new(),
+        }
+    }
+}
+
+/// Runs `policy` for `episodes` episodes in `env` and returns the dataset.
+///
+/// The environments are reset with `meta.seed`, then stepped in lockstep, 25
+/// steps per episode, round after round (the environment's auto-reset starts
+/// each round's episodes). Transitions are laid out episode-contiguous: in
+/// each round environment 0's episode, then environment 1's, and so on; when
+/// `episodes` is not a multiple of the number of environments, the last round
+/// keeps the first environments' episodes only. `policy` acts for the
+/// controlled agents on the zero-padded observations `[n_envs, N, O]`
+/// (exploration noise is its business). Episodes end by truncation at the time
+/// limit (`truncations` 1 at every 25th transition; the particle worlds never
+/// terminate). `individual_rewards` is omitted when the scenario has none.
+/// No allocation happens per step.
+pub fn collect(
+    env: &mut BatchEnv,
+    policy: &mut dyn AgentPolicy,
+    episodes: usize,
+    meta: &CollectMeta,
+) -> Result<Dataset, DataError> {
+    if episodes == 0 {
+        return Err(DataError::Invalid("collect: expected at least 1 episode, got 0".into()));
+    }
+    if !TIERS.contains(&meta.tier.as_str()) {
+        return Err(DataError::Invalid(format!(
+            "collect: unknown tier \"{}\" (expected one of: {})",
+            meta.tier,
+            TIERS.join(", ")
+        )));
+    }
+    let info = env.scenario().info();
+    let metric = Metric::for_env(&info.id).unwrap_or(Metric::Team);
+    let has_ind = info.has_individual_rewards;
+    let (b_all, n, o) = (env.n_envs(), env.n_controlled(), env.obs_dim());
+    let a = info.action_dim;
+    let len = EPISODE_LENGTH;
+    let t_all = episodes
+        .checked_mul(len)
+        .filter(|t| t.checked_mul(n * o.max(a)).is_some())
+        .ok_or_else(|| DataError::Invalid(format!("collect: {episodes} episodes is too many")))?;
+    let (no, na) = (n * o, n * a);
+
+    let mut obs = vec![0.0f32; t_all * no];
+    let mut next_obs = vec![0.0f32; t_all * no];
+    let mut actions = vec![0.0f32; t_all * na];
+    let mut team = vec![0.0f32; t_all];
+    let mut ind = if has_ind { vec![0.0f32; t_all * n] } else { Vec::new() };
+    let mut truncations = vec![0u8; t_all];
+    let mut act = vec![0.0f32; b_all * na];
+
+    env.reset(meta.seed);
+    let rounds = episodes.div_ceil(b_all);
+    for round in 0..rounds {
+        let first = round * b_all;
+        let keep = b_all.min(episodes - first);
+        if env.episode_steps().iter().any(|&s| s != 0) {
+            return Err(DataError::Invalid(
+                "collect: the environment must restart finished episodes itself (auto-reset on)".into(),
+            ));
+        }
+        for s in 0..len {
+            policy.act(env.obs(), b_all, n, o, &mut act);
+            let src = env.obs();
+            for b in 0..keep {
+                let t = (first + b) * len + s;
+                obs[t * no..(t + 1) * no].copy_from_slice(&src[b * no..(b + 1) * no]);
+                actions[t * na..(t + 1) * na].copy_from_slice(&act[b * na..(b + 1) * na]);
+            }
+            env.step(&act)?;
+            let (nx, rw, tm, dn) = (env.next_obs(), env.rewards(), env.team_rewards(), env.dones());
+            let last = s + 1 == len;
+            if let Some(b) = dn.iter().position(|&d| (d != 0) != last) {
+                return Err(DataError::Invalid(format!(
+                    "collect: environment {b} {} after step {} of {len}",
+                    if last {
+                        "did not end its episode"
+                    } else {
+                        "ended its episode"
+                    },
+                    s + 1
+                )));
+            }
+            for b in 0..keep {
+                let t = (first + b) * len + s;
+                next_obs[t * no..(t + 1) * no].copy_from_slice(&nx[b * no..(b + 1) * no]);
+                team[t] = tm[b];
+                if has_ind {
+                    ind[t * n..(t + 1) * n].copy_from_slice(&rw[b * n..(b + 1) * n]);
+                }
+                truncations[t] = last as u8;
+            }
+        }
+    }
+
+    let mut behaviour = meta.behaviour.clone().unwrap_or_else(|| policy.describe());
+    if let Some(p) = env.policy_description().filter(|_| n < env.scenario().n_agents()) {
+        behaviour.push_str(&format!("; the environment's own agents: {p}"));
+    }
+    let zero = ReturnStats::of(&[]);
+    let card = Card {
+        format: FORMAT_NAME.into(),
+        version: FORMAT_VERSION,
+        env: info.id.clone(),
+        tier: meta.tier.clone(),
+        seed: Some(meta.seed),
+        n_agents: n,
+        obs_dims: env.obs_dims().to_vec(),
+        obs_features: info.feature_names[..n].to_vec(),
+        action_space: ActionSpace {
+            kind: "continuous".into(),
+            dim: a,
+            low: info.action_low as f64,
+            high: info.action_high as f64,
+        },
+        state_dim: None,
+        episode_length: len,
+        transitions: t_all,
+        episodes,
+        team_reward: info.team_reward.clone(),
+        metric,
+        returns: Returns {
+            metric: zero,
+            team: zero,
+        },
+        reference_scores: meta.reference_scores,
+        behaviour_policy: behaviour,
+        macca_version: crate::MACCA_VERSION.into(),
+        true_parents: None,
+        extra: meta.extra.clone(),
+    };
+    let mut ds = Dataset {
+        card,
+        obs,
+        next_obs,
+        actions,
+        team_reward: team,
+        individual_rewards: has_ind.then_some(ind),
+        terminals: vec![0u8; t_all],
+        truncations,
+        state: None,
+        next_state: None,
+    };
+    ds.refresh_card();
+    Ok(ds)
+}

@@ -1,0 +1,586 @@
+//! The dataset: arrays in memory, validation, saving and loading.
+
+use std::borrow::Cow;
+use std::ops::Range;
+use std::path::Path;
+
+use crate::card::Card;
+use crate::error::DataError;
+use crate::fsutil::{read_file, write_dir_atomically, write_file};
+use crate::npy::{ArrayInfo, Elem, NpzReader, NpzWriter};
+use crate::stats::{episode_ranges, EpisodeReturns};
+
+/// The arrays a `data.npz` may hold, in the order they are written.
+pub const ARRAYS: [&str; 9] = [
+    "obs",
+    "next_obs",
+    "actions",
+    "team_reward",
+    "individual_rewards",
+    "terminals",
+    "truncations",
+    "state",
+    "next_state",
+];
+
+const U8_ARRAYS: [&str; 2] = ["terminals", "truncations"];
+const CARD_FILE: &str = "card.json";
+const DATA_FILE: &str = "data.npz";
+const LAYOUT: &str = "a dataset directory holds card.json and data.npz";
+
+/// A dataset in memory: its card and its arrays, flat and row-major.
+///
+/// With `T` transitions, `N` agents, `O` the largest observation size, `A`
+/// the action size and `S` the state size: `obs` and `next_obs` are
+/// `[T, N, O]` (zero-padded beyond each agent's size), `actions` `[T, N, A]`,
+/// `team_reward`, `terminals` and `truncations` `[T]`, `individual_rewards`
+/// `[T, N]`, `state` and `next_state` `[T, S]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Dataset {
+    pub card: Card,
+    pub obs: Vec<f32>,
+    pub next_obs: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub team_reward: Vec<f32>,
+    /// Ground truth for evaluation only; absent when the environment has none.
+    pub individual_rewards: Option<Vec<f32>>,
+    pub terminals: Vec<u8>,
+    pub truncations: Vec<u8>,
+    pub state: Option<Vec<f32>>,
+    pub next_state: Option<Vec<f32>>,
+}
+
+/// The joint state `[T, sum(dims)]`: each transition's agents' true-size
+/// observations, concatenated in agent order, from `obs` `[T, n, o]`.
+pub fn joint_state(obs: &[f32], n: usize, o: usize, dims: &[usize]) -> Vec<f32> {
+    let width: usize = dims.iter().sum();
+    if n * o == 0 {
+        return Vec::new();
+    }
+    let mut out = Vec::with_capacity(obs.len() / (n * o) * width);
+    for row in obs.chunks_exact(n * o) {
+        for (i, &d) in dims.iter().enumerate().take(n) {
+            out.extend_from_slice(&row[i * o..i * o + d]);
+        }
+    }
+    out
+}
+
+/// Row-major index of flat position `k` in `shape`.
+fn unravel(mut k: usize, shape: &[u64]) -> Vec<u64> {
+    let mut idx = vec![0u64; shape.len()];
+    for d in (0..shape.len()).rev() {
+        let s = shape[d].max(1) as usize;
+        idx[d] = (k % s) as u64;
+        k /= s;
+    }
+    idx
+}
+
+fn u(v: usize) -> u64 {
+    v as u64
+}
+
+impl Dataset {
+    /// `T`, the number of transitions.
+    pub fn len(&self) -> usize {
+        self.team_reward.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.team_reward.is_empty()
+    }
+
+    /// `N`.
+    pub fn n_agents(&self) -> usize {
+        self.card.n_agents
+    }
+
+    /// `O`, the width of the observation arrays.
+    pub fn obs_width(&self) -> usize {
+        self.card.obs_width()
+    }
+
+    /// True observation size of each agent.
+    pub fn obs_dims(&self) -> &[usize] {
+        &self.card.obs_dims
+    }
+
+    /// `A`.
+    pub fn action_dim(&self) -> usize {
+        self.card.action_space.dim
+    }
+
+    /// `S`, when the dataset has `state` arrays.
+    pub fn state_dim(&self) -> Option<usize> {
+        self.card.state_dim
+    }
+
+    /// `[T, N, O]`.
+    pub fn obs_shape(&self) -> [usize; 3] {
+        [self.len(), self.n_agents(), self.obs_width()]
+    }
+
+    /// `[T, N, A]`.
+    pub fn actions_shape(&self) -> [usize; 3] {
+        [self.len(), self.n_agents(), self.action_dim()]
+    }
+
+    /// Agent `i`'s observation at transition `t` (true size, no padding).
+    pub fn obs_at(&self, t: usize, i: usize) -> &[f32] {
+        let o = self.obs_width();
+        let k = (t * self.n_agents() + i) * o;
+        &self.obs[k..k + self.card.obs_dims[i]]
+    }
+
+    /// Agent `i`'s next observation at transition `t` (true size).
+    pub fn next_obs_at(&self, t: usize, i: usize) -> &[f32] {
+        let o = self.obs_width();
+        let k = (t * self.n_agents() + i) * o;
+        &self.next_obs[k..k + self.card.obs_dims[i]]
+    }
+
+    /// Agent `i`'s action at transition `t`.
+    pub fn action_at(&self, t: usize, i: usize) -> &[f32] {
+        let a = self.action_dim();
+        let k = (t * self.n_agents() + i) * a;
+        &self.actions[k..k + a]
+    }
+
+    /// Whether transition `t` ends an episode.
+    pub fn is_episode_end(&self, t: usize) -> bool {
+        self.terminals[t] != 0 || self.truncations[t] != 0
+    }
+
+    /// The transitions of each episode (boundaries from `terminals | truncations`).
+    pub fn episodes(&self) -> Vec<Range<usize>> {
+        episode_ranges(&self.terminals, &self.truncations)
+    }
+
+    /// Per-episode returns on the card's metric and on the team reward.
+    pub fn episode_returns(&self) -> EpisodeReturns {
+        EpisodeReturns::compute(
+            &self.episodes(),
+            self.card.metric,
+            &self.team_reward,
+            self.individual_rewards.as_deref(),
+            self.n_agents(),
+        )
+    }
+
+    /// Sets the card's `transitions`, `episodes` and `returns` from the arrays.
+    pub fn refresh_card(&mut self) {
+        let r = self.episode_returns();
+        self.card.transitions = self.len();
+        self.card.episodes = self
+            .terminals
+            .iter()
+            .zip(&self.truncations)
+            .filter(|(a, b)| **a != 0 || **b != 0)
+            .count();
+        self.card.returns = r.stats();
+    }
+
+    /// The joint state `[T, sum(obs_dims)]` built from `obs`.
+    pub fn joint_state_from_obs(&self) -> Vec<f32> {
+        joint_state(&self.obs, self.n_agents(), self.obs_width(), &self.card.obs_dims)
+    }
+
+    /// The joint next state `[T, sum(obs_dims)]` built from `next_obs`.
+    pub fn joint_next_state_from_obs(&self) -> Vec<f32> {
+        joint_state(&self.next_obs, self.n_agents(), self.obs_width(), &self.card.obs_dims)
+    }
+
+    /// The joint state `[T, card.joint_state_dim()]`: `state` when present,
+    /// else the concatenated observations.
+    pub fn joint_state(&self) -> Cow<'_, [f32]> {
+        match &self.state {
+            Some(s) => Cow::Borrowed(s),
+            None => Cow::Owned(self.joint_state_from_obs()),
+        }
+    }
+
+    /// The joint next state, like [`Dataset::joint_state`].
+    pub fn joint_next_state(&self) -> Cow<'_, [f32]> {
+        match &self.next_state {
+            Some(s) => Cow::Borrowed(s),
+            None => Cow::Owned(self.joint_next_state_from_obs()),
+        }
+    }
+
+    /// The shape each array must have according to the card.
+    fn expected_shape(&self, name: &str) -> Vec<u64> {
+        expected_shape(&self.card, name)
+    }
+
+    /// Checks everything the format requires (see the crate documentation);
+    /// errors name `card.json` and `data.npz` without a directory.
+    pub fn validate(&self) -> Result<(), DataError> {
+        self.validate_in(Path::new(""))
+    }
+
+    /// [`Dataset::validate`], with errors naming the files inside `dir`.
+    pub fn validate_in(&self, dir: &Path) -> Result<(), DataError> {
+        let card_l = dir.join(CARD_FILE).display().to_string();
+        let npz_l = dir.join(DATA_FILE).display().to_string();
+        let c = &self.card;
+        c.check(&card_l)?;
+        presence_rules(
+            c,
+            &npz_l,
+            &card_l,
+            self.individual_rewards.is_some(),
+            self.state.is_some(),
+            self.next_state.is_some(),
+        )?;
+        let floats: [(&str, Option<&[f32]>); 7] = [
+            ("obs", Some(&self.obs)),
+            ("next_obs", Some(&self.next_obs)),
+            ("actions", Some(&self.actions)),
+            ("team_reward", Some(&self.team_reward)),
+            ("individual_rewards", self.individual_rewards.as_deref()),
+            ("state", self.state.as_deref()),
+            ("next_state", self.next_state.as_deref()),
+        ];
+        let flags: [(&str, &[u8]); 2] = [("terminals", &self.terminals), ("truncations", &self.truncations)];
+        for (name, len) in floats
+            .iter()
+            .filter_map(|(n, v)| v.map(|v| (*n, v.len())))
+            .chain(flags.iter().map(|(n, v)| (*n, v.len())))
+        {
+            let shape = self.expected_shape(name);
+            let want: u64 = shape.iter().product();
+            if want != len as u64 {
+                return Err(DataError::Length {
+                    path: npz_l.clone(),
+                    array: name.to_string(),
+                    expected: shape,
+                    expected_len: want,
+                    got_len: len as u64,
+                });
+            }
+        }
+        for (name, v) in floats.iter().filter_map(|(n, v)| v.map(|v| (*n, v))) {
+            if let Some(k) = v.iter().position(|x| !x.is_finite()) {
+                return Err(DataError::NonFinite {
+                    path: npz_l.clone(),
+                    array: name.to_string(),
+                    index: unravel(k, &self.expected_shape(name)),
+                    value: v[k] as f64,
+                });
+            }
+        }
+        for (name, v) in [("obs", &self.obs), ("next_obs", &self.next_obs)] {
+            self.check_padding(name, v, &npz_l)?;
+        }
+        for (name, v) in flags {
+            if let Some(k) = v.iter().position(|&x| x > 1) {
+                return Err(DataError::NotBinary {
+                    path: npz_l.clone(),
+                    array: name.to_string(),
+                    index: vec![u(k)],
+                    value: v[k] as f64,
+                });
+            }
+        }
+        self.check_episodes(&npz_l, &card_l)?;
+        c.check_returns(&self.episode_returns().stats(), &card_l)
+    }
+
+    fn check_padding(&self, name: &str, v: &[f32], label: &str) -> Result<(), DataError> {
+        let (n, o) = (self.n_agents(), self.obs_width());
+        let dims = &self.card.obs_dims;
+        if dims.iter().all(|&d| d == o) {
+            return Ok(());
+        }
+        for (t, row) in v.chunks_exact(n * o).enumerate() {
+            for (i, &d) in dims.iter().enumerate() {
+                let pad = &row[i * o + d..(i + 1) * o];
+                if let Some(j) = pad.iter().position(|&x| x != 0.0) {
+                    return Err(DataError::Padding {
+                        path: label.to_string(),
+                        array: name.to_string(),
+                        index: vec![u(t), u(i), u(d + j)],
+                        value: pad[j],
+                        agent: i,
+                        size: d,
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn check_episodes(&self, npz_l: &str, card_l: &str) -> Result<(), DataError> {
+        let t = self.len();
+        if !self.is_episode_end(t - 1) {
+            return Err(DataError::Episodes {
+                path: npz_l.to_string(),
+                msg: format!(
+                    "arrays 'terminals'/'truncations': the last transition (index {}) does not end an episode \
+                     (expected 1 in either)",
+                    t - 1
+                ),
+            });
+        }
+        let eps = self.episodes();
+        if eps.len() != self.card.episodes {
+            return Err(DataError::field(
+                card_l,
+                "episodes",
+                format!(
+                    "expected {} (the episode ends in {npz_l}'s terminals | truncations), got {}",
+                    eps.len(),
+                    self.card.episodes
+                ),
+            ));
+        }
+        let limit = self.card.episode_length;
+        if let Some((k, r)) = eps.iter().enumerate().find(|(_, r)| r.len() > limit) {
+            return Err(DataError::Episodes {
+                path: npz_l.to_string(),
+                msg: format!(
+                    "episode {k} (transitions {}..{}) has {} steps, expected at most {limit} \
+                     (card.json's episode_length)",
+                    r.start,
+                    r.end,
+                    r.len()
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// Writes the dataset to directory `dir` (`card.json` and `data.npz`)
+    /// after validating it. The files are built in a temporary sibling
+    /// directory that is then renamed to `dir`, so `dir` is never partial. An
+    /// existing non-empty `dir` is an error unless `overwrite`.
+    pub fn save(&self, dir: &Path, overwrite: bool) -> Result<(), DataError> {
+        self.validate_in(dir)?;
+        let card_l = dir.join(CARD_FILE).display().to_string();
+        let npz_l = dir.join(DATA_FILE).display().to_string();
+        write_dir_atomically(dir, overwrite, |tmp| {
+            write_file(&tmp.join(CARD_FILE), &card_l, self.card.to_json().as_bytes())?;
+            let mut w = NpzWriter::create(&tmp.join(DATA_FILE), &npz_l)?;
+            let floats: [(&str, Option<&[f32]>); 7] = [
+                ("obs", Some(&self.obs)),
+                ("next_obs", Some(&self.next_obs)),
+                ("actions", Some(&self.actions)),
+                ("team_reward", Some(&self.team_reward)),
+                ("individual_rewards", self.individual_rewards.as_deref()),
+                ("state", self.state.as_deref()),
+                ("next_state", self.next_state.as_deref()),
+            ];
+            for name in ARRAYS {
+                let shape = self.expected_shape(name);
+                if let Some((_, Some(v))) = floats.iter().find(|(n, _)| *n == name) {
+                    w.add_f32(name, &shape, v)?;
+                } else if name == "terminals" {
+                    w.add_u8(name, &shape, &self.terminals)?;
+                } else if name == "truncations" {
+                    w.add_u8(name, &shape, &self.truncations)?;
+                }
+            }
+            w.finish()
+        })
+    }
+
+    /// Reads and validates the dataset in directory `dir`.
+    pub fn load(dir: &Path) -> Result<Dataset, DataError> {
+        let card_p = dir.join(CARD_FILE);
+        let npz_p = dir.join(DATA_FILE);
+        let card_l = card_p.display().to_string();
+        let npz_l = npz_p.display().to_string();
+        if !dir.is_dir() {
+            return Err(DataError::MissingFile {
+                path: dir.display().to_string(),
+                what: format!("not a directory; {LAYOUT}"),
+            });
+        }
+        let bytes = read_file(&card_p, &card_l, LAYOUT)?;
+        let text = String::from_utf8(bytes).map_err(|e| DataError::CardParse {
+            path: card_l.clone(),
+            msg: format!("not UTF-8 text ({e})"),
+        })?;
+        let card = Card::from_json(&text, &card_l)?;
+        card.check(&card_l)?;
+        if !npz_p.is_file() {
+            return Err(DataError::MissingFile {
+                path: npz_l,
+                what: LAYOUT.into(),
+            });
+        }
+        let mut z = NpzReader::open(&npz_p, &npz_l)?;
+        let known = |n: &str| n.strip_suffix(".npy").is_some_and(|s| ARRAYS.contains(&s));
+        if let Some(bad) = z.entry_names().into_iter().find(|n| !known(n)) {
+            return Err(DataError::UnexpectedArray {
+                path: npz_l,
+                array: bad.strip_suffix(".npy").unwrap_or(&bad).to_string(),
+                expected: ARRAYS.join(", "),
+            });
+        }
+        let mut infos: Vec<(&str, ArrayInfo)> = Vec::new();
+        for name in ARRAYS {
+            if let Some(info) = z.info(name)? {
+                let (want, label) = if U8_ARRAYS.contains(&name) {
+                    (Elem::U8, "uint8 ('|u1')")
+                } else {
+                    (Elem::F32, "float32 ('<f4')")
+                };
+                if info.elem != want {
+                    return Err(DataError::Dtype {
+                        path: npz_l,
+                        array: name.to_string(),
+                        expected: label.to_string(),
+                        got: info.dtype_name(),
+                    });
+                }
+                infos.push((name, info));
+            }
+        }
+        let has = |n: &str| infos.iter().any(|(k, _)| *k == n);
+        for name in ["obs", "next_obs", "actions", "team_reward", "terminals", "truncations"] {
+            if !has(name) {
+                return Err(DataError::MissingArray {
+                    path: npz_l,
+                    array: name.to_string(),
+                    why: "required".into(),
+                });
+            }
+        }
+        presence_rules(
+            &card,
+            &npz_l,
+            &card_l,
+            has("individual_rewards"),
+            has("state"),
+            has("next_state"),
+        )?;
+        // Every array agrees on T but the card does not: the card is wrong.
+        let firsts: Vec<u64> = infos.iter().filter_map(|(_, i)| i.shape.first().copied()).collect();
+        if firsts.len() == infos.len() && firsts.windows(2).all(|w| w[0] == w[1]) && firsts[0] != u(card.transitions) {
+            return Err(DataError::field(
+                &card_l,
+                "transitions",
+                format!(
+                    "expected {} (the length of every array in {npz_l}), got {}",
+                    firsts[0], card.transitions
+                ),
+            ));
+        }
+        for (name, info) in &infos {
+            let want = expected_shape(&card, name);
+            if info.shape != want {
+                return Err(DataError::Shape {
+                    path: npz_l,
+                    array: name.to_string(),
+                    expected: want,
+                    got: info.shape.clone(),
+                    origin: "from card.json".into(),
+                });
+            }
+        }
+        let mut f32s = |name: &str| -> Result<Option<Vec<f32>>, DataError> { Ok(z.read_f32(name)?.map(|(_, v)| v)) };
+        let obs = f32s("obs")?.unwrap_or_default();
+        let next_obs = f32s("next_obs")?.unwrap_or_default();
+        let actions = f32s("actions")?.unwrap_or_default();
+        let team_reward = f32s("team_reward")?.unwrap_or_default();
+        let individual_rewards = f32s("individual_rewards")?;
+        let state = f32s("state")?;
+        let next_state = f32s("next_state")?;
+        let terminals = z.read_u8("terminals")?.map(|(_, v)| v).unwrap_or_default();
+        let truncations = z.read_u8("truncations")?.map(|(_, v)| v).unwrap_or_default();
+        let ds = Dataset {
+            card,
+            obs,
+            next_obs,
+            actions,
+            team_reward,
+            individual_rewards,
+            terminals,
+            truncations,
+            state,
+            next_state,
+        };
+        ds.validate_in(dir)?;
+        Ok(ds)
+    }
+}
+
+/// The shape array `name` must have according to `card`.
+fn expected_shape(card: &Card, name: &str) -> Vec<u64> {
+    let (t, n, o, a) = (
+        u(card.transitions),
+        u(card.n_agents),
+        u(card.obs_width()),
+        u(card.action_space.dim),
+    );
+    match name {
+        "obs" | "next_obs" => vec![t, n, o],
+        "actions" => vec![t, n, a],
+        "individual_rewards" => vec![t, n],
+        "state" | "next_state" => vec![t, u(card.state_dim.unwrap_or(0))],
+        _ => vec![t],
+    }
+}
+
+/// Which optional arrays must be present, given the card.
+fn presence_rules(
+    card: &Card,
+    npz_l: &str,
+    card_l: &str,
+    individual: bool,
+    state: bool,
+    next_state: bool,
+) -> Result<(), DataError> {
+    let missing = |array: &str, why: String| DataError::MissingArray {
+        path: npz_l.to_string(),
+        array: array.to_string(),
+        why,
+    };
+    if !individual && card.metric.needs_individual() {
+        return Err(missing(
+            "individual_rewards",
+            format!("required by {card_l}'s metric \"{}\"", card.metric.name()),
+        ));
+    }
+    if state && !next_state {
+        return Err(missing("next_state", "required with 'state'".into()));
+    }
+    if next_state && !state {
+        return Err(missing("state", "required with 'next_state'".into()));
+    }
+    if state && card.state_dim.is_none() {
+        return Err(DataError::field(
+            card_l,
+            "state_dim",
+            format!("expected the width of {npz_l}'s 'state' array, got null"),
+        ));
+    }
+    if !state && card.state_dim.is_some() {
+        return Err(missing("state", format!("{card_l} gives state_dim")));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn joint_state_concatenates_true_sizes() {
+        // T = 2, N = 2, O = 3, sizes [3, 1].
+        let obs = [1.0, 2.0, 3.0, 4.0, 0.0, 0.0, 5.0, 6.0, 7.0, 8.0, 0.0, 0.0];
+        assert_eq!(
+            joint_state(&obs, 2, 3, &[3, 1]),
+            vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]
+        );
+    }
+
+    #[test]
+    fn unravel_is_row_major() {
+        assert_eq!(unravel(0, &[4, 3, 2]), vec![0, 0, 0]);
+        assert_eq!(unravel(7, &[4, 3, 2]), vec![1, 0, 1]);
+        assert_eq!(unravel(23, &[4, 3, 2]), vec![3, 2, 1]);
+    }
+}

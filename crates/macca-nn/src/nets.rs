@@ -1,0 +1,193 @@
+//! Groups of independent MLPs evaluated as one batched matrix product per layer:
+//! `G` networks (one per agent, or per agent and twin) share a shape, and an input
+//! `[G, B, in]` gives `[G, B, out]`. Adam is element-wise, so batching changes
+//! nothing in the optimisation; gradient-norm clipping is done per group, as if
+//! every network had its own optimiser.
+
+use tch::{nn, Kind, Tensor};
+
+/// Hidden-layer activation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Act {
+    Relu,
+}
+
+/// `G` MLPs with layer sizes `sizes` (input first), ReLU between layers and no
+/// activation after the last one.
+#[derive(Debug)]
+pub struct GroupMlp {
+    pub groups: i64,
+    pub sizes: Vec<i64>,
+    ws: Vec<Tensor>,
+    bs: Vec<Tensor>,
+}
+
+impl GroupMlp {
+    /// PyTorch `nn.Linear` initialisation: weights and biases uniform in
+    /// ±1/sqrt(fan_in).
+    pub fn new(p: &nn::Path, groups: i64, sizes: &[i64]) -> Self {
+        let mut ws = Vec::new();
+        let mut bs = Vec::new();
+        for (k, w) in sizes.windows(2).enumerate() {
+            let bound = 1.0 / (w[0] as f64).sqrt();
+            ws.push(p.var(
+                &format!("w{k}"),
+                &[groups, w[0], w[1]],
+                nn::Init::Uniform { lo: -bound, up: bound },
+            ));
+            bs.push(p.var(
+                &format!("b{k}"),
+                &[groups, 1, w[1]],
+                nn::Init::Uniform { lo: -bound, up: bound },
+            ));
+        }
+        GroupMlp {
+            groups,
+            sizes: sizes.to_vec(),
+            ws,
+            bs,
+        }
+    }
+
+    /// `x`: `[G, B, in]` → `[G, B, out]`.
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let n = self.ws.len();
+        let mut h = self.bs[0].baddbmm(x, &self.ws[0], 1.0, 1.0);
+        for k in 1..n {
+            h = self.bs[k].baddbmm(&h.relu(), &self.ws[k], 1.0, 1.0);
+        }
+        h
+    }
+
+    /// Only groups `start..start + len`: `x` is `[len, B, in]` (weights are views).
+    pub fn forward_range(&self, x: &Tensor, start: i64, len: i64) -> Tensor {
+        let n = self.ws.len();
+        let w = |k: usize| self.ws[k].narrow(0, start, len);
+        let b = |k: usize| self.bs[k].narrow(0, start, len);
+        let mut h = b(0).baddbmm(x, &w(0), 1.0, 1.0);
+        for k in 1..n {
+            h = b(k).baddbmm(&h.relu(), &w(k), 1.0, 1.0);
+        }
+        h
+    }
+
+    /// Re-draws the last layer's weights uniform in ±`bound` (small actor outputs
+    /// at the start, as MADDPG-PyTorch's `constrain_out`).
+    pub fn init_last_uniform(&self, bound: f64) {
+        tch::no_grad(|| {
+            let mut w = self.ws[self.ws.len() - 1].shallow_clone();
+            let _ = w.uniform_(-bound, bound);
+        });
+    }
+
+    /// The parameters, weights then biases per layer.
+    pub fn params(&self) -> Vec<&Tensor> {
+        self.ws.iter().zip(&self.bs).flat_map(|(w, b)| [w, b]).collect()
+    }
+}
+
+/// `target ← (1 − tau) target + tau source`, without gradient.
+pub fn soft_update(target: &GroupMlp, source: &GroupMlp, tau: f64) {
+    tch::no_grad(|| {
+        for (t, s) in target.params().into_iter().zip(source.params()) {
+            let mut t = t.shallow_clone();
+            let _ = t.lerp_(s, tau);
+        }
+    });
+}
+
+/// `target ← source`, without gradient.
+pub fn hard_update(target: &GroupMlp, source: &GroupMlp) {
+    soft_update(target, source, 1.0);
+}
+
+/// Scales gradients so that each owner's global L2 norm (over all `params`) is at
+/// most `max_norm`, as `torch.nn.utils.clip_grad_norm_` does for one network
+/// (coefficient `max_norm / (norm + 1e-6)`, capped at 1). The first dimension of
+/// every parameter holds its groups, a multiple of `owners`; group `g` belongs to
+/// owner `g % owners` (twin-major layouts: an agent's two twin critics are groups
+/// `i` and `owners + i`).
+pub fn clip_grad_norm_per_group(params: &[&Tensor], owners: i64, max_norm: f64) {
+    tch::no_grad(|| {
+        let grads: Vec<Tensor> = params.iter().map(|p| p.grad()).filter(|g| g.defined()).collect();
+        let mut total: Option<Tensor> = None;
+        for g in &grads {
+            let sq = g.square().reshape([-1, owners, g.numel() as i64 / g.size()[0]]);
+            let sq = sq.sum_dim_intlist(&[0i64, 2][..], false, Kind::Float);
+            total = Some(match total {
+                None => sq,
+                Some(t) => t + sq,
+            });
+        }
+        let Some(total) = total else { return };
+        let coef = (total.sqrt() + 1e-6).reciprocal().g_mul_scalar(max_norm).clamp_max(1.0);
+        for g in grads {
+            let per = g.numel() as i64 / g.size()[0];
+            let _ = g.view([-1, owners, per]).g_mul_(&coef.view([1, owners, 1]));
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    #[test]
+    fn groups_are_independent_networks() {
+        tch::manual_seed(0);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let m = GroupMlp::new(&vs.root(), 3, &[4, 8, 2]);
+        let x = Tensor::randn([3, 5, 4], (Kind::Float, Device::Cpu));
+        let y = m.forward(&x);
+        assert_eq!(y.size(), vec![3, 5, 2]);
+        // Group 1 computed by hand.
+        let h = (x.get(1).matmul(&m.ws[0].get(1)) + m.bs[0].get(1)).relu();
+        let want = h.matmul(&m.ws[1].get(1)) + m.bs[1].get(1);
+        assert!(f64::try_from((y.get(1) - want).abs().max()).unwrap() < 1e-6);
+    }
+
+    #[test]
+    fn clipping_is_per_group() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let m = GroupMlp::new(&vs.root(), 2, &[3, 2]);
+        let x = Tensor::ones([2, 1, 3], (Kind::Float, Device::Cpu));
+        // Group 0's loss is 100x group 1's.
+        let scale = Tensor::from_slice(&[100.0f32, 1.0]).reshape([2, 1, 1]);
+        (m.forward(&x) * scale).sum(Kind::Float).backward();
+        let norms_before: Vec<f64> = (0..2)
+            .map(|g| {
+                m.params()
+                    .iter()
+                    .map(|p| f64::try_from(p.grad().get(g).square().sum(Kind::Float)).unwrap())
+                    .sum::<f64>()
+                    .sqrt()
+            })
+            .collect();
+        clip_grad_norm_per_group(&m.params(), 2, 0.5);
+        for g in 0..2 {
+            let n: f64 = m
+                .params()
+                .iter()
+                .map(|p| f64::try_from(p.grad().get(g).square().sum(Kind::Float)).unwrap())
+                .sum::<f64>()
+                .sqrt();
+            let nb = norms_before[g as usize];
+            let want = nb.min(0.5 * nb / (nb + 1e-6));
+            assert!((n - want).abs() < 1e-4, "group {g}: {n} vs {want}");
+        }
+    }
+
+    #[test]
+    fn soft_update_moves_towards_source() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let a = GroupMlp::new(&vs.root().sub("a"), 1, &[2, 2]);
+        let b = GroupMlp::new(&vs.root().sub("b"), 1, &[2, 2]);
+        let before = a.ws[0].copy();
+        soft_update(&a, &b, 0.25);
+        let want = &before * 0.75 + &b.ws[0] * 0.25;
+        assert!(f64::try_from((&a.ws[0] - want).abs().max()).unwrap() < 1e-6);
+        hard_update(&a, &b);
+        assert!(f64::try_from((&a.ws[0] - &b.ws[0]).abs().max()).unwrap() == 0.0);
+    }
+}
