@@ -42,10 +42,9 @@ pub fn default_config(env: &str, seed: u64) -> Matd3Config {
         seed,
         ..Matd3Config::default()
     };
+    // Four update rounds per 100 transitions (MADDPG-PyTorch: one); see the README.
     c.steps_per_update = 25;
-    if env != "cn" {
-        c.transitions = 1_000_000;
-    }
+    c.transitions = if env == "cn" { 1_000_000 } else { 500_000 };
     c
 }
 
@@ -109,6 +108,9 @@ pub struct CollectArgs {
     /// Replace `out` if it exists.
     #[arg(long)]
     overwrite: bool,
+    /// Threads stepping the environments.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
 }
 
 /// The shipped behaviour policies of `env` (`cn-sparse` uses `cn`'s).
@@ -121,6 +123,22 @@ pub fn shipped_policies(env: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../assets/behaviour")
         .join(base)
+}
+
+/// Collects `transitions` of `tier` with the shipped policies into `out` (replacing it).
+pub fn collect_into(env: &str, tier: &str, transitions: usize, seed: u64, out: &Path) -> Result<()> {
+    collect(CollectArgs {
+        env: env.into(),
+        tier: tier.into(),
+        seed,
+        transitions,
+        out: out.to_path_buf(),
+        policies: None,
+        noise: 0.1,
+        overwrite: true,
+        threads: 2,
+    })
+    .map(|_| ())
 }
 
 pub fn collect(a: CollectArgs) -> Result<ExitCode> {
@@ -167,7 +185,16 @@ pub fn collect(a: CollectArgs) -> Result<ExitCode> {
     } else {
         progress.pb.set_message("re-running the behaviour training to Medium");
     }
-    let ds = b.collect_tier(scn.id(), &a.tier, episodes, a.seed, a.noise, &mut progress)?;
+    macca_nn::set_threads(1);
+    let ds = b.collect_tier(
+        scn.id(),
+        &a.tier,
+        episodes,
+        a.seed,
+        a.noise,
+        a.threads.max(1),
+        &mut progress,
+    )?;
     progress.pb.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
     ds.save(&a.out, a.overwrite)?;

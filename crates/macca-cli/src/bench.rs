@@ -11,6 +11,27 @@ use crate::bad_input;
 
 #[derive(Subcommand)]
 pub enum BenchCommand {
+    /// Transitions per second collecting a tier with the shipped policies.
+    Collect {
+        #[arg(long, default_value = "cn")]
+        env: String,
+        #[arg(long, default_value_t = 1_000_000)]
+        transitions: usize,
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+    },
+    /// Milliseconds per causal-model training step and per `assign` call (CN shapes).
+    Causal {
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        #[arg(long, default_value_t = 20)]
+        iterations: usize,
+    },
+    /// Milliseconds per MATD3 behaviour update round.
+    Update {
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+    },
     /// Environment steps per second of the batched simulator.
     Env {
         #[arg(long, default_value = "cn")]
@@ -26,8 +47,55 @@ pub enum BenchCommand {
     },
 }
 
+/// Collection speed with the shipped behaviour policies (nothing is written).
+fn bench_collect(env: &str, transitions: usize, threads: usize) -> Result<f64> {
+    let scn = Scenario::from_id(env)?;
+    let b = macca_nn::behaviour::Behaviour::load(&crate::behaviour_cmd::shipped_policies(scn.id()))?;
+    macca_nn::set_threads(1);
+    let episodes = transitions.div_ceil(macca_envs::EPISODE_LENGTH);
+    let mut quiet = crate::progress::TrainBar {
+        pb: indicatif::ProgressBar::hidden(),
+        quiet: true,
+    };
+    let start = Instant::now();
+    let ds = b.collect_tier(scn.id(), "expert", episodes, 0, 0.1, threads, &mut quiet)?;
+    let secs = start.elapsed().as_secs_f64();
+    let rate = ds.len() as f64 / secs;
+    println!(
+        "bench collect: {env} expert, {} transitions, {threads} env thread(s): {} transitions/s ({secs:.2} s)",
+        ds.len(),
+        group(rate as u64)
+    );
+    Ok(rate)
+}
+
 pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
     match cmd {
+        BenchCommand::Collect {
+            env,
+            transitions,
+            threads,
+        } => {
+            bench_collect(&env, transitions, threads)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        BenchCommand::Causal { threads, iterations } => {
+            crate::causal_cmd::bench(threads, iterations)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        BenchCommand::Update { threads } => {
+            macca_nn::set_threads(threads);
+            let cfg = macca_nn::matd3::Matd3Config::default();
+            for (env, n, o) in [("cn", 3, 18), ("pp", 4, 16), ("world", 4, 24)] {
+                let s = macca_nn::matd3::bench_update(n, o, 100, &cfg)?;
+                println!(
+                    "bench update: MATD3 behaviour update round, {env} ({n} agents, batch {}), {threads} thread(s): {:.2} ms",
+                    cfg.batch,
+                    s * 1e3
+                );
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         BenchCommand::Env {
             scenario,
             envs,

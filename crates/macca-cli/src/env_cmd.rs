@@ -124,6 +124,9 @@ pub struct QuickstartArgs {
     reference: PathBuf,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Where the quickstart writes its dataset and figures.
+    #[arg(long, default_value = "runs/quickstart")]
+    out: PathBuf,
 }
 
 /// What works today, end to end: the conformance check, a random-policy rollout
@@ -143,6 +146,20 @@ pub fn quickstart(a: QuickstartArgs) -> Result<ExitCode> {
     }
     println!("== environment speed (1 thread)");
     crate::bench::bench_env("cn", 4096, 1, 1.0)?;
+    println!("== a CN-Expert dataset from the shipped behaviour policy");
+    let ds_dir = a.out.join("cn-expert");
+    crate::behaviour_cmd::collect_into("cn", "expert", 50_000, a.seed, &ds_dir)?;
+    println!("== the causal model on it (a short fit), with its heatmaps");
+    let run = a.out.join("causal");
+    crate::causal_cmd::run(crate::causal_cmd::CausalCommand::Fit {
+        dataset: ds_dir,
+        out: run.clone(),
+        config: None,
+        sets: vec![format!("seed={}", a.seed), "steps=1500".into()],
+        threads: 1,
+        overwrite: true,
+    })?;
+    crate::causal_cmd::run(crate::causal_cmd::CausalCommand::Plot { run, out: None })?;
     Ok(if ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
 

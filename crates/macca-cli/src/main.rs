@@ -2,6 +2,7 @@
 
 mod behaviour_cmd;
 mod bench;
+mod causal_cmd;
 mod config;
 mod dataset_cmd;
 mod env_cmd;
@@ -34,6 +35,9 @@ enum Command {
     /// Datasets: inspect, validate, import, export.
     #[command(subcommand)]
     Dataset(dataset_cmd::DatasetCommand),
+    /// The MACCA causal model: fit, plot, synthetic ground truth, evaluation.
+    #[command(subcommand)]
+    Causal(causal_cmd::CausalCommand),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -89,6 +93,7 @@ fn main() -> ExitCode {
         Command::Behaviour(c) => behaviour_cmd::run(c),
         Command::Collect(a) => behaviour_cmd::collect(a),
         Command::Dataset(c) => dataset_cmd::run(c),
+        Command::Causal(c) => causal_cmd::run(c),
         Command::Bench(c) => bench::run(c),
     };
     match result {

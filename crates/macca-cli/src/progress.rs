@@ -30,10 +30,15 @@ impl Progress for TrainBar {
     fn eval(&mut self, p: &EvalPoint) {
         self.pb.set_message(format!("return {:.1}", p.ret));
         if !self.quiet {
-            self.pb.println(format!(
+            let line = format!(
                 "eval at {:>8} transitions ({:>6} update rounds): return {:8.2}",
                 p.transitions, p.update_rounds, p.ret
-            ));
+            );
+            if self.pb.is_hidden() {
+                eprintln!("{line}");
+            } else {
+                self.pb.println(line);
+            }
         }
     }
 }

@@ -191,3 +191,232 @@ fn bench_env_prints_a_rate() {
     );
     assert!(out.contains("env steps/s"));
 }
+
+/// A tiny behaviour run (seconds) for the collection tests.
+fn tiny_behaviour(dir: &std::path::Path) {
+    let o = macca(&[
+        "behaviour",
+        "train",
+        "--env",
+        "cn",
+        "--out",
+        dir.to_str().unwrap(),
+        "--set",
+        "transitions=15000",
+        "--set",
+        "warmup=2500",
+        "--set",
+        "eval_every=5000",
+        "--set",
+        "eval_episodes=20",
+        "--set",
+        "batch=128",
+        "--set",
+        "n_envs=20",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).starts_with("behaviour cn: random "), "{}", stdout(&o));
+    for f in [
+        "behaviour.json",
+        "config.toml",
+        "random.safetensors",
+        "medium.safetensors",
+        "expert.safetensors",
+    ] {
+        assert!(dir.join(f).exists(), "{f}");
+    }
+}
+
+#[test]
+fn behaviour_train_collect_every_tier_and_dataset_info() {
+    let d = tmpdir("collect");
+    let pol = d.join("policies");
+    tiny_behaviour(&pol);
+    for tier in ["random", "medium", "expert", "medium-replay"] {
+        let out = d.join(tier);
+        let o = macca(&[
+            "collect",
+            "--env",
+            "cn",
+            "--tier",
+            tier,
+            "--transitions",
+            "2000",
+            "--policies",
+            pol.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{tier}: {}", stderr(&o));
+        assert!(
+            stdout(&o).starts_with(&format!("collected cn {tier}")),
+            "{}",
+            stdout(&o)
+        );
+        let info = macca(&["dataset", "info", out.to_str().unwrap()]);
+        assert!(info.status.success(), "{}", stderr(&info));
+        let text = stdout(&info);
+        assert!(
+            text.contains(&format!("tier: {tier}")) && text.contains("validation: ok"),
+            "{text}"
+        );
+    }
+    // The same seed gives the same bytes.
+    let again = d.join("expert-again");
+    let o = macca(&[
+        "collect",
+        "--env",
+        "cn",
+        "--tier",
+        "expert",
+        "--transitions",
+        "2000",
+        "--policies",
+        pol.to_str().unwrap(),
+        "--out",
+        again.to_str().unwrap(),
+    ]);
+    assert!(o.status.success());
+    assert_eq!(
+        std::fs::read(d.join("expert/data.npz")).unwrap(),
+        std::fs::read(again.join("data.npz")).unwrap()
+    );
+    // cn-sparse reuses cn's policies and has no individual rewards.
+    let sparse = d.join("sparse");
+    let o = macca(&[
+        "collect",
+        "--env",
+        "cn-sparse",
+        "--tier",
+        "expert",
+        "--transitions",
+        "500",
+        "--policies",
+        pol.to_str().unwrap(),
+        "--out",
+        sparse.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&macca(&["dataset", "info", sparse.to_str().unwrap()]));
+    assert!(text.contains("env: cn-sparse"), "{text}");
+    // Export to OMAR's layout and back.
+    let omar = d.join("omar");
+    let o = macca(&[
+        "dataset",
+        "export",
+        "--format",
+        "omar",
+        d.join("expert").to_str().unwrap(),
+        omar.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(omar.join("obs_0.npy").exists() && omar.join("rews_2.npy").exists());
+    let back = d.join("back");
+    let o = macca(&[
+        "dataset",
+        "import",
+        "--format",
+        "omar",
+        omar.to_str().unwrap(),
+        back.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+
+    // Bad input: one line, exit 2, nothing written.
+    let p = pol.to_str().unwrap();
+    let bad = d.join("bad");
+    let b = bad.to_str().unwrap();
+    let existing = d.join("expert");
+    let existing = existing.to_str().unwrap();
+    let cases: [(&[&str], &str); 6] = [
+        (
+            &["collect", "--env", "cn", "--tier", "best", "--policies", p, "--out", b],
+            "unknown tier 'best'",
+        ),
+        (
+            &[
+                "collect",
+                "--env",
+                "mpe",
+                "--tier",
+                "expert",
+                "--policies",
+                p,
+                "--out",
+                b,
+            ],
+            "unknown scenario 'mpe'",
+        ),
+        (
+            &[
+                "collect",
+                "--env",
+                "cn",
+                "--tier",
+                "expert",
+                "--transitions",
+                "0",
+                "--policies",
+                p,
+                "--out",
+                b,
+            ],
+            "--transitions",
+        ),
+        (
+            &[
+                "collect",
+                "--env",
+                "pp",
+                "--tier",
+                "expert",
+                "--policies",
+                p,
+                "--out",
+                b,
+            ],
+            "trained for 'cn'",
+        ),
+        (
+            &[
+                "collect",
+                "--env",
+                "cn",
+                "--tier",
+                "expert",
+                "--policies",
+                "/nonexistent",
+                "--out",
+                b,
+            ],
+            "behaviour.json",
+        ),
+        (
+            &[
+                "collect",
+                "--env",
+                "cn",
+                "--tier",
+                "expert",
+                "--policies",
+                p,
+                "--out",
+                existing,
+            ],
+            "exists",
+        ),
+    ];
+    for (args, needle) in cases {
+        assert_bad_input(&macca(args), needle);
+    }
+    assert!(!bad.exists(), "no partial output");
+    assert_bad_input(
+        &macca(&["behaviour", "train", "--env", "cn", "--out", b, "--set", "gamma_typo=1"]),
+        "unknown key 'gamma_typo'",
+    );
+    assert_bad_input(
+        &macca(&["behaviour", "train", "--env", "cn-sparse", "--out", b]),
+        "cn-sparse",
+    );
+    std::fs::remove_dir_all(&d).unwrap();
+}

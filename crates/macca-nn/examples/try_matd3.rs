@@ -30,6 +30,7 @@ fn main() {
         lr,
         policy_delay: pd,
         target_noise: tn,
+        input_norm: args.get(8).map(|s| s == "bn").unwrap_or(false),
         ..Default::default()
     };
     let all = env != "cn";

@@ -20,10 +20,17 @@ pub struct Actors {
 }
 
 impl Actors {
-    pub fn new(n: usize, obs_dim: usize, act_dim: usize, hidden: usize) -> Self {
+    /// `input_norm`: an input BatchNorm per actor (MADDPG-PyTorch's `norm_in`).
+    pub fn new(n: usize, obs_dim: usize, act_dim: usize, hidden: usize, input_norm: bool) -> Self {
         let vs = nn::VarStore::new(Device::Cpu);
         let (n, obs_dim, act_dim, hidden) = (n as i64, obs_dim as i64, act_dim as i64, hidden as i64);
-        let net = GroupMlp::new(&vs.root().sub("actor"), n, &[obs_dim, hidden, hidden, act_dim]);
+        let sizes = [obs_dim, hidden, hidden, act_dim];
+        let p = vs.root().sub("actor");
+        let net = if input_norm {
+            GroupMlp::with_input_norm(&p, n, &sizes)
+        } else {
+            GroupMlp::new(&p, n, &sizes)
+        };
         Actors {
             vs,
             net,
@@ -34,27 +41,46 @@ impl Actors {
         }
     }
 
-    /// `obs`: `[n, B, obs_dim]` → actions `[n, B, act_dim]` in (-1, 1).
+    /// `obs`: `[n, B, obs_dim]` → actions `[n, B, act_dim]` in (-1, 1); the input
+    /// BatchNorm in training mode (updates).
     pub fn forward(&self, obs: &Tensor) -> Tensor {
         self.net.forward(obs).tanh()
     }
 
+    /// As [`Actors::forward`] with the BatchNorm in evaluation mode (acting).
+    pub fn forward_eval(&self, obs: &Tensor) -> Tensor {
+        self.net.forward_t(obs, false).tanh()
+    }
+
     /// A copy holding only the agents `agents` (e.g. the prey).
     pub fn select(&self, agents: &[i64]) -> Actors {
-        let out = Actors::new(
-            agents.len(),
-            self.obs_dim as usize,
-            self.act_dim as usize,
-            self.hidden as usize,
-        );
+        let out = self.blank(agents.len());
         let idx = Tensor::from_slice(agents);
         tch::no_grad(|| {
-            for (dst, src) in out.net.params().into_iter().zip(self.net.params()) {
+            for (dst, src) in out.net.state().into_iter().zip(self.net.state()) {
                 let mut d = dst.shallow_clone();
                 d.copy_(&src.index_select(0, &idx));
             }
         });
         out
+    }
+
+    /// Fresh actors of the same shape for `n` agents.
+    pub fn blank(&self, n: usize) -> Actors {
+        Actors::new(
+            n,
+            self.obs_dim as usize,
+            self.act_dim as usize,
+            self.hidden as usize,
+            self.net.norm.is_some(),
+        )
+    }
+
+    /// A copy (parameters and statistics).
+    pub fn duplicate(&self) -> Actors {
+        let a = self.blank(self.n as usize);
+        a.copy_from(self);
+        a
     }
 
     /// Copies weights from `other` (same shape).
@@ -71,8 +97,15 @@ impl Actors {
     }
 
     /// Loads weights saved by [`Actors::save`]; the shapes must match.
-    pub fn load(path: &Path, n: usize, obs_dim: usize, act_dim: usize, hidden: usize) -> Result<Self, NnError> {
-        let mut a = Actors::new(n, obs_dim, act_dim, hidden);
+    pub fn load(
+        path: &Path,
+        n: usize,
+        obs_dim: usize,
+        act_dim: usize,
+        hidden: usize,
+        input_norm: bool,
+    ) -> Result<Self, NnError> {
+        let mut a = Actors::new(n, obs_dim, act_dim, hidden, input_norm);
         a.vs.load(path).map_err(|e| {
             NnError::BadInput(format!(
                 "{}: cannot load actors ({n} agents, obs {obs_dim}, hidden {hidden}): {e}",
@@ -82,13 +115,20 @@ impl Actors {
         Ok(a)
     }
 
-    /// Deterministic actions for a `[B, n, obs_dim]` buffer, written `[B, n, act_dim]`.
+    /// Deterministic actions (BatchNorm in evaluation mode) for a `[B, n, width]`
+    /// buffer, written `[B, n, act_dim]`; observations narrower than the actors'
+    /// input (the prey's, in a buffer padded for predators) are zero-padded.
     pub fn act_into(&self, obs: &[f32], b: usize, out: &mut [f32]) {
         tch::no_grad(|| {
-            let x = Tensor::from_slice(obs)
-                .view([b as i64, self.n, self.obs_dim])
-                .transpose(0, 1);
-            let y = self.forward(&x.contiguous()).transpose(0, 1).contiguous();
+            let width = (obs.len() / (b * self.n as usize)) as i64;
+            let mut x = Tensor::from_slice(obs).view([b as i64, self.n, width]);
+            if width < self.obs_dim {
+                x = x.constant_pad_nd([0, self.obs_dim - width]);
+            }
+            let y = self
+                .forward_eval(&x.transpose(0, 1).contiguous())
+                .transpose(0, 1)
+                .contiguous();
             y.copy_data(out, out.len());
         })
     }
@@ -117,7 +157,7 @@ impl ActorPolicy {
 impl AgentPolicy for ActorPolicy {
     fn act(&mut self, obs: &[f32], n_envs: usize, n_agents: usize, obs_dim: usize, out: &mut [f32]) {
         debug_assert_eq!(n_agents as i64, self.actors.n);
-        debug_assert_eq!(obs_dim as i64, self.actors.obs_dim);
+        debug_assert!(obs_dim as i64 <= self.actors.obs_dim);
         self.actors.act_into(obs, n_envs, out);
         if self.noise_std > 0.0 {
             for v in out.iter_mut() {

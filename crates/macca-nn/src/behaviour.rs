@@ -71,8 +71,7 @@ pub fn env_with_prey(scn: &Scenario, n_envs: usize, seed: u64, prey: Option<&Act
     let env = BatchEnv::new(scn.clone(), n_envs, seed)?;
     Ok(match prey {
         Some(p) => {
-            let copy = Actors::new(1, p.obs_dim as usize, 2, p.hidden as usize);
-            copy.copy_from(p);
+            let copy = p.duplicate();
             env.with_policy(Box::new(ActorPolicy::new(
                 copy,
                 0.0,
@@ -181,7 +180,8 @@ impl Behaviour {
         let n = scn.n_controlled();
         let o = scn.obs_dims().into_iter().max().unwrap_or(0);
         let h = record.config.hidden;
-        let load = |name: &str, n: usize| Actors::load(&dir.join(name), n, o, 2, h);
+        let norm = record.config.input_norm;
+        let load = |name: &str, n: usize| Actors::load(&dir.join(name), n, o, 2, h, norm);
         Ok(Behaviour {
             random: load("random.safetensors", n)?,
             medium: load("medium.safetensors", n)?,
@@ -204,6 +204,7 @@ impl Behaviour {
         episodes: usize,
         seed: u64,
         noise: f32,
+        env_threads: usize,
         progress: &mut dyn Progress,
     ) -> Result<Dataset, NnError> {
         let scn = Scenario::from_id(env_id)?;
@@ -234,9 +235,8 @@ impl Behaviour {
                 }
             };
             let n_envs = episodes.clamp(1, 2000);
-            let mut env = env_with_prey(&scn, n_envs, seed, self.prey.as_ref())?;
-            let copy = Actors::new(actors.n as usize, actors.obs_dim as usize, 2, actors.hidden as usize);
-            copy.copy_from(actors);
+            let mut env = env_with_prey(&scn, n_envs, seed, self.prey.as_ref())?.with_threads(env_threads)?;
+            let copy = actors.duplicate();
             let mut policy = ActorPolicy::new(copy, noise, seed ^ 0x7E55, what);
             collect(&mut env, &mut policy, episodes, &meta).map_err(|e| NnError::Io(e.to_string()))?
         };

@@ -47,6 +47,8 @@ pub struct Matd3Config {
     /// Transitions of uniform random actions before the policy acts.
     pub warmup: usize,
     pub seed: u64,
+    /// Input BatchNorm on actors and critics (MADDPG-PyTorch's `norm_in`).
+    pub input_norm: bool,
 }
 
 impl Default for Matd3Config {
@@ -70,6 +72,7 @@ impl Default for Matd3Config {
             eval_episodes: 100,
             warmup: 25_000,
             seed: 0,
+            input_norm: false,
         }
     }
 }
@@ -190,16 +193,22 @@ struct Learner {
 
 impl Learner {
     fn new(cfg: &Matd3Config, n: usize, o: usize) -> Result<Self, NnError> {
-        let actors = Actors::new(n, o, 2, cfg.hidden);
-        let target_actors = Actors::new(n, o, 2, cfg.hidden);
-        target_actors.copy_from(&actors);
+        let actors = Actors::new(n, o, 2, cfg.hidden, cfg.input_norm);
+        let target_actors = actors.duplicate();
         let d = (n * o + n * 2) as i64;
         let h = cfg.hidden as i64;
         let critics_vs = nn::VarStore::new(Device::Cpu);
         // Twin-major groups: i is Q_{i,1}, n + i is Q_{i,2}.
-        let critics = GroupMlp::new(&critics_vs.root().sub("critic"), 2 * n as i64, &[d, h, h, 1]);
+        let mlp = |p: &nn::Path| {
+            if cfg.input_norm {
+                GroupMlp::with_input_norm(p, 2 * n as i64, &[d, h, h, 1])
+            } else {
+                GroupMlp::new(p, 2 * n as i64, &[d, h, h, 1])
+            }
+        };
+        let critics = mlp(&critics_vs.root().sub("critic"));
         let target_critics_vs = nn::VarStore::new(Device::Cpu);
-        let target_critics = GroupMlp::new(&target_critics_vs.root().sub("critic"), 2 * n as i64, &[d, h, h, 1]);
+        let target_critics = mlp(&target_critics_vs.root().sub("critic"));
         crate::nets::hard_update(&target_critics, &critics);
         let opt_err = |e: tch::TchError| NnError::Io(format!("optimizer: {e}"));
         let actor_opt = nn::Adam::default().build(&actors.vs, cfg.lr).map_err(opt_err)?;
@@ -344,11 +353,7 @@ pub fn train(
     let mut learner = Learner::new(cfg, n, o)?;
     let mut replay = Replay::new(cfg.buffer.min(cfg.transitions), n, o);
     let mut rng = Rng::new(cfg.seed, 0xB1A5);
-    let snap = |a: &Actors| {
-        let s = Actors::new(n, o, 2, cfg.hidden);
-        s.copy_from(a);
-        s
-    };
+    let snap = |a: &Actors| a.duplicate();
     let mut snapshots = vec![snap(&learner.actors)];
     let (r0, ar0) = evaluate(&mut eval_env, &learner.actors, cfg.seed)?;
     let mut curve = vec![EvalPoint {

@@ -20,6 +20,58 @@ pub struct GroupMlp {
     pub sizes: Vec<i64>,
     ws: Vec<Tensor>,
     bs: Vec<Tensor>,
+    /// Optional input BatchNorm (MADDPG-PyTorch's `norm_in`).
+    pub norm: Option<GroupBatchNorm>,
+}
+
+/// `BatchNorm1d` over the input features, one per group, with PyTorch's
+/// semantics: in training mode the batch's mean and biased variance normalise,
+/// and the running statistics move by `momentum` towards the batch mean and the
+/// unbiased variance; in evaluation mode the running statistics normalise.
+#[derive(Debug)]
+pub struct GroupBatchNorm {
+    pub weight: Tensor,
+    pub bias: Tensor,
+    pub running_mean: Tensor,
+    pub running_var: Tensor,
+    pub momentum: f64,
+    pub eps: f64,
+}
+
+impl GroupBatchNorm {
+    pub fn new(p: &nn::Path, groups: i64, dim: i64) -> Self {
+        GroupBatchNorm {
+            weight: p.ones("bn_weight", &[groups, 1, dim]),
+            bias: p.zeros("bn_bias", &[groups, 1, dim]),
+            running_mean: p.zeros_no_train("bn_running_mean", &[groups, 1, dim]),
+            running_var: p.ones_no_train("bn_running_var", &[groups, 1, dim]),
+            momentum: 0.1,
+            eps: 1e-5,
+        }
+    }
+
+    /// `x`: `[G, B, D]`; groups `start..start + len` of the parameters.
+    pub fn forward_t(&self, x: &Tensor, train: bool, start: i64, len: i64) -> Tensor {
+        let w = self.weight.narrow(0, start, len);
+        let b = self.bias.narrow(0, start, len);
+        if train {
+            let mean = x.mean_dim(1, true, Kind::Float);
+            let var = x.var_dim(1, false, true);
+            tch::no_grad(|| {
+                let n = x.size()[1] as f64;
+                let unbiased = &var * (n / (n - 1.0).max(1.0));
+                let mut rm = self.running_mean.narrow(0, start, len);
+                let mut rv = self.running_var.narrow(0, start, len);
+                let _ = rm.lerp_(&mean, self.momentum);
+                let _ = rv.lerp_(&unbiased, self.momentum);
+            });
+            (x - mean) / (var + self.eps).sqrt() * w + b
+        } else {
+            let rm = self.running_mean.narrow(0, start, len);
+            let rv = self.running_var.narrow(0, start, len);
+            (x - rm) / (rv + self.eps).sqrt() * w + b
+        }
+    }
 }
 
 impl GroupMlp {
@@ -46,29 +98,68 @@ impl GroupMlp {
             sizes: sizes.to_vec(),
             ws,
             bs,
+            norm: None,
         }
     }
 
-    /// `x`: `[G, B, in]` → `[G, B, out]`.
+    /// The same, with an input BatchNorm.
+    pub fn with_input_norm(p: &nn::Path, groups: i64, sizes: &[i64]) -> Self {
+        let mut m = Self::new(p, groups, sizes);
+        m.norm = Some(GroupBatchNorm::new(p, groups, sizes[0]));
+        m
+    }
+
+    /// `x`: `[G, B, in]` → `[G, B, out]`, BatchNorm (if any) in training mode.
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        let n = self.ws.len();
-        let mut h = self.bs[0].baddbmm(x, &self.ws[0], 1.0, 1.0);
-        for k in 1..n {
-            h = self.bs[k].baddbmm(&h.relu(), &self.ws[k], 1.0, 1.0);
-        }
-        h
+        self.forward_range_t(x, 0, self.groups, true)
+    }
+
+    /// As [`GroupMlp::forward`], with the BatchNorm in training (`train`) or evaluation mode.
+    pub fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
+        self.forward_range_t(x, 0, self.groups, train)
     }
 
     /// Only groups `start..start + len`: `x` is `[len, B, in]` (weights are views).
     pub fn forward_range(&self, x: &Tensor, start: i64, len: i64) -> Tensor {
+        self.forward_range_t(x, start, len, true)
+    }
+
+    pub fn forward_range_t(&self, x: &Tensor, start: i64, len: i64, train: bool) -> Tensor {
         let n = self.ws.len();
-        let w = |k: usize| self.ws[k].narrow(0, start, len);
-        let b = |k: usize| self.bs[k].narrow(0, start, len);
-        let mut h = b(0).baddbmm(x, &w(0), 1.0, 1.0);
+        let full = start == 0 && len == self.groups;
+        let w = |k: usize| {
+            if full {
+                self.ws[k].shallow_clone()
+            } else {
+                self.ws[k].narrow(0, start, len)
+            }
+        };
+        let b = |k: usize| {
+            if full {
+                self.bs[k].shallow_clone()
+            } else {
+                self.bs[k].narrow(0, start, len)
+            }
+        };
+        let x = match &self.norm {
+            Some(bn) => bn.forward_t(x, train, start, len),
+            None => x.shallow_clone(),
+        };
+        let mut h = b(0).baddbmm(&x, &w(0), 1.0, 1.0);
         for k in 1..n {
             h = b(k).baddbmm(&h.relu(), &w(k), 1.0, 1.0);
         }
         h
+    }
+
+    /// Parameters and buffers (BatchNorm running statistics): what a snapshot copies.
+    pub fn state(&self) -> Vec<&Tensor> {
+        let mut v = self.params();
+        if let Some(bn) = &self.norm {
+            v.push(&bn.running_mean);
+            v.push(&bn.running_var);
+        }
+        v
     }
 
     /// Re-draws the last layer's weights uniform in ±`bound` (small actor outputs
@@ -82,7 +173,12 @@ impl GroupMlp {
 
     /// The parameters, weights then biases per layer.
     pub fn params(&self) -> Vec<&Tensor> {
-        self.ws.iter().zip(&self.bs).flat_map(|(w, b)| [w, b]).collect()
+        let mut v: Vec<&Tensor> = self.ws.iter().zip(&self.bs).flat_map(|(w, b)| [w, b]).collect();
+        if let Some(bn) = &self.norm {
+            v.push(&bn.weight);
+            v.push(&bn.bias);
+        }
+        v
     }
 }
 
@@ -96,9 +192,14 @@ pub fn soft_update(target: &GroupMlp, source: &GroupMlp, tau: f64) {
     });
 }
 
-/// `target ← source`, without gradient.
+/// `target ← source`, parameters and BatchNorm statistics, without gradient.
 pub fn hard_update(target: &GroupMlp, source: &GroupMlp) {
-    soft_update(target, source, 1.0);
+    tch::no_grad(|| {
+        for (t, s) in target.state().into_iter().zip(source.state()) {
+            let mut t = t.shallow_clone();
+            t.copy_(s);
+        }
+    });
 }
 
 /// Scales gradients so that each owner's global L2 norm (over all `params`) is at

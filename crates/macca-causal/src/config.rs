@@ -1,0 +1,257 @@
+//! Training options of the causal model and the paper's per-tier defaults.
+
+use serde::{Deserialize, Serialize};
+
+use crate::CausalError;
+
+/// Which causal graph the model uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Graph {
+    /// psi_g predicts state- and action-dependent masks (the paper's default).
+    Dynamic,
+    /// One learned time-invariant mask per agent.
+    Fixed,
+    /// All ones; no sparsity term.
+    Full,
+    /// The dataset card's `true_parents` as fixed binary masks (an oracle).
+    TrueParents,
+}
+
+impl Graph {
+    pub fn name(self) -> &'static str {
+        match self {
+            Graph::Dynamic => "dynamic",
+            Graph::Fixed => "fixed",
+            Graph::Full => "full",
+            Graph::TrueParents => "true-parents",
+        }
+    }
+
+    /// Whether the masks are learned (and the sparsity term applies).
+    pub fn learned(self) -> bool {
+        matches!(self, Graph::Dynamic | Graph::Fixed)
+    }
+}
+
+/// What psi_r is fitted to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Supervision {
+    /// The team reward: `(R_t - sum_i r_hat^i_t)^2` (the paper).
+    Team,
+    /// The dataset's true individual rewards: `sum_i (r^i_t - r_hat^i_t)^2`
+    /// (the paper's ground-truth ablation).
+    Individual,
+}
+
+/// How the masks enter psi_r during training (inference always uses the soft
+/// masks, binarised at `h` with h clipping).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MaskTrain {
+    /// The soft masks themselves, `c ⊙ x`.
+    Soft,
+    /// Binary samples `1[logit(c) + logistic noise > 0]` (a Bernoulli(c)
+    /// draw), with the gradient of the relaxed sample
+    /// `sigmoid((logit(c) + noise) / gumbel_tau)` (straight-through
+    /// binary-concrete estimator); `c` is then each edge's probability.
+    Gumbel,
+    /// The binarised masks `1[c >= h]`, with the gradient of `c`.
+    StraightThrough,
+}
+
+/// Options of `macca causal fit` (TOML file and `--set key=value`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CausalConfig {
+    /// Seed of the initialisation and of the batch sampling.
+    pub seed: u64,
+    /// Training steps (one Adam step on one batch each).
+    pub steps: usize,
+    /// Transitions per batch.
+    pub batch_size: usize,
+    /// `dynamic`, `fixed`, `full` or `true-parents`.
+    pub graph: Graph,
+    /// `team` or `individual`.
+    pub supervision: Supervision,
+    /// Binarise the masks at `threshold` for inference (the paper's h clipping).
+    pub h_clip: bool,
+    /// The mask threshold `h`, in (0, 1).
+    pub threshold: f64,
+    /// Weight of the state masks' L1 term.
+    pub lambda1: f64,
+    /// Weight of the action masks' L1 term.
+    pub lambda2: f64,
+    /// Adam learning rate of psi_g (or of the fixed masks' logits).
+    pub lr_mask: f64,
+    /// Adam learning rate of psi_r.
+    pub lr_reward: f64,
+    /// Width of psi_r's three hidden layers.
+    pub hidden: usize,
+    /// Width of psi_g's two hidden layers.
+    pub mask_hidden: usize,
+    /// Initial value of every soft mask, in (0, 1).
+    pub mask_init: f64,
+    /// Restrict agent `i`'s action mask to its own action dimensions (a
+    /// structural prior beyond the paper, whose action masks span the whole
+    /// joint action; see the crate documentation on identifiability).
+    pub own_actions: bool,
+    /// How the masks enter psi_r in training: `soft`, `gumbel` or `straight-through`.
+    pub mask_train: MaskTrain,
+    /// Bound on the mask logits, `z -> m tanh(z / m)` (0: unbounded): keeps every
+    /// edge probability in `[sigmoid(-m), sigmoid(m)]` so that the sparsity
+    /// gradient never vanishes and every edge is occasionally dropped in training.
+    pub max_logit: f64,
+    /// Temperature of the relaxed samples of `mask_train = "gumbel"`.
+    pub gumbel_tau: f64,
+    /// Standardise the state and action inputs with the dataset's statistics.
+    pub normalise: bool,
+    /// Steps between lines of `metrics.jsonl` (and progress updates).
+    pub log_every: usize,
+    /// Steps between checkpoints (one is also written at step 0 and at the end).
+    pub checkpoint_every: usize,
+    /// Mask snapshots recorded over training for the evolution plot (at least 2).
+    pub snapshots: usize,
+    /// Transitions the snapshots average over.
+    pub snapshot_rows: usize,
+}
+
+impl Default for CausalConfig {
+    fn default() -> Self {
+        CausalConfig::for_tier("expert")
+    }
+}
+
+impl CausalConfig {
+    /// The defaults for a dataset tier: lambda1 and lambda2 from the paper's
+    /// hyper-parameter table (expert 7e-3/7e-3, medium 5e-3/5e-3,
+    /// medium-replay 5e-3/7e-3, random 1e-7/1e-3), h = 0.1, batch 1024. The
+    /// `synthetic` tier (and any other) uses the medium values.
+    pub fn for_tier(tier: &str) -> Self {
+        let (lambda1, lambda2) = match tier {
+            "expert" => (7e-3, 7e-3),
+            "medium" => (5e-3, 5e-3),
+            "medium-replay" => (5e-3, 7e-3),
+            "random" => (1e-7, 1e-3),
+            _ => (5e-3, 5e-3),
+        };
+        CausalConfig {
+            seed: 0,
+            steps: 20_000,
+            batch_size: 1024,
+            graph: Graph::Dynamic,
+            supervision: Supervision::Team,
+            h_clip: true,
+            threshold: 0.1,
+            lambda1,
+            lambda2,
+            lr_mask: 1e-3,
+            lr_reward: 1e-3,
+            hidden: 256,
+            mask_hidden: 256,
+            mask_init: 0.5,
+            own_actions: true,
+            mask_train: MaskTrain::Gumbel,
+            max_logit: 4.0,
+            gumbel_tau: 0.5,
+            normalise: true,
+            log_every: 100,
+            checkpoint_every: 5_000,
+            snapshots: 10,
+            snapshot_rows: 4096,
+        }
+    }
+
+    /// Checks every option; the error names the option and the expected value.
+    pub fn validate(&self) -> Result<(), CausalError> {
+        let bad = |k: &str, msg: String| Err(CausalError::BadInput(format!("configuration '{k}': {msg}")));
+        if !(self.threshold > 0.0 && self.threshold < 1.0) {
+            return bad(
+                "threshold",
+                format!("expected a mask threshold in (0, 1), got {}", self.threshold),
+            );
+        }
+        if !(self.mask_init > 0.0 && self.mask_init < 1.0) {
+            return bad(
+                "mask_init",
+                format!("expected a value in (0, 1), got {}", self.mask_init),
+            );
+        }
+        for (k, v) in [
+            ("lambda1", self.lambda1),
+            ("lambda2", self.lambda2),
+            ("max_logit", self.max_logit),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(k, format!("expected a finite number >= 0, got {v}"));
+            }
+        }
+        for (k, v) in [
+            ("lr_mask", self.lr_mask),
+            ("lr_reward", self.lr_reward),
+            ("gumbel_tau", self.gumbel_tau),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(k, format!("expected a positive number, got {v}"));
+            }
+        }
+        for (k, v) in [
+            ("steps", self.steps),
+            ("batch_size", self.batch_size),
+            ("hidden", self.hidden),
+            ("mask_hidden", self.mask_hidden),
+            ("log_every", self.log_every),
+            ("checkpoint_every", self.checkpoint_every),
+            ("snapshot_rows", self.snapshot_rows),
+        ] {
+            if v == 0 {
+                return bad(k, "expected at least 1, got 0".into());
+            }
+        }
+        if self.snapshots < 2 {
+            return bad("snapshots", format!("expected at least 2, got {}", self.snapshots));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tier_defaults_follow_the_paper() {
+        let l = |t: &str| {
+            let c = CausalConfig::for_tier(t);
+            (c.lambda1, c.lambda2)
+        };
+        assert_eq!(l("expert"), (7e-3, 7e-3));
+        assert_eq!(l("medium"), (5e-3, 5e-3));
+        assert_eq!(l("medium-replay"), (5e-3, 7e-3));
+        assert_eq!(l("random"), (1e-7, 1e-3));
+        let c = CausalConfig::for_tier("expert");
+        assert_eq!((c.threshold, c.batch_size, c.hidden), (0.1, 1024, 256));
+        c.validate().unwrap();
+    }
+
+    #[test]
+    fn threshold_outside_the_unit_interval_is_refused() {
+        for h in [0.0, 1.0, -0.5, 1.5, f64::NAN] {
+            let c = CausalConfig {
+                threshold: h,
+                ..CausalConfig::default()
+            };
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains("threshold") && e.contains("(0, 1)"), "{e}");
+        }
+    }
+
+    #[test]
+    fn variants_parse_from_kebab_case() {
+        let g: Graph = serde_json::from_str("\"true-parents\"").unwrap();
+        assert_eq!(g, Graph::TrueParents);
+        let s: Supervision = serde_json::from_str("\"individual\"").unwrap();
+        assert_eq!(s, Supervision::Individual);
+    }
+}

@@ -1,0 +1,378 @@
+//! Scoring a fitted model against a dataset whose card has `true_parents`.
+//!
+//! - **Parents**: the predicted parents are the binary masks of the run's
+//!   `masks.json`; for the union over agents (a joint dimension is a parent if
+//!   it is one of any agent) precision, recall and F1, over the state and action
+//!   dimensions together (and each alone).
+//! - **Per-agent reward MSE**: a team reward alone cannot say which agent earned
+//!   which term, nor how a constant splits among them: `(r^0 + c, r^1 - c)` sums
+//!   to the same team reward as `(r^0, r^1)`. So predicted agents are matched to
+//!   true agents by the best of the `N!` permutations, and each matched pair's
+//!   mean difference (a constant whose sum over agents the team reward fixes)
+//!   is removed before the squared error is averaged over transitions and
+//!   agents. The uncentred figure is reported too (`per_agent_mse_raw`).
+//!   Without individual rewards in the dataset (a non-additive team reward),
+//!   the figure is the team-reward MSE `(R - sum_i r_hat^i)^2` instead.
+//! - **Reference**: a psi_r of the run's size and training options, given the
+//!   true parents as fixed binary masks (graph `true-parents`), fitted to the
+//!   true individual rewards (or to the team reward when there are none), and
+//!   scored the same way. The target is `per_agent_mse <= 2 * reference_mse`
+//!   and union F1 `>= 0.95`.
+
+use std::path::Path;
+
+use macca_data::{Dataset, TrueParents};
+use serde::{Deserialize, Serialize};
+use tch::Kind;
+
+use crate::config::{CausalConfig, Graph, Supervision};
+use crate::data::Prepared;
+use crate::fit::{fit, FitProgress, MaskReport};
+use crate::model::CausalModel;
+use crate::CausalError;
+
+/// Precision, recall and F1 of a predicted set of parents.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Prf {
+    pub precision: f64,
+    pub recall: f64,
+    pub f1: f64,
+    /// Dimensions both predicted and true.
+    pub hits: usize,
+    pub predicted: usize,
+    pub actual: usize,
+}
+
+impl Prf {
+    /// Scores `pred` against `truth` (same length). An empty prediction of an
+    /// empty truth is perfect.
+    pub fn of(pred: &[bool], truth: &[bool]) -> Prf {
+        let hits = pred.iter().zip(truth).filter(|(p, t)| **p && **t).count();
+        let predicted = pred.iter().filter(|p| **p).count();
+        let actual = truth.iter().filter(|t| **t).count();
+        let precision = if predicted > 0 {
+            hits as f64 / predicted as f64
+        } else if actual == 0 {
+            1.0
+        } else {
+            0.0
+        };
+        let recall = if actual > 0 { hits as f64 / actual as f64 } else { 1.0 };
+        let f1 = if precision + recall > 0.0 {
+            2.0 * precision * recall / (precision + recall)
+        } else {
+            0.0
+        };
+        Prf {
+            precision,
+            recall,
+            f1,
+            hits,
+            predicted,
+            actual,
+        }
+    }
+}
+
+/// What `macca causal eval` reports (and writes as JSON).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    pub run: String,
+    pub dataset: String,
+    /// Union over agents, state and action dimensions together.
+    pub union: Prf,
+    pub union_state: Prf,
+    pub union_action: Prf,
+    /// `individual` (per-agent MSE against the true individual rewards) or
+    /// `team` (team-reward MSE: the dataset has no individual rewards).
+    pub mse_basis: String,
+    /// Best-permutation, offset-centred per-agent MSE (or the team MSE).
+    pub per_agent_mse: f64,
+    /// The same permutation without removing the offsets.
+    pub per_agent_mse_raw: f64,
+    /// Per true agent, the centred MSE of its matched predicted agent.
+    pub per_agent: Vec<f64>,
+    /// `permutation[i]`: the predicted agent matched to true agent `i`.
+    pub permutation: Vec<usize>,
+    /// Per true agent, the parents of its matched predicted agent's masks.
+    pub per_agent_parents: Vec<Prf>,
+    /// Team-reward MSE of the model on the dataset.
+    pub team_mse: f64,
+    /// The same figure for the true-parents regression.
+    pub reference_mse: f64,
+    pub reference: String,
+    /// `per_agent_mse / reference_mse`.
+    pub ratio: f64,
+    /// Union F1 >= 0.95 and ratio <= 2.
+    pub targets_met: bool,
+}
+
+impl EvalReport {
+    /// The last line `macca causal eval` prints.
+    pub fn summary_line(&self) -> String {
+        format!(
+            "union-f1 {:.4} precision {:.4} recall {:.4} per-agent-mse {:.6}",
+            self.union.f1, self.union.precision, self.union.recall, self.per_agent_mse
+        )
+    }
+}
+
+fn union_flags(lists: &[Vec<usize>], dim: usize) -> Vec<bool> {
+    let mut v = vec![false; dim];
+    for l in lists {
+        for &k in l {
+            v[k] = true;
+        }
+    }
+    v
+}
+
+fn binary_flags(rows: &[Vec<u8>], dim: usize) -> Vec<bool> {
+    let mut v = vec![false; dim];
+    for r in rows {
+        for (k, &b) in r.iter().enumerate().take(dim) {
+            v[k] |= b != 0;
+        }
+    }
+    v
+}
+
+/// Union-over-agents scores of `masks` against `tp`: (all, state, action).
+pub fn union_scores(masks: &MaskReport, tp: &TrueParents) -> (Prf, Prf, Prf) {
+    let ds = masks.state_features.len();
+    let da = masks.action_features.len();
+    let ps = binary_flags(&masks.state_to_reward.binary, ds);
+    let pa = binary_flags(&masks.action_to_reward.binary, da);
+    let ts = union_flags(&tp.state, ds);
+    let ta = union_flags(&tp.action, da);
+    let all_p: Vec<bool> = ps.iter().chain(&pa).copied().collect();
+    let all_t: Vec<bool> = ts.iter().chain(&ta).copied().collect();
+    (Prf::of(&all_p, &all_t), Prf::of(&ps, &ts), Prf::of(&pa, &ta))
+}
+
+/// All permutations of `0..n` (Heap's algorithm).
+fn permutations(n: usize) -> Vec<Vec<usize>> {
+    fn go(k: usize, a: &mut Vec<usize>, out: &mut Vec<Vec<usize>>) {
+        if k <= 1 {
+            out.push(a.clone());
+            return;
+        }
+        for i in 0..k {
+            go(k - 1, a, out);
+            if k % 2 == 0 {
+                a.swap(i, k - 1);
+            } else {
+                a.swap(0, k - 1);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    let mut a: Vec<usize> = (0..n).collect();
+    go(n, &mut a, &mut out);
+    out
+}
+
+/// Best-permutation per-agent MSE of predictions `pred` against `truth` (both
+/// `[T, N]` row-major): `(centred mean, raw mean, per-agent centred, permutation)`.
+pub fn matched_mse(pred: &[f64], truth: &[f64], n: usize) -> (f64, f64, Vec<f64>, Vec<usize>) {
+    let t = truth.len() / n.max(1);
+    // Centred and raw squared error of predicted agent p against true agent i.
+    let mut cen = vec![0f64; n * n];
+    let mut raw = vec![0f64; n * n];
+    for i in 0..n {
+        for p in 0..n {
+            let mut sum = 0f64;
+            let mut sq = 0f64;
+            for r in 0..t {
+                let d = pred[r * n + p] - truth[r * n + i];
+                sum += d;
+                sq += d * d;
+            }
+            let m = sum / t.max(1) as f64;
+            raw[i * n + p] = sq / t.max(1) as f64;
+            cen[i * n + p] = (raw[i * n + p] - m * m).max(0.0);
+        }
+    }
+    let mut best: Option<(f64, Vec<usize>)> = None;
+    if n <= 8 {
+        for perm in permutations(n) {
+            let c: f64 = (0..n).map(|i| cen[i * n + perm[i]]).sum::<f64>() / n as f64;
+            if best.as_ref().map_or(true, |(b, _)| c < *b) {
+                best = Some((c, perm));
+            }
+        }
+    } else {
+        best = Some(((0..n).map(|i| cen[i * n + i]).sum::<f64>() / n as f64, (0..n).collect()));
+    }
+    let (c, perm) = best.expect("at least one permutation");
+    let r = (0..n).map(|i| raw[i * n + perm[i]]).sum::<f64>() / n.max(1) as f64;
+    let per: Vec<f64> = (0..n).map(|i| cen[i * n + perm[i]]).collect();
+    (c, r, per, perm)
+}
+
+fn to_f64(t: &tch::Tensor) -> Vec<f64> {
+    Vec::<f64>::try_from(t.to_kind(Kind::Double).reshape([-1])).unwrap_or_default()
+}
+
+/// `(figure, raw, per agent, permutation)` of `model` on `data`, on the basis
+/// the data allows.
+fn reward_figures(model: &CausalModel, data: &Prepared) -> Result<(f64, f64, Vec<f64>, Vec<usize>, f64), CausalError> {
+    let r = model.assign_all(&data.state, &data.action)?;
+    let team_mse = f64::try_from(
+        (data.team.to_kind(Kind::Double) - r.to_kind(Kind::Double).sum_dim_intlist(1, false, Kind::Double))
+            .square()
+            .mean(Kind::Double),
+    )
+    .unwrap_or(f64::NAN);
+    let n = data.dims.n_agents;
+    match &data.individual {
+        Some(truth) => {
+            let (c, raw, per, perm) = matched_mse(&to_f64(&r), &to_f64(truth), n);
+            Ok((c, raw, per, perm, team_mse))
+        }
+        None => Ok((team_mse, team_mse, vec![], (0..n).collect(), team_mse)),
+    }
+}
+
+/// Scores `model` (with its `masks`) on `ds`, fitting the true-parents
+/// reference with `reference_cfg` (the run's options, by default).
+pub fn evaluate(
+    model: &CausalModel,
+    masks: &MaskReport,
+    ds: &Dataset,
+    labels: (&str, &str),
+    reference_cfg: &CausalConfig,
+    progress: &mut dyn FitProgress,
+) -> Result<EvalReport, CausalError> {
+    let (run_l, ds_l) = labels;
+    model.check_dataset(&ds.card, ds_l)?;
+    let tp = ds.card.true_parents.as_ref().ok_or_else(|| {
+        CausalError::BadInput(format!(
+            "{ds_l}: the card has no true_parents to score against (e.g. 'macca causal synth' writes them)"
+        ))
+    })?;
+    if masks.state_features.len() != model.dims.state_dim || masks.action_features.len() != model.dims.action_dim {
+        return Err(CausalError::Mismatch(format!(
+            "{run_l}: masks.json has {} state and {} action dimensions, the checkpoint {} and {}",
+            masks.state_features.len(),
+            masks.action_features.len(),
+            model.dims.state_dim,
+            model.dims.action_dim
+        )));
+    }
+    let (union, union_state, union_action) = union_scores(masks, tp);
+    let data = Prepared::new(ds)?;
+    let (mse, raw, per, perm, team_mse) = reward_figures(model, &data)?;
+    let n = model.dims.n_agents;
+    let per_agent_parents: Vec<Prf> = (0..n)
+        .map(|i| {
+            let p = perm[i];
+            let pred: Vec<bool> = masks.state_to_reward.binary[p]
+                .iter()
+                .chain(&masks.action_to_reward.binary[p])
+                .map(|&b| b != 0)
+                .collect();
+            let mut truth = vec![false; pred.len()];
+            for &k in &tp.state[i] {
+                truth[k] = true;
+            }
+            for &k in &tp.action[i] {
+                truth[model.dims.state_dim + k] = true;
+            }
+            Prf::of(&pred, &truth)
+        })
+        .collect();
+    let individual = data.individual.is_some();
+    let rcfg = CausalConfig {
+        graph: Graph::TrueParents,
+        supervision: if individual {
+            Supervision::Individual
+        } else {
+            Supervision::Team
+        },
+        ..reference_cfg.clone()
+    };
+    progress.note("fitting the true-parents reference");
+    let reference = fit(ds, &rcfg, None, progress)?;
+    let (ref_mse, ..) = reward_figures(&reference.model, &data)?;
+    let ratio = mse / ref_mse.max(1e-300);
+    Ok(EvalReport {
+        run: run_l.to_string(),
+        dataset: ds_l.to_string(),
+        union,
+        union_state,
+        union_action,
+        mse_basis: if individual { "individual" } else { "team" }.into(),
+        per_agent_mse: mse,
+        per_agent_mse_raw: raw,
+        per_agent: per,
+        permutation: perm,
+        per_agent_parents,
+        team_mse,
+        reference_mse: ref_mse,
+        reference: format!(
+            "psi_r ({} hidden units, {} steps of batch {}) with the true parents as fixed masks, fitted to the {} reward",
+            rcfg.hidden,
+            rcfg.steps,
+            rcfg.batch_size,
+            if individual { "true individual" } else { "team" }
+        ),
+        ratio,
+        targets_met: union.f1 >= 0.95 && ratio <= 2.0,
+    })
+}
+
+/// [`evaluate`] for run directory `run` (its checkpoint, `masks.json` and options).
+pub fn evaluate_run(
+    run: &Path,
+    ds: &Dataset,
+    ds_label: &str,
+    progress: &mut dyn FitProgress,
+) -> Result<EvalReport, CausalError> {
+    let model = CausalModel::load(run)?;
+    let masks = MaskReport::load(run)?;
+    let cfg = model.cfg.clone();
+    evaluate(
+        &model,
+        &masks,
+        ds,
+        (&run.display().to_string(), ds_label),
+        &cfg,
+        progress,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn prf_edge_cases() {
+        let p = Prf::of(&[true, true, false, false], &[true, false, true, false]);
+        assert_eq!((p.precision, p.recall, p.f1), (0.5, 0.5, 0.5));
+        let e = Prf::of(&[false, false], &[false, false]);
+        assert_eq!(e.f1, 1.0);
+        let z = Prf::of(&[false, false], &[true, false]);
+        assert_eq!(z.f1, 0.0);
+    }
+
+    #[test]
+    fn permutations_and_offsets_are_forgiven() {
+        assert_eq!(permutations(3).len(), 6);
+        // Truth [T=4, N=3]; predictions: agents relabelled (2, 0, 1) and offset by (+1, -1, 0).
+        let truth = [1.0, 2.0, 3.0, 0.5, -1.0, 2.0, 0.0, 0.0, 1.0, -2.0, 1.0, 0.0];
+        let mut pred = vec![0.0; 12];
+        let off = [1.0, -1.0, 0.0];
+        for r in 0..4 {
+            for i in 0..3 {
+                let p = [2, 0, 1][i];
+                pred[r * 3 + p] = truth[r * 3 + i] + off[p];
+            }
+        }
+        let (c, raw, per, perm) = matched_mse(&pred, &truth, 3);
+        assert!(c < 1e-12, "{c}");
+        assert_eq!(perm, vec![2, 0, 1]);
+        assert!((raw - 2.0 / 3.0).abs() < 1e-12, "{raw}");
+        assert!(per.iter().all(|&v| v < 1e-12));
+    }
+}

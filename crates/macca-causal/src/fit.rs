@@ -1,0 +1,305 @@
+//! Training the causal model on a dataset: checkpoints, `metrics.jsonl`, and
+//! the run's `masks.json`.
+//!
+//! A run directory holds `model.safetensors` and `model.json` (the last
+//! checkpoint and its sidecar), `metrics.jsonl` (one JSON object every
+//! `log_every` steps) and, at the end, `masks.json` ([`MaskReport`]).
+
+use std::io::Write;
+use std::path::Path;
+use std::time::Instant;
+
+use macca_data::Dataset;
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
+
+use crate::config::{CausalConfig, Graph, Supervision};
+use crate::data::Prepared;
+use crate::model::{CausalModel, StepMetrics, WEIGHTS_FILE};
+use crate::{write_atomic, CausalError};
+
+/// The masks file of a run.
+pub const MASKS_FILE: &str = "masks.json";
+/// The metrics file of a run.
+pub const METRICS_FILE: &str = "metrics.jsonl";
+
+/// Receives training progress.
+pub trait FitProgress {
+    /// After every `log_every` steps (and the last).
+    fn step(&mut self, _m: &StepMetrics, _total: usize) {}
+    /// A phase message (e.g. "computing the masks over the dataset").
+    fn note(&mut self, _msg: &str) {}
+}
+
+/// Progress that goes nowhere.
+pub struct NoProgress;
+impl FitProgress for NoProgress {}
+
+/// Per-agent masks: soft means over the dataset and their binarisation (`>= h`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MaskMatrix {
+    /// `[N][D]` mean soft masks.
+    pub soft: Vec<Vec<f64>>,
+    /// `[N][D]` 1 where the mean soft mask is `>= threshold`.
+    pub binary: Vec<Vec<u8>>,
+}
+
+impl MaskMatrix {
+    fn new(soft: Vec<Vec<f64>>, h: f64) -> MaskMatrix {
+        let binary = soft
+            .iter()
+            .map(|r| r.iter().map(|&v| u8::from(v >= h)).collect())
+            .collect();
+        MaskMatrix { soft, binary }
+    }
+
+    /// Fraction of entries `>= h` (the paper's density rate).
+    pub fn density(&self) -> f64 {
+        let total: usize = self.binary.iter().map(|r| r.len()).sum();
+        let ones: usize = self.binary.iter().flatten().map(|&b| b as usize).sum();
+        if total == 0 {
+            0.0
+        } else {
+            ones as f64 / total as f64
+        }
+    }
+}
+
+/// Mean soft masks at one point of training.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Snapshot {
+    pub step: usize,
+    pub state_to_reward: Vec<Vec<f64>>,
+    pub action_to_reward: Vec<Vec<f64>>,
+    pub rho_sr: f64,
+    pub rho_ar: f64,
+}
+
+/// `masks.json`: the learned causal structure of a run and its reward errors.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MaskReport {
+    /// `h`.
+    pub threshold: f64,
+    pub graph: Graph,
+    pub h_clip: bool,
+    pub supervision: Supervision,
+    pub env: String,
+    pub tier: String,
+    /// Training steps done.
+    pub steps: usize,
+    /// Transitions the means and errors are over.
+    pub rows: usize,
+    pub state_features: Vec<String>,
+    pub action_features: Vec<String>,
+    pub state_to_reward: MaskMatrix,
+    pub action_to_reward: MaskMatrix,
+    /// Density of the binary state masks (fraction of entries `>= h`).
+    pub rho_sr: f64,
+    /// Density of the binary action masks.
+    pub rho_ar: f64,
+    /// Mean of `(R_t - sum_i r_hat^i_t)^2` over the dataset (inference masks).
+    pub team_mse: f64,
+    /// Per agent, mean of `(r_hat^i_t - r^i_t)^2` (datasets with individual rewards).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub individual_mse: Option<Vec<f64>>,
+    /// Per agent, mean of `|r_hat^i_t - r^i_t|`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub individual_mae: Option<Vec<f64>>,
+    /// Mean soft masks over training (on `snapshot_rows` evenly spaced transitions).
+    pub snapshots: Vec<Snapshot>,
+}
+
+impl MaskReport {
+    /// Reads `masks.json` of run `dir`.
+    pub fn load(dir: &Path) -> Result<MaskReport, CausalError> {
+        let p = dir.join(MASKS_FILE);
+        let text = std::fs::read_to_string(&p).map_err(|e| {
+            CausalError::BadInput(format!(
+                "{}: {e} (written by 'macca causal fit' when training ends)",
+                p.display()
+            ))
+        })?;
+        serde_json::from_str(&text)
+            .map_err(|e| CausalError::BadInput(format!("{}: not a masks file: {e}", p.display())))
+    }
+}
+
+/// What [`fit`] returns.
+pub struct FitResult {
+    pub model: CausalModel,
+    pub masks: MaskReport,
+    /// The last step's figures.
+    pub last: StepMetrics,
+    /// Seconds of the training loop.
+    pub train_seconds: f64,
+}
+
+fn to_vec(t: &Tensor) -> Vec<f64> {
+    Vec::<f64>::try_from(t.to_kind(Kind::Double).reshape([-1])).unwrap_or_default()
+}
+
+fn snapshot(model: &CausalModel, s: &Tensor, a: &Tensor, h: f64) -> Result<Snapshot, CausalError> {
+    let (ms, ma) = model.mean_soft_masks(s, a)?;
+    let (bs, ba) = (MaskMatrix::new(ms, h), MaskMatrix::new(ma, h));
+    Ok(Snapshot {
+        step: model.steps_done(),
+        rho_sr: bs.density(),
+        rho_ar: ba.density(),
+        state_to_reward: bs.soft,
+        action_to_reward: ba.soft,
+    })
+}
+
+/// Reward errors of `model` on `data`: team MSE, and per-agent MSE and MAE
+/// against the true individual rewards when present.
+pub fn reward_errors(model: &CausalModel, data: &Prepared) -> Result<(f64, Option<(Vec<f64>, Vec<f64>)>), CausalError> {
+    let r = model.assign_all(&data.state, &data.action)?.to_kind(Kind::Double);
+    let team = data.team.to_kind(Kind::Double);
+    let team_mse = f64::try_from(
+        (team - r.sum_dim_intlist(1, false, Kind::Double))
+            .square()
+            .mean(Kind::Double),
+    )
+    .unwrap_or(f64::NAN);
+    let ind = data.individual.as_ref().map(|truth| {
+        let d = &r - truth.to_kind(Kind::Double);
+        (
+            to_vec(&d.square().mean_dim(0, false, Kind::Double)),
+            to_vec(&d.abs().mean_dim(0, false, Kind::Double)),
+        )
+    });
+    Ok((team_mse, ind))
+}
+
+/// The mask report of a trained model over all of `data`.
+pub fn mask_report(model: &CausalModel, data: &Prepared, snapshots: Vec<Snapshot>) -> Result<MaskReport, CausalError> {
+    let h = model.cfg.threshold;
+    let (ms, ma) = model.mean_soft_masks(&data.state, &data.action)?;
+    let (s, a) = (MaskMatrix::new(ms, h), MaskMatrix::new(ma, h));
+    let (team_mse, ind) = reward_errors(model, data)?;
+    let (env, tier) = model.origin();
+    Ok(MaskReport {
+        threshold: h,
+        graph: model.cfg.graph,
+        h_clip: model.cfg.h_clip,
+        supervision: model.cfg.supervision,
+        env: env.to_string(),
+        tier: tier.to_string(),
+        steps: model.steps_done(),
+        rows: data.len(),
+        state_features: model.state_features.clone(),
+        action_features: model.action_features.clone(),
+        rho_sr: s.density(),
+        rho_ar: a.density(),
+        state_to_reward: s,
+        action_to_reward: a,
+        team_mse,
+        individual_mse: ind.as_ref().map(|(m, _)| m.clone()),
+        individual_mae: ind.map(|(_, m)| m),
+        snapshots,
+    })
+}
+
+/// Trains a causal model on `ds` for `cfg.steps` steps of `cfg.batch_size`
+/// transitions drawn uniformly with replacement. With `out`, writes the run
+/// there: a checkpoint at step 0, every `checkpoint_every` steps and at the
+/// end, `metrics.jsonl`, and `masks.json`. A non-finite loss stops training
+/// with [`CausalError::Diverged`]; the last good checkpoint stays in `out`.
+pub fn fit(
+    ds: &Dataset,
+    cfg: &CausalConfig,
+    out: Option<&Path>,
+    progress: &mut dyn FitProgress,
+) -> Result<FitResult, CausalError> {
+    cfg.validate()?;
+    let data = Prepared::new(ds)?;
+    let target = data.target(cfg.supervision)?.shallow_clone();
+    let mut model = CausalModel::for_dataset(&ds.card, &data, cfg)?;
+    let mut metrics = match out {
+        Some(dir) => {
+            std::fs::create_dir_all(dir).map_err(|e| CausalError::io(dir, e))?;
+            model.save(dir)?;
+            let p = dir.join(METRICS_FILE);
+            Some(std::io::BufWriter::new(
+                std::fs::File::create(&p).map_err(|e| CausalError::io(&p, e))?,
+            ))
+        }
+        None => None,
+    };
+    let snap_idx = data.spaced_rows(cfg.snapshot_rows);
+    let snap_s = data.state.index_select(0, &snap_idx);
+    let snap_a = data.action.index_select(0, &snap_idx);
+    let k = cfg.snapshots;
+    let snap_steps: Vec<usize> = (0..k).map(|j| (j * cfg.steps + (k - 1) / 2) / (k - 1)).collect();
+    let mut snapshots = vec![snapshot(&model, &snap_s, &snap_a, cfg.threshold)?];
+    let t = data.len() as i64;
+    let b = cfg.batch_size as i64;
+    let start = Instant::now();
+    let mut last = StepMetrics::default();
+    let mut last_ckpt = 0usize;
+    for step in 1..=cfg.steps {
+        let idx = Tensor::randint(t, [b], (Kind::Int64, Device::Cpu));
+        let s = data.state.index_select(0, &idx);
+        let a = data.action.index_select(0, &idx);
+        let y = target.index_select(0, &idx);
+        last = match model.train_step(&s, &a, &y) {
+            Ok(m) => m,
+            Err(e @ CausalError::Diverged(_)) => {
+                if let Some(w) = metrics.as_mut() {
+                    let _ = w.flush();
+                }
+                return Err(match out {
+                    Some(dir) => CausalError::Diverged(format!(
+                        "{e}; the last good checkpoint (step {last_ckpt}) is kept in {}",
+                        dir.join(WEIGHTS_FILE).display()
+                    )),
+                    None => e,
+                });
+            }
+            Err(e) => return Err(e),
+        };
+        if step % cfg.log_every == 0 || step == cfg.steps {
+            progress.step(&last, cfg.steps);
+            if let Some(w) = metrics.as_mut() {
+                let line = serde_json::json!({
+                    "step": last.step,
+                    "loss": last.loss,
+                    "mse": last.mse,
+                    "reg": last.reg,
+                    "mask_state": last.mask_state,
+                    "mask_action": last.mask_action,
+                    "seconds": start.elapsed().as_secs_f64(),
+                });
+                writeln!(w, "{line}").map_err(|e| CausalError::Io(format!("{METRICS_FILE}: {e}")))?;
+            }
+        }
+        if snap_steps[1..].contains(&step) {
+            snapshots.push(snapshot(&model, &snap_s, &snap_a, cfg.threshold)?);
+        }
+        if let (Some(dir), true) = (out, step % cfg.checkpoint_every == 0 && step != cfg.steps) {
+            model.save(dir)?;
+            last_ckpt = step;
+            if let Some(w) = metrics.as_mut() {
+                w.flush().map_err(|e| CausalError::io(&dir.join(METRICS_FILE), e))?;
+            }
+        }
+    }
+    let train_seconds = start.elapsed().as_secs_f64();
+    progress.note("computing the masks and reward errors over the dataset");
+    let masks = mask_report(&model, &data, snapshots)?;
+    if let Some(dir) = out {
+        model.save(dir)?;
+        if let Some(mut w) = metrics.take() {
+            w.flush().map_err(|e| CausalError::io(&dir.join(METRICS_FILE), e))?;
+        }
+        let mut text = serde_json::to_string_pretty(&masks).expect("masks serialise");
+        text.push('\n');
+        write_atomic(&dir.join(MASKS_FILE), text.as_bytes())?;
+    }
+    Ok(FitResult {
+        model,
+        masks,
+        last,
+        train_seconds,
+    })
+}

@@ -1,0 +1,926 @@
+//! The causal model: psi_g (masks), psi_r (individual rewards), one training
+//! step, reward assignment and checkpoints.
+
+use std::path::{Path, PathBuf};
+
+use macca_data::Card;
+use serde::{Deserialize, Serialize};
+use tch::nn::OptimizerConfig;
+use tch::{nn, Device, Kind, Tensor};
+
+use crate::config::{CausalConfig, Graph, MaskTrain, Supervision};
+use crate::data::Prepared;
+use crate::{write_atomic, CausalError};
+
+/// The weights file of a run.
+pub const WEIGHTS_FILE: &str = "model.safetensors";
+/// The JSON sidecar of the weights (dimensions, configuration, names).
+pub const SIDECAR_FILE: &str = "model.json";
+const SIDECAR_FORMAT: &str = "macca-causal-model";
+const SIDECAR_VERSION: u32 = 1;
+
+/// Rows per chunk when a whole dataset goes through the model.
+const CHUNK: i64 = 8192;
+
+/// The sizes the model is built for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelDims {
+    /// `N`.
+    pub n_agents: usize,
+    /// `D_s`, the joint-state width.
+    pub state_dim: usize,
+    /// `D_a = N * A`, the joint-action width.
+    pub action_dim: usize,
+    /// `A`, one agent's action size.
+    pub agent_action_dim: usize,
+}
+
+impl ModelDims {
+    /// The dimensions of a dataset with this card.
+    pub fn of(card: &Card) -> ModelDims {
+        ModelDims {
+            n_agents: card.n_agents,
+            state_dim: card.joint_state_dim(),
+            action_dim: card.n_agents * card.action_space.dim,
+            agent_action_dim: card.action_space.dim,
+        }
+    }
+
+    /// `D_s + D_a`, the width of one agent's masks.
+    pub fn mask_dim(&self) -> usize {
+        self.state_dim + self.action_dim
+    }
+
+    fn describe(&self) -> String {
+        format!(
+            "{} agents, joint state {}, joint action {} ({} per agent)",
+            self.n_agents, self.state_dim, self.action_dim, self.agent_action_dim
+        )
+    }
+}
+
+/// Figures of one training step (on its batch).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct StepMetrics {
+    /// Steps done after this one.
+    pub step: usize,
+    /// `mse + reg`.
+    pub loss: f64,
+    /// The reward term: team `(R - sum_i r_hat^i)^2` or individual `sum_i (r^i - r_hat^i)^2`, batch mean.
+    pub mse: f64,
+    /// The sparsity term `lambda1 sum_i |c^{i,s->r}|_1 + lambda2 sum_i |c^{i,a->r}|_1`, batch mean.
+    pub reg: f64,
+    /// Mean soft state mask on the batch.
+    pub mask_state: f64,
+    /// Mean soft action mask on the batch.
+    pub mask_action: f64,
+}
+
+/// The JSON sidecar of a checkpoint.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Sidecar {
+    format: String,
+    version: u32,
+    dims: ModelDims,
+    config: CausalConfig,
+    env: String,
+    tier: String,
+    state_features: Vec<String>,
+    action_features: Vec<String>,
+    steps_done: usize,
+}
+
+/// An MLP `sizes[0] -> .. -> sizes[last]` with ReLU between layers; weights
+/// `[in, out]`, PyTorch's `nn.Linear` initialisation (uniform ±1/sqrt(fan_in)).
+struct Mlp {
+    ws: Vec<Tensor>,
+    bs: Vec<Tensor>,
+}
+
+impl Mlp {
+    fn new(p: &nn::Path, sizes: &[i64]) -> Mlp {
+        let mut ws = Vec::new();
+        let mut bs = Vec::new();
+        for (k, w) in sizes.windows(2).enumerate() {
+            let bound = 1.0 / (w[0] as f64).sqrt();
+            let init = nn::Init::Uniform { lo: -bound, up: bound };
+            ws.push(p.var(&format!("w{k}"), &[w[0], w[1]], init));
+            bs.push(p.var(&format!("b{k}"), &[w[1]], init));
+        }
+        Mlp { ws, bs }
+    }
+
+    /// The layers after the first, from the first layer's pre-activation `h` `[M, H]`.
+    fn rest(&self, h: Tensor) -> Tensor {
+        let mut h = h;
+        for k in 1..self.ws.len() {
+            h = self.bs[k].addmm(&h.relu(), &self.ws[k]);
+        }
+        h
+    }
+
+    /// First layer for an input `[x (per agent), one-hot i]` without building the
+    /// one-hot: `x` `[B, N, D]` (or `[B, 1, D]` shared by the agents) gives
+    /// `[B * N, H]`; rows of the weight past `D` are the agents' one-hot rows.
+    fn first_with_agent(&self, x: &Tensor, n: i64) -> Tensor {
+        let d = x.size()[2];
+        let w = &self.ws[0];
+        let h = w.size()[1];
+        let wx = w.narrow(0, 0, d);
+        let agent = w.narrow(0, d, n) + &self.bs[0]; // [N, H]
+        let b = x.size()[0];
+        let xm = x.size()[1];
+        let hx = x.reshape([b * xm, d]).matmul(&wx).view([b, xm, h]);
+        (hx + agent.unsqueeze(0)).reshape([b * n, h])
+    }
+}
+
+/// The causal model `psi_m = (psi_g, psi_r)` with its Adam optimiser.
+pub struct CausalModel {
+    vs: nn::VarStore,
+    opt: nn::Optimizer,
+    pub dims: ModelDims,
+    pub cfg: CausalConfig,
+    /// Names of the joint-state dimensions.
+    pub state_features: Vec<String>,
+    /// Names of the joint-action dimensions.
+    pub action_features: Vec<String>,
+    env: String,
+    tier: String,
+    /// psi_g (graph `dynamic`).
+    mask_net: Option<Mlp>,
+    /// Mask logits `[N, D_s + D_a]` (graph `fixed`).
+    fixed_logits: Option<Tensor>,
+    /// `[1, N, D]` 0/1: the dimensions each agent's masks may use (`own_actions`).
+    allowed: Option<Tensor>,
+    /// Binary masks `[N, D_s + D_a]` (graph `true-parents`).
+    given: Option<Tensor>,
+    /// psi_r.
+    reward_net: Mlp,
+    s_mean: Tensor,
+    s_std: Tensor,
+    a_mean: Tensor,
+    a_std: Tensor,
+    /// `[2]`: psi_r's output is `r_affine[0] + r_affine[1] * net(..)`.
+    r_affine: Tensor,
+    steps_done: usize,
+}
+
+fn logit(p: f64) -> f64 {
+    (p / (1.0 - p)).ln()
+}
+
+fn scalar(t: &Tensor) -> f64 {
+    f64::try_from(t).unwrap_or(f64::NAN)
+}
+
+impl CausalModel {
+    /// A fresh model (identity input standardisation, output affine `0 + 1 * net`).
+    /// Seeds libtorch's generator with `cfg.seed`.
+    pub fn new(
+        dims: ModelDims,
+        cfg: &CausalConfig,
+        state_features: Vec<String>,
+        action_features: Vec<String>,
+    ) -> Result<CausalModel, CausalError> {
+        cfg.validate()?;
+        if dims.n_agents == 0 || dims.state_dim + dims.action_dim == 0 {
+            return Err(CausalError::BadInput(format!(
+                "cannot build a causal model for {}",
+                dims.describe()
+            )));
+        }
+        tch::manual_seed(cfg.seed as i64);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let n = dims.n_agents as i64;
+        let d = dims.mask_dim() as i64;
+        let root = vs.root();
+        let rp = root.set_group(0).sub("reward");
+        let hid = cfg.hidden as i64;
+        let reward_net = Mlp::new(&rp, &[d + n, hid, hid, hid, 1]);
+        let mp = root.set_group(1).sub("mask");
+        let init_logit = match cfg.max_logit {
+            m if m > 0.0 => m * (logit(cfg.mask_init) / m).clamp(-0.999, 0.999).atanh(),
+            _ => logit(cfg.mask_init),
+        };
+        let (mask_net, fixed_logits, given) = match cfg.graph {
+            Graph::Dynamic => {
+                let mh = cfg.mask_hidden as i64;
+                let net = Mlp::new(&mp, &[d + n, mh, mh, d]);
+                tch::no_grad(|| {
+                    // Every mask starts near mask_init: small last-layer weights.
+                    let mut w = net.ws[2].shallow_clone();
+                    let _ = w.g_mul_scalar_(0.1);
+                    let mut b = net.bs[2].shallow_clone();
+                    let _ = b.fill_(init_logit);
+                });
+                (Some(net), None, None)
+            }
+            Graph::Fixed => {
+                let l = mp.var("logits", &[n, d], nn::Init::Const(init_logit));
+                (None, Some(l), None)
+            }
+            Graph::Full => (None, None, None),
+            Graph::TrueParents => (None, None, Some(root.sub("given").ones_no_train("masks", &[n, d]))),
+        };
+        let allowed = cfg.own_actions.then(|| {
+            let (ds, a) = (dims.state_dim, dims.agent_action_dim);
+            let mut v = vec![0f32; dims.n_agents * dims.mask_dim()];
+            for i in 0..dims.n_agents {
+                let row = &mut v[i * dims.mask_dim()..(i + 1) * dims.mask_dim()];
+                row[..ds].fill(1.0);
+                row[ds + i * a..ds + (i + 1) * a].fill(1.0);
+            }
+            Tensor::from_slice(&v).view([1, n, d])
+        });
+        let np = root.sub("norm");
+        let s_mean = np.zeros_no_train("s_mean", &[dims.state_dim as i64]);
+        let s_std = np.ones_no_train("s_std", &[dims.state_dim as i64]);
+        let a_mean = np.zeros_no_train("a_mean", &[dims.action_dim as i64]);
+        let a_std = np.ones_no_train("a_std", &[dims.action_dim as i64]);
+        let r_affine = np.zeros_no_train("r_affine", &[2]);
+        tch::no_grad(|| {
+            let _ = r_affine.shallow_clone().get(1).fill_(1.0);
+        });
+        let mut opt = nn::Adam::default()
+            .build(&vs, cfg.lr_reward)
+            .map_err(|e| CausalError::Internal(format!("optimiser: {e}")))?;
+        if cfg.graph.learned() {
+            opt.set_lr_group(1, cfg.lr_mask);
+        }
+        Ok(CausalModel {
+            vs,
+            opt,
+            dims,
+            cfg: cfg.clone(),
+            state_features,
+            action_features,
+            env: String::new(),
+            tier: String::new(),
+            mask_net,
+            fixed_logits,
+            allowed,
+            given,
+            reward_net,
+            s_mean,
+            s_std,
+            a_mean,
+            a_std,
+            r_affine,
+            steps_done: 0,
+        })
+    }
+
+    /// A fresh model for dataset `card` / `data`: input standardisation and
+    /// output scale from the data, the card's true parents for graph
+    /// `true-parents`.
+    pub fn for_dataset(card: &Card, data: &Prepared, cfg: &CausalConfig) -> Result<CausalModel, CausalError> {
+        let dims = ModelDims::of(card);
+        let mut m = CausalModel::new(
+            dims,
+            cfg,
+            crate::state_feature_names(card),
+            crate::action_feature_names(card),
+        )?;
+        m.env = card.env.clone();
+        m.tier = card.tier.clone();
+        let target = data.target(cfg.supervision)?;
+        tch::no_grad(|| {
+            if cfg.normalise {
+                let std = |x: &Tensor| {
+                    let s = x.std_dim(0, false, false);
+                    let ok = s.gt(1e-6);
+                    s.where_self(&ok, &s.ones_like())
+                };
+                m.s_mean
+                    .shallow_clone()
+                    .copy_(&data.state.mean_dim(0, false, Kind::Float));
+                m.s_std.shallow_clone().copy_(&std(&data.state));
+                m.a_mean
+                    .shallow_clone()
+                    .copy_(&data.action.mean_dim(0, false, Kind::Float));
+                m.a_std.shallow_clone().copy_(&std(&data.action));
+            }
+            let n = dims.n_agents as f64;
+            let (mean, spread) = match cfg.supervision {
+                Supervision::Team => (
+                    scalar(&target.mean(Kind::Float)) / n,
+                    scalar(&target.std(false)) / n.sqrt(),
+                ),
+                Supervision::Individual => (scalar(&target.mean(Kind::Float)), scalar(&target.std(false))),
+            };
+            let spread = if spread.is_finite() && spread > 1e-6 {
+                spread
+            } else {
+                1.0
+            };
+            let mean = if mean.is_finite() { mean } else { 0.0 };
+            m.r_affine
+                .shallow_clone()
+                .copy_(&Tensor::from_slice(&[mean as f32, spread as f32]));
+        });
+        if cfg.graph == Graph::TrueParents {
+            let tp = card.true_parents.as_ref().ok_or_else(|| {
+                CausalError::BadInput(format!(
+                    "graph 'true-parents' needs a card with true_parents; the card of '{}' has none",
+                    card.env
+                ))
+            })?;
+            let (n, ds) = (dims.n_agents, dims.state_dim);
+            let mut masks = vec![0f32; n * dims.mask_dim()];
+            for i in 0..n {
+                for &k in &tp.state[i] {
+                    masks[i * dims.mask_dim() + k] = 1.0;
+                }
+                for &k in &tp.action[i] {
+                    masks[i * dims.mask_dim() + ds + k] = 1.0;
+                }
+            }
+            let given = m.given.as_ref().expect("built for true-parents").shallow_clone();
+            tch::no_grad(|| {
+                given
+                    .shallow_clone()
+                    .copy_(&Tensor::from_slice(&masks).view([n as i64, dims.mask_dim() as i64]))
+            });
+        }
+        Ok(m)
+    }
+
+    /// Training steps done so far.
+    pub fn steps_done(&self) -> usize {
+        self.steps_done
+    }
+
+    /// Standardised `[state, action]` `[B, D_s + D_a]`.
+    fn inputs(&self, state: &Tensor, action: &Tensor) -> Tensor {
+        let s = (state - &self.s_mean) / &self.s_std;
+        let a = (action - &self.a_mean) / &self.a_std;
+        Tensor::cat(&[s, a], 1)
+    }
+
+    /// Mask logits `[B, N, D_s + D_a]` (graph `dynamic`) or `[1, N, D]`
+    /// (graph `fixed`); `None` for graphs with given masks.
+    fn mask_logits(&self, x: &Tensor) -> Option<Tensor> {
+        let b = x.size()[0];
+        let n = self.dims.n_agents as i64;
+        let d = self.dims.mask_dim() as i64;
+        let l = match self.cfg.graph {
+            Graph::Dynamic => {
+                let net = self.mask_net.as_ref().expect("dynamic graph");
+                let h = net.first_with_agent(&x.unsqueeze(1), n);
+                net.rest(h).view([b, n, d])
+            }
+            Graph::Fixed => self.fixed_logits.as_ref().expect("fixed graph").unsqueeze(0),
+            Graph::Full | Graph::TrueParents => return None,
+        };
+        let m = self.cfg.max_logit;
+        Some(if m > 0.0 { (l / m).tanh() * m } else { l })
+    }
+
+    /// Soft masks `[B, N, D_s + D_a]` for standardised inputs `x` (for graphs
+    /// without a psi_g, an expanded view of `[1, N, D]`).
+    fn soft_masks(&self, x: &Tensor) -> Tensor {
+        let b = x.size()[0];
+        let n = self.dims.n_agents as i64;
+        let d = self.dims.mask_dim() as i64;
+        let allow = |m: Tensor| match &self.allowed {
+            Some(a) => m * a,
+            None => m,
+        };
+        match self.cfg.graph {
+            Graph::Dynamic => allow(self.mask_logits(x).expect("dynamic").sigmoid()),
+            Graph::Fixed => allow(self.mask_logits(x).expect("fixed").sigmoid()).expand([b, n, d], false),
+            Graph::Full => match &self.allowed {
+                Some(a) => a.expand([b, n, d], false),
+                None => Tensor::ones([1, n, d], (Kind::Float, Device::Cpu)).expand([b, n, d], false),
+            },
+            Graph::TrueParents => {
+                let g = self.given.as_ref().expect("true-parents graph");
+                g.unsqueeze(0).expand([b, n, d], false)
+            }
+        }
+    }
+
+    /// The masks psi_r sees in training, from the logits `[B or 1, N, D]`
+    /// (see [`MaskTrain`]), expanded to `[b, N, D]`.
+    fn training_masks(&self, logits: &Tensor, b: i64) -> Tensor {
+        let n = self.dims.n_agents as i64;
+        let d = self.dims.mask_dim() as i64;
+        let soft = logits.sigmoid();
+        let m = match self.cfg.mask_train {
+            MaskTrain::Soft => soft,
+            MaskTrain::StraightThrough => {
+                let hard = soft.ge(self.cfg.threshold).to_kind(Kind::Float);
+                hard + &soft - soft.detach()
+            }
+            MaskTrain::Gumbel => {
+                // One Bernoulli draw per transition, agent and dimension.
+                let l = logits.expand([b, n, d], false);
+                let u = Tensor::rand([b, n, d], (Kind::Float, Device::Cpu)).clamp(1e-6, 1.0 - 1e-6);
+                let z = &l + u.log() - (-&u).log1p();
+                let relaxed = (z.shallow_clone() / self.cfg.gumbel_tau).sigmoid();
+                let hard = z.gt(0.0).to_kind(Kind::Float);
+                hard + &relaxed - relaxed.detach()
+            }
+        };
+        let m = match &self.allowed {
+            Some(a) => m * a,
+            None => m,
+        };
+        m.expand([b, n, d], false)
+    }
+
+    /// psi_r on masked inputs: `x` `[B, D]`, masks `[B, N, D]` → `[B, N]`.
+    fn rewards(&self, x: &Tensor, masks: &Tensor) -> Tensor {
+        let b = x.size()[0];
+        let n = self.dims.n_agents as i64;
+        let xm = if self.cfg.graph == Graph::Full && self.allowed.is_none() {
+            x.unsqueeze(1).expand([b, n, x.size()[1]], false)
+        } else {
+            x.unsqueeze(1) * masks
+        };
+        let h = self.reward_net.first_with_agent(&xm, n);
+        let out = self.reward_net.rest(h).view([b, n]);
+        self.r_affine.get(0) + self.r_affine.get(1) * out
+    }
+
+    /// The masks inference uses: binarised at `threshold` with h clipping, else soft.
+    fn inference_masks(&self, soft: &Tensor) -> Tensor {
+        if self.cfg.h_clip {
+            soft.ge(self.cfg.threshold).to_kind(Kind::Float)
+        } else {
+            soft.shallow_clone()
+        }
+    }
+
+    fn check_batch(&self, state: &Tensor, action: &Tensor) -> Result<i64, CausalError> {
+        let (ss, sa) = (state.size(), action.size());
+        let want = (self.dims.state_dim as i64, self.dims.action_dim as i64);
+        if ss.len() != 2 || sa.len() != 2 || ss[1] != want.0 || sa[1] != want.1 || ss[0] != sa[0] {
+            return Err(CausalError::BadInput(format!(
+                "causal model batch: expected state [B, {}] and action [B, {}], got {ss:?} and {sa:?}",
+                want.0, want.1
+            )));
+        }
+        Ok(ss[0])
+    }
+
+    /// Individual rewards `[B, N]` for joint states `[B, D_s]` and joint actions
+    /// `[B, D_a]` (float32): masks binarised at `h` when h clipping is on.
+    /// No gradient; panics on mis-shaped input (see [`CausalModel::try_assign`]).
+    pub fn assign(&self, state: &Tensor, action: &Tensor) -> Tensor {
+        self.try_assign(state, action).expect("assign: mis-shaped batch")
+    }
+
+    /// [`CausalModel::assign`] with a shape check.
+    pub fn try_assign(&self, state: &Tensor, action: &Tensor) -> Result<Tensor, CausalError> {
+        self.check_batch(state, action)?;
+        Ok(tch::no_grad(|| {
+            let x = self.inputs(state, action);
+            let m = self.inference_masks(&self.soft_masks(&x));
+            self.rewards(&x, &m)
+        }))
+    }
+
+    /// [`CausalModel::assign`] on flat row-major slices: `state` `[B, D_s]`,
+    /// `action` `[B, D_a]`; returns `[B, N]`.
+    pub fn assign_slices(&self, state: &[f32], action: &[f32]) -> Result<Vec<f32>, CausalError> {
+        let (ds, da) = (self.dims.state_dim, self.dims.action_dim);
+        let b = if ds > 0 {
+            state.len() / ds
+        } else {
+            action.len() / da.max(1)
+        };
+        if state.len() != b * ds || action.len() != b * da {
+            return Err(CausalError::BadInput(format!(
+                "assign: expected {ds} state and {da} action values per row, got {} and {} values",
+                state.len(),
+                action.len()
+            )));
+        }
+        let s = Tensor::from_slice(state).view([b as i64, ds as i64]);
+        let a = Tensor::from_slice(action).view([b as i64, da as i64]);
+        let r = self.try_assign(&s, &a)?;
+        let len = b * self.dims.n_agents;
+        let mut out = vec![0f32; len];
+        r.contiguous().copy_data(&mut out, len);
+        Ok(out)
+    }
+
+    /// Soft masks `(state [B, N, D_s], action [B, N, D_a])`, no gradient.
+    pub fn soft_mask_batch(&self, state: &Tensor, action: &Tensor) -> Result<(Tensor, Tensor), CausalError> {
+        self.check_batch(state, action)?;
+        Ok(tch::no_grad(|| {
+            let m = self.soft_masks(&self.inputs(state, action));
+            let ds = self.dims.state_dim as i64;
+            (
+                m.narrow(2, 0, ds).contiguous(),
+                m.narrow(2, ds, self.dims.action_dim as i64).contiguous(),
+            )
+        }))
+    }
+
+    /// Mean soft masks over the rows `[T, ..]` (in chunks): `[N][D_s]`, `[N][D_a]`.
+    pub fn mean_soft_masks(
+        &self,
+        state: &Tensor,
+        action: &Tensor,
+    ) -> Result<(Vec<Vec<f64>>, Vec<Vec<f64>>), CausalError> {
+        let t = self.check_batch(state, action)?;
+        let n = self.dims.n_agents as i64;
+        let d = self.dims.mask_dim() as i64;
+        let sum = tch::no_grad(|| {
+            let mut sum = Tensor::zeros([n, d], (Kind::Double, Device::Cpu));
+            let mut start = 0;
+            while start < t {
+                let len = CHUNK.min(t - start);
+                let x = self.inputs(&state.narrow(0, start, len), &action.narrow(0, start, len));
+                sum += self
+                    .soft_masks(&x)
+                    .to_kind(Kind::Double)
+                    .sum_dim_intlist(0, false, Kind::Double);
+                start += len;
+            }
+            sum / (t.max(1) as f64)
+        });
+        let flat: Vec<f64> =
+            Vec::<f64>::try_from(sum.reshape([-1])).map_err(|e| CausalError::Internal(e.to_string()))?;
+        let ds = self.dims.state_dim;
+        let rows: Vec<&[f64]> = flat.chunks(d as usize).collect();
+        Ok((
+            rows.iter().map(|r| r[..ds].to_vec()).collect(),
+            rows.iter().map(|r| r[ds..].to_vec()).collect(),
+        ))
+    }
+
+    /// [`CausalModel::assign`] over many rows in chunks: `[T, N]`.
+    pub fn assign_all(&self, state: &Tensor, action: &Tensor) -> Result<Tensor, CausalError> {
+        let t = self.check_batch(state, action)?;
+        let mut parts = Vec::new();
+        let mut start = 0;
+        while start < t {
+            let len = CHUNK.min(t - start);
+            parts.push(self.try_assign(&state.narrow(0, start, len), &action.narrow(0, start, len))?);
+            start += len;
+        }
+        Ok(Tensor::cat(&parts, 0))
+    }
+
+    /// One Adam step on a batch: `state` `[B, D_s]`, `action` `[B, D_a]` and
+    /// `target` the team rewards `[B]` (supervision `team`) or the individual
+    /// rewards `[B, N]` (supervision `individual`). The masks are soft
+    /// (differentiable) in training. A non-finite loss leaves the parameters
+    /// unchanged and returns [`CausalError::Diverged`].
+    pub fn train_step(&mut self, state: &Tensor, action: &Tensor, target: &Tensor) -> Result<StepMetrics, CausalError> {
+        let b = self.check_batch(state, action)?;
+        let n = self.dims.n_agents as i64;
+        let want: Vec<i64> = match self.cfg.supervision {
+            Supervision::Team => vec![b],
+            Supervision::Individual => vec![b, n],
+        };
+        if target.size() != want {
+            return Err(CausalError::BadInput(format!(
+                "causal model batch: expected a target of shape {want:?} (supervision '{}'), got {:?}",
+                match self.cfg.supervision {
+                    Supervision::Team => "team",
+                    Supervision::Individual => "individual",
+                },
+                target.size()
+            )));
+        }
+        let x = self.inputs(state, action);
+        let logits = self.mask_logits(&x);
+        let soft = match (&logits, &self.allowed) {
+            (Some(l), None) if self.cfg.graph == Graph::Dynamic => l.sigmoid(),
+            (Some(l), Some(a)) if self.cfg.graph == Graph::Dynamic => l.sigmoid() * a,
+            _ => self.soft_masks(&x),
+        };
+        let used = match &logits {
+            Some(l) => self.training_masks(l, b),
+            None => soft.shallow_clone(),
+        };
+        let r = self.rewards(&x, &used);
+        let mse = match self.cfg.supervision {
+            Supervision::Team => (target - r.sum_dim_intlist(1, false, Kind::Float))
+                .square()
+                .mean(Kind::Float),
+            Supervision::Individual => (target - &r)
+                .square()
+                .sum_dim_intlist(1, false, Kind::Float)
+                .mean(Kind::Float),
+        };
+        let ds = self.dims.state_dim as i64;
+        let da = self.dims.action_dim as i64;
+        let (reg, ms, ma) = match self.cfg.graph {
+            Graph::Dynamic => {
+                let s = soft.narrow(2, 0, ds);
+                let a = soft.narrow(2, ds, da);
+                let reg = s.sum_dim_intlist(&[1i64, 2][..], false, Kind::Float).mean(Kind::Float) * self.cfg.lambda1
+                    + a.sum_dim_intlist(&[1i64, 2][..], false, Kind::Float).mean(Kind::Float) * self.cfg.lambda2;
+                (reg, s.mean(Kind::Float), a.mean(Kind::Float))
+            }
+            Graph::Fixed => {
+                let m = self.mask_logits(&x).expect("fixed").squeeze_dim(0).sigmoid();
+                let m = match &self.allowed {
+                    Some(a) => m * a.squeeze_dim(0),
+                    None => m,
+                };
+                let s = m.narrow(1, 0, ds);
+                let a = m.narrow(1, ds, da);
+                let reg = s.sum(Kind::Float) * self.cfg.lambda1 + a.sum(Kind::Float) * self.cfg.lambda2;
+                (reg, s.mean(Kind::Float), a.mean(Kind::Float))
+            }
+            Graph::Full | Graph::TrueParents => {
+                let z = Tensor::zeros([], (Kind::Float, Device::Cpu));
+                let s = soft.narrow(2, 0, ds).mean(Kind::Float);
+                let a = soft.narrow(2, ds, da).mean(Kind::Float);
+                (z, s, a)
+            }
+        };
+        let loss = &mse + &reg;
+        let lv = scalar(&loss);
+        let step = self.steps_done + 1;
+        if !lv.is_finite() {
+            return Err(CausalError::Diverged(format!(
+                "causal model: non-finite loss ({lv}) at training step {step} (reward term {}, sparsity term {}); \
+                 training stopped (lower lr_reward / lr_mask, or check the rewards)",
+                scalar(&mse),
+                scalar(&reg)
+            )));
+        }
+        self.opt.zero_grad();
+        loss.backward();
+        self.opt.step();
+        self.steps_done = step;
+        Ok(StepMetrics {
+            step,
+            loss: lv,
+            mse: scalar(&mse),
+            reg: scalar(&reg),
+            mask_state: if ds > 0 { scalar(&ms) } else { 0.0 },
+            mask_action: scalar(&ma),
+        })
+    }
+
+    /// Checks that this model fits a dataset with `card`; the error names both.
+    pub fn check_dataset(&self, card: &Card, label: &str) -> Result<(), CausalError> {
+        let d = ModelDims::of(card);
+        if d != self.dims {
+            return Err(CausalError::Mismatch(format!(
+                "the checkpoint is for {} but dataset {label} has {}",
+                self.dims.describe(),
+                d.describe()
+            )));
+        }
+        Ok(())
+    }
+
+    /// Writes `dir/model.safetensors` and `dir/model.json` (each through a temporary file).
+    pub fn save(&self, dir: &Path) -> Result<(), CausalError> {
+        let path = dir.join(WEIGHTS_FILE);
+        let tmp = dir.join(format!(".model.tmp-{}.safetensors", std::process::id()));
+        self.vs.save(&tmp).map_err(|e| CausalError::io(&path, e))?;
+        std::fs::rename(&tmp, &path).map_err(|e| CausalError::io(&path, e))?;
+        let side = Sidecar {
+            format: SIDECAR_FORMAT.into(),
+            version: SIDECAR_VERSION,
+            dims: self.dims,
+            config: self.cfg.clone(),
+            env: self.env.clone(),
+            tier: self.tier.clone(),
+            state_features: self.state_features.clone(),
+            action_features: self.action_features.clone(),
+            steps_done: self.steps_done,
+        };
+        let mut text = serde_json::to_string_pretty(&side).expect("a sidecar serialises");
+        text.push('\n');
+        write_atomic(&dir.join(SIDECAR_FILE), text.as_bytes())
+    }
+
+    /// Loads a model written by [`CausalModel::save`] from directory `dir`
+    /// (a run directory); the optimiser state starts fresh.
+    pub fn load(dir: &Path) -> Result<CausalModel, CausalError> {
+        let side_p = dir.join(SIDECAR_FILE);
+        let weights_p: PathBuf = dir.join(WEIGHTS_FILE);
+        if !dir.is_dir() {
+            return Err(CausalError::BadInput(format!(
+                "{}: not a run directory (expected {SIDECAR_FILE} and {WEIGHTS_FILE} from 'macca causal fit')",
+                dir.display()
+            )));
+        }
+        let text = std::fs::read_to_string(&side_p).map_err(|e| {
+            CausalError::BadInput(format!(
+                "{}: {e} (a run directory holds {SIDECAR_FILE} and {WEIGHTS_FILE})",
+                side_p.display()
+            ))
+        })?;
+        let side: Sidecar = serde_json::from_str(&text)
+            .map_err(|e| CausalError::BadInput(format!("{}: not a causal-model sidecar: {e}", side_p.display())))?;
+        if side.format != SIDECAR_FORMAT || side.version != SIDECAR_VERSION {
+            return Err(CausalError::BadInput(format!(
+                "{}: expected format \"{SIDECAR_FORMAT}\" version {SIDECAR_VERSION}, got \"{}\" version {}",
+                side_p.display(),
+                side.format,
+                side.version
+            )));
+        }
+        if side.state_features.len() != side.dims.state_dim || side.action_features.len() != side.dims.action_dim {
+            return Err(CausalError::Mismatch(format!(
+                "{}: {} state and {} action feature names for {}",
+                side_p.display(),
+                side.state_features.len(),
+                side.action_features.len(),
+                side.dims.describe()
+            )));
+        }
+        let mut m = CausalModel::new(side.dims, &side.config, side.state_features, side.action_features)
+            .map_err(|e| CausalError::BadInput(format!("{}: {e}", side_p.display())))?;
+        m.env = side.env;
+        m.tier = side.tier;
+        m.steps_done = side.steps_done;
+        if !weights_p.is_file() {
+            return Err(CausalError::BadInput(format!("{}: missing", weights_p.display())));
+        }
+        m.vs.load(&weights_p).map_err(|e| {
+            let msg = e.to_string().replace('\n', " ");
+            CausalError::Mismatch(format!(
+                "{}: does not match {} ({}): {msg}",
+                weights_p.display(),
+                side_p.display(),
+                side.dims.describe()
+            ))
+        })?;
+        Ok(m)
+    }
+
+    /// The environment id and tier of the dataset the model was built for.
+    pub fn origin(&self) -> (&str, &str) {
+        (&self.env, &self.tier)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dims() -> ModelDims {
+        ModelDims {
+            n_agents: 3,
+            state_dim: 5,
+            action_dim: 6,
+            agent_action_dim: 2,
+        }
+    }
+
+    fn names(d: &ModelDims) -> (Vec<String>, Vec<String>) {
+        (
+            (0..d.state_dim).map(|k| format!("s{k}")).collect(),
+            (0..d.action_dim).map(|k| format!("a{k}")).collect(),
+        )
+    }
+
+    fn model(cfg: &CausalConfig) -> CausalModel {
+        crate::set_threads(1);
+        let d = dims();
+        let (s, a) = names(&d);
+        CausalModel::new(d, cfg, s, a).unwrap()
+    }
+
+    fn batch(b: i64) -> (Tensor, Tensor) {
+        let s = Tensor::randn([b, 5], (Kind::Float, Device::Cpu));
+        let a = Tensor::randn([b, 6], (Kind::Float, Device::Cpu));
+        (s, a)
+    }
+
+    #[test]
+    fn assign_matches_a_per_agent_loop_with_one_hot_inputs() {
+        let m = model(&CausalConfig::default());
+        let (s, a) = batch(7);
+        let r = m.assign(&s, &a);
+        assert_eq!(r.size(), vec![7, 3]);
+        // Reference: explicit concatenation [mask ⊙ x, one-hot i] per agent.
+        let x = Tensor::cat(&[&s, &a], 1);
+        let net = m.mask_net.as_ref().unwrap();
+        for i in 0..3 {
+            let oh = Tensor::zeros([7, 3], (Kind::Float, Device::Cpu));
+            let _ = oh.narrow(1, i, 1).fill_(1.0);
+            let inp = Tensor::cat(&[&x, &oh], 1);
+            let mut h = inp;
+            for k in 0..net.ws.len() {
+                h = h.matmul(&net.ws[k]) + &net.bs[k];
+                if k + 1 < net.ws.len() {
+                    h = h.relu();
+                }
+            }
+            let mask = h.sigmoid().ge(0.1).to_kind(Kind::Float);
+            let mut h = Tensor::cat(&[&x * mask, oh], 1);
+            let rn = &m.reward_net;
+            for k in 0..rn.ws.len() {
+                h = h.matmul(&rn.ws[k]) + &rn.bs[k];
+                if k + 1 < rn.ws.len() {
+                    h = h.relu();
+                }
+            }
+            let diff = scalar(&(h.squeeze_dim(1) - r.select(1, i)).abs().max());
+            assert!(diff < 1e-5, "agent {i}: {diff}");
+        }
+    }
+
+    #[test]
+    fn soft_masks_start_near_mask_init_and_full_is_ones() {
+        let m = model(&CausalConfig {
+            mask_init: 0.8,
+            ..CausalConfig::default()
+        });
+        let (s, a) = batch(64);
+        let (ms, ma) = m.soft_mask_batch(&s, &a).unwrap();
+        assert_eq!(ms.size(), vec![64, 3, 5]);
+        assert_eq!(ma.size(), vec![64, 3, 6]);
+        let mean = scalar(&ms.mean(Kind::Float));
+        assert!((mean - 0.8).abs() < 0.05, "{mean}");
+        let f = model(&CausalConfig {
+            graph: Graph::Full,
+            ..CausalConfig::default()
+        });
+        let (ms, _) = f.soft_mask_batch(&s, &a).unwrap();
+        assert_eq!(scalar(&ms.min()), 1.0);
+    }
+
+    #[test]
+    fn train_step_reduces_the_loss_and_non_finite_stops() {
+        for graph in [Graph::Dynamic, Graph::Fixed, Graph::Full] {
+            let mut m = model(&CausalConfig {
+                graph,
+                ..CausalConfig::default()
+            });
+            let (s, a) = batch(256);
+            let target = s.select(1, 0) * 2.0 + a.select(1, 3);
+            let first = m.train_step(&s, &a, &target).unwrap();
+            let mut last = first;
+            for _ in 0..60 {
+                last = m.train_step(&s, &a, &target).unwrap();
+            }
+            assert!(last.mse < 0.5 * first.mse, "{graph:?}: {} -> {}", first.mse, last.mse);
+            assert_eq!(last.step, 61);
+            if graph == Graph::Full {
+                assert_eq!(last.reg, 0.0);
+            } else {
+                assert!(last.reg > 0.0);
+            }
+            let bad = target.copy();
+            let _ = bad.narrow(0, 0, 1).fill_(f64::NAN);
+            let before = m.assign(&s, &a);
+            let e = m.train_step(&s, &a, &bad).unwrap_err();
+            assert!(
+                matches!(e, CausalError::Diverged(_)) && e.to_string().contains("non-finite"),
+                "{e}"
+            );
+            let after = m.assign(&s, &a);
+            assert_eq!(scalar(&(before - after).abs().max()), 0.0, "parameters unchanged");
+        }
+    }
+
+    #[test]
+    fn slices_and_shape_errors() {
+        let m = model(&CausalConfig::default());
+        let (s, a) = batch(4);
+        let mut sv = vec![0f32; 20];
+        let mut av = vec![0f32; 24];
+        s.contiguous().copy_data(&mut sv, 20);
+        a.contiguous().copy_data(&mut av, 24);
+        let r = m.assign_slices(&sv, &av).unwrap();
+        let mut want = vec![0f32; 12];
+        m.assign(&s, &a).contiguous().copy_data(&mut want, 12);
+        assert_eq!(r, want);
+        assert!(m.assign_slices(&sv[..19], &av).is_err());
+        let wrong = Tensor::zeros([4, 4], (Kind::Float, Device::Cpu));
+        assert!(m.try_assign(&wrong, &a).is_err());
+    }
+
+    #[test]
+    fn save_load_round_trip_and_mismatch() {
+        let m = model(&CausalConfig {
+            graph: Graph::Fixed,
+            ..CausalConfig::default()
+        });
+        let dir = std::env::temp_dir().join(format!("macca-causal-model-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        m.save(&dir).unwrap();
+        let l = CausalModel::load(&dir).unwrap();
+        let (s, a) = batch(9);
+        assert_eq!(scalar(&(m.assign(&s, &a) - l.assign(&s, &a)).abs().max()), 0.0);
+        assert_eq!(l.cfg.graph, Graph::Fixed);
+        // A sidecar claiming other sizes than the weights: one-line mismatch.
+        let text = std::fs::read_to_string(dir.join(SIDECAR_FILE)).unwrap();
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v["dims"]["state_dim"] = 4.into();
+        v["state_features"] = serde_json::json!(["a", "b", "c", "d"]);
+        std::fs::write(dir.join(SIDECAR_FILE), v.to_string()).unwrap();
+        let e = CausalModel::load(&dir).err().unwrap();
+        assert!(matches!(e, CausalError::Mismatch(_)), "{e}");
+        assert!(!e.to_string().contains('\n'), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

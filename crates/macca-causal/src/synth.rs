@@ -1,0 +1,368 @@
+//! Synthetic datasets with known causal parents (the ground-truth benchmark).
+//!
+//! Every task has `N = 3` agents, 6 observation dimensions per agent (`x0` ..
+//! `x5`, so `D_s = 18`) and 2-d actions (`D_a = 6`); observations and actions
+//! are i.i.d. uniform in [-1, 1] at every step (episodes of 25 steps, each
+//! ending in a truncation; `next_obs` is the next step's draw). Each agent's
+//! individual reward is a known function of a few parent dimensions plus
+//! Gaussian noise; every other dimension is a distractor. With `S(i, k)` the
+//! joint-state index `6 i + k` and `A(i, k)` the joint-action index `2 i + k`:
+//!
+//! | task | rewards (`x_p`, `x_q`: own observation parents; `u`: own action parent) |
+//! |---|---|
+//! | `linear` | `r_i = (x_p - 0.8 x_q + 0.5) (u + 0.6)`: linear in every parent (bilinear) |
+//! | `nonlinear` | `r_i = sin(2 x_p + 1.5 u) exp(0.6 x_q)` |
+//! | `interaction` | agent 0's reward depends on agent 1's `x5`, agent 1's on agent 2's `x5` (see [`SynthTask::formula`]) |
+//! | `nonadditive` | team reward `max_i f_i + noise` with the `nonlinear` `f_i`; no individual rewards |
+//!
+//! For the additive tasks the team reward is the sum of the individual
+//! rewards (noise included) and `individual_rewards` is written; the card's
+//! `true_parents` lists each agent's parents and `extra` the formulas.
+//!
+//! Every individual reward is *non-separable* in its parents (no split into a
+//! sum of functions of disjoint groups of them). That is what makes per-agent
+//! rewards recoverable from a team reward at all: were `r_0 = g(x_a) + h(x_b)`,
+//! then `(r_0 - h, r_1 + h)` with `x_b` moved to agent 1 would explain every
+//! team reward as well and with as few causal edges, so no method could say
+//! which agent earned `h`. With non-separable rewards the sparsest
+//! decomposition is unique up to relabelling the agents and constant offsets
+//! summing to zero, which is what `eval` forgives.
+
+use macca_data::{ActionSpace, Card, Dataset, Metric, TrueParents, FORMAT_NAME, FORMAT_VERSION, MACCA_VERSION};
+use macca_envs::Rng;
+use serde_json::{json, Map, Value};
+
+use crate::CausalError;
+
+/// Agents of every synthetic task.
+pub const SYNTH_AGENTS: usize = 3;
+/// Observation dimensions per agent.
+pub const SYNTH_OBS: usize = 6;
+/// Action dimensions per agent.
+pub const SYNTH_ACT: usize = 2;
+/// Steps per episode.
+pub const SYNTH_EPISODE: usize = 25;
+/// Default standard deviation of each individual reward's noise (of the team
+/// reward's noise for `nonadditive`).
+pub const SYNTH_NOISE: f64 = 0.1;
+
+/// A synthetic task.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SynthTask {
+    Linear,
+    Nonlinear,
+    Interaction,
+    Nonadditive,
+}
+
+const fn s(i: usize, k: usize) -> usize {
+    SYNTH_OBS * i + k
+}
+
+const fn a(i: usize, k: usize) -> usize {
+    SYNTH_ACT * i + k
+}
+
+/// Own-observation parents `(p, q)` and action parent `u` of each agent (the
+/// `linear` and `nonlinear` tasks).
+const OWN: [(usize, usize, usize); 3] = [
+    (s(0, 0), s(0, 1), a(0, 0)),
+    (s(1, 2), s(1, 3), a(1, 1)),
+    (s(2, 4), s(2, 0), a(2, 0)),
+];
+
+fn linear_f(x: &[f64], u: &[f64], i: usize) -> f64 {
+    let (p, q, w) = OWN[i];
+    (x[p] - 0.8 * x[q] + 0.5) * (u[w] + 0.6)
+}
+
+fn nonlinear_f(x: &[f64], u: &[f64], i: usize) -> f64 {
+    let (p, q, w) = OWN[i];
+    (2.0 * x[p] + 1.5 * u[w]).sin() * (0.6 * x[q]).exp()
+}
+
+impl SynthTask {
+    pub const ALL: [SynthTask; 4] = [
+        SynthTask::Linear,
+        SynthTask::Nonlinear,
+        SynthTask::Interaction,
+        SynthTask::Nonadditive,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            SynthTask::Linear => "linear",
+            SynthTask::Nonlinear => "nonlinear",
+            SynthTask::Interaction => "interaction",
+            SynthTask::Nonadditive => "nonadditive",
+        }
+    }
+
+    /// Parses a task name; the error lists the tasks.
+    pub fn from_name(name: &str) -> Result<SynthTask, CausalError> {
+        SynthTask::ALL.into_iter().find(|t| t.name() == name).ok_or_else(|| {
+            CausalError::BadInput(format!(
+                "--task: unknown synthetic task '{name}' (expected one of: {})",
+                SynthTask::ALL.map(|t| t.name()).join(", ")
+            ))
+        })
+    }
+
+    /// Whether the team reward is the sum of written individual rewards.
+    pub fn additive(self) -> bool {
+        self != SynthTask::Nonadditive
+    }
+
+    /// The reward formulas, in words (recorded in the card's `extra`).
+    pub fn formula(self) -> String {
+        const PARENTS: &str =
+            "(x_p, x_q, u) = agent0 (x0, x1, act.x), agent1 (x2, x3, act.y), agent2 (x4, x0, act.x) of the agent's own \
+             observation and action";
+        match self {
+            SynthTask::Linear => {
+                format!("r_i = (x_p - 0.8 x_q + 0.5) (u + 0.6) + noise; {PARENTS}")
+            }
+            SynthTask::Nonlinear => {
+                format!("r_i = sin(2 x_p + 1.5 u) exp(0.6 x_q) + noise; {PARENTS}")
+            }
+            SynthTask::Interaction => "r_0 = (agent0.x0 - 0.8 agent0.x1 + 1.2 agent1.x5 + 0.5) (agent0.act.x + 0.6); \
+                 r_1 = sin(2 agent1.x2 + 1.5 agent1.act.y) exp(0.6 agent1.x3) + 1.2 agent2.x5 (agent1.act.y + 0.5); \
+                 r_2 = (agent2.x4 + 0.8 agent2.x1 + 0.5) (agent2.act.x + 0.6); each + noise"
+                .into(),
+            SynthTask::Nonadditive => {
+                "R = max_i f_i + noise with f_i = sin(2 x_p + 1.5 u) exp(0.6 x_q), (x_p, x_q, u) = \
+                 agent0 (x0, x1, act.x), agent1 (x2, x3, act.y), agent2 (x4, x0, act.x); no individual rewards"
+                    .into()
+            }
+        }
+    }
+
+    /// The parents of each agent's reward (of `f_i` for `nonadditive`).
+    pub fn true_parents(self) -> TrueParents {
+        match self {
+            SynthTask::Linear | SynthTask::Nonlinear | SynthTask::Nonadditive => TrueParents {
+                state: OWN.iter().map(|&(p, q, _)| vec![p, q]).collect(),
+                action: OWN.iter().map(|&(_, _, u)| vec![u]).collect(),
+            },
+            SynthTask::Interaction => TrueParents {
+                state: vec![
+                    vec![s(0, 0), s(0, 1), s(1, 5)],
+                    vec![s(1, 2), s(1, 3), s(2, 5)],
+                    vec![s(2, 4), s(2, 1)],
+                ],
+                action: vec![vec![a(0, 0)], vec![a(1, 1)], vec![a(2, 0)]],
+            },
+        }
+    }
+
+    /// Noise-free rewards: `N` individual rewards, or for `nonadditive` the
+    /// team reward in slot 0.
+    fn rewards(self, x: &[f64], u: &[f64]) -> [f64; SYNTH_AGENTS] {
+        match self {
+            SynthTask::Linear => [linear_f(x, u, 0), linear_f(x, u, 1), linear_f(x, u, 2)],
+            SynthTask::Nonlinear => [nonlinear_f(x, u, 0), nonlinear_f(x, u, 1), nonlinear_f(x, u, 2)],
+            SynthTask::Interaction => [
+                (x[s(0, 0)] - 0.8 * x[s(0, 1)] + 1.2 * x[s(1, 5)] + 0.5) * (u[a(0, 0)] + 0.6),
+                (2.0 * x[s(1, 2)] + 1.5 * u[a(1, 1)]).sin() * (0.6 * x[s(1, 3)]).exp()
+                    + 1.2 * x[s(2, 5)] * (u[a(1, 1)] + 0.5),
+                (x[s(2, 4)] + 0.8 * x[s(2, 1)] + 0.5) * (u[a(2, 0)] + 0.6),
+            ],
+            SynthTask::Nonadditive => {
+                let m = (0..SYNTH_AGENTS)
+                    .map(|i| nonlinear_f(x, u, i))
+                    .fold(f64::NEG_INFINITY, f64::max);
+                [m, 0.0, 0.0]
+            }
+        }
+    }
+}
+
+/// A dataset of `task` with at least `transitions` transitions (whole
+/// episodes of 25 steps), reward noise of standard deviation `noise`, drawn
+/// from `seed`. The dataset validates against macca's format.
+pub fn synth(task: SynthTask, transitions: usize, seed: u64, noise: f64) -> Result<Dataset, CausalError> {
+    if transitions == 0 {
+        return Err(CausalError::BadInput("--transitions: expected at least 1".into()));
+    }
+    if !(noise.is_finite() && noise >= 0.0) {
+        return Err(CausalError::BadInput(format!(
+            "--noise: expected a finite number >= 0, got {noise}"
+        )));
+    }
+    let (n, o, d) = (SYNTH_AGENTS, SYNTH_OBS, SYNTH_ACT);
+    let episodes = transitions.div_ceil(SYNTH_EPISODE);
+    let t = episodes * SYNTH_EPISODE;
+    let ds = n * o;
+    let mut rng = Rng::new(seed, 0x5ee0 + task as u64);
+    let mut draw = |len: usize| -> Vec<f64> { (0..len).map(|_| rng.uniform(-1.0, 1.0)).collect() };
+    let mut obs = Vec::with_capacity(t * ds);
+    let mut next_obs = Vec::with_capacity(t * ds);
+    let mut actions = Vec::with_capacity(t * n * d);
+    let mut clean = Vec::with_capacity(t);
+    for _ in 0..episodes {
+        let states: Vec<Vec<f64>> = (0..=SYNTH_EPISODE).map(|_| draw(ds)).collect();
+        for k in 0..SYNTH_EPISODE {
+            let u = draw(n * d);
+            clean.push(task.rewards(&states[k], &u));
+            obs.extend(states[k].iter().map(|&v| v as f32));
+            next_obs.extend(states[k + 1].iter().map(|&v| v as f32));
+            actions.extend(u.iter().map(|&v| v as f32));
+        }
+    }
+    let mut noise_rng = Rng::new(seed, 0x9015e + task as u64);
+    let (team_reward, individual_rewards) = if task.additive() {
+        let mut ind = Vec::with_capacity(t * n);
+        let mut team = Vec::with_capacity(t);
+        for r in &clean {
+            let mut sum = 0f32;
+            for &v in r {
+                let v = (v + noise * noise_rng.normal()) as f32;
+                ind.push(v);
+                sum += v;
+            }
+            team.push(sum);
+        }
+        (team, Some(ind))
+    } else {
+        let team = clean
+            .iter()
+            .map(|r| (r[0] + noise * noise_rng.normal()) as f32)
+            .collect();
+        (team, None)
+    };
+    let mut truncations = vec![0u8; t];
+    for e in 0..episodes {
+        truncations[(e + 1) * SYNTH_EPISODE - 1] = 1;
+    }
+    let mut extra = Map::new();
+    extra.insert("task".into(), Value::from(task.name()));
+    extra.insert("reward".into(), Value::from(task.formula()));
+    extra.insert("noise_std".into(), json!(noise));
+    extra.insert(
+        "distribution".into(),
+        Value::from("observations and actions i.i.d. uniform in [-1, 1] at every step"),
+    );
+    let zero = macca_data::ReturnStats::of(&[]);
+    let card = Card {
+        format: FORMAT_NAME.into(),
+        version: FORMAT_VERSION,
+        env: format!("synth-{}", task.name()),
+        tier: "synthetic".into(),
+        seed: Some(seed),
+        n_agents: n,
+        obs_dims: vec![o; n],
+        obs_features: vec![(0..o).map(|k| format!("x{k}")).collect(); n],
+        action_space: ActionSpace {
+            kind: "continuous".into(),
+            dim: d,
+            low: -1.0,
+            high: 1.0,
+        },
+        state_dim: None,
+        episode_length: SYNTH_EPISODE,
+        transitions: t,
+        episodes,
+        team_reward: if task.additive() {
+            "sum of the agents' individual rewards".into()
+        } else {
+            "max over agents of f_i, plus noise (non-additive; no individual rewards)".into()
+        },
+        metric: if task.additive() {
+            Metric::MeanIndividual
+        } else {
+            Metric::Team
+        },
+        returns: macca_data::Returns {
+            metric: zero,
+            team: zero,
+        },
+        reference_scores: Default::default(),
+        behaviour_policy: "uniform random actions (synthetic, i.i.d. steps)".into(),
+        macca_version: MACCA_VERSION.into(),
+        true_parents: Some(task.true_parents()),
+        extra,
+    };
+    let mut dataset = Dataset {
+        card,
+        obs,
+        next_obs,
+        actions,
+        team_reward,
+        individual_rewards,
+        terminals: vec![0u8; t],
+        truncations,
+        state: None,
+        next_state: None,
+    };
+    dataset.refresh_card();
+    dataset.validate()?;
+    Ok(dataset)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn datasets_validate_and_record_their_parents() {
+        for task in SynthTask::ALL {
+            let ds = synth(task, 60, 3, SYNTH_NOISE).unwrap();
+            assert_eq!(ds.len(), 75);
+            assert_eq!(ds.card.episodes, 3);
+            assert_eq!(ds.card.joint_state_dim(), 18);
+            assert_eq!(ds.individual_rewards.is_some(), task.additive());
+            let tp = ds.card.true_parents.as_ref().unwrap();
+            assert_eq!(tp.state.len(), 3);
+            if let Some(ind) = &ds.individual_rewards {
+                for t in 0..ds.len() {
+                    let s: f32 = ind[t * 3..t * 3 + 3].iter().sum();
+                    assert!((s - ds.team_reward[t]).abs() < 1e-5);
+                }
+            }
+            // Same seed, same data; another seed, other data.
+            assert_eq!(synth(task, 60, 3, SYNTH_NOISE).unwrap(), ds);
+            assert_ne!(synth(task, 60, 4, SYNTH_NOISE).unwrap().obs, ds.obs);
+        }
+        assert!(SynthTask::from_name("quadratic")
+            .unwrap_err()
+            .to_string()
+            .contains("linear, nonlinear"));
+    }
+
+    #[test]
+    fn rewards_depend_only_on_the_parents() {
+        let mut rng = Rng::new(1, 2);
+        for task in SynthTask::ALL {
+            let tp = task.true_parents();
+            let x: Vec<f64> = (0..18).map(|_| rng.uniform(-1.0, 1.0)).collect();
+            let u: Vec<f64> = (0..6).map(|_| rng.uniform(-1.0, 1.0)).collect();
+            let base = task.rewards(&x, &u);
+            for k in 0..18 {
+                let mut x2 = x.clone();
+                x2[k] += 0.37;
+                let r = task.rewards(&x2, &u);
+                for i in 0..3 {
+                    let parent = if task.additive() {
+                        tp.state[i].contains(&k)
+                    } else {
+                        tp.state.iter().any(|l| l.contains(&k))
+                    };
+                    let slot = if task.additive() { i } else { 0 };
+                    if !parent && (task.additive() || i == 0) {
+                        assert_eq!(r[slot], base[slot], "{task:?}: state {k} moved agent {i}");
+                    }
+                }
+            }
+            for k in 0..6 {
+                let mut u2 = u.clone();
+                u2[k] += 0.37;
+                let r = task.rewards(&x, &u2);
+                for i in 0..3 {
+                    if task.additive() && !tp.action[i].contains(&k) {
+                        assert_eq!(r[i], base[i], "{task:?}: action {k} moved agent {i}");
+                    }
+                }
+            }
+        }
+    }
+}

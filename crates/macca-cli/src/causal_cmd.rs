@@ -1,0 +1,309 @@
+//! `macca causal fit / plot / synth / eval` and the causal-model benchmark.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::Result;
+use clap::Subcommand;
+use macca_causal::{
+    evaluate_run, fit, plot::plot_run, synth, CausalConfig, CausalError, FitProgress, StepMetrics, SynthTask,
+    SYNTH_NOISE,
+};
+use macca_data::Dataset;
+
+use crate::progress::bar;
+use crate::{bad_input, config};
+
+#[derive(Subcommand)]
+pub enum CausalCommand {
+    /// Trains the causal model (psi_g masks, psi_r individual rewards) on a dataset.
+    Fit {
+        /// Dataset directory (card.json and data.npz).
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Run directory to create: checkpoint, metrics.jsonl, masks.json, config.toml.
+        #[arg(long)]
+        out: PathBuf,
+        /// TOML file of training options (defaults: the paper's, for the dataset's tier).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Override one option, e.g. `--set graph=fixed` or `--set steps=5000`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+        /// libtorch threads (results are reproducible for a fixed count).
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Replace `out` if it exists.
+        #[arg(long)]
+        overwrite: bool,
+    },
+    /// Draws a run's masks: s->r and a->r heatmaps and their evolution (PNG).
+    Plot {
+        /// Run directory (from `macca causal fit`).
+        run: PathBuf,
+        /// Directory for the PNG files (default: RUN/plots).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Writes a synthetic dataset whose individual rewards have known parents.
+    Synth {
+        /// linear, nonlinear, interaction or nonadditive.
+        #[arg(long)]
+        task: String,
+        /// Dataset directory to create.
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Transitions (rounded up to whole 25-step episodes).
+        #[arg(long, default_value_t = 50_000)]
+        transitions: usize,
+        /// Standard deviation of the reward noise.
+        #[arg(long, default_value_t = SYNTH_NOISE)]
+        noise: f64,
+        /// Replace `out` if it exists.
+        #[arg(long)]
+        overwrite: bool,
+    },
+    /// Scores a fitted model against a dataset whose card has true_parents.
+    Eval {
+        /// Run directory (from `macca causal fit`).
+        run: PathBuf,
+        /// Dataset directory with true_parents in its card.
+        #[arg(long)]
+        dataset: PathBuf,
+        /// JSON file for the figures (default: RUN/eval.json).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// libtorch threads.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+    },
+}
+
+/// A causal-model error as the CLI reports it: bad input (exit 2) or not.
+fn conv(e: CausalError) -> anyhow::Error {
+    match e {
+        CausalError::Data(d) => anyhow::Error::new(d),
+        e if e.is_bad_input() => bad_input(e),
+        e => anyhow::anyhow!("{e}"),
+    }
+}
+
+struct FitBar {
+    pb: indicatif::ProgressBar,
+}
+
+impl FitProgress for FitBar {
+    fn step(&mut self, m: &StepMetrics, total: usize) {
+        self.pb.set_length(total as u64);
+        self.pb.set_position(m.step as u64);
+        self.pb.set_message(format!(
+            "loss {:.5} (reward {:.5}, sparsity {:.5})",
+            m.loss, m.mse, m.reg
+        ));
+    }
+    fn note(&mut self, msg: &str) {
+        self.pb.set_message(msg.to_string());
+    }
+}
+
+fn check_threads(threads: usize) -> Result<()> {
+    if threads == 0 {
+        return Err(bad_input("--threads: expected at least 1"));
+    }
+    macca_causal::set_threads(threads);
+    Ok(())
+}
+
+fn refuse_existing(out: &Path, overwrite: bool) -> Result<()> {
+    if out.exists() && !overwrite && std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(true) {
+        return Err(bad_input(format!(
+            "{}: exists (pass --overwrite to replace it)",
+            out.display()
+        )));
+    }
+    Ok(())
+}
+
+fn fmt_list(v: &[f64]) -> String {
+    let parts: Vec<String> = v.iter().map(|x| format!("{x:.4}")).collect();
+    format!("[{}]", parts.join(", "))
+}
+
+pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
+    match cmd {
+        CausalCommand::Fit {
+            dataset,
+            out,
+            config: file,
+            sets,
+            threads,
+            overwrite,
+        } => {
+            check_threads(threads)?;
+            let ds = Dataset::load(&dataset)?;
+            let cfg = config::resolve(CausalConfig::for_tier(&ds.card.tier), file.as_deref(), &sets)?;
+            cfg.validate().map_err(conv)?;
+            refuse_existing(&out, overwrite)?;
+            if out.is_file() {
+                return Err(bad_input(format!("{}: exists and is not a directory", out.display())));
+            }
+            if overwrite && out.is_dir() {
+                std::fs::remove_dir_all(&out).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
+            }
+            std::fs::create_dir_all(&out).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
+            std::fs::write(out.join("config.toml"), config::to_toml(&cfg)?)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", out.join("config.toml").display()))?;
+            let mut progress = FitBar {
+                pb: bar(cfg.steps as u64, "steps"),
+            };
+            let start = Instant::now();
+            let r = fit(&ds, &cfg, Some(&out), &mut progress).map_err(conv);
+            progress.pb.finish_and_clear();
+            let r = r?;
+            let m = &r.masks;
+            let ind = match &m.individual_mse {
+                Some(v) => format!(", individual mse {}", fmt_list(v)),
+                None => String::new(),
+            };
+            println!(
+                "causal fit {} ({} {}): {} steps of {} in {:.1} s ({:.2} ms/step), graph {}, last loss {:.5}; \
+                 team mse {:.5}{ind}, rho_sr {:.3}, rho_ar {:.3}; total {:.1} s; written to {}",
+                dataset.display(),
+                ds.card.env,
+                ds.card.tier,
+                cfg.steps,
+                cfg.batch_size,
+                r.train_seconds,
+                r.train_seconds * 1e3 / cfg.steps as f64,
+                cfg.graph.name(),
+                r.last.loss,
+                m.team_mse,
+                m.rho_sr,
+                m.rho_ar,
+                start.elapsed().as_secs_f64(),
+                out.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        CausalCommand::Plot { run, out } => {
+            let out = out.unwrap_or_else(|| run.join("plots"));
+            let p = plot_run(&run, &out).map_err(conv)?;
+            for f in &p.files {
+                println!("{}", f.display());
+            }
+            match &p.font {
+                Some(f) => println!("plots of {} written (text in {})", run.display(), f.display()),
+                None => println!(
+                    "plots of {} written without text: no TrueType font found (set MACCA_FONT=FILE.ttf, or install \
+                     fonts-dejavu-core)",
+                    run.display()
+                ),
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        CausalCommand::Synth {
+            task,
+            out,
+            seed,
+            transitions,
+            noise,
+            overwrite,
+        } => {
+            let t = SynthTask::from_name(&task).map_err(conv)?;
+            refuse_existing(&out, overwrite)?;
+            let ds = synth(t, transitions, seed, noise).map_err(conv)?;
+            ds.save(&out, overwrite)?;
+            let tp = ds.card.true_parents.as_ref().expect("synthetic cards have parents");
+            println!(
+                "synth {}: {} transitions, {} episodes, {} agents, joint state {}, joint action {}, parents per agent \
+                 (state {:?}, action {:?}), noise {noise}; written to {}",
+                t.name(),
+                ds.len(),
+                ds.card.episodes,
+                ds.n_agents(),
+                ds.card.joint_state_dim(),
+                ds.n_agents() * ds.action_dim(),
+                tp.state,
+                tp.action,
+                out.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        CausalCommand::Eval {
+            run,
+            dataset,
+            out,
+            threads,
+        } => {
+            check_threads(threads)?;
+            let ds = Dataset::load(&dataset)?;
+            let pb = bar(0, "steps");
+            pb.set_message("fitting the true-parents reference");
+            let mut progress = FitBar { pb };
+            let r = evaluate_run(&run, &ds, &dataset.display().to_string(), &mut progress).map_err(conv);
+            progress.pb.finish_and_clear();
+            let r = r?;
+            let out = out.unwrap_or_else(|| run.join("eval.json"));
+            let mut text = serde_json::to_string_pretty(&r)?;
+            text.push('\n');
+            std::fs::write(&out, text).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
+            let prf = |p: &macca_causal::Prf| {
+                format!(
+                    "F1 {:.4} (precision {:.4}, recall {:.4}; {} of {} predicted are true, {} true)",
+                    p.f1, p.precision, p.recall, p.hits, p.predicted, p.actual
+                )
+            };
+            println!("parents, union over agents, state and action: {}", prf(&r.union));
+            println!("parents, union over agents, state: {}", prf(&r.union_state));
+            println!("parents, union over agents, action: {}", prf(&r.union_action));
+            for (i, p) in r.per_agent_parents.iter().enumerate() {
+                println!(
+                    "agent {i} (matched to predicted agent {}): parents {}",
+                    r.permutation[i],
+                    prf(p)
+                );
+            }
+            if r.mse_basis == "individual" {
+                println!(
+                    "per-agent reward mse (best permutation {:?}, offsets removed): {:.6} (per agent {}; without \
+                     removing offsets {:.6})",
+                    r.permutation,
+                    r.per_agent_mse,
+                    fmt_list(&r.per_agent),
+                    r.per_agent_mse_raw
+                );
+            } else {
+                println!(
+                    "the dataset has no individual rewards: reward mse is the team reward's, {:.6}",
+                    r.per_agent_mse
+                );
+            }
+            println!(
+                "reference ({}): mse {:.6}; ratio {:.3} (target <= 2); team mse {:.6}",
+                r.reference, r.reference_mse, r.ratio, r.team_mse
+            );
+            println!(
+                "targets (union F1 >= 0.95, mse within 2x of the reference): {}; written to {}",
+                if r.targets_met { "met" } else { "not met" },
+                out.display()
+            );
+            println!("{}", r.summary_line());
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+/// `macca bench causal`: milliseconds per training step and per `assign` call
+/// on CN-shaped batches of 1024 (3 agents, D_s 54, D_a 6), default options.
+pub fn bench(threads: usize, iterations: usize) -> Result<()> {
+    if threads == 0 || iterations == 0 {
+        return Err(bad_input("--threads and --iterations must be at least 1"));
+    }
+    let cfg = CausalConfig::for_tier("expert");
+    let r = macca_causal::bench(&cfg, threads, iterations).map_err(conv)?;
+    println!("{}", r.line());
+    Ok(())
+}

@@ -1,0 +1,102 @@
+//! Behaviour training and the tiers, on problems small enough for CI.
+
+use macca_envs::scenarios::Spread;
+use macca_envs::Scenario;
+use macca_nn::behaviour::{replay_dataset, train_behaviour, Behaviour};
+use macca_nn::matd3::{train, EvalPoint, Matd3Config, Progress};
+
+struct Quiet;
+impl Progress for Quiet {
+    fn transitions(&mut self, _: usize, _: usize) {}
+    fn eval(&mut self, _: &EvalPoint) {}
+}
+
+fn small(transitions: usize) -> Matd3Config {
+    Matd3Config {
+        batch: 256,
+        n_envs: 50,
+        transitions,
+        eval_every: 5_000,
+        eval_episodes: 50,
+        warmup: 2_500,
+        steps_per_update: 10,
+        lr: 1e-3,
+        ..Matd3Config::default()
+    }
+}
+
+#[test]
+fn matd3_learns_single_agent_navigation() {
+    macca_nn::set_threads(1);
+    // One agent, one landmark: the return of reaching the landmark quickly is far
+    // above a random network's.
+    let scn = Scenario::Spread(Spread::new(1, None).unwrap());
+    let t = train(&scn, false, &small(40_000), None, &mut Quiet).unwrap();
+    let first = t.curve[0].ret;
+    let best_late = t.curve[t.curve.len() - 3..]
+        .iter()
+        .map(|p| p.ret)
+        .fold(f64::MIN, f64::max);
+    assert!(
+        best_late > first + 60.0,
+        "no learning: {:?}",
+        t.curve.iter().map(|p| p.ret).collect::<Vec<_>>()
+    );
+}
+
+#[test]
+fn training_is_reproducible_and_the_replay_is_episode_contiguous() {
+    macca_nn::set_threads(1);
+    let scn = Scenario::from_id("cn").unwrap();
+    let cfg = small(10_000);
+    let a = train(&scn, false, &cfg, None, &mut Quiet).unwrap();
+    let b = train(&scn, false, &cfg, Some(5_000), &mut Quiet).unwrap();
+    for (x, y) in b.curve.iter().zip(&a.curve) {
+        assert_eq!(x.transitions, y.transitions);
+        assert_eq!(x.ret, y.ret, "same seed and threads must give the same numbers");
+    }
+    let meta = macca_data::CollectMeta::new("medium-replay", 0);
+    let ds = replay_dataset(&scn, &a, 10_000, &meta).unwrap();
+    ds.validate().unwrap();
+    assert_eq!(ds.len(), 10_000);
+    let ind = ds.individual_rewards.as_ref().unwrap();
+    for t in 0..ds.len() {
+        let sum: f32 = ind[t * 3..t * 3 + 3].iter().sum();
+        assert!((ds.team_reward[t] - sum).abs() < 1e-3 * sum.abs().max(1.0));
+        if !ds.is_episode_end(t) {
+            assert_eq!(ds.next_obs_at(t, 1), ds.obs_at(t + 1, 1), "transition {t}");
+        }
+    }
+}
+
+#[test]
+fn predators_and_prey_train_together_and_ship_separately() {
+    macca_nn::set_threads(1);
+    let dir = std::env::temp_dir().join(format!("macca-bh-{}", std::process::id()));
+    let b = train_behaviour("pp", &small(6_000), 1, &mut Quiet).unwrap();
+    assert!(b.record.trains_prey && b.prey.is_some());
+    assert_eq!(b.expert.n, 3);
+    assert_eq!(b.prey.as_ref().unwrap().n, 1);
+    b.save(&dir).unwrap();
+    let c = Behaviour::load(&dir).unwrap();
+    assert_eq!(c.record, b.record);
+    // Collection with the frozen prey is deterministic for a seed.
+    let d1 = c.collect_tier("pp", "expert", 40, 3, 0.1, 1, &mut Quiet).unwrap();
+    let d2 = c.collect_tier("pp", "expert", 40, 3, 0.1, 1, &mut Quiet).unwrap();
+    assert_eq!(d1.obs, d2.obs);
+    assert_eq!(d1.card.n_agents, 3);
+    assert_eq!(d1.card.reference_scores, b.record.reference_scores);
+    let d3 = c.collect_tier("pp", "expert", 40, 4, 0.1, 1, &mut Quiet).unwrap();
+    assert_ne!(d1.obs, d3.obs);
+    let e = c
+        .collect_tier("cn", "expert", 40, 3, 0.1, 1, &mut Quiet)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("trained for 'pp'"), "{e}");
+    let e = c
+        .collect_tier("pp", "best", 40, 3, 0.1, 1, &mut Quiet)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("unknown tier 'best'"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
