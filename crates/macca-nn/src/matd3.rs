@@ -327,6 +327,11 @@ pub trait Progress {
 
 /// Trains behaviour policies for every agent the environment exposes (build the
 /// env with [`BatchEnv::control_all`] to train predators and prey together).
+/// libtorch's random generator is global to the process, so the numbers are
+/// reproducible for one training at a time per process (and a fixed thread count).
+///
+/// (Build the
+/// env with [`BatchEnv::control_all`] to train predators and prey together).
 /// `until` stops early once this many transitions are collected (used to
 /// regenerate a Medium-Replay buffer deterministically).
 pub fn train(

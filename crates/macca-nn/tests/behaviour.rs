@@ -5,6 +5,14 @@ use macca_envs::Scenario;
 use macca_nn::behaviour::{replay_dataset, train_behaviour, Behaviour};
 use macca_nn::matd3::{train, EvalPoint, Matd3Config, Progress};
 
+/// libtorch's random generator is global to the process: tests that train take
+/// turns, or their numbers would depend on each other's timing.
+static TORCH: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    TORCH.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 struct Quiet;
 impl Progress for Quiet {
     fn transitions(&mut self, _: usize, _: usize) {}
@@ -27,6 +35,7 @@ fn small(transitions: usize) -> Matd3Config {
 
 #[test]
 fn matd3_learns_single_agent_navigation() {
+    let _guard = serial();
     macca_nn::set_threads(1);
     // One agent, one landmark: the return of reaching the landmark quickly is far
     // above a random network's.
@@ -46,6 +55,7 @@ fn matd3_learns_single_agent_navigation() {
 
 #[test]
 fn training_is_reproducible_and_the_replay_is_episode_contiguous() {
+    let _guard = serial();
     macca_nn::set_threads(1);
     let scn = Scenario::from_id("cn").unwrap();
     let cfg = small(10_000);
@@ -71,6 +81,7 @@ fn training_is_reproducible_and_the_replay_is_episode_contiguous() {
 
 #[test]
 fn predators_and_prey_train_together_and_ship_separately() {
+    let _guard = serial();
     macca_nn::set_threads(1);
     let dir = std::env::temp_dir().join(format!("macca-bh-{}", std::process::id()));
     let b = train_behaviour("pp", &small(6_000), 1, &mut Quiet).unwrap();
@@ -99,4 +110,30 @@ fn predators_and_prey_train_together_and_ship_separately() {
         .to_string();
     assert!(e.contains("unknown tier 'best'"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn shipped_policies_give_ordered_tiers() {
+    let _guard = serial();
+    macca_nn::set_threads(1);
+    let assets = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/behaviour");
+    for env in ["cn", "pp", "world"] {
+        let b = Behaviour::load(&assets.join(env)).unwrap();
+        assert_eq!(b.record.env, env);
+        let mean = |tier: &str| {
+            let ds = b.collect_tier(env, tier, 400, 11, 0.1, 1, &mut Quiet).unwrap();
+            ds.validate().unwrap();
+            assert_eq!(ds.card.reference_scores, b.record.reference_scores);
+            ds.card.returns.metric.mean
+        };
+        let (r, m, e) = (mean("random"), mean("medium"), mean("expert"));
+        assert!(r < m && m < e, "{env}: random {r:.2}, medium {m:.2}, expert {e:.2}");
+        // Fresh noisy rollouts agree with the recorded (deterministic) evaluation
+        // of the expert, within a fifth of the Random-to-Expert gap.
+        let (rec, gap) = (b.record.expert.ret, b.record.expert.ret - b.record.random.ret);
+        assert!((e - rec).abs() < 0.2 * gap, "{env}: expert {e:.2} vs recorded {rec:.2}");
+    }
+    // CN's Expert is comparable to OMAR's (its CN expert data averages about 516).
+    let b = Behaviour::load(&assets.join("cn")).unwrap();
+    assert!(b.record.expert.ret > 480.0, "cn expert {}", b.record.expert.ret);
 }
