@@ -23,7 +23,7 @@ fn main() {
     struct P;
     impl FitProgress for P {
         fn step(&mut self, m: &StepMetrics, _t: usize) {
-            if m.step % 1000 == 0 {
+            if m.step.is_multiple_of(1000) {
                 eprintln!(
                     "step {} loss {:.5} mse {:.5} reg {:.5} ms {:.3} ma {:.3}",
                     m.step, m.loss, m.mse, m.reg, m.mask_state, m.mask_action

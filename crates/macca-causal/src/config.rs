@@ -97,6 +97,10 @@ pub struct CausalConfig {
     /// structural prior beyond the paper, whose action masks span the whole
     /// joint action; see the crate documentation on identifiability).
     pub own_actions: bool,
+    /// Multiplier of `lambda1` for agent `i`'s masks over the other agents'
+    /// observation dimensions (1: the paper's uniform L1; only when the joint
+    /// state is the concatenated observations).
+    pub other_obs_scale: f64,
     /// How the masks enter psi_r in training: `soft`, `gumbel` or `straight-through`.
     pub mask_train: MaskTrain,
     /// Bound on the mask logits, `z -> m tanh(z / m)` (0: unbounded): keeps every
@@ -152,6 +156,7 @@ impl CausalConfig {
             mask_hidden: 256,
             mask_init: 0.5,
             own_actions: true,
+            other_obs_scale: 1.0,
             mask_train: MaskTrain::Gumbel,
             max_logit: 4.0,
             gumbel_tau: 0.5,
@@ -182,6 +187,7 @@ impl CausalConfig {
             ("lambda1", self.lambda1),
             ("lambda2", self.lambda2),
             ("max_logit", self.max_logit),
+            ("other_obs_scale", self.other_obs_scale),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(k, format!("expected a finite number >= 0, got {v}"));

@@ -159,7 +159,7 @@ fn permutations(n: usize) -> Vec<Vec<usize>> {
         }
         for i in 0..k {
             go(k - 1, a, out);
-            if k % 2 == 0 {
+            if k.is_multiple_of(2) {
                 a.swap(i, k - 1);
             } else {
                 a.swap(0, k - 1);
@@ -197,7 +197,7 @@ pub fn matched_mse(pred: &[f64], truth: &[f64], n: usize) -> (f64, f64, Vec<f64>
     if n <= 8 {
         for perm in permutations(n) {
             let c: f64 = (0..n).map(|i| cen[i * n + perm[i]]).sum::<f64>() / n as f64;
-            if best.as_ref().map_or(true, |(b, _)| c < *b) {
+            if best.as_ref().is_none_or(|(b, _)| c < *b) {
                 best = Some((c, perm));
             }
         }

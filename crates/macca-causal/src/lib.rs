@@ -18,8 +18,8 @@
 //! - **psi_r** (individual-reward predictor): input
 //!   `(c^{i,s->r} ⊙ s_t, c^{i,a->r} ⊙ a_t, one-hot i)`, three ReLU layers of
 //!   `hidden` (256) units, one output.
-//! - Loss `L_m = E[(R_t - sum_i psi_r(..))^2] + lambda1 E[sum_i |c^{i,s->r}|_1]
-//!   + lambda2 E[sum_i |c^{i,a->r}|_1]` (the L1 terms: batch mean of the per-agent
+//! - Loss `L_m = E[(R_t - sum_i psi_r(..))^2] + lambda1 E[sum_i |c^{i,s->r}|_1] +
+//!   lambda2 E[sum_i |c^{i,a->r}|_1]` (the L1 terms: batch mean of the per-agent
 //!   sums), Adam.
 //! - Inference ([`CausalModel::assign`]): masks binarised at the threshold `h`
 //!   (1 where the soft mask is `>= h`) when `h_clip` is on, else the soft masks;

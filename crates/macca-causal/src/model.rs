@@ -163,6 +163,8 @@ pub struct CausalModel {
     s_std: Tensor,
     a_mean: Tensor,
     a_std: Tensor,
+    /// `[N, D]`: the L1 weight of every mask entry (lambda1 / lambda2).
+    l1_weight: Tensor,
     /// `[2]`: psi_r's output is `r_affine[0] + r_affine[1] * net(..)`.
     r_affine: Tensor,
     steps_done: usize,
@@ -241,6 +243,14 @@ impl CausalModel {
         let a_mean = np.zeros_no_train("a_mean", &[dims.action_dim as i64]);
         let a_std = np.ones_no_train("a_std", &[dims.action_dim as i64]);
         let r_affine = np.zeros_no_train("r_affine", &[2]);
+        let l1_weight = np.zeros_no_train("l1_weight", &[n, d]);
+        tch::no_grad(|| {
+            let w = l1_weight.shallow_clone();
+            let _ = w.narrow(1, 0, dims.state_dim as i64).fill_(cfg.lambda1);
+            let _ = w
+                .narrow(1, dims.state_dim as i64, dims.action_dim as i64)
+                .fill_(cfg.lambda2);
+        });
         tch::no_grad(|| {
             let _ = r_affine.shallow_clone().get(1).fill_(1.0);
         });
@@ -268,6 +278,7 @@ impl CausalModel {
             s_std,
             a_mean,
             a_std,
+            l1_weight,
             r_affine,
             steps_done: 0,
         })
@@ -321,6 +332,23 @@ impl CausalModel {
                 .shallow_clone()
                 .copy_(&Tensor::from_slice(&[mean as f32, spread as f32]));
         });
+        if cfg.other_obs_scale != 1.0 && card.state_dim.is_none() {
+            let w = m.l1_weight.shallow_clone();
+            tch::no_grad(|| {
+                let mut start = 0i64;
+                for (j, &d) in card.obs_dims.iter().enumerate() {
+                    for i in 0..dims.n_agents as i64 {
+                        if i != j as i64 {
+                            let _ = w
+                                .get(i)
+                                .narrow(0, start, d as i64)
+                                .fill_(cfg.lambda1 * cfg.other_obs_scale);
+                        }
+                    }
+                    start += d as i64;
+                }
+            });
+        }
         if cfg.graph == Graph::TrueParents {
             let tp = card.true_parents.as_ref().ok_or_else(|| {
                 CausalError::BadInput(format!(
@@ -488,11 +516,7 @@ impl CausalModel {
     /// `action` `[B, D_a]`; returns `[B, N]`.
     pub fn assign_slices(&self, state: &[f32], action: &[f32]) -> Result<Vec<f32>, CausalError> {
         let (ds, da) = (self.dims.state_dim, self.dims.action_dim);
-        let b = if ds > 0 {
-            state.len() / ds
-        } else {
-            action.len() / da.max(1)
-        };
+        let b = state.len().checked_div(ds).unwrap_or(action.len() / da.max(1));
         if state.len() != b * ds || action.len() != b * da {
             return Err(CausalError::BadInput(format!(
                 "assign: expected {ds} state and {da} action values per row, got {} and {} values",
@@ -617,8 +641,9 @@ impl CausalModel {
             Graph::Dynamic => {
                 let s = soft.narrow(2, 0, ds);
                 let a = soft.narrow(2, ds, da);
-                let reg = s.sum_dim_intlist(&[1i64, 2][..], false, Kind::Float).mean(Kind::Float) * self.cfg.lambda1
-                    + a.sum_dim_intlist(&[1i64, 2][..], false, Kind::Float).mean(Kind::Float) * self.cfg.lambda2;
+                let reg = (&soft * &self.l1_weight)
+                    .sum_dim_intlist(&[1i64, 2][..], false, Kind::Float)
+                    .mean(Kind::Float);
                 (reg, s.mean(Kind::Float), a.mean(Kind::Float))
             }
             Graph::Fixed => {
@@ -629,7 +654,7 @@ impl CausalModel {
                 };
                 let s = m.narrow(1, 0, ds);
                 let a = m.narrow(1, ds, da);
-                let reg = s.sum(Kind::Float) * self.cfg.lambda1 + a.sum(Kind::Float) * self.cfg.lambda2;
+                let reg = (&m * &self.l1_weight).sum(Kind::Float);
                 (reg, s.mean(Kind::Float), a.mean(Kind::Float))
             }
             Graph::Full | Graph::TrueParents => {
@@ -796,7 +821,12 @@ mod tests {
 
     #[test]
     fn assign_matches_a_per_agent_loop_with_one_hot_inputs() {
-        let m = model(&CausalConfig::default());
+        // The plain formulation: unbounded logits, masks over the whole joint action.
+        let m = model(&CausalConfig {
+            max_logit: 0.0,
+            own_actions: false,
+            ..CausalConfig::default()
+        });
         let (s, a) = batch(7);
         let r = m.assign(&s, &a);
         assert_eq!(r.size(), vec![7, 3]);

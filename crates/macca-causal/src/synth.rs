@@ -11,7 +11,7 @@
 //! | task | rewards (`x_p`, `x_q`: own observation parents; `u`: own action parent) |
 //! |---|---|
 //! | `linear` | `r_i = (x_p - 0.8 x_q + 0.5) (u + 0.6)`: linear in every parent (bilinear) |
-//! | `nonlinear` | `r_i = sin(2 x_p + 1.5 u) exp(0.6 x_q)` |
+//! | `nonlinear` | `r_i = tanh(2 u) (sin(2.5 x_p) + exp(0.6 x_q)) + 0.5 (u^2 - 1/3)` |
 //! | `interaction` | agent 0's reward depends on agent 1's `x5`, agent 1's on agent 2's `x5` (see [`SynthTask::formula`]) |
 //! | `nonadditive` | team reward `max_i f_i + noise` with the `nonlinear` `f_i`; no individual rewards |
 //!
@@ -19,14 +19,21 @@
 //! rewards (noise included) and `individual_rewards` is written; the card's
 //! `true_parents` lists each agent's parents and `extra` the formulas.
 //!
-//! Every individual reward is *non-separable* in its parents (no split into a
-//! sum of functions of disjoint groups of them). That is what makes per-agent
-//! rewards recoverable from a team reward at all: were `r_0 = g(x_a) + h(x_b)`,
-//! then `(r_0 - h, r_1 + h)` with `x_b` moved to agent 1 would explain every
-//! team reward as well and with as few causal edges, so no method could say
-//! which agent earned `h`. With non-separable rewards the sparsest
-//! decomposition is unique up to relabelling the agents and constant offsets
-//! summing to zero, which is what `eval` forgives.
+//! What a team reward can identify, and why the tasks look like this: a
+//! reward part can be moved from one agent to another that sees the same
+//! dimensions without changing any team reward, and with masks over the joint
+//! state every agent sees every dimension. Two things pin the split down:
+//! sparsity (moving a part must cost causal edges) and the own-action prior
+//! (`own_actions`, on by default: agent `i`'s action mask covers only its own
+//! action). Every individual reward here is therefore *non-separable* in its
+//! parents (no sum of functions of disjoint groups of them) and tied to the
+//! agent's own action; the sparsest decomposition that respects the own-action
+//! prior is then the true one, up to constant offsets summing to zero (which
+//! `eval` forgives, as it forgives relabelled agents). A part that depends on
+//! the state alone can be credited to any agent that observes its dimensions
+//! for one extra edge, which the L1 term penalises only weakly; on such data
+//! per-agent errors are not a failure of structure recovery (the union F1
+//! still measures that).
 
 use macca_data::{ActionSpace, Card, Dataset, Metric, TrueParents, FORMAT_NAME, FORMAT_VERSION, MACCA_VERSION};
 use macca_envs::Rng;
@@ -78,7 +85,7 @@ fn linear_f(x: &[f64], u: &[f64], i: usize) -> f64 {
 
 fn nonlinear_f(x: &[f64], u: &[f64], i: usize) -> f64 {
     let (p, q, w) = OWN[i];
-    (2.0 * x[p] + 1.5 * u[w]).sin() * (0.6 * x[q]).exp()
+    (2.0 * u[w]).tanh() * ((2.5 * x[p]).sin() + (0.6 * x[q]).exp()) + 0.5 * (u[w] * u[w] - 1.0 / 3.0)
 }
 
 impl SynthTask {
@@ -123,14 +130,15 @@ impl SynthTask {
                 format!("r_i = (x_p - 0.8 x_q + 0.5) (u + 0.6) + noise; {PARENTS}")
             }
             SynthTask::Nonlinear => {
-                format!("r_i = sin(2 x_p + 1.5 u) exp(0.6 x_q) + noise; {PARENTS}")
+                format!("r_i = tanh(2 u) (sin(2.5 x_p) + exp(0.6 x_q)) + 0.5 (u^2 - 1/3) + noise; {PARENTS}")
             }
             SynthTask::Interaction => "r_0 = (agent0.x0 - 0.8 agent0.x1 + 1.2 agent1.x5 + 0.5) (agent0.act.x + 0.6); \
-                 r_1 = sin(2 agent1.x2 + 1.5 agent1.act.y) exp(0.6 agent1.x3) + 1.2 agent2.x5 (agent1.act.y + 0.5); \
+                 r_1 = tanh(2 agent1.act.y) (sin(2.5 agent1.x2) + exp(0.6 agent1.x3) + 1.2 agent2.x5); \
                  r_2 = (agent2.x4 + 0.8 agent2.x1 + 0.5) (agent2.act.x + 0.6); each + noise"
                 .into(),
             SynthTask::Nonadditive => {
-                "R = max_i f_i + noise with f_i = sin(2 x_p + 1.5 u) exp(0.6 x_q), (x_p, x_q, u) = \
+                "R = max_i f_i + noise with f_i = tanh(2 u) (sin(2.5 x_p) + exp(0.6 x_q)) + 0.5 (u^2 - 1/3), \
+                 (x_p, x_q, u) = \
                  agent0 (x0, x1, act.x), agent1 (x2, x3, act.y), agent2 (x4, x0, act.x); no individual rewards"
                     .into()
             }
@@ -163,8 +171,7 @@ impl SynthTask {
             SynthTask::Nonlinear => [nonlinear_f(x, u, 0), nonlinear_f(x, u, 1), nonlinear_f(x, u, 2)],
             SynthTask::Interaction => [
                 (x[s(0, 0)] - 0.8 * x[s(0, 1)] + 1.2 * x[s(1, 5)] + 0.5) * (u[a(0, 0)] + 0.6),
-                (2.0 * x[s(1, 2)] + 1.5 * u[a(1, 1)]).sin() * (0.6 * x[s(1, 3)]).exp()
-                    + 1.2 * x[s(2, 5)] * (u[a(1, 1)] + 0.5),
+                (2.0 * u[a(1, 1)]).tanh() * ((2.5 * x[s(1, 2)]).sin() + (0.6 * x[s(1, 3)]).exp() + 1.2 * x[s(2, 5)]),
                 (x[s(2, 4)] + 0.8 * x[s(2, 1)] + 0.5) * (u[a(2, 0)] + 0.6),
             ],
             SynthTask::Nonadditive => {
