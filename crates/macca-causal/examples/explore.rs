@@ -1,4 +1,9 @@
-//! Experiments: `cargo run --release -p macca-causal --example explore -- TASK T key=value ...`
+//! The experiments behind the defaults (see the crate documentation): fits a
+//! synthetic task and scores it against its true parents.
+//!
+//! `cargo run --release -p macca-causal --example explore -- TASK TRANSITIONS [key=value ...]`
+//! with configuration overrides as in `--set` (e.g. `mask_train=soft`,
+//! `own_actions=false`); `THREADS` (default 2) and `NOISE` from the environment.
 use macca_causal::*;
 
 fn main() {

@@ -130,8 +130,11 @@ impl Default for CausalConfig {
 impl CausalConfig {
     /// The defaults for a dataset tier: lambda1 and lambda2 from the paper's
     /// hyper-parameter table (expert 7e-3/7e-3, medium 5e-3/5e-3,
-    /// medium-replay 5e-3/7e-3, random 1e-7/1e-3), h = 0.1, batch 1024. The
-    /// `synthetic` tier (and any other) uses the medium values.
+    /// medium-replay 5e-3/7e-3, random 1e-7/1e-3), h = 0.1, batch 1024, psi_r
+    /// and psi_g 256 wide; Adam at 1e-3, Bernoulli mask draws in training and
+    /// the own-action prior (the crate documentation gives the measurements
+    /// behind these three). The `synthetic` tier (and any other) uses the
+    /// medium lambdas.
     pub fn for_tier(tier: &str) -> Self {
         let (lambda1, lambda2) = match tier {
             "expert" => (7e-3, 7e-3),

@@ -27,7 +27,7 @@
 //!
 //! All agents go through psi_g and psi_r as one `[B * N, ..]` batch.
 //!
-//! Implementation details the paper leaves open (documented, configurable):
+//! Other implementation details the paper leaves open (configurable):
 //! - inputs are standardised with the dataset's per-dimension mean and standard
 //!   deviation (stored with the model), so masking a dimension sets it to its
 //!   mean; psi_r's output is `b + s * net(..)` with `b` and `s` fixed from the
@@ -39,6 +39,51 @@
 //!   is all ones with no sparsity term; graph `true-parents` uses a card's
 //!   `true_parents` as fixed binary masks (the oracle reference of [`eval`]).
 //!
+//! ## Decisions taken by experiment (defaults; each can be switched back)
+//!
+//! Measured on the `linear` synthetic task (`examples/explore.rs`: 20,000
+//! transitions, 2,000 steps of 256, psi_r and psi_g 256 wide, 1 thread); the
+//! reference is the true-parents regression of [`eval`] (per-agent MSE 0.0102):
+//!
+//! | variant | union F1 | per-agent MSE / reference |
+//! |---|---|---|
+//! | soft masks, masks over the joint action (the paper's text) | 0.50 | 324 |
+//! | soft masks, own-action masks | 0.50 | 156 |
+//! | Bernoulli (gumbel) masks, masks over the joint action | 1.00 | 33.7 |
+//! | Bernoulli (gumbel) masks, own-action masks (**default**) | 1.00 | 1.16 |
+//! | default with the paper's `r_lr = 5e-2` for psi_r | 1.00 | 9.97 |
+//!
+//! 1. **How masks enter psi_r in training: `mask_train = "gumbel"`.** With the
+//!    soft masks themselves (`"soft"`) psi_r undoes any shrinking of a mask by
+//!    growing its weights, so the L1 term drives every mask towards 0 while the
+//!    training fit stays good: the state masks ended at 0.02-0.05 (relevant and
+//!    distractor alike), below h = 0.1, so binarised no state parent survived.
+//!    `"gumbel"` trains psi_r on Bernoulli(c) draws of the masks
+//!    (straight-through binary-concrete gradient), so a mask is an edge
+//!    probability that psi_r cannot rescale (the paper's Figure 3 reads its
+//!    masks as edge probabilities). `"straight-through"` (hard `c >= h`
+//!    forward) left the dynamic masks hovering at h and fitted badly.
+//! 2. **Own-action prior: `own_actions = true`.** A team reward cannot say
+//!    which agent earned a reward term: moving agent j's whole reward into
+//!    agent i's explains every team reward equally well with as many causal
+//!    edges (exactly as many when parent sets are disjoint, fewer when they
+//!    overlap), so with masks over the whole joint action the per-agent split
+//!    is not identified, and training found merged splits (one agent holding
+//!    several agents' parents) at union F1 1.0. Restricting agent i's action
+//!    mask to its own action (the diagonal the paper's Figure 3(b) converges
+//!    to) identifies the split of every reward part that involves an agent's
+//!    action. A part that depends on the state alone stays ambiguous (see
+//!    [`synth`]). `own_actions = false` gives the paper's literal masks.
+//! 3. **Bounded logits: `max_logit = 4`** (`z -> 4 tanh(z / 4)`): edge
+//!    probabilities stay in [0.018, 0.982].
+//!
+//! Learning rates: Adam at 1e-3 for both psi_g and psi_r. The paper's
+//! `r_lr = 5e-2` for psi_r trains, but worse (team MSE 0.082 against 0.031,
+//! per-agent 10x the reference); psi_g at 1e-2 already broke the dynamic masks
+//! (union F1 0.5 on `nonlinear`), while the fixed graph's logits train well at
+//! 1e-2 to 3e-2. Both rates are options (`lr_reward`, `lr_mask`).
+//!
+//! ## Modules
 //! ## Modules
 //! - [`config`]: [`CausalConfig`] and the paper's per-tier defaults;
 //! - [`model`]: [`CausalModel`] (train step, assign, masks, checkpoints);

@@ -162,20 +162,15 @@ impl Painter<'_, '_> {
             self.text(&format!("{v:.1}"), (x + 20, yy), 12.0, left, false, BLACK)?;
         }
         let yh = y + ((1.0 - h) * height as f64) as i32;
-        self.rect((x - 3, yh), (x + 19, yh + 1), RGBColor(200, 0, 0), true)?;
-        self.text(
-            &format!("h={h}"),
-            (x + 20, yh + 10),
-            11.0,
-            left,
-            false,
-            RGBColor(200, 0, 0),
-        )
+        let red = RGBColor(200, 0, 0);
+        self.rect((x - 3, yh), (x + 19, yh + 1), red, true)?;
+        let right = Pos::new(HPos::Right, VPos::Center);
+        self.text(&format!("h {h}"), (x - 5, yh), 11.0, right, false, red)
     }
 }
 
 fn label_width(labels: &[String]) -> i32 {
-    labels.iter().map(|l| l.chars().count()).max().unwrap_or(1) as i32 * 7 + 12
+    labels.iter().map(|l| l.chars().count()).max().unwrap_or(1) as i32 * 6 + 16
 }
 
 /// A heatmap of per-agent masks `rows` `[N][D]` with column names `cols`.
@@ -188,7 +183,7 @@ fn heatmap(path: &Path, title: &str, rows: &[Vec<f64>], cols: &[String], h: f64)
     let left = 80;
     let top = 56;
     let labels_h = label_width(cols);
-    let width = (left + d * cw + 110).max(480) as u32;
+    let width = (left + d * cw + 130).max(left + 9 * title.chars().count() as i32 + 20) as u32;
     let height = (top + n * ch + labels_h + 20) as u32;
     let backend = BitMapBackend::new(path, (width, height));
     let area = backend.into_drawing_area();
@@ -237,7 +232,7 @@ fn heatmap(path: &Path, title: &str, rows: &[Vec<f64>], cols: &[String], h: f64)
             BLACK,
         )?;
     }
-    p.colour_bar((left + d * cw + 24, top), n * ch, h)?;
+    p.colour_bar((left + d * cw + 50, top), n * ch, h)?;
     area.present().map_err(|e| err(path, e))
 }
 
@@ -262,7 +257,7 @@ fn evolution(path: &Path, m: &MaskReport) -> Result<(), CausalError> {
     let panel_h = n * ch + 34;
     let cols: Vec<String> = m.state_features.iter().chain(&m.action_features).cloned().collect();
     let labels_h = label_width(&cols);
-    let width = (left + (ds + da) * cw + gap + 110).max(480) as u32;
+    let width = (left + (ds + da) * cw + gap + 130).max(480) as u32;
     let height = (top + snaps.len() as i32 * panel_h + labels_h + 10) as u32;
     let backend = BitMapBackend::new(path, (width, height));
     let area = backend.into_drawing_area();
@@ -328,7 +323,7 @@ fn evolution(path: &Path, m: &MaskReport) -> Result<(), CausalError> {
             BLACK,
         )?;
     }
-    p.colour_bar((left + (ds + da) * cw + gap + 24, top + 20), 3 * ch, m.threshold)?;
+    p.colour_bar((left + (ds + da) * cw + gap + 50, top + 20), 3 * ch, m.threshold)?;
     area.present().map_err(|e| err(path, e))
 }
 

@@ -10,7 +10,7 @@
 //!
 //! | task | rewards (`x_p`, `x_q`: own observation parents; `u`: own action parent) |
 //! |---|---|
-//! | `linear` | `r_i = (x_p - 0.8 x_q + 0.5) (u + 0.6)`: linear in every parent (bilinear) |
+//! | `linear` | `r_i = (x_p - 0.8 x_q + 1) u`: linear in every parent (bilinear) |
 //! | `nonlinear` | `r_i = tanh(2 u) (sin(2.5 x_p) + exp(0.6 x_q)) + 0.5 (u^2 - 1/3)` |
 //! | `interaction` | agent 0's reward depends on agent 1's `x5`, agent 1's on agent 2's `x5` (see [`SynthTask::formula`]) |
 //! | `nonadditive` | team reward `max_i f_i + noise` with the `nonlinear` `f_i`; no individual rewards |
@@ -27,7 +27,8 @@
 //! (`own_actions`, on by default: agent `i`'s action mask covers only its own
 //! action). Every individual reward here is therefore *non-separable* in its
 //! parents (no sum of functions of disjoint groups of them) and tied to the
-//! agent's own action; the sparsest decomposition that respects the own-action
+//! agent's own action, with zero mean over it, so that no part of it depends on
+//! the state alone; the sparsest decomposition that respects the own-action
 //! prior is then the true one, up to constant offsets summing to zero (which
 //! `eval` forgives, as it forgives relabelled agents). A part that depends on
 //! the state alone can be credited to any agent that observes its dimensions
@@ -80,7 +81,7 @@ const OWN: [(usize, usize, usize); 3] = [
 
 fn linear_f(x: &[f64], u: &[f64], i: usize) -> f64 {
     let (p, q, w) = OWN[i];
-    (x[p] - 0.8 * x[q] + 0.5) * (u[w] + 0.6)
+    (x[p] - 0.8 * x[q] + 1.0) * u[w]
 }
 
 fn nonlinear_f(x: &[f64], u: &[f64], i: usize) -> f64 {
@@ -127,14 +128,14 @@ impl SynthTask {
              observation and action";
         match self {
             SynthTask::Linear => {
-                format!("r_i = (x_p - 0.8 x_q + 0.5) (u + 0.6) + noise; {PARENTS}")
+                format!("r_i = (x_p - 0.8 x_q + 1) u + noise; {PARENTS}")
             }
             SynthTask::Nonlinear => {
                 format!("r_i = tanh(2 u) (sin(2.5 x_p) + exp(0.6 x_q)) + 0.5 (u^2 - 1/3) + noise; {PARENTS}")
             }
-            SynthTask::Interaction => "r_0 = (agent0.x0 - 0.8 agent0.x1 + 1.2 agent1.x5 + 0.5) (agent0.act.x + 0.6); \
+            SynthTask::Interaction => "r_0 = (agent0.x0 - 0.8 agent0.x1 + 1.2 agent1.x5 + 1) agent0.act.x; \
                  r_1 = tanh(2 agent1.act.y) (sin(2.5 agent1.x2) + exp(0.6 agent1.x3) + 1.2 agent2.x5); \
-                 r_2 = (agent2.x4 + 0.8 agent2.x1 + 0.5) (agent2.act.x + 0.6); each + noise"
+                 r_2 = (agent2.x4 + 0.8 agent2.x1 + 1) agent2.act.x; each + noise"
                 .into(),
             SynthTask::Nonadditive => {
                 "R = max_i f_i + noise with f_i = tanh(2 u) (sin(2.5 x_p) + exp(0.6 x_q)) + 0.5 (u^2 - 1/3), \
@@ -170,9 +171,9 @@ impl SynthTask {
             SynthTask::Linear => [linear_f(x, u, 0), linear_f(x, u, 1), linear_f(x, u, 2)],
             SynthTask::Nonlinear => [nonlinear_f(x, u, 0), nonlinear_f(x, u, 1), nonlinear_f(x, u, 2)],
             SynthTask::Interaction => [
-                (x[s(0, 0)] - 0.8 * x[s(0, 1)] + 1.2 * x[s(1, 5)] + 0.5) * (u[a(0, 0)] + 0.6),
+                (x[s(0, 0)] - 0.8 * x[s(0, 1)] + 1.2 * x[s(1, 5)] + 1.0) * u[a(0, 0)],
                 (2.0 * u[a(1, 1)]).tanh() * ((2.5 * x[s(1, 2)]).sin() + (0.6 * x[s(1, 3)]).exp() + 1.2 * x[s(2, 5)]),
-                (x[s(2, 4)] + 0.8 * x[s(2, 1)] + 0.5) * (u[a(2, 0)] + 0.6),
+                (x[s(2, 4)] + 0.8 * x[s(2, 1)] + 1.0) * u[a(2, 0)],
             ],
             SynthTask::Nonadditive => {
                 let m = (0..SYNTH_AGENTS)
