@@ -4,8 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use macca_data::Card;
+use macca_nn::optim::Adam;
 use serde::{Deserialize, Serialize};
-use tch::nn::OptimizerConfig;
 use tch::{nn, Device, Kind, Tensor};
 
 use crate::config::{CausalConfig, Graph, MaskTrain, Supervision};
@@ -14,6 +14,8 @@ use crate::{write_atomic, CausalError};
 
 /// The weights file of a run.
 pub const WEIGHTS_FILE: &str = "model.safetensors";
+/// The optimiser's state (Adam moments and step count), beside the weights.
+pub const OPTIM_FILE: &str = "optim.safetensors";
 /// The JSON sidecar of the weights (dimensions, configuration, names).
 pub const SIDECAR_FILE: &str = "model.json";
 const SIDECAR_FORMAT: &str = "macca-causal-model";
@@ -140,7 +142,7 @@ impl Mlp {
 /// The causal model `psi_m = (psi_g, psi_r)` with its Adam optimiser.
 pub struct CausalModel {
     vs: nn::VarStore,
-    opt: nn::Optimizer,
+    opt: Adam,
     pub dims: ModelDims,
     pub cfg: CausalConfig,
     /// Names of the joint-state dimensions.
@@ -254,12 +256,23 @@ impl CausalModel {
         tch::no_grad(|| {
             let _ = r_affine.shallow_clone().get(1).fill_(1.0);
         });
-        let mut opt = nn::Adam::default()
-            .build(&vs, cfg.lr_reward)
-            .map_err(|e| CausalError::Internal(format!("optimiser: {e}")))?;
-        if cfg.graph.learned() {
-            opt.set_lr_group(1, cfg.lr_mask);
-        }
+        // Adam with its state in tensors (checkpointed with the weights): psi_r at
+        // lr_reward, psi_g (or the fixed-graph logits) at lr_mask.
+        let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        let opt = Adam::new(
+            named
+                .into_iter()
+                .map(|(name, t)| {
+                    let lr = if name.starts_with("mask") {
+                        cfg.lr_mask
+                    } else {
+                        cfg.lr_reward
+                    };
+                    (t, lr)
+                })
+                .collect(),
+        );
         Ok(CausalModel {
             vs,
             opt,
@@ -708,6 +721,10 @@ impl CausalModel {
         let tmp = dir.join(format!(".model.tmp-{}.safetensors", std::process::id()));
         self.vs.save(&tmp).map_err(|e| CausalError::io(&path, e))?;
         std::fs::rename(&tmp, &path).map_err(|e| CausalError::io(&path, e))?;
+        let opath = dir.join(OPTIM_FILE);
+        let otmp = dir.join(format!(".optim.tmp-{}.safetensors", std::process::id()));
+        Tensor::write_safetensors(&self.opt.state("adam"), &otmp).map_err(|e| CausalError::io(&opath, e))?;
+        std::fs::rename(&otmp, &opath).map_err(|e| CausalError::io(&opath, e))?;
         let side = Sidecar {
             format: SIDECAR_FORMAT.into(),
             version: SIDECAR_VERSION,
@@ -777,6 +794,30 @@ impl CausalModel {
                 side.dims.describe()
             ))
         })?;
+        // The optimiser's state, when the run saved one (older runs: fresh Adam).
+        let opath = dir.join(OPTIM_FILE);
+        if opath.is_file() {
+            let saved: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&opath)
+                .map_err(|e| CausalError::io(&opath, e))?
+                .into_iter()
+                .collect();
+            tch::no_grad(|| {
+                for (name, t) in m.opt.state("adam") {
+                    match saved.get(&name) {
+                        Some(s) if s.size() == t.size() => {
+                            t.shallow_clone().copy_(s);
+                        }
+                        _ => {
+                            return Err(CausalError::Mismatch(format!(
+                                "{}: optimiser state '{name}' missing or mis-shaped",
+                                opath.display()
+                            )))
+                        }
+                    }
+                }
+                Ok(())
+            })?;
+        }
         Ok(m)
     }
 

@@ -31,7 +31,7 @@ const FAMILY: &str = "sans-serif";
 static FONT: OnceLock<Option<PathBuf>> = OnceLock::new();
 
 /// Registers a font with plotters once; the path used, if any.
-fn font() -> Option<PathBuf> {
+pub fn font() -> Option<PathBuf> {
     FONT.get_or_init(|| {
         let env = std::env::var_os("MACCA_FONT").map(PathBuf::from);
         let candidates = env.into_iter().chain(FONT_CANDIDATES.iter().map(PathBuf::from));

@@ -109,7 +109,7 @@ impl FitProgress for FitBar {
     }
 }
 
-fn check_threads(threads: usize) -> Result<()> {
+pub fn check_threads(threads: usize) -> Result<()> {
     if threads == 0 {
         return Err(bad_input("--threads: expected at least 1"));
     }

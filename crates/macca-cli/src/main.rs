@@ -6,6 +6,7 @@ mod causal_cmd;
 mod config;
 mod dataset_cmd;
 mod env_cmd;
+mod learn_cmd;
 mod progress;
 
 use std::process::ExitCode;
@@ -38,6 +39,12 @@ enum Command {
     /// The MACCA causal model: fit, plot, synthetic ground truth, evaluation.
     #[command(subcommand)]
     Causal(causal_cmd::CausalCommand),
+    /// Trains an offline learner (I-CQL, OMAR, MA-ICQ) on team, true or MACCA rewards.
+    Train(learn_cmd::TrainArgs),
+    /// Trains a grid of runs (algorithms x reward modes x datasets x seeds), resumably.
+    Sweep(learn_cmd::SweepArgs),
+    /// Tables of finished runs (the paper's Table 1 layout, and others).
+    Table(learn_cmd::TableArgs),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -94,6 +101,9 @@ fn main() -> ExitCode {
         Command::Collect(a) => behaviour_cmd::collect(a),
         Command::Dataset(c) => dataset_cmd::run(c),
         Command::Causal(c) => causal_cmd::run(c),
+        Command::Train(a) => learn_cmd::train(a),
+        Command::Sweep(a) => learn_cmd::sweep(a),
+        Command::Table(a) => learn_cmd::table(a),
         Command::Bench(c) => bench::run(c),
     };
     match result {

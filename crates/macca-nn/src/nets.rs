@@ -52,23 +52,35 @@ impl GroupBatchNorm {
 
     /// `x`: `[G, B, D]`; groups `start..start + len` of the parameters.
     pub fn forward_t(&self, x: &Tensor, train: bool, start: i64, len: i64) -> Tensor {
-        let w = self.weight.narrow(0, start, len);
-        let b = self.bias.narrow(0, start, len);
+        let d = self.weight.size()[2];
+        self.forward_features_t(x, train, start, len, 0, d)
+    }
+
+    /// As [`GroupBatchNorm::forward_t`] for the features `f0..f0 + nf` only
+    /// (`x`: `[G, B, nf]`): BatchNorm is per feature, so normalising a block of
+    /// features on its own rows is exact.
+    pub fn forward_features_t(&self, x: &Tensor, train: bool, start: i64, len: i64, f0: i64, nf: i64) -> Tensor {
+        let sel = |t: &Tensor| t.narrow(0, start, len).narrow(2, f0, nf);
+        let w = sel(&self.weight);
+        let b = sel(&self.bias);
         if train {
+            // Two passes over the centred input: libtorch's `var_dim` over a
+            // non-innermost dimension is several times slower.
             let mean = x.mean_dim(1, true, Kind::Float);
-            let var = x.var_dim(1, false, true);
+            let xc = x - &mean;
+            let var = xc.square().mean_dim(1, true, Kind::Float);
             tch::no_grad(|| {
                 let n = x.size()[1] as f64;
                 let unbiased = &var * (n / (n - 1.0).max(1.0));
-                let mut rm = self.running_mean.narrow(0, start, len);
-                let mut rv = self.running_var.narrow(0, start, len);
+                let mut rm = sel(&self.running_mean);
+                let mut rv = sel(&self.running_var);
                 let _ = rm.lerp_(&mean, self.momentum);
                 let _ = rv.lerp_(&unbiased, self.momentum);
             });
-            (x - mean) / (var + self.eps).sqrt() * w + b
+            xc * (var + self.eps).rsqrt() * w + b
         } else {
-            let rm = self.running_mean.narrow(0, start, len);
-            let rv = self.running_var.narrow(0, start, len);
+            let rm = sel(&self.running_mean);
+            let rv = sel(&self.running_var);
             (x - rm) / (rv + self.eps).sqrt() * w + b
         }
     }
@@ -147,7 +159,25 @@ impl GroupMlp {
         };
         let mut h = b(0).baddbmm(&x, &w(0), 1.0, 1.0);
         for k in 1..n {
-            h = b(k).baddbmm(&h.relu(), &w(k), 1.0, 1.0);
+            // In place: the pre-activation is not needed again (ReLU's backward uses its output).
+            let _ = h.relu_();
+            h = b(k).baddbmm(&h, &w(k), 1.0, 1.0);
+        }
+        h
+    }
+
+    /// Layer `k`'s weights `[G, in, out]` and bias `[G, 1, out]`, groups `start..start + len`.
+    pub fn layer(&self, k: usize, start: i64, len: i64) -> (Tensor, Tensor) {
+        (self.ws[k].narrow(0, start, len), self.bs[k].narrow(0, start, len))
+    }
+
+    /// Continues a forward pass (no input BatchNorm) from layer `k`'s
+    /// pre-activation `h` `[len, M, in]` of the previous layer: ReLU, then layers `k..`.
+    pub fn forward_from(&self, mut h: Tensor, k: usize, start: i64, len: i64) -> Tensor {
+        for j in k..self.ws.len() {
+            let _ = h.relu_();
+            let (w, b) = self.layer(j, start, len);
+            h = b.baddbmm(&h, &w, 1.0, 1.0);
         }
         h
     }

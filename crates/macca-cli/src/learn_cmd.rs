@@ -1,0 +1,432 @@
+//! `macca train`, `macca sweep` and `macca table`: offline learners on a
+//! dataset, grids of runs, and the paper's tables.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::Result;
+use clap::Args;
+use macca_data::Dataset;
+use macca_envs::{BatchEnv, Scenario};
+use macca_learn::run::{EvalRow, RunOptions, TrainProgress};
+use macca_learn::{Algo, LearnError, RewardMode, RunSummary, TrainConfig};
+use serde::Deserialize;
+
+use crate::progress::bar;
+use crate::{bad_input, config};
+
+#[derive(Args, Clone)]
+pub struct TrainArgs {
+    /// icql, omar or maicq.
+    #[arg(long)]
+    pub algo: String,
+    /// team (every agent gets the team reward), individual (oracle: the true
+    /// individual rewards) or macca (rewards assigned by the causal model).
+    #[arg(long, default_value = "team")]
+    pub reward: String,
+    /// Dataset directory (card.json and data.npz).
+    #[arg(long)]
+    pub dataset: PathBuf,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Run directory: config.json, metrics.jsonl, checkpoints, summary.json, curve.png.
+    /// A run directory holding a checkpoint of the same configuration is resumed.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// TOML file of training options (defaults: OMAR's, for the dataset's task).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override one option, e.g. `--set rounds=500` or `--set schedule=tcb`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// libtorch threads (results are reproducible for a fixed count).
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// Start afresh even if `out` holds a checkpoint.
+    #[arg(long)]
+    pub fresh: bool,
+    /// No per-evaluation lines.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Stop after this many rounds, leaving a checkpoint (rerun the same command to resume).
+    #[arg(long)]
+    pub stop_after: Option<usize>,
+}
+
+pub fn conv(e: LearnError) -> anyhow::Error {
+    match e {
+        LearnError::Data(d) => anyhow::Error::new(d),
+        e if e.is_bad_input() => bad_input(e),
+        e => anyhow::anyhow!("{e}"),
+    }
+}
+
+/// The evaluation environment of a dataset: its scenario with the shipped frozen
+/// prey where there is one, `episodes` environments.
+pub fn eval_env(env_id: &str, episodes: usize, seed: u64) -> Result<BatchEnv> {
+    let scn = Scenario::from_id(env_id).map_err(|e| {
+        bad_input(format!(
+            "dataset card: env '{env_id}' has no simulator to evaluate in ({e})"
+        ))
+    })?;
+    let prey = if scn.n_controlled() < scn.n_agents() {
+        let dir = crate::behaviour_cmd::shipped_policies(scn.id());
+        macca_nn::behaviour::Behaviour::load(&dir)?.prey
+    } else {
+        None
+    };
+    Ok(macca_nn::behaviour::env_with_prey(&scn, episodes, seed, prey.as_ref())?)
+}
+
+/// The resolved configuration of `args` for dataset `ds`.
+pub fn resolve_config(args: &TrainArgs, ds: &Dataset) -> Result<TrainConfig> {
+    let algo = Algo::parse(&args.algo).map_err(conv)?;
+    let reward = RewardMode::parse(&args.reward).map_err(conv)?;
+    let defaults = TrainConfig::for_task(algo, reward, &ds.card.env, &ds.card.tier);
+    let mut cfg: TrainConfig = config::resolve(defaults, args.config.as_deref(), &args.sets)?;
+    cfg.algo = algo;
+    cfg.reward = reward;
+    cfg.seed = args.seed;
+    cfg.validate().map_err(conv)?;
+    Ok(cfg)
+}
+
+struct Bar {
+    pb: indicatif::ProgressBar,
+    quiet: bool,
+}
+
+impl TrainProgress for Bar {
+    fn round(&mut self, done: usize, total: usize) {
+        self.pb.set_length(total as u64);
+        self.pb.set_position(done as u64);
+    }
+    fn eval(&mut self, r: &EvalRow) {
+        let s = r.score.map(|s| format!("score {s:6.1}")).unwrap_or_default();
+        self.pb.set_message(format!("return {:.1} {s}", r.ret));
+        if !self.quiet {
+            let line = format!("round {:>5}: return {:9.3} {s}", r.round, r.ret);
+            if self.pb.is_hidden() {
+                eprintln!("{line}");
+            } else {
+                self.pb.println(line);
+            }
+        }
+    }
+    fn note(&mut self, msg: &str) {
+        if self.pb.is_hidden() {
+            eprintln!("{msg}");
+        } else {
+            self.pb.println(msg);
+        }
+    }
+}
+
+/// Trains one run; returns its summary.
+pub fn train_run(args: &TrainArgs) -> Result<RunSummary> {
+    crate::causal_cmd::check_threads(args.threads)?;
+    macca_nn::set_threads(args.threads);
+    let ds = Dataset::load(&args.dataset)?;
+    let cfg = resolve_config(args, &ds)?;
+    if args.out.is_file() {
+        return Err(bad_input(format!(
+            "{}: exists and is not a directory",
+            args.out.display()
+        )));
+    }
+    let mut env = eval_env(&ds.card.env, cfg.eval_episodes, cfg.seed)?;
+    let mut progress = Bar {
+        pb: bar(cfg.rounds as u64, "rounds"),
+        quiet: args.quiet,
+    };
+    let opts = RunOptions {
+        out: Some(&args.out),
+        dataset_label: args.dataset.display().to_string(),
+        fresh: args.fresh,
+        stop_after: args.stop_after,
+    };
+    let r = macca_learn::train(&ds, &cfg, &mut env, &opts, &mut progress);
+    progress.pb.finish_and_clear();
+    r.map_err(conv)
+}
+
+fn fmt_score(s: Option<f64>) -> String {
+    s.map(|v| format!("{v:.1}")).unwrap_or_else(|| "n/a".into())
+}
+
+pub fn train(args: TrainArgs) -> Result<ExitCode> {
+    if args.out.join(macca_learn::run::SUMMARY_FILE).is_file() && !args.fresh {
+        let s = macca_learn::run::read_summary(&args.out).map_err(conv)?;
+        println!(
+            "{}: already finished ({} on {} {}, final score {}, best {}); --fresh to rerun",
+            args.out.display(),
+            s.column,
+            s.env,
+            s.tier,
+            fmt_score(s.final_score),
+            fmt_score(s.best_score)
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    let s = match train_run(&args) {
+        Err(e) if e.to_string().starts_with("stopped after round") => {
+            println!("{e}");
+            return Ok(ExitCode::SUCCESS);
+        }
+        r => r?,
+    };
+    println!(
+        "{} ({} reward) on {} {} seed {}: {} rounds in {:.1} s",
+        s.column, s.reward, s.env, s.tier, s.seed, s.rounds, s.seconds
+    );
+    if let Some(c) = &s.causal {
+        let ind = c
+            .individual_mse
+            .as_ref()
+            .map(|v| {
+                format!(
+                    ", individual MSE {}",
+                    v.iter().map(|x| format!("{x:.4}")).collect::<Vec<_>>().join("/")
+                )
+            })
+            .unwrap_or_default();
+        println!(
+            "causal model: team MSE {:.5}, rho_sr {:.3}, rho_ar {:.3}{ind}",
+            c.team_mse, c.rho_sr, c.rho_ar
+        );
+    }
+    println!(
+        "final return {:.3} (normalised {}), best return {:.3} (normalised {})",
+        s.final_return,
+        fmt_score(s.final_score),
+        s.best_return,
+        fmt_score(s.best_score)
+    );
+    println!("wrote {}", args.out.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Args)]
+pub struct SweepArgs {
+    /// TOML grid: algos, rewards, datasets, seeds, out, optional threads and [set].
+    pub grid: PathBuf,
+    /// Runs trained at once (each its own process, one libtorch thread each by default).
+    #[arg(long, default_value_t = 1)]
+    pub workers: usize,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Grid {
+    algos: Vec<String>,
+    #[serde(default = "default_rewards")]
+    rewards: Vec<String>,
+    datasets: Vec<PathBuf>,
+    seeds: Vec<u64>,
+    out: PathBuf,
+    #[serde(default)]
+    threads: Option<usize>,
+    /// Extra `--set` overrides for every run, as key = value.
+    #[serde(default)]
+    set: toml::Table,
+    /// Run-name suffix (e.g. to keep a TCB grid beside TCPA runs).
+    #[serde(default)]
+    tag: Option<String>,
+}
+
+fn default_rewards() -> Vec<String> {
+    vec!["team".into(), "macca".into()]
+}
+
+fn flatten_sets(t: &toml::Table, prefix: &str, out: &mut Vec<String>) {
+    for (k, v) in t {
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match v {
+            toml::Value::Table(sub) => flatten_sets(sub, &key, out),
+            toml::Value::String(s) => out.push(format!("{key}={s}")),
+            other => out.push(format!("{key}={}", serde_json::to_string(other).unwrap_or_default())),
+        }
+    }
+}
+
+/// `macca sweep`: expands the grid, skips finished runs, resumes interrupted
+/// ones, runs `workers` at a time, and appends each result to `OUT/results.jsonl`.
+pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
+    let text = std::fs::read_to_string(&args.grid).map_err(|e| bad_input(format!("{}: {e}", args.grid.display())))?;
+    let grid: Grid = toml::from_str(&text)
+        .map_err(|e| bad_input(format!("{}: {}", args.grid.display(), e.to_string().replace('\n', " "))))?;
+    if args.workers == 0 {
+        return Err(bad_input("--workers must be at least 1"));
+    }
+    for a in &grid.algos {
+        Algo::parse(a).map_err(|e| bad_input(format!("{}: algos: {e}", args.grid.display())))?;
+    }
+    for r in &grid.rewards {
+        RewardMode::parse(r).map_err(|e| bad_input(format!("{}: rewards: {e}", args.grid.display())))?;
+    }
+    let mut sets = Vec::new();
+    flatten_sets(&grid.set, "", &mut sets);
+    let mut jobs: Vec<(String, Vec<String>)> = Vec::new();
+    for d in &grid.datasets {
+        let card = macca_data::Card::from_json(
+            &std::fs::read_to_string(d.join("card.json"))
+                .map_err(|e| bad_input(format!("{}: {e}", d.join("card.json").display())))?,
+            &d.join("card.json").display().to_string(),
+        )?;
+        let task = format!("{}-{}", card.env, card.tier);
+        for a in &grid.algos {
+            for r in &grid.rewards {
+                for s in &grid.seeds {
+                    let tag = grid.tag.as_ref().map(|t| format!("-{t}")).unwrap_or_default();
+                    let out = grid
+                        .out
+                        .join(&task)
+                        .join(format!("{a}-{r}{tag}"))
+                        .join(format!("seed{s}"));
+                    let mut argv = vec![
+                        "train".to_string(),
+                        "--algo".into(),
+                        a.clone(),
+                        "--reward".into(),
+                        r.clone(),
+                        "--dataset".into(),
+                        d.display().to_string(),
+                        "--seed".into(),
+                        s.to_string(),
+                        "--out".into(),
+                        out.display().to_string(),
+                        "--threads".into(),
+                        grid.threads.unwrap_or(1).to_string(),
+                        "--quiet".into(),
+                    ];
+                    for kv in &sets {
+                        argv.push("--set".into());
+                        argv.push(kv.clone());
+                    }
+                    jobs.push((out.display().to_string(), argv));
+                }
+            }
+        }
+    }
+    std::fs::create_dir_all(&grid.out).map_err(|e| anyhow::anyhow!("{}: {e}", grid.out.display()))?;
+    let results = grid.out.join("results.jsonl");
+    let total = jobs.len();
+    let todo: Vec<(String, Vec<String>)> = jobs
+        .into_iter()
+        .filter(|(out, _)| !Path::new(out).join(macca_learn::run::SUMMARY_FILE).is_file())
+        .collect();
+    println!(
+        "sweep: {total} runs, {} finished, {} to train, {} at a time",
+        total - todo.len(),
+        todo.len(),
+        args.workers
+    );
+    let exe = std::env::current_exe()?;
+    let pb = bar(todo.len() as u64, "runs");
+    let queue = std::sync::Mutex::new(todo.into_iter());
+    let failures = std::sync::Mutex::new(Vec::<String>::new());
+    let writer = std::sync::Mutex::new(());
+    let start = Instant::now();
+    std::thread::scope(|sc| {
+        for _ in 0..args.workers {
+            sc.spawn(|| loop {
+                let Some((out, argv)) = queue.lock().expect("queue").next() else {
+                    break;
+                };
+                let status = std::process::Command::new(&exe)
+                    .args(&argv)
+                    .stdout(std::process::Stdio::null())
+                    .stderr(std::process::Stdio::piped())
+                    .output();
+                match status {
+                    Ok(o) if o.status.success() => {
+                        if let Ok(s) = macca_learn::run::read_summary(Path::new(&out)) {
+                            let _g = writer.lock().expect("writer");
+                            let line = serde_json::json!({"run": out, "summary": s}).to_string();
+                            let _ = std::fs::OpenOptions::new()
+                                .create(true)
+                                .append(true)
+                                .open(&results)
+                                .and_then(|mut f| std::io::Write::write_all(&mut f, format!("{line}\n").as_bytes()));
+                            pb.println(format!("{out}: final score {}", fmt_score(s.final_score)));
+                        }
+                    }
+                    Ok(o) => {
+                        let err = String::from_utf8_lossy(&o.stderr);
+                        let last = err.lines().rfind(|l| !l.trim().is_empty()).unwrap_or("").to_string();
+                        pb.println(format!("{out}: FAILED: {last}"));
+                        failures.lock().expect("failures").push(format!("{out}: {last}"));
+                    }
+                    Err(e) => failures.lock().expect("failures").push(format!("{out}: {e}")),
+                }
+                pb.inc(1);
+            });
+        }
+    });
+    pb.finish_and_clear();
+    let failures = failures.into_inner().expect("failures");
+    println!(
+        "sweep: done in {:.0} s; results in {}",
+        start.elapsed().as_secs_f64(),
+        results.display()
+    );
+    if failures.is_empty() {
+        Ok(ExitCode::SUCCESS)
+    } else {
+        Err(anyhow::anyhow!(
+            "{} runs failed; first: {}",
+            failures.len(),
+            failures[0]
+        ))
+    }
+}
+
+#[derive(Args)]
+pub struct TableArgs {
+    /// Run directories or folders holding them (searched recursively for summary.json).
+    #[arg(required = true)]
+    pub runs: Vec<PathBuf>,
+    /// mpe (the paper's Table 1 columns) or rewards (every reward mode found).
+    #[arg(long, default_value = "mpe")]
+    pub layout: String,
+    /// Output path without extension: writes OUT.md, OUT.csv and OUT.marl-eval.json
+    /// (and OUT-curves/ with a PNG per cell).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Use each run's best evaluation instead of its final one.
+    #[arg(long)]
+    pub best: bool,
+}
+
+pub fn table(args: TableArgs) -> Result<ExitCode> {
+    let runs = macca_learn::table::find_runs(&args.runs).map_err(conv)?;
+    if runs.is_empty() {
+        return Err(bad_input("no finished runs (summary.json) under the given directories"));
+    }
+    let curves = args
+        .out
+        .as_ref()
+        .map(|o| PathBuf::from(format!("{}-curves", o.display())));
+    let t = macca_learn::table::build(&runs, &args.layout, args.best, curves.as_deref()).map_err(conv)?;
+    print!("{}", t.markdown);
+    if let Some(o) = &args.out {
+        if let Some(dir) = o.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+        }
+        let w = |ext: &str, text: &str| -> Result<()> {
+            let p = PathBuf::from(format!("{}.{ext}", o.display()));
+            macca_envs::io::write_atomic(&p, text.as_bytes())?;
+            println!("wrote {}", p.display());
+            Ok(())
+        };
+        w("md", &t.markdown)?;
+        w("csv", &t.csv)?;
+        w("marl-eval.json", &serde_json::to_string_pretty(&t.marl_eval)?)?;
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,245 @@
+//! Plumbing every learner shares: per-agent actors and twin critics batched over
+//! agents, their targets and optimisers, the clipped optimiser steps, soft target
+//! updates, and the tensors a checkpoint holds.
+//!
+//! The critics follow OMAR's `DoubleMLPNetwork`: one input BatchNorm per agent
+//! shared by its two heads, and one gradient-norm clip over both heads.
+
+use macca_nn::actors::Actors;
+use macca_nn::nets::{clip_grad_norm_per_group, hard_update, soft_update, GroupBatchNorm, GroupMlp};
+use macca_nn::optim::Adam;
+use tch::{nn, Device, Kind, Tensor};
+
+use crate::config::TrainConfig;
+
+/// `N` twin critics `Q_{i,k}(x_i)`, `k = 1, 2`, on per-agent inputs `x_i`
+/// (OMAR: `(o_i, a_i)`).
+pub struct TwinCritic {
+    pub vs: nn::VarStore,
+    bn: Option<GroupBatchNorm>,
+    /// Twin-major groups: `i` is `Q_{i,1}`, `N + i` is `Q_{i,2}`.
+    mlp: GroupMlp,
+    n: i64,
+}
+
+impl TwinCritic {
+    pub fn new(n: i64, input: i64, hidden: i64, input_norm: bool) -> TwinCritic {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let p = vs.root().sub("critic");
+        let bn = input_norm.then(|| GroupBatchNorm::new(&p, n, input));
+        let mlp = GroupMlp::new(&p, 2 * n, &[input, hidden, hidden, 1]);
+        TwinCritic { vs, bn, mlp, n }
+    }
+
+    fn input(&self, obs: &Tensor, act: &Tensor) -> Tensor {
+        let x = Tensor::cat(&[obs, act], 2);
+        match &self.bn {
+            Some(bn) => bn.forward_t(&x, true, 0, self.n),
+            None => x,
+        }
+    }
+
+    /// `obs` `[N, M, O]`, `act` `[N, M, A]` → `[2, N, M]` (BatchNorm in training mode:
+    /// the statistics of these `M` rows, as every call of OMAR's critic).
+    pub fn both(&self, obs: &Tensor, act: &Tensor) -> Tensor {
+        let x = self.input(obs, act);
+        let s = x.size();
+        let x2 = x
+            .unsqueeze(0)
+            .expand([2, s[0], s[1], s[2]], false)
+            .reshape([2 * s[0], s[1], s[2]]);
+        self.mlp.forward(&x2).view([2, s[0], s[1]])
+    }
+
+    /// The first heads only: `[N, M]`.
+    pub fn q1(&self, obs: &Tensor, act: &Tensor) -> Tensor {
+        let x = self.input(obs, act);
+        self.mlp.forward_range(&x, 0, self.n).squeeze_dim(2)
+    }
+
+    /// The observation half of the first layer (input BatchNorm on the `B`
+    /// observations, weights, bias): `[G, B, H]`, `G = 2N` for both heads or `N`
+    /// for the first. For calls on `K` actions per observation (CQL's uniform
+    /// actions, OMAR's samples) the first layer splits exactly into this part,
+    /// computed once per observation, plus an action part: BatchNorm is per
+    /// feature, and an observation repeated `K` times has the same mean and
+    /// (biased) variance as the `B` observations themselves.
+    pub fn obs_part(&self, obs: &Tensor, twins: bool) -> Tensor {
+        let o = obs.size()[2];
+        let xo = match &self.bn {
+            Some(bn) => bn.forward_features_t(obs, true, 0, self.n, 0, o),
+            None => obs.shallow_clone(),
+        };
+        let (xo, g) = if twins {
+            (xo.repeat([2, 1, 1]), 2 * self.n)
+        } else {
+            (xo, self.n)
+        };
+        let (w, b) = self.mlp.layer(0, 0, g);
+        b.baddbmm(&xo, &w.narrow(1, 0, o), 1.0, 1.0)
+    }
+
+    /// Values of `K` actions per observation: `ho` from [`TwinCritic::obs_part`]
+    /// (`[G, B, H]`), `act` `[N, B, K, A]` → `[G, B, K]`.
+    pub fn rep_forward(&self, ho: &Tensor, act: &Tensor) -> Tensor {
+        let s = act.size();
+        let (n, b, k, a) = (s[0], s[1], s[2], s[3]);
+        let g = ho.size()[0];
+        let o = self.mlp.sizes[0] - a;
+        let xa = act.reshape([n, b * k, a]);
+        let xa = match &self.bn {
+            Some(bn) => bn.forward_features_t(&xa, true, 0, n, o, a),
+            None => xa,
+        };
+        let xa = if g == 2 * n { xa.repeat([2, 1, 1]) } else { xa };
+        let (w, _) = self.mlp.layer(0, 0, g);
+        let ha = xa.bmm(&w.narrow(1, o, a));
+        let h = (ha.view([g, b, k, -1]) + ho.unsqueeze(2)).view([g, b * k, -1]);
+        self.mlp.forward_from(h, 1, 0, g).view([g, b, k])
+    }
+
+    pub fn params(&self) -> Vec<&Tensor> {
+        let mut v = self.mlp.params();
+        if let Some(bn) = &self.bn {
+            v.push(&bn.weight);
+            v.push(&bn.bias);
+        }
+        v
+    }
+
+    /// Parameters and BatchNorm statistics.
+    pub fn state(&self) -> Vec<&Tensor> {
+        let mut v = self.params();
+        if let Some(bn) = &self.bn {
+            v.push(&bn.running_mean);
+            v.push(&bn.running_var);
+        }
+        v
+    }
+
+    pub fn soft_update_from(&self, src: &TwinCritic, tau: f64) {
+        soft_update(&self.mlp, &src.mlp, tau);
+        if let (Some(t), Some(s)) = (&self.bn, &src.bn) {
+            tch::no_grad(|| {
+                let _ = t.weight.shallow_clone().lerp_(&s.weight, tau);
+                let _ = t.bias.shallow_clone().lerp_(&s.bias, tau);
+            });
+        }
+    }
+
+    pub fn copy_from(&self, src: &TwinCritic) {
+        hard_update(&self.mlp, &src.mlp);
+        tch::no_grad(|| {
+            for (t, s) in self.state().into_iter().zip(src.state()) {
+                t.shallow_clone().copy_(s);
+            }
+        });
+    }
+}
+
+/// Actors, twin critics, their targets and Adam optimisers.
+pub struct ActorCritic {
+    pub n: i64,
+    pub actors: Actors,
+    pub target_actors: Actors,
+    pub critic: TwinCritic,
+    pub target_critic: TwinCritic,
+    pub actor_opt: Adam,
+    pub critic_opt: Adam,
+    pub grad_clip: f64,
+    pub tau: f64,
+}
+
+impl ActorCritic {
+    /// Actors on observations of width `obs_dim`; critics on `(o_i, a_i)`.
+    pub fn new(cfg: &TrainConfig, n: i64, obs_dim: i64, act_dim: i64) -> ActorCritic {
+        let h = cfg.hidden;
+        let actors = Actors::new(n as usize, obs_dim as usize, act_dim as usize, h, cfg.input_norm);
+        // OMAR's `constrain_out`: the last layer starts in ±3e-3.
+        actors.net.init_last_uniform(3e-3);
+        let target_actors = actors.duplicate();
+        let critic = TwinCritic::new(n, obs_dim + act_dim, h as i64, cfg.input_norm);
+        let target_critic = TwinCritic::new(n, obs_dim + act_dim, h as i64, cfg.input_norm);
+        target_critic.copy_from(&critic);
+        let actor_opt = Adam::for_vars(actors.vs.trainable_variables(), cfg.lr);
+        let critic_opt = Adam::for_vars(critic.vs.trainable_variables(), cfg.lr);
+        ActorCritic {
+            n,
+            actors,
+            target_actors,
+            critic,
+            target_critic,
+            actor_opt,
+            critic_opt,
+            grad_clip: cfg.grad_clip,
+            tau: cfg.target_tau,
+        }
+    }
+
+    /// One clipped Adam step of the critics on `loss` (the sum of the agents' losses).
+    pub fn critic_step(&mut self, loss: &Tensor) {
+        self.critic_opt.zero_grad();
+        loss.backward();
+        clip_grad_norm_per_group(&self.critic.params(), self.n, self.grad_clip);
+        self.critic_opt.step();
+    }
+
+    /// One clipped Adam step of the actors on `loss` (the sum of the agents' losses).
+    pub fn actor_step(&mut self, loss: &Tensor) {
+        self.actor_opt.zero_grad();
+        self.critic_opt.zero_grad();
+        loss.backward();
+        clip_grad_norm_per_group(&self.actors.net.params(), self.n, self.grad_clip);
+        self.actor_opt.step();
+    }
+
+    /// `θ' ← (1 − τ) θ' + τ θ` for actors and critics (parameters only, as OMAR).
+    pub fn update_targets(&self) {
+        soft_update(&self.target_actors.net, &self.actors.net, self.tau);
+        self.target_critic.soft_update_from(&self.critic, self.tau);
+    }
+
+    /// Named tensors for a checkpoint (shallow: loading copies into them).
+    pub fn state(&self) -> Vec<(String, Tensor)> {
+        let mut v = Vec::new();
+        let mut add = |prefix: &str, ts: Vec<&Tensor>| {
+            for (k, t) in ts.into_iter().enumerate() {
+                v.push((format!("{prefix}.{k}"), t.shallow_clone()));
+            }
+        };
+        add("actor", self.actors.net.state());
+        add("target_actor", self.target_actors.net.state());
+        add("critic", self.critic.state());
+        add("target_critic", self.target_critic.state());
+        v.extend(self.actor_opt.state("actor_adam"));
+        v.extend(self.critic_opt.state("critic_adam"));
+        v
+    }
+}
+
+/// Per-agent mean over every dimension but the agent one, summed over agents:
+/// `x` `[N, ...]` → scalar. Each agent's loss is then its own mean, as if it had
+/// its own optimiser (gradients do not mix across agents).
+pub fn agent_mean_sum(x: &Tensor) -> Tensor {
+    let n = x.size()[0];
+    x.reshape([n, -1]).mean_dim(1, false, Kind::Float).sum(Kind::Float)
+}
+
+/// `f64` of a scalar tensor (NaN when it has none).
+pub fn scalar(t: &Tensor) -> f64 {
+    f64::try_from(t).unwrap_or(f64::NAN)
+}
+
+/// Loss terms of one update round, averaged over agents.
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct Terms {
+    pub critic: f64,
+    pub actor: f64,
+    /// The CQL regulariser (before alpha), I-CQL and OMAR.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cql: Option<f64>,
+    /// OMAR: mean squared distance of the policy to the zeroth-order action.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mimic: Option<f64>,
+    pub q_mean: f64,
+}

@@ -1,0 +1,65 @@
+//! I-CQL: independent TD3-style learners with the conservative (CQL) regulariser.
+//!
+//! For every agent `i` at once (agents batched), on its own `(o_i, a_i)` and its
+//! reward `r_i` (the team reward, the true or the MACCA-assigned one):
+//!
+//!   y_i   = r_i + γ (1 − d) min_k Q'_{i,k}(o'_i, π'_i(o'_i))
+//!   L_Q   = Σ_k E[(Q_{i,k}(o_i, a_i) − y_i)²]
+//!         + α Σ_k E[ log Σ_{j=1..M} exp(Q_{i,k}(o_i, ã_j) − log 0.5^A) − Q_{i,k}(o_i, a_i) ],
+//!           ã_j ~ U[−1, 1]^A   (M = 10 uniform actions, one batched critic call)
+//!   J_π   = −E[Q_{i,1}(o_i, π_i(o_i))] + 1e-3 E[π_i(o_i)²]
+//!
+//! then soft target updates (OMAR's offline MATD3 with `cql = True`: no target
+//! smoothing, no policy delay).
+
+use tch::{Kind, Tensor};
+
+use crate::common::{agent_mean_sum, scalar, ActorCritic, Terms};
+use crate::config::TrainConfig;
+use crate::data::Batch;
+
+/// The critics' step of I-CQL and OMAR: returns (TD loss, CQL term, mean Q) per agent.
+pub fn cql_critic_update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, r: &Tensor) -> (f64, f64, f64) {
+    let y = tch::no_grad(|| {
+        let a2 = ac.target_actors.forward(&b.next_obs);
+        let q2 = ac.target_critic.both(&b.next_obs, &a2).min_dim(0, false).0; // [N, B]
+        r + q2 * b.not_done.unsqueeze(0) * cfg.gamma
+    });
+    let q = ac.critic.both(&b.obs, &b.act); // [2, N, B]
+    let td = agent_mean_sum(&(&q - y.unsqueeze(0)).square().transpose(0, 1).contiguous()) * 2.0;
+    let mut loss = td.shallow_clone();
+    let mut cql_v = 0.0;
+    if cfg.cql_alpha > 0.0 {
+        let (n, bsz) = (ac.n, b.obs.size()[1]);
+        let a_dim = b.act.size()[2];
+        let m = cfg.cql_samples as i64;
+        let rand_a = Tensor::empty([n, bsz, m, a_dim], (Kind::Float, tch::Device::Cpu)).uniform_(-1.0, 1.0);
+        let log_pi = (0.5f64).powi(a_dim as i32).ln();
+        let ho = ac.critic.obs_part(&b.obs, true);
+        let rq = ac.critic.rep_forward(&ho, &rand_a).view([2, n, bsz, m]);
+        let lse = (rq - log_pi).logsumexp([3], false); // [2, N, B]
+        let cql = agent_mean_sum(&(lse - &q).transpose(0, 1).contiguous()) * 2.0;
+        cql_v = scalar(&cql) / (2.0 * n as f64);
+        loss += cql * cfg.cql_alpha;
+    }
+    ac.critic_step(&loss);
+    let n = ac.n as f64;
+    (scalar(&td) / (2.0 * n), cql_v, scalar(&q.mean(Kind::Float)))
+}
+
+/// One I-CQL update round of every agent on rewards `r` `[N, B]`.
+pub fn update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, r: &Tensor) -> Terms {
+    let (critic, cql, q_mean) = cql_critic_update(ac, cfg, b, r);
+    let pi = ac.actors.forward(&b.obs);
+    let q1 = ac.critic.q1(&b.obs, &pi);
+    let loss = -agent_mean_sum(&q1) + agent_mean_sum(&pi.square()) * 1e-3;
+    ac.actor_step(&loss);
+    ac.update_targets();
+    Terms {
+        critic,
+        actor: scalar(&loss) / ac.n as f64,
+        cql: Some(cql),
+        mimic: None,
+        q_mean,
+    }
+}

@@ -1,0 +1,68 @@
+//! OMAR: I-CQL critics with the actor rectified towards a better action found by
+//! zeroth-order search on the agent's own critic (Pan et al. 2022).
+//!
+//! For every agent `i` (agents batched) and observation `o_i`, starting from
+//! μ = μ0, σ = σ0 per action dimension, `iters` times:
+//!   â_j ~ clip(N(μ, σ²), ±1), j = 1..K           (K samples, one critic call)
+//!   w_j = softmax_j Q_{i,1}(o_i, â_j)
+//!   μ ← Σ_j w_j â_j,   σ ← sqrt(mean_j (â_j − μ)²)
+//! then a* = the best of the last samples, or π_i(o_i) if its Q is higher, and
+//!   J_π = τ E[‖π_i(o_i) − a*‖²] − (1 − τ) E[Q_{i,1}(o_i, π_i(o_i))] + 1e-3 E[π_i(o_i)²]
+//! (τ: `omar_coe`, OMAR's per-task table; the critics' step is I-CQL's).
+
+use tch::{Kind, Tensor};
+
+use crate::common::{agent_mean_sum, scalar, ActorCritic, Terms};
+use crate::config::TrainConfig;
+use crate::data::Batch;
+use crate::icql::cql_critic_update;
+
+/// The rectification target `a*` `[N, B, A]` for policy actions `pi` with values `pi_q` `[N, B]`.
+pub fn zeroth_order_target(ac: &ActorCritic, cfg: &TrainConfig, obs: &Tensor, pi: &Tensor, pi_q: &Tensor) -> Tensor {
+    tch::no_grad(|| {
+        let s = pi.size();
+        let (n, bsz, a) = (s[0], s[1], s[2]);
+        let k = cfg.omar_samples as i64;
+        // The observations' half of the critic's first layer, once for every iteration.
+        let ho = ac.critic.obs_part(obs, false);
+        let opts = (Kind::Float, tch::Device::Cpu);
+        let mut mu = Tensor::full([n, bsz, 1, a], cfg.omar_mu, opts);
+        let mut sigma = Tensor::full([n, bsz, 1, a], cfg.omar_sigma, opts);
+        let mut samples = Tensor::zeros([n, bsz, k, a], opts);
+        let mut q = Tensor::zeros([n, bsz, k], opts);
+        for _ in 0..cfg.omar_iters {
+            samples = (Tensor::randn([n, bsz, k, a], opts) * &sigma + &mu).clamp(-1.0, 1.0);
+            q = ac.critic.rep_forward(&ho, &samples);
+            let w = q.softmax(2, Kind::Float).unsqueeze(3);
+            mu = (&w * &samples).sum_dim_intlist(2, true, Kind::Float);
+            sigma = (&samples - &mu).square().mean_dim(2, true, Kind::Float).sqrt();
+        }
+        let (top_q, top_i) = q.max_dim(2, true); // [N, B, 1]
+        let top_a = samples
+            .gather(2, &top_i.unsqueeze(3).expand([n, bsz, 1, a], false), false)
+            .squeeze_dim(2);
+        let pol_better = pi_q.unsqueeze(2).ge_tensor(&top_q).squeeze_dim(2).unsqueeze(2); // [N, B, 1]
+        pi.detach().where_self(&pol_better, &top_a)
+    })
+}
+
+/// One OMAR update round of every agent on rewards `r` `[N, B]`.
+pub fn update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, r: &Tensor) -> Terms {
+    let (critic, cql, q_mean) = cql_critic_update(ac, cfg, b, r);
+    let pi = ac.actors.forward(&b.obs);
+    let pi_q = ac.critic.q1(&b.obs, &pi);
+    let target = zeroth_order_target(ac, cfg, &b.obs, &pi, &pi_q.detach());
+    let mimic = agent_mean_sum(&(&pi - target).square());
+    let loss =
+        &mimic * cfg.omar_coe - agent_mean_sum(&pi_q) * (1.0 - cfg.omar_coe) + agent_mean_sum(&pi.square()) * 1e-3;
+    ac.actor_step(&loss);
+    ac.update_targets();
+    let n = ac.n as f64;
+    Terms {
+        critic,
+        actor: scalar(&loss) / n,
+        cql: Some(cql),
+        mimic: Some(scalar(&mimic) / n),
+        q_mean,
+    }
+}

@@ -1,0 +1,134 @@
+//! Where each agent's reward comes from: the team reward (every agent gets
+//! `R_t`), the dataset's true individual rewards (oracle), or the MACCA causal
+//! model, trained alternately with the policy (TCPA: one step of `L_m` on every
+//! sampled batch, then `r_hat = assign(batch)`) or before it (TCB).
+
+use std::path::Path;
+
+use macca_causal::{CausalModel, FitProgress, Prepared};
+use macca_data::Dataset;
+use tch::Tensor;
+
+use crate::config::{RewardMode, Schedule, TrainConfig};
+use crate::data::{Batch, OfflineData};
+use crate::LearnError;
+
+pub enum RewardSource {
+    Team,
+    Individual,
+    Macca {
+        model: Box<CausalModel>,
+        /// TCB: `r_hat` for every dataset row `[T, N]`, from the frozen model.
+        assigned: Option<Tensor>,
+        /// Mean `L_m` reward term of the causal steps since the last report (TCPA).
+        mse_sum: f64,
+        mse_count: usize,
+    },
+}
+
+impl RewardSource {
+    /// Builds the source for `cfg`; reward mode `macca` builds (TCPA; on `resume`
+    /// loads the checkpointed model from `causal_dir`) or fits (TCB, or loads a
+    /// fitted model from `causal_dir` when it holds one) the causal model.
+    pub fn new(
+        cfg: &TrainConfig,
+        ds: &Dataset,
+        data: &OfflineData,
+        causal_dir: Option<&Path>,
+        resume: bool,
+        progress: &mut dyn FitProgress,
+    ) -> Result<RewardSource, LearnError> {
+        Ok(match cfg.reward {
+            RewardMode::Team => RewardSource::Team,
+            RewardMode::Individual => {
+                if data.individual.is_none() {
+                    return Err(LearnError::BadInput(format!(
+                        "--reward individual needs the dataset's individual_rewards, which dataset ({} {}) does not have",
+                        ds.card.env, ds.card.tier
+                    )));
+                }
+                RewardSource::Individual
+            }
+            RewardMode::Macca => {
+                let mut ccfg = cfg.causal.clone();
+                ccfg.seed = cfg.seed;
+                let (model, assigned) = match cfg.schedule {
+                    Schedule::Tcpa => match causal_dir {
+                        Some(dir) if resume && dir.join("model.json").is_file() => {
+                            let m = CausalModel::load(dir)?;
+                            m.check_dataset(&ds.card, "the dataset")?;
+                            (m, None)
+                        }
+                        _ => {
+                            let prepared = Prepared::new(ds)?;
+                            (CausalModel::for_dataset(&ds.card, &prepared, &ccfg)?, None)
+                        }
+                    },
+                    Schedule::Tcb => {
+                        let fitted = match causal_dir {
+                            Some(dir) if dir.join("model.json").is_file() && dir.join("masks.json").is_file() => {
+                                let m = CausalModel::load(dir)?;
+                                m.check_dataset(&ds.card, "the dataset")?;
+                                m
+                            }
+                            _ => macca_causal::fit(ds, &ccfg, causal_dir, progress)?.model,
+                        };
+                        let r = fitted.assign_all(&data.state, &data.joint_action)?;
+                        (fitted, Some(r))
+                    }
+                };
+                RewardSource::Macca {
+                    model: Box::new(model),
+                    assigned,
+                    mse_sum: 0.0,
+                    mse_count: 0,
+                }
+            }
+        })
+    }
+
+    /// The rewards `[N, B]` of batch `b` (TCPA: after one causal-model step on it).
+    pub fn rewards(&mut self, b: &Batch, n: i64) -> Result<Tensor, LearnError> {
+        Ok(match self {
+            RewardSource::Team => b.team.unsqueeze(0).expand([n, -1], false),
+            RewardSource::Individual => b.individual.as_ref().expect("checked at construction").transpose(0, 1),
+            RewardSource::Macca { assigned: Some(r), .. } => r.index_select(0, &b.rows).transpose(0, 1),
+            RewardSource::Macca {
+                model,
+                assigned: None,
+                mse_sum,
+                mse_count,
+            } => {
+                let m = model
+                    .train_step(&b.state, &b.joint_action, &b.team)
+                    .map_err(|e| match e {
+                        macca_causal::CausalError::Diverged(m) => LearnError::Diverged(m),
+                        e => e.into(),
+                    })?;
+                *mse_sum += m.mse;
+                *mse_count += 1;
+                model.assign(&b.state, &b.joint_action).transpose(0, 1)
+            }
+        })
+    }
+
+    /// Mean causal-model reward loss since the last call (TCPA), if any.
+    pub fn take_causal_mse(&mut self) -> Option<f64> {
+        match self {
+            RewardSource::Macca { mse_sum, mse_count, .. } if *mse_count > 0 => {
+                let v = *mse_sum / *mse_count as f64;
+                *mse_sum = 0.0;
+                *mse_count = 0;
+                Some(v)
+            }
+            _ => None,
+        }
+    }
+
+    pub fn model(&self) -> Option<&CausalModel> {
+        match self {
+            RewardSource::Macca { model, .. } => Some(model),
+            _ => None,
+        }
+    }
+}

@@ -1,0 +1,313 @@
+#![allow(clippy::result_large_err)]
+//! Behaviour of the offline learners: exact invariants of the batched critic,
+//! learning on a small offline problem with a known best action, exact resumption.
+
+use std::sync::Mutex;
+
+use macca_data::{ActionSpace, Card, Dataset, Metric, FORMAT_NAME, FORMAT_VERSION};
+use macca_envs::{BatchEnv, Scenario};
+use macca_learn::common::TwinCritic;
+use macca_learn::data::{Batch, OfflineData};
+use macca_learn::rewards::RewardSource;
+use macca_learn::run::{Learner, RunOptions};
+use macca_learn::{Algo, LearnError, RewardMode, TrainConfig};
+use tch::{Kind, Tensor};
+
+/// libtorch's generator is global to the process: tests that draw from it run one at a time.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn max_abs(a: &Tensor, b: &Tensor) -> f64 {
+    f64::try_from((a - b).abs().max()).unwrap()
+}
+
+#[test]
+fn split_first_layer_equals_the_repeated_batch() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    tch::manual_seed(7);
+    let (n, b, k, o, a) = (3, 64, 10, 5, 2);
+    let c = TwinCritic::new(n, o + a, 16, true);
+    let opts = (Kind::Float, tch::Device::Cpu);
+    let obs = Tensor::randn([n, b, o], opts) * 3.0 + 1.0;
+    let act = Tensor::rand([n, b, k, a], opts) * 2.0 - 1.0;
+    let obs_rep = obs.unsqueeze(2).expand([n, b, k, o], false).reshape([n, b * k, o]);
+    let want = c.both(&obs_rep, &act.reshape([n, b * k, a])).view([2, n, b, k]);
+    let got = c.rep_forward(&c.obs_part(&obs, true), &act).view([2, n, b, k]);
+    let d = max_abs(&want, &got);
+    assert!(d < 1e-4, "both heads: max difference {d}");
+    let want1 = c.q1(&obs_rep, &act.reshape([n, b * k, a])).view([n, b, k]);
+    let got1 = c.rep_forward(&c.obs_part(&obs, false), &act);
+    let d1 = max_abs(&want1, &got1);
+    assert!(d1 < 1e-4, "first heads: max difference {d1}");
+    // And the heads differ (the comparison is not trivially true).
+    assert!(max_abs(&want.get(0), &want.get(1)) > 1e-3);
+}
+
+/// An offline bandit: 2 agents, `o_i` uniform in [-1, 1]^3, best action
+/// `a*_i = tanh(M_i o_i)`, reward `r_i = -|a_i - a*_i|^2`, behaviour actions `a*_i`
+/// plus N(0, 0.4) noise, one-step episodes. Team reward `r_1 + r_2`.
+fn bandit(t: usize, seed: u64) -> (Dataset, Tensor) {
+    let (n, o, a) = (2usize, 3usize, 2usize);
+    let mut rng = macca_envs::Rng::new(seed, 0);
+    let m: Vec<f32> = (0..n * a * o).map(|_| rng.uniform_f32(-1.5, 1.5)).collect();
+    let best = |i: usize, ob: &[f32], k: usize| -> f32 {
+        let row = &m[(i * a + k) * o..(i * a + k + 1) * o];
+        row.iter().zip(ob).map(|(w, x)| w * x).sum::<f32>().tanh()
+    };
+    let mut obs = vec![0f32; t * n * o];
+    let mut act = vec![0f32; t * n * a];
+    let mut ind = vec![0f32; t * n];
+    let mut team = vec![0f32; t];
+    for s in 0..t {
+        for i in 0..n {
+            let ob: Vec<f32> = (0..o).map(|_| rng.uniform_f32(-1.0, 1.0)).collect();
+            let mut r = 0.0;
+            for k in 0..a {
+                let b = best(i, &ob, k);
+                let noise =
+                    0.4 * (rng.uniform_f32(-1.0, 1.0) + rng.uniform_f32(-1.0, 1.0) + rng.uniform_f32(-1.0, 1.0));
+                let x = (b + noise).clamp(-1.0, 1.0);
+                act[(s * n + i) * a + k] = x;
+                r -= (x - b) * (x - b);
+            }
+            obs[(s * n + i) * o..(s * n + i + 1) * o].copy_from_slice(&ob);
+            ind[s * n + i] = r;
+            team[s] += r;
+        }
+    }
+    let zero = macca_data::ReturnStats::of(&[]);
+    let card = Card {
+        format: FORMAT_NAME.into(),
+        version: FORMAT_VERSION,
+        env: "bandit".into(),
+        tier: "medium".into(),
+        seed: Some(seed),
+        n_agents: n,
+        obs_dims: vec![o; n],
+        obs_features: vec![(0..o).map(|k| format!("x{k}")).collect(); n],
+        action_space: ActionSpace {
+            kind: "continuous".into(),
+            dim: a,
+            low: -1.0,
+            high: 1.0,
+        },
+        state_dim: None,
+        episode_length: 1,
+        transitions: t,
+        episodes: t,
+        team_reward: "sum of the agents' individual rewards".into(),
+        metric: Metric::MeanIndividual,
+        returns: macca_data::Returns {
+            metric: zero,
+            team: zero,
+        },
+        reference_scores: Default::default(),
+        behaviour_policy: "best action plus noise".into(),
+        macca_version: "test".into(),
+        true_parents: None,
+        extra: Default::default(),
+    };
+    let ds = Dataset {
+        card,
+        next_obs: obs.clone(),
+        obs,
+        actions: act,
+        team_reward: team,
+        individual_rewards: Some(ind),
+        terminals: vec![1; t],
+        truncations: vec![0; t],
+        state: None,
+        next_state: None,
+    };
+    // Held-out observations and their best actions, [n, 500, o] and [n, 500, a].
+    let h = 500;
+    let mut ho = vec![0f32; n * h * o];
+    let mut hb = vec![0f32; n * h * a];
+    for i in 0..n {
+        for s in 0..h {
+            let ob: Vec<f32> = (0..o).map(|_| rng.uniform_f32(-1.0, 1.0)).collect();
+            for k in 0..a {
+                hb[(i * h + s) * a + k] = best(i, &ob, k);
+            }
+            ho[(i * h + s) * o..(i * h + s + 1) * o].copy_from_slice(&ob);
+        }
+    }
+    let held = Tensor::cat(
+        &[
+            Tensor::from_slice(&ho).view([n as i64, h as i64, o as i64]),
+            Tensor::from_slice(&hb).view([n as i64, h as i64, a as i64]),
+        ],
+        2,
+    );
+    (ds, held)
+}
+
+/// Mean squared distance of the actors' (evaluation-mode) actions to the best actions.
+fn policy_error(l: &Learner, held: &Tensor) -> f64 {
+    let obs = held.narrow(2, 0, 3);
+    let best = held.narrow(2, 3, 2);
+    tch::no_grad(|| f64::try_from((l.ac.actors.forward_eval(&obs) - best).square().mean(Kind::Float)).unwrap())
+}
+
+fn learns(algo: Algo, reward: RewardMode, input_norm: bool) -> (f64, f64) {
+    let (ds, held) = bandit(4000, 1);
+    let data = OfflineData::new(&ds).unwrap();
+    let mut cfg = TrainConfig::for_task(algo, reward, "bandit", "medium");
+    cfg.batch = 256;
+    cfg.lr = 3e-3;
+    cfg.input_norm = input_norm;
+    cfg.causal.batch_size = 256;
+    cfg.causal.hidden = 64;
+    cfg.causal.mask_hidden = 64;
+    tch::manual_seed(0);
+    let mut src = RewardSource::new(&cfg, &ds, &data, None, false, &mut macca_causal::NoProgress).unwrap();
+    let mut l = Learner::new(&cfg, &data);
+    let mut b = Batch::new(&data, cfg.batch);
+    let before = policy_error(&l, &held);
+    let rounds: usize = std::env::var("BANDIT_ROUNDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(300);
+    for k in 0..rounds {
+        if std::env::var("BANDIT_ROUNDS").is_ok() && k % 100 == 0 {
+            eprintln!("  {algo:?} {reward:?} round {k}: {:.4}", policy_error(&l, &held));
+        }
+        macca_learn::run::seed_round(0, k);
+        b.sample(&data);
+        let r = src.rewards(&b, data.n).unwrap();
+        let t = l.update(&b, &r);
+        assert!(t.critic.is_finite() && t.actor.is_finite());
+    }
+    (before, policy_error(&l, &held))
+}
+
+/// Without the input BatchNorm every learner (and MACCA's assigned rewards)
+/// finds the best action within 300 rounds.
+#[test]
+fn every_learner_finds_the_best_action_of_an_offline_bandit() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let only = std::env::var("BANDIT_ONLY").ok();
+    for (algo, reward) in [
+        (Algo::Icql, RewardMode::Individual),
+        (Algo::Omar, RewardMode::Individual),
+        (Algo::Maicq, RewardMode::Individual),
+        (Algo::Maicq, RewardMode::Team),
+        (Algo::Omar, RewardMode::Macca),
+    ] {
+        if only
+            .as_ref()
+            .is_some_and(|o| !format!("{algo:?}{reward:?}").contains(o.as_str()))
+        {
+            continue;
+        }
+        let (before, after) = learns(algo, reward, false);
+        eprintln!("{algo:?} {reward:?}: policy error {before:.4} -> {after:.4}");
+        assert!(
+            after < 0.2 * before && after < 0.06,
+            "{algo:?} {reward:?}: policy error {before:.4} -> {after:.4}"
+        );
+    }
+}
+
+/// With OMAR's input BatchNorm in training mode (the default, as the reference)
+/// the critic sees each batch's actions normalised by that batch's own
+/// statistics, which blunts the policy's gradient: learning is much slower, but
+/// the policy still improves.
+#[test]
+fn the_reference_batchnorm_still_learns_the_bandit() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    for algo in [Algo::Icql, Algo::Omar] {
+        let (before, after) = learns(algo, RewardMode::Individual, true);
+        eprintln!("{algo:?} with BatchNorm: policy error {before:.4} -> {after:.4}");
+        assert!(
+            after < 0.7 * before,
+            "{algo:?} with BatchNorm: policy error {before:.4} -> {after:.4}"
+        );
+    }
+}
+
+fn tiny_cn(dir: &std::path::Path) -> Dataset {
+    let scn = Scenario::from_id("cn").unwrap();
+    let mut env = BatchEnv::new(scn, 20, 3).unwrap();
+    let mut policy = macca_envs::RandomPolicy::new(5);
+    let meta = macca_data::CollectMeta {
+        tier: "random".into(),
+        seed: 3,
+        behaviour: None,
+        reference_scores: macca_data::ReferenceScores {
+            random: Some(150.0),
+            expert: Some(550.0),
+        },
+        extra: Default::default(),
+    };
+    let ds = macca_data::collect(&mut env, &mut policy, 100, &meta).unwrap();
+    ds.save(dir, true).unwrap();
+    ds
+}
+
+#[test]
+fn an_interrupted_run_resumes_to_the_same_numbers() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = std::env::temp_dir().join(format!("macca-resume-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let ds = tiny_cn(&tmp.join("data"));
+    for (algo, reward) in [
+        (Algo::Omar, RewardMode::Team),
+        (Algo::Maicq, RewardMode::Team),
+        (Algo::Icql, RewardMode::Macca),
+    ] {
+        let mut cfg = TrainConfig::for_task(algo, reward, "cn", "random");
+        cfg.rounds = 30;
+        cfg.batch = 64;
+        cfg.eval_every = 10;
+        cfg.eval_episodes = 3;
+        cfg.checkpoint_every = 10;
+        cfg.causal.batch_size = 64;
+        cfg.causal.hidden = 32;
+        cfg.causal.mask_hidden = 32;
+        let run = |name: &str, stop: Option<usize>| {
+            let mut env = macca_nn::behaviour::env_with_prey(&Scenario::from_id("cn").unwrap(), 3, 0, None).unwrap();
+            let out = tmp.join(name);
+            let opts = RunOptions {
+                out: Some(&out),
+                dataset_label: "tiny".into(),
+                fresh: false,
+                stop_after: stop,
+            };
+            macca_learn::train(&ds, &cfg, &mut env, &opts, &mut macca_learn::run::Quiet)
+        };
+        let whole = run(&format!("{algo:?}-whole"), None).unwrap();
+        let first = run(&format!("{algo:?}-split"), Some(20));
+        assert!(matches!(first, Err(LearnError::Interrupted(_))), "{algo:?}: {first:?}");
+        let resumed = run(&format!("{algo:?}-split"), None).unwrap();
+        let a = macca_learn::run::read_curve(&tmp.join(format!("{algo:?}-whole"))).unwrap();
+        let b = macca_learn::run::read_curve(&tmp.join(format!("{algo:?}-split"))).unwrap();
+        let rets = |c: &[macca_learn::run::EvalRow]| c.iter().map(|r| (r.round, r.ret)).collect::<Vec<_>>();
+        assert_eq!(rets(&a), rets(&b), "{algo:?} {reward:?}: curves differ after resuming");
+        assert_eq!(whole.final_return, resumed.final_return);
+        assert_eq!(a.len(), 4);
+        // A different configuration is refused.
+        let mut other = cfg.clone();
+        other.lr = 0.02;
+        let out = tmp.join(format!("{algo:?}-other"));
+        let mut env = macca_nn::behaviour::env_with_prey(&Scenario::from_id("cn").unwrap(), 3, 0, None).unwrap();
+        let opts = RunOptions {
+            out: Some(&out),
+            dataset_label: "tiny".into(),
+            fresh: false,
+            stop_after: Some(10),
+        };
+        let _ = macca_learn::train(&ds, &cfg, &mut env, &opts, &mut macca_learn::run::Quiet);
+        let opts = RunOptions {
+            out: Some(&out),
+            dataset_label: "tiny".into(),
+            fresh: false,
+            stop_after: None,
+        };
+        let e = macca_learn::train(&ds, &other, &mut env, &opts, &mut macca_learn::run::Quiet).unwrap_err();
+        assert!(
+            matches!(e, LearnError::Mismatch(_)) && e.to_string().contains("different configuration"),
+            "{e}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&tmp);
+}
