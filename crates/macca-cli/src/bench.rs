@@ -27,6 +27,17 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 20)]
         iterations: usize,
     },
+    /// Seconds for OMAR and MACCA-OMAR runs on a CN-Expert dataset (evaluations included).
+    Train {
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// Update rounds to time (OMAR's full run is 2,001; fewer are projected to 2,001).
+        #[arg(long, default_value_t = 2001)]
+        rounds: usize,
+        /// Transitions of the CN-Expert dataset collected for it (with the shipped policy).
+        #[arg(long, default_value_t = 1_000_000)]
+        transitions: usize,
+    },
     /// Milliseconds per MATD3 behaviour update round.
     Update {
         #[arg(long, default_value_t = 1)]
@@ -77,6 +88,14 @@ pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
             threads,
         } => {
             bench_collect(&env, transitions, threads)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        BenchCommand::Train {
+            threads,
+            rounds,
+            transitions,
+        } => {
+            bench_train(threads, rounds, transitions)?;
             Ok(ExitCode::SUCCESS)
         }
         BenchCommand::Causal { threads, iterations } => {
@@ -162,4 +181,40 @@ fn group(v: u64) -> String {
         out.push(c);
     }
     out
+}
+
+/// Times OMAR (team reward) and MACCA-OMAR (TCPA) runs of `rounds` update rounds
+/// on a CN-Expert dataset, evaluations included; prints each and its projection
+/// to OMAR's 2,001 rounds.
+fn bench_train(threads: usize, rounds: usize, transitions: usize) -> Result<()> {
+    use macca_learn::{Algo, RewardMode, TrainConfig};
+    macca_nn::set_threads(threads);
+    let dir = std::env::temp_dir().join(format!("macca-bench-train-{}", std::process::id()));
+    crate::behaviour_cmd::collect_into("cn", "expert", transitions, 0, &dir)?;
+    let ds = macca_data::Dataset::load(&dir)?;
+    let _ = std::fs::remove_dir_all(&dir);
+    for reward in [RewardMode::Team, RewardMode::Macca] {
+        let mut cfg = TrainConfig::for_task(Algo::Omar, reward, "cn", "expert");
+        cfg.rounds = rounds;
+        let mut env = crate::learn_cmd::eval_env("cn", cfg.eval_episodes, 0)?;
+        let opts = macca_learn::run::RunOptions {
+            out: None,
+            dataset_label: "bench".into(),
+            fresh: true,
+            stop_after: None,
+        };
+        let start = Instant::now();
+        let s = macca_learn::train(&ds, &cfg, &mut env, &opts, &mut macca_learn::run::Quiet)
+            .map_err(crate::learn_cmd::conv)?;
+        let secs = start.elapsed().as_secs_f64();
+        println!(
+            "bench train: {} on CN-Expert ({} transitions), {rounds} rounds with {} evaluations, {threads} thread(s): {secs:.1} s ({:.1} ms per round; 2,001 rounds: {:.0} s)",
+            s.column,
+            ds.len(),
+            rounds / cfg.eval_every + 1,
+            secs * 1e3 / rounds as f64,
+            secs * 2001.0 / rounds as f64
+        );
+    }
+    Ok(())
 }

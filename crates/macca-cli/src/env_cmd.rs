@@ -127,6 +127,9 @@ pub struct QuickstartArgs {
     /// Where the quickstart writes its dataset and figures.
     #[arg(long, default_value = "runs/quickstart")]
     out: PathBuf,
+    /// Update rounds of the OMAR and MACCA-OMAR runs.
+    #[arg(long, default_value_t = 300)]
+    rounds: usize,
 }
 
 /// What works today, end to end: the conformance check, a random-policy rollout
@@ -152,7 +155,7 @@ pub fn quickstart(a: QuickstartArgs) -> Result<ExitCode> {
     println!("== the causal model on it (a short fit), with its heatmaps");
     let run = a.out.join("causal");
     crate::causal_cmd::run(crate::causal_cmd::CausalCommand::Fit {
-        dataset: ds_dir,
+        dataset: ds_dir.clone(),
         out: run.clone(),
         config: None,
         sets: vec![format!("seed={}", a.seed), "steps=1500".into()],
@@ -160,6 +163,39 @@ pub fn quickstart(a: QuickstartArgs) -> Result<ExitCode> {
         overwrite: true,
     })?;
     crate::causal_cmd::run(crate::causal_cmd::CausalCommand::Plot { run, out: None })?;
+    println!(
+        "== OMAR and MACCA-OMAR on it, briefly ({} update rounds each, 2 threads)",
+        a.rounds
+    );
+    for reward in ["team", "macca"] {
+        let args = crate::learn_cmd::TrainArgs {
+            algo: "omar".into(),
+            reward: reward.into(),
+            dataset: ds_dir.clone(),
+            seed: a.seed,
+            out: a.out.join(format!("omar-{reward}")),
+            config: None,
+            sets: vec![format!("rounds={}", a.rounds), "eval_every=50".into()],
+            threads: 2,
+            fresh: true,
+            quiet: true,
+            stop_after: None,
+        };
+        let s = crate::learn_cmd::train_run(&args)?;
+        println!(
+            "{:>10}: final normalised score {:6.1} (return {:.1}), best {:6.1}, {:.0} s",
+            s.column,
+            s.final_score.unwrap_or(f64::NAN),
+            s.final_return,
+            s.best_score.unwrap_or(f64::NAN),
+            s.seconds
+        );
+    }
+    println!(
+        "runs in {} (curve.png, metrics.jsonl, summary.json); the causal heatmaps in {}",
+        a.out.display(),
+        a.out.join("causal/plots").display()
+    );
     Ok(if ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
 

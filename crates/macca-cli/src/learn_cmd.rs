@@ -413,7 +413,8 @@ pub fn table(args: TableArgs) -> Result<ExitCode> {
         .as_ref()
         .map(|o| PathBuf::from(format!("{}-curves", o.display())));
     let t = macca_learn::table::build(&runs, &args.layout, args.best, curves.as_deref()).map_err(conv)?;
-    print!("{}", t.markdown);
+    // A closed pipe (`| head`) is not an error worth a panic.
+    let _ = std::io::Write::write_all(&mut std::io::stdout(), t.markdown.as_bytes());
     if let Some(o) = &args.out {
         if let Some(dir) = o.parent().filter(|p| !p.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;

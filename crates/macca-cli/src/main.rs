@@ -79,6 +79,7 @@ fn is_bad_input(e: &anyhow::Error) -> bool {
 }
 
 fn main() -> ExitCode {
+    macca_nn::tune_allocator();
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) if !e.use_stderr() => {

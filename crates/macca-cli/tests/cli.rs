@@ -420,3 +420,188 @@ fn behaviour_train_collect_every_tier_and_dataset_info() {
     );
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+/// `macca train` interrupted and resumed, `macca table` on the runs, `macca
+/// sweep` skipping finished runs, and the learners' bad inputs.
+#[test]
+fn train_resume_sweep_table_and_bad_inputs() {
+    let d = tmpdir("train");
+    let data = d.join("cn-random");
+    let o = macca(&[
+        "collect",
+        "--env",
+        "cn",
+        "--tier",
+        "random",
+        "--transitions",
+        "2500",
+        "--out",
+        data.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let run = d.join("omar-team");
+    let train = |extra: &[&str]| {
+        let mut args = vec![
+            "train",
+            "--algo",
+            "omar",
+            "--reward",
+            "team",
+            "--dataset",
+            data.to_str().unwrap(),
+            "--out",
+            run.to_str().unwrap(),
+            "--set",
+            "rounds=20",
+            "--set",
+            "eval_every=10",
+            "--set",
+            "batch=64",
+            "--set",
+            "eval_episodes=3",
+        ];
+        args.extend_from_slice(extra);
+        macca(&args)
+    };
+    let o = train(&["--stop-after", "10"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("stopped after round 10"), "{}", stdout(&o));
+    // Resuming with another configuration is refused.
+    assert_bad_input(&train(&["--set", "lr=0.02"]), "different configuration");
+    let o = train(&[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    assert!(
+        out.contains("OMAR (team reward) on cn random seed 0: 20 rounds"),
+        "{out}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["column"], "OMAR");
+    assert!(summary["final_score"].is_number());
+    assert!(run.join("curve.png").is_file() && run.join("actors.safetensors").is_file());
+    let rows = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
+    let rounds: Vec<u64> = rows
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["round"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect();
+    assert_eq!(rounds, vec![0, 10, 20]);
+    // A finished run is not retrained.
+    assert!(stdout(&train(&[])).contains("already finished"));
+
+    // A sweep of one more run (MA-ICQ), then the table of both.
+    let grid = d.join("grid.toml");
+    let sweep_out = d.join("sweep");
+    std::fs::write(
+        &grid,
+        format!(
+            "algos = [\"maicq\"]\nrewards = [\"team\"]\ndatasets = [\"{}\"]\nseeds = [0]\nout = \"{}\"\n[set]\nrounds = 10\neval_every = 5\nbatch = 64\neval_episodes = 3\n",
+            data.display(),
+            sweep_out.display()
+        ),
+    )
+    .unwrap();
+    let o = macca(&["sweep", grid.to_str().unwrap(), "--workers", "1"]);
+    assert!(o.status.success(), "{}{}", stdout(&o), stderr(&o));
+    let results = std::fs::read_to_string(sweep_out.join("results.jsonl")).unwrap();
+    assert_eq!(results.lines().count(), 1, "{results}");
+    let o = macca(&["sweep", grid.to_str().unwrap()]);
+    assert!(stdout(&o).contains("1 runs, 1 finished, 0 to train"), "{}", stdout(&o));
+    let table = d.join("table");
+    let o = macca(&[
+        "table",
+        run.to_str().unwrap(),
+        sweep_out.to_str().unwrap(),
+        "--out",
+        table.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let csv = std::fs::read_to_string(d.join("table.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        "row,I-CQL,OMAR,MA-ICQ,MACCA-CQL,MACCA-OMAR,MACCA-ICQ"
+    );
+    let row: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(row[0], "Rand(CN)");
+    let score = summary["final_score"].as_f64().unwrap();
+    assert_eq!(row[2], format!("{score:.1} ± 0.0"));
+    assert!(row[3].ends_with(" ± 0.0") && row[1].is_empty() && row[4].is_empty());
+    assert!(d.join("table.md").is_file() && d.join("table.marl-eval.json").is_file());
+
+    // Bad inputs.
+    let ds = data.to_str().unwrap();
+    assert_bad_input(
+        &macca(&[
+            "train",
+            "--algo",
+            "sac",
+            "--dataset",
+            ds,
+            "--out",
+            d.join("x").to_str().unwrap(),
+        ]),
+        "unknown algorithm 'sac'",
+    );
+    assert_bad_input(
+        &macca(&[
+            "train",
+            "--algo",
+            "omar",
+            "--reward",
+            "shapley",
+            "--dataset",
+            ds,
+            "--out",
+            d.join("x").to_str().unwrap(),
+        ]),
+        "unknown reward mode 'shapley'",
+    );
+    assert_bad_input(
+        &macca(&[
+            "train",
+            "--algo",
+            "omar",
+            "--set",
+            "no_such_key=1",
+            "--dataset",
+            ds,
+            "--out",
+            d.join("x").to_str().unwrap(),
+        ]),
+        "unknown key 'no_such_key'",
+    );
+    let sparse = d.join("cn-sparse");
+    let o = macca(&[
+        "collect",
+        "--env",
+        "cn-sparse",
+        "--tier",
+        "random",
+        "--transitions",
+        "500",
+        "--out",
+        sparse.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_bad_input(
+        &macca(&[
+            "train",
+            "--algo",
+            "omar",
+            "--reward",
+            "individual",
+            "--dataset",
+            sparse.to_str().unwrap(),
+            "--out",
+            d.join("y").to_str().unwrap(),
+        ]),
+        "needs the dataset's individual_rewards",
+    );
+    assert!(!d.join("y").exists(), "no partial output");
+    let _ = std::fs::remove_dir_all(&d);
+}

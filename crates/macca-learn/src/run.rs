@@ -257,6 +257,17 @@ pub fn train(
     progress: &mut dyn TrainProgress,
 ) -> Result<RunSummary, LearnError> {
     cfg.validate()?;
+    if cfg.reward == RewardMode::Individual
+        && !ds
+            .individual_rewards
+            .as_ref()
+            .is_some_and(|v| v.iter().all(|x| x.is_finite()))
+    {
+        return Err(LearnError::BadInput(format!(
+            "--reward individual needs the dataset's individual_rewards, which dataset ({} {}) does not have",
+            ds.card.env, ds.card.tier
+        )));
+    }
     let run_cfg = RunConfig {
         dataset: opts.dataset_label.clone(),
         env: ds.card.env.clone(),
