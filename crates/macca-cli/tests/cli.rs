@@ -427,17 +427,7 @@ fn behaviour_train_collect_every_tier_and_dataset_info() {
 fn train_resume_sweep_table_and_bad_inputs() {
     let d = tmpdir("train");
     let data = d.join("cn-random");
-    let o = macca(&[
-        "collect",
-        "--env",
-        "cn",
-        "--tier",
-        "random",
-        "--transitions",
-        "2500",
-        "--out",
-        data.to_str().unwrap(),
-    ]);
+    let o = collect_tiny("cn", "random", 2500, &data);
     assert!(o.status.success(), "{}", stderr(&o));
     let run = d.join("omar-team");
     let train = |extra: &[&str]| {
@@ -534,74 +524,50 @@ fn train_resume_sweep_table_and_bad_inputs() {
     assert!(d.join("table.md").is_file() && d.join("table.marl-eval.json").is_file());
 
     // Bad inputs.
-    let ds = data.to_str().unwrap();
-    assert_bad_input(
-        &macca(&[
+    let x = d.join("x");
+    let bad_train = |extra: &[&str], dataset: &std::path::Path, out: &std::path::Path| {
+        let mut args = vec![
             "train",
-            "--algo",
-            "sac",
             "--dataset",
-            ds,
+            dataset.to_str().unwrap(),
             "--out",
-            d.join("x").to_str().unwrap(),
-        ]),
-        "unknown algorithm 'sac'",
-    );
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        macca(&args)
+    };
+    assert_bad_input(&bad_train(&["--algo", "sac"], &data, &x), "unknown algorithm 'sac'");
     assert_bad_input(
-        &macca(&[
-            "train",
-            "--algo",
-            "omar",
-            "--reward",
-            "shapley",
-            "--dataset",
-            ds,
-            "--out",
-            d.join("x").to_str().unwrap(),
-        ]),
+        &bad_train(&["--algo", "omar", "--reward", "shapley"], &data, &x),
         "unknown reward mode 'shapley'",
     );
     assert_bad_input(
-        &macca(&[
-            "train",
-            "--algo",
-            "omar",
-            "--set",
-            "no_such_key=1",
-            "--dataset",
-            ds,
-            "--out",
-            d.join("x").to_str().unwrap(),
-        ]),
+        &bad_train(&["--algo", "omar", "--set", "no_such_key=1"], &data, &x),
         "unknown key 'no_such_key'",
     );
     let sparse = d.join("cn-sparse");
-    let o = macca(&[
-        "collect",
-        "--env",
-        "cn-sparse",
-        "--tier",
-        "random",
-        "--transitions",
-        "500",
-        "--out",
-        sparse.to_str().unwrap(),
-    ]);
+    let o = collect_tiny("cn-sparse", "random", 500, &sparse);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_bad_input(
-        &macca(&[
-            "train",
-            "--algo",
-            "omar",
-            "--reward",
-            "individual",
-            "--dataset",
-            sparse.to_str().unwrap(),
-            "--out",
-            d.join("y").to_str().unwrap(),
-        ]),
+        &bad_train(&["--algo", "omar", "--reward", "individual"], &sparse, &d.join("y")),
         "needs the dataset's individual_rewards",
     );
     assert!(!d.join("y").exists(), "no partial output");
     let _ = std::fs::remove_dir_all(&d);
+}
+
+/// `macca collect` of a few transitions with the shipped policies.
+fn collect_tiny(env: &str, tier: &str, transitions: usize, out: &std::path::Path) -> Output {
+    let t = transitions.to_string();
+    macca(&[
+        "collect",
+        "--env",
+        env,
+        "--tier",
+        tier,
+        "--transitions",
+        &t,
+        "--out",
+        out.to_str().unwrap(),
+    ])
 }
