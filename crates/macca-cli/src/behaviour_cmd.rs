@@ -24,15 +24,8 @@ pub enum BehaviourCommand {
         /// Directory for behaviour.json and the actors (safetensors).
         #[arg(long)]
         out: PathBuf,
-        /// TOML file of training options (see behaviour.json's `config`).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Override one option, e.g. `--set transitions=500000`.
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        sets: Vec<String>,
-        /// libtorch threads (results are reproducible for a fixed count).
-        #[arg(long, default_value_t = 1)]
-        threads: usize,
+        #[command(flatten)]
+        options: config::Options,
     },
 }
 
@@ -54,15 +47,13 @@ pub fn run(cmd: BehaviourCommand) -> Result<ExitCode> {
             env,
             seed,
             out,
-            config: file,
-            sets,
-            threads,
+            options,
         } => {
             let scn = Scenario::from_id(&env)?;
-            let cfg = config::resolve(default_config(scn.id(), seed), file.as_deref(), &sets)?;
+            let cfg = options.resolve(default_config(scn.id(), seed))?;
             let pb = bar(cfg.transitions as u64, "transitions");
             let mut progress = TrainBar { pb, quiet: false };
-            let b = train_behaviour(scn.id(), &cfg, threads, &mut progress)?;
+            let b = train_behaviour(scn.id(), &cfg, options.threads, &mut progress)?;
             progress.pb.finish_and_clear();
             b.save(&out)?;
             std::fs::write(out.join("config.toml"), config::to_toml(&cfg)?)?;

@@ -25,15 +25,8 @@ pub enum CausalCommand {
         /// Run directory to create: checkpoint, metrics.jsonl, masks.json, config.toml.
         #[arg(long)]
         out: PathBuf,
-        /// TOML file of training options (defaults: the paper's, for the dataset's tier).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Override one option, e.g. `--set graph=fixed` or `--set steps=5000`.
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        sets: Vec<String>,
-        /// libtorch threads (results are reproducible for a fixed count).
-        #[arg(long, default_value_t = 1)]
-        threads: usize,
+        #[command(flatten)]
+        options: config::Options,
         /// Replace `out` if it exists.
         #[arg(long)]
         overwrite: bool,
@@ -137,14 +130,13 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
         CausalCommand::Fit {
             dataset,
             out,
-            config: file,
-            sets,
-            threads,
+            options,
             overwrite,
         } => {
+            let threads = options.threads;
             check_threads(threads)?;
             let ds = Dataset::load(&dataset)?;
-            let cfg = config::resolve(CausalConfig::for_tier(&ds.card.tier), file.as_deref(), &sets)?;
+            let cfg = options.resolve(CausalConfig::for_tier(&ds.card.tier))?;
             cfg.validate().map_err(conv)?;
             refuse_existing(&out, overwrite)?;
             if out.is_file() {

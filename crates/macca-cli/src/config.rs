@@ -59,6 +59,27 @@ fn parse_value(s: &str) -> Value {
     serde_json::from_str(s).unwrap_or_else(|_| Value::String(s.to_string()))
 }
 
+/// The configuration options of every command that trains something.
+#[derive(clap::Args, Clone, Debug)]
+pub struct Options {
+    /// TOML file of options (defaults: the command's own; every run saves the resolved configuration).
+    #[arg(long)]
+    pub config: Option<std::path::PathBuf>,
+    /// Override one option, e.g. `--set seed=1` or `--set causal.steps=5000`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// libtorch threads (results are reproducible for a fixed count).
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+}
+
+impl Options {
+    /// `defaults`, then `--config`, then each `--set`.
+    pub fn resolve<T: Serialize + DeserializeOwned>(&self, defaults: T) -> Result<T> {
+        resolve(defaults, self.config.as_deref(), &self.sets)
+    }
+}
+
 /// `defaults`, then the TOML `file`, then each `key=value` of `sets`.
 pub fn resolve<T: Serialize + DeserializeOwned>(defaults: T, file: Option<&Path>, sets: &[String]) -> Result<T> {
     let mut v = serde_json::to_value(&defaults)?;

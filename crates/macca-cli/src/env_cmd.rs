@@ -157,9 +157,11 @@ pub fn quickstart(a: QuickstartArgs) -> Result<ExitCode> {
     crate::causal_cmd::run(crate::causal_cmd::CausalCommand::Fit {
         dataset: ds_dir.clone(),
         out: run.clone(),
-        config: None,
-        sets: vec![format!("seed={}", a.seed), "steps=1500".into()],
-        threads: 1,
+        options: crate::config::Options {
+            config: None,
+            sets: vec![format!("seed={}", a.seed), "steps=1500".into()],
+            threads: 1,
+        },
         overwrite: true,
     })?;
     crate::causal_cmd::run(crate::causal_cmd::CausalCommand::Plot { run, out: None })?;
@@ -174,9 +176,11 @@ pub fn quickstart(a: QuickstartArgs) -> Result<ExitCode> {
             dataset: ds_dir.clone(),
             seed: a.seed,
             out: a.out.join(format!("omar-{reward}")),
-            config: None,
-            sets: vec![format!("rounds={}", a.rounds), "eval_every=50".into()],
-            threads: 2,
+            options: crate::config::Options {
+                config: None,
+                sets: vec![format!("rounds={}", a.rounds), "eval_every=50".into()],
+                threads: 2,
+            },
             fresh: true,
             quiet: true,
             stop_after: None,

@@ -34,15 +34,10 @@ pub struct TrainArgs {
     /// A run directory holding a checkpoint of the same configuration is resumed.
     #[arg(long)]
     pub out: PathBuf,
-    /// TOML file of training options (defaults: OMAR's, for the dataset's task).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Override one option, e.g. `--set rounds=500` or `--set schedule=tcb`.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub sets: Vec<String>,
-    /// libtorch threads (results are reproducible for a fixed count).
-    #[arg(long, default_value_t = 1)]
-    pub threads: usize,
+    /// `--config`, `--set` (e.g. `--set rounds=500` or `--set schedule=tcb`; defaults: OMAR's,
+    /// for the dataset's task), `--threads`.
+    #[command(flatten)]
+    pub options: config::Options,
     /// Start afresh even if `out` holds a checkpoint.
     #[arg(long)]
     pub fresh: bool,
@@ -84,7 +79,7 @@ pub fn resolve_config(args: &TrainArgs, ds: &Dataset) -> Result<TrainConfig> {
     let algo = Algo::parse(&args.algo).map_err(conv)?;
     let reward = RewardMode::parse(&args.reward).map_err(conv)?;
     let defaults = TrainConfig::for_task(algo, reward, &ds.card.env, &ds.card.tier);
-    let mut cfg: TrainConfig = config::resolve(defaults, args.config.as_deref(), &args.sets)?;
+    let mut cfg: TrainConfig = args.options.resolve(defaults)?;
     cfg.algo = algo;
     cfg.reward = reward;
     cfg.seed = args.seed;
@@ -125,8 +120,8 @@ impl TrainProgress for Bar {
 
 /// Trains one run; returns its summary.
 pub fn train_run(args: &TrainArgs) -> Result<RunSummary> {
-    crate::causal_cmd::check_threads(args.threads)?;
-    macca_nn::set_threads(args.threads);
+    crate::causal_cmd::check_threads(args.options.threads)?;
+    macca_nn::set_threads(args.options.threads);
     let ds = Dataset::load(&args.dataset)?;
     let cfg = resolve_config(args, &ds)?;
     if args.out.is_file() {
