@@ -62,6 +62,24 @@ impl Prepared {
         })
     }
 
+    /// At most `rows` rows, evenly spaced (all of them when there are fewer).
+    pub fn sample(self, rows: usize) -> Prepared {
+        let t = self.len() as i64;
+        let k = rows.max(1) as i64;
+        if t <= k {
+            return self;
+        }
+        let idx = Tensor::from_slice(&(0..k).map(|i| i * t / k).collect::<Vec<i64>>());
+        let take = |x: &Tensor| x.index_select(0, &idx);
+        Prepared {
+            dims: self.dims,
+            state: take(&self.state),
+            action: take(&self.action),
+            team: take(&self.team),
+            individual: self.individual.as_ref().map(take),
+        }
+    }
+
     /// `T`.
     pub fn len(&self) -> usize {
         self.team.size()[0] as usize

@@ -228,6 +228,18 @@ struct Grid {
     /// Run-name suffix (e.g. to keep a TCB grid beside TCPA runs).
     #[serde(default)]
     tag: Option<String>,
+    /// Ablation variants: each is run for every algorithm, reward, dataset and
+    /// seed, with its own tag (run-name suffix) and overrides on top of `set`.
+    #[serde(default)]
+    variants: Vec<Variant>,
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Variant {
+    tag: String,
+    #[serde(default)]
+    set: toml::Table,
 }
 
 fn default_rewards() -> Vec<String> {
@@ -264,8 +276,25 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
     for r in &grid.rewards {
         RewardMode::parse(r).map_err(|e| bad_input(format!("{}: rewards: {e}", args.grid.display())))?;
     }
-    let mut sets = Vec::new();
-    flatten_sets(&grid.set, "", &mut sets);
+    let mut base_sets = Vec::new();
+    flatten_sets(&grid.set, "", &mut base_sets);
+    // (tag, overrides) per variant; without variants, the grid's own tag.
+    let variants: Vec<(Option<String>, Vec<String>)> = if grid.variants.is_empty() {
+        vec![(grid.tag.clone(), base_sets.clone())]
+    } else {
+        grid.variants
+            .iter()
+            .map(|v| {
+                let mut sets = base_sets.clone();
+                flatten_sets(&v.set, "", &mut sets);
+                let tag = match &grid.tag {
+                    Some(t) => format!("{t}-{}", v.tag),
+                    None => v.tag.clone(),
+                };
+                (Some(tag), sets)
+            })
+            .collect()
+    };
     let mut jobs: Vec<(String, Vec<String>)> = Vec::new();
     for d in &grid.datasets {
         let card = macca_data::Card::from_json(
@@ -274,10 +303,10 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
             &d.join("card.json").display().to_string(),
         )?;
         let task = format!("{}-{}", card.env, card.tier);
-        for a in &grid.algos {
+        for ((tag, sets), a) in variants.iter().flat_map(|v| grid.algos.iter().map(move |a| (v, a))) {
             for r in &grid.rewards {
                 for s in &grid.seeds {
-                    let tag = grid.tag.as_ref().map(|t| format!("-{t}")).unwrap_or_default();
+                    let tag = tag.as_ref().map(|t| format!("-{t}")).unwrap_or_default();
                     let out = grid
                         .out
                         .join(&task)
@@ -299,7 +328,7 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
                         grid.threads.unwrap_or(1).to_string(),
                         "--quiet".into(),
                     ];
-                    for kv in &sets {
+                    for kv in sets {
                         argv.push("--set".into());
                         argv.push(kv.clone());
                     }
@@ -386,7 +415,9 @@ pub struct TableArgs {
     /// Run directories or folders holding them (searched recursively for summary.json).
     #[arg(required = true)]
     pub runs: Vec<PathBuf>,
-    /// mpe (the paper's Table 1 columns) or rewards (every reward mode found).
+    /// mpe (the paper's Table 1 columns), rewards (every reward mode found), or an
+    /// ablation: lambda1, lambda2 (scores over training with density rates), h,
+    /// graph, schedule (TCB vs TCPA), sparse (cn-sparse returns).
     #[arg(long, default_value = "mpe")]
     pub layout: String,
     /// Output path without extension: writes OUT.md, OUT.csv and OUT.marl-eval.json

@@ -556,6 +556,80 @@ fn train_resume_sweep_table_and_bad_inputs() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
+/// A grid of ablation variants, then the ablation layouts of its runs.
+#[test]
+fn ablation_variants_and_layouts() {
+    let d = tmpdir("ablation");
+    let data = d.join("cn-random");
+    let o = collect_tiny("cn", "random", 2500, &data);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let grid = d.join("grid.toml");
+    let out = d.join("runs");
+    std::fs::write(
+        &grid,
+        format!(
+            "algos = [\"icql\"]\nrewards = [\"macca\"]\ndatasets = [\"{}\"]\nseeds = [0]\nout = \"{}\"\n\
+             [set]\nrounds = 100\neval_every = 50\nbatch = 64\neval_episodes = 3\n\
+             [[variants]]\ntag = \"l1-0\"\nset = {{ causal = {{ lambda1 = 0.0 }} }}\n\
+             [[variants]]\ntag = \"l1-0.5\"\nset = {{ causal = {{ lambda1 = 0.5, threshold = 0.3 }} }}\n",
+            data.display(),
+            out.display()
+        ),
+    )
+    .unwrap();
+    let o = macca(&["sweep", grid.to_str().unwrap(), "--workers", "2"]);
+    assert!(o.status.success(), "{}{}", stdout(&o), stderr(&o));
+    let run0 = out.join("cn-random/icql-macca-l1-0/seed0");
+    let rows = std::fs::read_to_string(run0.join("metrics.jsonl")).unwrap();
+    let at100: serde_json::Value = rows
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .find(|r| r["round"] == 100)
+        .expect("an evaluation at round 100");
+    let rho = at100["rho_sr"].as_f64().expect("density logged at each evaluation");
+    assert!((0.0..=1.0).contains(&rho) && at100["rho_ar"].is_number());
+
+    let table = |layout: &str| {
+        let t = d.join(format!("t-{layout}"));
+        let o = macca(&[
+            "table",
+            out.to_str().unwrap(),
+            "--layout",
+            layout,
+            "--out",
+            t.to_str().unwrap(),
+        ]);
+        (
+            o,
+            std::fs::read_to_string(d.join(format!("t-{layout}.csv"))).unwrap_or_default(),
+        )
+    };
+    let (o, csv) = table("lambda1");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines[0], "task,method,lambda1,t=100,t=300,t=500,t=1000,t=2000");
+    assert_eq!(lines.len(), 3, "{csv}");
+    let first: Vec<&str> = lines[1].split(',').collect();
+    assert_eq!(&first[..3], &["Rand(CN)", "MACCA-CQL", "0"]);
+    let score = at100["score"].as_f64().unwrap();
+    assert_eq!(first[3], format!("{score:.1} ± 0.0 ({rho:.2})"));
+    assert!(first[4].is_empty(), "no evaluation at round 300");
+    assert!(lines[2].starts_with("Rand(CN),MACCA-CQL,0.5,"), "{csv}");
+    // h: one row per threshold, from the final mask report.
+    let (o, csv) = table("h");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines[0], "task,method,h,score,rho_sr,rho_ar,causal loss");
+    assert_eq!(lines.len(), 3, "two thresholds: {csv}");
+    assert!(lines[1].starts_with("Rand(CN),MACCA-CQL,0.1,") && lines[2].starts_with("Rand(CN),MACCA-CQL,0.3,"));
+    // No cn-sparse runs: the sparse layout says so.
+    let (o, _) = table("sparse");
+    assert_bad_input(&o, "it needs runs on cn-sparse");
+    let (o, _) = table("nonsense");
+    assert_bad_input(&o, "unknown table layout 'nonsense'");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
 /// `macca collect` of a few transitions with the shipped policies.
 fn collect_tiny(env: &str, tier: &str, transitions: usize, out: &std::path::Path) -> Output {
     let t = transitions.to_string();

@@ -5,12 +5,13 @@
 //! reward, on the dataset's true individual rewards (oracle), or on the
 //! individual rewards the MACCA causal model assigns ([`rewards`]), with runs
 //! that evaluate in the batched simulator, checkpoint and resume exactly
-//! ([`run`]), and the paper's tables ([`table`]).
+//! ([`run`]), and the paper's tables ([`table`]) and ablations ([`ablation`]).
 //!
 //! All agents of a learner are batched: agent `i`'s networks are group `i` of
 //! one [`macca_nn::nets::GroupMlp`], so an update round is a few large tensor
 //! operations, and each agent's loss, gradient clip and Adam state are its own.
 
+pub mod ablation;
 pub mod common;
 pub mod config;
 pub mod data;

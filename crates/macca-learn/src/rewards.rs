@@ -13,6 +13,9 @@ use crate::config::{RewardMode, Schedule, TrainConfig};
 use crate::data::{Batch, OfflineData};
 use crate::LearnError;
 
+/// Dataset rows behind the density rates logged at every evaluation.
+pub const DENSITY_ROWS: usize = 8192;
+
 pub enum RewardSource {
     Team,
     Individual,
@@ -123,6 +126,25 @@ impl RewardSource {
             }
             _ => None,
         }
+    }
+
+    /// Density rates `(ρ_sr, ρ_ar)` of the model's mean soft masks over
+    /// [`DENSITY_ROWS`] evenly spaced dataset rows (reward mode `macca`).
+    pub fn densities(&self, data: &OfflineData) -> Result<Option<(f64, f64)>, LearnError> {
+        let Some(model) = self.model() else { return Ok(None) };
+        let k = DENSITY_ROWS.min(data.len as usize) as i64;
+        let idx = Tensor::from_slice(&(0..k).map(|i| i * data.len / k).collect::<Vec<i64>>());
+        let (ms, ma) = model.mean_soft_masks(
+            &data.state.index_select(0, &idx),
+            &data.joint_action.index_select(0, &idx),
+        )?;
+        let h = model.cfg.threshold;
+        let density = |m: &[Vec<f64>]| {
+            let total: usize = m.iter().map(|r| r.len()).sum();
+            let on = m.iter().flatten().filter(|&&v| v >= h).count();
+            on as f64 / total.max(1) as f64
+        };
+        Ok(Some((density(&ms), density(&ma))))
     }
 
     pub fn model(&self) -> Option<&CausalModel> {

@@ -84,6 +84,10 @@ pub fn seed_round(seed: u64, k: usize) {
     tch::manual_seed((z ^ (z >> 31)) as i64 & i64::MAX);
 }
 
+/// Rows (evenly spaced over the dataset) of the final mask report of reward mode
+/// `macca`: its masks, team MSE and per-agent errors.
+pub const REPORT_ROWS: usize = 100_000;
+
 /// One evaluation.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct EvalRow {
@@ -98,6 +102,12 @@ pub struct EvalRow {
     pub terms: Option<Terms>,
     /// Mean causal-model reward loss over the rounds since the previous evaluation (TCPA).
     pub causal_mse: Option<f64>,
+    /// Reward mode `macca`: the density rates ρ_sr and ρ_ar of the causal model's
+    /// mean soft masks (entries `>= h`) over a fixed sample of dataset rows.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rho_sr: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rho_ar: Option<f64>,
     pub seconds: f64,
 }
 
@@ -379,12 +389,15 @@ pub fn train(
                        progress: &mut dyn TrainProgress|
      -> Result<(), LearnError> {
         let (ret, _) = macca_nn::matd3::evaluate(eval_env, &learner.ac.actors, eval_seed)?;
+        let (rho_sr, rho_ar) = src.densities(&data)?.unzip();
         let row = EvalRow {
             round,
             ret,
             score: score_of(ret),
             terms: last_terms.clone(),
             causal_mse: src.take_causal_mse(),
+            rho_sr,
+            rho_ar,
             seconds: seconds_before + started.elapsed().as_secs_f64(),
         };
         if !ret.is_finite() {
@@ -452,8 +465,11 @@ pub fn train(
     let seconds = seconds_before + started.elapsed().as_secs_f64();
     let causal = match src.model() {
         Some(model) => {
-            progress.note("computing the causal model's masks and reward errors over the dataset");
-            let prepared = macca_causal::Prepared::new(ds)?;
+            let prepared = macca_causal::Prepared::new(ds)?.sample(REPORT_ROWS);
+            progress.note(&format!(
+                "computing the causal model's masks and reward errors over {} dataset rows",
+                prepared.len()
+            ));
             let report = macca_causal::fit::mask_report(model, &prepared, Vec::new())?;
             if let Some(dir) = &causal_dir {
                 std::fs::create_dir_all(dir).map_err(|e| LearnError::io(dir, e))?;

@@ -103,9 +103,13 @@ pub fn build(
     best: bool,
     curves_dir: Option<&Path>,
 ) -> Result<Table, LearnError> {
+    if crate::ablation::LAYOUTS.contains(&layout) {
+        return crate::ablation::build(runs, layout, best);
+    }
     if !matches!(layout, "mpe" | "rewards") {
         return Err(LearnError::BadInput(format!(
-            "unknown table layout '{layout}' (expected mpe or rewards)"
+            "unknown table layout '{layout}' (expected mpe, rewards, {})",
+            crate::ablation::LAYOUTS.join(", ")
         )));
     }
     let mut columns: Vec<String> = if layout == "mpe" {

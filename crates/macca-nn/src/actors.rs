@@ -65,6 +65,18 @@ impl Actors {
         out
     }
 
+    /// Overwrites agent `agent`'s network with `src`'s only agent (parameters and
+    /// BatchNorm statistics), e.g. to hold a frozen prey fixed.
+    pub fn put(&self, agent: i64, src: &Actors) {
+        debug_assert_eq!(src.n, 1);
+        tch::no_grad(|| {
+            for (dst, s) in self.net.state().into_iter().zip(src.net.state()) {
+                let mut d = dst.narrow(0, agent, 1);
+                d.copy_(s);
+            }
+        });
+    }
+
     /// Fresh actors of the same shape for `n` agents.
     pub fn blank(&self, n: usize) -> Actors {
         Actors::new(

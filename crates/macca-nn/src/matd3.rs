@@ -49,6 +49,11 @@ pub struct Matd3Config {
     pub seed: u64,
     /// Input BatchNorm on actors and critics (MADDPG-PyTorch's `norm_in`).
     pub input_norm: bool,
+    /// When predators and prey train together: freeze the prey (the last agent)
+    /// once this many transitions are collected; from then on it acts
+    /// deterministically and only the predators learn. `None`: never.
+    #[serde(default)]
+    pub prey_freeze_at: Option<usize>,
 }
 
 impl Default for Matd3Config {
@@ -73,6 +78,7 @@ impl Default for Matd3Config {
             warmup: 25_000,
             seed: 0,
             input_norm: false,
+            prey_freeze_at: None,
         }
     }
 }
@@ -371,15 +377,32 @@ pub fn train(
     let mut act = vec![0.0f32; b * n * 2];
     let mut obs = vec![0.0f32; b * n * o];
     let (mut done, mut next_update, mut next_eval) = (0usize, cfg.steps_per_update, cfg.eval_every);
+    let prey = n as i64 - 1;
+    let mut frozen_prey: Option<Actors> = None;
     while done < total {
+        if control_all && frozen_prey.is_none() && cfg.prey_freeze_at.is_some_and(|f| done >= f) {
+            frozen_prey = Some(learner.actors.select(&[prey]));
+        }
         obs.copy_from_slice(env.obs());
         if done < cfg.warmup {
             for v in act.iter_mut() {
                 *v = rng.uniform_f32(-1.0, 1.0);
             }
+            if let Some(f) = &frozen_prey {
+                let mut own = vec![0.0f32; b * 2];
+                let prey_obs: Vec<f32> = obs.chunks(o).skip(n - 1).step_by(n).flatten().copied().collect();
+                f.act_into(&prey_obs, b, &mut own);
+                for e in 0..b {
+                    act[(e * n + n - 1) * 2..(e * n + n) * 2].copy_from_slice(&own[e * 2..e * 2 + 2]);
+                }
+            }
         } else {
             learner.actors.act_into(&obs, b, &mut act);
-            for v in act.iter_mut() {
+            for (k, v) in act.iter_mut().enumerate() {
+                // A frozen prey acts deterministically, as in evaluation and collection.
+                if frozen_prey.is_some() && (k / 2) % n == n - 1 {
+                    continue;
+                }
                 *v = (*v + cfg.explore_noise * rng.normal() as f32).clamp(-1.0, 1.0);
             }
         }
@@ -389,6 +412,10 @@ pub fn train(
         while done >= next_update {
             if replay.len >= cfg.batch as i64 {
                 let (cl, _) = learner.update(&replay);
+                if let Some(f) = &frozen_prey {
+                    learner.actors.put(prey, f);
+                    learner.target_actors.put(prey, f);
+                }
                 if !cl.is_finite() {
                     return Err(NnError::Diverged(format!(
                         "behaviour training diverged at {done} transitions (critic loss {cl})"

@@ -137,3 +137,29 @@ fn shipped_policies_give_ordered_tiers() {
     let b = Behaviour::load(&assets.join("cn")).unwrap();
     assert!(b.record.expert.ret > 480.0, "cn expert {}", b.record.expert.ret);
 }
+
+/// Whether two actor sets hold the same parameters and statistics.
+fn same(a: &macca_nn::actors::Actors, b: &macca_nn::actors::Actors) -> bool {
+    a.net.state().iter().zip(b.net.state()).all(|(x, y)| x.equal(y))
+}
+
+#[test]
+fn a_frozen_prey_stays_fixed_while_the_predators_learn() {
+    let _guard = serial();
+    macca_nn::set_threads(1);
+    let scn = Scenario::from_id("pp").unwrap();
+    let mut cfg = small(10_000);
+    // Frozen once 2,500 transitions are in (after about 220 joint update rounds).
+    cfg.prey_freeze_at = Some(2_500);
+    let t = train(&scn, true, &cfg, None, &mut Quiet).unwrap();
+    assert_eq!(t.snapshots.len(), 3, "snapshots at 0, 5,000 and 10,000 transitions");
+    let prey = |k: usize| t.snapshots[k].select(&[3]);
+    let predators = |k: usize| t.snapshots[k].select(&[0, 1, 2]);
+    assert!(!same(&prey(0), &prey(1)), "the prey trained before the freeze");
+    assert!(same(&prey(1), &prey(2)), "the prey did not change after the freeze");
+    assert!(!same(&predators(1), &predators(2)), "the predators kept learning");
+    // Never frozen: the prey keeps changing.
+    cfg.prey_freeze_at = None;
+    let t = train(&scn, true, &cfg, None, &mut Quiet).unwrap();
+    assert!(!same(&t.snapshots[1].select(&[3]), &t.snapshots[2].select(&[3])));
+}

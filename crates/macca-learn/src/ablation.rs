@@ -1,0 +1,226 @@
+//! The paper's ablation layouts of finished runs: λ1 and λ2 sweeps with the
+//! density rates over training, the threshold h, the causal graph type, the
+//! training paradigm (TCB vs TCPA) and the cn-sparse return. Rows are the
+//! values of the ablated setting (read from each run's `config.json`), per task
+//! and method; cells are mean ± std over seeds.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde_json::{json, Value};
+
+use crate::run::{read_curve, EvalRow, RunConfig, RunSummary, CONFIG_FILE};
+use crate::table::{mean_std, row_name, Table};
+use crate::LearnError;
+
+/// The ablation layouts `macca table --layout` accepts.
+pub const LAYOUTS: [&str; 6] = ["lambda1", "lambda2", "h", "graph", "schedule", "sparse"];
+
+/// One column of an ablation layout.
+#[derive(Clone, Copy)]
+enum Col {
+    /// Normalised score at this update round, with a density rate in brackets.
+    ScoreAt(usize, Density),
+    /// The run's final (or best) normalised score.
+    Score,
+    /// The final mask report's density rate.
+    Rho(Density),
+    /// The causal model's team-reward MSE over the dataset (the final report).
+    CausalLoss,
+    /// The run's final (or best) evaluation return (tasks without reference scores).
+    Return,
+}
+
+#[derive(Clone, Copy)]
+enum Density {
+    State,
+    Action,
+}
+
+impl Col {
+    fn name(self) -> String {
+        match self {
+            Col::ScoreAt(r, _) => format!("t={r}"),
+            Col::Score => "score".into(),
+            Col::Rho(Density::State) => "rho_sr".into(),
+            Col::Rho(Density::Action) => "rho_ar".into(),
+            Col::CausalLoss => "causal loss".into(),
+            Col::Return => "return".into(),
+        }
+    }
+}
+
+/// The paper's columns: λ1 at 1e4..2e5 steps and λ2 at 1e4..2e5 steps (one
+/// update round per 100 steps, as OMAR's cadence), the rest at the end.
+fn columns(layout: &str) -> Vec<Col> {
+    match layout {
+        "lambda1" => [100, 300, 500, 1000, 2000]
+            .map(|r| Col::ScoreAt(r, Density::State))
+            .to_vec(),
+        "lambda2" => [100, 500, 1000, 2000]
+            .map(|r| Col::ScoreAt(r, Density::Action))
+            .to_vec(),
+        "h" => vec![
+            Col::Score,
+            Col::Rho(Density::State),
+            Col::Rho(Density::Action),
+            Col::CausalLoss,
+        ],
+        "graph" => vec![Col::Score],
+        "schedule" => vec![Col::Score, Col::CausalLoss],
+        _ => vec![Col::Return],
+    }
+}
+
+/// The row a run belongs to: (sort key, label), or `None` when the layout
+/// does not use the run.
+fn row_of(layout: &str, s: &RunSummary, c: &RunConfig) -> Option<(String, String)> {
+    let causal = &c.config.causal;
+    let num = |v: f64| (format!("{:020.10}", v), format!("{v}"));
+    if layout == "sparse" {
+        return (s.env == "cn-sparse").then(|| (s.column.clone(), s.column.clone()));
+    }
+    if s.reward != "macca" {
+        return None;
+    }
+    match layout {
+        "lambda1" => Some(num(causal.lambda1)),
+        "lambda2" => Some(num(causal.lambda2)),
+        "h" => Some(num(if causal.h_clip { causal.threshold } else { 0.0 })),
+        "graph" => {
+            let g = causal.graph.name();
+            Some(match (g, causal.h_clip) {
+                ("dynamic", true) => ("0".into(), "dynamic, h clipping".into()),
+                ("dynamic", false) => ("1".into(), "dynamic, no h clipping".into()),
+                (g, _) => (format!("2{g}"), g.to_string()),
+            })
+        }
+        "schedule" => Some((s.schedule.clone(), s.schedule.to_uppercase())),
+        _ => None,
+    }
+}
+
+fn read_config(dir: &Path) -> Result<RunConfig, LearnError> {
+    let p = dir.join(CONFIG_FILE);
+    let text = std::fs::read_to_string(&p).map_err(|e| LearnError::io(&p, e))?;
+    serde_json::from_str(&text).map_err(|e| LearnError::BadInput(format!("{}: not a run config: {e}", p.display())))
+}
+
+/// One cell: the values over seeds and, for [`Col::ScoreAt`], the mean density.
+fn cell(col: Col, runs: &[(RunSummary, Vec<EvalRow>)], best: bool) -> (Vec<f64>, Option<f64>) {
+    let mut vals = Vec::new();
+    let mut rho = Vec::new();
+    for (s, curve) in runs {
+        let score = if best { s.best_score } else { s.final_score };
+        match col {
+            Col::ScoreAt(r, d) => {
+                if let Some(row) = curve.iter().find(|e| e.round == r) {
+                    if let Some(v) = row.score {
+                        vals.push(v);
+                    }
+                    let p = match d {
+                        Density::State => row.rho_sr,
+                        Density::Action => row.rho_ar,
+                    };
+                    rho.extend(p);
+                }
+            }
+            Col::Score => vals.extend(score),
+            Col::Rho(d) => vals.extend(s.causal.as_ref().map(|c| match d {
+                Density::State => c.rho_sr,
+                Density::Action => c.rho_ar,
+            })),
+            Col::CausalLoss => vals.extend(s.causal.as_ref().map(|c| c.team_mse)),
+            Col::Return => vals.push(if best { s.best_return } else { s.final_return }),
+        }
+    }
+    let rho = (!rho.is_empty()).then(|| rho.iter().sum::<f64>() / rho.len() as f64);
+    (vals, rho)
+}
+
+fn fmt(col: Col, vals: &[f64], rho: Option<f64>) -> String {
+    if vals.is_empty() {
+        return String::new();
+    }
+    let (m, sd) = mean_std(vals);
+    let digits = match col {
+        Col::Rho(_) | Col::CausalLoss | Col::Return => 2,
+        _ => 1,
+    };
+    let mut out = format!("{m:.digits$} ± {sd:.digits$}");
+    if let Some(r) = rho {
+        out.push_str(&format!(" ({r:.2})"));
+    }
+    out
+}
+
+/// Builds ablation `layout` (one of [`LAYOUTS`]) of `runs`.
+pub fn build(runs: &[(PathBuf, RunSummary)], layout: &str, best: bool) -> Result<Table, LearnError> {
+    if !LAYOUTS.contains(&layout) {
+        return Err(LearnError::BadInput(format!(
+            "unknown ablation layout '{layout}' (expected one of {})",
+            LAYOUTS.join(", ")
+        )));
+    }
+    let cols = columns(layout);
+    // (task, method, row sort key) → (row label, runs)
+    type Key = (String, String, String);
+    let mut rows: BTreeMap<Key, (String, Vec<(RunSummary, Vec<EvalRow>)>)> = BTreeMap::new();
+    for (dir, s) in runs {
+        let cfg = read_config(dir)?;
+        let Some((key, label)) = row_of(layout, s, &cfg) else {
+            continue;
+        };
+        let curve = read_curve(dir)?;
+        rows.entry((row_name(&s.env, &s.tier), s.column.clone(), key))
+            .or_insert_with(|| (label, Vec::new()))
+            .1
+            .push((s.clone(), curve));
+    }
+    if rows.is_empty() {
+        return Err(LearnError::BadInput(format!(
+            "no run fits the '{layout}' layout ({})",
+            if layout == "sparse" {
+                "it needs runs on cn-sparse"
+            } else {
+                "it needs runs with --reward macca"
+            }
+        )));
+    }
+    let names: Vec<String> = cols.iter().map(|c| c.name()).collect();
+    let mut md = format!(
+        "| task | method | {layout} | {} |\n|---|---|---|{}\n",
+        names.join(" | "),
+        "---|".repeat(names.len())
+    );
+    let mut csv = format!("task,method,{layout},{}\n", names.join(","));
+    let mut table_rows = Vec::new();
+    let mut cells_json = serde_json::Map::new();
+    for ((task, method, _), (label, members)) in &rows {
+        let mut shown = Vec::new();
+        let mut values = Vec::new();
+        let mut obj = serde_json::Map::new();
+        for c in &cols {
+            let (vals, rho) = cell(*c, members, best);
+            shown.push(fmt(*c, &vals, rho));
+            obj.insert(c.name(), json!({ "values": vals, "density": rho }));
+            values.push(vals);
+        }
+        md.push_str(&format!("| {task} | {method} | {label} | {} |\n", shown.join(" | ")));
+        csv.push_str(&format!("{task},{method},{label},{}\n", shown.join(",")));
+        cells_json
+            .entry(task.clone())
+            .or_insert_with(|| json!({}))
+            .as_object_mut()
+            .expect("object")
+            .insert(format!("{method} {layout}={label}"), Value::Object(obj));
+        table_rows.push((format!("{task} {method} {label}"), values));
+    }
+    Ok(Table {
+        columns: names,
+        rows: table_rows,
+        markdown: md,
+        csv,
+        marl_eval: json!({ "ablation": layout, "cells": Value::Object(cells_json) }),
+    })
+}
