@@ -38,6 +38,11 @@ pub fn default_config(env: &str, seed: u64) -> Matd3Config {
     // Four update rounds per 100 transitions (MADDPG-PyTorch: one); see the README.
     c.steps_per_update = 25;
     c.transitions = if env == "cn" { 1_000_000 } else { 500_000 };
+    // pp and world: the prey is frozen from the start (at its random initial
+    // network) and only the predators learn; see the README for why.
+    if matches!(env, "pp" | "world") {
+        c.prey_freeze_at = Some(0);
+    }
     c
 }
 
