@@ -77,6 +77,18 @@ pub(crate) fn prey_reward_base(layout: &Layout, st: &State<'_>, caught: f64, bou
     rew
 }
 
+/// The fork's reset of `simple_tag` and `simple_world`: agents uniform in
+/// [-1, 1]², landmarks in [-0.9, 0.9]², all at rest, in entity order.
+pub(crate) fn reset_agents_and_landmarks(layout: &Layout, rng: &mut Rng, st: &mut StateMut<'_>) {
+    for i in 0..layout.n_entities() {
+        let r = if i <= PREY { 1.0 } else { 0.9 };
+        st.px[i] = rng.uniform(-r, r);
+        st.py[i] = rng.uniform(-r, r);
+        st.vx[i] = 0.0;
+        st.vy[i] = 0.0;
+    }
+}
+
 impl Tag {
     pub fn new() -> Self {
         let landmarks = (0..2)
@@ -108,13 +120,7 @@ impl Rules for Tag {
     }
 
     fn reset(&self, rng: &mut Rng, st: &mut StateMut<'_>) {
-        for i in 0..self.layout.n_entities() {
-            let r = if i <= PREY { 1.0 } else { 0.9 };
-            st.px[i] = rng.uniform(-r, r);
-            st.py[i] = rng.uniform(-r, r);
-            st.vx[i] = 0.0;
-            st.vy[i] = 0.0;
-        }
+        reset_agents_and_landmarks(&self.layout, rng, st);
     }
 
     fn observe<R: Real>(&self, st: State<'_>, i: usize, out: &mut [R]) {

@@ -61,13 +61,7 @@ impl Rules for WorldScn {
     }
 
     fn reset(&self, rng: &mut Rng, st: &mut StateMut<'_>) {
-        for i in 0..self.layout.n_entities() {
-            let r = if i <= PREY { 1.0 } else { 0.9 };
-            st.px[i] = rng.uniform(-r, r);
-            st.py[i] = rng.uniform(-r, r);
-            st.vx[i] = 0.0;
-            st.vy[i] = 0.0;
-        }
+        super::tag::reset_agents_and_landmarks(&self.layout, rng, st);
     }
 
     fn observe<R: Real>(&self, st: State<'_>, i: usize, out: &mut [R]) {
