@@ -64,7 +64,6 @@ pub fn collect(
         )));
     }
     let info = env.scenario().info();
-    let metric = Metric::for_env(&info.id).unwrap_or(Metric::Team);
     let has_ind = info.has_individual_rewards;
     let (b_all, n, o) = (env.n_envs(), env.n_controlled(), env.obs_dim());
     let a = info.action_dim;
@@ -127,42 +126,8 @@ pub fn collect(
         }
     }
 
-    let mut behaviour = meta.behaviour.clone().unwrap_or_else(|| policy.describe());
-    if let Some(p) = env.policy_description().filter(|_| n < env.scenario().n_agents()) {
-        behaviour.push_str(&format!("; the environment's own agents: {p}"));
-    }
-    let zero = ReturnStats::of(&[]);
-    let card = Card {
-        format: FORMAT_NAME.into(),
-        version: FORMAT_VERSION,
-        env: info.id.clone(),
-        tier: meta.tier.clone(),
-        seed: Some(meta.seed),
-        n_agents: n,
-        obs_dims: env.obs_dims().to_vec(),
-        obs_features: info.feature_names[..n].to_vec(),
-        action_space: ActionSpace {
-            kind: "continuous".into(),
-            dim: a,
-            low: info.action_low as f64,
-            high: info.action_high as f64,
-        },
-        state_dim: None,
-        episode_length: len,
-        transitions: t_all,
-        episodes,
-        team_reward: info.team_reward.clone(),
-        metric,
-        returns: Returns {
-            metric: zero,
-            team: zero,
-        },
-        reference_scores: meta.reference_scores,
-        behaviour_policy: behaviour,
-        macca_version: crate::MACCA_VERSION.into(),
-        true_parents: None,
-        extra: meta.extra.clone(),
-    };
+    let behaviour = meta.behaviour.clone().unwrap_or_else(|| policy.describe());
+    let card = card_for(env, meta, behaviour, episodes);
     let mut ds = Dataset {
         card,
         obs,
@@ -177,4 +142,47 @@ pub fn collect(
     };
     ds.refresh_card();
     Ok(ds)
+}
+
+/// The card of `episodes` whole episodes collected from `env` under `meta` by
+/// `behaviour` (the environment's own agents, e.g. a frozen prey, are added to
+/// the description). Return statistics are left for [`Dataset::refresh_card`].
+pub fn card_for(env: &BatchEnv, meta: &CollectMeta, mut behaviour: String, episodes: usize) -> Card {
+    let info = env.scenario().info();
+    let n = env.n_controlled();
+    if let Some(p) = env.policy_description().filter(|_| n < env.scenario().n_agents()) {
+        behaviour.push_str(&format!("; the environment's own agents: {p}"));
+    }
+    let zero = ReturnStats::of(&[]);
+    Card {
+        format: FORMAT_NAME.into(),
+        version: FORMAT_VERSION,
+        env: info.id.clone(),
+        tier: meta.tier.clone(),
+        seed: Some(meta.seed),
+        n_agents: n,
+        obs_dims: env.obs_dims().to_vec(),
+        obs_features: info.feature_names[..n].to_vec(),
+        action_space: ActionSpace {
+            kind: "continuous".into(),
+            dim: info.action_dim,
+            low: info.action_low as f64,
+            high: info.action_high as f64,
+        },
+        state_dim: None,
+        episode_length: EPISODE_LENGTH,
+        transitions: episodes * EPISODE_LENGTH,
+        episodes,
+        team_reward: info.team_reward.clone(),
+        metric: Metric::for_env(&info.id).unwrap_or(Metric::Team),
+        returns: Returns {
+            metric: zero,
+            team: zero,
+        },
+        reference_scores: meta.reference_scores,
+        behaviour_policy: behaviour,
+        macca_version: crate::MACCA_VERSION.into(),
+        true_parents: None,
+        extra: meta.extra.clone(),
+    }
 }

@@ -55,7 +55,7 @@ mod fsutil;
 pub use card::{
     ActionSpace, Card, Metric, ReferenceScores, ReturnStats, Returns, TrueParents, FORMAT_NAME, FORMAT_VERSION, TIERS,
 };
-pub use collect::{collect, CollectMeta};
+pub use collect::{card_for, collect, CollectMeta};
 pub use dataset::{joint_state, Dataset};
 pub use error::DataError;
 pub use omar::{export_omar, import_omar, ImportOptions};

@@ -14,7 +14,7 @@
 
 use std::path::Path;
 
-use macca_data::{collect, CollectMeta, Dataset, ReferenceScores};
+use macca_data::{card_for, collect, CollectMeta, Dataset, ReferenceScores};
 use macca_envs::{BatchEnv, Scenario, EPISODE_LENGTH};
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
@@ -313,21 +313,29 @@ pub fn replay_dataset(scn: &Scenario, t: &Trained, transitions: usize, meta: &Co
     let team_t = t.replay.team.index_select(0, &idx).contiguous();
     let mut team = vec![0.0f32; total];
     team_t.copy_data(&mut team, total);
-    // Reuse the collection routine's card by collecting one episode, then swap arrays in.
-    let mut env = BatchEnv::new(scn.clone(), 1, meta.seed)?;
-    let mut zero = macca_envs::ZeroPolicy;
-    let mut ds = collect(&mut env, &mut zero, 1, meta).map_err(|e| NnError::Io(e.to_string()))?;
-    ds.obs = obs;
-    ds.next_obs = next_obs;
-    ds.actions = actions;
-    ds.team_reward = team;
-    ds.individual_rewards = scn.has_individual_rewards().then_some(ind);
-    ds.terminals = vec![0; total];
-    ds.truncations = (0..total).map(|k| ((k + 1) % len == 0) as u8).collect();
-    ds.card.behaviour_policy = format!(
+    let env = BatchEnv::new(scn.clone(), 1, meta.seed)?;
+    let behaviour = format!(
         "MATD3 training replay buffer up to Medium ({} transitions, exploration noise {}, first {} transitions uniform random)",
         transitions, t.config.explore_noise, t.config.warmup
     );
+    let mut card = card_for(&env, meta, String::new(), rounds * b);
+    card.behaviour_policy = match (scn.n_controlled() < scn.n_agents(), t.config.prey_freeze_at) {
+        (false, _) => behaviour,
+        (true, Some(f)) => format!("{behaviour}; the prey: the run's own, frozen after {f} transitions"),
+        (true, None) => format!("{behaviour}; the prey: trained alongside the predators"),
+    };
+    let mut ds = Dataset {
+        card,
+        obs,
+        next_obs,
+        actions,
+        team_reward: team,
+        individual_rewards: scn.has_individual_rewards().then_some(ind),
+        terminals: vec![0; total],
+        truncations: (0..total).map(|k| ((k + 1) % len == 0) as u8).collect(),
+        state: None,
+        next_state: None,
+    };
     ds.refresh_card();
     Ok(ds)
 }
