@@ -147,6 +147,25 @@ impl Painter<'_, '_> {
         Ok(())
     }
 
+    /// `agent i` to the left of row `i` of a grid whose top-left corner is `(left, top)`.
+    fn agent_labels(&self, (left, top): (i32, i32), ch: i32, n: i32, size: f64) -> Result<(), CausalError> {
+        for i in 0..n {
+            let y = top + i * ch + ch / 2;
+            let pos = Pos::new(HPos::Right, VPos::Center);
+            self.text(&format!("agent {i}"), (left - 8, y), size, pos, false, BLACK)?;
+        }
+        Ok(())
+    }
+
+    /// Column names, rotated, under column `k`'s centre `x_of(k)`.
+    fn column_labels(&self, cols: &[String], x_of: impl Fn(i32) -> i32, y: i32, size: f64) -> Result<(), CausalError> {
+        for (k, name) in cols.iter().enumerate() {
+            let pos = Pos::new(HPos::Right, VPos::Center);
+            self.text(name, (x_of(k as i32), y), size, pos, true, BLACK)?;
+        }
+        Ok(())
+    }
+
     fn colour_bar(&self, (x, y): (i32, i32), height: i32, h: f64) -> Result<(), CausalError> {
         let steps = 50;
         for s in 0..steps {
@@ -210,28 +229,8 @@ fn heatmap(path: &Path, title: &str, rows: &[Vec<f64>], cols: &[String], h: f64)
         RGBColor(80, 80, 80),
     )?;
     p.grid(rows, (left, top), (cw, ch), h, cw >= 34)?;
-    for i in 0..rows.len() {
-        let y = top + i as i32 * ch + ch / 2;
-        p.text(
-            &format!("agent {i}"),
-            (left - 8, y),
-            13.0,
-            Pos::new(HPos::Right, VPos::Center),
-            false,
-            BLACK,
-        )?;
-    }
-    for (k, name) in cols.iter().enumerate() {
-        let x = left + k as i32 * cw + cw / 2;
-        p.text(
-            name,
-            (x, top + n * ch + 6),
-            11.0,
-            Pos::new(HPos::Right, VPos::Center),
-            true,
-            BLACK,
-        )?;
-    }
+    p.agent_labels((left, top), ch, rows.len() as i32, 13.0)?;
+    p.column_labels(cols, |k| left + k * cw + cw / 2, top + n * ch + 6, 11.0)?;
     p.colour_bar((left + d * cw + 50, top), n * ch, h)?;
     area.present().map_err(|e| err(path, e))
 }
@@ -298,45 +297,22 @@ fn evolution(path: &Path, m: &MaskReport) -> Result<(), CausalError> {
             m.threshold,
             false,
         )?;
-        for i in 0..n {
-            let yy = gy + i * ch + ch / 2;
-            p.text(
-                &format!("agent {i}"),
-                (left - 8, yy),
-                11.0,
-                Pos::new(HPos::Right, VPos::Center),
-                false,
-                BLACK,
-            )?;
-        }
+        p.agent_labels((left, gy), ch, n, 11.0)?;
     }
     let base = top + snaps.len() as i32 * panel_h - 10;
-    for (k, name) in cols.iter().enumerate() {
-        let k = k as i32;
-        let x = left + k * cw + cw / 2 + if k >= ds { gap } else { 0 };
-        p.text(
-            name,
-            (x, base + 4),
-            10.0,
-            Pos::new(HPos::Right, VPos::Center),
-            true,
-            BLACK,
-        )?;
-    }
+    let x_of = |k: i32| left + k * cw + cw / 2 + if k >= ds { gap } else { 0 };
+    p.column_labels(&cols, x_of, base + 4, 10.0)?;
     p.colour_bar((left + (ds + da) * cw + gap + 50, top + 20), 3 * ch, m.threshold)?;
     area.present().map_err(|e| err(path, e))
 }
 
-/// Writes `state_to_reward.png`, `action_to_reward.png` and
-/// `mask_evolution.png` for the run in `run` into `out`.
+/// Writes `state_to_reward.png`, `action_to_reward.png` and, when the report
+/// has snapshots (a `macca causal fit` run), `mask_evolution.png` for the run in
+/// `run` into `out`.
 pub fn plot_run(run: &Path, out: &Path) -> Result<PlotFiles, CausalError> {
     let m = MaskReport::load(run)?;
     std::fs::create_dir_all(out).map_err(|e| CausalError::io(out, e))?;
-    let files = vec![
-        out.join("state_to_reward.png"),
-        out.join("action_to_reward.png"),
-        out.join("mask_evolution.png"),
-    ];
+    let mut files = vec![out.join("state_to_reward.png"), out.join("action_to_reward.png")];
     let origin = if m.env.is_empty() {
         String::new()
     } else {
@@ -356,13 +332,11 @@ pub fn plot_run(run: &Path, out: &Path) -> Result<PlotFiles, CausalError> {
         &m.action_features,
         m.threshold,
     )?;
-    if m.snapshots.is_empty() {
-        return Err(CausalError::BadInput(format!(
-            "{}: no snapshots to plot the evolution of",
-            run.join(crate::fit::MASKS_FILE).display()
-        )));
+    // A learner's causal model (reward mode `macca`) keeps no snapshots: no evolution.
+    if !m.snapshots.is_empty() {
+        files.push(out.join("mask_evolution.png"));
+        evolution(&files[2], &m)?;
     }
-    evolution(&files[2], &m)?;
     Ok(PlotFiles { files, font: font() })
 }
 
