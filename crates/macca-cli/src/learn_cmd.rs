@@ -427,6 +427,9 @@ pub struct TableArgs {
     /// Use each run's best evaluation instead of its final one.
     #[arg(long)]
     pub best: bool,
+    /// Use the mean of each run's last K evaluations instead of its final one.
+    #[arg(long, value_name = "K")]
+    pub last: Option<usize>,
 }
 
 pub fn table(args: TableArgs) -> Result<ExitCode> {
@@ -438,7 +441,8 @@ pub fn table(args: TableArgs) -> Result<ExitCode> {
         .out
         .as_ref()
         .map(|o| PathBuf::from(format!("{}-curves", o.display())));
-    let t = macca_learn::table::build(&runs, &args.layout, args.best, curves.as_deref()).map_err(conv)?;
+    let pick = macca_learn::table::Pick::new(args.best, args.last).map_err(conv)?;
+    let t = macca_learn::table::build(&runs, &args.layout, pick, curves.as_deref()).map_err(conv)?;
     // A closed pipe (`| head`) is not an error worth a panic.
     let _ = std::io::Write::write_all(&mut std::io::stdout(), t.markdown.as_bytes());
     if let Some(o) = &args.out {

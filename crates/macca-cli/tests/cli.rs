@@ -522,6 +522,32 @@ fn train_resume_sweep_table_and_bad_inputs() {
     assert_eq!(row[2], format!("{score:.1} ± 0.0"));
     assert!(row[3].ends_with(" ± 0.0") && row[1].is_empty() && row[4].is_empty());
     assert!(d.join("table.md").is_file() && d.join("table.marl-eval.json").is_file());
+    // --last 2: each run's mean over its last two evaluations.
+    let last = d.join("last");
+    let o = macca(&[
+        "table",
+        run.to_str().unwrap(),
+        "--last",
+        "2",
+        "--out",
+        last.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let scores: Vec<f64> = rows
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["score"]
+                .as_f64()
+                .unwrap()
+        })
+        .collect();
+    let csv = std::fs::read_to_string(d.join("last.csv")).unwrap();
+    let row: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
+    assert_eq!(row[2], format!("{:.1} ± 0.0", (scores[1] + scores[2]) / 2.0));
+    assert_bad_input(
+        &macca(&["table", run.to_str().unwrap(), "--best", "--last", "2"]),
+        "exclude each other",
+    );
 
     // Bad inputs.
     let x = d.join("x");

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use serde_json::{json, Value};
 
 use crate::run::{read_curve, EvalRow, RunConfig, RunSummary, CONFIG_FILE};
-use crate::table::{mean_std, row_name, Table};
+use crate::table::{mean_std, row_name, Pick, Table};
 use crate::LearnError;
 
 /// The ablation layouts `macca table --layout` accepts.
@@ -21,13 +21,13 @@ pub const LAYOUTS: [&str; 6] = ["lambda1", "lambda2", "h", "graph", "schedule", 
 enum Col {
     /// Normalised score at this update round, with a density rate in brackets.
     ScoreAt(usize, Density),
-    /// The run's final (or best) normalised score.
+    /// The run's normalised score (final, best or last-k mean).
     Score,
     /// The final mask report's density rate.
     Rho(Density),
     /// The causal model's team-reward MSE over the dataset (the final report).
     CausalLoss,
-    /// The run's final (or best) evaluation return (tasks without reference scores).
+    /// The run's evaluation return, picked likewise (tasks without reference scores).
     Return,
 }
 
@@ -107,11 +107,11 @@ fn read_config(dir: &Path) -> Result<RunConfig, LearnError> {
 }
 
 /// One cell: the values over seeds and, for [`Col::ScoreAt`], the mean density.
-fn cell(col: Col, runs: &[(RunSummary, Vec<EvalRow>)], best: bool) -> (Vec<f64>, Option<f64>) {
+fn cell(col: Col, runs: &[(RunSummary, Vec<EvalRow>)], pick: Pick) -> (Vec<f64>, Option<f64>) {
     let mut vals = Vec::new();
     let mut rho = Vec::new();
     for (s, curve) in runs {
-        let score = if best { s.best_score } else { s.final_score };
+        let score = pick.score(s, curve);
         match col {
             Col::ScoreAt(r, d) => {
                 if let Some(row) = curve.iter().find(|e| e.round == r) {
@@ -131,7 +131,7 @@ fn cell(col: Col, runs: &[(RunSummary, Vec<EvalRow>)], best: bool) -> (Vec<f64>,
                 Density::Action => c.rho_ar,
             })),
             Col::CausalLoss => vals.extend(s.causal.as_ref().map(|c| c.team_mse)),
-            Col::Return => vals.push(if best { s.best_return } else { s.final_return }),
+            Col::Return => vals.push(pick.ret(s, curve)),
         }
     }
     let rho = (!rho.is_empty()).then(|| rho.iter().sum::<f64>() / rho.len() as f64);
@@ -155,7 +155,7 @@ fn fmt(col: Col, vals: &[f64], rho: Option<f64>) -> String {
 }
 
 /// Builds ablation `layout` (one of [`LAYOUTS`]) of `runs`.
-pub fn build(runs: &[(PathBuf, RunSummary)], layout: &str, best: bool) -> Result<Table, LearnError> {
+pub fn build(runs: &[(PathBuf, RunSummary)], layout: &str, pick: Pick) -> Result<Table, LearnError> {
     if !LAYOUTS.contains(&layout) {
         return Err(LearnError::BadInput(format!(
             "unknown ablation layout '{layout}' (expected one of {})",
@@ -201,7 +201,7 @@ pub fn build(runs: &[(PathBuf, RunSummary)], layout: &str, best: bool) -> Result
         let mut values = Vec::new();
         let mut obj = serde_json::Map::new();
         for c in &cols {
-            let (vals, rho) = cell(*c, members, best);
+            let (vals, rho) = cell(*c, members, pick);
             shown.push(fmt(*c, &vals, rho));
             obj.insert(c.name(), json!({ "values": vals, "density": rho }));
             values.push(vals);

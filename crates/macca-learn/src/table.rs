@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use serde_json::{json, Value};
 
-use crate::run::{read_curve, read_summary, RunSummary, SUMMARY_FILE};
+use crate::run::{read_curve, read_summary, EvalRow, RunSummary, SUMMARY_FILE};
 use crate::LearnError;
 
 /// The paper's Table 1 columns.
@@ -78,6 +78,57 @@ fn column_of(s: &RunSummary, layout: &str) -> String {
     }
 }
 
+/// Which evaluation of each run a table shows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pick {
+    /// The last evaluation.
+    Final,
+    /// The best evaluation.
+    Best,
+    /// The mean of the last `k` evaluations (less noisy than one 10-episode evaluation).
+    Last(usize),
+}
+
+impl Pick {
+    /// `final`, `best`, or the mean over the last `k` evaluations (`k >= 2`).
+    pub fn new(best: bool, last: Option<usize>) -> Result<Pick, LearnError> {
+        match (best, last) {
+            (true, Some(_)) => Err(LearnError::BadInput("--best and --last exclude each other".into())),
+            (true, None) => Ok(Pick::Best),
+            (false, None | Some(1)) => Ok(Pick::Final),
+            (false, Some(0)) => Err(LearnError::BadInput(
+                "--last: expected at least 1 evaluation, got 0".into(),
+            )),
+            (false, Some(k)) => Ok(Pick::Last(k)),
+        }
+    }
+
+    fn mean_last(k: usize, curve: &[EvalRow], f: impl Fn(&EvalRow) -> Option<f64>) -> Option<f64> {
+        let tail = &curve[curve.len().saturating_sub(k)..];
+        let v: Option<Vec<f64>> = tail.iter().map(f).collect();
+        v.filter(|v| !v.is_empty())
+            .map(|v| v.iter().sum::<f64>() / v.len() as f64)
+    }
+
+    /// The normalised score of a run with evaluation curve `curve`.
+    pub fn score(self, s: &RunSummary, curve: &[EvalRow]) -> Option<f64> {
+        match self {
+            Pick::Final => s.final_score,
+            Pick::Best => s.best_score,
+            Pick::Last(k) => Self::mean_last(k, curve, |r| r.score),
+        }
+    }
+
+    /// The evaluation return of a run.
+    pub fn ret(self, s: &RunSummary, curve: &[EvalRow]) -> f64 {
+        match self {
+            Pick::Final => s.final_return,
+            Pick::Best => s.best_return,
+            Pick::Last(k) => Self::mean_last(k, curve, |r| Some(r.ret)).unwrap_or(s.final_return),
+        }
+    }
+}
+
 /// Mean and population standard deviation.
 pub fn mean_std(v: &[f64]) -> (f64, f64) {
     let n = v.len() as f64;
@@ -94,17 +145,17 @@ pub struct Table {
     pub marl_eval: Value,
 }
 
-/// Builds the table of `runs` in `layout` (`mpe` or `rewards`) on the final
-/// (`best = false`) or best normalised score; with `curves_dir`, writes one
-/// learning-curve PNG per cell there.
+/// Builds the table of `runs` in `layout` (`mpe`, `rewards` or one of the
+/// ablation layouts) on the normalised score `pick` chooses; with `curves_dir`,
+/// writes one learning-curve PNG per cell there.
 pub fn build(
     runs: &[(PathBuf, RunSummary)],
     layout: &str,
-    best: bool,
+    pick: Pick,
     curves_dir: Option<&Path>,
 ) -> Result<Table, LearnError> {
     if crate::ablation::LAYOUTS.contains(&layout) {
-        return crate::ablation::build(runs, layout, best);
+        return crate::ablation::build(runs, layout, pick);
     }
     if !matches!(layout, "mpe" | "rewards") {
         return Err(LearnError::BadInput(format!(
@@ -151,8 +202,11 @@ pub fn build(
         if !columns.contains(&col) {
             continue;
         }
-        let v = if best { s.best_score } else { s.final_score };
-        let Some(v) = v else {
+        let curve = match pick {
+            Pick::Last(_) => read_curve(dir)?,
+            _ => Vec::new(),
+        };
+        let Some(v) = pick.score(s, &curve) else {
             return Err(LearnError::BadInput(format!(
                 "{}: the run has no normalised score (its dataset card lacks reference scores)",
                 dir.display()
