@@ -1,6 +1,7 @@
 //! `macca train`, `macca sweep` and `macca table`: offline learners on a
 //! dataset, grids of runs, and the paper's tables.
 
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -452,7 +453,8 @@ pub fn table(args: TableArgs) -> Result<ExitCode> {
         let w = |ext: &str, text: &str| -> Result<()> {
             let p = PathBuf::from(format!("{}.{ext}", o.display()));
             macca_envs::io::write_atomic(&p, text.as_bytes())?;
-            println!("wrote {}", p.display());
+            // A closed pipe (`| head`) must not stop the other files being written.
+            let _ = writeln!(std::io::stdout(), "wrote {}", p.display());
             Ok(())
         };
         w("md", &t.markdown)?;

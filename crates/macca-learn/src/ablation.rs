@@ -78,7 +78,13 @@ fn row_of(layout: &str, s: &RunSummary, c: &RunConfig) -> Option<(String, String
     let causal = &c.config.causal;
     let num = |v: f64| (format!("{:020.10}", v), format!("{v}"));
     if layout == "sparse" {
-        return (s.env == "cn-sparse").then(|| (s.column.clone(), s.column.clone()));
+        // MACCA runs are told apart by their sparsity weights.
+        let label = if s.reward == "macca" {
+            format!("{} (lambda1 {}, lambda2 {})", s.column, causal.lambda1, causal.lambda2)
+        } else {
+            s.column.clone()
+        };
+        return (s.env == "cn-sparse").then(|| (label.clone(), label));
     }
     if s.reward != "macca" {
         return None;
