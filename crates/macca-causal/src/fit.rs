@@ -45,7 +45,8 @@ pub struct MaskMatrix {
 }
 
 impl MaskMatrix {
-    fn new(soft: Vec<Vec<f64>>, h: f64) -> MaskMatrix {
+    /// Mean soft masks `soft` binarised at threshold `h`.
+    pub fn new(soft: Vec<Vec<f64>>, h: f64) -> MaskMatrix {
         let binary = soft
             .iter()
             .map(|r| r.iter().map(|&v| u8::from(v >= h)).collect())

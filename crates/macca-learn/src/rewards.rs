@@ -139,12 +139,8 @@ impl RewardSource {
             &data.joint_action.index_select(0, &idx),
         )?;
         let h = model.cfg.threshold;
-        let density = |m: &[Vec<f64>]| {
-            let total: usize = m.iter().map(|r| r.len()).sum();
-            let on = m.iter().flatten().filter(|&&v| v >= h).count();
-            on as f64 / total.max(1) as f64
-        };
-        Ok(Some((density(&ms), density(&ma))))
+        let density = |m| macca_causal::fit::MaskMatrix::new(m, h).density();
+        Ok(Some((density(ms), density(ma))))
     }
 
     pub fn model(&self) -> Option<&CausalModel> {
