@@ -63,7 +63,7 @@ pub fn run(cmd: BehaviourCommand) -> Result<ExitCode> {
             b.save(&out)?;
             std::fs::write(out.join("config.toml"), config::to_toml(&cfg)?)?;
             let r = &b.record;
-            println!(
+            say!(
                 "behaviour {}: random {:.2}, medium {:.2} (at {} transitions, target {:.2}), expert {:.2}; {:.0} s; written to {}",
                 r.env,
                 r.random.ret,
@@ -195,7 +195,7 @@ pub fn collect(a: CollectArgs) -> Result<ExitCode> {
     let secs = start.elapsed().as_secs_f64();
     ds.save(&a.out, a.overwrite)?;
     let r = &ds.card.returns.metric;
-    println!(
+    say!(
         "collected {} {} {}: {} transitions, {} episodes, return {:.2} ± {:.2} (min {:.2}, max {:.2}) in {:.1} s ({:.0} transitions/s); written to {}",
         scn.id(),
         a.tier,

@@ -72,7 +72,7 @@ fn bench_collect(env: &str, transitions: usize, threads: usize) -> Result<f64> {
     let ds = b.collect_tier(scn.id(), "expert", episodes, 0, 0.1, threads, &mut quiet)?;
     let secs = start.elapsed().as_secs_f64();
     let rate = ds.len() as f64 / secs;
-    println!(
+    say!(
         "bench collect: {env} expert, {} transitions, {threads} env thread(s): {} transitions/s ({secs:.2} s)",
         ds.len(),
         group(rate as u64)
@@ -107,7 +107,7 @@ pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
             let cfg = macca_nn::matd3::Matd3Config::default();
             for (env, n, o) in [("cn", 3, 18), ("pp", 4, 16), ("world", 4, 24)] {
                 let s = macca_nn::matd3::bench_update(n, o, 100, &cfg)?;
-                println!(
+                say!(
                     "bench update: MATD3 behaviour update round, {env} ({n} agents, batch {}), {threads} thread(s): {:.2} ms",
                     cfg.batch,
                     s * 1e3
@@ -162,7 +162,7 @@ pub fn bench_env(scenario: &str, envs: usize, threads: usize, seconds: f64) -> R
     }
     let secs = start.elapsed().as_secs_f64();
     let rate = steps as f64 / secs;
-    println!(
+    say!(
         "bench env: scenario {scenario}, {envs} envs, {threads} thread(s): {} env steps/s ({:.0} ns per env step, {steps} steps in {secs:.2} s)",
         group(rate as u64),
         1e9 / rate
@@ -207,7 +207,7 @@ fn bench_train(threads: usize, rounds: usize, transitions: usize) -> Result<()> 
         let s = macca_learn::train(&ds, &cfg, &mut env, &opts, &mut macca_learn::run::Quiet)
             .map_err(crate::learn_cmd::conv)?;
         let secs = start.elapsed().as_secs_f64();
-        println!(
+        say!(
             "bench train: {} on CN-Expert ({} transitions), {rounds} rounds with {} evaluations, {threads} thread(s): {secs:.1} s ({:.1} ms per round; 2,001 rounds: {:.0} s)",
             s.column,
             ds.len(),

@@ -160,7 +160,7 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
                 Some(v) => format!(", individual mse {}", fmt_list(v)),
                 None => String::new(),
             };
-            println!(
+            say!(
                 "causal fit {} ({} {}): {} steps of {} in {:.1} s ({:.2} ms/step), graph {}, last loss {:.5}; \
                  team mse {:.5}{ind}, rho_sr {:.3}, rho_ar {:.3}; total {:.1} s; written to {}",
                 dataset.display(),
@@ -184,11 +184,11 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
             let out = out.unwrap_or_else(|| run.join("plots"));
             let p = plot_run(&run, &out).map_err(conv)?;
             for f in &p.files {
-                println!("{}", f.display());
+                say!("{}", f.display());
             }
             match &p.font {
-                Some(f) => println!("plots of {} written (text in {})", run.display(), f.display()),
-                None => println!(
+                Some(f) => say!("plots of {} written (text in {})", run.display(), f.display()),
+                None => say!(
                     "plots of {} written without text: no TrueType font found (set MACCA_FONT=FILE.ttf, or install \
                      fonts-dejavu-core)",
                     run.display()
@@ -209,7 +209,7 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
             let ds = synth(t, transitions, seed, noise).map_err(conv)?;
             ds.save(&out, overwrite)?;
             let tp = ds.card.true_parents.as_ref().expect("synthetic cards have parents");
-            println!(
+            say!(
                 "synth {}: {} transitions, {} episodes, {} agents, joint state {}, joint action {}, parents per agent \
                  (state {:?}, action {:?}), noise {noise}; written to {}",
                 t.name(),
@@ -248,18 +248,18 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
                     p.f1, p.precision, p.recall, p.hits, p.predicted, p.actual
                 )
             };
-            println!("parents, union over agents, state and action: {}", prf(&r.union));
-            println!("parents, union over agents, state: {}", prf(&r.union_state));
-            println!("parents, union over agents, action: {}", prf(&r.union_action));
+            say!("parents, union over agents, state and action: {}", prf(&r.union));
+            say!("parents, union over agents, state: {}", prf(&r.union_state));
+            say!("parents, union over agents, action: {}", prf(&r.union_action));
             for (i, p) in r.per_agent_parents.iter().enumerate() {
-                println!(
+                say!(
                     "agent {i} (matched to predicted agent {}): parents {}",
                     r.permutation[i],
                     prf(p)
                 );
             }
             if r.mse_basis == "individual" {
-                println!(
+                say!(
                     "per-agent reward mse (best permutation {:?}, offsets removed): {:.6} (per agent {}; without \
                      removing offsets {:.6})",
                     r.permutation,
@@ -268,21 +268,24 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
                     r.per_agent_mse_raw
                 );
             } else {
-                println!(
+                say!(
                     "the dataset has no individual rewards: reward mse is the team reward's, {:.6}",
                     r.per_agent_mse
                 );
             }
-            println!(
+            say!(
                 "reference ({}): mse {:.6}; ratio {:.3} (target <= 2); team mse {:.6}",
-                r.reference, r.reference_mse, r.ratio, r.team_mse
+                r.reference,
+                r.reference_mse,
+                r.ratio,
+                r.team_mse
             );
-            println!(
+            say!(
                 "targets (union F1 >= 0.95, mse within 2x of the reference): {}; written to {}",
                 if r.targets_met { "met" } else { "not met" },
                 out.display()
             );
-            println!("{}", r.summary_line());
+            say!("{}", r.summary_line());
             Ok(ExitCode::SUCCESS)
         }
     }
@@ -296,6 +299,6 @@ pub fn bench(threads: usize, iterations: usize) -> Result<()> {
     }
     let cfg = CausalConfig::for_tier("expert");
     let r = macca_causal::bench(&cfg, threads, iterations).map_err(conv)?;
-    println!("{}", r.line());
+    say!("{}", r.line());
     Ok(())
 }

@@ -72,7 +72,7 @@ pub fn run(cmd: DatasetCommand) -> Result<ExitCode> {
             } else {
                 "the team reward"
             };
-            println!(
+            say!(
                 "exported {} transitions of {} agents to {} (OMAR layout, float32; rews_i = {rews}; dones_i = terminals)",
                 ds.len(),
                 ds.n_agents(),
@@ -93,7 +93,7 @@ pub fn run(cmd: DatasetCommand) -> Result<ExitCode> {
             let ds = import_omar(&dir, &ImportOptions { env, tier, seed }).map_err(bad_input)?;
             ds.save(&out, overwrite).map_err(bad_input)?;
             let c = &ds.card;
-            println!(
+            say!(
                 "imported {} transitions ({} episodes, {} agents) as env '{}', tier '{}' into {}",
                 c.transitions,
                 c.episodes,
@@ -131,39 +131,43 @@ fn info(dir: &Path) -> Result<ExitCode> {
         returns.lengths.iter().max().copied().unwrap_or(0),
     );
     let a = &c.action_space;
-    println!("dataset: {}", dir.display());
-    println!(
+    say!("dataset: {}", dir.display());
+    say!(
         "format: {} version {} (written by macca {})",
-        c.format, c.version, c.macca_version
+        c.format,
+        c.version,
+        c.macca_version
     );
     let seed = c.seed.map_or("none".to_string(), |s| s.to_string());
-    println!("env: {}   tier: {}   seed: {seed}", c.env, c.tier);
-    println!(
+    say!("env: {}   tier: {}   seed: {seed}", c.env, c.tier);
+    say!(
         "agents: {}   observation sizes: {:?} (arrays padded to {})",
         c.n_agents,
         c.obs_dims,
         c.obs_width()
     );
-    println!("actions: {} {} per agent in [{}, {}]", a.kind, a.dim, a.low, a.high);
+    say!("actions: {} {} per agent in [{}, {}]", a.kind, a.dim, a.low, a.high);
     match c.state_dim {
-        Some(s) => println!("state: {s} dimensions (arrays 'state', 'next_state')"),
-        None => println!(
+        Some(s) => say!("state: {s} dimensions (arrays 'state', 'next_state')"),
+        None => say!(
             "state: none (joint state = the concatenated observations, {} dimensions)",
             c.joint_state_dim()
         ),
     }
-    println!(
+    say!(
         "transitions: {}   episodes: {} (lengths {lo}..={hi}, limit {})",
-        c.transitions, c.episodes, c.episode_length
+        c.transitions,
+        c.episodes,
+        c.episode_length
     );
     let ends = |v: &[u8]| v.iter().filter(|&&x| x != 0).count();
-    println!(
+    say!(
         "episode ends: {} terminals, {} truncations",
         ends(&ds.terminals),
         ends(&ds.truncations)
     );
-    println!("team reward: {}", c.team_reward);
-    println!(
+    say!("team reward: {}", c.team_reward);
+    say!(
         "individual rewards: {}",
         if ds.individual_rewards.is_some() {
             "present (ground truth for evaluation only)"
@@ -171,23 +175,23 @@ fn info(dir: &Path) -> Result<ExitCode> {
             "absent"
         }
     );
-    println!("behaviour policy: {}", c.behaviour_policy);
-    println!("metric: {}", c.metric.name());
-    println!("returns on the metric: {}", stats_line(&computed.metric));
-    println!("returns on the team reward: {}", stats_line(&computed.team));
+    say!("behaviour policy: {}", c.behaviour_policy);
+    say!("metric: {}", c.metric.name());
+    say!("returns on the metric: {}", stats_line(&computed.metric));
+    say!("returns on the team reward: {}", stats_line(&computed.team));
     let r = &c.reference_scores;
     let show = |v: Option<f64>| v.map_or("unknown".to_string(), |v| format!("{v}"));
     match c.normalise(computed.metric.mean) {
-        Some(n) => println!(
+        Some(n) => say!(
             "reference scores: random {}, expert {}; normalised mean return: {n:.2}",
             show(r.random),
             show(r.expert)
         ),
-        None => println!("reference scores: random {}, expert {}", show(r.random), show(r.expert)),
+        None => say!("reference scores: random {}, expert {}", show(r.random), show(r.expert)),
     }
     if let Some(tp) = &c.true_parents {
         let count = |l: &[Vec<usize>]| l.iter().map(Vec::len).collect::<Vec<_>>();
-        println!(
+        say!(
             "true parents: state {:?}, action {:?} (per agent)",
             count(&tp.state),
             count(&tp.action)
@@ -195,8 +199,8 @@ fn info(dir: &Path) -> Result<ExitCode> {
     }
     if !c.extra.is_empty() {
         let keys: Vec<&str> = c.extra.keys().map(String::as_str).collect();
-        println!("extra: {}", keys.join(", "));
+        say!("extra: {}", keys.join(", "));
     }
-    println!("validation: ok");
+    say!("validation: ok");
     Ok(ExitCode::SUCCESS)
 }

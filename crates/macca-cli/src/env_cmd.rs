@@ -50,12 +50,12 @@ pub fn run(cmd: EnvCommand) -> Result<ExitCode> {
             let file = ReferenceFile::load(&reference)?;
             let ours = reference::replay(&file)?;
             ours.save(&out)?;
-            println!("replayed {} episodes to {}", ours.episodes.len(), out.display());
+            say!("replayed {} episodes to {}", ours.episodes.len(), out.display());
             Ok(ExitCode::SUCCESS)
         }
         EnvCommand::Info { scenario } => {
             let s = Scenario::from_id(&scenario)?;
-            println!("{}", serde_json::to_string_pretty(&s.info())?);
+            say!("{}", serde_json::to_string_pretty(&s.info())?);
             Ok(ExitCode::SUCCESS)
         }
     }
@@ -89,17 +89,22 @@ fn check_report(reference: &Path, tolerance: f64, json: Option<&Path>) -> Result
             "simple_tag" => "pp",
             _ => "world",
         };
-        println!("{name} ({id}): {p}/{t} episodes within {tolerance:e} (max abs error {e:.3e})");
+        say!("{name} ({id}): {p}/{t} episodes within {tolerance:e} (max abs error {e:.3e})");
     }
     for r in results.iter().filter(|r| !r.passed) {
-        println!(
+        say!(
             "  FAILED episode {} ({} seed {} {}): max abs error {:.3e} at {}",
-            r.index, r.scenario, r.seed, r.actions_kind, r.max_abs_error, r.worst
+            r.index,
+            r.scenario,
+            r.seed,
+            r.actions_kind,
+            r.max_abs_error,
+            r.worst
         );
     }
     let passed = results.iter().filter(|r| r.passed).count();
     let max_err = results.iter().map(|r| r.max_abs_error).fold(0.0, f64::max);
-    println!(
+    say!(
         "conformance: {passed}/{} episodes within {tolerance:e} (max abs error {max_err:.3e})",
         results.len()
     );
@@ -135,24 +140,24 @@ pub struct QuickstartArgs {
 /// What works today, end to end: the conformance check, a random-policy rollout
 /// of every scenario, and the environment benchmark.
 pub fn quickstart(a: QuickstartArgs) -> Result<ExitCode> {
-    println!("== conformance against the Python fork");
+    say!("== conformance against the Python fork");
     let mut ok = true;
     if a.reference.exists() {
         ok = check_report(&a.reference, 1e-6, None)?;
     } else {
-        println!("skipped: {} not found", a.reference.display());
+        say!("skipped: {} not found", a.reference.display());
     }
-    println!("== random-policy episodes (1,000 per scenario, seed {})", a.seed);
+    say!("== random-policy episodes (1,000 per scenario, seed {})", a.seed);
     for id in Scenario::IDS {
         let (mean, std) = random_returns(Scenario::from_id(id)?, 1000, a.seed)?;
-        println!("{id:>9}: evaluation-metric return {mean:8.2} ± {std:.2}");
+        say!("{id:>9}: evaluation-metric return {mean:8.2} ± {std:.2}");
     }
-    println!("== environment speed (1 thread)");
+    say!("== environment speed (1 thread)");
     crate::bench::bench_env("cn", 4096, 1, 1.0)?;
-    println!("== a CN-Expert dataset from the shipped behaviour policy");
+    say!("== a CN-Expert dataset from the shipped behaviour policy");
     let ds_dir = a.out.join("cn-expert");
     crate::behaviour_cmd::collect_into("cn", "expert", 50_000, a.seed, &ds_dir)?;
-    println!("== the causal model on it (a short fit), with its heatmaps");
+    say!("== the causal model on it (a short fit), with its heatmaps");
     let run = a.out.join("causal");
     crate::causal_cmd::run(crate::causal_cmd::CausalCommand::Fit {
         dataset: ds_dir.clone(),
@@ -165,7 +170,7 @@ pub fn quickstart(a: QuickstartArgs) -> Result<ExitCode> {
         overwrite: true,
     })?;
     crate::causal_cmd::run(crate::causal_cmd::CausalCommand::Plot { run, out: None })?;
-    println!(
+    say!(
         "== OMAR and MACCA-OMAR on it, briefly ({} update rounds each, 2 threads)",
         a.rounds
     );
@@ -186,7 +191,7 @@ pub fn quickstart(a: QuickstartArgs) -> Result<ExitCode> {
             stop_after: None,
         };
         let s = crate::learn_cmd::train_run(&args)?;
-        println!(
+        say!(
             "{:>10}: final normalised score {:6.1} (return {:.1}), best {:6.1}, {:.0} s",
             s.column,
             s.final_score.unwrap_or(f64::NAN),
@@ -195,7 +200,7 @@ pub fn quickstart(a: QuickstartArgs) -> Result<ExitCode> {
             s.seconds
         );
     }
-    println!(
+    say!(
         "runs in {} (curve.png, metrics.jsonl, summary.json); the causal heatmaps in {}",
         a.out.display(),
         a.out.join("causal/plots").display()

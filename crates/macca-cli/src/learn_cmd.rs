@@ -1,7 +1,6 @@
 //! `macca train`, `macca sweep` and `macca table`: offline learners on a
 //! dataset, grids of runs, and the paper's tables.
 
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -154,7 +153,7 @@ fn fmt_score(s: Option<f64>) -> String {
 pub fn train(args: TrainArgs) -> Result<ExitCode> {
     if args.out.join(macca_learn::run::SUMMARY_FILE).is_file() && !args.fresh {
         let s = macca_learn::run::read_summary(&args.out).map_err(conv)?;
-        println!(
+        say!(
             "{}: already finished ({} on {} {}, final score {}, best {}); --fresh to rerun",
             args.out.display(),
             s.column,
@@ -167,14 +166,20 @@ pub fn train(args: TrainArgs) -> Result<ExitCode> {
     }
     let s = match train_run(&args) {
         Err(e) if e.to_string().starts_with("stopped after round") => {
-            println!("{e}");
+            say!("{e}");
             return Ok(ExitCode::SUCCESS);
         }
         r => r?,
     };
-    println!(
+    say!(
         "{} ({} reward) on {} {} seed {}: {} rounds in {:.1} s",
-        s.column, s.reward, s.env, s.tier, s.seed, s.rounds, s.seconds
+        s.column,
+        s.reward,
+        s.env,
+        s.tier,
+        s.seed,
+        s.rounds,
+        s.seconds
     );
     if let Some(c) = &s.causal {
         let ind = c
@@ -187,19 +192,21 @@ pub fn train(args: TrainArgs) -> Result<ExitCode> {
                 )
             })
             .unwrap_or_default();
-        println!(
+        say!(
             "causal model: team MSE {:.5}, rho_sr {:.3}, rho_ar {:.3}{ind}",
-            c.team_mse, c.rho_sr, c.rho_ar
+            c.team_mse,
+            c.rho_sr,
+            c.rho_ar
         );
     }
-    println!(
+    say!(
         "final return {:.3} (normalised {}), best return {:.3} (normalised {})",
         s.final_return,
         fmt_score(s.final_score),
         s.best_return,
         fmt_score(s.best_score)
     );
-    println!("wrote {}", args.out.display());
+    say!("wrote {}", args.out.display());
     Ok(ExitCode::SUCCESS)
 }
 
@@ -345,7 +352,7 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
         .into_iter()
         .filter(|(out, _)| !Path::new(out).join(macca_learn::run::SUMMARY_FILE).is_file())
         .collect();
-    println!(
+    say!(
         "sweep: {total} runs, {} finished, {} to train, {} at a time",
         total - todo.len(),
         todo.len(),
@@ -395,7 +402,7 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
     });
     pb.finish_and_clear();
     let failures = failures.into_inner().expect("failures");
-    println!(
+    say!(
         "sweep: done in {:.0} s; results in {}",
         start.elapsed().as_secs_f64(),
         results.display()
@@ -444,8 +451,7 @@ pub fn table(args: TableArgs) -> Result<ExitCode> {
         .map(|o| PathBuf::from(format!("{}-curves", o.display())));
     let pick = macca_learn::table::Pick::new(args.best, args.last).map_err(conv)?;
     let t = macca_learn::table::build(&runs, &args.layout, pick, curves.as_deref()).map_err(conv)?;
-    // A closed pipe (`| head`) is not an error worth a panic.
-    let _ = std::io::Write::write_all(&mut std::io::stdout(), t.markdown.as_bytes());
+    say!("{}", t.markdown.trim_end_matches('\n'));
     if let Some(o) = &args.out {
         if let Some(dir) = o.parent().filter(|p| !p.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
@@ -453,8 +459,7 @@ pub fn table(args: TableArgs) -> Result<ExitCode> {
         let w = |ext: &str, text: &str| -> Result<()> {
             let p = PathBuf::from(format!("{}.{ext}", o.display()));
             macca_envs::io::write_atomic(&p, text.as_bytes())?;
-            // A closed pipe (`| head`) must not stop the other files being written.
-            let _ = writeln!(std::io::stdout(), "wrote {}", p.display());
+            say!("wrote {}", p.display());
             Ok(())
         };
         w("md", &t.markdown)?;

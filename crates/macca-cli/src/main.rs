@@ -1,5 +1,15 @@
 //! `macca`: the command-line tool. Thin: parsing, printing, exit codes.
 
+/// `say!` that ignores a closed standard output (`macca ... | head`): what a
+/// command prints is a report, and the files it writes must not stop half-way
+/// because a reader went away.
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+
 mod behaviour_cmd;
 mod bench;
 mod causal_cmd;

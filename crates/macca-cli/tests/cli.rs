@@ -169,6 +169,21 @@ fn env_info_describes_cn() {
     assert_eq!(v["episode_length"], 25);
 }
 
+/// A reader that went away (`macca ... | head -0`) is no reason to panic.
+#[test]
+fn a_closed_stdout_is_not_a_panic() {
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let o = Command::new(env!("CARGO_BIN_EXE_macca"))
+        .args(["env", "info", "--scenario", "cn"])
+        .stdout(writer)
+        .output()
+        .expect("macca runs");
+    let err = stderr(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
 #[test]
 fn bench_env_prints_a_rate() {
     let o = macca(&[
