@@ -36,7 +36,9 @@
 //! - graph `fixed` is one learned, time-invariant mask per agent (logits through
 //!   a sigmoid, trained with the same loss) — the paper's fixed graph averages
 //!   the dynamic masks over training, which this learns directly; graph `full`
-//!   is all ones with no sparsity term; graph `true-parents` uses a card's
+//!   is every edge the action prior allows (all state dimensions and, with the
+//!   default `own_actions = true`, the agent's own action; all ones with
+//!   `own_actions = false`), with no sparsity term; graph `true-parents` uses a card's
 //!   `true_parents` as fixed binary masks (the oracle reference of [`eval`]).
 //!
 //! ## Decisions taken by experiment (defaults; each can be switched back)

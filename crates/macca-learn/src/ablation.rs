@@ -98,6 +98,8 @@ fn row_of(layout: &str, s: &RunSummary, c: &RunConfig) -> Option<(String, String
             Some(match (g, causal.h_clip) {
                 ("dynamic", true) => ("0".into(), "dynamic, h clipping".into()),
                 ("dynamic", false) => ("1".into(), "dynamic, no h clipping".into()),
+                // `full` keeps the own-action prior unless it is switched off.
+                ("full", _) if !causal.own_actions => ("2full-all".into(), "full, every action".into()),
                 (g, _) => (format!("2{g}"), g.to_string()),
             })
         }
@@ -229,4 +231,69 @@ pub fn build(runs: &[(PathBuf, RunSummary)], layout: &str, pick: Pick) -> Result
         csv,
         marl_eval: json!({ "ablation": layout, "cells": Value::Object(cells_json) }),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Algo, RewardMode, TrainConfig};
+    use macca_causal::config::Graph;
+
+    fn summary() -> RunSummary {
+        RunSummary {
+            algo: "omar".into(),
+            reward: "macca".into(),
+            column: "MACCA-OMAR".into(),
+            schedule: "tcpa".into(),
+            env: "cn".into(),
+            tier: "expert".into(),
+            dataset: "d".into(),
+            seed: 0,
+            rounds: 1,
+            final_return: 0.0,
+            best_return: 0.0,
+            final_score: Some(0.0),
+            best_score: Some(0.0),
+            seconds: 0.0,
+            causal: None,
+        }
+    }
+
+    fn graph_row(graph: Graph, h_clip: bool, own_actions: bool) -> Option<String> {
+        let mut config = TrainConfig::for_task(Algo::Omar, RewardMode::Macca, "cn", "expert");
+        config.causal.graph = graph;
+        config.causal.h_clip = h_clip;
+        config.causal.own_actions = own_actions;
+        let c = RunConfig {
+            dataset: "d".into(),
+            env: "cn".into(),
+            tier: "expert".into(),
+            transitions: 1,
+            config,
+        };
+        row_of("graph", &summary(), &c).map(|(_, label)| label)
+    }
+
+    /// The graph layout tells the paper's four settings apart, and `full` with
+    /// the own-action prior from the all-ones graph.
+    #[test]
+    fn graph_rows_name_each_setting() {
+        let row = |g, h, own| graph_row(g, h, own).unwrap();
+        assert_eq!(row(Graph::Dynamic, true, true), "dynamic, h clipping");
+        assert_eq!(row(Graph::Dynamic, false, true), "dynamic, no h clipping");
+        assert_eq!(row(Graph::Fixed, true, true), "fixed");
+        assert_eq!(row(Graph::Full, true, true), "full");
+        assert_eq!(row(Graph::Full, true, false), "full, every action");
+        let mut team = summary();
+        team.reward = "team".into();
+        let cfg = TrainConfig::for_task(Algo::Omar, RewardMode::Team, "cn", "expert");
+        let c = RunConfig {
+            dataset: "d".into(),
+            env: "cn".into(),
+            tier: "expert".into(),
+            transitions: 1,
+            config: cfg,
+        };
+        assert!(row_of("graph", &team, &c).is_none(), "team-reward runs have no graph");
+    }
 }
