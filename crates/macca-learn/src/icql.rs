@@ -27,9 +27,8 @@ pub fn cql_critic_update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, r: 
     });
     let q = ac.critic.both(&b.obs, &b.act); // [2, N, B]
     let td = agent_mean_sum(&(&q - y.unsqueeze(0)).square().transpose(0, 1).contiguous()) * 2.0;
-    let mut loss = td.shallow_clone();
-    let mut cql_v = 0.0;
-    if cfg.cql_alpha > 0.0 {
+    // The loss is a new tensor: an in-place `+=` on a shallow clone of `td` would change `td`.
+    let (loss, cql_v) = if cfg.cql_alpha > 0.0 {
         let (n, bsz) = (ac.n, b.obs.size()[1]);
         let a_dim = b.act.size()[2];
         let m = cfg.cql_samples as i64;
@@ -39,9 +38,11 @@ pub fn cql_critic_update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, r: 
         let rq = ac.critic.rep_forward(&ho, &rand_a).view([2, n, bsz, m]);
         let lse = (rq - log_pi).logsumexp([3], false); // [2, N, B]
         let cql = agent_mean_sum(&(lse - &q).transpose(0, 1).contiguous()) * 2.0;
-        cql_v = scalar(&cql) / (2.0 * n as f64);
-        loss += cql * cfg.cql_alpha;
-    }
+        let cql_v = scalar(&cql) / (2.0 * n as f64);
+        (&td + cql * cfg.cql_alpha, cql_v)
+    } else {
+        (td.shallow_clone(), 0.0)
+    };
     ac.critic_step(&loss);
     let n = ac.n as f64;
     (scalar(&td) / (2.0 * n), cql_v, scalar(&q.mean(Kind::Float)))

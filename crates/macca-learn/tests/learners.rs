@@ -180,6 +180,48 @@ fn learns(algo: Algo, reward: RewardMode, input_norm: bool) -> (f64, f64) {
     (before, policy_error(&l, &held))
 }
 
+/// The critic term a round reports is the TD error alone, mean over twins,
+/// agents and rows, and the CQL term is reported on its own (the total loss
+/// once leaked into the TD figure through an in-place add).
+#[test]
+fn the_reported_critic_term_is_the_td_error() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (ds, _) = bandit(2000, 2);
+    let data = OfflineData::new(&ds).unwrap();
+    for algo in [Algo::Icql, Algo::Omar] {
+        let mut cfg = TrainConfig::for_task(algo, RewardMode::Individual, "bandit", "medium");
+        cfg.batch = 128;
+        cfg.cql_alpha = 5.0;
+        tch::manual_seed(0);
+        let mut src = RewardSource::new(&cfg, &ds, &data, None, false, &mut macca_causal::NoProgress).unwrap();
+        let mut l = Learner::new(&cfg, &data);
+        let mut b = Batch::new(&data, cfg.batch);
+        for k in 0..3 {
+            macca_learn::run::seed_round(0, k);
+            b.sample(&data);
+            let r = src.rewards(&b, data.n).unwrap();
+            let want = tch::no_grad(|| {
+                let a2 = l.ac.target_actors.forward(&b.next_obs);
+                let q2 = l.ac.target_critic.both(&b.next_obs, &a2).min_dim(0, false).0;
+                let y = &r + q2 * b.not_done.unsqueeze(0) * cfg.gamma;
+                let q = l.ac.critic.both(&b.obs, &b.act);
+                f64::try_from((q - y.unsqueeze(0)).square().mean(Kind::Float)).unwrap()
+            });
+            let t = l.update(&b, &r);
+            let cql = t.cql.expect("a CQL term");
+            assert!(
+                cql.abs() > 0.1,
+                "{algo:?}: the CQL term {cql} is large enough to tell apart"
+            );
+            assert!(
+                (t.critic - want).abs() <= 1e-4 * want.abs().max(1.0),
+                "{algo:?} round {k}: reported {} against the TD error {want} (CQL {cql})",
+                t.critic
+            );
+        }
+    }
+}
+
 /// Without the input BatchNorm every learner (and MACCA's assigned rewards)
 /// finds the best action within 300 rounds.
 #[test]
