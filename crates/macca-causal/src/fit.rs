@@ -53,17 +53,6 @@ impl MaskMatrix {
             .collect();
         MaskMatrix { soft, binary }
     }
-
-    /// Fraction of entries `>= h` (the paper's density rate).
-    pub fn density(&self) -> f64 {
-        let total: usize = self.binary.iter().map(|r| r.len()).sum();
-        let ones: usize = self.binary.iter().flatten().map(|&b| b as usize).sum();
-        if total == 0 {
-            0.0
-        } else {
-            ones as f64 / total as f64
-        }
-    }
 }
 
 /// Mean soft masks at one point of training.
@@ -94,9 +83,10 @@ pub struct MaskReport {
     pub action_features: Vec<String>,
     pub state_to_reward: MaskMatrix,
     pub action_to_reward: MaskMatrix,
-    /// Density of the binary state masks (fraction of entries `>= h`).
+    /// Density rate of the state masks inference uses (per row, over the
+    /// allowed entries: [`crate::model::MaskStats`]).
     pub rho_sr: f64,
-    /// Density of the binary action masks.
+    /// Density rate of the action masks inference uses.
     pub rho_ar: f64,
     /// Mean of `(R_t - sum_i r_hat^i_t)^2` over the dataset (inference masks).
     pub team_mse: f64,
@@ -139,15 +129,14 @@ fn to_vec(t: &Tensor) -> Vec<f64> {
     Vec::<f64>::try_from(t.to_kind(Kind::Double).reshape([-1])).unwrap_or_default()
 }
 
-fn snapshot(model: &CausalModel, s: &Tensor, a: &Tensor, h: f64) -> Result<Snapshot, CausalError> {
-    let (ms, ma) = model.mean_soft_masks(s, a)?;
-    let (bs, ba) = (MaskMatrix::new(ms, h), MaskMatrix::new(ma, h));
+fn snapshot(model: &CausalModel, s: &Tensor, a: &Tensor) -> Result<Snapshot, CausalError> {
+    let m = model.mask_stats(s, a)?;
     Ok(Snapshot {
         step: model.steps_done(),
-        rho_sr: bs.density(),
-        rho_ar: ba.density(),
-        state_to_reward: bs.soft,
-        action_to_reward: ba.soft,
+        rho_sr: m.rho_sr,
+        rho_ar: m.rho_ar,
+        state_to_reward: m.state,
+        action_to_reward: m.action,
     })
 }
 
@@ -175,8 +164,8 @@ pub fn reward_errors(model: &CausalModel, data: &Prepared) -> Result<(f64, Optio
 /// The mask report of a trained model over all of `data`.
 pub fn mask_report(model: &CausalModel, data: &Prepared, snapshots: Vec<Snapshot>) -> Result<MaskReport, CausalError> {
     let h = model.cfg.threshold;
-    let (ms, ma) = model.mean_soft_masks(&data.state, &data.action)?;
-    let (s, a) = (MaskMatrix::new(ms, h), MaskMatrix::new(ma, h));
+    let m = model.mask_stats(&data.state, &data.action)?;
+    let (s, a) = (MaskMatrix::new(m.state, h), MaskMatrix::new(m.action, h));
     let (team_mse, ind) = reward_errors(model, data)?;
     let (env, tier) = model.origin();
     Ok(MaskReport {
@@ -190,8 +179,8 @@ pub fn mask_report(model: &CausalModel, data: &Prepared, snapshots: Vec<Snapshot
         rows: data.len(),
         state_features: model.state_features.clone(),
         action_features: model.action_features.clone(),
-        rho_sr: s.density(),
-        rho_ar: a.density(),
+        rho_sr: m.rho_sr,
+        rho_ar: m.rho_ar,
         state_to_reward: s,
         action_to_reward: a,
         team_mse,
@@ -232,7 +221,7 @@ pub fn fit(
     let snap_a = data.action.index_select(0, &snap_idx);
     let k = cfg.snapshots;
     let snap_steps: Vec<usize> = (0..k).map(|j| (j * cfg.steps + (k - 1) / 2) / (k - 1)).collect();
-    let mut snapshots = vec![snapshot(&model, &snap_s, &snap_a, cfg.threshold)?];
+    let mut snapshots = vec![snapshot(&model, &snap_s, &snap_a)?];
     let t = data.len() as i64;
     let b = cfg.batch_size as i64;
     let start = Instant::now();
@@ -275,7 +264,7 @@ pub fn fit(
             }
         }
         if snap_steps[1..].contains(&step) {
-            snapshots.push(snapshot(&model, &snap_s, &snap_a, cfg.threshold)?);
+            snapshots.push(snapshot(&model, &snap_s, &snap_a)?);
         }
         if let (Some(dir), true) = (out, step % cfg.checkpoint_every == 0 && step != cfg.steps) {
             model.save(dir)?;

@@ -24,6 +24,22 @@ const SIDECAR_VERSION: u32 = 1;
 /// Rows per chunk when a whole dataset goes through the model.
 const CHUNK: i64 = 8192;
 
+/// What [`CausalModel::mask_stats`] measures over a set of rows.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MaskStats {
+    /// Mean soft state → reward masks `[N][D_s]`.
+    pub state: Vec<Vec<f64>>,
+    /// Mean soft action → reward masks `[N][D_a]`.
+    pub action: Vec<Vec<f64>>,
+    /// The paper's density rates: the fraction of mask entries that the masks
+    /// inference uses keep (binarised at h per row with h clipping; every entry
+    /// without it), averaged over the rows and over the entries an agent's masks
+    /// may use (with the own-action prior, agent i's action block is its own
+    /// action only, so a full graph has density 1 either way).
+    pub rho_sr: f64,
+    pub rho_ar: f64,
+}
+
 /// The sizes the model is built for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -559,37 +575,67 @@ impl CausalModel {
         }))
     }
 
-    /// Mean soft masks over the rows `[T, ..]` (in chunks): `[N][D_s]`, `[N][D_a]`.
-    pub fn mean_soft_masks(
-        &self,
-        state: &Tensor,
-        action: &Tensor,
-    ) -> Result<(Vec<Vec<f64>>, Vec<Vec<f64>>), CausalError> {
+    /// Mask statistics over the rows `[T, ..]` (in chunks): the mean soft masks
+    /// `[N][D_s]`, `[N][D_a]`, and the density rates of the masks inference uses.
+    pub fn mask_stats(&self, state: &Tensor, action: &Tensor) -> Result<MaskStats, CausalError> {
         let t = self.check_batch(state, action)?;
         let n = self.dims.n_agents as i64;
         let d = self.dims.mask_dim() as i64;
-        let sum = tch::no_grad(|| {
-            let mut sum = Tensor::zeros([n, d], (Kind::Double, Device::Cpu));
+        let (soft_sum, used_sum) = tch::no_grad(|| {
+            let opts = (Kind::Double, Device::Cpu);
+            let (mut soft_sum, mut used_sum) = (Tensor::zeros([n, d], opts), Tensor::zeros([n, d], opts));
             let mut start = 0;
             while start < t {
                 let len = CHUNK.min(t - start);
                 let x = self.inputs(&state.narrow(0, start, len), &action.narrow(0, start, len));
-                sum += self
-                    .soft_masks(&x)
-                    .to_kind(Kind::Double)
-                    .sum_dim_intlist(0, false, Kind::Double);
+                let soft = self.soft_masks(&x);
+                soft_sum += soft.to_kind(Kind::Double).sum_dim_intlist(0, false, Kind::Double);
+                used_sum += self.used_entries(&soft).sum_dim_intlist(0, false, Kind::Double);
                 start += len;
             }
-            sum / (t.max(1) as f64)
+            (soft_sum / (t.max(1) as f64), used_sum / (t.max(1) as f64))
         });
-        let flat: Vec<f64> =
-            Vec::<f64>::try_from(sum.reshape([-1])).map_err(|e| CausalError::Internal(e.to_string()))?;
+        let rows = |m: &Tensor| -> Result<Vec<Vec<f64>>, CausalError> {
+            let flat = Vec::<f64>::try_from(m.reshape([-1])).map_err(|e| CausalError::Internal(e.to_string()))?;
+            Ok(flat.chunks(d as usize).map(|r| r.to_vec()).collect())
+        };
+        let (soft, used) = (rows(&soft_sum)?, rows(&used_sum)?);
         let ds = self.dims.state_dim;
-        let rows: Vec<&[f64]> = flat.chunks(d as usize).collect();
-        Ok((
-            rows.iter().map(|r| r[..ds].to_vec()).collect(),
-            rows.iter().map(|r| r[ds..].to_vec()).collect(),
-        ))
+        let allowed = match &self.allowed {
+            Some(a) => rows(&a.view([n, d]).to_kind(Kind::Double))?,
+            None => vec![vec![1.0; d as usize]; n as usize],
+        };
+        // Σ used / Σ allowed over the state or the action block of every agent.
+        let rate = |lo: usize, hi: usize| {
+            let u: f64 = used.iter().map(|r| r[lo..hi].iter().sum::<f64>()).sum();
+            let a: f64 = allowed.iter().map(|r| r[lo..hi].iter().sum::<f64>()).sum();
+            if a > 0.0 {
+                u / a
+            } else {
+                0.0
+            }
+        };
+        Ok(MaskStats {
+            rho_sr: rate(0, ds),
+            rho_ar: rate(ds, d as usize),
+            state: soft.iter().map(|r| r[..ds].to_vec()).collect(),
+            action: soft.iter().map(|r| r[ds..].to_vec()).collect(),
+        })
+    }
+
+    /// 1 where the masks inference uses (from the soft masks `[B, N, D]`) keep an
+    /// allowed entry: soft mask `>= h` with h clipping, any allowed entry without
+    /// it (inference then uses every soft mask as it is). `Double`, `[B, N, D]`.
+    fn used_entries(&self, soft: &Tensor) -> Tensor {
+        let used = if self.cfg.h_clip {
+            soft.ge(self.cfg.threshold).to_kind(Kind::Double)
+        } else {
+            soft.ones_like().to_kind(Kind::Double)
+        };
+        match &self.allowed {
+            Some(a) => used * a.to_kind(Kind::Double),
+            None => used,
+        }
     }
 
     /// [`CausalModel::assign`] over many rows in chunks: `[T, N]`.

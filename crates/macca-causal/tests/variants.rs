@@ -100,8 +100,8 @@ fn every_variant_trains_and_reports() {
         match cfg.graph {
             Graph::Full => {
                 assert_eq!(m.rho_sr, 1.0, "{name}");
-                // Own actions only: each agent's action mask covers 2 of 6 dimensions.
-                assert!((m.rho_ar - 1.0 / 3.0).abs() < 1e-12, "{name}");
+                // Every allowed entry (with the own-action prior, an agent's own action).
+                assert_eq!(m.rho_ar, 1.0, "{name}");
                 assert_eq!(r.last.reg, 0.0);
             }
             Graph::TrueParents => {
@@ -125,6 +125,76 @@ fn every_variant_trains_and_reports() {
             }
         }
     }
+}
+
+/// The density rates are those of the masks inference uses, row by row: the
+/// fraction of allowed entries (own action only, under the prior) whose soft
+/// mask reaches h, averaged over rows — not the threshold of the row-averaged
+/// masks — and every allowed entry without h clipping.
+#[test]
+fn density_rates_are_per_row_over_the_allowed_entries() {
+    set_threads(1);
+    let ds = synth(SynthTask::Linear, 1000, 3, SYNTH_NOISE).unwrap();
+    let data = Prepared::new(&ds).unwrap();
+    let r = fit(&ds, &tiny(100), None, &mut NoProgress).unwrap();
+    let m = r.model.mask_stats(&data.state, &data.action).unwrap();
+    let (ss, sa) = r.model.soft_mask_batch(&data.state, &data.action).unwrap();
+    let h = r.model.cfg.threshold;
+    let frac = |t: &Tensor| f64::try_from(t.ge(h).to_kind(Kind::Double).mean(Kind::Double)).unwrap();
+    assert!((m.rho_sr - frac(&ss)).abs() < 1e-9, "{} vs {}", m.rho_sr, frac(&ss));
+    // Agent i may use its own 2 of the 6 action dimensions: 1/3 of the entries.
+    assert!(
+        (m.rho_ar - 3.0 * frac(&sa)).abs() < 1e-9,
+        "{} vs {}",
+        m.rho_ar,
+        3.0 * frac(&sa)
+    );
+    assert!(
+        m.rho_sr > 0.0 && m.rho_sr < 1.0 && m.rho_ar > 0.0 && m.rho_ar < 1.0,
+        "a trained dynamic graph is neither empty nor full: {} {}",
+        m.rho_sr,
+        m.rho_ar
+    );
+    // Per row, not of the mean masks: the binarised mean differs here.
+    let of_mean = fit::MaskMatrix::new(m.state.clone(), h);
+    let ones: usize = of_mean.binary.iter().flatten().map(|&b| b as usize).sum();
+    assert!(
+        (ones as f64 / 54.0 - m.rho_sr).abs() > 1e-6,
+        "the test tells the two definitions apart"
+    );
+    let unclipped = fit(
+        &ds,
+        &CausalConfig {
+            h_clip: false,
+            ..tiny(40)
+        },
+        None,
+        &mut NoProgress,
+    )
+    .unwrap();
+    let m0 = unclipped.model.mask_stats(&data.state, &data.action).unwrap();
+    assert_eq!(
+        (m0.rho_sr, m0.rho_ar),
+        (1.0, 1.0),
+        "without h clipping every soft mask is used"
+    );
+    let joint = fit(
+        &ds,
+        &CausalConfig {
+            graph: Graph::Full,
+            own_actions: false,
+            ..tiny(20)
+        },
+        None,
+        &mut NoProgress,
+    )
+    .unwrap();
+    let mj = joint.model.mask_stats(&data.state, &data.action).unwrap();
+    assert_eq!(
+        (mj.rho_sr, mj.rho_ar),
+        (1.0, 1.0),
+        "the full graph over the joint action"
+    );
 }
 
 #[test]

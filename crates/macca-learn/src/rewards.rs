@@ -128,19 +128,18 @@ impl RewardSource {
         }
     }
 
-    /// Density rates `(ρ_sr, ρ_ar)` of the model's mean soft masks over
-    /// [`DENSITY_ROWS`] evenly spaced dataset rows (reward mode `macca`).
+    /// Density rates `(ρ_sr, ρ_ar)` of the masks the model assigns with
+    /// ([`macca_causal::model::MaskStats`]) over [`DENSITY_ROWS`] evenly spaced
+    /// dataset rows (reward mode `macca`).
     pub fn densities(&self, data: &OfflineData) -> Result<Option<(f64, f64)>, LearnError> {
         let Some(model) = self.model() else { return Ok(None) };
         let k = DENSITY_ROWS.min(data.len as usize) as i64;
         let idx = Tensor::from_slice(&(0..k).map(|i| i * data.len / k).collect::<Vec<i64>>());
-        let (ms, ma) = model.mean_soft_masks(
+        let m = model.mask_stats(
             &data.state.index_select(0, &idx),
             &data.joint_action.index_select(0, &idx),
         )?;
-        let h = model.cfg.threshold;
-        let density = |m| macca_causal::fit::MaskMatrix::new(m, h).density();
-        Ok(Some((density(ms), density(ma))))
+        Ok(Some((m.rho_sr, m.rho_ar)))
     }
 
     pub fn model(&self) -> Option<&CausalModel> {
