@@ -788,7 +788,7 @@ impl CausalModel {
     }
 
     /// Loads a model written by [`CausalModel::save`] from directory `dir`
-    /// (a run directory); the optimiser state starts fresh.
+    /// (a run directory), with its optimiser state when the directory holds one.
     pub fn load(dir: &Path) -> Result<CausalModel, CausalError> {
         let side_p = dir.join(SIDECAR_FILE);
         let weights_p: PathBuf = dir.join(WEIGHTS_FILE);

@@ -230,7 +230,8 @@ pub fn scalar(t: &Tensor) -> f64 {
     f64::try_from(t).unwrap_or(f64::NAN)
 }
 
-/// Loss terms of one update round, averaged over agents.
+/// Loss terms of one update round, averaged over agents (I-CQL and OMAR: also
+/// over the twin critics; MA-ICQ on the team reward: the mixed team value's loss).
 #[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize, PartialEq)]
 pub struct Terms {
     pub critic: f64,
@@ -238,7 +239,8 @@ pub struct Terms {
     /// The CQL regulariser (before alpha), I-CQL and OMAR.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub cql: Option<f64>,
-    /// OMAR: mean squared distance of the policy to the zeroth-order action.
+    /// OMAR: mean squared error (per action dimension) of the policy against the
+    /// zeroth-order action, as OMAR's `F.mse_loss`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mimic: Option<f64>,
     pub q_mean: f64,

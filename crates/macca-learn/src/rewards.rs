@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use macca_causal::{CausalModel, FitProgress, Prepared};
+use macca_causal::{CausalModel, FitProgress, Prepared, Supervision};
 use macca_data::Dataset;
 use tch::Tensor;
 
@@ -102,8 +102,16 @@ impl RewardSource {
                 mse_sum,
                 mse_count,
             } => {
+                let target = match model.cfg.supervision {
+                    Supervision::Team => &b.team,
+                    Supervision::Individual => b.individual.as_ref().ok_or_else(|| {
+                        LearnError::BadInput(
+                            "causal.supervision = individual needs the dataset's individual_rewards".into(),
+                        )
+                    })?,
+                };
                 let m = model
-                    .train_step(&b.state, &b.joint_action, &b.team)
+                    .train_step(&b.state, &b.joint_action, target)
                     .map_err(|e| match e {
                         macca_causal::CausalError::Diverged(m) => LearnError::Diverged(m),
                         e => e.into(),
@@ -113,6 +121,22 @@ impl RewardSource {
                 model.assign(&b.state, &b.joint_action).transpose(0, 1)
             }
         })
+    }
+
+    /// The causal-model loss sum and count since the last
+    /// [`RewardSource::take_causal_mse`] (TCPA), for a checkpoint.
+    pub fn causal_mse_state(&self) -> Option<(f64, usize)> {
+        match self {
+            RewardSource::Macca { mse_sum, mse_count, .. } => Some((*mse_sum, *mse_count)),
+            _ => None,
+        }
+    }
+
+    /// Restores what [`RewardSource::causal_mse_state`] returned.
+    pub fn restore_causal_mse(&mut self, (sum, count): (f64, usize)) {
+        if let RewardSource::Macca { mse_sum, mse_count, .. } = self {
+            (*mse_sum, *mse_count) = (sum, count);
+        }
     }
 
     /// Mean causal-model reward loss since the last call (TCPA), if any.

@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 use tch::Tensor;
 
 use crate::common::{ActorCritic, Terms};
-use crate::config::{Algo, RewardMode, TrainConfig};
+use crate::config::{Algo, RewardMode, Schedule, TrainConfig};
 use crate::data::{Batch, OfflineData};
 use crate::maicq::Mixer;
 use crate::rewards::RewardSource;
@@ -126,6 +126,13 @@ struct CheckpointMeta {
     round: usize,
     curve: Vec<EvalRow>,
     seconds: f64,
+    /// The loss terms of the round before the checkpoint and the causal model's
+    /// loss sum and count since the last evaluation: what the next evaluation
+    /// row reports (absent in checkpoints written before they were kept).
+    #[serde(default)]
+    last_terms: Option<Terms>,
+    #[serde(default)]
+    causal_mse: Option<(f64, usize)>,
 }
 
 /// What a finished run reports (`summary.json`).
@@ -347,12 +354,28 @@ pub fn train(
     let mut learner = Learner::new(cfg, &data);
     let mut batch = Batch::new(&data, cfg.batch);
     let (mut start_round, mut curve, mut seconds_before) = (0usize, Vec::new(), 0.0);
+    let mut last_terms: Option<Terms> = None;
     if resume {
         let dir = opts.out.expect("resume needs a directory");
         let meta = load_checkpoint(dir, &learner)?;
         start_round = meta.round;
         curve = meta.curve;
         seconds_before = meta.seconds;
+        last_terms = meta.last_terms;
+        if let Some(acc) = meta.causal_mse {
+            src.restore_causal_mse(acc);
+        }
+        // TCPA takes one causal step per round: a causal model at another step
+        // count was saved by a checkpoint that did not finish.
+        if let (Some(m), Schedule::Tcpa) = (src.model(), cfg.schedule) {
+            if m.steps_done() != start_round {
+                return Err(LearnError::Mismatch(format!(
+                    "{}: the causal model is at step {}, the checkpoint at round {start_round} (a checkpoint cut off while being written); rerun with --fresh",
+                    dir.join("causal").display(),
+                    m.steps_done()
+                )));
+            }
+        }
         progress.note(&format!("resuming from the checkpoint at round {start_round}"));
     }
     let mut metrics = match opts.out {
@@ -379,7 +402,6 @@ pub fn train(
     };
     let eval_seed = cfg.seed ^ 0xE7A1_0000;
     let started = Instant::now();
-    let mut last_terms: Option<Terms> = None;
     let mut do_eval = |round: usize,
                        learner: &Learner,
                        src: &mut RewardSource,
@@ -439,6 +461,8 @@ pub fn train(
                     round: k + 1,
                     curve: curve.clone(),
                     seconds: seconds_before + started.elapsed().as_secs_f64(),
+                    last_terms: last_terms.clone(),
+                    causal_mse: src.causal_mse_state(),
                 };
                 save_checkpoint(dir, &learner, &src, &meta)?;
                 if stop {
@@ -497,8 +521,8 @@ pub fn train(
         reward: cfg.reward.name().into(),
         column: cfg.algo.column(cfg.reward),
         schedule: match cfg.schedule {
-            crate::Schedule::Tcpa => "tcpa".into(),
-            crate::Schedule::Tcb => "tcb".into(),
+            Schedule::Tcpa => "tcpa".into(),
+            Schedule::Tcb => "tcb".into(),
         },
         env: ds.card.env.clone(),
         tier: ds.card.tier.clone(),

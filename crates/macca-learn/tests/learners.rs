@@ -323,8 +323,17 @@ fn an_interrupted_run_resumes_to_the_same_numbers() {
         let resumed = run(&format!("{algo:?}-split"), None).unwrap();
         let a = macca_learn::run::read_curve(&tmp.join(format!("{algo:?}-whole"))).unwrap();
         let b = macca_learn::run::read_curve(&tmp.join(format!("{algo:?}-split"))).unwrap();
-        let rets = |c: &[macca_learn::run::EvalRow]| c.iter().map(|r| (r.round, r.ret)).collect::<Vec<_>>();
-        assert_eq!(rets(&a), rets(&b), "{algo:?} {reward:?}: curves differ after resuming");
+        // Every figure of every evaluation row but the wall-clock seconds.
+        let rows = |c: &[macca_learn::run::EvalRow]| {
+            c.iter()
+                .map(|r| (r.round, r.ret, r.terms.clone(), r.causal_mse, r.rho_sr, r.rho_ar))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(rows(&a), rows(&b), "{algo:?} {reward:?}: curves differ after resuming");
+        assert!(a[2].terms.is_some(), "the row after the checkpoint has the loss terms");
+        if reward == RewardMode::Macca {
+            assert!(a[2].causal_mse.is_some(), "and the causal model's loss");
+        }
         assert_eq!(whole.final_return, resumed.final_return);
         assert_eq!(a.len(), 4);
         // A different configuration is refused.

@@ -162,7 +162,7 @@ pub fn evaluate(env: &mut BatchEnv, actors: &Actors, seed: u64) -> Result<(f64, 
     let n = env.n_controlled();
     env.reset(seed);
     let scn = env.scenario().clone();
-    let mut act = vec![0.0f32; b * n * 2];
+    let mut act = vec![0.0f32; b * n * actors.act_dim as usize];
     let mut ret = 0.0f64;
     let mut agent_ret = vec![0.0f64; n];
     let mut ind = vec![0.0f64; n];
