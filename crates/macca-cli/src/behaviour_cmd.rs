@@ -61,7 +61,7 @@ pub fn run(cmd: BehaviourCommand) -> Result<ExitCode> {
             let b = train_behaviour(scn.id(), &cfg, options.threads, &mut progress)?;
             progress.pb.finish_and_clear();
             b.save(&out)?;
-            std::fs::write(out.join("config.toml"), config::to_toml(&cfg)?)?;
+            macca_envs::io::write_atomic(&out.join("config.toml"), config::to_toml(&cfg)?.as_bytes())?;
             let r = &b.record;
             say!(
                 "behaviour {}: random {:.2}, medium {:.2} (at {} transitions, target {:.2}), expert {:.2}; {:.0} s; written to {}",

@@ -146,8 +146,7 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
                 std::fs::remove_dir_all(&out).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
             }
             std::fs::create_dir_all(&out).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
-            std::fs::write(out.join("config.toml"), config::to_toml(&cfg)?)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", out.join("config.toml").display()))?;
+            macca_envs::io::write_atomic(&out.join("config.toml"), config::to_toml(&cfg)?.as_bytes())?;
             let mut progress = FitBar {
                 pb: bar(cfg.steps as u64, "steps"),
             };
@@ -241,7 +240,7 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
             let out = out.unwrap_or_else(|| run.join("eval.json"));
             let mut text = serde_json::to_string_pretty(&r)?;
             text.push('\n');
-            std::fs::write(&out, text).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
+            macca_envs::io::write_atomic(&out, text.as_bytes())?;
             let prf = |p: &macca_causal::Prf| {
                 format!(
                     "F1 {:.4} (precision {:.4}, recall {:.4}; {} of {} predicted are true, {} true)",

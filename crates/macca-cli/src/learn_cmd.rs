@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::Result;
-use clap::Args;
+use clap::{Args, Parser as _};
 use macca_data::Dataset;
 use macca_envs::{BatchEnv, Scenario};
 use macca_learn::run::{EvalRow, RunOptions, TrainProgress};
@@ -75,10 +75,10 @@ pub fn eval_env(env_id: &str, episodes: usize, seed: u64) -> Result<BatchEnv> {
 }
 
 /// The resolved configuration of `args` for dataset `ds`.
-pub fn resolve_config(args: &TrainArgs, ds: &Dataset) -> Result<TrainConfig> {
+pub fn resolve_config(args: &TrainArgs, card: &macca_data::Card) -> Result<TrainConfig> {
     let algo = Algo::parse(&args.algo).map_err(conv)?;
     let reward = RewardMode::parse(&args.reward).map_err(conv)?;
-    let defaults = TrainConfig::for_task(algo, reward, &ds.card.env, &ds.card.tier);
+    let defaults = TrainConfig::for_task(algo, reward, &card.env, &card.tier);
     let mut cfg: TrainConfig = args.options.resolve(defaults)?;
     cfg.algo = algo;
     cfg.reward = reward;
@@ -123,7 +123,7 @@ pub fn train_run(args: &TrainArgs) -> Result<RunSummary> {
     crate::causal_cmd::check_threads(args.options.threads)?;
     macca_nn::set_threads(args.options.threads);
     let ds = Dataset::load(&args.dataset)?;
-    let cfg = resolve_config(args, &ds)?;
+    let cfg = resolve_config(args, &ds.card)?;
     if args.out.is_file() {
         return Err(bad_input(format!(
             "{}: exists and is not a directory",
@@ -150,8 +150,36 @@ fn fmt_score(s: Option<f64>) -> String {
     s.map(|v| format!("{v:.1}")).unwrap_or_else(|| "n/a".into())
 }
 
+/// The card of dataset directory `d`.
+fn read_card(d: &Path) -> Result<macca_data::Card> {
+    let p = d.join("card.json");
+    let text = std::fs::read_to_string(&p).map_err(|e| bad_input(format!("{}: {e}", p.display())))?;
+    Ok(macca_data::Card::from_json(&text, &p.display().to_string())?)
+}
+
+/// Whether run directory `out` holds a finished run; an error when it was
+/// finished with another configuration than `args` resolves to (a changed
+/// `--set` must not be taken for the finished run).
+fn finished_as_configured(args: &TrainArgs, card: &macca_data::Card) -> Result<bool> {
+    if !args.out.join(macca_learn::run::SUMMARY_FILE).is_file() {
+        return Ok(false);
+    }
+    let cfg = resolve_config(args, card)?;
+    let p = args.out.join(macca_learn::run::CONFIG_FILE);
+    let old: Option<macca_learn::run::RunConfig> = std::fs::read_to_string(&p)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    match old {
+        Some(old) if old.config == cfg && old.env == card.env && old.tier == card.tier => Ok(true),
+        _ => Err(bad_input(format!(
+            "{}: finished with another configuration or dataset than this one; use another --out or --fresh",
+            p.display()
+        ))),
+    }
+}
+
 pub fn train(args: TrainArgs) -> Result<ExitCode> {
-    if args.out.join(macca_learn::run::SUMMARY_FILE).is_file() && !args.fresh {
+    if !args.fresh && finished_as_configured(&args, &read_card(&args.dataset)?)? {
         let s = macca_learn::run::read_summary(&args.out).map_err(conv)?;
         say!(
             "{}: already finished ({} on {} {}, final score {}, best {}); --fresh to rerun",
@@ -304,12 +332,9 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
             .collect()
     };
     let mut jobs: Vec<(String, Vec<String>)> = Vec::new();
+    let mut cards = Vec::new();
     for d in &grid.datasets {
-        let card = macca_data::Card::from_json(
-            &std::fs::read_to_string(d.join("card.json"))
-                .map_err(|e| bad_input(format!("{}: {e}", d.join("card.json").display())))?,
-            &d.join("card.json").display().to_string(),
-        )?;
+        let card = read_card(d)?;
         let task = format!("{}-{}", card.env, card.tier);
         for ((tag, sets), a) in variants.iter().flat_map(|v| grid.algos.iter().map(move |a| (v, a))) {
             for r in &grid.rewards {
@@ -341,17 +366,37 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
                         argv.push(kv.clone());
                     }
                     jobs.push((out.display().to_string(), argv));
+                    cards.push(card.clone());
                 }
             }
+        }
+    }
+    let mut seen = std::collections::HashMap::new();
+    for (out, argv) in &jobs {
+        if let Some(first) = seen.insert(out.clone(), argv) {
+            let dataset = |a: &[String]| a.get(6).cloned().unwrap_or_default();
+            return Err(bad_input(format!(
+                "{}: two runs would share the folder {out} (datasets {} and {} have the same env and tier, or a seed or variant is listed twice)",
+                args.grid.display(),
+                dataset(first),
+                dataset(argv)
+            )));
         }
     }
     std::fs::create_dir_all(&grid.out).map_err(|e| anyhow::anyhow!("{}: {e}", grid.out.display()))?;
     let results = grid.out.join("results.jsonl");
     let total = jobs.len();
-    let todo: Vec<(String, Vec<String>)> = jobs
-        .into_iter()
-        .filter(|(out, _)| !Path::new(out).join(macca_learn::run::SUMMARY_FILE).is_file())
-        .collect();
+    let mut todo: Vec<(String, Vec<String>)> = Vec::new();
+    let mut finished = Vec::new();
+    for ((out, argv), card) in jobs.into_iter().zip(&cards) {
+        let w = TrainWrapper::try_parse_from(&argv).map_err(|e| anyhow::anyhow!("sweep job {out}: {e}"))?;
+        if finished_as_configured(&w.args, card)? {
+            finished.push(out);
+        } else {
+            todo.push((out, argv));
+        }
+    }
+    record_finished(&results, &finished)?;
     say!(
         "sweep: {total} runs, {} finished, {} to train, {} at a time",
         total - todo.len(),
@@ -377,15 +422,20 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
                     .output();
                 match status {
                     Ok(o) if o.status.success() => {
-                        if let Ok(s) = macca_learn::run::read_summary(Path::new(&out)) {
-                            let _g = writer.lock().expect("writer");
-                            let line = serde_json::json!({"run": out, "summary": s}).to_string();
-                            let _ = std::fs::OpenOptions::new()
-                                .create(true)
-                                .append(true)
-                                .open(&results)
-                                .and_then(|mut f| std::io::Write::write_all(&mut f, format!("{line}\n").as_bytes()));
-                            pb.println(format!("{out}: final score {}", fmt_score(s.final_score)));
+                        let recorded = macca_learn::run::read_summary(Path::new(&out))
+                            .map_err(|e| e.to_string())
+                            .and_then(|s| {
+                                let _g = writer.lock().expect("writer");
+                                append_result(&results, &out, &s)
+                                    .map_err(|e| format!("{}: {e}", results.display()))
+                                    .map(|()| s)
+                            });
+                        match recorded {
+                            Ok(s) => pb.println(format!("{out}: final score {}", fmt_score(s.final_score))),
+                            Err(e) => {
+                                pb.println(format!("{out}: FAILED: {e}"));
+                                failures.lock().expect("failures").push(format!("{out}: {e}"));
+                            }
                         }
                     }
                     Ok(o) => {
@@ -467,4 +517,34 @@ pub fn table(args: TableArgs) -> Result<ExitCode> {
         w("marl-eval.json", &serde_json::to_string_pretty(&t.marl_eval)?)?;
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `macca train`'s arguments, parsed from a sweep job's argument list.
+#[derive(clap::Parser)]
+struct TrainWrapper {
+    #[command(flatten)]
+    args: TrainArgs,
+}
+
+/// Appends one line `{"run": out, "summary": s}` to `results`.
+fn append_result(results: &Path, out: &str, s: &RunSummary) -> std::io::Result<()> {
+    let line = serde_json::json!({"run": out, "summary": s}).to_string();
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(results)?;
+    std::io::Write::write_all(&mut f, format!("{line}\n").as_bytes())
+}
+
+/// Adds the finished runs that `results` does not list yet (a sweep stopped
+/// between a run's end and its line).
+fn record_finished(results: &Path, finished: &[String]) -> Result<()> {
+    let listed: std::collections::HashSet<String> = std::fs::read_to_string(results)
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v["run"].as_str().map(str::to_string))
+        .collect();
+    for out in finished.iter().filter(|o| !listed.contains(*o)) {
+        let s = macca_learn::run::read_summary(Path::new(out)).map_err(conv)?;
+        append_result(results, out, &s).map_err(|e| anyhow::anyhow!("{}: {e}", results.display()))?;
+    }
+    Ok(())
 }

@@ -495,8 +495,10 @@ fn train_resume_sweep_table_and_bad_inputs() {
         })
         .collect();
     assert_eq!(rounds, vec![0, 10, 20]);
-    // A finished run is not retrained.
+    // A finished run is not retrained, and one finished with another configuration is not
+    // taken for this one.
     assert!(stdout(&train(&[])).contains("already finished"));
+    assert_bad_input(&train(&["--set", "lr=0.02"]), "finished with another configuration");
 
     // A sweep of one more run (MA-ICQ), then the table of both.
     let grid = d.join("grid.toml");
@@ -516,6 +518,34 @@ fn train_resume_sweep_table_and_bad_inputs() {
     assert_eq!(results.lines().count(), 1, "{results}");
     let o = macca(&["sweep", grid.to_str().unwrap()]);
     assert!(stdout(&o).contains("1 runs, 1 finished, 0 to train"), "{}", stdout(&o));
+    // A finished run missing from results.jsonl (a sweep stopped between the two) is added.
+    std::fs::remove_file(sweep_out.join("results.jsonl")).unwrap();
+    let o = macca(&["sweep", grid.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let again = std::fs::read_to_string(sweep_out.join("results.jsonl")).unwrap();
+    assert_eq!(again, results);
+    // A changed setting is not taken for the finished run.
+    let changed = d.join("grid-changed.toml");
+    let text = std::fs::read_to_string(&grid).unwrap();
+    std::fs::write(&changed, text.replace("batch = 64", "batch = 32")).unwrap();
+    assert_bad_input(
+        &macca(&["sweep", changed.to_str().unwrap()]),
+        "finished with another configuration",
+    );
+    // Two datasets of one env and tier would share run folders.
+    let twice = d.join("grid-twice.toml");
+    let copy = d.join("cn-random-copy");
+    std::fs::create_dir_all(&copy).unwrap();
+    std::fs::copy(data.join("card.json"), copy.join("card.json")).unwrap();
+    std::fs::write(
+        &twice,
+        text.replace(
+            &format!("datasets = [\"{}\"]", data.display()),
+            &format!("datasets = [\"{}\", \"{}\"]", data.display(), copy.display()),
+        ),
+    )
+    .unwrap();
+    assert_bad_input(&macca(&["sweep", twice.to_str().unwrap()]), "would share the folder");
     let table = d.join("table");
     let o = macca(&[
         "table",

@@ -34,6 +34,11 @@ use serde_json::{Map, Value};
 use crate::error::DataError;
 
 /// The card's `format` value.
+/// The largest `n_agents` a card may declare.
+pub const MAX_AGENTS: usize = 1 << 10;
+/// The largest observation, state or action size, or episode length, a card may declare.
+pub const MAX_DIM: usize = 1 << 20;
+
 pub const FORMAT_NAME: &str = "macca-dataset";
 /// The format version this crate reads and writes.
 pub const FORMAT_VERSION: u32 = 1;
@@ -336,6 +341,20 @@ impl Card {
         }
         if self.n_agents == 0 {
             return f("n_agents", "expected at least 1 agent, got 0".into());
+        }
+        // Bounds far above any task, so that no product of sizes can overflow.
+        for (field, v, max) in [
+            ("n_agents", self.n_agents, MAX_AGENTS),
+            ("action_space.dim", self.action_space.dim, MAX_DIM),
+            ("state_dim", self.state_dim.unwrap_or(0), MAX_DIM),
+            ("episode_length", self.episode_length, MAX_DIM),
+        ]
+        .into_iter()
+        .chain(self.obs_dims.iter().map(|&d| ("obs_dims", d, MAX_DIM)))
+        {
+            if v > max {
+                return f(field, format!("expected at most {max}, got {v}"));
+            }
         }
         if self.obs_dims.len() != self.n_agents {
             return f(

@@ -249,7 +249,10 @@ impl Dataset {
             .chain(flags.iter().map(|(n, v)| (*n, v.len())))
         {
             let shape = self.expected_shape(name);
-            let want: u64 = shape.iter().product();
+            let want: u64 = shape
+                .iter()
+                .try_fold(1u64, |acc, &d| acc.checked_mul(d))
+                .unwrap_or(u64::MAX);
             if want != len as u64 {
                 return Err(DataError::Length {
                     path: npz_l.clone(),

@@ -44,9 +44,13 @@ pub struct ArrayInfo {
 }
 
 impl ArrayInfo {
-    /// Number of elements.
+    /// Number of elements (`u64::MAX` for a shape whose product overflows, which
+    /// no stored entry can match).
     pub fn len(&self) -> u64 {
-        self.shape.iter().product()
+        self.shape
+            .iter()
+            .try_fold(1u64, |acc, &d| acc.checked_mul(d))
+            .unwrap_or(u64::MAX)
     }
 
     pub fn is_empty(&self) -> bool {

@@ -437,6 +437,13 @@ fn card_errors_name_the_field() {
         ),
         ("action_space", json!({"kind": "discrete", "dim": 5, "low": 0, "high": 4}), "field 'action_space.kind': expected \"continuous\", got \"discrete\""),
         ("behaviour_policy", serde_json::Value::Null, "field 'behaviour_policy': invalid type: null, expected a string"),
+        // Sizes whose products would overflow.
+        (
+            "action_space",
+            json!({"kind": "continuous", "dim": 1u64 << 62, "low": -1, "high": 1}),
+            "field 'action_space.dim': expected at most 1048576, got 4611686018427387904",
+        ),
+        ("n_agents", json!(5000), "field 'n_agents': expected at most 1024, got 5000"),
     ];
     for (field, value, want) in cases {
         let (_s, dir) = saved(&ds);

@@ -290,6 +290,12 @@ pub fn replay_dataset(scn: &Scenario, t: &Trained, transitions: usize, meta: &Co
         )));
     }
     let total = rounds * b * len;
+    if total as i64 > t.replay.len {
+        return Err(NnError::BadInput(format!(
+            "medium-replay needs the first {total} transitions of the replay buffer, which holds {} (a buffer smaller than the Medium point)",
+            t.replay.len
+        )));
+    }
     let nc = scn.n_controlled() as i64;
     let dims = scn.obs_dims();
     let o = dims[..nc as usize].iter().copied().max().unwrap_or(0) as i64;
