@@ -494,7 +494,14 @@ pub fn train(
                 "computing the causal model's masks and reward errors over {} dataset rows",
                 prepared.len()
             ));
-            let report = macca_causal::fit::mask_report(model, &prepared, Vec::new())?;
+            // TCB's fit left its mask snapshots over training in masks.json: keep them.
+            let snapshots = causal_dir
+                .as_ref()
+                .and_then(|d| std::fs::read_to_string(d.join("masks.json")).ok())
+                .and_then(|t| serde_json::from_str::<macca_causal::fit::MaskReport>(&t).ok())
+                .map(|r| r.snapshots)
+                .unwrap_or_default();
+            let report = macca_causal::fit::mask_report(model, &prepared, snapshots)?;
             if let Some(dir) = &causal_dir {
                 std::fs::create_dir_all(dir).map_err(|e| LearnError::io(dir, e))?;
                 model.save(dir)?;
