@@ -142,7 +142,11 @@ pub enum CausalError {
 impl CausalError {
     /// Whether the error is the user's input (exit 2) rather than a failure of the machine.
     pub fn is_bad_input(&self) -> bool {
-        !matches!(self, CausalError::Io(_) | CausalError::Internal(_))
+        match self {
+            CausalError::Io(_) | CausalError::Internal(_) => false,
+            CausalError::Data(d) => !d.is_write_failure(),
+            _ => true,
+        }
     }
 
     pub(crate) fn io(path: &std::path::Path, e: impl std::fmt::Display) -> Self {

@@ -103,6 +103,22 @@ pub fn to_toml<T: Serialize>(cfg: &T) -> Result<String> {
     Ok(toml::to_string_pretty(cfg)?)
 }
 
+/// A TOML table of overrides as `--set key=value` strings (nested tables as dotted
+/// keys). Values are written as JSON, strings quoted, so that `"1"` stays a string.
+pub fn flatten_sets(t: &toml::Table, prefix: &str, out: &mut Vec<String>) {
+    for (k, v) in t {
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match v {
+            toml::Value::Table(sub) => flatten_sets(sub, &key, out),
+            other => out.push(format!("{key}={}", serde_json::to_string(other).unwrap_or_default())),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -145,5 +161,27 @@ mod tests {
         let c = resolve(d(), Some(&f), &["lr=0.7".into()]).unwrap();
         assert_eq!((c.lr, c.inner.h), (0.7, 0.9));
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn toml_sets_keep_their_types() {
+        let t: toml::Table = toml::from_str("name = \"1\"\nlr = 0.5\n[inner]\nh = 2\n").unwrap();
+        let mut sets = Vec::new();
+        flatten_sets(&t, "", &mut sets);
+        let d = Cfg {
+            lr: 0.1,
+            name: "a".into(),
+            inner: Inner { h: 0.5 },
+        };
+        let c = resolve(d, None, &sets).unwrap();
+        assert_eq!(
+            c,
+            Cfg {
+                lr: 0.5,
+                name: "1".into(),
+                inner: Inner { h: 2.0 }
+            },
+            "{sets:?}"
+        );
     }
 }

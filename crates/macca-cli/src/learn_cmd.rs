@@ -152,9 +152,7 @@ fn fmt_score(s: Option<f64>) -> String {
 
 /// The card of dataset directory `d`.
 fn read_card(d: &Path) -> Result<macca_data::Card> {
-    let p = d.join("card.json");
-    let text = std::fs::read_to_string(&p).map_err(|e| bad_input(format!("{}: {e}", p.display())))?;
-    Ok(macca_data::Card::from_json(&text, &p.display().to_string())?)
+    Ok(Dataset::load_card(d)?)
 }
 
 /// Whether run directory `out` holds a finished run; an error when it was
@@ -282,21 +280,6 @@ fn default_rewards() -> Vec<String> {
     vec!["team".into(), "macca".into()]
 }
 
-fn flatten_sets(t: &toml::Table, prefix: &str, out: &mut Vec<String>) {
-    for (k, v) in t {
-        let key = if prefix.is_empty() {
-            k.clone()
-        } else {
-            format!("{prefix}.{k}")
-        };
-        match v {
-            toml::Value::Table(sub) => flatten_sets(sub, &key, out),
-            toml::Value::String(s) => out.push(format!("{key}={s}")),
-            other => out.push(format!("{key}={}", serde_json::to_string(other).unwrap_or_default())),
-        }
-    }
-}
-
 /// `macca sweep`: expands the grid, skips finished runs, resumes interrupted
 /// ones, runs `workers` at a time, and appends each result to `OUT/results.jsonl`.
 pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
@@ -313,7 +296,7 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
         RewardMode::parse(r).map_err(|e| bad_input(format!("{}: rewards: {e}", args.grid.display())))?;
     }
     let mut base_sets = Vec::new();
-    flatten_sets(&grid.set, "", &mut base_sets);
+    crate::config::flatten_sets(&grid.set, "", &mut base_sets);
     // (tag, overrides) per variant; without variants, the grid's own tag.
     let variants: Vec<(Option<String>, Vec<String>)> = if grid.variants.is_empty() {
         vec![(grid.tag.clone(), base_sets.clone())]
@@ -322,7 +305,7 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
             .iter()
             .map(|v| {
                 let mut sets = base_sets.clone();
-                flatten_sets(&v.set, "", &mut sets);
+                crate::config::flatten_sets(&v.set, "", &mut sets);
                 let tag = match &grid.tag {
                     Some(t) => format!("{t}-{}", v.tag),
                     None => v.tag.clone(),

@@ -80,12 +80,15 @@ pub fn bad_input(e: impl std::fmt::Display) -> anyhow::Error {
 fn is_bad_input(e: &anyhow::Error) -> bool {
     use macca_nn::NnError;
     e.downcast_ref::<BadInput>().is_some()
-        || e.downcast_ref::<macca_envs::EnvError>().is_some()
-        || e.downcast_ref::<macca_data::DataError>().is_some()
-        || matches!(
-            e.downcast_ref::<NnError>(),
-            Some(NnError::BadInput(_) | NnError::Env(_))
-        )
+        || e.downcast_ref::<macca_envs::EnvError>()
+            .is_some_and(|e| !e.is_write_failure())
+        || e.downcast_ref::<macca_data::DataError>()
+            .is_some_and(|e| !e.is_write_failure())
+        || match e.downcast_ref::<NnError>() {
+            Some(NnError::BadInput(_)) => true,
+            Some(NnError::Env(e)) => !e.is_write_failure(),
+            _ => false,
+        }
 }
 
 fn main() -> ExitCode {

@@ -73,6 +73,19 @@ fn env_check_fails_on_a_changed_reference_and_replay_round_trips() {
         ours.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
+    // An output that cannot be written is a failure of the machine (exit 1), not bad input.
+    let o = macca(&[
+        "env",
+        "replay",
+        "--reference",
+        r.to_str().unwrap(),
+        "--out",
+        "/dev/full/ours.json",
+    ]);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(err.contains("/dev/full/ours.json: cannot write: "), "{err}");
     // Our own replay passes at zero tolerance.
     let o = macca(&[
         "env",

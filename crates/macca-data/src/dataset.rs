@@ -388,12 +388,11 @@ impl Dataset {
         })
     }
 
-    /// Reads and validates the dataset in directory `dir`.
-    pub fn load(dir: &Path) -> Result<Dataset, DataError> {
+    /// Reads and checks the card of the dataset in directory `dir` without its
+    /// arrays (what a run needs to resolve its configuration).
+    pub fn load_card(dir: &Path) -> Result<Card, DataError> {
         let card_p = dir.join(CARD_FILE);
-        let npz_p = dir.join(DATA_FILE);
         let card_l = card_p.display().to_string();
-        let npz_l = npz_p.display().to_string();
         if !dir.is_dir() {
             return Err(DataError::MissingFile {
                 path: dir.display().to_string(),
@@ -407,6 +406,15 @@ impl Dataset {
         })?;
         let card = Card::from_json(&text, &card_l)?;
         card.check(&card_l)?;
+        Ok(card)
+    }
+
+    /// Reads and validates the dataset in directory `dir`.
+    pub fn load(dir: &Path) -> Result<Dataset, DataError> {
+        let card = Dataset::load_card(dir)?;
+        let card_l = dir.join(CARD_FILE).display().to_string();
+        let npz_p = dir.join(DATA_FILE);
+        let npz_l = npz_p.display().to_string();
         if !npz_p.is_file() {
             return Err(DataError::MissingFile {
                 path: npz_l,

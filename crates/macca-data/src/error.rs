@@ -19,6 +19,13 @@ pub enum DataError {
         #[source]
         source: std::io::Error,
     },
+    /// Writing an output failed (disk full, no permission): not the input's fault.
+    #[error("{path}: cannot write: {source}")]
+    Write {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
     /// A file the format requires is absent.
     #[error("{path}: missing ({what})")]
     MissingFile { path: String, what: String },
@@ -118,6 +125,22 @@ impl DataError {
         DataError::Io {
             path: path.to_string(),
             source,
+        }
+    }
+
+    pub(crate) fn write(path: impl std::fmt::Display, source: std::io::Error) -> Self {
+        DataError::Write {
+            path: path.to_string(),
+            source,
+        }
+    }
+
+    /// Whether this is a failure to write an output rather than bad input.
+    pub fn is_write_failure(&self) -> bool {
+        match self {
+            DataError::Write { .. } => true,
+            DataError::Env(e) => e.is_write_failure(),
+            _ => false,
         }
     }
 

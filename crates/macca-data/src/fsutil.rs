@@ -62,24 +62,24 @@ pub(crate) fn write_dir_atomically(
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    std::fs::create_dir_all(&parent).map_err(|e| DataError::io(parent.display(), e))?;
+    std::fs::create_dir_all(&parent).map_err(|e| DataError::write(parent.display(), e))?;
     let tmp = sibling(&parent, &name, "tmp");
-    std::fs::create_dir(&tmp).map_err(|e| DataError::io(tmp.display(), e))?;
+    std::fs::create_dir(&tmp).map_err(|e| DataError::write(tmp.display(), e))?;
     let result = fill(&tmp).and_then(|_| {
         if let Ok(f) = std::fs::File::open(&tmp) {
             let _ = f.sync_all();
         }
         if exists {
             let old = sibling(&parent, &name, "old");
-            std::fs::rename(dir, &old).map_err(|e| DataError::io(&shown, e))?;
+            std::fs::rename(dir, &old).map_err(|e| DataError::write(&shown, e))?;
             if let Err(e) = std::fs::rename(&tmp, dir) {
                 let _ = std::fs::rename(&old, dir);
-                return Err(DataError::io(&shown, e));
+                return Err(DataError::write(&shown, e));
             }
             let _ = std::fs::remove_dir_all(&old);
             Ok(())
         } else {
-            std::fs::rename(&tmp, dir).map_err(|e| DataError::io(&shown, e))
+            std::fs::rename(&tmp, dir).map_err(|e| DataError::write(&shown, e))
         }
     });
     if result.is_err() {
@@ -104,10 +104,10 @@ pub(crate) fn read_file(path: &Path, label: &str, what: &str) -> Result<Vec<u8>,
 /// Writes a whole file and flushes it to disk.
 pub(crate) fn write_file(path: &Path, label: &str, bytes: &[u8]) -> Result<(), DataError> {
     use std::io::Write;
-    let mut f = std::fs::File::create(path).map_err(|e| DataError::io(label, e))?;
+    let mut f = std::fs::File::create(path).map_err(|e| DataError::write(label, e))?;
     f.write_all(bytes)
         .and_then(|_| f.sync_all())
-        .map_err(|e| DataError::io(label, e))
+        .map_err(|e| DataError::write(label, e))
 }
 
 #[cfg(test)]
@@ -142,5 +142,20 @@ mod tests {
         write_dir_atomically(&root.join("empty"), false, |d| write_file(&d.join("z"), "z", b"3")).unwrap();
         assert!(root.join("empty/z").exists());
         std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    #[test]
+    fn write_failures_are_not_bad_input() {
+        // /dev/full accepts the open and fails every write with ENOSPC (disk full).
+        let full = Path::new("/dev/full");
+        if !full.exists() {
+            eprintln!("skipped: no /dev/full on this machine");
+            return;
+        }
+        let e = write_file(full, "/dev/full", b"x").unwrap_err();
+        assert!(matches!(e, DataError::Write { .. }) && e.is_write_failure(), "{e}");
+        assert!(e.to_string().starts_with("/dev/full: cannot write: "), "{e}");
+        let e = read_file(Path::new("/proc/self/no-such-file"), "in", "a test").unwrap_err();
+        assert!(!e.is_write_failure(), "{e}");
     }
 }

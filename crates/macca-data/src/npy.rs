@@ -359,7 +359,7 @@ pub struct NpzWriter {
 impl NpzWriter {
     /// Creates `path` (replacing a file there); errors name it as `label`.
     pub fn create(path: &Path, label: &str) -> Result<Self, DataError> {
-        let f = File::create(path).map_err(|e| DataError::io(label, e))?;
+        let f = File::create(path).map_err(|e| DataError::write(label, e))?;
         Ok(NpzWriter {
             label: label.to_string(),
             zip: ZipWriter::new(BufWriter::with_capacity(1 << 20, f)),
@@ -384,7 +384,7 @@ impl NpzWriter {
         let label = self.label.clone();
         write_header(&mut self.zip, "<f4", shape)
             .and_then(|_| write_f32_body(&mut self.zip, data))
-            .map_err(|e| DataError::io(format!("{label}: array '{name}'"), e))
+            .map_err(|e| DataError::write(format!("{label}: array '{name}'"), e))
     }
 
     /// Adds a uint8 array (`'|u1'`).
@@ -394,7 +394,7 @@ impl NpzWriter {
         let label = self.label.clone();
         write_header(&mut self.zip, "|u1", shape)
             .and_then(|_| self.zip.write_all(data))
-            .map_err(|e| DataError::io(format!("{label}: array '{name}'"), e))
+            .map_err(|e| DataError::write(format!("{label}: array '{name}'"), e))
     }
 
     /// Writes the zip directory and flushes the file to disk.
@@ -404,8 +404,8 @@ impl NpzWriter {
             path: label.clone(),
             msg: format!("cannot finish: {e}"),
         })?;
-        let f = w.into_inner().map_err(|e| DataError::io(&label, e.into_error()))?;
-        f.sync_all().map_err(|e| DataError::io(&label, e))
+        let f = w.into_inner().map_err(|e| DataError::write(&label, e.into_error()))?;
+        f.sync_all().map_err(|e| DataError::write(&label, e))
     }
 }
 
@@ -434,14 +434,14 @@ pub fn read_npy_f32(path: &Path, label: &str, array: &str) -> Result<(ArrayInfo,
 /// Writes a float32 `.npy` file (little-endian `'<f4'`), flushed to disk.
 pub fn write_npy_f32(path: &Path, label: &str, shape: &[u64], data: &[f32]) -> Result<(), DataError> {
     check_len(label, "data", shape, data.len())?;
-    let f = File::create(path).map_err(|e| DataError::io(label, e))?;
+    let f = File::create(path).map_err(|e| DataError::write(label, e))?;
     let mut w = BufWriter::with_capacity(1 << 20, f);
     write_header(&mut w, "<f4", shape)
         .and_then(|_| write_f32_body(&mut w, data))
         .and_then(|_| w.flush())
-        .map_err(|e| DataError::io(label, e))?;
-    let f = w.into_inner().map_err(|e| DataError::io(label, e.into_error()))?;
-    f.sync_all().map_err(|e| DataError::io(label, e))
+        .map_err(|e| DataError::write(label, e))?;
+    let f = w.into_inner().map_err(|e| DataError::write(label, e.into_error()))?;
+    f.sync_all().map_err(|e| DataError::write(label, e))
 }
 
 #[cfg(test)]

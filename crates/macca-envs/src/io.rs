@@ -9,7 +9,7 @@ use crate::EnvError;
 /// then renamed over `path`. On error nothing is left at `path` that was not
 /// there before.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), EnvError> {
-    let io_err = |source| EnvError::Io {
+    let io_err = |source| EnvError::Write {
         path: path.display().to_string(),
         source,
     };

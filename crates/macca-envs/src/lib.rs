@@ -44,4 +44,18 @@ pub enum EnvError {
         #[source]
         source: std::io::Error,
     },
+    /// Writing an output failed (disk full, no permission): not the input's fault.
+    #[error("{path}: cannot write: {source}")]
+    Write {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+impl EnvError {
+    /// Whether this is a failure to write an output rather than bad input.
+    pub fn is_write_failure(&self) -> bool {
+        matches!(self, EnvError::Write { .. })
+    }
 }

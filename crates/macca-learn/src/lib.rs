@@ -60,14 +60,20 @@ impl LearnError {
     /// Whether the user's input caused it (exit code 2).
     pub fn is_bad_input(&self) -> bool {
         match self {
-            LearnError::BadInput(_) | LearnError::Mismatch(_) | LearnError::Data(_) | LearnError::Env(_) => true,
-            LearnError::Causal(e) => matches!(
-                e,
-                macca_causal::CausalError::BadInput(_)
-                    | macca_causal::CausalError::Mismatch(_)
-                    | macca_causal::CausalError::Data(_)
-            ),
-            LearnError::Nn(e) => matches!(e, macca_nn::NnError::BadInput(_) | macca_nn::NnError::Env(_)),
+            LearnError::BadInput(_) | LearnError::Mismatch(_) => true,
+            LearnError::Data(e) => !e.is_write_failure(),
+            LearnError::Env(e) => !e.is_write_failure(),
+            LearnError::Causal(e) => {
+                matches!(
+                    e,
+                    macca_causal::CausalError::BadInput(_) | macca_causal::CausalError::Mismatch(_)
+                ) || matches!(e, macca_causal::CausalError::Data(d) if !d.is_write_failure())
+            }
+            LearnError::Nn(e) => match e {
+                macca_nn::NnError::BadInput(_) => true,
+                macca_nn::NnError::Env(e) => !e.is_write_failure(),
+                _ => false,
+            },
             _ => false,
         }
     }

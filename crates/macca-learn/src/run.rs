@@ -35,6 +35,8 @@ pub const CONFIG_FILE: &str = "config.json";
 pub const METRICS_FILE: &str = "metrics.jsonl";
 pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
 pub const CHECKPOINT_META: &str = "checkpoint.json";
+/// The entry of the checkpoint tensors that holds their round.
+const ROUND_TENSOR: &str = "checkpoint.round";
 pub const SUMMARY_FILE: &str = "summary.json";
 pub const ACTORS_FILE: &str = "actors.safetensors";
 
@@ -195,7 +197,11 @@ impl FitProgress for FitNotes<'_> {
 }
 
 fn save_checkpoint(dir: &Path, learner: &Learner, src: &RewardSource, meta: &CheckpointMeta) -> Result<(), LearnError> {
-    let state = learner.state();
+    let mut state = learner.state();
+    // The round the tensors belong to, checked against checkpoint.json on load: the
+    // two files are renamed one after the other, and a kill in between must not pair
+    // new tensors with an old round.
+    state.push((ROUND_TENSOR.to_string(), Tensor::from_slice(&[meta.round as i64])));
     let path = dir.join(CHECKPOINT_FILE);
     let tmp = dir.join(format!(".{CHECKPOINT_FILE}.tmp-{}", std::process::id()));
     Tensor::write_safetensors(&state, &tmp).map_err(|e| LearnError::io(&path, e))?;
@@ -216,7 +222,19 @@ fn load_checkpoint(dir: &Path, learner: &Learner) -> Result<CheckpointMeta, Lear
         .map_err(|e| LearnError::BadInput(format!("{}: not a macca checkpoint: {e}", meta_p.display())))?;
     let path = dir.join(CHECKPOINT_FILE);
     let saved = Tensor::read_safetensors(&path).map_err(|e| LearnError::io(&path, e))?;
-    let saved: std::collections::HashMap<String, Tensor> = saved.into_iter().collect();
+    let mut saved: std::collections::HashMap<String, Tensor> = saved.into_iter().collect();
+    // Checkpoints written before the round was kept in the tensors have no such entry.
+    if let Some(r) = saved.remove(ROUND_TENSOR) {
+        let r = i64::try_from(&r).unwrap_or(-1);
+        if r != meta.round as i64 {
+            return Err(LearnError::Mismatch(format!(
+                "{}: tensors of round {r} but {} says round {} (interrupted while saving); rerun with --fresh",
+                path.display(),
+                meta_p.display(),
+                meta.round
+            )));
+        }
+    }
     let state = learner.state();
     if saved.len() != state.len() {
         return Err(LearnError::Mismatch(format!(

@@ -359,6 +359,18 @@ fn an_interrupted_run_resumes_to_the_same_numbers() {
             matches!(e, LearnError::Mismatch(_)) && e.to_string().contains("different configuration"),
             "{e}"
         );
+        // A checkpoint whose tensors and checkpoint.json disagree on the round (a kill
+        // between the two renames) is refused.
+        let meta_p = out.join(macca_learn::run::CHECKPOINT_META);
+        let mut meta: serde_json::Value = serde_json::from_slice(&std::fs::read(&meta_p).unwrap()).unwrap();
+        assert_eq!(meta["round"], 10);
+        meta["round"] = serde_json::json!(5);
+        std::fs::write(&meta_p, serde_json::to_vec(&meta).unwrap()).unwrap();
+        let e = macca_learn::train(&ds, &cfg, &mut env, &opts, &mut macca_learn::run::Quiet).unwrap_err();
+        assert!(
+            matches!(e, LearnError::Mismatch(_)) && e.to_string().contains("tensors of round 10"),
+            "{e}"
+        );
     }
     let _ = std::fs::remove_dir_all(&tmp);
 }
