@@ -29,6 +29,11 @@ pub trait FitProgress {
     fn step(&mut self, _m: &StepMetrics, _total: usize) {}
     /// A phase message (e.g. "computing the masks over the dataset").
     fn note(&mut self, _msg: &str) {}
+    /// Asked after each checkpoint of a run directory: true stops the fit there
+    /// with [`CausalError::Interrupted`] (time-boxed jobs; [`resume_fit`] continues).
+    fn stop_after_checkpoint(&mut self, _step: usize) -> bool {
+        false
+    }
 }
 
 /// Progress that goes nowhere.
@@ -190,11 +195,24 @@ pub fn mask_report(model: &CausalModel, data: &Prepared, snapshots: Vec<Snapshot
     })
 }
 
+/// Where a fit with a run directory stands at its last checkpoint
+/// (`fit-state.json`, written after the model's checkpoint).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct FitState {
+    step: usize,
+    seconds: f64,
+    snapshots: Vec<Snapshot>,
+}
+
+/// The resume state of a run.
+pub const FIT_STATE_FILE: &str = "fit-state.json";
+
 /// Trains a causal model on `ds` for `cfg.steps` steps of `cfg.batch_size`
-/// transitions drawn uniformly with replacement. With `out`, writes the run
-/// there: a checkpoint at step 0, every `checkpoint_every` steps and at the
-/// end, `metrics.jsonl`, and `masks.json`. A non-finite loss stops training
-/// with [`CausalError::Diverged`]; the last good checkpoint stays in `out`.
+/// transitions drawn uniformly with replacement (step `k` draws from the
+/// generator seeded by `cfg.seed` and `k`). With `out`, writes the run there: a
+/// checkpoint at step 0, every `checkpoint_every` steps and at the end,
+/// `metrics.jsonl`, and `masks.json`. A non-finite loss stops training with
+/// [`CausalError::Diverged`]; the last good checkpoint stays in `out`.
 pub fn fit(
     ds: &Dataset,
     cfg: &CausalConfig,
@@ -203,12 +221,10 @@ pub fn fit(
 ) -> Result<FitResult, CausalError> {
     cfg.validate()?;
     let data = Prepared::new(ds)?;
-    let target = data.target(cfg.supervision)?.shallow_clone();
-    let mut model = CausalModel::for_dataset(&ds.card, &data, cfg)?;
-    let mut metrics = match out {
+    let model = CausalModel::for_dataset(&ds.card, &data, cfg)?;
+    let metrics = match out {
         Some(dir) => {
             std::fs::create_dir_all(dir).map_err(|e| CausalError::io(dir, e))?;
-            model.save(dir)?;
             let p = dir.join(METRICS_FILE);
             Some(std::io::BufWriter::new(
                 std::fs::File::create(&p).map_err(|e| CausalError::io(&p, e))?,
@@ -216,18 +232,122 @@ pub fn fit(
         }
         None => None,
     };
+    run_steps(&data, cfg, model, out, metrics, None, progress)
+}
+
+/// Whether run directory `dir` holds an unfinished fit that [`resume_fit`] can continue.
+pub fn resumable(dir: &Path) -> bool {
+    dir.join(FIT_STATE_FILE).is_file() && !dir.join(MASKS_FILE).is_file()
+}
+
+/// Continues the fit in run directory `out` from its last checkpoint, to the
+/// numbers the uninterrupted fit gives. The checkpoint must be of configuration
+/// `cfg` and of a dataset shaped like `ds`.
+pub fn resume_fit(
+    ds: &Dataset,
+    cfg: &CausalConfig,
+    out: &Path,
+    progress: &mut dyn FitProgress,
+) -> Result<FitResult, CausalError> {
+    cfg.validate()?;
+    let data = Prepared::new(ds)?;
+    let sp = out.join(FIT_STATE_FILE);
+    let text = std::fs::read_to_string(&sp).map_err(|e| CausalError::io(&sp, e))?;
+    let state: FitState = serde_json::from_str(&text)
+        .map_err(|e| CausalError::BadInput(format!("{}: not a fit state: {e}", sp.display())))?;
+    let model = CausalModel::load(out)?;
+    model.check_dataset(&ds.card, &ds.card.env)?;
+    if model.cfg != *cfg || model.origin() != (ds.card.env.as_str(), ds.card.tier.as_str()) {
+        return Err(CausalError::Mismatch(format!(
+            "{}: the checkpoint is from another configuration or dataset than this fit; use another --out or \
+             --overwrite",
+            out.display()
+        )));
+    }
+    if model.steps_done() != state.step || state.step > cfg.steps {
+        return Err(CausalError::Mismatch(format!(
+            "{}: step {} but the model's checkpoint is at step {} (interrupted while saving); use --overwrite",
+            sp.display(),
+            state.step,
+            model.steps_done()
+        )));
+    }
+    // metrics.jsonl up to the checkpoint, then appended to.
+    let mp = out.join(METRICS_FILE);
+    let old = std::fs::read_to_string(&mp).unwrap_or_default();
+    let mut kept = String::new();
+    for line in old.lines() {
+        let step = serde_json::from_str::<serde_json::Value>(line)
+            .ok()
+            .and_then(|v| v["step"].as_u64());
+        match step {
+            Some(k) if k as usize <= state.step => {
+                kept.push_str(line);
+                kept.push('\n');
+            }
+            _ => break,
+        }
+    }
+    write_atomic(&mp, kept.as_bytes())?;
+    let f = std::fs::OpenOptions::new()
+        .append(true)
+        .open(&mp)
+        .map_err(|e| CausalError::io(&mp, e))?;
+    progress.note(&format!("resuming at step {} of {}", state.step, cfg.steps));
+    run_steps(
+        &data,
+        cfg,
+        model,
+        Some(out),
+        Some(std::io::BufWriter::new(f)),
+        Some(state),
+        progress,
+    )
+}
+
+/// Steps `from.step + 1 ..= cfg.steps` (all of them without `from`), the
+/// checkpoints, and the final report.
+fn run_steps(
+    data: &Prepared,
+    cfg: &CausalConfig,
+    mut model: CausalModel,
+    out: Option<&Path>,
+    mut metrics: Option<std::io::BufWriter<std::fs::File>>,
+    from: Option<FitState>,
+    progress: &mut dyn FitProgress,
+) -> Result<FitResult, CausalError> {
+    let target = data.target(cfg.supervision)?.shallow_clone();
     let snap_idx = data.spaced_rows(cfg.snapshot_rows);
     let snap_s = data.state.index_select(0, &snap_idx);
     let snap_a = data.action.index_select(0, &snap_idx);
     let k = cfg.snapshots;
     let snap_steps: Vec<usize> = (0..k).map(|j| (j * cfg.steps + (k - 1) / 2) / (k - 1)).collect();
-    let mut snapshots = vec![snapshot(&model, &snap_s, &snap_a)?];
+    let (first, offset, mut snapshots) = match from {
+        Some(st) => (st.step + 1, st.seconds, st.snapshots),
+        None => (1, 0.0, vec![snapshot(&model, &snap_s, &snap_a)?]),
+    };
+    let checkpoint = |model: &CausalModel, dir: &Path, step: usize, seconds: f64, snaps: &[Snapshot]| {
+        model.save(dir)?;
+        let st = FitState {
+            step,
+            seconds,
+            snapshots: snaps.to_vec(),
+        };
+        write_atomic(
+            &dir.join(FIT_STATE_FILE),
+            serde_json::to_string(&st).expect("fit state serialises").as_bytes(),
+        )
+    };
+    if let (Some(dir), 1) = (out, first) {
+        checkpoint(&model, dir, 0, 0.0, &snapshots)?;
+    }
     let t = data.len() as i64;
     let b = cfg.batch_size as i64;
     let start = Instant::now();
     let mut last = StepMetrics::default();
-    let mut last_ckpt = 0usize;
-    for step in 1..=cfg.steps {
+    let mut last_ckpt = first - 1;
+    for step in first..=cfg.steps {
+        macca_nn::seed_step(cfg.seed, step);
         let idx = Tensor::randint(t, [b], (Kind::Int64, Device::Cpu));
         let s = data.state.index_select(0, &idx);
         let a = data.action.index_select(0, &idx);
@@ -258,7 +378,7 @@ pub fn fit(
                     "reg": last.reg,
                     "mask_state": last.mask_state,
                     "mask_action": last.mask_action,
-                    "seconds": start.elapsed().as_secs_f64(),
+                    "seconds": offset + start.elapsed().as_secs_f64(),
                 });
                 writeln!(w, "{line}").map_err(|e| CausalError::Io(format!("{METRICS_FILE}: {e}")))?;
             }
@@ -267,16 +387,24 @@ pub fn fit(
             snapshots.push(snapshot(&model, &snap_s, &snap_a)?);
         }
         if let (Some(dir), true) = (out, step % cfg.checkpoint_every == 0 && step != cfg.steps) {
-            model.save(dir)?;
-            last_ckpt = step;
+            // metrics.jsonl first: a resume keeps its lines up to the checkpoint's step.
             if let Some(w) = metrics.as_mut() {
                 w.flush().map_err(|e| CausalError::io(&dir.join(METRICS_FILE), e))?;
             }
+            checkpoint(&model, dir, step, offset + start.elapsed().as_secs_f64(), &snapshots)?;
+            last_ckpt = step;
+            if progress.stop_after_checkpoint(step) {
+                return Err(CausalError::Interrupted(format!(
+                    "stopped after step {step} of {}; the run in {} resumes from there",
+                    cfg.steps,
+                    dir.display()
+                )));
+            }
         }
     }
-    let train_seconds = start.elapsed().as_secs_f64();
+    let train_seconds = offset + start.elapsed().as_secs_f64();
     progress.note("computing the masks and reward errors over the dataset");
-    let masks = mask_report(&model, &data, snapshots)?;
+    let masks = mask_report(&model, data, snapshots)?;
     if let Some(dir) = out {
         model.save(dir)?;
         if let Some(mut w) = metrics.take() {
@@ -285,6 +413,7 @@ pub fn fit(
         let mut text = serde_json::to_string_pretty(&masks).expect("masks serialise");
         text.push('\n');
         write_atomic(&dir.join(MASKS_FILE), text.as_bytes())?;
+        let _ = std::fs::remove_file(dir.join(FIT_STATE_FILE));
     }
     Ok(FitResult {
         model,

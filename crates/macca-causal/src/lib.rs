@@ -109,7 +109,7 @@ pub use bench::*;
 pub use config::{CausalConfig, Graph, MaskTrain, Supervision};
 pub use data::Prepared;
 pub use eval::*;
-pub use fit::{fit, FitProgress, FitResult, MaskReport, NoProgress};
+pub use fit::{fit, resumable, resume_fit, FitProgress, FitResult, MaskReport, NoProgress};
 pub use model::{CausalModel, ModelDims, StepMetrics};
 pub use names::{action_feature_names, state_feature_names};
 pub use synth::*;
@@ -134,6 +134,9 @@ pub enum CausalError {
     /// An operating-system error.
     #[error("{0}")]
     Io(String),
+    /// The fit stopped at a checkpoint as asked (not a failure).
+    #[error("{0}")]
+    Interrupted(String),
     /// An error inside libtorch or the plotting library.
     #[error("{0}")]
     Internal(String),
@@ -143,7 +146,7 @@ impl CausalError {
     /// Whether the error is the user's input (exit 2) rather than a failure of the machine.
     pub fn is_bad_input(&self) -> bool {
         match self {
-            CausalError::Io(_) | CausalError::Internal(_) => false,
+            CausalError::Io(_) | CausalError::Internal(_) | CausalError::Interrupted(_) => false,
             CausalError::Data(d) => !d.is_write_failure(),
             _ => true,
         }

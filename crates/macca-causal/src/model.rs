@@ -108,6 +108,21 @@ struct Sidecar {
     state_features: Vec<String>,
     action_features: Vec<String>,
     steps_done: usize,
+    /// Digests of the weights and optimiser files this sidecar was written with
+    /// (absent in older runs): the three files are renamed one after another, and
+    /// a kill in between must not pair new weights with an old step count.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    digests: Option<[String; 2]>,
+}
+
+/// `len:FNV-1a-64` of a file's bytes.
+fn file_digest(path: &Path) -> Result<String, CausalError> {
+    let bytes = std::fs::read(path).map_err(|e| CausalError::io(path, e))?;
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in &bytes {
+        h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+    }
+    Ok(format!("{}:{h:016x}", bytes.len()))
 }
 
 /// An MLP `sizes[0] -> .. -> sizes[last]` with ReLU between layers; weights
@@ -766,10 +781,11 @@ impl CausalModel {
         let path = dir.join(WEIGHTS_FILE);
         let tmp = dir.join(format!(".model.tmp-{}.safetensors", std::process::id()));
         self.vs.save(&tmp).map_err(|e| CausalError::io(&path, e))?;
-        std::fs::rename(&tmp, &path).map_err(|e| CausalError::io(&path, e))?;
         let opath = dir.join(OPTIM_FILE);
         let otmp = dir.join(format!(".optim.tmp-{}.safetensors", std::process::id()));
         Tensor::write_safetensors(&self.opt.state("adam"), &otmp).map_err(|e| CausalError::io(&opath, e))?;
+        let digests = [file_digest(&tmp)?, file_digest(&otmp)?];
+        std::fs::rename(&tmp, &path).map_err(|e| CausalError::io(&path, e))?;
         std::fs::rename(&otmp, &opath).map_err(|e| CausalError::io(&opath, e))?;
         let side = Sidecar {
             format: SIDECAR_FORMAT.into(),
@@ -781,6 +797,7 @@ impl CausalModel {
             state_features: self.state_features.clone(),
             action_features: self.action_features.clone(),
             steps_done: self.steps_done,
+            digests: Some(digests),
         };
         let mut text = serde_json::to_string_pretty(&side).expect("a sidecar serialises");
         text.push('\n');
@@ -830,6 +847,19 @@ impl CausalModel {
         m.steps_done = side.steps_done;
         if !weights_p.is_file() {
             return Err(CausalError::BadInput(format!("{}: missing", weights_p.display())));
+        }
+        if let Some([w, o]) = &side.digests {
+            let opath = dir.join(OPTIM_FILE);
+            for (p, want) in [(&weights_p, w), (&opath, o)] {
+                if file_digest(p)? != *want {
+                    return Err(CausalError::Mismatch(format!(
+                        "{}: not the file {} (step {}) was written with (interrupted while saving?)",
+                        p.display(),
+                        side_p.display(),
+                        side.steps_done
+                    )));
+                }
+            }
         }
         m.vs.load(&weights_p).map_err(|e| {
             let msg = e.to_string().replace('\n', " ");
@@ -1029,6 +1059,24 @@ mod tests {
         let (s, a) = batch(9);
         assert_eq!(scalar(&(m.assign(&s, &a) - l.assign(&s, &a)).abs().max()), 0.0);
         assert_eq!(l.cfg.graph, Graph::Fixed);
+        // Weights from another save than the sidecar's (a kill between the renames).
+        let other = model(&CausalConfig {
+            graph: Graph::Fixed,
+            seed: 1,
+            ..CausalConfig::default()
+        });
+        let dir2 = dir.with_extension("other");
+        std::fs::create_dir_all(&dir2).unwrap();
+        other.save(&dir2).unwrap();
+        let kept = std::fs::read(dir.join(WEIGHTS_FILE)).unwrap();
+        std::fs::copy(dir2.join(WEIGHTS_FILE), dir.join(WEIGHTS_FILE)).unwrap();
+        let e = CausalModel::load(&dir).err().unwrap();
+        assert!(
+            matches!(e, CausalError::Mismatch(_)) && e.to_string().contains("interrupted while saving"),
+            "{e}"
+        );
+        std::fs::write(dir.join(WEIGHTS_FILE), kept).unwrap();
+        std::fs::remove_dir_all(&dir2).unwrap();
         // A sidecar claiming other sizes than the weights: one-line mismatch.
         let text = std::fs::read_to_string(dir.join(SIDECAR_FILE)).unwrap();
         let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();

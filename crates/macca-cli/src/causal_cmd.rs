@@ -7,8 +7,8 @@ use std::time::Instant;
 use anyhow::Result;
 use clap::Subcommand;
 use macca_causal::{
-    evaluate_run, fit, plot::plot_run, synth, CausalConfig, CausalError, FitProgress, StepMetrics, SynthTask,
-    SYNTH_NOISE,
+    evaluate_run, fit, plot::plot_run, resumable, resume_fit, synth, CausalConfig, CausalError, FitProgress,
+    StepMetrics, SynthTask, SYNTH_NOISE,
 };
 use macca_data::Dataset;
 
@@ -27,9 +27,12 @@ pub enum CausalCommand {
         out: PathBuf,
         #[command(flatten)]
         options: config::Options,
-        /// Replace `out` if it exists.
+        /// Replace `out` if it exists (the old run stays until the new one is complete).
         #[arg(long)]
         overwrite: bool,
+        /// Stop at the first checkpoint at or after this step (rerun the same command to resume).
+        #[arg(long)]
+        stop_after: Option<usize>,
     },
     /// Draws a run's masks: s->r and a->r heatmaps and their evolution (PNG).
     Plot {
@@ -86,6 +89,15 @@ fn conv(e: CausalError) -> anyhow::Error {
 
 struct FitBar {
     pb: indicatif::ProgressBar,
+    stop_after: Option<usize>,
+}
+
+/// The sibling `.{name}.{what}` of directory `out`.
+fn sibling(out: &Path, what: &str) -> Result<std::path::PathBuf> {
+    let name = out
+        .file_name()
+        .ok_or_else(|| bad_input(format!("{}: expected a directory path ending in a name", out.display())))?;
+    Ok(out.with_file_name(format!(".{}.{what}", name.to_string_lossy())))
 }
 
 impl FitProgress for FitBar {
@@ -99,6 +111,9 @@ impl FitProgress for FitBar {
     }
     fn note(&mut self, msg: &str) {
         self.pb.set_message(msg.to_string());
+    }
+    fn stop_after_checkpoint(&mut self, step: usize) -> bool {
+        self.stop_after.is_some_and(|s| step >= s)
     }
 }
 
@@ -132,27 +147,69 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
             out,
             options,
             overwrite,
+            stop_after,
         } => {
             let threads = options.threads;
             check_threads(threads)?;
             let ds = Dataset::load(&dataset)?;
             let cfg = options.resolve(CausalConfig::for_tier(&ds.card.tier))?;
             cfg.validate().map_err(conv)?;
-            refuse_existing(&out, overwrite)?;
             if out.is_file() {
                 return Err(bad_input(format!("{}: exists and is not a directory", out.display())));
             }
-            if overwrite && out.is_dir() {
-                std::fs::remove_dir_all(&out).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
+            // An unfinished fit in `out` is resumed; --overwrite fits beside the old run
+            // (in a sibling that a rerun of the same command resumes) and swaps at the end.
+            let replacing = overwrite && out.is_dir() && !resumable(&out);
+            let work = if replacing { sibling(&out, "new")? } else { out.clone() };
+            if !resumable(&out) {
+                refuse_existing(&out, overwrite)?;
             }
-            std::fs::create_dir_all(&out).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
-            macca_envs::io::write_atomic(&out.join("config.toml"), config::to_toml(&cfg)?.as_bytes())?;
+            let resume = resumable(&work) && !(overwrite && !replacing);
+            if !resume && work != out {
+                let _ = std::fs::remove_dir_all(&work);
+            }
+            std::fs::create_dir_all(&work).map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", work.display()))?;
+            macca_envs::io::write_atomic(&work.join("config.toml"), config::to_toml(&cfg)?.as_bytes())?;
             let mut progress = FitBar {
                 pb: bar(cfg.steps as u64, "steps"),
+                stop_after,
             };
             let start = Instant::now();
-            let r = fit(&ds, &cfg, Some(&out), &mut progress).map_err(conv);
+            let r = match resume {
+                true => match resume_fit(&ds, &cfg, &work, &mut progress) {
+                    // An interrupted --overwrite of another configuration: start that afresh.
+                    Err(CausalError::Mismatch(_)) if replacing => {
+                        let _ = std::fs::remove_dir_all(&work);
+                        std::fs::create_dir_all(&work)
+                            .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", work.display()))?;
+                        macca_envs::io::write_atomic(&work.join("config.toml"), config::to_toml(&cfg)?.as_bytes())?;
+                        fit(&ds, &cfg, Some(&work), &mut progress)
+                    }
+                    r => r,
+                },
+                false => fit(&ds, &cfg, Some(&work), &mut progress),
+            };
             progress.pb.finish_and_clear();
+            let r = match r {
+                Err(CausalError::Interrupted(msg)) => {
+                    say!("{msg}: rerun the same command to resume");
+                    return Ok(ExitCode::SUCCESS);
+                }
+                Err(e @ CausalError::Mismatch(_)) if resume => {
+                    return Err(bad_input(format!("{e} (the unfinished fit in {})", work.display())))
+                }
+                r => r.map_err(conv),
+            };
+            if replacing && r.is_ok() {
+                let old = sibling(&out, "old")?;
+                let _ = std::fs::remove_dir_all(&old);
+                std::fs::rename(&out, &old).map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", out.display()))?;
+                if let Err(e) = std::fs::rename(&work, &out) {
+                    let _ = std::fs::rename(&old, &out);
+                    return Err(anyhow::anyhow!("{}: cannot write: {e}", out.display()));
+                }
+                let _ = std::fs::remove_dir_all(&old);
+            }
             let r = r?;
             let m = &r.masks;
             let ind = match &m.individual_mse {
@@ -233,7 +290,7 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
             let ds = Dataset::load(&dataset)?;
             let pb = bar(0, "steps");
             pb.set_message("fitting the true-parents reference");
-            let mut progress = FitBar { pb };
+            let mut progress = FitBar { pb, stop_after: None };
             let r = evaluate_run(&run, &ds, &dataset.display().to_string(), &mut progress).map_err(conv);
             progress.pb.finish_and_clear();
             let r = r?;

@@ -168,6 +168,7 @@ pub fn quickstart(a: QuickstartArgs) -> Result<ExitCode> {
             threads: 1,
         },
         overwrite: true,
+        stop_after: None,
     })?;
     crate::causal_cmd::run(crate::causal_cmd::CausalCommand::Plot { run, out: None })?;
     say!(

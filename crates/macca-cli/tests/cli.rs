@@ -729,3 +729,85 @@ fn collect_tiny(env: &str, tier: &str, transitions: usize, out: &std::path::Path
         out.to_str().unwrap(),
     ])
 }
+
+#[test]
+fn causal_fit_resumes_and_overwrites_atomically() {
+    let d = tmpdir("causal-fit");
+    let data = d.join("synth");
+    let o = macca(&[
+        "causal",
+        "synth",
+        "--task",
+        "linear",
+        "--out",
+        data.to_str().unwrap(),
+        "--transitions",
+        "2000",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let fit = |out: &std::path::Path, extra: &[&str]| {
+        let mut args = vec![
+            "causal",
+            "fit",
+            "--dataset",
+            data.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        for s in [
+            "steps=60",
+            "checkpoint_every=20",
+            "batch_size=128",
+            "hidden=32",
+            "mask_hidden=32",
+            "snapshot_rows=256",
+        ] {
+            args.extend(["--set", s]);
+        }
+        args.extend(extra);
+        macca(&args)
+    };
+    let whole = d.join("whole");
+    let o = fit(&whole, &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let masks = |dir: &std::path::Path| std::fs::read_to_string(dir.join("masks.json")).unwrap();
+    // Stopped at the checkpoint of step 40, then resumed by the same command.
+    let split = d.join("split");
+    let o = fit(&split, &["--stop-after", "30"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("stopped after step 40 of 60"), "{}", stdout(&o));
+    assert!(split.join("fit-state.json").is_file() && !split.join("masks.json").exists());
+    let o = fit(&split, &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(
+        masks(&whole),
+        masks(&split),
+        "the resumed fit differs from the uninterrupted one"
+    );
+    assert!(!split.join("fit-state.json").exists());
+    // A finished run is not replaced without --overwrite.
+    assert_bad_input(&fit(&split, &[]), "pass --overwrite");
+    // An unfinished fit of another configuration is refused.
+    let third = d.join("third");
+    assert!(fit(&third, &["--stop-after", "1"]).status.success());
+    assert_bad_input(&fit(&third, &["--set", "lambda1=0.5"]), "another configuration");
+    // --overwrite keeps the old run until the new one is complete, and resumes too.
+    let before = masks(&split);
+    let o = fit(&split, &["--overwrite", "--set", "lambda1=0.5", "--stop-after", "20"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(
+        masks(&split),
+        before,
+        "the old run is untouched while the new one is unfinished"
+    );
+    let o = fit(&split, &["--overwrite", "--set", "lambda1=0.5"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_ne!(masks(&split), before);
+    let names: Vec<String> = std::fs::read_dir(&d)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(names.is_empty(), "left behind: {names:?}");
+    std::fs::remove_dir_all(&d).unwrap();
+}

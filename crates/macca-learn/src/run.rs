@@ -78,14 +78,6 @@ impl Learner {
     }
 }
 
-/// Seeds libtorch's generator for round `k` of a run with seed `seed`.
-pub fn seed_round(seed: u64, k: usize) {
-    let mut z = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (k as u64).wrapping_add(0x632B_E59B_D9B4_E019);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    tch::manual_seed((z ^ (z >> 31)) as i64 & i64::MAX);
-}
-
 /// Rows (evenly spaced over the dataset) of the final mask report of reward mode
 /// `macca`: its masks, team MSE and per-agent errors.
 pub const REPORT_ROWS: usize = 100_000;
@@ -457,7 +449,7 @@ pub fn train(
         if k % cfg.eval_every == 0 && !curve.iter().any(|r| r.round == k) {
             do_eval(k, &learner, &mut src, &last_terms, &mut curve, &mut metrics, progress)?;
         }
-        seed_round(cfg.seed, k);
+        macca_nn::seed_step(cfg.seed, k);
         batch.sample(&data);
         let r = src.rewards(&batch, data.n)?;
         let terms = learner.update(&batch, &r);

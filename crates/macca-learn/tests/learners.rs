@@ -171,7 +171,7 @@ fn learns(algo: Algo, reward: RewardMode, input_norm: bool) -> (f64, f64) {
         if std::env::var("BANDIT_ROUNDS").is_ok() && k % 100 == 0 {
             eprintln!("  {algo:?} {reward:?} round {k}: {:.4}", policy_error(&l, &held));
         }
-        macca_learn::run::seed_round(0, k);
+        macca_nn::seed_step(0, k);
         b.sample(&data);
         let r = src.rewards(&b, data.n).unwrap();
         let t = l.update(&b, &r);
@@ -197,7 +197,7 @@ fn the_reported_critic_term_is_the_td_error() {
         let mut l = Learner::new(&cfg, &data);
         let mut b = Batch::new(&data, cfg.batch);
         for k in 0..3 {
-            macca_learn::run::seed_round(0, k);
+            macca_nn::seed_step(0, k);
             b.sample(&data);
             let r = src.rewards(&b, data.n).unwrap();
             let want = tch::no_grad(|| {

@@ -28,6 +28,16 @@ pub fn set_threads(threads: usize) {
     tch::set_num_threads(threads.max(1) as i32);
 }
 
+/// Seeds libtorch's generator for step `k` of a job with seed `seed` (an update
+/// round of a learner, a step of the causal model), so that a job resumed at step
+/// `k` draws what the uninterrupted one draws.
+pub fn seed_step(seed: u64, k: usize) {
+    let mut z = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (k as u64).wrapping_add(0x632B_E59B_D9B4_E019);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    tch::manual_seed((z ^ (z >> 31)) as i64 & i64::MAX);
+}
+
 extern "C" {
     fn mallopt(param: i32, value: i32) -> i32;
 }

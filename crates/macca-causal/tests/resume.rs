@@ -1,0 +1,76 @@
+//! A fit interrupted at a checkpoint and resumed gives the uninterrupted fit's
+//! numbers. Its own test binary: libtorch's generator is global to the process,
+//! and tests in one binary run in parallel threads.
+
+use std::path::PathBuf;
+
+use macca_causal::fit::METRICS_FILE;
+use macca_causal::*;
+
+fn tiny(steps: usize) -> CausalConfig {
+    CausalConfig {
+        steps,
+        batch_size: 128,
+        hidden: 32,
+        mask_hidden: 32,
+        log_every: 10,
+        checkpoint_every: 20,
+        snapshots: 4,
+        snapshot_rows: 256,
+        ..CausalConfig::for_tier("synthetic")
+    }
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("macca-causal-resume-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// Stops a fit after the checkpoint of step `at`.
+struct StopAt(usize);
+impl FitProgress for StopAt {
+    fn stop_after_checkpoint(&mut self, step: usize) -> bool {
+        step == self.0
+    }
+}
+
+#[test]
+fn an_interrupted_fit_resumes_to_the_same_numbers() {
+    set_threads(1);
+    let ds = synth(SynthTask::Interaction, 1000, 3, SYNTH_NOISE).unwrap();
+    let cfg = tiny(50);
+    let whole = tmp("whole");
+    let split = tmp("split");
+    let a = fit(&ds, &cfg, Some(&whole), &mut NoProgress).unwrap();
+    assert!(!resumable(&whole), "a finished fit is not resumable");
+    let e = fit(&ds, &cfg, Some(&split), &mut StopAt(40)).err().unwrap();
+    assert!(matches!(e, CausalError::Interrupted(_)), "{e}");
+    assert!(resumable(&split));
+    // Another configuration is refused.
+    let other = CausalConfig {
+        lambda1: 0.5,
+        ..cfg.clone()
+    };
+    let e = resume_fit(&ds, &other, &split, &mut NoProgress).err().unwrap();
+    assert!(matches!(e, CausalError::Mismatch(_)), "{e}");
+    let b = resume_fit(&ds, &cfg, &split, &mut NoProgress).unwrap();
+    assert_eq!(a.masks, b.masks, "masks.json differs after resuming");
+    assert_eq!(a.last, b.last);
+    let rows = |d: &PathBuf| -> Vec<serde_json::Value> {
+        std::fs::read_to_string(d.join(METRICS_FILE))
+            .unwrap()
+            .lines()
+            .map(|l| {
+                let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+                v.as_object_mut().unwrap().remove("seconds");
+                v
+            })
+            .collect()
+    };
+    assert_eq!(rows(&whole).len(), 5);
+    assert_eq!(rows(&whole), rows(&split), "metrics.jsonl differs after resuming");
+    assert!(!resumable(&split));
+    let _ = std::fs::remove_dir_all(&whole);
+    let _ = std::fs::remove_dir_all(&split);
+}
