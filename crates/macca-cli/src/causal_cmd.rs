@@ -164,7 +164,7 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
             if !resumable(&out) {
                 refuse_existing(&out, overwrite)?;
             }
-            let resume = resumable(&work) && !(overwrite && !replacing);
+            let resume = (replacing || !overwrite) && resumable(&work);
             if !resume && work != out {
                 let _ = std::fs::remove_dir_all(&work);
             }
