@@ -253,6 +253,13 @@ fn tiny_behaviour(dir: &std::path::Path) {
     ] {
         assert!(dir.join(f).exists(), "{f}");
     }
+    // Written through a sibling that is renamed into place: nothing left beside it.
+    let left: Vec<String> = std::fs::read_dir(dir.parent().unwrap())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(left.is_empty(), "left behind: {left:?}");
 }
 
 #[test]
