@@ -7,25 +7,8 @@ use std::path::PathBuf;
 use macca_causal::fit::METRICS_FILE;
 use macca_causal::*;
 
-fn tiny(steps: usize) -> CausalConfig {
-    CausalConfig {
-        steps,
-        batch_size: 128,
-        hidden: 32,
-        mask_hidden: 32,
-        log_every: 10,
-        checkpoint_every: 20,
-        snapshots: 4,
-        snapshot_rows: 256,
-        ..CausalConfig::for_tier("synthetic")
-    }
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("macca-causal-resume-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
+mod common;
+use common::{tiny, tmp};
 
 /// Stops a fit after the checkpoint of step `at`.
 struct StopAt(usize);
@@ -40,8 +23,8 @@ fn an_interrupted_fit_resumes_to_the_same_numbers() {
     set_threads(1);
     let ds = synth(SynthTask::Interaction, 1000, 3, SYNTH_NOISE).unwrap();
     let cfg = tiny(50);
-    let whole = tmp("whole");
-    let split = tmp("split");
+    let whole = tmp("resume-whole");
+    let split = tmp("resume-split");
     let a = fit(&ds, &cfg, Some(&whole), &mut NoProgress).unwrap();
     assert!(!resumable(&whole), "a finished fit is not resumable");
     let e = fit(&ds, &cfg, Some(&split), &mut StopAt(40)).err().unwrap();

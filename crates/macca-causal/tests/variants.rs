@@ -1,32 +1,13 @@
 //! Variants, run directories, figures and bad input.
 
-use std::path::PathBuf;
-
 use macca_causal::fit::{MaskReport, MASKS_FILE, METRICS_FILE};
 use macca_causal::model::{SIDECAR_FILE, WEIGHTS_FILE};
 use macca_causal::plot::plot_run;
 use macca_causal::*;
 use tch::{Device, Kind, Tensor};
 
-fn tiny(steps: usize) -> CausalConfig {
-    CausalConfig {
-        steps,
-        batch_size: 128,
-        hidden: 32,
-        mask_hidden: 32,
-        log_every: 10,
-        checkpoint_every: 20,
-        snapshots: 4,
-        snapshot_rows: 256,
-        ..CausalConfig::for_tier("synthetic")
-    }
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("macca-causal-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
+mod common;
+use common::{tiny, tmp};
 
 #[test]
 fn every_variant_trains_and_reports() {
