@@ -202,6 +202,13 @@ struct FitState {
     step: usize,
     seconds: f64,
     snapshots: Vec<Snapshot>,
+    last: StepMetrics,
+}
+
+/// What step `k` of a fit with seed `seed` draws from: its own stream, apart from
+/// the learner rounds' (a TCB run's causal step `k` and round `k` share the seed).
+fn seed_fit_step(seed: u64, k: usize) {
+    macca_nn::seed_step(seed ^ 0xCA05_A1F1_7000_0000, k);
 }
 
 /// The resume state of a run.
@@ -225,6 +232,13 @@ pub fn fit(
     let metrics = match out {
         Some(dir) => {
             std::fs::create_dir_all(dir).map_err(|e| CausalError::io(dir, e))?;
+            // An older unfinished fit there is no longer resumable once its metrics go.
+            match std::fs::remove_file(dir.join(FIT_STATE_FILE)) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                    return Err(CausalError::io(&dir.join(FIT_STATE_FILE), e))
+                }
+                _ => {}
+            }
             let p = dir.join(METRICS_FILE);
             Some(std::io::BufWriter::new(
                 std::fs::File::create(&p).map_err(|e| CausalError::io(&p, e))?,
@@ -264,17 +278,26 @@ pub fn resume_fit(
             out.display()
         )));
     }
-    if model.steps_done() != state.step || state.step > cfg.steps {
+    // The fit state is written before the model at each checkpoint, so a kill
+    // between the two leaves the state one checkpoint ahead: resume from the model.
+    let at = model.steps_done();
+    if at > state.step || state.step > cfg.steps {
         return Err(CausalError::Mismatch(format!(
-            "{}: step {} but the model's checkpoint is at step {} (interrupted while saving); use --overwrite",
+            "{}: step {} but the model's checkpoint is at step {at}; use --overwrite",
             sp.display(),
             state.step,
-            model.steps_done()
         )));
     }
+    let mut state = state;
+    state.snapshots.retain(|sn| sn.step <= at);
+    state.step = at;
     // metrics.jsonl up to the checkpoint, then appended to.
     let mp = out.join(METRICS_FILE);
-    let old = std::fs::read_to_string(&mp).unwrap_or_default();
+    let old = match std::fs::read_to_string(&mp) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+        Err(e) => return Err(CausalError::io(&mp, e)),
+    };
     let mut kept = String::new();
     for line in old.lines() {
         let step = serde_json::from_str::<serde_json::Value>(line)
@@ -293,7 +316,7 @@ pub fn resume_fit(
         .append(true)
         .open(&mp)
         .map_err(|e| CausalError::io(&mp, e))?;
-    progress.note(&format!("resuming at step {} of {}", state.step, cfg.steps));
+    progress.note(&format!("resuming at step {at} of {}", cfg.steps));
     run_steps(
         &data,
         cfg,
@@ -322,32 +345,38 @@ fn run_steps(
     let snap_a = data.action.index_select(0, &snap_idx);
     let k = cfg.snapshots;
     let snap_steps: Vec<usize> = (0..k).map(|j| (j * cfg.steps + (k - 1) / 2) / (k - 1)).collect();
-    let (first, offset, mut snapshots) = match from {
-        Some(st) => (st.step + 1, st.seconds, st.snapshots),
-        None => (1, 0.0, vec![snapshot(&model, &snap_s, &snap_a)?]),
+    let (first, offset, mut snapshots, mut last) = match from {
+        Some(st) => (st.step + 1, st.seconds, st.snapshots, st.last),
+        None => (
+            1,
+            0.0,
+            vec![snapshot(&model, &snap_s, &snap_a)?],
+            StepMetrics::default(),
+        ),
     };
-    let checkpoint = |model: &CausalModel, dir: &Path, step: usize, seconds: f64, snaps: &[Snapshot]| {
-        model.save(dir)?;
+    // The fit state first, then the model (whose sidecar is written last).
+    let checkpoint = |model: &CausalModel, dir: &Path, seconds: f64, snaps: &[Snapshot], last: &StepMetrics| {
         let st = FitState {
-            step,
+            step: model.steps_done(),
             seconds,
             snapshots: snaps.to_vec(),
+            last: *last,
         };
         write_atomic(
             &dir.join(FIT_STATE_FILE),
             serde_json::to_string(&st).expect("fit state serialises").as_bytes(),
-        )
+        )?;
+        model.save(dir)
     };
     if let (Some(dir), 1) = (out, first) {
-        checkpoint(&model, dir, 0, 0.0, &snapshots)?;
+        checkpoint(&model, dir, 0.0, &snapshots, &last)?;
     }
     let t = data.len() as i64;
     let b = cfg.batch_size as i64;
     let start = Instant::now();
-    let mut last = StepMetrics::default();
     let mut last_ckpt = first - 1;
     for step in first..=cfg.steps {
-        macca_nn::seed_step(cfg.seed, step);
+        seed_fit_step(cfg.seed, step);
         let idx = Tensor::randint(t, [b], (Kind::Int64, Device::Cpu));
         let s = data.state.index_select(0, &idx);
         let a = data.action.index_select(0, &idx);
@@ -391,7 +420,7 @@ fn run_steps(
             if let Some(w) = metrics.as_mut() {
                 w.flush().map_err(|e| CausalError::io(&dir.join(METRICS_FILE), e))?;
             }
-            checkpoint(&model, dir, step, offset + start.elapsed().as_secs_f64(), &snapshots)?;
+            checkpoint(&model, dir, offset + start.elapsed().as_secs_f64(), &snapshots, &last)?;
             last_ckpt = step;
             if progress.stop_after_checkpoint(step) {
                 return Err(CausalError::Interrupted(format!(
@@ -403,13 +432,18 @@ fn run_steps(
         }
     }
     let train_seconds = offset + start.elapsed().as_secs_f64();
+    if let Some(dir) = out {
+        // The last checkpoint: a kill while the report is computed resumes to the report.
+        if let Some(w) = metrics.as_mut() {
+            w.flush().map_err(|e| CausalError::io(&dir.join(METRICS_FILE), e))?;
+        }
+        if first <= cfg.steps {
+            checkpoint(&model, dir, train_seconds, &snapshots, &last)?;
+        }
+    }
     progress.note("computing the masks and reward errors over the dataset");
     let masks = mask_report(&model, data, snapshots)?;
     if let Some(dir) = out {
-        model.save(dir)?;
-        if let Some(mut w) = metrics.take() {
-            w.flush().map_err(|e| CausalError::io(&dir.join(METRICS_FILE), e))?;
-        }
         let mut text = serde_json::to_string_pretty(&masks).expect("masks serialise");
         text.push('\n');
         write_atomic(&dir.join(MASKS_FILE), text.as_bytes())?;

@@ -850,8 +850,9 @@ impl CausalModel {
         }
         if let Some([w, o]) = &side.digests {
             let opath = dir.join(OPTIM_FILE);
+            // The optimiser file is optional (a copied model may leave it out).
             for (p, want) in [(&weights_p, w), (&opath, o)] {
-                if file_digest(p)? != *want {
+                if p.is_file() && file_digest(p)? != *want {
                     return Err(CausalError::Mismatch(format!(
                         "{}: not the file {} (step {}) was written with (interrupted while saving?)",
                         p.display(),

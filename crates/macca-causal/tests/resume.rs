@@ -54,6 +54,22 @@ fn an_interrupted_fit_resumes_to_the_same_numbers() {
     assert_eq!(rows(&whole).len(), 5);
     assert_eq!(rows(&whole), rows(&split), "metrics.jsonl differs after resuming");
     assert!(!resumable(&split));
-    let _ = std::fs::remove_dir_all(&whole);
-    let _ = std::fs::remove_dir_all(&split);
+    // A kill between a checkpoint's fit state and its model: the state is one
+    // checkpoint ahead of the model, and the fit resumes from the model.
+    let ahead = tmp("resume-ahead");
+    let behind = tmp("resume-behind");
+    assert!(fit(&ds, &cfg, Some(&ahead), &mut StopAt(40)).is_err());
+    assert!(fit(&ds, &cfg, Some(&behind), &mut StopAt(20)).is_err());
+    for f in ["model.safetensors", "optim.safetensors", "model.json"] {
+        std::fs::copy(behind.join(f), ahead.join(f)).unwrap();
+    }
+    let c = resume_fit(&ds, &cfg, &ahead, &mut NoProgress).unwrap();
+    assert_eq!(
+        a.masks, c.masks,
+        "resumed from a model one checkpoint behind its fit state"
+    );
+    assert_eq!(rows(&whole), rows(&ahead));
+    for d in [&whole, &split, &ahead, &behind] {
+        let _ = std::fs::remove_dir_all(d);
+    }
 }

@@ -96,6 +96,15 @@ pub fn run(cmd: BehaviourCommand) -> Result<ExitCode> {
         } => {
             let scn = Scenario::from_id(&env)?;
             let cfg = options.resolve(default_config(scn.id(), seed))?;
+            // The new policies replace `out` whole: refuse a directory that holds anything else.
+            let non_empty = std::fs::read_dir(&out).is_ok_and(|mut d| d.next().is_some());
+            if non_empty && !out.join("behaviour.json").is_file() {
+                return Err(bad_input(format!(
+                    "{}: exists, is not empty and holds no behaviour.json (expected a new, empty or behaviour \
+                     directory, which is replaced)",
+                    out.display()
+                )));
+            }
             let pb = bar(cfg.transitions as u64, "transitions");
             let mut progress = TrainBar { pb, quiet: false };
             let b = train_behaviour(scn.id(), &cfg, options.threads, &mut progress)?;

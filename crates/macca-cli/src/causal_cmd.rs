@@ -157,37 +157,39 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
             if out.is_file() {
                 return Err(bad_input(format!("{}: exists and is not a directory", out.display())));
             }
+            // A swap of an --overwrite cut off between its two renames: finish it.
+            let new = sibling(&out, "new")?;
+            if !out.exists() && new.join(macca_causal::fit::MASKS_FILE).is_file() && !resumable(&new) {
+                std::fs::rename(&new, &out).map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", out.display()))?;
+            }
             // An unfinished fit in `out` is resumed; --overwrite fits beside the old run
             // (in a sibling that a rerun of the same command resumes) and swaps at the end.
             let replacing = overwrite && out.is_dir() && !resumable(&out);
-            let work = if replacing { sibling(&out, "new")? } else { out.clone() };
+            let work = if replacing { new } else { out.clone() };
             if !resumable(&out) {
                 refuse_existing(&out, overwrite)?;
             }
-            let resume = (replacing || !overwrite) && resumable(&work);
-            if !resume && work != out {
-                let _ = std::fs::remove_dir_all(&work);
-            }
-            std::fs::create_dir_all(&work).map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", work.display()))?;
-            macca_envs::io::write_atomic(&work.join("config.toml"), config::to_toml(&cfg)?.as_bytes())?;
             let mut progress = FitBar {
                 pb: bar(cfg.steps as u64, "steps"),
                 stop_after,
             };
+            let fresh = |progress: &mut FitBar| -> Result<Result<macca_causal::FitResult, CausalError>> {
+                if work != out {
+                    let _ = std::fs::remove_dir_all(&work);
+                }
+                std::fs::create_dir_all(&work).map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", work.display()))?;
+                macca_envs::io::write_atomic(&work.join("config.toml"), config::to_toml(&cfg)?.as_bytes())?;
+                Ok(fit(&ds, &cfg, Some(&work), progress))
+            };
             let start = Instant::now();
-            let r = match resume {
+            let resumed = resumable(&work);
+            let r = match resumed {
                 true => match resume_fit(&ds, &cfg, &work, &mut progress) {
-                    // An interrupted --overwrite of another configuration: start that afresh.
-                    Err(CausalError::Mismatch(_)) if replacing => {
-                        let _ = std::fs::remove_dir_all(&work);
-                        std::fs::create_dir_all(&work)
-                            .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", work.display()))?;
-                        macca_envs::io::write_atomic(&work.join("config.toml"), config::to_toml(&cfg)?.as_bytes())?;
-                        fit(&ds, &cfg, Some(&work), &mut progress)
-                    }
+                    // --overwrite of an unfinished fit of another configuration: start afresh.
+                    Err(CausalError::Mismatch(_)) if overwrite => fresh(&mut progress)?,
                     r => r,
                 },
-                false => fit(&ds, &cfg, Some(&work), &mut progress),
+                false => fresh(&mut progress)?,
             };
             progress.pb.finish_and_clear();
             let r = match r {
@@ -195,7 +197,7 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
                     say!("{msg}: rerun the same command to resume");
                     return Ok(ExitCode::SUCCESS);
                 }
-                Err(e @ CausalError::Mismatch(_)) if resume => {
+                Err(e @ CausalError::Mismatch(_)) if resumed => {
                     return Err(bad_input(format!("{e} (the unfinished fit in {})", work.display())))
                 }
                 r => r.map_err(conv),

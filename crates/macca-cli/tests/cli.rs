@@ -260,6 +260,16 @@ fn tiny_behaviour(dir: &std::path::Path) {
         .filter(|n| n.starts_with('.'))
         .collect();
     assert!(left.is_empty(), "left behind: {left:?}");
+    // A directory of other things is not replaced.
+    let o = macca(&[
+        "behaviour",
+        "train",
+        "--env",
+        "cn",
+        "--out",
+        dir.parent().unwrap().to_str().unwrap(),
+    ]);
+    assert_bad_input(&o, "holds no behaviour.json");
 }
 
 #[test]
@@ -798,6 +808,20 @@ fn causal_fit_resumes_and_overwrites_atomically() {
     let third = d.join("third");
     assert!(fit(&third, &["--stop-after", "1"]).status.success());
     assert_bad_input(&fit(&third, &["--set", "lambda1=0.5"]), "another configuration");
+    // With --overwrite it starts afresh there, and the same command resumes it.
+    let o = fit(&third, &["--overwrite", "--set", "lambda1=0.5", "--stop-after", "20"]);
+    assert!(
+        o.status.success() && stdout(&o).contains("stopped after step 20"),
+        "{}",
+        stderr(&o)
+    );
+    let o = fit(&third, &["--overwrite", "--set", "lambda1=0.5", "--stop-after", "40"]);
+    assert!(
+        o.status.success() && stdout(&o).contains("stopped after step 40"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(fit(&third, &["--overwrite", "--set", "lambda1=0.5"]).status.success());
     // --overwrite keeps the old run until the new one is complete, and resumes too.
     let before = masks(&split);
     let o = fit(&split, &["--overwrite", "--set", "lambda1=0.5", "--stop-after", "20"]);
@@ -810,6 +834,11 @@ fn causal_fit_resumes_and_overwrites_atomically() {
     let o = fit(&split, &["--overwrite", "--set", "lambda1=0.5"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_ne!(masks(&split), before);
+    assert_eq!(
+        masks(&split),
+        masks(&third),
+        "one configuration, one result, however it was stopped"
+    );
     let names: Vec<String> = std::fs::read_dir(&d)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())

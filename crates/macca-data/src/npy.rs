@@ -372,9 +372,10 @@ impl NpzWriter {
             .unix_permissions(0o644)
             .large_file(bytes >= u32::MAX as u64 - 1024);
         let label = self.label.clone();
-        self.zip
-            .start_file(format!("{name}.npy"), opts)
-            .map_err(|e| corrupt(&label, name, format!("cannot write: {e}")))
+        self.zip.start_file(format!("{name}.npy"), opts).map_err(|e| match e {
+            zip::result::ZipError::Io(e) => DataError::write(format!("{label}: array '{name}'"), e),
+            e => corrupt(&label, name, format!("cannot write: {e}")),
+        })
     }
 
     /// Adds a float32 array (little-endian `'<f4'`).
@@ -400,9 +401,12 @@ impl NpzWriter {
     /// Writes the zip directory and flushes the file to disk.
     pub fn finish(self) -> Result<(), DataError> {
         let label = self.label;
-        let w = self.zip.finish().map_err(|e| DataError::Archive {
-            path: label.clone(),
-            msg: format!("cannot finish: {e}"),
+        let w = self.zip.finish().map_err(|e| match e {
+            zip::result::ZipError::Io(e) => DataError::write(&label, e),
+            e => DataError::Archive {
+                path: label.clone(),
+                msg: format!("cannot finish: {e}"),
+            },
         })?;
         let f = w.into_inner().map_err(|e| DataError::write(&label, e.into_error()))?;
         f.sync_all().map_err(|e| DataError::write(&label, e))
