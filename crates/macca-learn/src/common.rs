@@ -98,6 +98,155 @@ impl TwinCritic {
         self.mlp.forward_from(h, 1, 0, g).view([g, b, k])
     }
 
+    /// The twin critics' step on two threads, one twin each (`split_threads`):
+    /// `loss(q_k, rq_k, y)` of twin `k` on the data values `q_k` `[N, B]` and, with
+    /// `rand_a` `[N, B, M, A]`, the values `rq_k` `[N, B, M]` of those actions, is
+    /// back-propagated on its thread. The input BatchNorm runs once, before the
+    /// split, and its gradient (the sum of both twins') flows back after the join,
+    /// so the gradients are those of the sum of both losses through [`TwinCritic::both`]
+    /// and [`TwinCritic::rep_forward`] (up to the order of floating-point sums).
+    /// Returns each twin's figures.
+    pub fn backward_twins_split(
+        &self,
+        obs: &Tensor,
+        act: &Tensor,
+        rand_a: Option<&Tensor>,
+        y: &Tensor,
+        loss: &(dyn Fn(&Tensor, Option<&Tensor>, &Tensor) -> (Tensor, Vec<f64>) + Sync),
+    ) -> [Vec<f64>; 2] {
+        let (n, o, a) = (self.n, obs.size()[2], act.size()[2]);
+        let x = Tensor::cat(&[obs, act], 2);
+        // Leaves cut out of the BatchNorm's graph: the twins' gradients meet there.
+        let cut = |t: Tensor| t.detach().set_requires_grad(true);
+        let (xb, xd) = match &self.bn {
+            Some(bn) => {
+                let xb = bn.forward_t(&x, true, 0, n);
+                // The running statistics move as on the serial path (its separate
+                // BatchNorm of the observations for the sampled actions' call).
+                let _ = tch::no_grad(|| bn.forward_features_t(obs, true, 0, n, 0, o));
+                let xd = cut(xb.shallow_clone());
+                (Some(xb), xd)
+            }
+            None => (None, x),
+        };
+        let (xab, xad) = match rand_a {
+            Some(r) => {
+                let s = r.size();
+                let xa = r.reshape([s[0], s[1] * s[2], s[3]]);
+                match &self.bn {
+                    Some(bn) => {
+                        let xab = bn.forward_features_t(&xa, true, 0, n, o, a);
+                        let xad = cut(xab.shallow_clone());
+                        (Some(xab), Some(xad))
+                    }
+                    None => (None, Some(xa)),
+                }
+            }
+            None => (None, None),
+        };
+        let m = rand_a.map(|r| r.size()[2]).unwrap_or(0);
+        let layers = |k: i64| -> Vec<(Tensor, Tensor)> {
+            (0..self.mlp.sizes.len() - 1)
+                .map(|l| self.mlp.layer(l, k * n, n))
+                .collect()
+        };
+        let jobs: Vec<_> = (0..2)
+            .map(|k| {
+                (
+                    layers(k),
+                    xd.shallow_clone(),
+                    xad.as_ref().map(|t| t.shallow_clone()),
+                    y.shallow_clone(),
+                )
+            })
+            .collect();
+        let run = move |(ls, xd, xad, y): (Vec<(Tensor, Tensor)>, Tensor, Option<Tensor>, Tensor)| {
+            let from = |mut h: Tensor| {
+                for (w, b) in &ls[1..] {
+                    let _ = h.relu_();
+                    h = b.baddbmm(&h, w, 1.0, 1.0);
+                }
+                h
+            };
+            let (w0, b0) = &ls[0];
+            let q = from(b0.baddbmm(&xd, w0, 1.0, 1.0)).squeeze_dim(2);
+            let rq = xad.map(|xad| {
+                let bsz = xd.size()[1];
+                let ho = b0.baddbmm(&xd.narrow(2, 0, o), &w0.narrow(1, 0, o), 1.0, 1.0);
+                let ha = xad.bmm(&w0.narrow(1, o, a));
+                let h = (ha.view([n, bsz, m, -1]) + ho.unsqueeze(2)).view([n, bsz * m, -1]);
+                from(h).view([n, bsz, m])
+            });
+            let (l, figures) = loss(&q, rq.as_ref(), &y);
+            l.backward();
+            figures
+        };
+        let mut jobs = jobs.into_iter();
+        let (j0, j1) = (jobs.next().expect("two twins"), jobs.next().expect("two twins"));
+        let (f0, f1) = std::thread::scope(|sc| {
+            let h = sc.spawn(|| run(j1));
+            let f0 = run(j0);
+            (f0, h.join().expect("a twin's thread panicked"))
+        });
+        // The BatchNorm's share: its output times the gradient that reached it.
+        tch::with_grad(|| {
+            for (out, leaf) in [(xb, Some(xd)), (xab, xad)] {
+                if let (Some(out), Some(leaf)) = (out, leaf) {
+                    let g = leaf.grad();
+                    if g.defined() {
+                        (out * g).sum(Kind::Float).backward();
+                    }
+                }
+            }
+        });
+        [f0, f1]
+    }
+
+    /// As [`TwinCritic::rep_forward`] without gradients, the rows after the
+    /// BatchNorm split between two threads (`split_threads`).
+    pub fn rep_forward_split(&self, ho: &Tensor, act: &Tensor) -> Tensor {
+        let s = act.size();
+        let (n, b, k, a) = (s[0], s[1], s[2], s[3]);
+        let g = ho.size()[0];
+        let o = self.mlp.sizes[0] - a;
+        let xa = act.reshape([n, b * k, a]);
+        let xa = match &self.bn {
+            Some(bn) => bn.forward_features_t(&xa, true, 0, n, o, a),
+            None => xa,
+        };
+        let xa = if g == 2 * n { xa.repeat([2, 1, 1]) } else { xa };
+        let ls: Vec<(Tensor, Tensor)> = (0..self.mlp.sizes.len() - 1).map(|l| self.mlp.layer(l, 0, g)).collect();
+        let b0 = b / 2;
+        let part = |r0: i64, rows: i64| {
+            (
+                ho.narrow(1, r0, rows),
+                xa.narrow(1, r0 * k, rows * k),
+                ls.iter()
+                    .map(|(w, bb)| (w.shallow_clone(), bb.shallow_clone()))
+                    .collect::<Vec<_>>(),
+            )
+        };
+        let run = move |(ho, xa, ls): (Tensor, Tensor, Vec<(Tensor, Tensor)>)| {
+            tch::no_grad(|| {
+                let rows = ho.size()[1];
+                let ha = xa.bmm(&ls[0].0.narrow(1, o, a));
+                let mut h = (ha.view([g, rows, k, -1]) + ho.unsqueeze(2)).view([g, rows * k, -1]);
+                for (w, bb) in &ls[1..] {
+                    let _ = h.relu_();
+                    h = bb.baddbmm(&h, w, 1.0, 1.0);
+                }
+                h.view([g, rows, k])
+            })
+        };
+        let (p0, p1) = (part(0, b0), part(b0, b - b0));
+        let (q0, q1) = std::thread::scope(|sc| {
+            let h = sc.spawn(|| run(p1));
+            let q0 = run(p0);
+            (q0, h.join().expect("a row thread panicked"))
+        });
+        Tensor::cat(&[q0, q1], 1)
+    }
+
     pub fn params(&self) -> Vec<&Tensor> {
         let mut v = self.mlp.params();
         if let Some(bn) = &self.bn {
@@ -180,6 +329,14 @@ impl ActorCritic {
     pub fn critic_step(&mut self, loss: &Tensor) {
         self.critic_opt.zero_grad();
         loss.backward();
+        clip_grad_norm_per_group(&self.critic.params(), self.n, self.grad_clip);
+        self.critic_opt.step();
+    }
+
+    /// One clipped Adam step of the critics whose gradients `backward` computes.
+    pub fn critic_step_with(&mut self, backward: impl FnOnce(&TwinCritic)) {
+        self.critic_opt.zero_grad();
+        backward(&self.critic);
         clip_grad_norm_per_group(&self.critic.params(), self.n, self.grad_clip);
         self.critic_opt.step();
     }

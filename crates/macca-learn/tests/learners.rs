@@ -374,3 +374,58 @@ fn an_interrupted_run_resumes_to_the_same_numbers() {
     }
     let _ = std::fs::remove_dir_all(&tmp);
 }
+
+/// The two-thread step (`split_threads`) computes what the serial step does:
+/// the same loss terms and, after several rounds, the same parameters and
+/// BatchNorm statistics up to floating-point summation order.
+#[test]
+fn the_split_step_matches_the_serial_step() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (ds, _) = bandit(2000, 3);
+    let data = OfflineData::new(&ds).unwrap();
+    for algo in [Algo::Icql, Algo::Omar] {
+        let mut cfg = TrainConfig::for_task(algo, RewardMode::Individual, "bandit", "medium");
+        cfg.batch = 128;
+        cfg.cql_alpha = 5.0;
+        let mut split_cfg = cfg.clone();
+        split_cfg.split_threads = true;
+        tch::manual_seed(0);
+        let mut src = RewardSource::new(&cfg, &ds, &data, None, false, &mut macca_causal::NoProgress).unwrap();
+        tch::manual_seed(1);
+        let mut serial = Learner::new(&cfg, &data);
+        tch::manual_seed(1);
+        let mut split = Learner::new(&split_cfg, &data);
+        let mut b = Batch::new(&data, cfg.batch);
+        let close = |x: f64, y: f64| (x - y).abs() <= 1e-4 * x.abs().max(1.0);
+        for k in 0..5 {
+            macca_nn::seed_step(0, k);
+            b.sample(&data);
+            let r = src.rewards(&b, data.n).unwrap();
+            macca_nn::seed_step(1, k);
+            let t1 = serial.update(&b, &r);
+            macca_nn::seed_step(1, k);
+            let t2 = split.update(&b, &r);
+            for (name, x, y) in [
+                ("critic", t1.critic, t2.critic),
+                ("actor", t1.actor, t2.actor),
+                ("cql", t1.cql.unwrap(), t2.cql.unwrap()),
+                ("q_mean", t1.q_mean, t2.q_mean),
+            ] {
+                assert!(
+                    close(x, y),
+                    "{algo:?} round {k}: {name} {x} (serial) against {y} (split)"
+                );
+            }
+        }
+        let a = serial.state();
+        let s = split.state();
+        assert_eq!(a.len(), s.len());
+        for ((name, x), (_, y)) in a.iter().zip(&s) {
+            let d = f64::try_from((x - y).abs().max()).unwrap();
+            let m = f64::try_from(x.abs().max()).unwrap();
+            // Adam turns tiny gradient differences into steps of up to lr = 0.01 where a
+            // gradient is near zero (a wrong gradient moves parameters by ~1e-2).
+            assert!(d <= 1e-3 * m.max(1.0), "{algo:?}: {name} differs by {d} (max {m})");
+        }
+    }
+}
