@@ -37,9 +37,6 @@ pub enum BenchCommand {
         /// Transitions of the CN-Expert dataset collected for it (with the shipped policy).
         #[arg(long, default_value_t = 1_000_000)]
         transitions: usize,
-        /// Also time the two-thread step (`split_threads = true`, one libtorch thread per part).
-        #[arg(long)]
-        split: bool,
     },
     /// Milliseconds per MATD3 behaviour update round.
     Update {
@@ -97,9 +94,8 @@ pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
             threads,
             rounds,
             transitions,
-            split,
         } => {
-            bench_train(threads, rounds, transitions, split)?;
+            bench_train(threads, rounds, transitions)?;
             Ok(ExitCode::SUCCESS)
         }
         BenchCommand::Causal { threads, iterations } => {
@@ -190,26 +186,16 @@ fn group(v: u64) -> String {
 /// Times OMAR (team reward) and MACCA-OMAR (TCPA) runs of `rounds` update rounds
 /// on a CN-Expert dataset, evaluations included; prints each and its projection
 /// to OMAR's 2,001 rounds.
-fn bench_train(threads: usize, rounds: usize, transitions: usize, split: bool) -> Result<()> {
+fn bench_train(threads: usize, rounds: usize, transitions: usize) -> Result<()> {
     use macca_learn::{Algo, RewardMode, TrainConfig};
+    macca_nn::set_threads(threads);
     let dir = std::env::temp_dir().join(format!("macca-bench-train-{}", std::process::id()));
     crate::behaviour_cmd::collect_into("cn", "expert", transitions, 0, &dir)?;
     let ds = macca_data::Dataset::load(&dir)?;
     let _ = std::fs::remove_dir_all(&dir);
-    let modes: &[bool] = if split { &[false, true] } else { &[false] };
-    for (reward, &split_threads) in [RewardMode::Team, RewardMode::Macca]
-        .into_iter()
-        .flat_map(|r| modes.iter().map(move |m| (r, m)))
-    {
+    for reward in [RewardMode::Team, RewardMode::Macca] {
         let mut cfg = TrainConfig::for_task(Algo::Omar, reward, "cn", "expert");
         cfg.rounds = rounds;
-        cfg.split_threads = split_threads;
-        macca_nn::set_threads(if split_threads { 1 } else { threads });
-        let how = if split_threads {
-            "2 threads (split step)".to_string()
-        } else {
-            format!("{threads} libtorch thread(s)")
-        };
         let mut env = crate::learn_cmd::eval_env("cn", cfg.eval_episodes, 0)?;
         let opts = macca_learn::run::RunOptions {
             out: None,
@@ -222,7 +208,7 @@ fn bench_train(threads: usize, rounds: usize, transitions: usize, split: bool) -
             .map_err(crate::learn_cmd::conv)?;
         let secs = start.elapsed().as_secs_f64();
         say!(
-            "bench train: {} on CN-Expert ({} transitions), {rounds} rounds with {} evaluations, {how}: {secs:.1} s ({:.1} ms per round; 2,001 rounds: {:.0} s)",
+            "bench train: {} on CN-Expert ({} transitions), {rounds} rounds with {} evaluations, {threads} thread(s): {secs:.1} s ({:.1} ms per round; 2,001 rounds: {:.0} s)",
             s.column,
             ds.len(),
             rounds / cfg.eval_every + 1,

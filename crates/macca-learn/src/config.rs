@@ -133,11 +133,6 @@ pub struct TrainConfig {
     pub schedule: Schedule,
     /// The causal model (reward mode `macca`); `causal.steps` is used by `tcb` only.
     pub causal: CausalConfig,
-    /// I-CQL and OMAR: the twin critics' step (one twin each) and the zeroth-order
-    /// search (half the rows each) on two threads of their own; meant for
-    /// `--threads 1`. Same mathematics, other floating-point sums than the serial path.
-    #[serde(default)]
-    pub split_threads: bool,
 }
 
 /// OMAR's per-task table (`main.py`, `env_config_map`): (OMAR coefficient, CQL alpha).
@@ -199,7 +194,6 @@ impl TrainConfig {
             checkpoint_every: 200,
             schedule: Schedule::Tcpa,
             causal,
-            split_threads: false,
         }
     }
 
