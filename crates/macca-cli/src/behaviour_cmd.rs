@@ -29,46 +29,6 @@ pub enum BehaviourCommand {
     },
 }
 
-/// Writes directory `out` whole: `fill` writes into a fresh sibling, which then
-/// replaces `out` (an old `out` stays until the new one is complete).
-fn save_whole(out: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-    let name = out
-        .file_name()
-        .ok_or_else(|| {
-            bad_input(format!(
-                "--out {}: expected a directory path ending in a name",
-                out.display()
-            ))
-        })?
-        .to_string_lossy()
-        .into_owned();
-    if out.exists() && !out.is_dir() {
-        return Err(bad_input(format!("{}: exists and is not a directory", out.display())));
-    }
-    let tmp = out.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
-    let old = out.with_file_name(format!(".{name}.old-{}", std::process::id()));
-    let cannot = |e: std::io::Error| anyhow::anyhow!("{}: cannot write: {e}", out.display());
-    let _ = std::fs::remove_dir_all(&tmp);
-    if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).map_err(cannot)?;
-    }
-    let r = std::fs::create_dir(&tmp)
-        .map_err(cannot)
-        .and_then(|_| fill(&tmp))
-        .and_then(|_| {
-            if out.exists() {
-                std::fs::rename(out, &old).map_err(cannot)?;
-            }
-            std::fs::rename(&tmp, out).map_err(|e| {
-                let _ = std::fs::rename(&old, out);
-                cannot(e)
-            })
-        });
-    let _ = std::fs::remove_dir_all(&tmp);
-    let _ = std::fs::remove_dir_all(&old);
-    r
-}
-
 /// The behaviour defaults of an environment.
 pub fn default_config(env: &str, seed: u64) -> Matd3Config {
     let mut c = Matd3Config {
@@ -109,7 +69,8 @@ pub fn run(cmd: BehaviourCommand) -> Result<ExitCode> {
             let mut progress = TrainBar { pb, quiet: false };
             let b = train_behaviour(scn.id(), &cfg, options.threads, &mut progress)?;
             progress.pb.finish_and_clear();
-            save_whole(&out, |dir| {
+            // Written whole: a fresh sibling, renamed over `out` once complete.
+            macca_data::write_dir_atomically(&out, true, |dir| -> Result<()> {
                 b.save(dir)?;
                 macca_envs::io::write_atomic(&dir.join("config.toml"), config::to_toml(&cfg)?.as_bytes())?;
                 Ok(())

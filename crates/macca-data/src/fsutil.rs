@@ -22,12 +22,13 @@ fn non_empty(dir: &Path) -> Result<bool, DataError> {
 /// sibling directory, which is then renamed to `dir`. An existing non-empty
 /// `dir` is refused unless `overwrite` (then it is replaced whole, after the
 /// new one is complete). On error the temporary directory is removed and `dir`
-/// is as it was: never partial.
-pub(crate) fn write_dir_atomically(
+/// is as it was: never partial. `fill` may fail with any error a [`DataError`]
+/// converts into (the CLI's writers use it too).
+pub fn write_dir_atomically<E: From<DataError>>(
     dir: &Path,
     overwrite: bool,
-    fill: impl FnOnce(&Path) -> Result<(), DataError>,
-) -> Result<(), DataError> {
+    fill: impl FnOnce(&Path) -> Result<(), E>,
+) -> Result<(), E> {
     let shown = dir.display().to_string();
     let name = match dir.file_name() {
         Some(n)
@@ -42,7 +43,8 @@ pub(crate) fn write_dir_atomically(
             return Err(DataError::BadOutput {
                 path: shown,
                 msg: "expected a directory path ending in a name".into(),
-            })
+            }
+            .into())
         }
     };
     let exists = match std::fs::symlink_metadata(dir) {
@@ -51,12 +53,13 @@ pub(crate) fn write_dir_atomically(
             return Err(DataError::BadOutput {
                 path: shown,
                 msg: "exists and is not a directory".into(),
-            })
+            }
+            .into())
         }
         Err(_) => false,
     };
     if exists && !overwrite && non_empty(dir)? {
-        return Err(DataError::Exists { path: shown });
+        return Err(DataError::Exists { path: shown }.into());
     }
     let parent = match dir.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
@@ -74,12 +77,12 @@ pub(crate) fn write_dir_atomically(
             std::fs::rename(dir, &old).map_err(|e| DataError::write(&shown, e))?;
             if let Err(e) = std::fs::rename(&tmp, dir) {
                 let _ = std::fs::rename(&old, dir);
-                return Err(DataError::write(&shown, e));
+                return Err(DataError::write(&shown, e).into());
             }
             let _ = std::fs::remove_dir_all(&old);
             Ok(())
         } else {
-            std::fs::rename(&tmp, dir).map_err(|e| DataError::write(&shown, e))
+            std::fs::rename(&tmp, dir).map_err(|e| DataError::write(&shown, e).into())
         }
     });
     if result.is_err() {
