@@ -203,14 +203,7 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
                 r => r.map_err(conv),
             };
             if replacing && r.is_ok() {
-                let old = sibling(&out, "old")?;
-                let _ = std::fs::remove_dir_all(&old);
-                std::fs::rename(&out, &old).map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", out.display()))?;
-                if let Err(e) = std::fs::rename(&work, &out) {
-                    let _ = std::fs::rename(&old, &out);
-                    return Err(anyhow::anyhow!("{}: cannot write: {e}", out.display()));
-                }
-                let _ = std::fs::remove_dir_all(&old);
+                macca_data::replace_dir(&work, &out)?;
             }
             let r = r?;
             let m = &r.masks;

@@ -72,23 +72,38 @@ pub fn write_dir_atomically<E: From<DataError>>(
         if let Ok(f) = std::fs::File::open(&tmp) {
             let _ = f.sync_all();
         }
-        if exists {
-            let old = sibling(&parent, &name, "old");
-            std::fs::rename(dir, &old).map_err(|e| DataError::write(&shown, e))?;
-            if let Err(e) = std::fs::rename(&tmp, dir) {
-                let _ = std::fs::rename(&old, dir);
-                return Err(DataError::write(&shown, e).into());
-            }
-            let _ = std::fs::remove_dir_all(&old);
-            Ok(())
-        } else {
-            std::fs::rename(&tmp, dir).map_err(|e| DataError::write(&shown, e).into())
-        }
+        replace_dir(&tmp, dir).map_err(E::from)
     });
     if result.is_err() {
         let _ = std::fs::remove_dir_all(&tmp);
     }
     result
+}
+
+/// Renames the complete directory `new` to `dir`, replacing an existing `dir`
+/// (moved aside first, restored if the second rename fails, then removed).
+pub fn replace_dir(new: &Path, dir: &Path) -> Result<(), DataError> {
+    let shown = dir.display().to_string();
+    if dir.exists() {
+        let parent = match dir.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        let name = dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let old = sibling(&parent, &name, "old");
+        std::fs::rename(dir, &old).map_err(|e| DataError::write(&shown, e))?;
+        if let Err(e) = std::fs::rename(new, dir) {
+            let _ = std::fs::rename(&old, dir);
+            return Err(DataError::write(&shown, e));
+        }
+        let _ = std::fs::remove_dir_all(&old);
+        Ok(())
+    } else {
+        std::fs::rename(new, dir).map_err(|e| DataError::write(&shown, e))
+    }
 }
 
 /// Reads a whole file, naming it `label` in errors; a missing file is

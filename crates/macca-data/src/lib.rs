@@ -58,7 +58,7 @@ pub use card::{
 pub use collect::{card_for, collect, CollectMeta};
 pub use dataset::{joint_state, Dataset};
 pub use error::DataError;
-pub use fsutil::write_dir_atomically;
+pub use fsutil::{replace_dir, write_dir_atomically};
 pub use omar::{export_omar, import_omar, ImportOptions};
 pub use stats::{episode_ranges, normalised_score, EpisodeReturns};
 
