@@ -196,7 +196,8 @@ pub fn mask_report(model: &CausalModel, data: &Prepared, snapshots: Vec<Snapshot
 }
 
 /// Where a fit with a run directory stands at its last checkpoint
-/// (`fit-state.json`, written after the model's checkpoint).
+/// (`fit-state.json`, written before the model's checkpoint, so it may be one
+/// checkpoint ahead of the model after a kill; [`resume_fit`] then follows the model).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 struct FitState {
     step: usize,
