@@ -188,11 +188,12 @@ fn group(v: u64) -> String {
 /// to OMAR's 2,001 rounds.
 fn bench_train(threads: usize, rounds: usize, transitions: usize) -> Result<()> {
     use macca_learn::{Algo, RewardMode, TrainConfig};
-    macca_nn::set_threads(threads);
     let dir = std::env::temp_dir().join(format!("macca-bench-train-{}", std::process::id()));
     crate::behaviour_cmd::collect_into("cn", "expert", transitions, 0, &dir)?;
     let ds = macca_data::Dataset::load(&dir)?;
     let _ = std::fs::remove_dir_all(&dir);
+    // After the collection, which runs libtorch on one thread.
+    macca_nn::set_threads(threads);
     for reward in [RewardMode::Team, RewardMode::Macca] {
         let mut cfg = TrainConfig::for_task(Algo::Omar, reward, "cn", "expert");
         cfg.rounds = rounds;
