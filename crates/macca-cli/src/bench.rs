@@ -186,6 +186,22 @@ fn group(v: u64) -> String {
 /// Times OMAR (team reward) and MACCA-OMAR (TCPA) runs of `rounds` update rounds
 /// on a CN-Expert dataset, evaluations included; prints each and its projection
 /// to OMAR's 2,001 rounds.
+/// Notes when the first update round of a run finished.
+struct RoundClock {
+    start: Instant,
+    first: Option<f64>,
+}
+
+impl macca_learn::TrainProgress for RoundClock {
+    fn round(&mut self, done: usize, _: usize) {
+        if done == 1 && self.first.is_none() {
+            self.first = Some(self.start.elapsed().as_secs_f64());
+        }
+    }
+    fn eval(&mut self, _: &macca_learn::run::EvalRow) {}
+    fn note(&mut self, _: &str) {}
+}
+
 fn bench_train(threads: usize, rounds: usize, transitions: usize) -> Result<()> {
     use macca_learn::{Algo, RewardMode, TrainConfig};
     let dir = std::env::temp_dir().join(format!("macca-bench-train-{}", std::process::id()));
@@ -205,16 +221,24 @@ fn bench_train(threads: usize, rounds: usize, transitions: usize) -> Result<()> 
             stop_after: None,
         };
         let start = Instant::now();
-        let s = macca_learn::train(&ds, &cfg, &mut env, &opts, &mut macca_learn::run::Quiet)
-            .map_err(crate::learn_cmd::conv)?;
+        let mut clock = RoundClock { start, first: None };
+        let s = macca_learn::train(&ds, &cfg, &mut env, &opts, &mut clock).map_err(crate::learn_cmd::conv)?;
         let secs = start.elapsed().as_secs_f64();
+        // Setup (tensors, networks, the first evaluation and round) once; the
+        // later rounds' rate (evaluations and the final report included) for the rest.
+        let first = clock.first.unwrap_or(secs);
+        let per_round = if rounds > 1 {
+            (secs - first) / (rounds - 1) as f64
+        } else {
+            secs
+        };
         say!(
-            "bench train: {} on CN-Expert ({} transitions), {rounds} rounds with {} evaluations, {threads} thread(s): {secs:.1} s ({:.1} ms per round; 2,001 rounds: {:.0} s)",
+            "bench train: {} on CN-Expert ({} transitions), {rounds} rounds with {} evaluations, {threads} thread(s): {secs:.1} s (first round {first:.2} s, then {:.1} ms per round; 2,001 rounds: {:.0} s)",
             s.column,
             ds.len(),
             rounds / cfg.eval_every + 1,
-            secs * 1e3 / rounds as f64,
-            secs * 2001.0 / rounds as f64
+            per_round * 1e3,
+            first + per_round * 2000.0
         );
     }
     Ok(())

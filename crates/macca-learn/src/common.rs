@@ -81,20 +81,32 @@ impl TwinCritic {
 
     /// Values of `K` actions per observation: `ho` from [`TwinCritic::obs_part`]
     /// (`[G, B, H]`), `act` `[N, B, K, A]` → `[G, B, K]`.
+    ///
+    /// The actions carry no gradient (they are sampled), so their BatchNorm folds
+    /// into the first layer's action weights `W_a`, as `(x̂ γ + β) W_a = x̂ (γᵀ ⊙ W_a)
+    /// plus β W_a`, and the backward pass never forms a gradient for the `B K`
+    /// action rows. The observation part is added in place, once per observation.
     pub fn rep_forward(&self, ho: &Tensor, act: &Tensor) -> Tensor {
+        debug_assert!(!act.requires_grad(), "rep_forward: the actions must carry no gradient");
         let s = act.size();
         let (n, b, k, a) = (s[0], s[1], s[2], s[3]);
         let g = ho.size()[0];
+        let twins = |t: Tensor| if g == 2 * n { t.repeat([2, 1, 1]) } else { t };
         let o = self.mlp.sizes[0] - a;
         let xa = act.reshape([n, b * k, a]);
-        let xa = match &self.bn {
-            Some(bn) => bn.forward_features_t(&xa, true, 0, n, o, a),
-            None => xa,
-        };
-        let xa = if g == 2 * n { xa.repeat([2, 1, 1]) } else { xa };
         let (w, _) = self.mlp.layer(0, 0, g);
-        let ha = xa.bmm(&w.narrow(1, o, a));
-        let h = (ha.view([g, b, k, -1]) + ho.unsqueeze(2)).view([g, b * k, -1]);
+        let wa = w.narrow(1, o, a); // [G, A, H]
+        let (xa, wa, ho) = match &self.bn {
+            Some(bn) => {
+                let (xh, gamma, beta) = bn.standardise_t(&xa, 0, n, o, a);
+                let (gamma, beta) = (twins(gamma), twins(beta)); // [G, 1, A]
+                let shift = beta.bmm(&wa); // [G, 1, H]
+                (twins(xh), gamma.transpose(1, 2) * wa, ho + shift)
+            }
+            None => (twins(xa), wa, ho.shallow_clone()),
+        };
+        let h = xa.bmm(&wa); // [G, B K, H]
+        let _ = h.view([g, b, k, -1]).g_add_(&ho.unsqueeze(2));
         self.mlp.forward_from(h, 1, 0, g).view([g, b, k])
     }
 

@@ -42,6 +42,59 @@ fn split_first_layer_equals_the_repeated_batch() {
     assert!(max_abs(&want.get(0), &want.get(1)) > 1e-3);
 }
 
+#[test]
+fn split_first_layer_gradients_and_statistics_equal_the_repeated_batch() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    tch::manual_seed(11);
+    let (n, b, k, o, a) = (2, 48, 10, 4, 3);
+    let split = TwinCritic::new(n, o + a, 16, true);
+    let whole = TwinCritic::new(n, o + a, 16, true);
+    // Non-trivial BatchNorm parameters, then the same weights in both critics.
+    tch::no_grad(|| {
+        for t in split.params() {
+            let _ = t
+                .shallow_clone()
+                .g_add_(&(Tensor::randn(t.size(), (Kind::Float, tch::Device::Cpu)) * 0.3));
+        }
+    });
+    whole.copy_from(&split);
+    let opts = (Kind::Float, tch::Device::Cpu);
+    let obs = Tensor::randn([n, b, o], opts) * 2.0 - 0.5;
+    let act = Tensor::rand([n, b, k, a], opts) * 2.0 - 1.0;
+    let weights = Tensor::randn([2, n, b, k], opts);
+    let got = split.rep_forward(&split.obs_part(&obs, true), &act).view([2, n, b, k]);
+    (&got * &weights).sum(Kind::Float).backward();
+    let obs_rep = obs.unsqueeze(2).expand([n, b, k, o], false).reshape([n, b * k, o]);
+    let want = whole.both(&obs_rep, &act.reshape([n, b * k, a])).view([2, n, b, k]);
+    (&want * &weights).sum(Kind::Float).backward();
+    assert!(max_abs(&got, &want) < 1e-4);
+    for (i, (p, q)) in split.params().into_iter().zip(whole.params()).enumerate() {
+        let (gp, gq) = (p.grad(), q.grad());
+        let scale = f64::try_from(gq.abs().max()).unwrap().max(1.0);
+        let d = max_abs(&gp, &gq) / scale;
+        assert!(d < 1e-4, "parameter {i}: relative gradient difference {d}");
+        assert!(
+            f64::try_from(gq.abs().max()).unwrap() > 0.0,
+            "parameter {i} has a zero gradient"
+        );
+    }
+    // The action features' running statistics moved the same way. (The
+    // observation features' running variance takes the unbiased factor of `B`
+    // rows, not of `B K` repeated ones; the critics never run in evaluation mode.)
+    let (sp, wp) = (split.state(), whole.state());
+    let m = sp.len();
+    for j in [m - 2, m - 1] {
+        let d = max_abs(&sp[j].narrow(2, o, a), &wp[j].narrow(2, o, a));
+        assert!(d < 1e-5, "running statistic {j}: difference {d}");
+        assert!(
+            max_abs(
+                &sp[j].narrow(2, o, a),
+                &Tensor::full_like(&sp[j].narrow(2, o, a), (j - m + 2) as f64)
+            ) > 1e-3
+        );
+    }
+}
+
 /// An offline bandit: 2 agents, `o_i` uniform in [-1, 1]^3, best action
 /// `a*_i = tanh(M_i o_i)`, reward `r_i = -|a_i - a*_i|^2`, behaviour actions `a*_i`
 /// plus N(0, 0.4) noise, one-step episodes. Team reward `r_1 + r_2`.

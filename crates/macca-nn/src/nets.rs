@@ -64,25 +64,50 @@ impl GroupBatchNorm {
         let w = sel(&self.weight);
         let b = sel(&self.bias);
         if train {
-            // Two passes over the centred input: libtorch's `var_dim` over a
-            // non-innermost dimension is several times slower.
-            let mean = x.mean_dim(1, true, Kind::Float);
-            let xc = x - &mean;
-            let var = xc.square().mean_dim(1, true, Kind::Float);
-            tch::no_grad(|| {
-                let n = x.size()[1] as f64;
-                let unbiased = &var * (n / (n - 1.0).max(1.0));
-                let mut rm = sel(&self.running_mean);
-                let mut rv = sel(&self.running_var);
-                let _ = rm.lerp_(&mean, self.momentum);
-                let _ = rv.lerp_(&unbiased, self.momentum);
-            });
+            let (xc, var) = self.centre_t(x, start, len, f0, nf);
             xc * (var + self.eps).rsqrt() * w + b
         } else {
             let rm = sel(&self.running_mean);
             let rv = sel(&self.running_var);
             (x - rm) / (rv + self.eps).sqrt() * w + b
         }
+    }
+}
+
+impl GroupBatchNorm {
+    /// Training mode's centred input `x − mean` and biased variance `[G, 1, nf]`
+    /// of `x` `[G, B, nf]` (features `f0..f0 + nf` of groups `start..start + len`),
+    /// moving the running statistics as [`GroupBatchNorm::forward_features_t`] does.
+    fn centre_t(&self, x: &Tensor, start: i64, len: i64, f0: i64, nf: i64) -> (Tensor, Tensor) {
+        let sel = |t: &Tensor| t.narrow(0, start, len).narrow(2, f0, nf);
+        // Two passes over the centred input: libtorch's `var_dim` over a
+        // non-innermost dimension is several times slower.
+        let mean = x.mean_dim(1, true, Kind::Float);
+        let xc = x - &mean;
+        let var = xc.square().mean_dim(1, true, Kind::Float);
+        tch::no_grad(|| {
+            let n = x.size()[1] as f64;
+            let unbiased = &var * (n / (n - 1.0).max(1.0));
+            let mut rm = sel(&self.running_mean);
+            let mut rv = sel(&self.running_var);
+            let _ = rm.lerp_(&mean, self.momentum);
+            let _ = rv.lerp_(&unbiased, self.momentum);
+        });
+        (xc, var)
+    }
+
+    /// Training mode split in two for an input `x` that carries no gradient:
+    /// returns the standardised `x̂ = (x − mean) / sqrt(var + eps)` (no gradient)
+    /// and the affine parameters `(γ, β)` `[len, 1, nf]`, so that the output is
+    /// `x̂ γ + β` (a caller may fold `γ`, `β` into the next layer's weights; the
+    /// running statistics move as in [`GroupBatchNorm::forward_features_t`]).
+    pub fn standardise_t(&self, x: &Tensor, start: i64, len: i64, f0: i64, nf: i64) -> (Tensor, Tensor, Tensor) {
+        let xh = tch::no_grad(|| {
+            let (xc, var) = self.centre_t(x, start, len, f0, nf);
+            xc * (var + self.eps).rsqrt()
+        });
+        let sel = |t: &Tensor| t.narrow(0, start, len).narrow(2, f0, nf);
+        (xh, sel(&self.weight), sel(&self.bias))
     }
 }
 
@@ -173,11 +198,15 @@ impl GroupMlp {
 
     /// Continues a forward pass (no input BatchNorm) from layer `k`'s
     /// pre-activation `h` `[len, M, in]` of the previous layer: ReLU, then layers `k..`.
+    /// For the large inputs it is made for, the bias is added in place after the
+    /// product (measured faster than `baddbmm`, which first copies the bias into
+    /// every row).
     pub fn forward_from(&self, mut h: Tensor, k: usize, start: i64, len: i64) -> Tensor {
         for j in k..self.ws.len() {
             let _ = h.relu_();
             let (w, b) = self.layer(j, start, len);
-            h = b.baddbmm(&h, &w, 1.0, 1.0);
+            h = h.bmm(&w);
+            let _ = h.g_add_(&b);
         }
         h
     }
