@@ -105,8 +105,13 @@ impl TwinCritic {
             }
             None => (twins(xa), wa, ho.shallow_clone()),
         };
-        let h = xa.bmm(&wa); // [G, B K, H]
-        let _ = h.view([g, b, k, -1]).g_add_(&ho.unsqueeze(2));
+        // `_unsafe_view`: reshapes that autograd does not record as views, so the
+        // in-place add is an ordinary add (an in-place op on a view would make the
+        // backward pass copy the whole gradient of the product).
+        let hid = ho.size()[2];
+        let mut h = xa.bmm(&wa).internal_unsafe_view([g, b, k, hid]);
+        let _ = h.g_add_(&ho.unsqueeze(2));
+        let h = h.internal_unsafe_view([g, b * k, hid]);
         self.mlp.forward_from(h, 1, 0, g).view([g, b, k])
     }
 

@@ -28,15 +28,16 @@ pub fn zeroth_order_target(ac: &ActorCritic, cfg: &TrainConfig, obs: &Tensor, pi
         let opts = (Kind::Float, tch::Device::Cpu);
         let mut mu = Tensor::full([n, bsz, 1, a], cfg.omar_mu, opts);
         let mut sigma = Tensor::full([n, bsz, 1, a], cfg.omar_sigma, opts);
-        let mut samples = Tensor::zeros([n, bsz, k, a], opts);
-        let mut q = Tensor::zeros([n, bsz, k], opts);
+        let mut last = None;
         for _ in 0..cfg.omar_iters {
-            samples = (Tensor::randn([n, bsz, k, a], opts) * &sigma + &mu).clamp(-1.0, 1.0);
-            q = ac.critic.rep_forward(&ho, &samples);
+            let samples = (Tensor::randn([n, bsz, k, a], opts) * &sigma + &mu).clamp(-1.0, 1.0);
+            let q = ac.critic.rep_forward(&ho, &samples);
             let w = q.softmax(2, Kind::Float).unsqueeze(3);
             mu = (&w * &samples).sum_dim_intlist(2, true, Kind::Float);
             sigma = (&samples - &mu).square().mean_dim(2, true, Kind::Float).sqrt();
+            last = Some((samples, q));
         }
+        let (samples, q) = last.expect("omar_iters >= 1 (checked with the config)");
         let (top_q, top_i) = q.max_dim(2, true); // [N, B, 1]
         let top_a = samples
             .gather(2, &top_i.unsqueeze(3).expand([n, bsz, 1, a], false), false)

@@ -46,7 +46,9 @@ fn split_first_layer_equals_the_repeated_batch() {
 fn split_first_layer_gradients_and_statistics_equal_the_repeated_batch() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::manual_seed(11);
-    let (n, b, k, o, a) = (2, 48, 10, 4, 3);
+    // Three agents: both heads are 6 groups, the first heads alone 3 (an odd
+    // count, which the hidden layers run as 6 groups of half the rows).
+    let (n, b, k, o, a) = (3, 48, 10, 4, 3);
     let split = TwinCritic::new(n, o + a, 16, true);
     let whole = TwinCritic::new(n, o + a, 16, true);
     // Non-trivial BatchNorm parameters, then the same weights in both critics.
@@ -77,6 +79,24 @@ fn split_first_layer_gradients_and_statistics_equal_the_repeated_batch() {
             f64::try_from(gq.abs().max()).unwrap() > 0.0,
             "parameter {i} has a zero gradient"
         );
+    }
+    // The first heads alone, from fresh gradients.
+    for c in [&split, &whole] {
+        for p in c.params() {
+            let _ = p.grad().zero_();
+        }
+    }
+    let w1 = weights.get(0);
+    let got1 = split.rep_forward(&split.obs_part(&obs, false), &act);
+    (&got1 * &w1).sum(Kind::Float).backward();
+    let want1 = whole.q1(&obs_rep, &act.reshape([n, b * k, a])).view([n, b, k]);
+    (&want1 * &w1).sum(Kind::Float).backward();
+    assert!(max_abs(&got1, &want1) < 1e-4);
+    for (i, (p, q)) in split.params().into_iter().zip(whole.params()).enumerate() {
+        let (gp, gq) = (p.grad(), q.grad());
+        let scale = f64::try_from(gq.abs().max()).unwrap().max(1.0);
+        let d = max_abs(&gp, &gq) / scale;
+        assert!(d < 1e-4, "first heads, parameter {i}: relative gradient difference {d}");
     }
     // The action features' running statistics moved the same way. (The
     // observation features' running variance takes the unbiased factor of `B`
