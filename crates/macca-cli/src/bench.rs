@@ -183,9 +183,6 @@ fn group(v: u64) -> String {
     out
 }
 
-/// Times OMAR (team reward) and MACCA-OMAR (TCPA) runs of `rounds` update rounds
-/// on a CN-Expert dataset, evaluations included; prints each and its projection
-/// to OMAR's 2,001 rounds.
 /// Notes when the first update round of a run finished.
 struct RoundClock {
     start: Instant,
@@ -202,6 +199,9 @@ impl macca_learn::TrainProgress for RoundClock {
     fn note(&mut self, _: &str) {}
 }
 
+/// Times OMAR (team reward) and MACCA-OMAR (TCPA) runs of `rounds` update rounds
+/// on a CN-Expert dataset, evaluations included; prints each and its projection
+/// to OMAR's 2,001 rounds.
 fn bench_train(threads: usize, rounds: usize, transitions: usize) -> Result<()> {
     use macca_learn::{Algo, RewardMode, TrainConfig};
     let dir = std::env::temp_dir().join(format!("macca-bench-train-{}", std::process::id()));

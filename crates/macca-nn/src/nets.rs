@@ -72,9 +72,7 @@ impl GroupBatchNorm {
             (x - rm) / (rv + self.eps).sqrt() * w + b
         }
     }
-}
 
-impl GroupBatchNorm {
     /// Training mode's centred input `x − mean` and biased variance `[G, 1, nf]`
     /// of `x` `[G, B, nf]` (features `f0..f0 + nf` of groups `start..start + len`),
     /// moving the running statistics as [`GroupBatchNorm::forward_features_t`] does.
@@ -102,6 +100,7 @@ impl GroupBatchNorm {
     /// `x̂ γ + β` (a caller may fold `γ`, `β` into the next layer's weights; the
     /// running statistics move as in [`GroupBatchNorm::forward_features_t`]).
     pub fn standardise_t(&self, x: &Tensor, start: i64, len: i64, f0: i64, nf: i64) -> (Tensor, Tensor, Tensor) {
+        debug_assert!(!x.requires_grad(), "standardise_t: the input must carry no gradient");
         let xh = tch::no_grad(|| {
             let (xc, var) = self.centre_t(x, start, len, f0, nf);
             xc * (var + self.eps).rsqrt()
