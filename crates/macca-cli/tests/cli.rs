@@ -220,6 +220,27 @@ fn bench_env_prints_a_rate() {
     assert!(out.contains("env steps/s"));
 }
 
+#[test]
+fn bench_train_times_both_runs_and_projects_them() {
+    let o = macca(&["bench", "train", "--rounds", "3", "--transitions", "2000"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    let lines: Vec<&str> = out.lines().filter(|l| l.starts_with("bench train: ")).collect();
+    assert_eq!(lines.len(), 2, "{out}");
+    for (line, column) in lines.iter().zip(["OMAR", "MACCA-OMAR"]) {
+        assert!(
+            line.starts_with(&format!(
+                "bench train: {column} on CN-Expert (2000 transitions), 3 rounds"
+            )),
+            "{line}"
+        );
+        assert!(
+            line.contains("first round ") && line.contains(" ms per round; 2,001 rounds: "),
+            "{line}"
+        );
+    }
+}
+
 /// A tiny behaviour run (seconds) for the collection tests.
 fn tiny_behaviour(dir: &std::path::Path) {
     let o = macca(&[
