@@ -115,6 +115,60 @@ impl TwinCritic {
         self.mlp.forward_from(h, 1, 0, g).view([g, b, k])
     }
 
+    /// [`TwinCritic::rep_forward`] without gradient, for the two-hidden-layer
+    /// critics the learners build: the hidden layers run fused, observation by
+    /// observation ([`macca_nn::fused::head_values`]), instead of as whole-batch
+    /// tensors. The input BatchNorm's statistics and running averages are the
+    /// same as in [`TwinCritic::rep_forward`].
+    pub fn rep_values(&self, ho: &Tensor, act: &Tensor) -> Tensor {
+        if self.mlp.sizes.len() != 4 || self.mlp.sizes[3] != 1 {
+            return tch::no_grad(|| self.rep_forward(ho, act));
+        }
+        tch::no_grad(|| {
+            let s = act.size();
+            let (n, b, k, a) = (s[0], s[1], s[2], s[3]);
+            let g = ho.size()[0];
+            let hid = ho.size()[2];
+            let twins = |t: Tensor| if g == 2 * n { t.repeat([2, 1, 1]) } else { t };
+            let o = self.mlp.sizes[0] - a;
+            let xa = act.reshape([n, b * k, a]);
+            let (w0, _) = self.mlp.layer(0, 0, g);
+            let wa = w0.narrow(1, o, a);
+            let (xa, wa, ho) = match &self.bn {
+                Some(bn) => {
+                    let (xh, gamma, beta) = bn.standardise_t(&xa, 0, n, o, a);
+                    let (gamma, beta) = (twins(gamma), twins(beta));
+                    let shift = beta.bmm(&wa);
+                    (twins(xh), gamma.transpose(1, 2) * wa, ho + shift)
+                }
+                None => (twins(xa), wa.shallow_clone(), ho.shallow_clone()),
+            };
+            let (w2, b2) = self.mlp.layer(1, 0, g);
+            let (w3, b3) = self.mlp.layer(2, 0, g);
+            let v = |t: &Tensor| Vec::<f32>::try_from(t.contiguous().view([-1])).expect("f32 tensor");
+            let (ho, xa, wa, w2, b2, w3, b3) = (v(&ho), v(&xa), v(&wa), v(&w2), v(&b2), v(&w3), v(&b3));
+            let d = macca_nn::fused::HeadDims {
+                groups: g as usize,
+                obs: b as usize,
+                rows_per_obs: k as usize,
+                act: a as usize,
+                hidden: hid as usize,
+            };
+            let p = macca_nn::fused::HeadParams {
+                wa: &wa,
+                w2: &w2,
+                b2: &b2,
+                w3: &w3,
+                b3: &b3,
+            };
+            let mut q = vec![0f32; (g * b * k) as usize];
+            // One thread: a second one competes with libtorch's OpenMP worker, which
+            // spins for a while after every parallel op (measured slower).
+            macca_nn::fused::head_values(d, &ho, &xa, &p, 1, &mut q);
+            Tensor::from_slice(&q).view([g, b, k])
+        })
+    }
+
     pub fn params(&self) -> Vec<&Tensor> {
         let mut v = self.mlp.params();
         if let Some(bn) = &self.bn {

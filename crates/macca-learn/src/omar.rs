@@ -31,7 +31,7 @@ pub fn zeroth_order_target(ac: &ActorCritic, cfg: &TrainConfig, obs: &Tensor, pi
         let mut last = None;
         for _ in 0..cfg.omar_iters {
             let samples = (Tensor::randn([n, bsz, k, a], opts) * &sigma + &mu).clamp(-1.0, 1.0);
-            let q = ac.critic.rep_forward(&ho, &samples);
+            let q = ac.critic.rep_values(&ho, &samples);
             let w = q.softmax(2, Kind::Float).unsqueeze(3);
             mu = (&w * &samples).sum_dim_intlist(2, true, Kind::Float);
             sigma = (&samples - &mu).square().mean_dim(2, true, Kind::Float).sqrt();

@@ -25,7 +25,7 @@ fn split_first_layer_equals_the_repeated_batch() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::manual_seed(7);
     let (n, b, k, o, a) = (3, 64, 10, 5, 2);
-    let c = TwinCritic::new(n, o + a, 16, true);
+    let c = TwinCritic::new(n, o + a, 64, true);
     let opts = (Kind::Float, tch::Device::Cpu);
     let obs = Tensor::randn([n, b, o], opts) * 3.0 + 1.0;
     let act = Tensor::rand([n, b, k, a], opts) * 2.0 - 1.0;
@@ -38,6 +38,13 @@ fn split_first_layer_equals_the_repeated_batch() {
     let got1 = c.rep_forward(&c.obs_part(&obs, false), &act);
     let d1 = max_abs(&want1, &got1);
     assert!(d1 < 1e-4, "first heads: max difference {d1}");
+    // The fused evaluation without gradient, both heads and the first heads.
+    let fused = c.rep_values(&c.obs_part(&obs, true), &act).view([2, n, b, k]);
+    let df = max_abs(&want, &fused);
+    assert!(df < 1e-4, "fused, both heads: max difference {df}");
+    let fused1 = c.rep_values(&c.obs_part(&obs, false), &act);
+    let df1 = max_abs(&want1, &fused1);
+    assert!(df1 < 1e-4, "fused, first heads: max difference {df1}");
     // And the heads differ (the comparison is not trivially true).
     assert!(max_abs(&want.get(0), &want.get(1)) > 1e-3);
 }

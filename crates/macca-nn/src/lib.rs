@@ -5,6 +5,7 @@
 
 pub mod actors;
 pub mod behaviour;
+pub mod fused;
 pub mod matd3;
 pub mod nets;
 pub mod optim;

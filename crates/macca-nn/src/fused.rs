@@ -1,0 +1,365 @@
+//! A fused evaluation of a two-hidden-layer value head on `K` actions per
+//! observation, without gradient: each observation's `K` rows go through both
+//! hidden layers while they sit in the core's registers and L1 cache, instead of
+//! as whole-batch tensors written to and read from memory between every op.
+//! OMAR's zeroth-order search evaluates its critic this way (3 iterations of 10
+//! samples for each of the batch's observations and agents).
+//!
+//! For group `g`, observation `b` and action row `r` (`K` per observation):
+//!   h1 = relu(ho[g, b] + x[g, b K + r] Wa[g])
+//!   h2 = relu(h1 W2[g] + b2[g])
+//!   q[g, b K + r] = h2 · w3[g] + b3[g]
+//! with `ho` the observation part of the first layer (its bias included) and `x`
+//! the action features (any input normalisation already folded into `Wa`).
+
+/// The shapes of one call: `G` groups, `B` observations, `K` rows per
+/// observation, `A` action features, `H` hidden units.
+#[derive(Clone, Copy, Debug)]
+pub struct HeadDims {
+    pub groups: usize,
+    pub obs: usize,
+    pub rows_per_obs: usize,
+    pub act: usize,
+    pub hidden: usize,
+}
+
+/// The head's parameters, row-major: `wa` `[G, A, H]`, `w2` `[G, H, H]` (input
+/// by output), `b2` `[G, H]`, `w3` `[G, H]`, `b3` `[G]`.
+pub struct HeadParams<'a> {
+    pub wa: &'a [f32],
+    pub w2: &'a [f32],
+    pub b2: &'a [f32],
+    pub w3: &'a [f32],
+    pub b3: &'a [f32],
+}
+
+/// `q` `[G, B K]` from `ho` `[G, B, H]` and `x` `[G, B K, A]` (see the module
+/// docs), on up to `threads` threads (AVX-512 path). Uses AVX-512 or AVX2 when the processor has them; every path computes
+/// the same sums in the same order, up to fused multiply-adds.
+pub fn head_values(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, threads: usize, q: &mut [f32]) {
+    let (g, b, k, a, h) = (d.groups, d.obs, d.rows_per_obs, d.act, d.hidden);
+    assert_eq!(ho.len(), g * b * h, "head_values: ho");
+    assert_eq!(x.len(), g * b * k * a, "head_values: x");
+    assert_eq!(p.wa.len(), g * a * h, "head_values: wa");
+    assert_eq!(p.w2.len(), g * h * h, "head_values: w2");
+    assert_eq!(
+        (p.b2.len(), p.w3.len(), p.b3.len()),
+        (g * h, g * h, g),
+        "head_values: b2, w3, b3"
+    );
+    assert_eq!(q.len(), g * b * k, "head_values: q");
+    #[cfg(target_arch = "x86_64")]
+    {
+        if h == 64 && std::arch::is_x86_feature_detected!("avx512f") {
+            // Rows are independent: `threads` contiguous ranges of observations,
+            // the same numbers whatever the count.
+            let per = (g * b).div_ceil(threads.max(1)).max(1);
+            std::thread::scope(|sc| {
+                for (t, chunk) in q.chunks_mut(per * k).enumerate() {
+                    let mut run = move || {
+                        // SAFETY: the processor has AVX-512F (checked just above).
+                        unsafe { avx512::values64(d, ho, x, p, t * per, chunk) }
+                    };
+                    if t + 1 == threads.max(1) || (t + 1) * per >= g * b {
+                        run();
+                    } else {
+                        sc.spawn(run);
+                    }
+                }
+            });
+            return;
+        }
+        if h == 64 && std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the processor has AVX2 and FMA (checked just above).
+            unsafe { values_avx2::<64>(d, ho, x, p, q) };
+            return;
+        }
+    }
+    if h == 64 {
+        values::<64>(d, ho, x, p, q);
+    } else {
+        values_any(d, ho, x, p, q);
+    }
+}
+
+/// The AVX-512 kernel for 64 hidden units: the second layer runs on blocks of
+/// 5 rows of one observation, their 5 x 4 vector accumulators held in registers
+/// while each row of `W2` is loaded once per block (inactive units multiply zeros).
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::{HeadDims, HeadParams};
+    use std::arch::x86_64::*;
+
+    const H: usize = 64;
+    const V: usize = H / 16;
+
+    /// Observations `o0..o0 + q.len() / K` (over groups and batch, group-major);
+    /// `q` holds their rows.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn values64(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, o0: usize, q: &mut [f32]) {
+        let (b, k, a) = (d.obs, d.rows_per_obs, d.act);
+        let q0 = o0 * k;
+        let mut h1 = vec![0f32; k * H];
+        for o in o0..o0 + q.len() / k {
+            let gi = o / b;
+            let wa = &p.wa[gi * a * H..(gi + 1) * a * H];
+            let w2 = &p.w2[gi * H * H..(gi + 1) * H * H];
+            let b2 = &p.b2[gi * H..(gi + 1) * H];
+            let w3 = &p.w3[gi * H..(gi + 1) * H];
+            {
+                let hob = &ho[o * H..(o + 1) * H];
+                // First layer for the observation's k rows, ReLU.
+                for r in 0..k {
+                    let row = o * k + r;
+                    let mut acc = [_mm512_setzero_ps(); V];
+                    for c in 0..V {
+                        acc[c] = _mm512_loadu_ps(hob.as_ptr().add(16 * c));
+                    }
+                    for f in 0..a {
+                        let xf = _mm512_set1_ps(x[row * a + f]);
+                        for c in 0..V {
+                            let w = _mm512_loadu_ps(wa.as_ptr().add(f * H + 16 * c));
+                            acc[c] = _mm512_fmadd_ps(xf, w, acc[c]);
+                        }
+                    }
+                    for c in 0..V {
+                        let v = _mm512_max_ps(acc[c], _mm512_setzero_ps());
+                        _mm512_storeu_ps(h1.as_mut_ptr().add(r * H + 16 * c), v);
+                    }
+                }
+                let mut r = 0;
+                while r + 5 <= k {
+                    block::<5>(&h1[r * H..], w2, b2, w3, p.b3[gi], &mut q[o * k + r - q0..]);
+                    r += 5;
+                }
+                while r < k {
+                    block::<1>(&h1[r * H..], w2, b2, w3, p.b3[gi], &mut q[o * k + r - q0..]);
+                    r += 1;
+                }
+            }
+        }
+    }
+
+    /// Rows `0..R` of `h1` (each `H` wide) through the second layer and the output.
+    #[inline(always)]
+    unsafe fn block<const R: usize>(h1: &[f32], w2: &[f32], b2: &[f32], w3: &[f32], b3: f32, q: &mut [f32]) {
+        debug_assert!(h1.len() >= R * H && q.len() >= R && w2.len() == H * H);
+        let mut acc = [[_mm512_setzero_ps(); V]; R];
+        for c in 0..V {
+            let bias = _mm512_loadu_ps(b2.as_ptr().add(16 * c));
+            for row in acc.iter_mut() {
+                row[c] = bias;
+            }
+        }
+        for i in 0..H {
+            let mut w = [_mm512_setzero_ps(); V];
+            for c in 0..V {
+                w[c] = _mm512_loadu_ps(w2.as_ptr().add(i * H + 16 * c));
+            }
+            for rr in 0..R {
+                let s = _mm512_set1_ps(*h1.get_unchecked(rr * H + i));
+                for c in 0..V {
+                    acc[rr][c] = _mm512_fmadd_ps(s, w[c], acc[rr][c]);
+                }
+            }
+        }
+        for rr in 0..R {
+            let mut out = _mm512_setzero_ps();
+            for c in 0..V {
+                let v = _mm512_max_ps(acc[rr][c], _mm512_setzero_ps());
+                out = _mm512_fmadd_ps(v, _mm512_loadu_ps(w3.as_ptr().add(16 * c)), out);
+            }
+            q[rr] = _mm512_reduce_add_ps(out) + b3;
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn values_avx2<const H: usize>(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32]) {
+    values::<H>(d, ho, x, p, q)
+}
+
+/// The kernel for a hidden width known at compile time: the compiler keeps a
+/// row's `H` accumulators in vector registers. Inlined into the
+/// `target_feature` wrappers above, so each gets its own vector code.
+#[inline(always)]
+fn values<const H: usize>(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32]) {
+    const { assert!(H <= 256, "unit indices are bytes") };
+    let (b, k, a) = (d.obs, d.rows_per_obs, d.act);
+    let mut h1 = [0f32; H];
+    for gi in 0..d.groups {
+        let wa = &p.wa[gi * a * H..(gi + 1) * a * H];
+        let w2 = &p.w2[gi * H * H..(gi + 1) * H * H];
+        let b2: &[f32; H] = p.b2[gi * H..(gi + 1) * H].try_into().expect("b2 row");
+        let w3: &[f32; H] = p.w3[gi * H..(gi + 1) * H].try_into().expect("w3 row");
+        let b3 = p.b3[gi];
+        for bi in 0..b {
+            let o = gi * b + bi;
+            let hob: &[f32; H] = ho[o * H..(o + 1) * H].try_into().expect("ho row");
+            for r in 0..k {
+                let row = o * k + r;
+                let xr = &x[row * a..(row + 1) * a];
+                // First layer: the observation part plus the action part, ReLU.
+                h1.copy_from_slice(hob);
+                for (f, &xf) in xr.iter().enumerate() {
+                    let wf: &[f32; H] = wa[f * H..(f + 1) * H].try_into().expect("wa row");
+                    for j in 0..H {
+                        h1[j] += xf * wf[j];
+                    }
+                }
+                // Second layer: b2 + h1 W2 over the active (positive) units only,
+                // listed first without branches, then ReLU and the output.
+                let mut active = [0u8; H];
+                let mut n = 0;
+                for (i, &hi) in h1.iter().enumerate() {
+                    active[n] = i as u8;
+                    n += (hi > 0.0) as usize;
+                }
+                let mut h2 = *b2;
+                for &i in &active[..n] {
+                    let i = i as usize;
+                    let hi = h1[i];
+                    let wi: &[f32; H] = w2[i * H..(i + 1) * H].try_into().expect("w2 row");
+                    for j in 0..H {
+                        h2[j] += hi * wi[j];
+                    }
+                }
+                let mut out = 0f32;
+                for j in 0..H {
+                    out += h2[j].max(0.0) * w3[j];
+                }
+                q[row] = out + b3;
+            }
+        }
+    }
+}
+
+/// Any hidden width (no vector specialisation).
+fn values_any(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32]) {
+    let (b, k, a, h) = (d.obs, d.rows_per_obs, d.act, d.hidden);
+    let mut h1 = vec![0f32; h];
+    let mut h2 = vec![0f32; h];
+    for gi in 0..d.groups {
+        for bi in 0..b {
+            let o = gi * b + bi;
+            for r in 0..k {
+                let row = o * k + r;
+                h1.copy_from_slice(&ho[o * h..(o + 1) * h]);
+                for f in 0..a {
+                    let xf = x[row * a + f];
+                    let wf = &p.wa[(gi * a + f) * h..(gi * a + f + 1) * h];
+                    for j in 0..h {
+                        h1[j] += xf * wf[j];
+                    }
+                }
+                h2.copy_from_slice(&p.b2[gi * h..(gi + 1) * h]);
+                for i in 0..h {
+                    if h1[i] > 0.0 {
+                        let wi = &p.w2[(gi * h + i) * h..(gi * h + i + 1) * h];
+                        for j in 0..h {
+                            h2[j] += h1[i] * wi[j];
+                        }
+                    }
+                }
+                let w3 = &p.w3[gi * h..(gi + 1) * h];
+                q[row] = h2.iter().zip(w3).map(|(v, w)| v.max(0.0) * w).sum::<f32>() + p.b3[gi];
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The head computed naively in f64.
+    fn reference(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams) -> Vec<f64> {
+        let (g, b, k, a, h) = (d.groups, d.obs, d.rows_per_obs, d.act, d.hidden);
+        let mut q = vec![0f64; g * b * k];
+        for gi in 0..g {
+            for bi in 0..b {
+                for r in 0..k {
+                    let row = (gi * b + bi) * k + r;
+                    let h1: Vec<f64> = (0..h)
+                        .map(|j| {
+                            let mut v = ho[(gi * b + bi) * h + j] as f64;
+                            for f in 0..a {
+                                v += x[row * a + f] as f64 * p.wa[(gi * a + f) * h + j] as f64;
+                            }
+                            v.max(0.0)
+                        })
+                        .collect();
+                    let mut out = p.b3[gi] as f64;
+                    for j in 0..h {
+                        let mut v = p.b2[gi * h + j] as f64;
+                        for i in 0..h {
+                            v += h1[i] * p.w2[(gi * h + i) * h + j] as f64;
+                        }
+                        out += v.max(0.0) * p.w3[gi * h + j] as f64;
+                    }
+                    q[row] = out;
+                }
+            }
+        }
+        q
+    }
+
+    fn check(h: usize) {
+        let d = HeadDims {
+            groups: 3,
+            obs: 7,
+            rows_per_obs: 7,
+            act: 4,
+            hidden: h,
+        };
+        let mut s = 12345u64;
+        let mut draw = |n: usize, scale: f32| -> Vec<f32> {
+            (0..n)
+                .map(|_| {
+                    s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    ((s >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 2.0 * scale
+                })
+                .collect()
+        };
+        let (g, b, k, a) = (d.groups, d.obs, d.rows_per_obs, d.act);
+        let ho = draw(g * b * h, 1.0);
+        let x = draw(g * b * k * a, 1.0);
+        let (wa, w2, b2, w3, b3) = (
+            draw(g * a * h, 0.5),
+            draw(g * h * h, 0.2),
+            draw(g * h, 0.1),
+            draw(g * h, 0.3),
+            draw(g, 0.1),
+        );
+        let p = HeadParams {
+            wa: &wa,
+            w2: &w2,
+            b2: &b2,
+            w3: &w3,
+            b3: &b3,
+        };
+        let mut q = vec![0f32; g * b * k];
+        head_values(d, &ho, &x, &p, 2, &mut q);
+        let mut q1 = vec![0f32; g * b * k];
+        head_values(d, &ho, &x, &p, 1, &mut q1);
+        assert_eq!(q, q1, "one thread and two give the same numbers");
+        let want = reference(d, &ho, &x, &p);
+        let mut spread = 0f64;
+        for (i, (&got, &w)) in q.iter().zip(&want).enumerate() {
+            assert!((got as f64 - w).abs() < 1e-4 * (1.0 + w.abs()), "row {i}: {got} vs {w}");
+            spread = spread.max((w - want[0]).abs());
+        }
+        assert!(spread > 1e-2, "the rows differ");
+    }
+
+    #[test]
+    fn vector_width_matches_the_f64_reference() {
+        check(64);
+    }
+
+    #[test]
+    fn any_width_matches_the_f64_reference() {
+        check(24);
+    }
+}
