@@ -79,15 +79,16 @@ impl TwinCritic {
         b.baddbmm(&xo, &w.narrow(1, 0, o), 1.0, 1.0)
     }
 
-    /// Values of `K` actions per observation: `ho` from [`TwinCritic::obs_part`]
-    /// (`[G, B, H]`), `act` `[N, B, K, A]` → `[G, B, K]`.
+    /// The first layer's action part for `K` actions per observation, with the
+    /// input BatchNorm folded in: returns `(x, W_a, ho')` such that the first
+    /// pre-activation of row `r` of observation `b` is `ho'[g, b] + x[g, b K + r] W_a[g]`
+    /// (`x` `[G, B K, A]`, `W_a` `[G, A, H]`, `ho'` `[G, B, H]`).
     ///
     /// The actions carry no gradient (they are sampled), so their BatchNorm folds
-    /// into the first layer's action weights `W_a`, as `(x̂ γ + β) W_a = x̂ (γᵀ ⊙ W_a)
-    /// plus β W_a`, and the backward pass never forms a gradient for the `B K`
-    /// action rows. The observation part is added in place, once per observation.
-    pub fn rep_forward(&self, ho: &Tensor, act: &Tensor) -> Tensor {
-        debug_assert!(!act.requires_grad(), "rep_forward: the actions must carry no gradient");
+    /// into the action weights, as `(x̂ γ + β) W_a = x̂ (γᵀ ⊙ W_a)` plus `β W_a`,
+    /// and a backward pass never forms a gradient for the `B K` action rows.
+    fn fold_actions(&self, ho: &Tensor, act: &Tensor) -> (Tensor, Tensor, Tensor) {
+        debug_assert!(!act.requires_grad(), "the sampled actions must carry no gradient");
         let s = act.size();
         let (n, b, k, a) = (s[0], s[1], s[2], s[3]);
         let g = ho.size()[0];
@@ -96,7 +97,7 @@ impl TwinCritic {
         let xa = act.reshape([n, b * k, a]);
         let (w, _) = self.mlp.layer(0, 0, g);
         let wa = w.narrow(1, o, a); // [G, A, H]
-        let (xa, wa, ho) = match &self.bn {
+        match &self.bn {
             Some(bn) => {
                 let (xh, gamma, beta) = bn.standardise_t(&xa, 0, n, o, a);
                 let (gamma, beta) = (twins(gamma), twins(beta)); // [G, 1, A]
@@ -104,11 +105,21 @@ impl TwinCritic {
                 (twins(xh), gamma.transpose(1, 2) * wa, ho + shift)
             }
             None => (twins(xa), wa, ho.shallow_clone()),
-        };
+        }
+    }
+
+    /// Values of `K` actions per observation: `ho` from [`TwinCritic::obs_part`]
+    /// (`[G, B, H]`), `act` `[N, B, K, A]` → `[G, B, K]`; the first layer as in
+    /// `fold_actions` (the actions' BatchNorm folded into the weights), the
+    /// observation part added in place.
+    pub fn rep_forward(&self, ho: &Tensor, act: &Tensor) -> Tensor {
+        let s = act.size();
+        let (b, k) = (s[1], s[2]);
+        let (g, hid) = (ho.size()[0], ho.size()[2]);
+        let (xa, wa, ho) = self.fold_actions(ho, act);
         // `_unsafe_view`: reshapes that autograd does not record as views, so the
         // in-place add is an ordinary add (an in-place op on a view would make the
         // backward pass copy the whole gradient of the product).
-        let hid = ho.size()[2];
         let mut h = xa.bmm(&wa).internal_unsafe_view([g, b, k, hid]);
         let _ = h.g_add_(&ho.unsqueeze(2));
         let h = h.internal_unsafe_view([g, b * k, hid]);
@@ -118,31 +129,17 @@ impl TwinCritic {
     /// [`TwinCritic::rep_forward`] without gradient, for the two-hidden-layer
     /// critics the learners build: the hidden layers run fused, observation by
     /// observation ([`macca_nn::fused::head_values`]), instead of as whole-batch
-    /// tensors. The input BatchNorm's statistics and running averages are the
-    /// same as in [`TwinCritic::rep_forward`].
+    /// tensors. The input BatchNorm's statistics and running averages move as in
+    /// [`TwinCritic::rep_forward`].
     pub fn rep_values(&self, ho: &Tensor, act: &Tensor) -> Tensor {
         if self.mlp.sizes.len() != 4 || self.mlp.sizes[3] != 1 {
             return tch::no_grad(|| self.rep_forward(ho, act));
         }
         tch::no_grad(|| {
             let s = act.size();
-            let (n, b, k, a) = (s[0], s[1], s[2], s[3]);
-            let g = ho.size()[0];
-            let hid = ho.size()[2];
-            let twins = |t: Tensor| if g == 2 * n { t.repeat([2, 1, 1]) } else { t };
-            let o = self.mlp.sizes[0] - a;
-            let xa = act.reshape([n, b * k, a]);
-            let (w0, _) = self.mlp.layer(0, 0, g);
-            let wa = w0.narrow(1, o, a);
-            let (xa, wa, ho) = match &self.bn {
-                Some(bn) => {
-                    let (xh, gamma, beta) = bn.standardise_t(&xa, 0, n, o, a);
-                    let (gamma, beta) = (twins(gamma), twins(beta));
-                    let shift = beta.bmm(&wa);
-                    (twins(xh), gamma.transpose(1, 2) * wa, ho + shift)
-                }
-                None => (twins(xa), wa.shallow_clone(), ho.shallow_clone()),
-            };
+            let (b, k, a) = (s[1], s[2], s[3]);
+            let (g, hid) = (ho.size()[0], ho.size()[2]);
+            let (xa, wa, ho) = self.fold_actions(ho, act);
             let (w2, b2) = self.mlp.layer(1, 0, g);
             let (w3, b3) = self.mlp.layer(2, 0, g);
             let v = |t: &Tensor| Vec::<f32>::try_from(t.contiguous().view([-1])).expect("f32 tensor");
