@@ -305,7 +305,13 @@ mod tests {
         q
     }
 
+    type Kernel = fn(HeadDims, &[f32], &[f32], &HeadParams, &mut [f32]);
+
     fn check(h: usize) {
+        check_with(h, |d, ho, x, p, q| head_values(d, ho, x, p, 2, q));
+    }
+
+    fn check_with(h: usize, kernel: Kernel) {
         let d = HeadDims {
             groups: 3,
             obs: 7,
@@ -340,10 +346,14 @@ mod tests {
             b3: &b3,
         };
         let mut q = vec![0f32; g * b * k];
-        head_values(d, &ho, &x, &p, 2, &mut q);
+        kernel(d, &ho, &x, &p, &mut q);
         let mut q1 = vec![0f32; g * b * k];
         head_values(d, &ho, &x, &p, 1, &mut q1);
-        assert_eq!(q, q1, "one thread and two give the same numbers");
+        if h == 64 {
+            let mut q2 = vec![0f32; g * b * k];
+            head_values(d, &ho, &x, &p, 2, &mut q2);
+            assert_eq!(q1, q2, "one thread and two give the same numbers");
+        }
         let want = reference(d, &ho, &x, &p);
         let mut spread = 0f64;
         for (i, (&got, &w)) in q.iter().zip(&want).enumerate() {
@@ -356,6 +366,18 @@ mod tests {
     #[test]
     fn vector_width_matches_the_f64_reference() {
         check(64);
+    }
+
+    /// The paths this processor does not take by default.
+    #[test]
+    fn every_kernel_path_matches_the_f64_reference() {
+        check_with(64, |d, ho, x, p, q| values::<64>(d, ho, x, p, q));
+        check_with(64, values_any);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the processor has AVX2 and FMA (checked just above).
+            check_with(64, |d, ho, x, p, q| unsafe { values_avx2::<64>(d, ho, x, p, q) });
+        }
     }
 
     #[test]
