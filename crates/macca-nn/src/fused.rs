@@ -371,7 +371,7 @@ mod tests {
     /// The paths this processor does not take by default.
     #[test]
     fn every_kernel_path_matches_the_f64_reference() {
-        check_with(64, |d, ho, x, p, q| values::<64>(d, ho, x, p, q));
+        check_with(64, values::<64>);
         check_with(64, values_any);
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
