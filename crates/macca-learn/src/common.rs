@@ -159,9 +159,7 @@ impl TwinCritic {
                 b3: &b3,
             };
             let mut q = vec![0f32; (g * b * k) as usize];
-            // One thread: a second one competes with libtorch's OpenMP worker, which
-            // spins for a while after every parallel op (measured slower).
-            macca_nn::fused::head_values(d, &ho, &xa, &p, 1, &mut q);
+            macca_nn::fused::head_values(d, &ho, &xa, &p, &mut q);
             Tensor::from_slice(&q).view([g, b, k])
         })
     }

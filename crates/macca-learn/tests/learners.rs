@@ -53,8 +53,7 @@ fn split_first_layer_equals_the_repeated_batch() {
 fn split_first_layer_gradients_and_statistics_equal_the_repeated_batch() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::manual_seed(11);
-    // Three agents: both heads are 6 groups, the first heads alone 3 (an odd
-    // count, which the hidden layers run as 6 groups of half the rows).
+    // Three agents: both heads are 6 groups, the first heads alone 3.
     let (n, b, k, o, a) = (3, 48, 10, 4, 3);
     let split = TwinCritic::new(n, o + a, 16, true);
     let whole = TwinCritic::new(n, o + a, 16, true);

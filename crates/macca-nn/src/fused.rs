@@ -34,9 +34,11 @@ pub struct HeadParams<'a> {
 }
 
 /// `q` `[G, B K]` from `ho` `[G, B, H]` and `x` `[G, B K, A]` (see the module
-/// docs), on up to `threads` threads (AVX-512 path). Uses AVX-512 or AVX2 when the processor has them; every path computes
+/// docs), on the calling thread. (A second thread measured slower in the
+/// learners: it competes with libtorch's OpenMP worker, which spins for a while
+/// after every parallel op.) Uses AVX-512 or AVX2 when the processor has them; every path computes
 /// the same sums in the same order, up to fused multiply-adds.
-pub fn head_values(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, threads: usize, q: &mut [f32]) {
+pub fn head_values(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32]) {
     let (g, b, k, a, h) = (d.groups, d.obs, d.rows_per_obs, d.act, d.hidden);
     assert_eq!(ho.len(), g * b * h, "head_values: ho");
     assert_eq!(x.len(), g * b * k * a, "head_values: x");
@@ -51,22 +53,8 @@ pub fn head_values(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, threads: 
     #[cfg(target_arch = "x86_64")]
     {
         if h == 64 && std::arch::is_x86_feature_detected!("avx512f") {
-            // Rows are independent: `threads` contiguous ranges of observations,
-            // the same numbers whatever the count.
-            let per = (g * b).div_ceil(threads.max(1)).max(1);
-            std::thread::scope(|sc| {
-                for (t, chunk) in q.chunks_mut(per * k).enumerate() {
-                    let mut run = move || {
-                        // SAFETY: the processor has AVX-512F (checked just above).
-                        unsafe { avx512::values64(d, ho, x, p, t * per, chunk) }
-                    };
-                    if t + 1 == threads.max(1) || (t + 1) * per >= g * b {
-                        run();
-                    } else {
-                        sc.spawn(run);
-                    }
-                }
-            });
+            // SAFETY: the processor has AVX-512F (checked just above).
+            unsafe { avx512::values64(d, ho, x, p, q) };
             return;
         }
         if h == 64 && std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
@@ -93,14 +81,11 @@ mod avx512 {
     const H: usize = 64;
     const V: usize = H / 16;
 
-    /// Observations `o0..o0 + q.len() / K` (over groups and batch, group-major);
-    /// `q` holds their rows.
     #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn values64(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, o0: usize, q: &mut [f32]) {
+    pub(super) unsafe fn values64(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32]) {
         let (b, k, a) = (d.obs, d.rows_per_obs, d.act);
-        let q0 = o0 * k;
         let mut h1 = vec![0f32; k * H];
-        for o in o0..o0 + q.len() / k {
+        for o in 0..d.groups * b {
             let gi = o / b;
             let wa = &p.wa[gi * a * H..(gi + 1) * a * H];
             let w2 = &p.w2[gi * H * H..(gi + 1) * H * H];
@@ -129,11 +114,11 @@ mod avx512 {
                 }
                 let mut r = 0;
                 while r + 5 <= k {
-                    block::<5>(&h1[r * H..], w2, b2, w3, p.b3[gi], &mut q[o * k + r - q0..]);
+                    block::<5>(&h1[r * H..], w2, b2, w3, p.b3[gi], &mut q[o * k + r..]);
                     r += 5;
                 }
                 while r < k {
-                    block::<1>(&h1[r * H..], w2, b2, w3, p.b3[gi], &mut q[o * k + r - q0..]);
+                    block::<1>(&h1[r * H..], w2, b2, w3, p.b3[gi], &mut q[o * k + r..]);
                     r += 1;
                 }
             }
@@ -308,7 +293,7 @@ mod tests {
     type Kernel = fn(HeadDims, &[f32], &[f32], &HeadParams, &mut [f32]);
 
     fn check(h: usize) {
-        check_with(h, |d, ho, x, p, q| head_values(d, ho, x, p, 2, q));
+        check_with(h, head_values);
     }
 
     fn check_with(h: usize, kernel: Kernel) {
@@ -347,13 +332,6 @@ mod tests {
         };
         let mut q = vec![0f32; g * b * k];
         kernel(d, &ho, &x, &p, &mut q);
-        let mut q1 = vec![0f32; g * b * k];
-        head_values(d, &ho, &x, &p, 1, &mut q1);
-        if h == 64 {
-            let mut q2 = vec![0f32; g * b * k];
-            head_values(d, &ho, &x, &p, 2, &mut q2);
-            assert_eq!(q1, q2, "one thread and two give the same numbers");
-        }
         let want = reference(d, &ho, &x, &p);
         let mut spread = 0f64;
         for (i, (&got, &w)) in q.iter().zip(&want).enumerate() {

@@ -199,36 +199,15 @@ impl GroupMlp {
     /// pre-activation `h` `[len, M, in]` of the previous layer: ReLU, then layers `k..`.
     /// For the large inputs it is made for, the bias is added in place after the
     /// product (measured faster than `baddbmm`, which first copies the bias into
-    /// every row), and an odd number of groups with an even number of rows runs as
-    /// twice the groups of half the rows (each group's weights used twice):
-    /// libtorch splits a batched product over its groups, so two threads share
-    /// three groups unevenly.
-    pub fn forward_from(&self, h: Tensor, k: usize, start: i64, len: i64) -> Tensor {
-        let s = h.size();
-        let (m, split) = (s[1], len % 2 == 1 && s[1] % 2 == 0);
-        // `_unsafe_view`: a reshape that autograd does not record as a view, so the
-        // in-place ReLU below stays an ordinary in-place op on this tensor.
-        let mut h = if split {
-            h.internal_unsafe_view([2 * len, m / 2, s[2]])
-        } else {
-            h
-        };
+    /// every row).
+    pub fn forward_from(&self, mut h: Tensor, k: usize, start: i64, len: i64) -> Tensor {
         for j in k..self.ws.len() {
             let _ = h.relu_();
-            let (mut w, mut b) = self.layer(j, start, len);
-            if split {
-                w = w.repeat_interleave_self_int(2, Some(0), None);
-                b = b.repeat_interleave_self_int(2, Some(0), None);
-            }
+            let (w, b) = self.layer(j, start, len);
             h = h.bmm(&w);
             let _ = h.g_add_(&b);
         }
-        if split {
-            let out = h.size()[2];
-            h.internal_unsafe_view([len, m, out])
-        } else {
-            h
-        }
+        h
     }
 
     /// Parameters and buffers (BatchNorm running statistics): what a snapshot copies.
