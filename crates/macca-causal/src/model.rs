@@ -420,6 +420,62 @@ impl CausalModel {
         Ok(m)
     }
 
+    /// Every tensor a resumed training needs, named under `prefix`: the weights and
+    /// buffers, Adam's moments and step count, and the model's step count. For a
+    /// checkpoint that holds the model in the same file as a learner.
+    pub fn state(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        let mut v: Vec<(String, Tensor)> = self
+            .vs
+            .variables()
+            .into_iter()
+            .map(|(name, t)| (format!("{prefix}.{name}"), t))
+            .collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v.extend(self.opt.state(&format!("{prefix}.adam")));
+        v.push((
+            format!("{prefix}.steps_done"),
+            Tensor::from_slice(&[self.steps_done as i64]),
+        ));
+        v
+    }
+
+    /// Loads what [`CausalModel::state`] gave under `prefix` from `saved` (read from
+    /// `origin`, which errors name), in place.
+    pub fn restore_state(
+        &mut self,
+        prefix: &str,
+        saved: &std::collections::HashMap<String, Tensor>,
+        origin: &Path,
+    ) -> Result<(), CausalError> {
+        let steps_name = format!("{prefix}.steps_done");
+        let mismatch =
+            |name: &str, what: String| CausalError::Mismatch(format!("{}: tensor '{name}' {what}", origin.display()));
+        tch::no_grad(|| {
+            for (name, t) in self.state(prefix) {
+                let s = saved.get(&name).ok_or_else(|| mismatch(&name, "missing".into()))?;
+                if s.size() != t.size() || s.kind() != t.kind() {
+                    return Err(mismatch(
+                        &name,
+                        format!(
+                            "has shape {:?} ({:?}), the configured causal model needs {:?} ({:?})",
+                            s.size(),
+                            s.kind(),
+                            t.size(),
+                            t.kind()
+                        ),
+                    ));
+                }
+                if name != steps_name {
+                    t.shallow_clone().copy_(s);
+                }
+            }
+            Ok(())
+        })?;
+        let steps = i64::try_from(&saved[&steps_name]).unwrap_or(-1);
+        self.steps_done = usize::try_from(steps).map_err(|_| mismatch(&steps_name, format!("is {steps}")))?;
+        Ok(())
+    }
+
     /// Training steps done so far.
     pub fn steps_done(&self) -> usize {
         self.steps_done
@@ -1088,5 +1144,47 @@ mod tests {
         assert!(matches!(e, CausalError::Mismatch(_)), "{e}");
         assert!(!e.to_string().contains('\n'), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// `state` / `restore_state` carry a trained model, Adam's moments and the step
+    /// count: the restored model's next step equals the original's; a missing or
+    /// mis-shaped tensor is a one-line mismatch naming it.
+    #[test]
+    fn state_restores_training_exactly() {
+        let cfg = CausalConfig::default();
+        let mut a = model(&cfg);
+        let (s, x) = batch(16);
+        let t = Tensor::randn([16], (Kind::Float, Device::Cpu));
+        for _ in 0..3 {
+            a.train_step(&s, &x, &t).unwrap();
+        }
+        let saved: std::collections::HashMap<String, Tensor> =
+            a.state("causal").into_iter().map(|(k, v)| (k, v.copy())).collect();
+        let mut b = model(&cfg);
+        b.restore_state("causal", &saved, Path::new("ck.safetensors")).unwrap();
+        assert_eq!(b.steps_done(), 3);
+        // (The same draws for both: the Gumbel masks sample from libtorch's generator.)
+        tch::manual_seed(7);
+        let ma = a.train_step(&s, &x, &t).unwrap();
+        tch::manual_seed(7);
+        let mb = b.train_step(&s, &x, &t).unwrap();
+        assert_eq!((ma.loss, ma.step), (mb.loss, mb.step));
+        assert_eq!(scalar(&(a.assign(&s, &x) - b.assign(&s, &x)).abs().max()), 0.0);
+        let mut missing = saved;
+        let name = missing.keys().find(|k| k.contains("adam.m")).unwrap().clone();
+        missing.remove(&name);
+        let e = b
+            .restore_state("causal", &missing, Path::new("ck.safetensors"))
+            .unwrap_err();
+        assert!(
+            matches!(e, CausalError::Mismatch(_))
+                && e.to_string() == format!("ck.safetensors: tensor '{name}' missing"),
+            "{e}"
+        );
+        missing.insert(name.clone(), Tensor::zeros([1], (Kind::Float, Device::Cpu)));
+        let e = b
+            .restore_state("causal", &missing, Path::new("ck.safetensors"))
+            .unwrap_err();
+        assert!(e.to_string().contains("has shape [1]"), "{e}");
     }
 }

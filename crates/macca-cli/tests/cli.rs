@@ -524,6 +524,8 @@ fn train_resume_sweep_table_and_bad_inputs() {
     assert!(stdout(&o).contains("stopped after round 10"), "{}", stdout(&o));
     // Resuming with another configuration is refused.
     assert_bad_input(&train(&["--set", "lr=0.02"]), "different configuration");
+    // And so is another thread count, which would change the numbers.
+    assert_bad_input(&train(&["--threads", "2"]), "resume with --threads 1");
     let o = train(&[]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = stdout(&o);

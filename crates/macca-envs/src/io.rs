@@ -34,6 +34,30 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), EnvError> {
     result.map_err(io_err)
 }
 
+/// Removes the temporary files a killed writer left in `dir` (`.NAME.tmp-PID...`,
+/// from [`write_atomic`] and the checkpoint writers) whose process is no longer
+/// running, and returns how many. Only where `/proc` can tell (Linux); elsewhere
+/// it removes nothing.
+pub fn remove_stale_temporaries(dir: &Path) -> usize {
+    if !Path::new("/proc/self").exists() {
+        return 0;
+    }
+    let Ok(entries) = std::fs::read_dir(dir) else { return 0 };
+    let mut removed = 0;
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(at) = name.find(".tmp-").filter(|_| name.starts_with('.')) else {
+            continue;
+        };
+        let pid: String = name[at + 5..].chars().take_while(|c| c.is_ascii_digit()).collect();
+        let alive = pid.is_empty() || Path::new("/proc").join(&pid).exists();
+        if !alive && e.file_type().is_ok_and(|t| t.is_file()) && std::fs::remove_file(e.path()).is_ok() {
+            removed += 1;
+        }
+    }
+    removed
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -51,6 +75,39 @@ mod tests {
         assert!(e.contains("missing-dir"), "{e}");
         let leftovers: Vec<_> = std::fs::read_dir(&dir).unwrap().collect();
         assert_eq!(leftovers.len(), 1);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn removes_only_the_temporaries_of_dead_processes() {
+        let dir = std::env::temp_dir().join(format!("macca-io-stale-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let own = format!(".a.json.tmp-{}", std::process::id());
+        // Above Linux's largest pid_max, so no process has it.
+        let dead = ".checkpoint.safetensors.tmp-9999999999";
+        let dead_model = ".model.tmp-9999999999.safetensors";
+        for f in [own.as_str(), dead, dead_model, ".b.tmp-", "c.tmp-9999999999", "d.json"] {
+            std::fs::write(dir.join(f), b"x").unwrap();
+        }
+        let removed = remove_stale_temporaries(&dir);
+        let mut left: Vec<String> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        left.sort();
+        if Path::new("/proc/self").exists() {
+            assert_eq!(removed, 2);
+            let mut want = vec![
+                own.clone(),
+                ".b.tmp-".into(),
+                "c.tmp-9999999999".into(),
+                "d.json".into(),
+            ];
+            want.sort();
+            assert_eq!(left, want);
+        } else {
+            assert_eq!((removed, left.len()), (0, 6));
+        }
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

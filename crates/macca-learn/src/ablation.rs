@@ -269,6 +269,7 @@ mod tests {
             env: "cn".into(),
             tier: "expert".into(),
             transitions: 1,
+            threads: None,
             config,
         };
         row_of("graph", &summary(), &c).map(|(_, label)| label)
@@ -292,6 +293,7 @@ mod tests {
             env: "cn".into(),
             tier: "expert".into(),
             transitions: 1,
+            threads: None,
             config: cfg,
         };
         assert!(row_of("graph", &team, &c).is_none(), "team-reward runs have no graph");

@@ -30,15 +30,15 @@ pub enum RewardSource {
 }
 
 impl RewardSource {
-    /// Builds the source for `cfg`; reward mode `macca` builds (TCPA; on `resume`
-    /// loads the checkpointed model from `causal_dir`) or fits (TCB, or loads a
+    /// Builds the source for `cfg`; reward mode `macca` builds (TCPA; with
+    /// `from_dir`, loads the model a checkpoint left in `causal_dir`) or fits (TCB, or loads a
     /// fitted model from `causal_dir` when it holds one) the causal model.
     pub fn new(
         cfg: &TrainConfig,
         ds: &Dataset,
         data: &OfflineData,
         causal_dir: Option<&Path>,
-        resume: bool,
+        from_dir: bool,
         progress: &mut dyn FitProgress,
     ) -> Result<RewardSource, LearnError> {
         Ok(match cfg.reward {
@@ -57,7 +57,7 @@ impl RewardSource {
                 ccfg.seed = cfg.seed;
                 let (model, assigned) = match cfg.schedule {
                     Schedule::Tcpa => match causal_dir {
-                        Some(dir) if resume && dir.join("model.json").is_file() => {
+                        Some(dir) if from_dir && dir.join("model.json").is_file() => {
                             let m = CausalModel::load(dir)?;
                             m.check_dataset(&ds.card, "the dataset")?;
                             (m, None)
@@ -169,6 +169,26 @@ impl RewardSource {
     pub fn model(&self) -> Option<&CausalModel> {
         match self {
             RewardSource::Macca { model, .. } => Some(model),
+            _ => None,
+        }
+    }
+
+    /// The causal model when it trains alongside the learner (TCPA), whose state a
+    /// checkpoint keeps.
+    pub fn trained_model(&self) -> Option<&CausalModel> {
+        match self {
+            RewardSource::Macca {
+                model, assigned: None, ..
+            } => Some(model),
+            _ => None,
+        }
+    }
+
+    pub fn trained_model_mut(&mut self) -> Option<&mut CausalModel> {
+        match self {
+            RewardSource::Macca {
+                model, assigned: None, ..
+            } => Some(model),
             _ => None,
         }
     }

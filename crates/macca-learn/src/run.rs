@@ -3,8 +3,9 @@
 //!
 //! A run directory holds `config.json` (the resolved configuration and the
 //! dataset it trains on), `metrics.jsonl` (one line per evaluation),
-//! `checkpoint.safetensors` + `checkpoint.json` (every `checkpoint_every`
-//! rounds), `causal/` (reward mode `macca`: the causal model and its
+//! `checkpoint.safetensors` (every `checkpoint_every` rounds: everything a
+//! resume needs, in one file; `checkpoint.json` is a copy of its meta to read),
+//! `causal/` (reward mode `macca`: the causal model and its
 //! `masks.json`), `actors.safetensors` (the final actors), `curve.png` and, when
 //! the run has finished, `summary.json`.
 //!
@@ -37,6 +38,8 @@ pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
 pub const CHECKPOINT_META: &str = "checkpoint.json";
 /// The entry of the checkpoint tensors that holds their round.
 const ROUND_TENSOR: &str = "checkpoint.round";
+/// The entry that holds `checkpoint.json`'s text (UTF-8 bytes).
+const META_TENSOR: &str = "checkpoint.meta";
 pub const SUMMARY_FILE: &str = "summary.json";
 pub const ACTORS_FILE: &str = "actors.safetensors";
 
@@ -112,6 +115,10 @@ pub struct RunConfig {
     pub env: String,
     pub tier: String,
     pub transitions: usize,
+    /// libtorch's thread count (the numbers are reproducible for a fixed count, so a
+    /// resume must use the same; absent in runs written before it was kept).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub threads: Option<usize>,
     pub config: TrainConfig,
 }
 
@@ -188,57 +195,115 @@ impl FitProgress for FitNotes<'_> {
     }
 }
 
+/// The prefix of the causal model's tensors in a TCPA run's checkpoint.
+const CAUSAL_PREFIX: &str = "causal";
+
+/// Writes the checkpoint as one file, renamed into place once complete: the
+/// learner's tensors, its round and `checkpoint.json`'s text as tensors, and (TCPA)
+/// the causal model's. A kill at any moment leaves either the old checkpoint or
+/// the new one. `checkpoint.json` and `causal/` are then written as copies to read.
 fn save_checkpoint(dir: &Path, learner: &Learner, src: &RewardSource, meta: &CheckpointMeta) -> Result<(), LearnError> {
     let mut state = learner.state();
-    // The round the tensors belong to, checked against checkpoint.json on load: the
-    // two files are renamed one after the other, and a kill in between must not pair
-    // new tensors with an old round.
+    let text = serde_json::to_string(meta).expect("checkpoint meta serialises");
     state.push((ROUND_TENSOR.to_string(), Tensor::from_slice(&[meta.round as i64])));
+    state.push((META_TENSOR.to_string(), Tensor::from_slice(text.as_bytes())));
+    if let Some(m) = src.trained_model() {
+        state.extend(m.state(CAUSAL_PREFIX));
+    }
     let path = dir.join(CHECKPOINT_FILE);
     let tmp = dir.join(format!(".{CHECKPOINT_FILE}.tmp-{}", std::process::id()));
     Tensor::write_safetensors(&state, &tmp).map_err(|e| LearnError::io(&path, e))?;
+    std::fs::rename(&tmp, &path).map_err(|e| LearnError::io(&path, e))?;
+    write_atomic(&dir.join(CHECKPOINT_META), text.as_bytes()).map_err(|e| LearnError::Io(e.to_string()))?;
     if let Some(m) = src.model() {
         let cd = dir.join("causal");
         std::fs::create_dir_all(&cd).map_err(|e| LearnError::io(&cd, e))?;
         m.save(&cd)?;
     }
-    std::fs::rename(&tmp, &path).map_err(|e| LearnError::io(&path, e))?;
-    let text = serde_json::to_string(meta).expect("checkpoint meta serialises");
-    write_atomic(&dir.join(CHECKPOINT_META), text.as_bytes()).map_err(|e| LearnError::Io(e.to_string()))
+    Ok(())
 }
 
-fn load_checkpoint(dir: &Path, learner: &Learner) -> Result<CheckpointMeta, LearnError> {
-    let meta_p = dir.join(CHECKPOINT_META);
-    let text = std::fs::read_to_string(&meta_p).map_err(|e| LearnError::io(&meta_p, e))?;
-    let meta: CheckpointMeta = serde_json::from_str(&text)
-        .map_err(|e| LearnError::BadInput(format!("{}: not a macca checkpoint: {e}", meta_p.display())))?;
+/// A checkpoint read back: its meta and every tensor but the round and meta entries.
+struct SavedCheckpoint {
+    meta: CheckpointMeta,
+    tensors: std::collections::HashMap<String, Tensor>,
+    path: PathBuf,
+}
+
+impl SavedCheckpoint {
+    /// Whether the causal model is in the file (checkpoints before it was kept there
+    /// left it in `causal/` only).
+    fn has_causal(&self) -> bool {
+        self.tensors.contains_key(&format!("{CAUSAL_PREFIX}.steps_done"))
+    }
+}
+
+/// Reads the checkpoint of `dir`; `None` when there is none to resume from.
+fn read_checkpoint(dir: &Path) -> Result<Option<SavedCheckpoint>, LearnError> {
     let path = dir.join(CHECKPOINT_FILE);
-    let saved = Tensor::read_safetensors(&path).map_err(|e| LearnError::io(&path, e))?;
-    let mut saved: std::collections::HashMap<String, Tensor> = saved.into_iter().collect();
-    // Checkpoints written before the round was kept in the tensors have no such entry.
-    if let Some(r) = saved.remove(ROUND_TENSOR) {
-        let r = i64::try_from(&r).unwrap_or(-1);
-        if r != meta.round as i64 {
+    let meta_p = dir.join(CHECKPOINT_META);
+    if !path.is_file() {
+        if meta_p.is_file() {
             return Err(LearnError::Mismatch(format!(
-                "{}: tensors of round {r} but {} says round {} (interrupted while saving); rerun with --fresh",
+                "{}: missing, though {} is there; rerun with --fresh",
                 path.display(),
-                meta_p.display(),
-                meta.round
+                meta_p.display()
             )));
         }
+        return Ok(None);
     }
+    let saved = Tensor::read_safetensors(&path).map_err(|e| LearnError::io(&path, e))?;
+    let mut tensors: std::collections::HashMap<String, Tensor> = saved.into_iter().collect();
+    let round = tensors.remove(ROUND_TENSOR);
+    let meta = match tensors.remove(META_TENSOR) {
+        Some(t) => {
+            let bytes = Vec::<u8>::try_from(&t).map_err(|e| LearnError::io(&path, e))?;
+            serde_json::from_slice::<CheckpointMeta>(&bytes)
+                .map_err(|e| LearnError::Mismatch(format!("{}: tensor '{META_TENSOR}': {e}", path.display())))?
+        }
+        // Checkpoints written before the meta was kept in the file: checkpoint.json,
+        // checked against the round the tensors hold (when they hold it).
+        None => {
+            if !meta_p.is_file() {
+                // The first checkpoint, killed between its two renames: start afresh.
+                return Ok(None);
+            }
+            let text = std::fs::read_to_string(&meta_p).map_err(|e| LearnError::io(&meta_p, e))?;
+            let meta: CheckpointMeta = serde_json::from_str(&text)
+                .map_err(|e| LearnError::BadInput(format!("{}: not a macca checkpoint: {e}", meta_p.display())))?;
+            if let Some(r) = round {
+                let r = i64::try_from(&r).unwrap_or(-1);
+                if r != meta.round as i64 {
+                    return Err(LearnError::Mismatch(format!(
+                        "{}: tensors of round {r} but {} says round {} (interrupted while saving); rerun with --fresh",
+                        path.display(),
+                        meta_p.display(),
+                        meta.round
+                    )));
+                }
+            }
+            meta
+        }
+    };
+    Ok(Some(SavedCheckpoint { meta, tensors, path }))
+}
+
+/// Loads the learner's tensors of `saved` into `learner`.
+fn load_learner(saved: &SavedCheckpoint, learner: &Learner) -> Result<(), LearnError> {
+    let path = &saved.path;
+    let prefix = format!("{CAUSAL_PREFIX}.");
+    let own = saved.tensors.keys().filter(|k| !k.starts_with(&prefix)).count();
     let state = learner.state();
-    if saved.len() != state.len() {
+    if own != state.len() {
         return Err(LearnError::Mismatch(format!(
-            "{}: holds {} tensors, the configured learner has {}",
+            "{}: holds {own} learner tensors, the configured learner has {}",
             path.display(),
-            saved.len(),
             state.len()
         )));
     }
     tch::no_grad(|| {
         for (name, t) in &state {
-            let Some(s) = saved.get(name) else {
+            let Some(s) = saved.tensors.get(name) else {
                 return Err(LearnError::Mismatch(format!(
                     "{}: tensor '{name}' missing",
                     path.display()
@@ -255,8 +320,7 @@ fn load_checkpoint(dir: &Path, learner: &Learner) -> Result<CheckpointMeta, Lear
             t.shallow_clone().copy_(s);
         }
         Ok(())
-    })?;
-    Ok(meta)
+    })
 }
 
 /// Options of [`train`] beyond the configuration.
@@ -300,6 +364,7 @@ pub fn train(
         env: ds.card.env.clone(),
         tier: ds.card.tier.clone(),
         transitions: ds.len(),
+        threads: Some(tch::get_num_threads().max(1) as usize),
         config: cfg.clone(),
     };
     if eval_env.n_controlled() != ds.n_agents() {
@@ -310,10 +375,11 @@ pub fn train(
         )));
     }
     // Resume or start afresh.
-    let mut resume = false;
+    let mut saved: Option<SavedCheckpoint> = None;
     if let Some(dir) = opts.out {
         let cp = dir.join(CONFIG_FILE);
-        if !opts.fresh && cp.is_file() && dir.join(CHECKPOINT_META).is_file() {
+        let has_checkpoint = dir.join(CHECKPOINT_FILE).is_file() || dir.join(CHECKPOINT_META).is_file();
+        if !opts.fresh && cp.is_file() && has_checkpoint {
             let text = std::fs::read_to_string(&cp).map_err(|e| LearnError::io(&cp, e))?;
             let old: RunConfig = serde_json::from_str(&text)
                 .map_err(|e| LearnError::Mismatch(format!("{}: not a macca run configuration: {e}", cp.display())))?;
@@ -328,7 +394,20 @@ pub fn train(
                     cp.display()
                 )));
             }
-            resume = true;
+            if let (Some(was), Some(now)) = (old.threads, run_cfg.threads) {
+                if was != now {
+                    return Err(LearnError::Mismatch(format!(
+                        "{}: field threads: the run was started with {was} libtorch thread(s) and would resume \
+                         with {now}, which changes its numbers; resume with --threads {was}, or use another --out or --fresh",
+                        cp.display()
+                    )));
+                }
+            }
+            saved = read_checkpoint(dir)?;
+        }
+        if saved.is_some() {
+            macca_envs::io::remove_stale_temporaries(dir);
+            macca_envs::io::remove_stale_temporaries(&dir.join("causal"));
         } else {
             if dir.exists() {
                 for f in [
@@ -359,15 +438,34 @@ pub fn train(
     }
     tch::manual_seed(cfg.seed as i64);
     let causal_dir: Option<PathBuf> = opts.out.map(|d| d.join("causal"));
-    let mut src = RewardSource::new(cfg, ds, &data, causal_dir.as_deref(), resume, &mut FitNotes(progress))?;
+    // A checkpoint that holds the causal model resumes it from there; older ones from causal/.
+    let causal_from_dir = saved.as_ref().is_some_and(|c| !c.has_causal());
+    let mut src = RewardSource::new(
+        cfg,
+        ds,
+        &data,
+        causal_dir.as_deref(),
+        causal_from_dir,
+        &mut FitNotes(progress),
+    )?;
     tch::manual_seed(cfg.seed as i64 ^ 0x5EED);
     let mut learner = Learner::new(cfg, &data);
     let mut batch = Batch::new(&data, cfg.batch);
     let (mut start_round, mut curve, mut seconds_before) = (0usize, Vec::new(), 0.0);
     let mut last_terms: Option<Terms> = None;
-    if resume {
+    if let Some(saved) = saved {
         let dir = opts.out.expect("resume needs a directory");
-        let meta = load_checkpoint(dir, &learner)?;
+        load_learner(&saved, &learner)?;
+        if saved.has_causal() {
+            let m = src.trained_model_mut().ok_or_else(|| {
+                LearnError::Mismatch(format!(
+                    "{}: holds a causal model, which this configuration does not train",
+                    saved.path.display()
+                ))
+            })?;
+            m.restore_state(CAUSAL_PREFIX, &saved.tensors, &saved.path)?;
+        }
+        let meta = saved.meta;
         start_round = meta.round;
         curve = meta.curve;
         seconds_before = meta.seconds;

@@ -438,16 +438,56 @@ fn an_interrupted_run_resumes_to_the_same_numbers() {
             matches!(e, LearnError::Mismatch(_)) && e.to_string().contains("different configuration"),
             "{e}"
         );
-        // A checkpoint whose tensors and checkpoint.json disagree on the round (a kill
-        // between the two renames) is refused.
-        let meta_p = out.join(macca_learn::run::CHECKPOINT_META);
+        // A kill after the checkpoint file's rename, before its copies to read
+        // (checkpoint.json, causal/) are written, and a temporary file a killed
+        // write left: the resume reads the checkpoint file alone and computes the
+        // same numbers, and removes the leftover.
+        let torn = tmp.join(format!("{algo:?}-torn"));
+        let opts = |stop| RunOptions {
+            out: Some(&torn),
+            dataset_label: "tiny".into(),
+            fresh: false,
+            stop_after: stop,
+        };
+        let first = macca_learn::train(&ds, &cfg, &mut env, &opts(Some(20)), &mut macca_learn::run::Quiet);
+        assert!(matches!(first, Err(LearnError::Interrupted(_))), "{algo:?}: {first:?}");
+        let meta_p = torn.join(macca_learn::run::CHECKPOINT_META);
         let mut meta: serde_json::Value = serde_json::from_slice(&std::fs::read(&meta_p).unwrap()).unwrap();
-        assert_eq!(meta["round"], 10);
-        meta["round"] = serde_json::json!(5);
+        assert_eq!(meta["round"], 20);
+        meta["round"] = serde_json::json!(10);
         std::fs::write(&meta_p, serde_json::to_vec(&meta).unwrap()).unwrap();
-        let e = macca_learn::train(&ds, &cfg, &mut env, &opts, &mut macca_learn::run::Quiet).unwrap_err();
+        if reward == RewardMode::Macca {
+            let w = torn.join("causal").join("model.safetensors");
+            assert!(w.is_file());
+            std::fs::write(&w, b"cut off").unwrap();
+        }
+        let stale = torn.join(".checkpoint.safetensors.tmp-9999999999");
+        std::fs::write(&stale, b"cut off").unwrap();
+        let cp = torn.join(macca_learn::run::CHECKPOINT_FILE);
+        let kept = std::fs::read(&cp).unwrap();
+        let resumed = macca_learn::train(&ds, &cfg, &mut env, &opts(None), &mut macca_learn::run::Quiet).unwrap();
+        assert_eq!(resumed.final_return, whole.final_return, "{algo:?}: torn checkpoint");
+        let c = macca_learn::run::read_curve(&torn).unwrap();
+        assert_eq!(
+            rows(&c),
+            rows(&a),
+            "{algo:?} {reward:?}: curves differ after a torn checkpoint"
+        );
+        assert!(!stale.exists(), "the dead writer's temporary file is removed");
+        // A checkpoint written before the meta and the causal model were kept in the
+        // file reads checkpoint.json, and refuses one whose round disagrees with the
+        // tensors' (a kill between the two renames of that format).
+        std::fs::write(&cp, &kept).unwrap();
+        let old: Vec<(String, tch::Tensor)> = tch::Tensor::read_safetensors(&cp)
+            .unwrap()
+            .into_iter()
+            .filter(|(k, _)| k != "checkpoint.meta" && !k.starts_with("causal."))
+            .collect();
+        tch::Tensor::write_safetensors(&old, &cp).unwrap();
+        std::fs::write(&meta_p, serde_json::to_vec(&meta).unwrap()).unwrap();
+        let e = macca_learn::train(&ds, &cfg, &mut env, &opts(None), &mut macca_learn::run::Quiet).unwrap_err();
         assert!(
-            matches!(e, LearnError::Mismatch(_)) && e.to_string().contains("tensors of round 10"),
+            matches!(e, LearnError::Mismatch(_)) && e.to_string().contains("tensors of round 20"),
             "{e}"
         );
     }
