@@ -164,6 +164,63 @@ impl TwinCritic {
         })
     }
 
+    /// CQL's `l[g, b] = log Σ_k exp Q_g(o_b, a_{b,k})` over `K` actions per
+    /// observation (`ho` and `act` as in [`TwinCritic::rep_forward`]), for a loss
+    /// whose gradient with respect to every `l[g, b]` is `w`. Returns `l` `[G, B]`
+    /// without gradient and a term of value 0 whose gradient is that of `w Σ l`:
+    /// add it to the loss. For the two-hidden-layer critics of 64 units the
+    /// learners build, the head's forward and backward passes run fused,
+    /// observation by observation, the groups split between libtorch's thread
+    /// count of threads ([`macca_nn::fused_grad::head_logsumexp_on`]);
+    /// other critics go through [`TwinCritic::rep_forward`] and autograd.
+    pub fn rep_logsumexp(&self, ho: &Tensor, act: &Tensor, w: f64) -> (Tensor, Tensor) {
+        let (g, hid) = (ho.size()[0], ho.size()[2]);
+        let zero_valued = |t: Tensor| &t - t.detach();
+        if self.mlp.sizes.len() != 4 || self.mlp.sizes[3] != 1 || !macca_nn::fused_grad::supports(hid as usize) {
+            let l = self.rep_forward(ho, act).logsumexp([2], false);
+            let term = zero_valued((&l * w).sum(Kind::Float));
+            return (l.detach(), term);
+        }
+        let s = act.size();
+        let (b, k, a) = (s[1], s[2], s[3]);
+        let (xa, wa, ho) = self.fold_actions(ho, act);
+        let (w2, b2) = self.mlp.layer(1, 0, g);
+        let (w3, b3) = self.mlp.layer(2, 0, g);
+        let v = |t: &Tensor| Vec::<f32>::try_from(t.detach().contiguous().view([-1])).expect("f32 tensor");
+        let inputs = [&ho, &wa, &w2, &b2, &w3, &b3];
+        let [vho, vwa, vw2, vb2, vw3, vb3] = inputs.map(v);
+        let d = macca_nn::fused::HeadDims {
+            groups: g as usize,
+            obs: b as usize,
+            rows_per_obs: k as usize,
+            act: a as usize,
+            hidden: hid as usize,
+        };
+        let p = macca_nn::fused::HeadParams {
+            wa: &vwa,
+            w2: &vw2,
+            b2: &vb2,
+            w3: &vw3,
+            b3: &vb3,
+        };
+        let up = vec![w as f32; (g * b) as usize];
+        let (l, gr) = tch::no_grad(|| {
+            macca_nn::fused_grad::head_logsumexp_on(d, &vho, &v(&xa), &p, &up, tch::get_num_threads().max(1) as usize)
+        });
+        // Σ_t <t, ∂t>: its gradient with respect to each input t is ∂t.
+        let grads = [gr.ho, gr.wa, gr.w2, gr.b2, gr.w3, gr.b3];
+        let mut term: Option<Tensor> = None;
+        for (t, gt) in inputs.into_iter().zip(grads) {
+            let part = (t * Tensor::from_slice(&gt).view(t.size().as_slice())).sum(Kind::Float);
+            term = Some(match term {
+                Some(acc) => acc + part,
+                None => part,
+            });
+        }
+        let term = zero_valued(term.expect("six inputs"));
+        (Tensor::from_slice(&l).view([g, b]), term)
+    }
+
     pub fn params(&self) -> Vec<&Tensor> {
         let mut v = self.mlp.params();
         if let Some(bn) = &self.bn {

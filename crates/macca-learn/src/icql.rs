@@ -35,11 +35,13 @@ pub fn cql_critic_update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, r: 
         let rand_a = Tensor::empty([n, bsz, m, a_dim], (Kind::Float, tch::Device::Cpu)).uniform_(-1.0, 1.0);
         let log_pi = (0.5f64).powi(a_dim as i32).ln();
         let ho = ac.critic.obs_part(&b.obs, true);
-        let rq = ac.critic.rep_forward(&ho, &rand_a).view([2, n, bsz, m]);
-        let lse = (rq - log_pi).logsumexp([3], false); // [2, N, B]
+        // The loss's gradient with respect to each logsumexp is α / B (the mean
+        // over the B observations and the 2 heads, times 2); `lse_grad` carries it.
+        let (lse, lse_grad) = ac.critic.rep_logsumexp(&ho, &rand_a, cfg.cql_alpha / bsz as f64);
+        let lse = lse.view([2, n, bsz]) - log_pi;
         let cql = agent_mean_sum(&(lse - &q).transpose(0, 1).contiguous()) * 2.0;
         let cql_v = scalar(&cql) / (2.0 * n as f64);
-        (&td + cql * cfg.cql_alpha, cql_v)
+        (&td + cql * cfg.cql_alpha + lse_grad, cql_v)
     } else {
         (td.shallow_clone(), 0.0)
     };

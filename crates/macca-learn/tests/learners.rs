@@ -121,6 +121,67 @@ fn split_first_layer_gradients_and_statistics_equal_the_repeated_batch() {
     }
 }
 
+/// CQL's logsumexp over sampled actions, fused with its backward pass: the same
+/// values, gradients of every parameter and running statistics as autograd
+/// through `rep_forward`.
+#[test]
+fn fused_logsumexp_gradients_equal_autograd() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    tch::manual_seed(13);
+    let (n, b, k, o, a) = (3, 40, 10, 5, 2);
+    let fused = TwinCritic::new(n, o + a, 64, true);
+    let plain = TwinCritic::new(n, o + a, 64, true);
+    tch::no_grad(|| {
+        for t in fused.params() {
+            let _ = t
+                .shallow_clone()
+                .g_add_(&(Tensor::randn(t.size(), (Kind::Float, tch::Device::Cpu)) * 0.2));
+        }
+    });
+    plain.copy_from(&fused);
+    let opts = (Kind::Float, tch::Device::Cpu);
+    let obs = Tensor::randn([n, b, o], opts) * 2.0 - 0.5;
+    let act = Tensor::rand([n, b, k, a], opts) * 2.0 - 1.0;
+    let w = 0.37;
+    let (l, term) = fused.rep_logsumexp(&fused.obs_part(&obs, true), &act, w);
+    assert_eq!(f64::try_from(&term).unwrap(), 0.0, "the gradient term has value 0");
+    assert!(!l.requires_grad());
+    // A loss with other terms too: the term only adds the logsumexp's gradient.
+    let data_q = fused.both(&obs, &act.select(2, 0)).sum(Kind::Float);
+    (&data_q + &term).backward();
+    let want = plain
+        .rep_forward(&plain.obs_part(&obs, true), &act)
+        .logsumexp([2], false);
+    let plain_q = plain.both(&obs, &act.select(2, 0)).sum(Kind::Float);
+    (&plain_q + (&want * w).sum(Kind::Float)).backward();
+    let d = max_abs(&l, &want);
+    assert!(d < 1e-4, "logsumexp: max difference {d}");
+    for (i, (p, q)) in fused.params().into_iter().zip(plain.params()).enumerate() {
+        let (gp, gq) = (p.grad(), q.grad());
+        let scale = f64::try_from(gq.abs().max()).unwrap().max(1.0);
+        let d = max_abs(&gp, &gq) / scale;
+        assert!(d < 1e-4, "parameter {i}: relative gradient difference {d}");
+    }
+    for (i, (p, q)) in fused.state().into_iter().zip(plain.state()).enumerate() {
+        let d = max_abs(p, q);
+        assert!(d < 1e-5, "state tensor {i}: difference {d}");
+    }
+    // And the fused term's gradient is not nothing: without it the gradients differ.
+    for c in [&fused, &plain] {
+        for p in c.params() {
+            let _ = p.grad().zero_();
+        }
+    }
+    let (_, term) = fused.rep_logsumexp(&fused.obs_part(&obs, true), &act, w);
+    (term * 1000.0).backward();
+    let big = fused
+        .params()
+        .iter()
+        .map(|p| f64::try_from(p.grad().abs().max()).unwrap())
+        .fold(0f64, f64::max);
+    assert!(big > 1e-3, "the fused term carries gradient ({big})");
+}
+
 /// An offline bandit: 2 agents, `o_i` uniform in [-1, 1]^3, best action
 /// `a*_i = tanh(M_i o_i)`, reward `r_i = -|a_i - a*_i|^2`, behaviour actions `a*_i`
 /// plus N(0, 0.4) noise, one-step episodes. Team reward `r_1 + r_2`.

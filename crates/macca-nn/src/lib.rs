@@ -6,6 +6,7 @@
 pub mod actors;
 pub mod behaviour;
 pub mod fused;
+pub mod fused_grad;
 pub mod matd3;
 pub mod nets;
 pub mod optim;

@@ -1,0 +1,656 @@
+//! The head of [`crate::fused`] on `K` actions per observation, reduced over the
+//! `K` rows by a logsumexp, with its gradient: CQL's regulariser
+//! `log Σ_r exp Q(o, ã_r)` over uniform actions, forward and backward in one pass
+//! over the observations, each observation's rows held in L1 cache instead of
+//! as whole-batch activations written to memory and read back by every op.
+//!
+//! With `q` as in [`crate::fused`] and upstream gradients `w[g, b] = ∂L/∂l[g, b]`:
+//!   l[g, b]  = log Σ_r exp q[g, b K + r]
+//!   p_r      = softmax_r q[g, b K + r],      dq_r = w[g, b] p_r
+//!   dz2_r    = dq_r w3 ⊙ [h2_r > 0],         dz1_r = (dz2_r W2ᵀ) ⊙ [h1_r > 0]
+//!   ∂b3 = Σ dq_r,  ∂w3 = Σ dq_r h2_r,  ∂b2 = Σ dz2_r,  ∂W2 = Σ h1_rᵀ dz2_r,
+//!   ∂ho[g, b] = Σ_r dz1_r,  ∂Wa = Σ x_rᵀ dz1_r
+//! (sums over the rows of every observation of the group; ReLU's gradient is 0
+//! at 0, as in libtorch).
+
+use crate::fused::{HeadDims, HeadParams};
+
+/// Gradients of `Σ w l` with respect to each input of [`head_logsumexp`], laid
+/// out as the inputs are.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HeadGrads {
+    pub ho: Vec<f32>,
+    pub wa: Vec<f32>,
+    pub w2: Vec<f32>,
+    pub b2: Vec<f32>,
+    pub w3: Vec<f32>,
+    pub b3: Vec<f32>,
+}
+
+/// The hidden widths [`head_logsumexp`] takes.
+pub fn supports(hidden: usize) -> bool {
+    hidden == 64
+}
+
+/// `l` `[G, B]` and the gradients of `Σ w l` for upstream gradients `w` `[G, B]`,
+/// from `ho` `[G, B, H]` and `x` `[G, B K, A]` (see the module docs), on the
+/// calling thread ([`head_logsumexp_on`] splits it between threads). Only for
+/// the widths of [`supports`]. Uses AVX-512 or AVX2
+/// code when the processor has them; every path computes the same sums in the
+/// same order, up to fused multiply-adds.
+pub fn head_logsumexp(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]) -> (Vec<f32>, HeadGrads) {
+    head_logsumexp_on(d, ho, x, p, w, 1)
+}
+
+/// [`head_logsumexp`] with the groups split between `threads` threads (the
+/// calling one and scoped others); the numbers do not depend on the split, as
+/// every group is computed alone.
+pub fn head_logsumexp_on(
+    d: HeadDims,
+    ho: &[f32],
+    x: &[f32],
+    p: &HeadParams,
+    w: &[f32],
+    threads: usize,
+) -> (Vec<f32>, HeadGrads) {
+    let t = threads.clamp(1, d.groups.max(1));
+    if t == 1 {
+        return head_logsumexp_one(d, ho, x, p, w);
+    }
+    let (b, k, a, h) = (d.obs, d.rows_per_obs, d.act, d.hidden);
+    let per = d.groups.div_ceil(t);
+    let parts: Vec<(Vec<f32>, HeadGrads)> = std::thread::scope(|s| {
+        let spans: Vec<(usize, usize)> = (0..d.groups)
+            .step_by(per)
+            .map(|g0| (g0, per.min(d.groups - g0)))
+            .collect();
+        let run = move |(g0, n): (usize, usize)| {
+            let dd = HeadDims { groups: n, ..d };
+            let pp = HeadParams {
+                wa: &p.wa[g0 * a * h..(g0 + n) * a * h],
+                w2: &p.w2[g0 * h * h..(g0 + n) * h * h],
+                b2: &p.b2[g0 * h..(g0 + n) * h],
+                w3: &p.w3[g0 * h..(g0 + n) * h],
+                b3: &p.b3[g0..g0 + n],
+            };
+            head_logsumexp_one(
+                dd,
+                &ho[g0 * b * h..(g0 + n) * b * h],
+                &x[g0 * b * k * a..(g0 + n) * b * k * a],
+                &pp,
+                &w[g0 * b..(g0 + n) * b],
+            )
+        };
+        let others: Vec<_> = spans[1..].iter().map(|&sp| s.spawn(move || run(sp))).collect();
+        let mut out = vec![run(spans[0])];
+        out.extend(others.into_iter().map(|j| j.join().expect("a kernel thread")));
+        out
+    });
+    let mut l = Vec::with_capacity(d.groups * b);
+    let mut gr = HeadGrads {
+        ho: Vec::new(),
+        wa: Vec::new(),
+        w2: Vec::new(),
+        b2: Vec::new(),
+        w3: Vec::new(),
+        b3: Vec::new(),
+    };
+    for (pl, pg) in parts {
+        l.extend(pl);
+        gr.ho.extend(pg.ho);
+        gr.wa.extend(pg.wa);
+        gr.w2.extend(pg.w2);
+        gr.b2.extend(pg.b2);
+        gr.w3.extend(pg.w3);
+        gr.b3.extend(pg.b3);
+    }
+    (l, gr)
+}
+
+fn head_logsumexp_one(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]) -> (Vec<f32>, HeadGrads) {
+    let (g, b, k, a, h) = (d.groups, d.obs, d.rows_per_obs, d.act, d.hidden);
+    assert!(supports(h), "head_logsumexp: hidden width {h}");
+    assert!(k > 0, "head_logsumexp: no rows per observation");
+    assert_eq!(ho.len(), g * b * h, "head_logsumexp: ho");
+    assert_eq!(x.len(), g * b * k * a, "head_logsumexp: x");
+    assert_eq!(p.wa.len(), g * a * h, "head_logsumexp: wa");
+    assert_eq!(p.w2.len(), g * h * h, "head_logsumexp: w2");
+    assert_eq!(
+        (p.b2.len(), p.w3.len(), p.b3.len()),
+        (g * h, g * h, g),
+        "head_logsumexp: b2, w3, b3"
+    );
+    assert_eq!(w.len(), g * b, "head_logsumexp: w");
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the processor has AVX-512F (checked just above).
+            return unsafe { avx512::lse64(d, ho, x, p, w) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the processor has AVX2 and FMA (checked just above).
+            return unsafe { lse_avx2::<64>(d, ho, x, p, w) };
+        }
+    }
+    lse::<64>(d, ho, x, p, w)
+}
+
+/// The AVX-512 kernel for 64 hidden units: a row's 64 values are 4 vectors,
+/// ReLU's active units are bit masks, and the products over a layer's inputs
+/// visit the set bits only.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::{HeadDims, HeadGrads, HeadParams};
+    use std::arch::x86_64::*;
+
+    const H: usize = 64;
+    const V: usize = H / 16;
+
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> [__m512; V] {
+        let mut v = [_mm512_setzero_ps(); V];
+        for (c, vc) in v.iter_mut().enumerate() {
+            *vc = _mm512_loadu_ps(p.add(16 * c));
+        }
+        v
+    }
+
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: &[__m512; V]) {
+        for (c, vc) in v.iter().enumerate() {
+            _mm512_storeu_ps(p.add(16 * c), *vc);
+        }
+    }
+
+    /// The units of `v` above zero, as a 64-bit mask.
+    #[inline(always)]
+    unsafe fn positive(v: &[__m512; V]) -> u64 {
+        let mut m = 0u64;
+        for (c, vc) in v.iter().enumerate() {
+            m |= (_mm512_cmp_ps_mask::<_CMP_GT_OQ>(*vc, _mm512_setzero_ps()) as u64) << (16 * c);
+        }
+        m
+    }
+
+    /// `acc += s * row` for 4 vectors.
+    #[inline(always)]
+    unsafe fn axpy(acc: &mut [__m512; V], s: f32, row: *const f32) {
+        let s = _mm512_set1_ps(s);
+        for (c, a) in acc.iter_mut().enumerate() {
+            *a = _mm512_fmadd_ps(s, _mm512_loadu_ps(row.add(16 * c)), *a);
+        }
+    }
+
+    /// `acc += Σ_{i in bits} s[i] * rows[i]`, in two independent chains of
+    /// multiply-adds (one chain waits on each multiply-add's latency).
+    #[inline(always)]
+    unsafe fn axpy_bits(acc: &mut [__m512; V], mut bits: u64, s: *const f32, rows: *const f32) {
+        let mut odd = [_mm512_setzero_ps(); V];
+        while bits != 0 {
+            let i = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            axpy(acc, *s.add(i), rows.add(i * H));
+            if bits == 0 {
+                break;
+            }
+            let j = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            axpy(&mut odd, *s.add(j), rows.add(j * H));
+        }
+        for c in 0..V {
+            acc[c] = _mm512_add_ps(acc[c], odd[c]);
+        }
+    }
+
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn lse64(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]) -> (Vec<f32>, HeadGrads) {
+        let (g, b, k, a) = (d.groups, d.obs, d.rows_per_obs, d.act);
+        let mut l = vec![0f32; g * b];
+        let mut gr = HeadGrads {
+            ho: vec![0f32; g * b * H],
+            wa: vec![0f32; g * a * H],
+            w2: vec![0f32; g * H * H],
+            b2: vec![0f32; g * H],
+            w3: vec![0f32; g * H],
+            b3: vec![0f32; g],
+        };
+        let mut h1 = vec![0f32; k * H];
+        let mut h2 = vec![0f32; k * H];
+        let mut m1 = vec![0u64; k];
+        let mut m2 = vec![0u64; k];
+        let mut dz2s = vec![0f32; k * H];
+        let mut q = vec![0f32; k];
+        let mut w2t = vec![0f32; H * H];
+        let zero = _mm512_setzero_ps();
+        for gi in 0..g {
+            let wa = p.wa.as_ptr().add(gi * a * H);
+            let w2 = p.w2.as_ptr().add(gi * H * H);
+            let b2 = load(p.b2.as_ptr().add(gi * H));
+            let w3 = load(p.w3.as_ptr().add(gi * H));
+            let b3 = p.b3[gi];
+            for i in 0..H {
+                for j in 0..H {
+                    w2t[j * H + i] = p.w2[gi * H * H + i * H + j];
+                }
+            }
+            let gwa = gr.wa.as_mut_ptr().add(gi * a * H);
+            let gw2 = gr.w2.as_mut_ptr().add(gi * H * H);
+            let mut gb2 = [zero; V];
+            let mut gw3 = [zero; V];
+            let mut gb3 = 0f32;
+            for bi in 0..b {
+                let o = gi * b + bi;
+                let xo = x.as_ptr().add(o * k * a);
+                // Forward: both hidden layers and the value of every row.
+                for r in 0..k {
+                    let mut z = load(ho.as_ptr().add(o * H));
+                    for f in 0..a {
+                        axpy(&mut z, *xo.add(r * a + f), wa.add(f * H));
+                    }
+                    for v in z.iter_mut() {
+                        *v = _mm512_max_ps(*v, zero);
+                    }
+                    store(h1.as_mut_ptr().add(r * H), &z);
+                    m1[r] = positive(&z);
+                    let mut z2 = b2;
+                    axpy_bits(&mut z2, m1[r], h1.as_ptr().add(r * H), w2);
+                    let mut out = zero;
+                    for c in 0..V {
+                        z2[c] = _mm512_max_ps(z2[c], zero);
+                        out = _mm512_fmadd_ps(z2[c], w3[c], out);
+                    }
+                    m2[r] = positive(&z2);
+                    store(h2.as_mut_ptr().add(r * H), &z2);
+                    q[r] = _mm512_reduce_add_ps(out) + b3;
+                }
+                // logsumexp and the softmax weights of the rows.
+                let m = q.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                let mut s = 0f32;
+                for v in q.iter_mut() {
+                    *v = (*v - m).exp();
+                    s += *v;
+                }
+                l[o] = m + s.ln();
+                let wo = w[o] / s;
+                // Backward, row by row.
+                let mut gho = [zero; V];
+                for r in 0..k {
+                    let dq = wo * q[r];
+                    gb3 += dq;
+                    let h2r = load(h2.as_ptr().add(r * H));
+                    let dqv = _mm512_set1_ps(dq);
+                    let mut dz2 = [zero; V];
+                    for c in 0..V {
+                        gw3[c] = _mm512_fmadd_ps(dqv, h2r[c], gw3[c]);
+                        let mc = (m2[r] >> (16 * c)) as u16;
+                        dz2[c] = _mm512_maskz_mul_ps(mc, dqv, w3[c]);
+                        gb2[c] = _mm512_add_ps(gb2[c], dz2[c]);
+                    }
+                    // (∂W2 takes the observation's rows at once, below.)
+                    store(dz2s.as_mut_ptr().add(r * H), &dz2);
+                    // dh1 = dz2 W2ᵀ over the active units of the second layer.
+                    let mut dh1 = [zero; V];
+                    axpy_bits(&mut dh1, m2[r], dz2s.as_ptr().add(r * H), w2t.as_ptr());
+                    for c in 0..V {
+                        let mc = (m1[r] >> (16 * c)) as u16;
+                        dh1[c] = _mm512_maskz_mov_ps(mc, dh1[c]);
+                        gho[c] = _mm512_add_ps(gho[c], dh1[c]);
+                    }
+                    for f in 0..a {
+                        let row = gwa.add(f * H);
+                        let mut acc = load(row);
+                        let s = _mm512_set1_ps(*xo.add(r * a + f));
+                        for c in 0..V {
+                            acc[c] = _mm512_fmadd_ps(s, dh1[c], acc[c]);
+                        }
+                        store(row, &acc);
+                    }
+                }
+                store(gr.ho.as_mut_ptr().add(o * H), &gho);
+                // ∂W2 += h1ᵀ dz2 over the observation's rows: each row of ∂W2 is
+                // loaded and stored once (h1 is 0 at inactive units).
+                let any = m1[..k].iter().fold(0u64, |u, m| u | m);
+                let mut bits = any;
+                while bits != 0 {
+                    let i = bits.trailing_zeros() as usize;
+                    bits &= bits - 1;
+                    let row = gw2.add(i * H);
+                    let mut acc = load(row);
+                    let mut acc2 = [zero; V];
+                    let mut r = 0;
+                    while r + 1 < k {
+                        axpy(&mut acc, h1[r * H + i], dz2s.as_ptr().add(r * H));
+                        axpy(&mut acc2, h1[(r + 1) * H + i], dz2s.as_ptr().add((r + 1) * H));
+                        r += 2;
+                    }
+                    if r < k {
+                        axpy(&mut acc, h1[r * H + i], dz2s.as_ptr().add(r * H));
+                    }
+                    for c in 0..V {
+                        acc[c] = _mm512_add_ps(acc[c], acc2[c]);
+                    }
+                    store(row, &acc);
+                }
+            }
+            store(gr.b2.as_mut_ptr().add(gi * H), &gb2);
+            store(gr.w3.as_mut_ptr().add(gi * H), &gw3);
+            gr.b3[gi] = gb3;
+        }
+        (l, gr)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn lse_avx2<const H: usize>(
+    d: HeadDims,
+    ho: &[f32],
+    x: &[f32],
+    p: &HeadParams,
+    w: &[f32],
+) -> (Vec<f32>, HeadGrads) {
+    lse::<H>(d, ho, x, p, w)
+}
+
+fn row<const H: usize>(s: &[f32], i: usize) -> &[f32; H] {
+    s[i * H..(i + 1) * H].try_into().expect("a row of H")
+}
+
+fn row_mut<const H: usize>(s: &mut [f32], i: usize) -> &mut [f32; H] {
+    (&mut s[i * H..(i + 1) * H]).try_into().expect("a row of H")
+}
+
+/// The kernel for a hidden width known at compile time (the compiler keeps a
+/// row's `H` values in vector registers). Inlined into the `target_feature`
+/// wrappers above, so each gets its own vector code. Each layer's matrix
+/// products run over the active (positive) units only, listed without branches.
+#[inline(always)]
+fn lse<const H: usize>(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]) -> (Vec<f32>, HeadGrads) {
+    const { assert!(H <= 256, "unit indices are bytes") };
+    let (g, b, k, a) = (d.groups, d.obs, d.rows_per_obs, d.act);
+    let mut l = vec![0f32; g * b];
+    let mut gr = HeadGrads {
+        ho: vec![0f32; g * b * H],
+        wa: vec![0f32; g * a * H],
+        w2: vec![0f32; g * H * H],
+        b2: vec![0f32; g * H],
+        w3: vec![0f32; g * H],
+        b3: vec![0f32; g],
+    };
+    // One observation's rows: hidden activations, their active units, values.
+    let mut h1 = vec![0f32; k * H];
+    let mut h2 = vec![0f32; k * H];
+    let mut act1 = vec![0u8; k * H];
+    let mut n1 = vec![0usize; k];
+    let mut q = vec![0f32; k];
+    let mut w2t = vec![0f32; H * H];
+    for gi in 0..g {
+        let wa = &p.wa[gi * a * H..(gi + 1) * a * H];
+        let w2 = &p.w2[gi * H * H..(gi + 1) * H * H];
+        let b2: &[f32; H] = row(p.b2, gi);
+        let w3: &[f32; H] = row(p.w3, gi);
+        let b3 = p.b3[gi];
+        for i in 0..H {
+            for j in 0..H {
+                w2t[j * H + i] = w2[i * H + j];
+            }
+        }
+        let gwa = &mut gr.wa[gi * a * H..(gi + 1) * a * H];
+        let gw2 = &mut gr.w2[gi * H * H..(gi + 1) * H * H];
+        let mut gb2 = [0f32; H];
+        let mut gw3 = [0f32; H];
+        let mut gb3 = 0f32;
+        for bi in 0..b {
+            let o = gi * b + bi;
+            let hob: &[f32; H] = row(ho, o);
+            // Forward: both hidden layers and the value of every row.
+            for r in 0..k {
+                let xr = &x[(o * k + r) * a..(o * k + r + 1) * a];
+                let z1 = row_mut::<H>(&mut h1, r);
+                z1.copy_from_slice(hob);
+                for (f, &xf) in xr.iter().enumerate() {
+                    let wf: &[f32; H] = row(wa, f);
+                    for j in 0..H {
+                        z1[j] += xf * wf[j];
+                    }
+                }
+                let mut n = 0;
+                let list = &mut act1[r * H..(r + 1) * H];
+                for j in 0..H {
+                    z1[j] = z1[j].max(0.0);
+                    list[n] = j as u8;
+                    n += (z1[j] > 0.0) as usize;
+                }
+                n1[r] = n;
+                let h1r: &[f32; H] = row(&h1, r);
+                let mut z2 = *b2;
+                for &i in &list[..n] {
+                    let i = i as usize;
+                    let hi = h1r[i];
+                    let wi: &[f32; H] = row(w2, i);
+                    for j in 0..H {
+                        z2[j] += hi * wi[j];
+                    }
+                }
+                let mut out = 0f32;
+                for j in 0..H {
+                    z2[j] = z2[j].max(0.0);
+                    out += z2[j] * w3[j];
+                }
+                row_mut::<H>(&mut h2, r).copy_from_slice(&z2);
+                q[r] = out + b3;
+            }
+            // logsumexp and the softmax weights of the rows.
+            let m = q.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let mut s = 0f32;
+            for v in q.iter_mut() {
+                *v = (*v - m).exp();
+                s += *v;
+            }
+            l[o] = m + s.ln();
+            let wo = w[o] / s;
+            // Backward, row by row.
+            let gho = row_mut::<H>(&mut gr.ho, o);
+            for r in 0..k {
+                let dq = wo * q[r];
+                gb3 += dq;
+                let h2r: &[f32; H] = row(&h2, r);
+                let mut dz2 = [0f32; H];
+                for j in 0..H {
+                    gw3[j] += dq * h2r[j];
+                    dz2[j] = if h2r[j] > 0.0 { dq * w3[j] } else { 0.0 };
+                    gb2[j] += dz2[j];
+                }
+                let h1r: &[f32; H] = row(&h1, r);
+                let list = &act1[r * H..r * H + n1[r]];
+                for &i in list {
+                    let i = i as usize;
+                    let hi = h1r[i];
+                    let gi2 = row_mut::<H>(gw2, i);
+                    for j in 0..H {
+                        gi2[j] += hi * dz2[j];
+                    }
+                }
+                // dh1 = dz2 W2ᵀ over the active units of the second layer.
+                let mut act2 = [0u8; H];
+                let mut n2 = 0;
+                for j in 0..H {
+                    act2[n2] = j as u8;
+                    n2 += (h2r[j] > 0.0) as usize;
+                }
+                let mut dh1 = [0f32; H];
+                for &j in &act2[..n2] {
+                    let j = j as usize;
+                    let dj = dz2[j];
+                    let wj: &[f32; H] = row(&w2t, j);
+                    for i in 0..H {
+                        dh1[i] += dj * wj[i];
+                    }
+                }
+                for i in 0..H {
+                    if h1r[i] <= 0.0 {
+                        dh1[i] = 0.0;
+                    }
+                    gho[i] += dh1[i];
+                }
+                let xr = &x[(o * k + r) * a..(o * k + r + 1) * a];
+                for (f, &xf) in xr.iter().enumerate() {
+                    let gf = row_mut::<H>(gwa, f);
+                    for i in 0..H {
+                        gf[i] += xf * dh1[i];
+                    }
+                }
+            }
+        }
+        row_mut::<H>(&mut gr.b2, gi).copy_from_slice(&gb2);
+        row_mut::<H>(&mut gr.w3, gi).copy_from_slice(&gw3);
+        gr.b3[gi] = gb3;
+    }
+    (l, gr)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `l` and the gradients computed naively in f64 (the gradients by central
+    /// differences would be too coarse in f32; this is the chain rule by hand).
+    fn reference(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]) -> (Vec<f64>, Vec<Vec<f64>>) {
+        let (g, b, k, a, h) = (d.groups, d.obs, d.rows_per_obs, d.act, d.hidden);
+        let f = |v: &[f32]| v.iter().map(|&t| t as f64).collect::<Vec<f64>>();
+        let (mut gho, mut gwa, mut gw2) = (vec![0f64; ho.len()], vec![0f64; p.wa.len()], vec![0f64; p.w2.len()]);
+        let (mut gb2, mut gw3, mut gb3) = (vec![0f64; p.b2.len()], vec![0f64; p.w3.len()], vec![0f64; g]);
+        let (wa, w2, b2, w3) = (f(p.wa), f(p.w2), f(p.b2), f(p.w3));
+        let mut l = vec![0f64; g * b];
+        for gi in 0..g {
+            for bi in 0..b {
+                let o = gi * b + bi;
+                let mut rows = Vec::new();
+                for r in 0..k {
+                    let xr: Vec<f64> = (0..a).map(|c| x[(o * k + r) * a + c] as f64).collect();
+                    let z1: Vec<f64> = (0..h)
+                        .map(|j| ho[o * h + j] as f64 + (0..a).map(|c| xr[c] * wa[(gi * a + c) * h + j]).sum::<f64>())
+                        .collect();
+                    let h1: Vec<f64> = z1.iter().map(|v| v.max(0.0)).collect();
+                    let z2: Vec<f64> = (0..h)
+                        .map(|j| b2[gi * h + j] + (0..h).map(|i| h1[i] * w2[(gi * h + i) * h + j]).sum::<f64>())
+                        .collect();
+                    let h2: Vec<f64> = z2.iter().map(|v| v.max(0.0)).collect();
+                    let q = p.b3[gi] as f64 + (0..h).map(|j| h2[j] * w3[gi * h + j]).sum::<f64>();
+                    rows.push((xr, h1, h2, q));
+                }
+                let m = rows.iter().map(|r| r.3).fold(f64::NEG_INFINITY, f64::max);
+                let s: f64 = rows.iter().map(|r| (r.3 - m).exp()).sum();
+                l[o] = m + s.ln();
+                for (xr, h1, h2, q) in &rows {
+                    let dq = w[o] as f64 * (q - m).exp() / s;
+                    gb3[gi] += dq;
+                    let dz2: Vec<f64> = (0..h)
+                        .map(|j| if h2[j] > 0.0 { dq * w3[gi * h + j] } else { 0.0 })
+                        .collect();
+                    for j in 0..h {
+                        gw3[gi * h + j] += dq * h2[j];
+                        gb2[gi * h + j] += dz2[j];
+                        for i in 0..h {
+                            gw2[(gi * h + i) * h + j] += h1[i] * dz2[j];
+                        }
+                    }
+                    for i in 0..h {
+                        if h1[i] > 0.0 {
+                            let dh: f64 = (0..h).map(|j| dz2[j] * w2[(gi * h + i) * h + j]).sum();
+                            gho[o * h + i] += dh;
+                            for c in 0..a {
+                                gwa[(gi * a + c) * h + i] += xr[c] * dh;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        (l, vec![gho, gwa, gw2, gb2, gw3, gb3])
+    }
+
+    type Kernel = fn(HeadDims, &[f32], &[f32], &HeadParams, &[f32]) -> (Vec<f32>, HeadGrads);
+
+    fn check_with(kernel: Kernel) {
+        let d = HeadDims {
+            groups: 3,
+            obs: 5,
+            rows_per_obs: 7,
+            act: 2,
+            hidden: 64,
+        };
+        let mut s = 987u64;
+        let mut draw = |n: usize, scale: f32| -> Vec<f32> {
+            (0..n)
+                .map(|_| {
+                    s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    ((s >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 2.0 * scale
+                })
+                .collect()
+        };
+        let (g, b, k, a, h) = (d.groups, d.obs, d.rows_per_obs, d.act, d.hidden);
+        let ho = draw(g * b * h, 1.0);
+        let x = draw(g * b * k * a, 1.0);
+        let (wa, w2, b2, w3, b3) = (
+            draw(g * a * h, 0.5),
+            draw(g * h * h, 0.3),
+            draw(g * h, 0.1),
+            draw(g * h, 1.0),
+            draw(g, 0.1),
+        );
+        let w = draw(g * b, 1.0);
+        let p = HeadParams {
+            wa: &wa,
+            w2: &w2,
+            b2: &b2,
+            w3: &w3,
+            b3: &b3,
+        };
+        let (l, gr) = kernel(d, &ho, &x, &p, &w);
+        let (want_l, want) = reference(d, &ho, &x, &p, &w);
+        let close = |got: &[f32], want: &[f64], what: &str| {
+            assert_eq!(got.len(), want.len(), "{what}");
+            let scale = want.iter().fold(0f64, |m, v| m.max(v.abs()));
+            assert!(scale > 1e-3, "{what}: the reference is all but zero");
+            for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
+                assert!((g as f64 - w).abs() < 1e-4 * (1.0 + scale), "{what}[{i}]: {g} vs {w}");
+            }
+        };
+        close(&l, &want_l, "l");
+        for (got, (want, what)) in [&gr.ho, &gr.wa, &gr.w2, &gr.b2, &gr.w3, &gr.b3]
+            .into_iter()
+            .zip(want.iter().zip(["ho", "wa", "w2", "b2", "w3", "b3"]))
+        {
+            close(got, want, what);
+        }
+    }
+
+    #[test]
+    fn matches_the_f64_chain_rule() {
+        check_with(head_logsumexp);
+    }
+
+    /// Split between threads, every number is the one the single thread gives.
+    #[test]
+    fn threads_give_the_same_numbers() {
+        check_with(|d, ho, x, p, w| {
+            let one = head_logsumexp(d, ho, x, p, w);
+            for t in [2, 3, 8] {
+                assert_eq!(head_logsumexp_on(d, ho, x, p, w, t), one, "{t} threads");
+            }
+            one
+        });
+    }
+
+    /// The paths this processor does not take by default.
+    #[test]
+    fn every_kernel_path_matches_the_f64_chain_rule() {
+        check_with(lse::<64>);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the processor has AVX2 and FMA (checked just above).
+            check_with(|d, ho, x, p, w| unsafe { lse_avx2::<64>(d, ho, x, p, w) });
+        }
+    }
+}
