@@ -136,31 +136,11 @@ impl TwinCritic {
             return tch::no_grad(|| self.rep_forward(ho, act));
         }
         tch::no_grad(|| {
-            let s = act.size();
-            let (b, k, a) = (s[1], s[2], s[3]);
-            let (g, hid) = (ho.size()[0], ho.size()[2]);
-            let (xa, wa, ho) = self.fold_actions(ho, act);
-            let (w2, b2) = self.mlp.layer(1, 0, g);
-            let (w3, b3) = self.mlp.layer(2, 0, g);
-            let v = |t: &Tensor| Vec::<f32>::try_from(t.contiguous().view([-1])).expect("f32 tensor");
-            let (ho, xa, wa, w2, b2, w3, b3) = (v(&ho), v(&xa), v(&wa), v(&w2), v(&b2), v(&w3), v(&b3));
-            let d = macca_nn::fused::HeadDims {
-                groups: g as usize,
-                obs: b as usize,
-                rows_per_obs: k as usize,
-                act: a as usize,
-                hidden: hid as usize,
-            };
-            let p = macca_nn::fused::HeadParams {
-                wa: &wa,
-                w2: &w2,
-                b2: &b2,
-                w3: &w3,
-                b3: &b3,
-            };
-            let mut q = vec![0f32; (g * b * k) as usize];
-            macca_nn::fused::head_values(d, &ho, &xa, &p, &mut q);
-            Tensor::from_slice(&q).view([g, b, k])
+            let (d, xa, inputs) = self.head_inputs(ho, act);
+            let v = inputs.each_ref().map(to_vec);
+            let mut q = vec![0f32; d.groups * d.obs * d.rows_per_obs];
+            macca_nn::fused::head_values(d, &v[0], &to_vec(&xa), &head_params(&v), &mut q);
+            Tensor::from_slice(&q).view([d.groups as i64, d.obs as i64, d.rows_per_obs as i64])
         })
     }
 
@@ -174,43 +154,24 @@ impl TwinCritic {
     /// count of threads ([`macca_nn::fused_grad::head_logsumexp_on`]);
     /// other critics go through [`TwinCritic::rep_forward`] and autograd.
     pub fn rep_logsumexp(&self, ho: &Tensor, act: &Tensor, w: f64) -> (Tensor, Tensor) {
-        let (g, hid) = (ho.size()[0], ho.size()[2]);
+        let hid = ho.size()[2] as usize;
         let zero_valued = |t: Tensor| &t - t.detach();
-        if self.mlp.sizes.len() != 4 || self.mlp.sizes[3] != 1 || !macca_nn::fused_grad::supports(hid as usize) {
+        if self.mlp.sizes.len() != 4 || self.mlp.sizes[3] != 1 || !macca_nn::fused_grad::supports(hid) {
             let l = self.rep_forward(ho, act).logsumexp([2], false);
             let term = zero_valued((&l * w).sum(Kind::Float));
             return (l.detach(), term);
         }
-        let s = act.size();
-        let (b, k, a) = (s[1], s[2], s[3]);
-        let (xa, wa, ho) = self.fold_actions(ho, act);
-        let (w2, b2) = self.mlp.layer(1, 0, g);
-        let (w3, b3) = self.mlp.layer(2, 0, g);
-        let v = |t: &Tensor| Vec::<f32>::try_from(t.detach().contiguous().view([-1])).expect("f32 tensor");
-        let inputs = [&ho, &wa, &w2, &b2, &w3, &b3];
-        let [vho, vwa, vw2, vb2, vw3, vb3] = inputs.map(v);
-        let d = macca_nn::fused::HeadDims {
-            groups: g as usize,
-            obs: b as usize,
-            rows_per_obs: k as usize,
-            act: a as usize,
-            hidden: hid as usize,
-        };
-        let p = macca_nn::fused::HeadParams {
-            wa: &vwa,
-            w2: &vw2,
-            b2: &vb2,
-            w3: &vw3,
-            b3: &vb3,
-        };
-        let up = vec![w as f32; (g * b) as usize];
+        let (d, xa, inputs) = self.head_inputs(ho, act);
+        let v = inputs.each_ref().map(to_vec);
+        let up = vec![w as f32; d.groups * d.obs];
+        let threads = tch::get_num_threads().max(1) as usize;
         let (l, gr) = tch::no_grad(|| {
-            macca_nn::fused_grad::head_logsumexp_on(d, &vho, &v(&xa), &p, &up, tch::get_num_threads().max(1) as usize)
+            macca_nn::fused_grad::head_logsumexp_on(d, &v[0], &to_vec(&xa), &head_params(&v), &up, threads)
         });
         // Σ_t <t, ∂t>: its gradient with respect to each input t is ∂t.
         let grads = [gr.ho, gr.wa, gr.w2, gr.b2, gr.w3, gr.b3];
         let mut term: Option<Tensor> = None;
-        for (t, gt) in inputs.into_iter().zip(grads) {
+        for (t, gt) in inputs.iter().zip(grads) {
             let part = (t * Tensor::from_slice(&gt).view(t.size().as_slice())).sum(Kind::Float);
             term = Some(match term {
                 Some(acc) => acc + part,
@@ -218,7 +179,26 @@ impl TwinCritic {
             });
         }
         let term = zero_valued(term.expect("six inputs"));
-        (Tensor::from_slice(&l).view([g, b]), term)
+        (Tensor::from_slice(&l).view([d.groups as i64, d.obs as i64]), term)
+    }
+
+    /// The fused head's inputs for `K` actions per observation: its shapes, the
+    /// standardised actions and `[ho', W_a, W2, b2, w3, b3]` (with their
+    /// gradients; the first layer as in [`TwinCritic::fold_actions`]).
+    fn head_inputs(&self, ho: &Tensor, act: &Tensor) -> (macca_nn::fused::HeadDims, Tensor, [Tensor; 6]) {
+        let s = act.size();
+        let (g, hid) = (ho.size()[0], ho.size()[2]);
+        let (xa, wa, ho) = self.fold_actions(ho, act);
+        let (w2, b2) = self.mlp.layer(1, 0, g);
+        let (w3, b3) = self.mlp.layer(2, 0, g);
+        let d = macca_nn::fused::HeadDims {
+            groups: g as usize,
+            obs: s[1] as usize,
+            rows_per_obs: s[2] as usize,
+            act: s[3] as usize,
+            hidden: hid as usize,
+        };
+        (d, xa, [ho, wa, w2, b2, w3, b3])
     }
 
     pub fn params(&self) -> Vec<&Tensor> {
@@ -367,4 +347,20 @@ pub struct Terms {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mimic: Option<f64>,
     pub q_mean: f64,
+}
+
+/// A tensor's values, copied out (without gradient).
+fn to_vec(t: &Tensor) -> Vec<f32> {
+    Vec::<f32>::try_from(t.detach().contiguous().view([-1])).expect("f32 tensor")
+}
+
+/// The parameters of [`TwinCritic::head_inputs`]' copies `[ho', W_a, W2, b2, w3, b3]`.
+fn head_params(v: &[Vec<f32>; 6]) -> macca_nn::fused::HeadParams<'_> {
+    macca_nn::fused::HeadParams {
+        wa: &v[1],
+        w2: &v[2],
+        b2: &v[3],
+        w3: &v[4],
+        b3: &v[5],
+    }
 }

@@ -49,23 +49,29 @@ fn split_first_layer_equals_the_repeated_batch() {
     assert!(max_abs(&want.get(0), &want.get(1)) > 1e-3);
 }
 
+/// Two critics with the same weights, moved by noise of `scale` from their
+/// initialisation (so the BatchNorm parameters are not trivial).
+fn twin_critics(n: i64, input: i64, hidden: i64, scale: f64) -> (TwinCritic, TwinCritic) {
+    let a = TwinCritic::new(n, input, hidden, true);
+    let b = TwinCritic::new(n, input, hidden, true);
+    tch::no_grad(|| {
+        for t in a.params() {
+            let _ = t
+                .shallow_clone()
+                .g_add_(&(Tensor::randn(t.size(), (Kind::Float, tch::Device::Cpu)) * scale));
+        }
+    });
+    b.copy_from(&a);
+    (a, b)
+}
+
 #[test]
 fn split_first_layer_gradients_and_statistics_equal_the_repeated_batch() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::manual_seed(11);
     // Three agents: both heads are 6 groups, the first heads alone 3.
     let (n, b, k, o, a) = (3, 48, 10, 4, 3);
-    let split = TwinCritic::new(n, o + a, 16, true);
-    let whole = TwinCritic::new(n, o + a, 16, true);
-    // Non-trivial BatchNorm parameters, then the same weights in both critics.
-    tch::no_grad(|| {
-        for t in split.params() {
-            let _ = t
-                .shallow_clone()
-                .g_add_(&(Tensor::randn(t.size(), (Kind::Float, tch::Device::Cpu)) * 0.3));
-        }
-    });
-    whole.copy_from(&split);
+    let (split, whole) = twin_critics(n, o + a, 16, 0.3);
     let opts = (Kind::Float, tch::Device::Cpu);
     let obs = Tensor::randn([n, b, o], opts) * 2.0 - 0.5;
     let act = Tensor::rand([n, b, k, a], opts) * 2.0 - 1.0;
@@ -129,16 +135,7 @@ fn fused_logsumexp_gradients_equal_autograd() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::manual_seed(13);
     let (n, b, k, o, a) = (3, 40, 10, 5, 2);
-    let fused = TwinCritic::new(n, o + a, 64, true);
-    let plain = TwinCritic::new(n, o + a, 64, true);
-    tch::no_grad(|| {
-        for t in fused.params() {
-            let _ = t
-                .shallow_clone()
-                .g_add_(&(Tensor::randn(t.size(), (Kind::Float, tch::Device::Cpu)) * 0.2));
-        }
-    });
-    plain.copy_from(&fused);
+    let (fused, plain) = twin_critics(n, o + a, 64, 0.2);
     let opts = (Kind::Float, tch::Device::Cpu);
     let obs = Tensor::randn([n, b, o], opts) * 2.0 - 0.5;
     let act = Tensor::rand([n, b, k, a], opts) * 2.0 - 1.0;

@@ -23,6 +23,22 @@ pub struct HeadDims {
     pub hidden: usize,
 }
 
+impl HeadDims {
+    /// Panics, naming `what` and the input, unless the inputs have these shapes.
+    pub fn check(&self, ho: &[f32], x: &[f32], p: &HeadParams, what: &str) {
+        let (g, b, k, a, h) = (self.groups, self.obs, self.rows_per_obs, self.act, self.hidden);
+        assert_eq!(ho.len(), g * b * h, "{what}: ho");
+        assert_eq!(x.len(), g * b * k * a, "{what}: x");
+        assert_eq!(p.wa.len(), g * a * h, "{what}: wa");
+        assert_eq!(p.w2.len(), g * h * h, "{what}: w2");
+        assert_eq!(
+            (p.b2.len(), p.w3.len(), p.b3.len()),
+            (g * h, g * h, g),
+            "{what}: b2, w3, b3"
+        );
+    }
+}
+
 /// The head's parameters, row-major: `wa` `[G, A, H]`, `w2` `[G, H, H]` (input
 /// by output), `b2` `[G, H]`, `w3` `[G, H]`, `b3` `[G]`.
 pub struct HeadParams<'a> {
@@ -39,17 +55,9 @@ pub struct HeadParams<'a> {
 /// after every parallel op.) Uses AVX-512 or AVX2 when the processor has them; every path computes
 /// the same sums in the same order, up to fused multiply-adds.
 pub fn head_values(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32]) {
-    let (g, b, k, a, h) = (d.groups, d.obs, d.rows_per_obs, d.act, d.hidden);
-    assert_eq!(ho.len(), g * b * h, "head_values: ho");
-    assert_eq!(x.len(), g * b * k * a, "head_values: x");
-    assert_eq!(p.wa.len(), g * a * h, "head_values: wa");
-    assert_eq!(p.w2.len(), g * h * h, "head_values: w2");
-    assert_eq!(
-        (p.b2.len(), p.w3.len(), p.b3.len()),
-        (g * h, g * h, g),
-        "head_values: b2, w3, b3"
-    );
-    assert_eq!(q.len(), g * b * k, "head_values: q");
+    let (h, k) = (d.hidden, d.rows_per_obs);
+    d.check(ho, x, p, "head_values");
+    assert_eq!(q.len(), d.groups * d.obs * k, "head_values: q");
     #[cfg(target_arch = "x86_64")]
     {
         if h == 64 && std::arch::is_x86_feature_detected!("avx512f") {
@@ -255,7 +263,7 @@ fn values_any(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32])
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// The head computed naively in f64.
@@ -296,15 +304,11 @@ mod tests {
         check_with(h, head_values);
     }
 
-    fn check_with(h: usize, kernel: Kernel) {
-        let d = HeadDims {
-            groups: 3,
-            obs: 7,
-            rows_per_obs: 7,
-            act: 4,
-            hidden: h,
-        };
-        let mut s = 12345u64;
+    /// Inputs `[ho, x, wa, w2, b2, w3, b3]` of shapes `d`, uniform in ± the
+    /// scales `[1, 1, 0.5, w2_scale, 0.1, w3_scale, 0.1]`, from `seed`.
+    pub(crate) fn random_head(d: HeadDims, seed: u64, w2_scale: f32, w3_scale: f32) -> [Vec<f32>; 7] {
+        let (g, b, k, a, h) = (d.groups, d.obs, d.rows_per_obs, d.act, d.hidden);
+        let mut s = seed;
         let mut draw = |n: usize, scale: f32| -> Vec<f32> {
             (0..n)
                 .map(|_| {
@@ -313,26 +317,41 @@ mod tests {
                 })
                 .collect()
         };
-        let (g, b, k, a) = (d.groups, d.obs, d.rows_per_obs, d.act);
-        let ho = draw(g * b * h, 1.0);
-        let x = draw(g * b * k * a, 1.0);
-        let (wa, w2, b2, w3, b3) = (
+        [
+            draw(g * b * h, 1.0),
+            draw(g * b * k * a, 1.0),
             draw(g * a * h, 0.5),
-            draw(g * h * h, 0.2),
+            draw(g * h * h, w2_scale),
             draw(g * h, 0.1),
-            draw(g * h, 0.3),
+            draw(g * h, w3_scale),
             draw(g, 0.1),
-        );
-        let p = HeadParams {
-            wa: &wa,
-            w2: &w2,
-            b2: &b2,
-            w3: &w3,
-            b3: &b3,
+        ]
+    }
+
+    /// The parameters among [`random_head`]'s inputs.
+    pub(crate) fn params_of(v: &[Vec<f32>; 7]) -> HeadParams<'_> {
+        HeadParams {
+            wa: &v[2],
+            w2: &v[3],
+            b2: &v[4],
+            w3: &v[5],
+            b3: &v[6],
+        }
+    }
+
+    fn check_with(h: usize, kernel: Kernel) {
+        let d = HeadDims {
+            groups: 3,
+            obs: 7,
+            rows_per_obs: 7,
+            act: 4,
+            hidden: h,
         };
-        let mut q = vec![0f32; g * b * k];
-        kernel(d, &ho, &x, &p, &mut q);
-        let want = reference(d, &ho, &x, &p);
+        let v = random_head(d, 12345, 0.2, 0.3);
+        let (ho, x, p) = (&v[0], &v[1], params_of(&v));
+        let mut q = vec![0f32; d.groups * d.obs * d.rows_per_obs];
+        kernel(d, ho, x, &p, &mut q);
+        let want = reference(d, ho, x, &p);
         let mut spread = 0f64;
         for (i, (&got, &w)) in q.iter().zip(&want).enumerate() {
             assert!((got as f64 - w).abs() < 1e-4 * (1.0 + w.abs()), "row {i}: {got} vs {w}");

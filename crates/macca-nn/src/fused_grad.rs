@@ -27,6 +27,21 @@ pub struct HeadGrads {
     pub b3: Vec<f32>,
 }
 
+impl HeadGrads {
+    /// Zero gradients for inputs of shapes `d`.
+    fn zeros(d: HeadDims) -> HeadGrads {
+        let (g, b, a, h) = (d.groups, d.obs, d.act, d.hidden);
+        HeadGrads {
+            ho: vec![0f32; g * b * h],
+            wa: vec![0f32; g * a * h],
+            w2: vec![0f32; g * h * h],
+            b2: vec![0f32; g * h],
+            w3: vec![0f32; g * h],
+            b3: vec![0f32; g],
+        }
+    }
+}
+
 /// The hidden widths [`head_logsumexp`] takes.
 pub fn supports(hidden: usize) -> bool {
     hidden == 64
@@ -87,14 +102,7 @@ pub fn head_logsumexp_on(
         out
     });
     let mut l = Vec::with_capacity(d.groups * b);
-    let mut gr = HeadGrads {
-        ho: Vec::new(),
-        wa: Vec::new(),
-        w2: Vec::new(),
-        b2: Vec::new(),
-        w3: Vec::new(),
-        b3: Vec::new(),
-    };
+    let mut gr = HeadGrads::zeros(HeadDims { groups: 0, ..d });
     for (pl, pg) in parts {
         l.extend(pl);
         gr.ho.extend(pg.ho);
@@ -108,19 +116,10 @@ pub fn head_logsumexp_on(
 }
 
 fn head_logsumexp_one(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]) -> (Vec<f32>, HeadGrads) {
-    let (g, b, k, a, h) = (d.groups, d.obs, d.rows_per_obs, d.act, d.hidden);
-    assert!(supports(h), "head_logsumexp: hidden width {h}");
-    assert!(k > 0, "head_logsumexp: no rows per observation");
-    assert_eq!(ho.len(), g * b * h, "head_logsumexp: ho");
-    assert_eq!(x.len(), g * b * k * a, "head_logsumexp: x");
-    assert_eq!(p.wa.len(), g * a * h, "head_logsumexp: wa");
-    assert_eq!(p.w2.len(), g * h * h, "head_logsumexp: w2");
-    assert_eq!(
-        (p.b2.len(), p.w3.len(), p.b3.len()),
-        (g * h, g * h, g),
-        "head_logsumexp: b2, w3, b3"
-    );
-    assert_eq!(w.len(), g * b, "head_logsumexp: w");
+    assert!(supports(d.hidden), "head_logsumexp: hidden width {}", d.hidden);
+    assert!(d.rows_per_obs > 0, "head_logsumexp: no rows per observation");
+    d.check(ho, x, p, "head_logsumexp");
+    assert_eq!(w.len(), d.groups * d.obs, "head_logsumexp: w");
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {
@@ -206,14 +205,7 @@ mod avx512 {
     pub(super) unsafe fn lse64(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]) -> (Vec<f32>, HeadGrads) {
         let (g, b, k, a) = (d.groups, d.obs, d.rows_per_obs, d.act);
         let mut l = vec![0f32; g * b];
-        let mut gr = HeadGrads {
-            ho: vec![0f32; g * b * H],
-            wa: vec![0f32; g * a * H],
-            w2: vec![0f32; g * H * H],
-            b2: vec![0f32; g * H],
-            w3: vec![0f32; g * H],
-            b3: vec![0f32; g],
-        };
+        let mut gr = HeadGrads::zeros(d);
         let mut h1 = vec![0f32; k * H];
         let mut h2 = vec![0f32; k * H];
         let mut m1 = vec![0u64; k];
@@ -264,13 +256,8 @@ mod avx512 {
                     q[r] = _mm512_reduce_add_ps(out) + b3;
                 }
                 // logsumexp and the softmax weights of the rows.
-                let m = q.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-                let mut s = 0f32;
-                for v in q.iter_mut() {
-                    *v = (*v - m).exp();
-                    s += *v;
-                }
-                l[o] = m + s.ln();
+                let s;
+                (l[o], s) = super::exp_shifted(&mut q);
                 let wo = w[o] / s;
                 // Backward, row by row.
                 let mut gho = [zero; V];
@@ -352,6 +339,18 @@ unsafe fn lse_avx2<const H: usize>(
     lse::<H>(d, ho, x, p, w)
 }
 
+/// Replaces `q` by `exp(q - max q)`; returns `log Σ exp q` and the sum of the new `q`.
+#[inline(always)]
+fn exp_shifted(q: &mut [f32]) -> (f32, f32) {
+    let m = q.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let mut s = 0f32;
+    for v in q.iter_mut() {
+        *v = (*v - m).exp();
+        s += *v;
+    }
+    (m + s.ln(), s)
+}
+
 fn row<const H: usize>(s: &[f32], i: usize) -> &[f32; H] {
     s[i * H..(i + 1) * H].try_into().expect("a row of H")
 }
@@ -369,14 +368,7 @@ fn lse<const H: usize>(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[
     const { assert!(H <= 256, "unit indices are bytes") };
     let (g, b, k, a) = (d.groups, d.obs, d.rows_per_obs, d.act);
     let mut l = vec![0f32; g * b];
-    let mut gr = HeadGrads {
-        ho: vec![0f32; g * b * H],
-        wa: vec![0f32; g * a * H],
-        w2: vec![0f32; g * H * H],
-        b2: vec![0f32; g * H],
-        w3: vec![0f32; g * H],
-        b3: vec![0f32; g],
-    };
+    let mut gr = HeadGrads::zeros(d);
     // One observation's rows: hidden activations, their active units, values.
     let mut h1 = vec![0f32; k * H];
     let mut h2 = vec![0f32; k * H];
@@ -441,13 +433,8 @@ fn lse<const H: usize>(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[
                 q[r] = out + b3;
             }
             // logsumexp and the softmax weights of the rows.
-            let m = q.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-            let mut s = 0f32;
-            for v in q.iter_mut() {
-                *v = (*v - m).exp();
-                s += *v;
-            }
-            l[o] = m + s.ln();
+            let s;
+            (l[o], s) = exp_shifted(&mut q);
             let wo = w[o] / s;
             // Backward, row by row.
             let gho = row_mut::<H>(&mut gr.ho, o);
@@ -580,35 +567,12 @@ mod tests {
             act: 2,
             hidden: 64,
         };
-        let mut s = 987u64;
-        let mut draw = |n: usize, scale: f32| -> Vec<f32> {
-            (0..n)
-                .map(|_| {
-                    s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                    ((s >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 2.0 * scale
-                })
-                .collect()
-        };
-        let (g, b, k, a, h) = (d.groups, d.obs, d.rows_per_obs, d.act, d.hidden);
-        let ho = draw(g * b * h, 1.0);
-        let x = draw(g * b * k * a, 1.0);
-        let (wa, w2, b2, w3, b3) = (
-            draw(g * a * h, 0.5),
-            draw(g * h * h, 0.3),
-            draw(g * h, 0.1),
-            draw(g * h, 1.0),
-            draw(g, 0.1),
-        );
-        let w = draw(g * b, 1.0);
-        let p = HeadParams {
-            wa: &wa,
-            w2: &w2,
-            b2: &b2,
-            w3: &w3,
-            b3: &b3,
-        };
-        let (l, gr) = kernel(d, &ho, &x, &p, &w);
-        let (want_l, want) = reference(d, &ho, &x, &p, &w);
+        let v = crate::fused::tests::random_head(d, 987, 0.3, 1.0);
+        let (ho, x, p) = (&v[0], &v[1], crate::fused::tests::params_of(&v));
+        // Upstream gradients of both signs.
+        let w: Vec<f32> = (0..d.groups * d.obs).map(|i| (i as f32 * 0.77).sin()).collect();
+        let (l, gr) = kernel(d, ho, x, &p, &w);
+        let (want_l, want) = reference(d, ho, x, &p, &w);
         let close = |got: &[f32], want: &[f64], what: &str| {
             assert_eq!(got.len(), want.len(), "{what}");
             let scale = want.iter().fold(0f64, |m, v| m.max(v.abs()));
