@@ -195,9 +195,10 @@ pub fn mask_report(model: &CausalModel, data: &Prepared, snapshots: Vec<Snapshot
     })
 }
 
-/// Where a fit with a run directory stands at its last checkpoint
-/// (`fit-state.json`, written before the model's checkpoint, so it may be one
-/// checkpoint ahead of the model after a kill; [`resume_fit`] then follows the model).
+/// Where a fit with a run directory stands at its last checkpoint (in the
+/// checkpoint file; in fits before it, `fit-state.json`, written before the
+/// model's files, so it may be one checkpoint ahead of them after a kill, and
+/// [`resume_fit`] then follows the model).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 struct FitState {
     step: usize,
@@ -212,8 +213,83 @@ fn seed_fit_step(seed: u64, k: usize) {
     macca_nn::seed_step(seed ^ 0xCA05_A1F1_7000_0000, k);
 }
 
-/// The resume state of a run.
+/// The resume state of a run (a copy to read of what the checkpoint file holds).
 pub const FIT_STATE_FILE: &str = "fit-state.json";
+/// The fit's checkpoint: the model's tensors, its optimiser's and the fit state,
+/// in one file renamed into place once complete, so that a kill at any moment
+/// leaves the old checkpoint or the new one.
+pub const FIT_CHECKPOINT_FILE: &str = "fit-checkpoint.safetensors";
+/// The entry of the checkpoint file that holds [`FitMeta`] as JSON bytes.
+const FIT_META_TENSOR: &str = "fit.meta";
+/// The prefix of the model's tensors in the checkpoint file.
+const MODEL_PREFIX: &str = "causal";
+
+/// What the checkpoint file records beside the tensors.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct FitMeta {
+    state: FitState,
+    config: CausalConfig,
+    env: String,
+    tier: String,
+}
+
+/// Writes the checkpoint file of `dir` (see [`FIT_CHECKPOINT_FILE`]).
+fn write_checkpoint(dir: &Path, model: &CausalModel, state: &FitState) -> Result<(), CausalError> {
+    let (env, tier) = model.origin();
+    let meta = FitMeta {
+        state: state.clone(),
+        config: model.cfg.clone(),
+        env: env.to_string(),
+        tier: tier.to_string(),
+    };
+    let text = serde_json::to_string(&meta).expect("fit meta serialises");
+    let mut tensors = model.state(MODEL_PREFIX);
+    tensors.push((FIT_META_TENSOR.to_string(), Tensor::from_slice(text.as_bytes())));
+    let path = dir.join(FIT_CHECKPOINT_FILE);
+    let tmp = dir.join(format!(".{FIT_CHECKPOINT_FILE}.tmp-{}", std::process::id()));
+    Tensor::write_safetensors(&tensors, &tmp).map_err(|e| CausalError::io(&path, e))?;
+    std::fs::rename(&tmp, &path).map_err(|e| CausalError::io(&path, e))
+}
+
+/// Reads the checkpoint file of `out` into a model built for `ds` / `data` with
+/// `cfg`, refusing one of another configuration or dataset.
+fn read_checkpoint(
+    out: &Path,
+    ds: &Dataset,
+    data: &Prepared,
+    cfg: &CausalConfig,
+) -> Result<(CausalModel, FitState), CausalError> {
+    let path = out.join(FIT_CHECKPOINT_FILE);
+    let tensors: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&path)
+        .map_err(|e| CausalError::io(&path, e))?
+        .into_iter()
+        .collect();
+    let meta_t = tensors
+        .get(FIT_META_TENSOR)
+        .ok_or_else(|| CausalError::Mismatch(format!("{}: tensor '{FIT_META_TENSOR}' missing", path.display())))?;
+    let bytes = Vec::<u8>::try_from(meta_t).map_err(|e| CausalError::io(&path, e))?;
+    let meta: FitMeta = serde_json::from_slice(&bytes)
+        .map_err(|e| CausalError::Mismatch(format!("{}: tensor '{FIT_META_TENSOR}': {e}", path.display())))?;
+    if meta.config != *cfg || (meta.env.as_str(), meta.tier.as_str()) != (ds.card.env.as_str(), ds.card.tier.as_str()) {
+        return Err(CausalError::Mismatch(format!(
+            "{}: the checkpoint is from another configuration or dataset than this fit; use another --out or \
+             --overwrite",
+            out.display()
+        )));
+    }
+    let mut model = CausalModel::for_dataset(&ds.card, data, cfg)?;
+    model.restore_state(MODEL_PREFIX, &tensors, &path)?;
+    if model.steps_done() != meta.state.step || meta.state.step > cfg.steps {
+        return Err(CausalError::Mismatch(format!(
+            "{}: the model is at step {} and the fit state at step {} (of {}); use --overwrite",
+            path.display(),
+            model.steps_done(),
+            meta.state.step,
+            cfg.steps
+        )));
+    }
+    Ok((model, meta.state))
+}
 
 /// Trains a causal model on `ds` for `cfg.steps` steps of `cfg.batch_size`
 /// transitions drawn uniformly with replacement (step `k` draws from the
@@ -234,11 +310,11 @@ pub fn fit(
         Some(dir) => {
             std::fs::create_dir_all(dir).map_err(|e| CausalError::io(dir, e))?;
             // An older unfinished fit there is no longer resumable once its metrics go.
-            match std::fs::remove_file(dir.join(FIT_STATE_FILE)) {
-                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
-                    return Err(CausalError::io(&dir.join(FIT_STATE_FILE), e))
+            for f in [FIT_CHECKPOINT_FILE, FIT_STATE_FILE] {
+                match std::fs::remove_file(dir.join(f)) {
+                    Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(CausalError::io(&dir.join(f), e)),
+                    _ => {}
                 }
-                _ => {}
             }
             let p = dir.join(METRICS_FILE);
             Some(std::io::BufWriter::new(
@@ -252,7 +328,7 @@ pub fn fit(
 
 /// Whether run directory `dir` holds an unfinished fit that [`resume_fit`] can continue.
 pub fn resumable(dir: &Path) -> bool {
-    dir.join(FIT_STATE_FILE).is_file() && !dir.join(MASKS_FILE).is_file()
+    (dir.join(FIT_CHECKPOINT_FILE).is_file() || dir.join(FIT_STATE_FILE).is_file()) && !dir.join(MASKS_FILE).is_file()
 }
 
 /// Continues the fit in run directory `out` from its last checkpoint, to the
@@ -266,6 +342,18 @@ pub fn resume_fit(
 ) -> Result<FitResult, CausalError> {
     cfg.validate()?;
     let data = Prepared::new(ds)?;
+    let (model, state) = if out.join(FIT_CHECKPOINT_FILE).is_file() {
+        macca_envs::io::remove_stale_temporaries(out);
+        read_checkpoint(out, ds, &data, cfg)?
+    } else {
+        read_split_checkpoint(out, ds, cfg)?
+    };
+    resume_from(&data, cfg, out, model, state, progress)
+}
+
+/// The checkpoint of fits written before the checkpoint file: `fit-state.json`
+/// and the model's files, checked against each other.
+fn read_split_checkpoint(out: &Path, ds: &Dataset, cfg: &CausalConfig) -> Result<(CausalModel, FitState), CausalError> {
     let sp = out.join(FIT_STATE_FILE);
     let text = std::fs::read_to_string(&sp).map_err(|e| CausalError::io(&sp, e))?;
     let state: FitState = serde_json::from_str(&text)
@@ -292,6 +380,19 @@ pub fn resume_fit(
     let mut state = state;
     state.snapshots.retain(|sn| sn.step <= at);
     state.step = at;
+    Ok((model, state))
+}
+
+/// Continues a fit from `model` and `state` read from `out`'s checkpoint.
+fn resume_from(
+    data: &Prepared,
+    cfg: &CausalConfig,
+    out: &Path,
+    model: CausalModel,
+    state: FitState,
+    progress: &mut dyn FitProgress,
+) -> Result<FitResult, CausalError> {
+    let at = state.step;
     // metrics.jsonl up to the checkpoint, then appended to.
     let mp = out.join(METRICS_FILE);
     let old = match std::fs::read_to_string(&mp) {
@@ -319,7 +420,7 @@ pub fn resume_fit(
         .map_err(|e| CausalError::io(&mp, e))?;
     progress.note(&format!("resuming at step {at} of {}", cfg.steps));
     run_steps(
-        &data,
+        data,
         cfg,
         model,
         Some(out),
@@ -355,7 +456,8 @@ fn run_steps(
             StepMetrics::default(),
         ),
     };
-    // The fit state first, then the model (whose sidecar is written last).
+    // The checkpoint file, then its copies to read: the fit state and the model's
+    // files (whose sidecar is written last).
     let checkpoint = |model: &CausalModel, dir: &Path, seconds: f64, snaps: &[Snapshot], last: &StepMetrics| {
         let st = FitState {
             step: model.steps_done(),
@@ -363,6 +465,7 @@ fn run_steps(
             snapshots: snaps.to_vec(),
             last: *last,
         };
+        write_checkpoint(dir, model, &st)?;
         write_atomic(
             &dir.join(FIT_STATE_FILE),
             serde_json::to_string(&st).expect("fit state serialises").as_bytes(),
@@ -449,6 +552,7 @@ fn run_steps(
         text.push('\n');
         write_atomic(&dir.join(MASKS_FILE), text.as_bytes())?;
         let _ = std::fs::remove_file(dir.join(FIT_STATE_FILE));
+        let _ = std::fs::remove_file(dir.join(FIT_CHECKPOINT_FILE));
     }
     Ok(FitResult {
         model,
