@@ -243,6 +243,10 @@ pub struct SweepArgs {
     /// Runs trained at once (each its own process, one libtorch thread each by default).
     #[arg(long, default_value_t = 1)]
     pub workers: usize,
+    /// Print where each run of the grid stands (finished with its final score, at a
+    /// checkpoint, not started) and train nothing.
+    #[arg(long)]
+    pub status: bool,
 }
 
 #[derive(Deserialize)]
@@ -366,7 +370,6 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
             )));
         }
     }
-    std::fs::create_dir_all(&grid.out).map_err(|e| anyhow::anyhow!("{}: {e}", grid.out.display()))?;
     let results = grid.out.join("results.jsonl");
     let total = jobs.len();
     let mut todo: Vec<(String, Vec<String>)> = Vec::new();
@@ -379,6 +382,11 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
             todo.push((out, argv));
         }
     }
+    if args.status {
+        print_status(&finished, &todo)?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    std::fs::create_dir_all(&grid.out).map_err(|e| anyhow::anyhow!("{}: {e}", grid.out.display()))?;
     record_finished(&results, &finished)?;
     say!(
         "sweep: {total} runs, {} finished, {} to train, {} at a time",
@@ -449,6 +457,37 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
             failures[0]
         ))
     }
+}
+
+/// `macca sweep --status`: a line per run, then the totals.
+fn print_status(finished: &[String], todo: &[(String, Vec<String>)]) -> Result<()> {
+    for out in finished {
+        let s = macca_learn::run::read_summary(Path::new(out))?;
+        say!("{out}: finished, final score {}", fmt_score(s.final_score));
+    }
+    let mut partial = 0;
+    for (out, _) in todo {
+        // The checkpoint's meta, as its copy to read records it.
+        let meta = Path::new(out).join(macca_learn::run::CHECKPOINT_META);
+        let round = std::fs::read_to_string(&meta)
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|v| v["round"].as_u64());
+        match round {
+            Some(r) => {
+                partial += 1;
+                say!("{out}: at its checkpoint of round {r}, resumes from there");
+            }
+            None => say!("{out}: not started"),
+        }
+    }
+    say!(
+        "sweep status: {} runs, {} finished, {partial} at a checkpoint, {} not started",
+        finished.len() + todo.len(),
+        finished.len(),
+        todo.len() - partial
+    );
+    Ok(())
 }
 
 #[derive(Args)]

@@ -565,8 +565,47 @@ fn train_resume_sweep_table_and_bad_inputs() {
         ),
     )
     .unwrap();
+    // --status reports and trains nothing (writes nothing either).
+    let o = macca(&["sweep", grid.to_str().unwrap(), "--status"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stdout(&o).contains("not started")
+            && stdout(&o).contains("1 runs, 0 finished, 0 at a checkpoint, 1 not started"),
+        "{}",
+        stdout(&o)
+    );
+    assert!(!sweep_out.exists());
+    // The run stopped at a checkpoint (as a killed sweep leaves it), then the sweep resumes it.
+    let job = sweep_out.join("cn-random").join("maicq-team").join("seed0");
+    let mut argv = vec![
+        "train",
+        "--algo",
+        "maicq",
+        "--reward",
+        "team",
+        "--dataset",
+        data.to_str().unwrap(),
+    ];
+    argv.extend(["--seed", "0", "--out", job.to_str().unwrap(), "--stop-after", "5"]);
+    for kv in ["rounds=10", "eval_every=5", "batch=64", "eval_episodes=3"] {
+        argv.extend(["--set", kv]);
+    }
+    let o = macca(&argv);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = macca(&["sweep", grid.to_str().unwrap(), "--status"]);
+    assert!(
+        stdout(&o).contains("at its checkpoint of round 5") && stdout(&o).contains("0 finished, 1 at a checkpoint"),
+        "{}",
+        stdout(&o)
+    );
     let o = macca(&["sweep", grid.to_str().unwrap(), "--workers", "1"]);
     assert!(o.status.success(), "{}{}", stdout(&o), stderr(&o));
+    let o = macca(&["sweep", grid.to_str().unwrap(), "--status"]);
+    assert!(
+        stdout(&o).contains("maicq-team/seed0: finished, final score"),
+        "{}",
+        stdout(&o)
+    );
     let results = std::fs::read_to_string(sweep_out.join("results.jsonl")).unwrap();
     assert_eq!(results.lines().count(), 1, "{results}");
     let o = macca(&["sweep", grid.to_str().unwrap()]);
