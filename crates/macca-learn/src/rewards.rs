@@ -74,6 +74,10 @@ impl RewardSource {
                                 m.check_dataset(&ds.card, "the dataset")?;
                                 m
                             }
+                            // A fit stopped at one of its checkpoints (the run kept it).
+                            Some(dir) if macca_causal::resumable(dir) => {
+                                macca_causal::resume_fit(ds, &ccfg, dir, progress)?.model
+                            }
                             _ => macca_causal::fit(ds, &ccfg, causal_dir, progress)?.model,
                         };
                         let r = fitted.assign_all(&data.state, &data.joint_action)?;

@@ -405,7 +405,21 @@ pub fn train(
             }
             saved = read_checkpoint(dir)?;
         }
-        if saved.is_some() {
+        // A TCB run stopped while fitting its causal model, or after the fit but
+        // before its first learner checkpoint, keeps causal/: RewardSource resumes
+        // the fit from its checkpoint, or takes the fitted model.
+        let fit_dir = dir.join("causal");
+        let keeps_fit = saved.is_none()
+            && !opts.fresh
+            && cfg.reward == RewardMode::Macca
+            && cfg.schedule == Schedule::Tcb
+            && (macca_causal::resumable(&fit_dir)
+                || fit_dir.join("model.json").is_file() && fit_dir.join("masks.json").is_file())
+            && std::fs::read_to_string(&cp)
+                .ok()
+                .and_then(|t| serde_json::from_str::<RunConfig>(&t).ok())
+                .is_some_and(|old| old == run_cfg);
+        if saved.is_some() || keeps_fit {
             macca_envs::io::remove_stale_temporaries(dir);
             macca_envs::io::remove_stale_temporaries(&dir.join("causal"));
         } else {

@@ -127,6 +127,80 @@ fn split_first_layer_gradients_and_statistics_equal_the_repeated_batch() {
     }
 }
 
+/// Records the notes of a run.
+#[derive(Default)]
+struct Notes(Vec<String>);
+impl macca_learn::TrainProgress for Notes {
+    fn round(&mut self, _: usize, _: usize) {}
+    fn eval(&mut self, _: &macca_learn::run::EvalRow) {}
+    fn note(&mut self, msg: &str) {
+        self.0.push(msg.to_string());
+    }
+}
+
+/// Stops a causal fit after its checkpoint of step `at`.
+struct StopFitAt(usize);
+impl macca_causal::FitProgress for StopFitAt {
+    fn stop_after_checkpoint(&mut self, step: usize) -> bool {
+        step == self.0
+    }
+}
+
+/// A TCB run stopped while fitting its causal model (before any learner
+/// checkpoint) resumes the fit from its checkpoint, to the uninterrupted run's numbers.
+#[test]
+fn a_tcb_run_stopped_in_its_fit_resumes_the_fit() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = std::env::temp_dir().join(format!("macca-tcb-resume-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let ds = tiny_cn(&tmp.join("data"));
+    let mut cfg = TrainConfig::for_task(Algo::Omar, RewardMode::Macca, "cn", "random");
+    cfg.schedule = macca_learn::Schedule::Tcb;
+    cfg.rounds = 10;
+    cfg.batch = 64;
+    cfg.eval_every = 5;
+    cfg.eval_episodes = 3;
+    cfg.causal.steps = 40;
+    cfg.causal.checkpoint_every = 10;
+    cfg.causal.batch_size = 64;
+    cfg.causal.hidden = 32;
+    cfg.causal.mask_hidden = 32;
+    cfg.causal.snapshot_rows = 64;
+    let run = |out: &std::path::Path, notes: &mut Notes| {
+        let mut env = macca_nn::behaviour::env_with_prey(&Scenario::from_id("cn").unwrap(), 3, 0, None).unwrap();
+        let opts = RunOptions {
+            out: Some(out),
+            dataset_label: "tiny".into(),
+            fresh: false,
+            stop_after: None,
+        };
+        macca_learn::train(&ds, &cfg, &mut env, &opts, notes).unwrap()
+    };
+    let (whole, split) = (tmp.join("whole"), tmp.join("split"));
+    let a = run(&whole, &mut Notes::default());
+    // The split run as a kill during its fit leaves it: its config.json, and the
+    // fit stopped at its checkpoint of step 20 (the fit's seed is the run's).
+    run(&split, &mut Notes::default());
+    for f in ["metrics.jsonl", "summary.json", "actors.safetensors"] {
+        std::fs::remove_file(split.join(f)).unwrap();
+    }
+    std::fs::remove_dir_all(split.join("causal")).unwrap();
+    let mut ccfg = cfg.causal.clone();
+    ccfg.seed = cfg.seed;
+    let e = macca_causal::fit(&ds, &ccfg, Some(&split.join("causal")), &mut StopFitAt(20)).err().unwrap();
+    assert!(matches!(e, macca_causal::CausalError::Interrupted(_)), "{e}");
+    let mut notes = Notes::default();
+    let b = run(&split, &mut notes);
+    assert!(
+        notes.0.iter().any(|n| n.contains("resuming at step 20 of 40")),
+        "the fit resumed: {:?}",
+        notes.0
+    );
+    assert_eq!((a.final_return, a.best_return), (b.final_return, b.best_return));
+    assert_eq!(a.causal, b.causal);
+    let _ = std::fs::remove_dir_all(&tmp);
+}
+
 /// CQL's logsumexp over sampled actions, fused with its backward pass: the same
 /// values, gradients of every parameter and running statistics as autograd
 /// through `rep_forward`.
