@@ -219,6 +219,18 @@ pub const FIT_STATE_FILE: &str = "fit-state.json";
 /// in one file renamed into place once complete, so that a kill at any moment
 /// leaves the old checkpoint or the new one.
 pub const FIT_CHECKPOINT_FILE: &str = "fit-checkpoint.safetensors";
+/// The files of a fit's run directory that are written through temporary files
+/// (the model's weights and optimiser state as `.model.tmp-PID.safetensors`, `.optim.tmp-…`).
+pub const RUN_FILES: [&str; 8] = [
+    FIT_CHECKPOINT_FILE,
+    FIT_STATE_FILE,
+    METRICS_FILE,
+    MASKS_FILE,
+    "model",
+    "optim",
+    "model.json",
+    "config.toml",
+];
 /// The entry of the checkpoint file that holds [`FitMeta`] as JSON bytes.
 const FIT_META_TENSOR: &str = "fit.meta";
 /// The prefix of the model's tensors in the checkpoint file.
@@ -231,6 +243,8 @@ struct FitMeta {
     config: CausalConfig,
     env: String,
     tier: String,
+    /// libtorch's thread count (the numbers are reproducible for a fixed count).
+    threads: usize,
 }
 
 /// Writes the checkpoint file of `dir` (see [`FIT_CHECKPOINT_FILE`]).
@@ -241,6 +255,7 @@ fn write_checkpoint(dir: &Path, model: &CausalModel, state: &FitState) -> Result
         config: model.cfg.clone(),
         env: env.to_string(),
         tier: tier.to_string(),
+        threads: tch::get_num_threads().max(1) as usize,
     };
     let text = serde_json::to_string(&meta).expect("fit meta serialises");
     let mut tensors = model.state(MODEL_PREFIX);
@@ -248,7 +263,7 @@ fn write_checkpoint(dir: &Path, model: &CausalModel, state: &FitState) -> Result
     let path = dir.join(FIT_CHECKPOINT_FILE);
     let tmp = dir.join(format!(".{FIT_CHECKPOINT_FILE}.tmp-{}", std::process::id()));
     Tensor::write_safetensors(&tensors, &tmp).map_err(|e| CausalError::io(&path, e))?;
-    std::fs::rename(&tmp, &path).map_err(|e| CausalError::io(&path, e))
+    macca_envs::io::sync_and_rename(&tmp, &path).map_err(|e| CausalError::io(&path, e))
 }
 
 /// Reads the checkpoint file of `out` into a model built for `ds` / `data` with
@@ -275,6 +290,16 @@ fn read_checkpoint(
             "{}: the checkpoint is from another configuration or dataset than this fit; use another --out or \
              --overwrite",
             out.display()
+        )));
+    }
+    let now = tch::get_num_threads().max(1) as usize;
+    if meta.threads != now {
+        return Err(CausalError::Mismatch(format!(
+            "{}: field threads: the fit was started with {} libtorch thread(s) and would resume with {now}, \
+             which changes its numbers; resume with --threads {}, or use --overwrite",
+            path.display(),
+            meta.threads,
+            meta.threads
         )));
     }
     let mut model = CausalModel::for_dataset(&ds.card, data, cfg)?;
@@ -343,7 +368,7 @@ pub fn resume_fit(
     cfg.validate()?;
     let data = Prepared::new(ds)?;
     let (model, state) = if out.join(FIT_CHECKPOINT_FILE).is_file() {
-        macca_envs::io::remove_stale_temporaries(out);
+        macca_envs::io::remove_stale_temporaries(out, &RUN_FILES);
         read_checkpoint(out, ds, &data, cfg)?
     } else {
         read_split_checkpoint(out, ds, cfg)?

@@ -841,8 +841,8 @@ impl CausalModel {
         let otmp = dir.join(format!(".optim.tmp-{}.safetensors", std::process::id()));
         Tensor::write_safetensors(&self.opt.state("adam"), &otmp).map_err(|e| CausalError::io(&opath, e))?;
         let digests = [file_digest(&tmp)?, file_digest(&otmp)?];
-        std::fs::rename(&tmp, &path).map_err(|e| CausalError::io(&path, e))?;
-        std::fs::rename(&otmp, &opath).map_err(|e| CausalError::io(&opath, e))?;
+        macca_envs::io::sync_and_rename(&tmp, &path).map_err(|e| CausalError::io(&path, e))?;
+        macca_envs::io::sync_and_rename(&otmp, &opath).map_err(|e| CausalError::io(&opath, e))?;
         let side = Sidecar {
             format: SIDECAR_FORMAT.into(),
             version: SIDECAR_VERSION,

@@ -37,6 +37,14 @@ fn an_interrupted_fit_resumes_to_the_same_numbers() {
     };
     let e = resume_fit(&ds, &other, &split, &mut NoProgress).err().unwrap();
     assert!(matches!(e, CausalError::Mismatch(_)), "{e}");
+    // So is another thread count, which would change the numbers.
+    set_threads(2);
+    let e = resume_fit(&ds, &cfg, &split, &mut NoProgress).err().unwrap();
+    set_threads(1);
+    assert!(
+        matches!(e, CausalError::Mismatch(_)) && e.to_string().contains("resume with --threads 1"),
+        "{e}"
+    );
     let b = resume_fit(&ds, &cfg, &split, &mut NoProgress).unwrap();
     assert_eq!(a.masks, b.masks, "masks.json differs after resuming");
     assert_eq!(a.last, b.last);

@@ -467,16 +467,10 @@ fn print_status(finished: &[String], todo: &[(String, Vec<String>)]) -> Result<(
     }
     let mut partial = 0;
     for (out, _) in todo {
-        // The checkpoint's meta, as its copy to read records it.
-        let meta = Path::new(out).join(macca_learn::run::CHECKPOINT_META);
-        let round = std::fs::read_to_string(&meta)
-            .ok()
-            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-            .and_then(|v| v["round"].as_u64());
-        match round {
+        match macca_learn::run::checkpoint_round(Path::new(out)) {
             Some(r) => {
                 partial += 1;
-                say!("{out}: at its checkpoint of round {r}, resumes from there");
+                say!("{out}: at its checkpoint of round {r}");
             }
             None => say!("{out}: not started"),
         }

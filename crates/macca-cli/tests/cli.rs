@@ -592,6 +592,8 @@ fn train_resume_sweep_table_and_bad_inputs() {
     }
     let o = macca(&argv);
     assert!(o.status.success(), "{}", stderr(&o));
+    // (The round comes from the checkpoint file itself, not its copy checkpoint.json.)
+    std::fs::remove_file(job.join("checkpoint.json")).unwrap();
     let o = macca(&["sweep", grid.to_str().unwrap(), "--status"]);
     assert!(
         stdout(&o).contains("at its checkpoint of round 5") && stdout(&o).contains("0 finished, 1 at a checkpoint"),

@@ -34,11 +34,25 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), EnvError> {
     result.map_err(io_err)
 }
 
-/// Removes the temporary files a killed writer left in `dir` (`.NAME.tmp-PID...`,
-/// from [`write_atomic`] and the checkpoint writers) whose process is no longer
-/// running, and returns how many. Only where `/proc` can tell (Linux); elsewhere
-/// it removes nothing.
-pub fn remove_stale_temporaries(dir: &Path) -> usize {
+/// Flushes the finished temporary file `tmp` to disk and renames it to `path`
+/// (so that a crash leaves the old file or the whole new one); on an error,
+/// removes `tmp`.
+pub fn sync_and_rename(tmp: &Path, path: &Path) -> std::io::Result<()> {
+    let result = std::fs::File::open(tmp)
+        .and_then(|f| f.sync_all())
+        .and_then(|()| std::fs::rename(tmp, path));
+    if result.is_err() {
+        let _ = std::fs::remove_file(tmp);
+    }
+    result
+}
+
+/// Removes the temporary files a killed writer left in `dir` whose process is no
+/// longer running, and returns how many: files named `.NAME.tmp-PID...` (as
+/// [`write_atomic`] and the checkpoint writers name them) for the `names` given.
+/// Only where `/proc` can tell (Linux; one host: a writer on another host sharing
+/// the directory is not seen); elsewhere it removes nothing.
+pub fn remove_stale_temporaries(dir: &Path, names: &[&str]) -> usize {
     if !Path::new("/proc/self").exists() {
         return 0;
     }
@@ -46,10 +60,10 @@ pub fn remove_stale_temporaries(dir: &Path) -> usize {
     let mut removed = 0;
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
-        let Some(at) = name.find(".tmp-").filter(|_| name.starts_with('.')) else {
+        let Some(rest) = names.iter().find_map(|n| name.strip_prefix(&format!(".{n}.tmp-"))) else {
             continue;
         };
-        let pid: String = name[at + 5..].chars().take_while(|c| c.is_ascii_digit()).collect();
+        let pid: String = rest.chars().take_while(|c| c.is_ascii_digit()).collect();
         let alive = pid.is_empty() || Path::new("/proc").join(&pid).exists();
         if !alive && e.file_type().is_ok_and(|t| t.is_file()) && std::fs::remove_file(e.path()).is_ok() {
             removed += 1;
@@ -86,10 +100,20 @@ mod tests {
         // Above Linux's largest pid_max, so no process has it.
         let dead = ".checkpoint.safetensors.tmp-9999999999";
         let dead_model = ".model.tmp-9999999999.safetensors";
-        for f in [own.as_str(), dead, dead_model, ".b.tmp-", "c.tmp-9999999999", "d.json"] {
+        // Not among the names given: kept whatever its pid.
+        let other = ".notes.txt.tmp-9999999999";
+        for f in [
+            own.as_str(),
+            dead,
+            dead_model,
+            ".b.tmp-",
+            "c.tmp-9999999999",
+            "d.json",
+            other,
+        ] {
             std::fs::write(dir.join(f), b"x").unwrap();
         }
-        let removed = remove_stale_temporaries(&dir);
+        let removed = remove_stale_temporaries(&dir, &["a.json", "checkpoint.safetensors", "model", "b", "c"]);
         let mut left: Vec<String> = std::fs::read_dir(&dir)
             .unwrap()
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
@@ -102,11 +126,12 @@ mod tests {
                 ".b.tmp-".into(),
                 "c.tmp-9999999999".into(),
                 "d.json".into(),
+                other.into(),
             ];
             want.sort();
             assert_eq!(left, want);
         } else {
-            assert_eq!((removed, left.len()), (0, 6));
+            assert_eq!((removed, left.len()), (0, 7));
         }
         std::fs::remove_dir_all(&dir).unwrap();
     }

@@ -132,7 +132,8 @@ impl TwinCritic {
     /// tensors. The input BatchNorm's statistics and running averages move as in
     /// [`TwinCritic::rep_forward`].
     pub fn rep_values(&self, ho: &Tensor, act: &Tensor) -> Tensor {
-        if self.mlp.sizes.len() != 4 || self.mlp.sizes[3] != 1 {
+        let sz = &self.mlp.sizes;
+        if sz.len() != 4 || sz[3] != 1 || sz[2] != sz[1] {
             return tch::no_grad(|| self.rep_forward(ho, act));
         }
         tch::no_grad(|| {
@@ -156,7 +157,8 @@ impl TwinCritic {
     pub fn rep_logsumexp(&self, ho: &Tensor, act: &Tensor, w: f64) -> (Tensor, Tensor) {
         let hid = ho.size()[2] as usize;
         let zero_valued = |t: Tensor| &t - t.detach();
-        if self.mlp.sizes.len() != 4 || self.mlp.sizes[3] != 1 || !macca_nn::fused_grad::supports(hid) {
+        let sz = &self.mlp.sizes;
+        if sz.len() != 4 || sz[3] != 1 || sz[2] != sz[1] || !macca_nn::fused_grad::supports(hid) {
             let l = self.rep_forward(ho, act).logsumexp([2], false);
             let term = zero_valued((&l * w).sum(Kind::Float));
             return (l.detach(), term);

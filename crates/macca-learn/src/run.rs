@@ -195,6 +195,16 @@ impl FitProgress for FitNotes<'_> {
     }
 }
 
+/// The files of a run directory that are written through temporary files.
+const RUN_FILES: [&str; 6] = [
+    CONFIG_FILE,
+    METRICS_FILE,
+    CHECKPOINT_FILE,
+    CHECKPOINT_META,
+    SUMMARY_FILE,
+    ACTORS_FILE,
+];
+
 /// The prefix of the causal model's tensors in a TCPA run's checkpoint.
 const CAUSAL_PREFIX: &str = "causal";
 
@@ -213,7 +223,7 @@ fn save_checkpoint(dir: &Path, learner: &Learner, src: &RewardSource, meta: &Che
     let path = dir.join(CHECKPOINT_FILE);
     let tmp = dir.join(format!(".{CHECKPOINT_FILE}.tmp-{}", std::process::id()));
     Tensor::write_safetensors(&state, &tmp).map_err(|e| LearnError::io(&path, e))?;
-    std::fs::rename(&tmp, &path).map_err(|e| LearnError::io(&path, e))?;
+    macca_envs::io::sync_and_rename(&tmp, &path).map_err(|e| LearnError::io(&path, e))?;
     write_atomic(&dir.join(CHECKPOINT_META), text.as_bytes()).map_err(|e| LearnError::Io(e.to_string()))?;
     if let Some(m) = src.model() {
         let cd = dir.join("causal");
@@ -286,6 +296,35 @@ fn read_checkpoint(dir: &Path) -> Result<Option<SavedCheckpoint>, LearnError> {
         }
     };
     Ok(Some(SavedCheckpoint { meta, tensors, path }))
+}
+
+/// The round of the checkpoint in run directory `dir`, if it has one: read from
+/// the checkpoint file's meta entry alone (through the safetensors header), or,
+/// for checkpoints of the older format, from `checkpoint.json`.
+pub fn checkpoint_round(dir: &Path) -> Option<usize> {
+    use std::io::{Read, Seek, SeekFrom};
+    let from_file = || -> Option<usize> {
+        let mut f = std::fs::File::open(dir.join(CHECKPOINT_FILE)).ok()?;
+        let mut n = [0u8; 8];
+        f.read_exact(&mut n).ok()?;
+        let n = u64::from_le_bytes(n);
+        if n > 100_000_000 {
+            return None;
+        }
+        let mut header = vec![0u8; n as usize];
+        f.read_exact(&mut header).ok()?;
+        let header: serde_json::Value = serde_json::from_slice(&header).ok()?;
+        let at = header[META_TENSOR]["data_offsets"].as_array()?;
+        let (a, b) = (at.first()?.as_u64()?, at.get(1)?.as_u64()?);
+        f.seek(SeekFrom::Start(8 + n + a)).ok()?;
+        let mut bytes = vec![0u8; b.checked_sub(a)? as usize];
+        f.read_exact(&mut bytes).ok()?;
+        serde_json::from_slice::<CheckpointMeta>(&bytes).ok().map(|m| m.round)
+    };
+    from_file().or_else(|| {
+        let text = std::fs::read_to_string(dir.join(CHECKPOINT_META)).ok()?;
+        serde_json::from_str::<CheckpointMeta>(&text).ok().map(|m| m.round)
+    })
 }
 
 /// Loads the learner's tensors of `saved` into `learner`.
@@ -404,6 +443,13 @@ pub fn train(
                 }
             }
             saved = read_checkpoint(dir)?;
+            if saved.is_none() {
+                progress.note(&format!(
+                    "{}: a checkpoint of the older format without its {CHECKPOINT_META} (cut off at the first \
+                     checkpoint); starting afresh",
+                    dir.join(CHECKPOINT_FILE).display()
+                ));
+            }
         }
         // A TCB run stopped while fitting its causal model, or after the fit but
         // before its first learner checkpoint, keeps causal/: RewardSource resumes
@@ -420,8 +466,8 @@ pub fn train(
                 .and_then(|t| serde_json::from_str::<RunConfig>(&t).ok())
                 .is_some_and(|old| old == run_cfg);
         if saved.is_some() || keeps_fit {
-            macca_envs::io::remove_stale_temporaries(dir);
-            macca_envs::io::remove_stale_temporaries(&dir.join("causal"));
+            macca_envs::io::remove_stale_temporaries(dir, &RUN_FILES);
+            macca_envs::io::remove_stale_temporaries(&dir.join("causal"), &macca_causal::fit::RUN_FILES);
         } else {
             if dir.exists() {
                 for f in [

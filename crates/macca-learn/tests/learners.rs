@@ -187,7 +187,9 @@ fn a_tcb_run_stopped_in_its_fit_resumes_the_fit() {
     std::fs::remove_dir_all(split.join("causal")).unwrap();
     let mut ccfg = cfg.causal.clone();
     ccfg.seed = cfg.seed;
-    let e = macca_causal::fit(&ds, &ccfg, Some(&split.join("causal")), &mut StopFitAt(20)).err().unwrap();
+    let e = macca_causal::fit(&ds, &ccfg, Some(&split.join("causal")), &mut StopFitAt(20))
+        .err()
+        .unwrap();
     assert!(matches!(e, macca_causal::CausalError::Interrupted(_)), "{e}");
     let mut notes = Notes::default();
     let b = run(&split, &mut notes);

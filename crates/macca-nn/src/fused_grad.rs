@@ -50,9 +50,10 @@ pub fn supports(hidden: usize) -> bool {
 /// `l` `[G, B]` and the gradients of `Σ w l` for upstream gradients `w` `[G, B]`,
 /// from `ho` `[G, B, H]` and `x` `[G, B K, A]` (see the module docs), on the
 /// calling thread ([`head_logsumexp_on`] splits it between threads). Only for
-/// the widths of [`supports`]. Uses AVX-512 or AVX2
-/// code when the processor has them; every path computes the same sums in the
-/// same order, up to fused multiply-adds.
+/// the widths of [`supports`]. Uses AVX-512 or AVX2 code when the processor has
+/// them. The AVX-512 path sums its products in two interleaved chains, the
+/// others in one, so the numbers differ between processors at the rounding level
+/// (and a run resumed on another processor is not bit-identical).
 pub fn head_logsumexp(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]) -> (Vec<f32>, HeadGrads) {
     head_logsumexp_on(d, ho, x, p, w, 1)
 }
