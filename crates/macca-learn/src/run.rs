@@ -195,7 +195,7 @@ impl FitProgress for FitNotes<'_> {
     }
 }
 
-/// The files of a run directory that are written through temporary files.
+/// The files of a run directory (each written through a temporary file).
 const RUN_FILES: [&str; 6] = [
     CONFIG_FILE,
     METRICS_FILE,
@@ -470,14 +470,7 @@ pub fn train(
             macca_envs::io::remove_stale_temporaries(&dir.join("causal"), &macca_causal::fit::RUN_FILES);
         } else {
             if dir.exists() {
-                for f in [
-                    CONFIG_FILE,
-                    METRICS_FILE,
-                    CHECKPOINT_FILE,
-                    CHECKPOINT_META,
-                    SUMMARY_FILE,
-                    ACTORS_FILE,
-                ] {
+                for f in RUN_FILES {
                     let _ = std::fs::remove_file(dir.join(f));
                 }
                 let _ = std::fs::remove_dir_all(dir.join("causal"));
