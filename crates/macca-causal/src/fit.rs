@@ -266,6 +266,25 @@ fn write_checkpoint(dir: &Path, model: &CausalModel, state: &FitState) -> Result
     macca_envs::io::sync_and_rename(&tmp, &path).map_err(|e| CausalError::io(&path, e))
 }
 
+/// Refuses the checkpoint in `out` unless it was written with configuration `cfg`
+/// for a dataset of `ds`'s env and tier (`saved` and `origin` are what it records).
+fn check_origin(
+    out: &Path,
+    saved: &CausalConfig,
+    origin: (&str, &str),
+    ds: &Dataset,
+    cfg: &CausalConfig,
+) -> Result<(), CausalError> {
+    if saved != cfg || origin != (ds.card.env.as_str(), ds.card.tier.as_str()) {
+        return Err(CausalError::Mismatch(format!(
+            "{}: the checkpoint is from another configuration or dataset than this fit; use another --out or \
+             --overwrite",
+            out.display()
+        )));
+    }
+    Ok(())
+}
+
 /// Reads the checkpoint file of `out` into a model built for `ds` / `data` with
 /// `cfg`, refusing one of another configuration or dataset.
 fn read_checkpoint(
@@ -285,13 +304,7 @@ fn read_checkpoint(
     let bytes = Vec::<u8>::try_from(meta_t).map_err(|e| CausalError::io(&path, e))?;
     let meta: FitMeta = serde_json::from_slice(&bytes)
         .map_err(|e| CausalError::Mismatch(format!("{}: tensor '{FIT_META_TENSOR}': {e}", path.display())))?;
-    if meta.config != *cfg || (meta.env.as_str(), meta.tier.as_str()) != (ds.card.env.as_str(), ds.card.tier.as_str()) {
-        return Err(CausalError::Mismatch(format!(
-            "{}: the checkpoint is from another configuration or dataset than this fit; use another --out or \
-             --overwrite",
-            out.display()
-        )));
-    }
+    check_origin(out, &meta.config, (&meta.env, &meta.tier), ds, cfg)?;
     let now = tch::get_num_threads().max(1) as usize;
     if meta.threads != now {
         return Err(CausalError::Mismatch(format!(
@@ -385,13 +398,7 @@ fn read_split_checkpoint(out: &Path, ds: &Dataset, cfg: &CausalConfig) -> Result
         .map_err(|e| CausalError::BadInput(format!("{}: not a fit state: {e}", sp.display())))?;
     let model = CausalModel::load(out)?;
     model.check_dataset(&ds.card, &ds.card.env)?;
-    if model.cfg != *cfg || model.origin() != (ds.card.env.as_str(), ds.card.tier.as_str()) {
-        return Err(CausalError::Mismatch(format!(
-            "{}: the checkpoint is from another configuration or dataset than this fit; use another --out or \
-             --overwrite",
-            out.display()
-        )));
-    }
+    check_origin(out, &model.cfg, model.origin(), ds, cfg)?;
     // The fit state is written before the model at each checkpoint, so a kill
     // between the two leaves the state one checkpoint ahead: resume from the model.
     let at = model.steps_done();
