@@ -486,7 +486,9 @@ fn print_status(finished: &[String], todo: &[(String, Vec<String>)]) -> Result<(
 
 #[derive(Args)]
 pub struct TableArgs {
-    /// Run directories or folders holding them (searched recursively for summary.json).
+    /// Run directories or folders holding them (searched recursively for
+    /// summary.json), and marl-eval JSON files written by an earlier `macca table`
+    /// (layouts mpe and rewards; each seed's curve is read back).
     #[arg(required = true)]
     pub runs: Vec<PathBuf>,
     /// mpe (the paper's Table 1 columns), rewards (every reward mode found), or an
@@ -507,8 +509,13 @@ pub struct TableArgs {
 }
 
 pub fn table(args: TableArgs) -> Result<ExitCode> {
-    let runs = macca_learn::table::find_runs(&args.runs).map_err(conv)?;
-    if runs.is_empty() {
+    let (files, dirs): (Vec<PathBuf>, Vec<PathBuf>) = args.runs.iter().cloned().partition(|p| p.is_file());
+    let runs = macca_learn::table::find_runs(&dirs).map_err(conv)?;
+    let mut imported = Vec::new();
+    for f in &files {
+        imported.extend(macca_learn::table::import_marl_eval(f).map_err(conv)?);
+    }
+    if runs.is_empty() && imported.is_empty() {
         return Err(bad_input("no finished runs (summary.json) under the given directories"));
     }
     let curves = args
@@ -516,7 +523,7 @@ pub fn table(args: TableArgs) -> Result<ExitCode> {
         .as_ref()
         .map(|o| PathBuf::from(format!("{}-curves", o.display())));
     let pick = macca_learn::table::Pick::new(args.best, args.last).map_err(conv)?;
-    let t = macca_learn::table::build(&runs, &args.layout, pick, curves.as_deref()).map_err(conv)?;
+    let t = macca_learn::table::build(&runs, &imported, &args.layout, pick, curves.as_deref()).map_err(conv)?;
     say!("{}", t.markdown.trim_end_matches('\n'));
     if let Some(o) = &args.out {
         if let Some(dir) = o.parent().filter(|p| !p.as_os_str().is_empty()) {

@@ -661,6 +661,25 @@ fn train_resume_sweep_table_and_bad_inputs() {
     assert_eq!(row[2], format!("{score:.1} ± 0.0"));
     assert!(row[3].ends_with(" ± 0.0") && row[1].is_empty() && row[4].is_empty());
     assert!(d.join("table.md").is_file() && d.join("table.marl-eval.json").is_file());
+    // The marl-eval JSON reads back as input: the same table, without the run directories.
+    let back = d.join("back");
+    let o = macca(&[
+        "table",
+        d.join("table.marl-eval.json").to_str().unwrap(),
+        "--out",
+        back.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(d.join("back.csv")).unwrap(), csv);
+    // ... and a run in it given again is refused.
+    assert_bad_input(
+        &macca(&[
+            "table",
+            d.join("table.marl-eval.json").to_str().unwrap(),
+            run.to_str().unwrap(),
+        ]),
+        "given twice",
+    );
     // --last 2: each run's mean over its last two evaluations.
     let last = d.join("last");
     let o = macca(&[
