@@ -679,11 +679,7 @@ pub fn train(
         }
         None => None,
     };
-    let last = curve.last().expect("at least one evaluation");
-    let best = curve
-        .iter()
-        .max_by(|a, b| a.ret.total_cmp(&b.ret))
-        .expect("at least one evaluation");
+    let (last, best) = final_and_best(&curve).expect("at least one evaluation");
     let summary = RunSummary {
         algo: cfg.algo.name().into(),
         reward: cfg.reward.name().into(),
@@ -724,6 +720,12 @@ pub fn read_summary(dir: &Path) -> Result<RunSummary, LearnError> {
     let p = dir.join(SUMMARY_FILE);
     let text = std::fs::read_to_string(&p).map_err(|e| LearnError::io(&p, e))?;
     serde_json::from_str(&text).map_err(|e| LearnError::BadInput(format!("{}: not a run summary: {e}", p.display())))
+}
+
+/// A curve's final evaluation (the last) and its best (the highest return), as
+/// a run's summary reports them.
+pub fn final_and_best(curve: &[EvalRow]) -> Option<(&EvalRow, &EvalRow)> {
+    Some((curve.last()?, curve.iter().max_by(|a, b| a.ret.total_cmp(&b.ret))?))
 }
 
 /// Reads a run's evaluation curve from `metrics.jsonl`.

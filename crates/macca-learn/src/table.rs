@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 use serde_json::{json, Value};
 
-use crate::run::{read_curve, read_summary, EvalRow, RunSummary, SUMMARY_FILE};
+use crate::run::{final_and_best, read_curve, read_summary, EvalRow, RunSummary, SUMMARY_FILE};
 use crate::LearnError;
 
 /// The paper's Table 1 columns.
@@ -119,8 +119,7 @@ pub fn import_marl_eval(path: &Path) -> Result<Vec<Imported>, LearnError> {
                     }
                     curve.sort_by_key(|(k, _)| *k);
                     let curve: Vec<EvalRow> = curve.into_iter().map(|(_, r)| r).collect();
-                    let (Some(last), Some(best)) = (curve.last(), curve.iter().max_by(|a, b| a.ret.total_cmp(&b.ret)))
-                    else {
+                    let Some((last, best)) = final_and_best(&curve) else {
                         return Err(bad(&field, "at least one step_K"));
                     };
                     let summary = RunSummary {
