@@ -14,9 +14,9 @@ fn value(r: &EvalRow) -> f64 {
 }
 
 /// Draws `curves` (one per seed) into `path` with `title`.
-pub fn learning_curve(path: &Path, title: &str, curves: &[Vec<EvalRow>]) -> Result<(), LearnError> {
+pub fn learning_curve(path: &Path, title: &str, curves: &[&[EvalRow]]) -> Result<(), LearnError> {
     let err = |e: &dyn std::fmt::Display| LearnError::Io(format!("{}: {e}", path.display()));
-    let pts: Vec<&EvalRow> = curves.iter().flatten().collect();
+    let pts: Vec<&EvalRow> = curves.iter().copied().flatten().collect();
     if pts.is_empty() {
         return Err(LearnError::BadInput(format!(
             "{}: no evaluations to plot",

@@ -705,7 +705,7 @@ pub fn train(
             w.flush().map_err(|e| LearnError::io(&p, e))?;
         }
         learner.ac.actors.save(&dir.join(ACTORS_FILE))?;
-        crate::plot::learning_curve(&dir.join("curve.png"), &summary.column, &[curve.clone()])?;
+        crate::plot::learning_curve(&dir.join("curve.png"), &summary.column, &[&curve])?;
         let mut text = serde_json::to_string_pretty(&summary).expect("summary serialises");
         text.push('\n');
         write_atomic(&dir.join(SUMMARY_FILE), text.as_bytes()).map_err(|e| LearnError::Io(e.to_string()))?;

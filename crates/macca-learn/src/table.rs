@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 
 use serde_json::{json, Value};
 
+use crate::config::{Algo, RewardMode};
 use crate::run::{final_and_best, read_curve, read_summary, EvalRow, RunSummary, SUMMARY_FILE};
 use crate::LearnError;
 
@@ -73,7 +74,7 @@ pub fn import_marl_eval(path: &Path) -> Result<Vec<Imported>, LearnError> {
             let (env, tier) = parse_row(row).ok_or_else(|| bad(row, "a row name like Exp(CN)"))?;
             let cols = cols.as_object().ok_or_else(|| bad(row, "an object of columns"))?;
             for (col, seeds) in cols {
-                let (algo, reward, column, schedule) =
+                let (algo, reward, schedule) =
                     parse_column(col).ok_or_else(|| bad(&format!("{row}.{col}"), "a column like MACCA-OMAR"))?;
                 let seeds = seeds
                     .as_object()
@@ -123,9 +124,9 @@ pub fn import_marl_eval(path: &Path) -> Result<Vec<Imported>, LearnError> {
                         return Err(bad(&field, "at least one step_K"));
                     };
                     let summary = RunSummary {
-                        algo: algo.into(),
-                        reward: reward.into(),
-                        column: column.clone(),
+                        algo: algo.name().into(),
+                        reward: reward.name().into(),
+                        column: algo.column(reward),
                         schedule: schedule.into(),
                         env: env.clone(),
                         tier: tier.clone(),
@@ -161,25 +162,19 @@ fn parse_row(row: &str) -> Option<(String, String)> {
     (!env.is_empty()).then(|| (env, tier.to_string()))
 }
 
-/// `MACCA-OMAR-TCB` → (algo, reward, column, schedule) = (`omar`, `macca`, `MACCA-OMAR`, `tcb`).
-fn parse_column(col: &str) -> Option<(&'static str, &'static str, String, &'static str)> {
+/// `MACCA-OMAR-TCB` → (algo, reward, schedule) = (`omar`, `macca`, `tcb`): the
+/// algorithm and reward mode whose [`Algo::column`] is the name before `-TCB`.
+fn parse_column(col: &str) -> Option<(Algo, RewardMode, &'static str)> {
     let (base, schedule) = match col.strip_suffix("-TCB") {
         Some(b) => (b, "tcb"),
         None => (col, "tcpa"),
     };
-    let (algo, reward) = match base {
-        "I-CQL" => ("icql", "team"),
-        "OMAR" => ("omar", "team"),
-        "MA-ICQ" => ("maicq", "team"),
-        "MACCA-CQL" => ("icql", "macca"),
-        "MACCA-OMAR" => ("omar", "macca"),
-        "MACCA-ICQ" => ("maicq", "macca"),
-        "GT-CQL" => ("icql", "individual"),
-        "GT-OMAR" => ("omar", "individual"),
-        "GT-ICQ" => ("maicq", "individual"),
-        _ => return None,
-    };
-    (schedule == "tcpa" || reward == "macca").then(|| (algo, reward, base.to_string(), schedule))
+    [Algo::Icql, Algo::Omar, Algo::Maicq]
+        .into_iter()
+        .flat_map(|a| [RewardMode::Team, RewardMode::Individual, RewardMode::Macca].map(|r| (a, r)))
+        .find(|(a, r)| a.column(*r) == base)
+        .filter(|(_, r)| schedule == "tcpa" || *r == RewardMode::Macca)
+        .map(|(a, r)| (a, r, schedule))
 }
 
 fn tier_abbrev(t: &str) -> &str {
@@ -346,21 +341,22 @@ pub fn build(
         columns.sort_by_key(|c| order(c));
     }
     // (env, tier) → column → [(seed, value, source label, curve)]
-    type Entry = (u64, f64, String, Vec<EvalRow>);
+    type Entry<'a> = (u64, f64, String, &'a [EvalRow]);
     let mut cells: BTreeMap<(usize, usize, String, String), BTreeMap<String, Vec<Entry>>> = BTreeMap::new();
+    let dir_curves: Vec<Vec<EvalRow>> = runs.iter().map(|(dir, _)| read_curve(dir)).collect::<Result<_, _>>()?;
     let from_dirs = runs
         .iter()
-        .map(|(dir, s)| -> Result<_, LearnError> { Ok((s, dir.display().to_string(), read_curve(dir)?)) });
+        .zip(&dir_curves)
+        .map(|((dir, s), curve)| (s, dir.display().to_string(), curve.as_slice()));
     let from_json = imported
         .iter()
-        .map(|i| Ok((&i.summary, i.label.clone(), i.curve.clone())));
-    for item in from_dirs.chain(from_json) {
-        let (s, label, curve) = item?;
+        .map(|i| (&i.summary, i.label.clone(), i.curve.as_slice()));
+    for (s, label, curve) in from_dirs.chain(from_json) {
         let col = column_of(s, layout);
         if !columns.contains(&col) {
             continue;
         }
-        let Some(v) = pick.score(s, &curve) else {
+        let Some(v) = pick.score(s, curve) else {
             return Err(LearnError::BadInput(format!(
                 "{label}: the run has no normalised score (its dataset card lacks reference scores)"
             )));
@@ -407,7 +403,7 @@ pub fn build(
                 csv_cells.push(format!("{m:.1} ± {sd:.1}"));
                 let mut algo = serde_json::Map::new();
                 let mut curves = Vec::new();
-                for (seed, v, _, curve) in entries {
+                for &(seed, v, _, curve) in entries {
                     let mut run = serde_json::Map::new();
                     for (k, r) in curve.iter().enumerate() {
                         run.insert(
@@ -417,7 +413,7 @@ pub fn build(
                     }
                     run.insert("absolute_metrics".into(), json!({"normalised_score": [v]}));
                     algo.insert(format!("seed_{seed}"), Value::Object(run));
-                    curves.push(curve.clone());
+                    curves.push(curve);
                 }
                 task.insert(c.clone(), Value::Object(algo));
                 if let Some(cd) = curves_dir {
