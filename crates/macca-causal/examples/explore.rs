@@ -17,7 +17,7 @@ fn main() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(SYNTH_NOISE);
     let ds = synth(task, t, 0, noise).unwrap();
-    let mut v = serde_json::to_value(CausalConfig::for_tier("synthetic")).unwrap();
+    let mut v = serde_json::to_value(CausalConfig::for_tier(macca_data::Tier::Synthetic)).unwrap();
     for kv in &args[2..] {
         let (k, val) = kv.split_once('=').unwrap();
         let j = serde_json::from_str(val).unwrap_or(serde_json::Value::String(val.into()));
@@ -46,7 +46,15 @@ fn main() {
             .collect();
         eprintln!("agent {i}: s [{}] a [{}]", s.join(" "), a.join(" "));
     }
-    let e = evaluate(&r.model, &r.masks, &ds, ("mem", "synth"), &cfg, &mut NoProgress).unwrap();
+    let e = evaluate(
+        &r.model,
+        &r.masks,
+        &macca_causal::DatasetTensors::of(&ds),
+        ("mem", "synth"),
+        &cfg,
+        &mut NoProgress,
+    )
+    .unwrap();
     println!(
         "{} T={t} {:?}: F1 {:.3} (P {:.3} R {:.3}) mse {:.5} raw {:.5} ref {:.5} ratio {:.2} team {:.5} rho {:.3}/{:.3} ind {:?} fit {:.1}s total {:.1}s",
         task.name(), args[2..].join(" "), e.union.f1, e.union.precision, e.union.recall, e.per_agent_mse, e.per_agent_mse_raw,

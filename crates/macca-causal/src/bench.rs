@@ -7,7 +7,8 @@ use serde::Serialize;
 use tch::{Device, Kind, Tensor};
 
 use crate::config::{CausalConfig, Graph};
-use crate::model::{CausalModel, ModelDims};
+use crate::data::ModelDims;
+use crate::model::CausalModel;
 use crate::CausalError;
 
 /// Timings of [`bench`].
@@ -52,7 +53,7 @@ pub fn bench(cfg: &CausalConfig, threads: usize, iterations: usize) -> Result<Be
             "bench causal: --threads and --iterations must be at least 1".into(),
         ));
     }
-    crate::set_threads(threads);
+    macca_nn::set_threads(threads);
     let dims = ModelDims {
         n_agents: 3,
         state_dim: 54,

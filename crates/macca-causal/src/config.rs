@@ -1,5 +1,6 @@
 //! Training options of the causal model and the paper's per-tier defaults.
 
+use macca_data::Tier;
 use serde::{Deserialize, Serialize};
 
 use crate::CausalError;
@@ -61,6 +62,25 @@ pub enum MaskTrain {
     StraightThrough,
 }
 
+/// The reward term of the causal model's loss.
+///
+/// With `variance`, a mask entry is kept when it explains more than a
+/// `lambda` fraction of the target's variance. With `log`, when it lowers the
+/// remaining error by more than a `lambda` fraction of itself: `log MSE` is,
+/// up to a constant factor, the Gaussian negative log-likelihood with the
+/// noise variance profiled out, so the L1 term then prices an edge against
+/// the evidence for it, as a penalised likelihood does, and a weak but real
+/// term (weak next to the whole reward, strong next to the noise) keeps its
+/// edges. Both are unchanged when the reward is multiplied by any constant.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RewardLoss {
+    #[default]
+    Mse,
+    Variance,
+    Log,
+}
+
 /// Options of `macca causal fit` (TOML file and `--set key=value`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -119,11 +139,30 @@ pub struct CausalConfig {
     pub snapshots: usize,
     /// Transitions the snapshots average over.
     pub snapshot_rows: usize,
+    /// The reward term of the loss: `mse` (the paper's, in the reward's units),
+    /// `variance` (the MSE over its target's variance) or `log` (the log of the
+    /// MSE). The last two make `lambda1` and `lambda2` independent of the
+    /// reward's scale; see [`RewardLoss`].
+    #[serde(default)]
+    pub reward_loss: RewardLoss,
+    /// Steps at the start of training without the sparsity term: psi_r first
+    /// learns to use every dimension the initial masks let through.
+    #[serde(default)]
+    pub l1_warmup: usize,
+    /// Steps over which the sparsity term then ramps up linearly to full weight.
+    #[serde(default)]
+    pub l1_ramp: usize,
+    /// In the warm-up, feed psi_r every allowed edge (masks of 1) and leave
+    /// psi_g untrained, so that psi_r learns the whole reward, weak parts
+    /// included, before any mask is drawn or can close. `false`: the warm-up
+    /// draws the masks psi_g gives, as after it.
+    #[serde(default)]
+    pub warmup_open: bool,
 }
 
 impl Default for CausalConfig {
     fn default() -> Self {
-        CausalConfig::for_tier("expert")
+        CausalConfig::for_tier(macca_data::Tier::Expert)
     }
 }
 
@@ -133,17 +172,17 @@ impl CausalConfig {
     /// medium-replay 5e-3/7e-3, random 1e-7/1e-3), h = 0.1, batch 1024, psi_r
     /// and psi_g 256 wide; Adam at 1e-3, Bernoulli mask draws in training and
     /// the own-action prior (the crate documentation gives the measurements
-    /// behind these three). The `synthetic` tier (and any other) uses the
-    /// medium lambdas.
-    pub fn for_tier(tier: &str) -> Self {
+    /// behind these three). The `synthetic` tier uses
+    /// [`CausalConfig::robust`]'s recovery settings instead.
+    pub fn for_tier(tier: Tier) -> Self {
         let (lambda1, lambda2) = match tier {
-            "expert" => (7e-3, 7e-3),
-            "medium" => (5e-3, 5e-3),
-            "medium-replay" => (5e-3, 7e-3),
-            "random" => (1e-7, 1e-3),
-            _ => (5e-3, 5e-3),
+            Tier::Expert => (7e-3, 7e-3),
+            Tier::Medium => (5e-3, 5e-3),
+            Tier::MediumReplay => (5e-3, 7e-3),
+            Tier::Random => (1e-7, 1e-3),
+            Tier::Synthetic => (5e-3, 5e-3),
         };
-        CausalConfig {
+        let paper = CausalConfig {
             seed: 0,
             steps: 20_000,
             batch_size: 1024,
@@ -168,6 +207,49 @@ impl CausalConfig {
             checkpoint_every: 5_000,
             snapshots: 10,
             snapshot_rows: 4096,
+            reward_loss: RewardLoss::Mse,
+            l1_warmup: 0,
+            l1_ramp: 0,
+            warmup_open: false,
+        };
+        match tier {
+            Tier::Synthetic => paper.robust(),
+            _ => paper,
+        }
+    }
+
+    /// The structure-recovery settings that meet the ground-truth benchmark's
+    /// targets on all of its families (the crate documentation has the
+    /// measurements): the `log` reward loss with lambda1 = lambda2 = 0.02 (a
+    /// fraction of the remaining error, not a weight in reward units), 1,000
+    /// warm-up steps with open masks, then the L1 term ramped in over 2,000
+    /// steps; 8,000 steps of 512 with psi_r and psi_g 128 wide. The MPE tiers
+    /// keep the settings Table 1 was trained with until it is rerun with these.
+    pub fn robust(self) -> Self {
+        CausalConfig {
+            reward_loss: RewardLoss::Log,
+            lambda1: 0.02,
+            lambda2: 0.02,
+            l1_warmup: 1000,
+            l1_ramp: 2000,
+            warmup_open: true,
+            steps: 8000,
+            batch_size: 512,
+            hidden: 128,
+            mask_hidden: 128,
+            ..self
+        }
+    }
+
+    /// The weight of the sparsity term at training step `step` (1-based): 0 in
+    /// the warm-up, then a linear ramp to 1.
+    pub fn l1_weight_at(&self, step: usize) -> f64 {
+        if step <= self.l1_warmup {
+            0.0
+        } else if self.l1_ramp == 0 {
+            1.0
+        } else {
+            ((step - self.l1_warmup) as f64 / self.l1_ramp as f64).min(1.0)
         }
     }
 
@@ -232,16 +314,26 @@ mod tests {
     #[test]
     fn tier_defaults_follow_the_paper() {
         let l = |t: &str| {
-            let c = CausalConfig::for_tier(t);
+            let c = CausalConfig::for_tier(Tier::parse(t).unwrap());
             (c.lambda1, c.lambda2)
         };
         assert_eq!(l("expert"), (7e-3, 7e-3));
         assert_eq!(l("medium"), (5e-3, 5e-3));
         assert_eq!(l("medium-replay"), (5e-3, 7e-3));
         assert_eq!(l("random"), (1e-7, 1e-3));
-        let c = CausalConfig::for_tier("expert");
+        let c = CausalConfig::for_tier(macca_data::Tier::Expert);
         assert_eq!((c.threshold, c.batch_size, c.hidden), (0.1, 1024, 256));
+        assert_eq!((c.reward_loss, c.l1_warmup, c.warmup_open), (RewardLoss::Mse, 0, false));
         c.validate().unwrap();
+        // The synthetic tier: the robust settings.
+        let s = CausalConfig::for_tier(Tier::Synthetic);
+        assert_eq!((s.lambda1, s.lambda2, s.reward_loss), (0.02, 0.02, RewardLoss::Log));
+        assert_eq!((s.steps, s.batch_size, s.hidden, s.mask_hidden), (8000, 512, 128, 128));
+        assert_eq!((s.l1_warmup, s.l1_ramp, s.warmup_open), (1000, 2000, true));
+        assert_eq!(s.l1_weight_at(1000), 0.0);
+        assert_eq!(s.l1_weight_at(2000), 0.5);
+        assert_eq!(s.l1_weight_at(3001), 1.0);
+        s.validate().unwrap();
     }
 
     #[test]

@@ -1,11 +1,52 @@
-//! A dataset as the tensors the causal model trains on.
+//! A dataset as the tensors the causal model trains on: its sizes
+//! ([`ModelDims`]) and its joint states, joint actions and rewards
+//! ([`Prepared`]), views of the [`DatasetTensors`] the learners share.
 
-use macca_data::Dataset;
+use macca_data::Card;
+use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use crate::config::Supervision;
-use crate::model::ModelDims;
+use crate::tensors::DatasetTensors;
 use crate::CausalError;
+
+/// The sizes the model is built for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelDims {
+    /// `N`.
+    pub n_agents: usize,
+    /// `D_s`, the joint-state width.
+    pub state_dim: usize,
+    /// `D_a = N * A`, the joint-action width.
+    pub action_dim: usize,
+    /// `A`, one agent's action size.
+    pub agent_action_dim: usize,
+}
+
+impl ModelDims {
+    /// The dimensions of a dataset with this card.
+    pub fn of(card: &Card) -> ModelDims {
+        ModelDims {
+            n_agents: card.n_agents,
+            state_dim: card.joint_state_dim(),
+            action_dim: card.n_agents * card.action_space.dim,
+            agent_action_dim: card.action_space.dim,
+        }
+    }
+
+    /// `D_s + D_a`, the width of one agent's masks.
+    pub fn mask_dim(&self) -> usize {
+        self.state_dim + self.action_dim
+    }
+
+    pub(crate) fn describe(&self) -> String {
+        format!(
+            "{} agents, joint state {}, joint action {} ({} per agent)",
+            self.n_agents, self.state_dim, self.action_dim, self.agent_action_dim
+        )
+    }
+}
 
 /// The joint states `[T, D_s]`, joint actions `[T, D_a]`, team rewards `[T]`
 /// and (when present) individual rewards `[T, N]` of a dataset.
@@ -18,56 +59,44 @@ pub struct Prepared {
 }
 
 impl Prepared {
-    /// Builds the tensors; refuses a dataset without a usable team reward.
-    pub fn new(ds: &Dataset) -> Result<Prepared, CausalError> {
-        let t = ds.len() as i64;
-        if t == 0 {
+    /// The causal model's view of `data` (no copies); refuses a dataset without
+    /// a usable team reward.
+    pub fn new(data: &DatasetTensors) -> Result<Prepared, CausalError> {
+        if data.is_empty() {
             return Err(CausalError::BadInput("the dataset has no transitions".into()));
         }
-        let dims = ModelDims::of(&ds.card);
-        let js = ds.joint_state();
-        let state = Tensor::from_slice(&js).view([t, dims.state_dim as i64]);
-        let action = Tensor::from_slice(&ds.actions).view([t, dims.action_dim as i64]);
-        if ds.team_reward.len() != ds.len() {
+        if let Some((k, v)) = data.non_finite_team() {
             return Err(CausalError::BadInput(format!(
-                "the dataset has no team reward (team_reward holds {} values for {} transitions)",
-                ds.team_reward.len(),
-                ds.len()
+                "the dataset has no usable team reward (team_reward[{k}] is {v})"
             )));
         }
-        if let Some(k) = ds.team_reward.iter().position(|v| !v.is_finite()) {
+        if data.team_is_constant() {
             return Err(CausalError::BadInput(format!(
-                "the dataset has no usable team reward (team_reward[{k}] is {})",
-                ds.team_reward[k]
+                "the dataset has no team reward to assign (team_reward is {} in every transition)",
+                data.team.double_value(&[0]) as f32
             )));
         }
-        let first = ds.team_reward[0];
-        if ds.team_reward.iter().all(|&v| v == first) {
-            return Err(CausalError::BadInput(format!(
-                "the dataset has no team reward to assign (team_reward is {first} in every transition)"
-            )));
-        }
-        let team = Tensor::from_slice(&ds.team_reward);
-        let individual = ds
-            .individual_rewards
-            .as_ref()
-            .filter(|v| v.iter().all(|x| x.is_finite()))
-            .map(|v| Tensor::from_slice(v).view([t, dims.n_agents as i64]));
         Ok(Prepared {
-            dims,
-            state,
-            action,
-            team,
-            individual,
+            dims: ModelDims::of(&data.card),
+            state: data.state.shallow_clone(),
+            action: data.joint_action(),
+            team: data.team.shallow_clone(),
+            individual: data.individual.as_ref().map(Tensor::shallow_clone),
         })
     }
 
     /// At most `rows` rows, evenly spaced (all of them when there are fewer).
-    pub fn sample(self, rows: usize) -> Prepared {
+    pub fn sample(&self, rows: usize) -> Prepared {
         let t = self.len() as i64;
         let k = rows.max(1) as i64;
         if t <= k {
-            return self;
+            return Prepared {
+                dims: self.dims,
+                state: self.state.shallow_clone(),
+                action: self.action.shallow_clone(),
+                team: self.team.shallow_clone(),
+                individual: self.individual.as_ref().map(Tensor::shallow_clone),
+            };
         }
         let idx = Tensor::from_slice(&(0..k).map(|i| i * t / k).collect::<Vec<i64>>());
         let take = |x: &Tensor| x.index_select(0, &idx);

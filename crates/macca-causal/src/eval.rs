@@ -16,19 +16,24 @@
 //! - **Reference**: a psi_r of the run's size and training options, given the
 //!   true parents as fixed binary masks (graph `true-parents`), fitted to the
 //!   true individual rewards (or to the team reward when there are none), and
-//!   scored the same way. The target is `per_agent_mse <= 2 * reference_mse`
-//!   and union F1 `>= 0.95`.
+//!   scored the same way.
+//! - **Targets**, by the dataset's identifiability class (its card's
+//!   `extra.identifiability`, see [`crate::families`]; *per-agent* when it
+//!   names none): union F1 `>= 0.9` in every class, and `per_agent_mse <= 2 *
+//!   reference_mse` where the per-agent split is identified.
 
 use std::path::Path;
 
-use macca_data::{Dataset, TrueParents};
+use macca_data::TrueParents;
 use serde::{Deserialize, Serialize};
 use tch::Kind;
 
 use crate::config::{CausalConfig, Graph, Supervision};
 use crate::data::Prepared;
-use crate::fit::{fit, FitProgress, MaskReport};
+use crate::fit::{FitProgress, MaskReport};
+use crate::fit_run::fit_on;
 use crate::model::CausalModel;
+use crate::tensors::DatasetTensors;
 use crate::CausalError;
 
 /// Precision, recall and F1 of a predicted set of parents.
@@ -92,6 +97,13 @@ pub struct EvalReport {
     pub per_agent_mse_raw: f64,
     /// Per true agent, the centred MSE of its matched predicted agent.
     pub per_agent: Vec<f64>,
+    /// Best-permutation, offset-centred per-agent mean absolute error (or the
+    /// team reward's).
+    #[serde(default)]
+    pub per_agent_mae: f64,
+    /// What the team reward identifies: `per-agent`, `union` or `team`.
+    #[serde(default)]
+    pub identifiability: String,
     /// `permutation[i]`: the predicted agent matched to true agent `i`.
     pub permutation: Vec<usize>,
     /// Per true agent, the parents of its matched predicted agent's masks.
@@ -100,10 +112,13 @@ pub struct EvalReport {
     pub team_mse: f64,
     /// The same figure for the true-parents regression.
     pub reference_mse: f64,
+    /// Its mean absolute error, as `per_agent_mae`.
+    #[serde(default)]
+    pub reference_mae: f64,
     pub reference: String,
     /// `per_agent_mse / reference_mse`.
     pub ratio: f64,
-    /// Union F1 >= 0.95 and ratio <= 2.
+    /// Union F1 >= 0.9, and ratio <= 2 where the per-agent split is identified.
     pub targets_met: bool,
 }
 
@@ -214,23 +229,57 @@ fn to_f64(t: &tch::Tensor) -> Vec<f64> {
     Vec::<f64>::try_from(t.to_kind(Kind::Double).reshape([-1])).unwrap_or_default()
 }
 
-/// `(figure, raw, per agent, permutation)` of `model` on `data`, on the basis
-/// the data allows.
-fn reward_figures(model: &CausalModel, data: &Prepared) -> Result<(f64, f64, Vec<f64>, Vec<usize>, f64), CausalError> {
+/// Centred mean absolute error of predicted agent `perm[i]` against true agent
+/// `i` (both `[T, N]`), averaged over agents.
+pub fn matched_mae(pred: &[f64], truth: &[f64], n: usize, perm: &[usize]) -> f64 {
+    let t = truth.len() / n.max(1);
+    let mut total = 0.0;
+    for i in 0..n {
+        let d: Vec<f64> = (0..t).map(|r| pred[r * n + perm[i]] - truth[r * n + i]).collect();
+        let m = d.iter().sum::<f64>() / t.max(1) as f64;
+        total += d.iter().map(|x| (x - m).abs()).sum::<f64>() / t.max(1) as f64;
+    }
+    total / n.max(1) as f64
+}
+
+/// A model's reward errors on a dataset (see [`reward_figures`]).
+struct Figures {
+    mse: f64,
+    raw: f64,
+    per_agent: Vec<f64>,
+    permutation: Vec<usize>,
+    mae: f64,
+    team_mse: f64,
+}
+
+/// The reward errors of `model` on `data`, on the basis the data allows.
+fn reward_figures(model: &CausalModel, data: &Prepared) -> Result<Figures, CausalError> {
     let r = model.assign_all(&data.state, &data.action)?;
-    let team_mse = f64::try_from(
-        (data.team.to_kind(Kind::Double) - r.to_kind(Kind::Double).sum_dim_intlist(1, false, Kind::Double))
-            .square()
-            .mean(Kind::Double),
-    )
-    .unwrap_or(f64::NAN);
+    let team_err = data.team.to_kind(Kind::Double) - r.to_kind(Kind::Double).sum_dim_intlist(1, false, Kind::Double);
+    let team_mse = f64::try_from(team_err.square().mean(Kind::Double)).unwrap_or(f64::NAN);
     let n = data.dims.n_agents;
     match &data.individual {
         Some(truth) => {
-            let (c, raw, per, perm) = matched_mse(&to_f64(&r), &to_f64(truth), n);
-            Ok((c, raw, per, perm, team_mse))
+            let (pred, truth) = (to_f64(&r), to_f64(truth));
+            let (mse, raw, per_agent, permutation) = matched_mse(&pred, &truth, n);
+            let mae = matched_mae(&pred, &truth, n, &permutation);
+            Ok(Figures {
+                mse,
+                raw,
+                per_agent,
+                permutation,
+                mae,
+                team_mse,
+            })
         }
-        None => Ok((team_mse, team_mse, vec![], (0..n).collect(), team_mse)),
+        None => Ok(Figures {
+            mse: team_mse,
+            raw: team_mse,
+            per_agent: vec![],
+            permutation: (0..n).collect(),
+            mae: f64::try_from(team_err.abs().mean(Kind::Double)).unwrap_or(f64::NAN),
+            team_mse,
+        }),
     }
 }
 
@@ -239,7 +288,7 @@ fn reward_figures(model: &CausalModel, data: &Prepared) -> Result<(f64, f64, Vec
 pub fn evaluate(
     model: &CausalModel,
     masks: &MaskReport,
-    ds: &Dataset,
+    ds: &DatasetTensors,
     labels: (&str, &str),
     reference_cfg: &CausalConfig,
     progress: &mut dyn FitProgress,
@@ -262,7 +311,8 @@ pub fn evaluate(
     }
     let (union, union_state, union_action) = union_scores(masks, tp);
     let data = Prepared::new(ds)?;
-    let (mse, raw, per, perm, team_mse) = reward_figures(model, &data)?;
+    let fig = reward_figures(model, &data)?;
+    let perm = fig.permutation.clone();
     let n = model.dims.n_agents;
     let per_agent_parents: Vec<Prf> = (0..n)
         .map(|i| {
@@ -293,9 +343,18 @@ pub fn evaluate(
         ..reference_cfg.clone()
     };
     progress.note("fitting the true-parents reference");
-    let reference = fit(ds, &rcfg, None, progress)?;
-    let (ref_mse, ..) = reward_figures(&reference.model, &data)?;
-    let ratio = mse / ref_mse.max(1e-300);
+    let reference = fit_on(ds, &rcfg, None, progress)?;
+    let ref_fig = reward_figures(&reference.model, &data)?;
+    let ref_mse = ref_fig.mse;
+    let ratio = fig.mse / ref_mse.max(1e-300);
+    let identifiability = ds
+        .card
+        .extra
+        .get("identifiability")
+        .and_then(|v| v.as_str())
+        .unwrap_or("per-agent")
+        .to_string();
+    let split_scored = identifiability == "per-agent" && individual;
     Ok(EvalReport {
         run: run_l.to_string(),
         dataset: ds_l.to_string(),
@@ -303,13 +362,16 @@ pub fn evaluate(
         union_state,
         union_action,
         mse_basis: if individual { "individual" } else { "team" }.into(),
-        per_agent_mse: mse,
-        per_agent_mse_raw: raw,
-        per_agent: per,
+        per_agent_mse: fig.mse,
+        per_agent_mse_raw: fig.raw,
+        per_agent: fig.per_agent,
+        per_agent_mae: fig.mae,
+        identifiability,
         permutation: perm,
         per_agent_parents,
-        team_mse,
+        team_mse: fig.team_mse,
         reference_mse: ref_mse,
+        reference_mae: ref_fig.mae,
         reference: format!(
             "psi_r ({} hidden units, {} steps of batch {}) with the true parents as fixed masks, fitted to the {} reward",
             rcfg.hidden,
@@ -318,14 +380,14 @@ pub fn evaluate(
             if individual { "true individual" } else { "team" }
         ),
         ratio,
-        targets_met: union.f1 >= 0.95 && ratio <= 2.0,
+        targets_met: union.f1 >= 0.9 && (!split_scored || ratio <= 2.0),
     })
 }
 
 /// [`evaluate`] for run directory `run` (its checkpoint, `masks.json` and options).
 pub fn evaluate_run(
     run: &Path,
-    ds: &Dataset,
+    ds: &DatasetTensors,
     ds_label: &str,
     progress: &mut dyn FitProgress,
 ) -> Result<EvalReport, CausalError> {

@@ -85,36 +85,98 @@
 //! (union F1 0.5 on `nonlinear`), while the fixed graph's logits train well at
 //! 1e-2 to 3e-2. Both rates are options (`lr_reward`, `lr_mask`).
 //!
-//! ## Modules
+//! ## Structure recovery across reward shapes (the synthetic tier's settings)
+//!
+//! The paper's settings above (the MSE in the reward's units, the L1 term
+//! from the first step, 20,000 steps of 1,024, 256 wide) recover the four
+//! shipped tasks but fail on shapes real rewards take ([`families`]): on
+//! `product` the masks collapsed in 4,000 steps (union F1 0.00, MSE 12x the
+//! reference), and
+//! the L1 weights are tied to one reward scale. [`CausalConfig::robust`],
+//! the synthetic tier's default, changes four things, each measured on the
+//! whole benchmark (`macca causal benchmark`, seed 0, 1 thread):
+//!
+//! 1. **`reward_loss = "log"`**: `log MSE` instead of the MSE. A mask entry is
+//!    then kept when it lowers the remaining error by more than a `lambda`
+//!    fraction of itself, whatever the reward's scale: `scale-0.01` and
+//!    `scale-1000` meet the targets with the same lambda (union F1 0.95 and
+//!    1.00), where under the MSE in reward units a lambda is tied to one scale. `"variance"` (the MSE over the
+//!    target's variance) is scale-free too but prices a weak term against the
+//!    whole reward's variance and dropped it (weak-3: union F1 0.75, MSE 4.2x).
+//! 2. **An open warm-up, `l1_warmup = 1000`, `warmup_open = true`**: psi_r
+//!    first learns the whole reward on every allowed edge, then the masks
+//!    train. With the warm-up drawing psi_g's masks (`warmup_open = false`),
+//!    an edge whose reward part psi_r had not yet learnt closed before it
+//!    could, and a closed edge (p = 0.018) is almost never drawn again: weak-3
+//!    lost two agents' weak terms (union F1 0.85, MSE 3.2x), weak-10 one
+//!    (0.93, 4.7x). With it open, both meet the targets (1.00 and 0.97; 1.15x
+//!    and 1.17x).
+//! 3. **`lambda1 = lambda2 = 0.02`**, reached over `l1_ramp = 2000` steps.
+//!    At the medium tier's 5e-3 the open warm-up let psi_r fit the noise of
+//!    `small`'s 10,000 transitions with every dimension, and the masks stayed
+//!    open (rho_sr 1.00, union F1 0.46); a shorter warm-up (250 steps) gave
+//!    0.72, lambda 0.01 0.46 again; 0.02 gives 1.00 there and keeps weak-3's
+//!    parents.
+//! 4. **8,000 steps of 512 with psi_r and psi_g 128 wide** (a step costs
+//!    a fifth of the paper-size one at CN size; see `docs/speed.md`).
+//!
+//! The table is in `results/causal-benchmark.md`: every family meets the
+//! targets (`results/causal-benchmark-candidates.md` has the candidates').
+//! Three limits remain. On CN-Expert these settings collapse the masks
+//! (rho_sr 0.02, team MSE 115 against 34.5 for the paper-era settings at
+//! the same size), while lambda 5e-3 and 0.01 there fit better than the
+//! paper-era settings (team MSE 16.9 and 17.4) but miss `small`: no lambda
+//! tried serves both. The per-agent precision is 0.27-0.50 (each
+//! agent's mask also keeps other agents' parents; a likely cause, not yet
+//! tested, is that psi_g sees the joint action, so a dynamic mask over agent
+//! j's state can carry agent j's action; the per-agent MSE is unaffected).
+//! And the MPE tiers keep the paper's settings: changing them means
+//! rerunning Table 1's MACCA rows and the CN ablations.
+//!
 //! ## Modules
 //! - [`config`]: [`CausalConfig`] and the paper's per-tier defaults;
-//! - [`model`]: [`CausalModel`] (train step, assign, masks, checkpoints);
-//! - [`fit`]: training on a dataset, `metrics.jsonl`, `masks.json`;
-//! - [`synth`]: synthetic datasets with known parents;
+//! - [`tensors`]: a dataset as tensors, shared with the learners; [`data`]: the
+//!   model's view of it;
+//! - [`model`]: [`CausalModel`] (train step, assign, masks: the math);
+//!   [`store`]: its files;
+//! - [`fit`]: the training loop and the mask report; [`fit_run`]: a fit's run
+//!   directory (checkpoints, `metrics.jsonl`, `masks.json`, resumption);
+//! - [`synth`]: synthetic datasets with known parents; [`families`]: the
+//!   benchmark's task families and their identifiability classes;
+//!   [`benchmark`]: every family fitted and scored;
 //! - [`eval`]: scores against a card's `true_parents`;
 //! - [`plot`]: PNG heatmaps; [`bench`]: the speed benchmark.
 
 pub mod bench;
+pub mod benchmark;
 pub mod config;
+pub mod data;
 pub mod eval;
+pub mod families;
 pub mod fit;
+pub mod fit_run;
 pub mod model;
 pub mod plot;
+pub mod store;
 pub mod synth;
+pub mod tensors;
 
-mod data;
 mod names;
 
 pub use bench::*;
-pub use config::{CausalConfig, Graph, MaskTrain, Supervision};
-pub use data::Prepared;
+pub use config::{CausalConfig, Graph, MaskTrain, RewardLoss, Supervision};
+pub use data::{ModelDims, Prepared};
 pub use eval::*;
-pub use fit::{fit, resumable, resume_fit, FitProgress, FitResult, MaskReport, NoProgress};
-pub use model::{CausalModel, ModelDims, StepMetrics};
+pub use fit::{FitProgress, FitResult, MaskReport, NoProgress};
+pub use fit_run::{fit, fit_on, resumable, resume_fit};
+pub use macca_nn::set_threads;
+pub use model::{CausalModel, StepMetrics};
 pub use names::{action_feature_names, state_feature_names};
 pub use synth::*;
+pub use tensors::DatasetTensors;
 
 use macca_data::DataError;
+use macca_envs::ErrorKind;
 
 /// Errors of the causal model; each `Display` is one line.
 #[derive(Debug, thiserror::Error)]
@@ -122,7 +184,7 @@ pub enum CausalError {
     /// Input the user supplied is wrong (exit code 2 at the CLI).
     #[error("{0}")]
     BadInput(String),
-    /// The dataset cannot be read or is not valid.
+    /// The dataset cannot be read or is not valid, or a file cannot be written.
     #[error(transparent)]
     Data(#[from] DataError),
     /// A checkpoint and a dataset (or two files of a run) disagree.
@@ -131,7 +193,7 @@ pub enum CausalError {
     /// A non-finite loss stopped training (the last good checkpoint is kept).
     #[error("{0}")]
     Diverged(String),
-    /// An operating-system error.
+    /// An operating-system error on a file the model writes.
     #[error("{0}")]
     Io(String),
     /// The fit stopped at a checkpoint as asked (not a failure).
@@ -143,32 +205,19 @@ pub enum CausalError {
 }
 
 impl CausalError {
-    /// Whether the error is the user's input (exit 2) rather than a failure of the machine.
-    pub fn is_bad_input(&self) -> bool {
+    pub fn kind(&self) -> ErrorKind {
         match self {
-            CausalError::Io(_) | CausalError::Internal(_) | CausalError::Interrupted(_) => false,
-            CausalError::Data(d) => !d.is_write_failure(),
-            _ => true,
+            CausalError::BadInput(_) => ErrorKind::BadInput,
+            CausalError::Data(d) => d.kind(),
+            CausalError::Mismatch(_) => ErrorKind::Mismatch,
+            CausalError::Diverged(_) => ErrorKind::Diverged,
+            CausalError::Io(_) => ErrorKind::Write,
+            CausalError::Interrupted(_) => ErrorKind::Stopped,
+            CausalError::Internal(_) => ErrorKind::Internal,
         }
     }
 
     pub(crate) fn io(path: &std::path::Path, e: impl std::fmt::Display) -> Self {
         CausalError::Io(format!("{}: {e}", path.display()))
     }
-}
-
-/// Sets libtorch's intra-op thread count (as `macca_nn::set_threads`).
-pub fn set_threads(threads: usize) {
-    tch::set_num_threads(threads.max(1) as i32);
-}
-
-/// Writes `bytes` to `path` through a temporary sibling and a rename.
-pub(crate) fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), CausalError> {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
-    std::fs::write(&tmp, bytes).map_err(|e| CausalError::io(path, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| CausalError::io(path, e))
 }

@@ -1,25 +1,16 @@
 //! The causal model: psi_g (masks), psi_r (individual rewards), one training
 //! step, reward assignment and checkpoints.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use macca_data::Card;
 use macca_nn::optim::Adam;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
 
-use crate::config::{CausalConfig, Graph, MaskTrain, Supervision};
-use crate::data::Prepared;
-use crate::{write_atomic, CausalError};
-
-/// The weights file of a run.
-pub const WEIGHTS_FILE: &str = "model.safetensors";
-/// The optimiser's state (Adam moments and step count), beside the weights.
-pub const OPTIM_FILE: &str = "optim.safetensors";
-/// The JSON sidecar of the weights (dimensions, configuration, names).
-pub const SIDECAR_FILE: &str = "model.json";
-const SIDECAR_FORMAT: &str = "macca-causal-model";
-const SIDECAR_VERSION: u32 = 1;
+use crate::config::{CausalConfig, Graph, MaskTrain, RewardLoss, Supervision};
+use crate::data::{ModelDims, Prepared};
+use crate::CausalError;
 
 /// Rows per chunk when a whole dataset goes through the model.
 const CHUNK: i64 = 8192;
@@ -40,44 +31,6 @@ pub struct MaskStats {
     pub rho_ar: f64,
 }
 
-/// The sizes the model is built for.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ModelDims {
-    /// `N`.
-    pub n_agents: usize,
-    /// `D_s`, the joint-state width.
-    pub state_dim: usize,
-    /// `D_a = N * A`, the joint-action width.
-    pub action_dim: usize,
-    /// `A`, one agent's action size.
-    pub agent_action_dim: usize,
-}
-
-impl ModelDims {
-    /// The dimensions of a dataset with this card.
-    pub fn of(card: &Card) -> ModelDims {
-        ModelDims {
-            n_agents: card.n_agents,
-            state_dim: card.joint_state_dim(),
-            action_dim: card.n_agents * card.action_space.dim,
-            agent_action_dim: card.action_space.dim,
-        }
-    }
-
-    /// `D_s + D_a`, the width of one agent's masks.
-    pub fn mask_dim(&self) -> usize {
-        self.state_dim + self.action_dim
-    }
-
-    fn describe(&self) -> String {
-        format!(
-            "{} agents, joint state {}, joint action {} ({} per agent)",
-            self.n_agents, self.state_dim, self.action_dim, self.agent_action_dim
-        )
-    }
-}
-
 /// Figures of one training step (on its batch).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct StepMetrics {
@@ -93,36 +46,6 @@ pub struct StepMetrics {
     pub mask_state: f64,
     /// Mean soft action mask on the batch.
     pub mask_action: f64,
-}
-
-/// The JSON sidecar of a checkpoint.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Sidecar {
-    format: String,
-    version: u32,
-    dims: ModelDims,
-    config: CausalConfig,
-    env: String,
-    tier: String,
-    state_features: Vec<String>,
-    action_features: Vec<String>,
-    steps_done: usize,
-    /// Digests of the weights and optimiser files this sidecar was written with
-    /// (absent in older runs): the three files are renamed one after another, and
-    /// a kill in between must not pair new weights with an old step count.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    digests: Option<[String; 2]>,
-}
-
-/// `len:FNV-1a-64` of a file's bytes.
-fn file_digest(path: &Path) -> Result<String, CausalError> {
-    let bytes = std::fs::read(path).map_err(|e| CausalError::io(path, e))?;
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in &bytes {
-        h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
-    }
-    Ok(format!("{}:{h:016x}", bytes.len()))
 }
 
 /// An MLP `sizes[0] -> .. -> sizes[last]` with ReLU between layers; weights
@@ -172,16 +95,16 @@ impl Mlp {
 
 /// The causal model `psi_m = (psi_g, psi_r)` with its Adam optimiser.
 pub struct CausalModel {
-    vs: nn::VarStore,
-    opt: Adam,
+    pub(crate) vs: nn::VarStore,
+    pub(crate) opt: Adam,
     pub dims: ModelDims,
     pub cfg: CausalConfig,
     /// Names of the joint-state dimensions.
     pub state_features: Vec<String>,
     /// Names of the joint-action dimensions.
     pub action_features: Vec<String>,
-    env: String,
-    tier: String,
+    pub(crate) env: String,
+    pub(crate) tier: String,
     /// psi_g (graph `dynamic`).
     mask_net: Option<Mlp>,
     /// Mask logits `[N, D_s + D_a]` (graph `fixed`).
@@ -200,7 +123,7 @@ pub struct CausalModel {
     l1_weight: Tensor,
     /// `[2]`: psi_r's output is `r_affine[0] + r_affine[1] * net(..)`.
     r_affine: Tensor,
-    steps_done: usize,
+    pub(crate) steps_done: usize,
 }
 
 fn logit(p: f64) -> f64 {
@@ -340,7 +263,7 @@ impl CausalModel {
             crate::action_feature_names(card),
         )?;
         m.env = card.env.clone();
-        m.tier = card.tier.clone();
+        m.tier = card.tier.to_string();
         let target = data.target(cfg.supervision)?;
         tch::no_grad(|| {
             if cfg.normalise {
@@ -751,7 +674,15 @@ impl CausalModel {
             (Some(l), Some(a)) if self.cfg.graph == Graph::Dynamic => l.sigmoid() * a,
             _ => self.soft_masks(&x),
         };
+        let open_warmup = self.cfg.warmup_open && self.steps_done < self.cfg.l1_warmup;
         let used = match &logits {
+            Some(_) if open_warmup => {
+                let ones = Tensor::ones_like(&soft.detach());
+                match &self.allowed {
+                    Some(a) => ones * a,
+                    None => ones,
+                }
+            }
             Some(l) => self.training_masks(l, b),
             None => soft.shallow_clone(),
         };
@@ -794,7 +725,19 @@ impl CausalModel {
                 (z, s, a)
             }
         };
-        let loss = &mse + &reg;
+        // The reward term (see `RewardLoss`): the output scale was set from the
+        // target's spread, so n · spread² is its variance.
+        let spread = scalar(&self.r_affine.get(1));
+        let variance = (self.dims.n_agents as f64 * spread * spread).max(1e-12);
+        let mse_term = match self.cfg.reward_loss {
+            RewardLoss::Mse => mse.shallow_clone(),
+            RewardLoss::Variance => &mse / variance,
+            // Floored at a millionth of the variance: a noise-free target must
+            // not send the gradient to infinity.
+            RewardLoss::Log => (&mse + 1e-6 * variance).log(),
+        };
+        let reg = &reg * self.cfg.l1_weight_at(self.steps_done + 1);
+        let loss = &mse_term + &reg;
         let lv = scalar(&loss);
         let step = self.steps_done + 1;
         if !lv.is_finite() {
@@ -832,128 +775,6 @@ impl CausalModel {
         Ok(())
     }
 
-    /// Writes `dir/model.safetensors` and `dir/model.json` (each through a temporary file).
-    pub fn save(&self, dir: &Path) -> Result<(), CausalError> {
-        let path = dir.join(WEIGHTS_FILE);
-        let tmp = dir.join(format!(".model.tmp-{}.safetensors", std::process::id()));
-        self.vs.save(&tmp).map_err(|e| CausalError::io(&path, e))?;
-        let opath = dir.join(OPTIM_FILE);
-        let otmp = dir.join(format!(".optim.tmp-{}.safetensors", std::process::id()));
-        Tensor::write_safetensors(&self.opt.state("adam"), &otmp).map_err(|e| CausalError::io(&opath, e))?;
-        let digests = [file_digest(&tmp)?, file_digest(&otmp)?];
-        macca_envs::io::sync_and_rename(&tmp, &path).map_err(|e| CausalError::io(&path, e))?;
-        macca_envs::io::sync_and_rename(&otmp, &opath).map_err(|e| CausalError::io(&opath, e))?;
-        let side = Sidecar {
-            format: SIDECAR_FORMAT.into(),
-            version: SIDECAR_VERSION,
-            dims: self.dims,
-            config: self.cfg.clone(),
-            env: self.env.clone(),
-            tier: self.tier.clone(),
-            state_features: self.state_features.clone(),
-            action_features: self.action_features.clone(),
-            steps_done: self.steps_done,
-            digests: Some(digests),
-        };
-        let mut text = serde_json::to_string_pretty(&side).expect("a sidecar serialises");
-        text.push('\n');
-        write_atomic(&dir.join(SIDECAR_FILE), text.as_bytes())
-    }
-
-    /// Loads a model written by [`CausalModel::save`] from directory `dir`
-    /// (a run directory), with its optimiser state when the directory holds one.
-    pub fn load(dir: &Path) -> Result<CausalModel, CausalError> {
-        let side_p = dir.join(SIDECAR_FILE);
-        let weights_p: PathBuf = dir.join(WEIGHTS_FILE);
-        if !dir.is_dir() {
-            return Err(CausalError::BadInput(format!(
-                "{}: not a run directory (expected {SIDECAR_FILE} and {WEIGHTS_FILE} from 'macca causal fit')",
-                dir.display()
-            )));
-        }
-        let text = std::fs::read_to_string(&side_p).map_err(|e| {
-            CausalError::BadInput(format!(
-                "{}: {e} (a run directory holds {SIDECAR_FILE} and {WEIGHTS_FILE})",
-                side_p.display()
-            ))
-        })?;
-        let side: Sidecar = serde_json::from_str(&text)
-            .map_err(|e| CausalError::BadInput(format!("{}: not a causal-model sidecar: {e}", side_p.display())))?;
-        if side.format != SIDECAR_FORMAT || side.version != SIDECAR_VERSION {
-            return Err(CausalError::BadInput(format!(
-                "{}: expected format \"{SIDECAR_FORMAT}\" version {SIDECAR_VERSION}, got \"{}\" version {}",
-                side_p.display(),
-                side.format,
-                side.version
-            )));
-        }
-        if side.state_features.len() != side.dims.state_dim || side.action_features.len() != side.dims.action_dim {
-            return Err(CausalError::Mismatch(format!(
-                "{}: {} state and {} action feature names for {}",
-                side_p.display(),
-                side.state_features.len(),
-                side.action_features.len(),
-                side.dims.describe()
-            )));
-        }
-        let mut m = CausalModel::new(side.dims, &side.config, side.state_features, side.action_features)
-            .map_err(|e| CausalError::BadInput(format!("{}: {e}", side_p.display())))?;
-        m.env = side.env;
-        m.tier = side.tier;
-        m.steps_done = side.steps_done;
-        if !weights_p.is_file() {
-            return Err(CausalError::BadInput(format!("{}: missing", weights_p.display())));
-        }
-        if let Some([w, o]) = &side.digests {
-            let opath = dir.join(OPTIM_FILE);
-            // The optimiser file is optional (a copied model may leave it out).
-            for (p, want) in [(&weights_p, w), (&opath, o)] {
-                if p.is_file() && file_digest(p)? != *want {
-                    return Err(CausalError::Mismatch(format!(
-                        "{}: not the file {} (step {}) was written with (interrupted while saving?)",
-                        p.display(),
-                        side_p.display(),
-                        side.steps_done
-                    )));
-                }
-            }
-        }
-        m.vs.load(&weights_p).map_err(|e| {
-            let msg = e.to_string().replace('\n', " ");
-            CausalError::Mismatch(format!(
-                "{}: does not match {} ({}): {msg}",
-                weights_p.display(),
-                side_p.display(),
-                side.dims.describe()
-            ))
-        })?;
-        // The optimiser's state, when the run saved one (older runs: fresh Adam).
-        let opath = dir.join(OPTIM_FILE);
-        if opath.is_file() {
-            let saved: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&opath)
-                .map_err(|e| CausalError::io(&opath, e))?
-                .into_iter()
-                .collect();
-            tch::no_grad(|| {
-                for (name, t) in m.opt.state("adam") {
-                    match saved.get(&name) {
-                        Some(s) if s.size() == t.size() => {
-                            t.shallow_clone().copy_(s);
-                        }
-                        _ => {
-                            return Err(CausalError::Mismatch(format!(
-                                "{}: optimiser state '{name}' missing or mis-shaped",
-                                opath.display()
-                            )))
-                        }
-                    }
-                }
-                Ok(())
-            })?;
-        }
-        Ok(m)
-    }
-
     /// The environment id and tier of the dataset the model was built for.
     pub fn origin(&self) -> (&str, &str) {
         (&self.env, &self.tier)
@@ -963,6 +784,7 @@ impl CausalModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::store::{SIDECAR_FILE, WEIGHTS_FILE};
 
     fn dims() -> ModelDims {
         ModelDims {
@@ -981,7 +803,7 @@ mod tests {
     }
 
     fn model(cfg: &CausalConfig) -> CausalModel {
-        crate::set_threads(1);
+        macca_nn::set_threads(1);
         let d = dims();
         let (s, a) = names(&d);
         CausalModel::new(d, cfg, s, a).unwrap()
@@ -1050,6 +872,37 @@ mod tests {
         });
         let (ms, _) = f.soft_mask_batch(&s, &a).unwrap();
         assert_eq!(scalar(&ms.min()), 1.0);
+    }
+
+    /// The open warm-up: psi_r trains on every allowed edge, psi_g stays as it
+    /// was and no sparsity term is paid; after it, the masks train.
+    #[test]
+    fn open_warm_up_trains_psi_r_alone_then_the_masks() {
+        let cfg = CausalConfig {
+            warmup_open: true,
+            l1_warmup: 3,
+            ..CausalConfig::default()
+        };
+        let mut m = model(&cfg);
+        let (s, a) = batch(128);
+        let target = s.select(1, 0) * 2.0 + a.select(1, 3);
+        let (ms0, ma0) = m.soft_mask_batch(&s, &a).unwrap();
+        let r0 = m.assign(&s, &a);
+        for step in 1..=3 {
+            let st = m.train_step(&s, &a, &target).unwrap();
+            assert_eq!((st.step, st.reg), (step, 0.0));
+        }
+        let (ms1, ma1) = m.soft_mask_batch(&s, &a).unwrap();
+        assert_eq!(scalar(&(&ms1 - &ms0).abs().max()), 0.0);
+        assert_eq!(scalar(&(&ma1 - &ma0).abs().max()), 0.0);
+        assert!(scalar(&(m.assign(&s, &a) - r0).abs().max()) > 0.0, "psi_r trained");
+        let st = m.train_step(&s, &a, &target).unwrap();
+        assert!(st.reg > 0.0);
+        let (ms2, _) = m.soft_mask_batch(&s, &a).unwrap();
+        assert!(
+            scalar(&(&ms2 - &ms1).abs().max()) > 0.0,
+            "psi_g trains after the warm-up"
+        );
     }
 
     #[test]
@@ -1181,10 +1034,11 @@ mod tests {
                 && e.to_string() == format!("ck.safetensors: tensor '{name}' missing"),
             "{e}"
         );
-        missing.insert(name.clone(), Tensor::zeros([1], (Kind::Float, Device::Cpu)));
+        // (A shape no tensor of the model has: some moments are one-element.)
+        missing.insert(name.clone(), Tensor::zeros([3, 1, 7], (Kind::Float, Device::Cpu)));
         let e = b
             .restore_state("causal", &missing, Path::new("ck.safetensors"))
             .unwrap_err();
-        assert!(e.to_string().contains("has shape [1]"), "{e}");
+        assert!(e.to_string().contains("has shape [3, 1, 7]"), "{e}");
     }
 }

@@ -36,7 +36,9 @@
 //! per-agent errors are not a failure of structure recovery (the union F1
 //! still measures that).
 
-use macca_data::{ActionSpace, Card, Dataset, Metric, TrueParents, FORMAT_NAME, FORMAT_VERSION, MACCA_VERSION};
+use macca_data::{
+    ActionSpace, Arrays, Card, Dataset, Metric, Tier, TrueParents, FORMAT_NAME, FORMAT_VERSION, MACCA_VERSION,
+};
 use macca_envs::Rng;
 use serde_json::{json, Map, Value};
 
@@ -255,7 +257,7 @@ pub fn synth(task: SynthTask, transitions: usize, seed: u64, noise: f64) -> Resu
         format: FORMAT_NAME.into(),
         version: FORMAT_VERSION,
         env: format!("synth-{}", task.name()),
-        tier: "synthetic".into(),
+        tier: Tier::Synthetic,
         seed: Some(seed),
         n_agents: n,
         obs_dims: vec![o; n],
@@ -290,19 +292,18 @@ pub fn synth(task: SynthTask, transitions: usize, seed: u64, noise: f64) -> Resu
         true_parents: Some(task.true_parents()),
         extra,
     };
-    let mut dataset = Dataset {
+    let dataset = Dataset::from_arrays(
         card,
-        obs,
-        next_obs,
-        actions,
-        team_reward,
-        individual_rewards,
-        terminals: vec![0u8; t],
-        truncations,
-        state: None,
-        next_state: None,
-    };
-    dataset.refresh_card();
+        Arrays {
+            obs,
+            next_obs,
+            actions,
+            team_reward,
+            individual_rewards,
+            truncations,
+            ..Arrays::default()
+        },
+    );
     dataset.validate()?;
     Ok(dataset)
 }

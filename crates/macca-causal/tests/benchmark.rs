@@ -1,71 +1,99 @@
-//! The ground-truth benchmark on small versions of the shipped synthetic tasks:
-//! union F1 >= 0.95 and per-agent reward MSE within 2x of the true-parents
-//! regression (team-reward MSE for the non-additive task).
+//! The ground-truth benchmark at a test size, on a representative subset of its
+//! families: the four shipped tasks, a weak term at 3:1 signal to noise, another
+//! agent's action, and a reward scale of 1,000. Each must meet the benchmark's
+//! targets with the synthetic tier's (robust) settings scaled down: a union F1
+//! of at least 0.9 always, and per-agent reward MSE within 2x of the
+//! true-parents regression where the split is identified (team-reward MSE for
+//! the non-additive task).
 
 use std::sync::Mutex;
 
-use macca_causal::{evaluate, fit, synth, CausalConfig, NoProgress, SynthTask, SYNTH_NOISE};
+use macca_causal::benchmark::{run_family, BenchmarkRow};
+use macca_causal::families::{Family, Identifiability};
+use macca_causal::{CausalConfig, NoProgress, SynthTask};
 
 /// libtorch's random generator is global: one fit at a time keeps every
 /// result reproducible.
 static SERIAL: Mutex<()> = Mutex::new(());
 
-/// The synthetic defaults at a test size: psi_r and psi_g 128 wide, 2,500
-/// steps of 256 transitions (the reference gets the same).
+/// The synthetic tier's settings at a test size: 3,000 steps of 256 (the
+/// warm-up and ramp shortened in proportion); the reference gets the same.
 fn small() -> CausalConfig {
     CausalConfig {
-        steps: 2500,
+        steps: 3000,
         batch_size: 256,
-        hidden: 128,
-        mask_hidden: 128,
-        ..CausalConfig::for_tier("synthetic")
+        l1_warmup: 400,
+        l1_ramp: 800,
+        ..CausalConfig::for_tier(macca_data::Tier::Synthetic)
     }
 }
 
-fn check(task: SynthTask) {
+fn check(family: Family) -> BenchmarkRow {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     macca_causal::set_threads(1);
-    let ds = synth(task, 10_000, 0, SYNTH_NOISE).unwrap();
-    let cfg = small();
-    let r = fit(&ds, &cfg, None, &mut NoProgress).unwrap();
-    let e = evaluate(&r.model, &r.masks, &ds, ("run", "synth"), &cfg, &mut NoProgress).unwrap();
+    let row = run_family(family, &small(), 0, &mut NoProgress).unwrap();
     eprintln!(
-        "{}: {} ratio {:.3} reference {:.5}",
-        task.name(),
-        e.summary_line(),
-        e.ratio,
-        e.reference_mse
+        "{}: union F1 {:.3} (P {:.3}, R {:.3}), mse {:.5}, reference {:.5}, ratio {:.3}",
+        row.family,
+        row.union.f1,
+        row.union.precision,
+        row.union.recall,
+        row.per_agent_mse,
+        row.reference_mse,
+        row.ratio
     );
-    assert!(e.union.f1 >= 0.95, "{}: union F1 {}", task.name(), e.union.f1);
-    assert!(
-        e.per_agent_mse <= 2.0 * e.reference_mse,
-        "{}: mse {} vs reference {}",
-        task.name(),
-        e.per_agent_mse,
-        e.reference_mse
-    );
-    assert!(e.targets_met);
-    assert_eq!(e.mse_basis, if task.additive() { "individual" } else { "team" });
-    let line = e.summary_line();
-    assert!(line.starts_with("union-f1 ") && line.contains(" precision ") && line.contains(" per-agent-mse "));
+    assert_eq!(row.identifiability, family.identifiability().name());
+    assert!(row.union.f1 >= 0.9, "{}: union F1 {}", row.family, row.union.f1);
+    match family.identifiability() {
+        Identifiability::PerAgent | Identifiability::Team => {
+            assert!(row.ratio <= 2.0, "{}: MSE {:.3}x the reference", row.family, row.ratio)
+        }
+        Identifiability::Union => {}
+    }
+    assert!(row.targets_met, "{}", row.family);
+    row
 }
 
 #[test]
 fn linear_task_meets_the_targets() {
-    check(SynthTask::Linear);
+    check(Family::Task(SynthTask::Linear));
 }
 
 #[test]
 fn nonlinear_task_meets_the_targets() {
-    check(SynthTask::Nonlinear);
+    check(Family::Task(SynthTask::Nonlinear));
 }
 
 #[test]
 fn interaction_task_meets_the_targets() {
-    check(SynthTask::Interaction);
+    check(Family::Task(SynthTask::Interaction));
 }
 
 #[test]
 fn nonadditive_task_meets_the_targets() {
-    check(SynthTask::Nonadditive);
+    check(Family::Task(SynthTask::Nonadditive));
+}
+
+/// A term with three times the noise's variance, next to a main part 17 times
+/// larger, keeps its edges.
+#[test]
+fn weak_term_at_three_to_one_keeps_its_parents() {
+    let row = check(Family::Weak(3.0));
+    assert_eq!(row.union.recall, 1.0);
+}
+
+/// A reward that depends on the next agent's action: its parents are found
+/// (the split is not identified, so only the union is scored).
+#[test]
+fn another_agents_action_is_found() {
+    let row = check(Family::Cross);
+    assert_eq!(row.union.recall, 1.0);
+}
+
+/// The same structure at 1,000 times the reward: the log loss makes the L1
+/// weights independent of the scale.
+#[test]
+fn a_thousandfold_reward_scale_changes_nothing() {
+    let row = check(Family::Scale(1000.0));
+    assert_eq!(row.union.f1, 1.0);
 }

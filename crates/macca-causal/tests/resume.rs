@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use macca_causal::fit::METRICS_FILE;
+use macca_causal::fit_run::{self, METRICS_FILE};
 use macca_causal::*;
 
 mod common;
@@ -68,34 +68,16 @@ fn an_interrupted_fit_resumes_to_the_same_numbers() {
     // numbers, and removes the leftover.
     let torn = tmp("resume-torn");
     assert!(fit(&ds, &cfg, Some(&torn), &mut StopAt(40)).is_err());
-    assert!(torn.join(fit::FIT_CHECKPOINT_FILE).is_file());
+    assert!(torn.join(fit_run::FIT_CHECKPOINT_FILE).is_file());
     std::fs::write(torn.join("model.safetensors"), b"cut off").unwrap();
-    std::fs::write(torn.join(fit::FIT_STATE_FILE), b"{").unwrap();
+    std::fs::write(torn.join(fit_run::FIT_STATE_FILE), b"{").unwrap();
     let stale = torn.join(".fit-checkpoint.safetensors.tmp-9999999999");
     std::fs::write(&stale, b"cut off").unwrap();
     let t = resume_fit(&ds, &cfg, &torn, &mut NoProgress).unwrap();
     assert_eq!(a.masks, t.masks, "resumed from the checkpoint file");
     assert_eq!(rows(&whole), rows(&torn));
-    assert!(!stale.exists() && !torn.join(fit::FIT_CHECKPOINT_FILE).exists());
-    // Fits from before the checkpoint file: a kill between a checkpoint's fit
-    // state and its model leaves the state one checkpoint ahead of the model, and
-    // the fit resumes from the model.
-    let ahead = tmp("resume-ahead");
-    let behind = tmp("resume-behind");
-    assert!(fit(&ds, &cfg, Some(&ahead), &mut StopAt(40)).is_err());
-    assert!(fit(&ds, &cfg, Some(&behind), &mut StopAt(20)).is_err());
-    std::fs::remove_file(ahead.join(fit::FIT_CHECKPOINT_FILE)).unwrap();
-    assert!(resumable(&ahead));
-    for f in ["model.safetensors", "optim.safetensors", "model.json"] {
-        std::fs::copy(behind.join(f), ahead.join(f)).unwrap();
-    }
-    let c = resume_fit(&ds, &cfg, &ahead, &mut NoProgress).unwrap();
-    assert_eq!(
-        a.masks, c.masks,
-        "resumed from a model one checkpoint behind its fit state"
-    );
-    assert_eq!(rows(&whole), rows(&ahead));
-    for d in [&whole, &split, &torn, &ahead, &behind] {
+    assert!(!stale.exists() && !torn.join(fit_run::FIT_CHECKPOINT_FILE).exists());
+    for d in [&whole, &split, &torn] {
         let _ = std::fs::remove_dir_all(d);
     }
 }

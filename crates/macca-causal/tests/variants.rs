@@ -1,8 +1,9 @@
 //! Variants, run directories, figures and bad input.
 
-use macca_causal::fit::{MaskReport, MASKS_FILE, METRICS_FILE};
-use macca_causal::model::{SIDECAR_FILE, WEIGHTS_FILE};
+use macca_causal::fit::MaskReport;
+use macca_causal::fit_run::{MASKS_FILE, METRICS_FILE};
 use macca_causal::plot::plot_run;
+use macca_causal::store::{SIDECAR_FILE, WEIGHTS_FILE};
 use macca_causal::*;
 use tch::{Device, Kind, Tensor};
 
@@ -116,7 +117,7 @@ fn every_variant_trains_and_reports() {
 fn density_rates_are_per_row_over_the_allowed_entries() {
     set_threads(1);
     let ds = synth(SynthTask::Linear, 1000, 3, SYNTH_NOISE).unwrap();
-    let data = Prepared::new(&ds).unwrap();
+    let data = Prepared::new(&DatasetTensors::of(&ds)).unwrap();
     let r = fit(&ds, &tiny(100), None, &mut NoProgress).unwrap();
     let m = r.model.mask_stats(&data.state, &data.action).unwrap();
     let (ss, sa) = r.model.soft_mask_batch(&data.state, &data.action).unwrap();
@@ -244,7 +245,12 @@ fn bad_input_is_one_line() {
     let one_line = |e: &CausalError| {
         let s = e.to_string();
         assert!(!s.contains('\n'), "{s}");
-        assert!(e.is_bad_input(), "{s}");
+        // The input's fault (exit 2), except a divergence (exit 1).
+        let want = match e {
+            CausalError::Diverged(_) => 1,
+            _ => 2,
+        };
+        assert_eq!(e.kind().exit_code(), want, "{s}");
         s
     };
     let ds = synth(SynthTask::Linear, 500, 3, SYNTH_NOISE).unwrap();
@@ -301,16 +307,30 @@ fn bad_input_is_one_line() {
         matches!(e, CausalError::Mismatch(_)) && one_line(&e).contains("joint state 18"),
         "{e}"
     );
-    let e = evaluate(&r.model, &r.masks, &other, ("run", "other"), &tiny(5), &mut NoProgress)
-        .err()
-        .unwrap();
+    let e = evaluate(
+        &r.model,
+        &r.masks,
+        &DatasetTensors::of(&other),
+        ("run", "other"),
+        &tiny(5),
+        &mut NoProgress,
+    )
+    .err()
+    .unwrap();
     assert!(matches!(e, CausalError::Mismatch(_)), "{e}");
     // A dataset without true parents cannot be scored.
     let mut bare = ds.clone();
     bare.card.true_parents = None;
-    let e = evaluate(&r.model, &r.masks, &bare, ("run", "bare"), &tiny(5), &mut NoProgress)
-        .err()
-        .unwrap();
+    let e = evaluate(
+        &r.model,
+        &r.masks,
+        &DatasetTensors::of(&bare),
+        ("run", "bare"),
+        &tiny(5),
+        &mut NoProgress,
+    )
+    .err()
+    .unwrap();
     assert!(one_line(&e).contains("true_parents"), "{e}");
     // Mis-shaped batches.
     let s = Tensor::zeros([4, 17], (Kind::Float, Device::Cpu));

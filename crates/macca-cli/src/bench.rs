@@ -5,6 +5,8 @@ use std::time::Instant;
 
 use anyhow::Result;
 use clap::Subcommand;
+use macca_behaviour::Behaviour;
+use macca_data::{EnvId, Tier};
 use macca_envs::{AgentPolicy, BatchEnv, RandomPolicy, Scenario};
 
 use crate::bad_input;
@@ -26,6 +28,9 @@ pub enum BenchCommand {
         threads: usize,
         #[arg(long, default_value_t = 20)]
         iterations: usize,
+        /// Override a causal-model option, e.g. `--set hidden=128`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
     },
     /// Seconds for OMAR and MACCA-OMAR runs on a CN-Expert dataset (evaluations included).
     Train {
@@ -60,8 +65,8 @@ pub enum BenchCommand {
 
 /// Collection speed with the shipped behaviour policies (nothing is written).
 fn bench_collect(env: &str, transitions: usize, threads: usize) -> Result<f64> {
-    let scn = Scenario::from_id(env)?;
-    let b = macca_nn::behaviour::Behaviour::load(&crate::behaviour_cmd::shipped_policies(scn.id()))?;
+    let env = EnvId::parse(env)?;
+    let b = Behaviour::load(&macca_behaviour::shipped_policies(env))?;
     macca_nn::set_threads(1);
     let episodes = transitions.div_ceil(macca_envs::EPISODE_LENGTH);
     let mut quiet = crate::progress::TrainBar {
@@ -69,7 +74,7 @@ fn bench_collect(env: &str, transitions: usize, threads: usize) -> Result<f64> {
         quiet: true,
     };
     let start = Instant::now();
-    let ds = b.collect_tier(scn.id(), "expert", episodes, 0, 0.1, threads, &mut quiet)?;
+    let ds = b.collect_tier(env, Tier::Expert, episodes, 0, 0.1, threads, &mut quiet)?;
     let secs = start.elapsed().as_secs_f64();
     let rate = ds.len() as f64 / secs;
     say!(
@@ -98,15 +103,19 @@ pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
             bench_train(threads, rounds, transitions)?;
             Ok(ExitCode::SUCCESS)
         }
-        BenchCommand::Causal { threads, iterations } => {
-            crate::causal_cmd::bench(threads, iterations)?;
+        BenchCommand::Causal {
+            threads,
+            iterations,
+            sets,
+        } => {
+            crate::causal_cmd::bench(threads, iterations, &sets)?;
             Ok(ExitCode::SUCCESS)
         }
         BenchCommand::Update { threads } => {
             macca_nn::set_threads(threads);
-            let cfg = macca_nn::matd3::Matd3Config::default();
+            let cfg = macca_behaviour::Matd3Config::default();
             for (env, n, o) in [("cn", 3, 18), ("pp", 4, 16), ("world", 4, 24)] {
-                let s = macca_nn::matd3::bench_update(n, o, 100, &cfg)?;
+                let s = macca_behaviour::matd3::bench_update(n, o, 100, &cfg)?;
                 say!(
                     "bench update: MATD3 behaviour update round, {env} ({n} agents, batch {}), {threads} thread(s): {:.2} ms",
                     cfg.batch,
@@ -137,6 +146,9 @@ pub fn bench_env(scenario: &str, envs: usize, threads: usize, seconds: f64) -> R
         return Err(bad_input(format!(
             "--seconds: expected a positive number, got {seconds}"
         )));
+    }
+    if scenario.starts_with("smac:") {
+        return bench_smac(scenario, envs, threads, seconds);
     }
     let scn = Scenario::from_id(scenario)?;
     let mut env = BatchEnv::new(scn, envs, 0)?.with_threads(threads)?;
@@ -170,6 +182,51 @@ pub fn bench_env(scenario: &str, envs: usize, threads: usize, seconds: f64) -> R
     Ok(rate)
 }
 
+/// SMAC battles with uniformly random available actions (drawn inside the
+/// timing: the policy is part of what is measured).
+fn bench_smac(scenario: &str, envs: usize, threads: usize, seconds: f64) -> Result<f64> {
+    let map = macca_envs::smac::SmacMap::parse(scenario)?;
+    let mut batch = macca_envs::smac::SmacBatch::new(map, envs, 0)?.with_threads(threads)?;
+    let (n, na) = (batch.n_agents(), batch.n_actions());
+    let mut rng = macca_envs::Rng::new(7, 7);
+    let mut acts = vec![0usize; envs * n];
+    let mut draw = |batch: &macca_envs::smac::SmacBatch, acts: &mut [usize]| {
+        for (k, a) in acts.iter_mut().enumerate() {
+            let av = &batch.avail_actions()[k * na..(k + 1) * na];
+            let count = av.iter().filter(|&&v| v == 1).count() as u64;
+            let mut pick = rng.next_u64() % count;
+            for (j, &v) in av.iter().enumerate() {
+                if v == 1 {
+                    if pick == 0 {
+                        *a = j;
+                        break;
+                    }
+                    pick -= 1;
+                }
+            }
+        }
+    };
+    for _ in 0..4 {
+        draw(&batch, &mut acts);
+        batch.step(&acts)?;
+    }
+    let start = Instant::now();
+    let mut steps = 0u64;
+    while start.elapsed().as_secs_f64() < seconds {
+        draw(&batch, &mut acts);
+        batch.step(&acts)?;
+        steps += envs as u64;
+    }
+    let secs = start.elapsed().as_secs_f64();
+    let rate = steps as f64 / secs;
+    say!(
+        "bench env: scenario {scenario}, {envs} envs, {threads} thread(s), random policy: {} env steps/s ({:.0} ns per env step, {steps} steps in {secs:.2} s)",
+        group(rate as u64),
+        1e9 / rate
+    );
+    Ok(rate)
+}
+
 /// 1234567 -> "1,234,567".
 fn group(v: u64) -> String {
     let s = v.to_string();
@@ -195,7 +252,7 @@ impl macca_learn::TrainProgress for RoundClock {
             self.first = Some(self.start.elapsed().as_secs_f64());
         }
     }
-    fn eval(&mut self, _: &macca_learn::run::EvalRow) {}
+    fn eval(&mut self, _: &macca_learn::EvalRow) {}
     fn note(&mut self, _: &str) {}
 }
 
@@ -203,26 +260,28 @@ impl macca_learn::TrainProgress for RoundClock {
 /// on a CN-Expert dataset, evaluations included; prints each and its projection
 /// to OMAR's 2,001 rounds.
 fn bench_train(threads: usize, rounds: usize, transitions: usize) -> Result<()> {
-    use macca_learn::{Algo, RewardMode, TrainConfig};
+    use macca_learn::{Algo, OfflineData, RewardMode, TrainConfig};
     let dir = std::env::temp_dir().join(format!("macca-bench-train-{}", std::process::id()));
-    crate::behaviour_cmd::collect_into("cn", "expert", transitions, 0, &dir)?;
+    crate::behaviour_cmd::collect_into(EnvId::Cn, Tier::Expert, transitions, 0, &dir)?;
     let ds = macca_data::Dataset::load(&dir)?;
     let _ = std::fs::remove_dir_all(&dir);
+    let data = OfflineData::new(macca_causal::DatasetTensors::new(ds))?;
     // After the collection, which runs libtorch on one thread.
     macca_nn::set_threads(threads);
     for reward in [RewardMode::Team, RewardMode::Macca] {
-        let mut cfg = TrainConfig::for_task(Algo::Omar, reward, "cn", "expert");
+        let mut cfg = TrainConfig::for_task(Algo::Omar, reward, Some(EnvId::Cn), Tier::Expert);
         cfg.rounds = rounds;
-        let mut env = crate::learn_cmd::eval_env("cn", cfg.eval_episodes, 0)?;
-        let opts = macca_learn::run::RunOptions {
+        let mut env = macca_behaviour::eval_env(EnvId::Cn, cfg.eval_episodes, 0)?;
+        let opts = macca_learn::RunOptions {
             out: None,
             dataset_label: "bench".into(),
             fresh: true,
             stop_after: None,
+            causal_init: None,
         };
         let start = Instant::now();
         let mut clock = RoundClock { start, first: None };
-        let s = macca_learn::train(&ds, &cfg, &mut env, &opts, &mut clock).map_err(crate::learn_cmd::conv)?;
+        let s = macca_learn::train(&data, &cfg, &mut env, &opts, &mut clock)?;
         let secs = start.elapsed().as_secs_f64();
         // Setup (tensors, networks, the first evaluation and round) once; the
         // later rounds' rate (evaluations and the final report included) for the rest.
@@ -235,7 +294,7 @@ fn bench_train(threads: usize, rounds: usize, transitions: usize) -> Result<()> 
         say!(
             "bench train: {} on CN-Expert ({} transitions), {rounds} rounds with {} evaluations, {threads} thread(s): {secs:.1} s (first round {first:.2} s, then {:.1} ms per round; 2,001 rounds: {:.0} s)",
             s.column,
-            ds.len(),
+            data.len,
             rounds / cfg.eval_every + 1,
             per_round * 1e3,
             first + per_round * 2000.0

@@ -6,11 +6,10 @@ use std::time::Instant;
 
 use anyhow::Result;
 use clap::Subcommand;
-use macca_causal::{
-    evaluate_run, fit, plot::plot_run, resumable, resume_fit, synth, CausalConfig, CausalError, FitProgress,
-    StepMetrics, SynthTask, SYNTH_NOISE,
-};
-use macca_data::Dataset;
+use macca_causal::families::{family_dataset, Family};
+use macca_causal::fit_run::fit_run_dir;
+use macca_causal::{evaluate_run, plot::plot_run, CausalConfig, DatasetTensors, FitProgress, StepMetrics, SYNTH_NOISE};
+use macca_data::{Dataset, Tier};
 
 use crate::progress::bar;
 use crate::{bad_input, config};
@@ -44,7 +43,9 @@ pub enum CausalCommand {
     },
     /// Writes a synthetic dataset whose individual rewards have known parents.
     Synth {
-        /// linear, nonlinear, interaction or nonadditive.
+        /// A benchmark family: linear, nonlinear, interaction, nonadditive,
+        /// product, mixed, weak-S (S: signal-to-noise ratio), cross, wide,
+        /// scale-K or small.
         #[arg(long)]
         task: String,
         /// Dataset directory to create.
@@ -52,15 +53,31 @@ pub enum CausalCommand {
         out: PathBuf,
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Transitions (rounded up to whole 25-step episodes).
-        #[arg(long, default_value_t = 50_000)]
-        transitions: usize,
+        /// Transitions, rounded up to whole 25-step episodes (default: the
+        /// family's, 50,000; `small` 10,000).
+        #[arg(long)]
+        transitions: Option<usize>,
         /// Standard deviation of the reward noise.
         #[arg(long, default_value_t = SYNTH_NOISE)]
         noise: f64,
         /// Replace `out` if it exists.
         #[arg(long)]
         overwrite: bool,
+    },
+    /// The ground-truth benchmark: every task family fitted with one configuration
+    /// (the synthetic tier's defaults, then --config / --set) and scored.
+    #[command(alias = "bench")]
+    Benchmark {
+        /// Families to run (default: all), e.g. linear,mixed,weak-3,scale-1000.
+        #[arg(long, value_delimiter = ',')]
+        tasks: Option<Vec<String>>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[command(flatten)]
+        options: config::Options,
+        /// Output path without extension: OUT.md, OUT.csv and OUT.json.
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Scores a fitted model against a dataset whose card has true_parents.
     Eval {
@@ -78,26 +95,9 @@ pub enum CausalCommand {
     },
 }
 
-/// A causal-model error as the CLI reports it: bad input (exit 2) or not.
-fn conv(e: CausalError) -> anyhow::Error {
-    match e {
-        CausalError::Data(d) => anyhow::Error::new(d),
-        e if e.is_bad_input() => bad_input(e),
-        e => anyhow::anyhow!("{e}"),
-    }
-}
-
 struct FitBar {
     pb: indicatif::ProgressBar,
     stop_after: Option<usize>,
-}
-
-/// The sibling `.{name}.{what}` of directory `out`.
-fn sibling(out: &Path, what: &str) -> Result<std::path::PathBuf> {
-    let name = out
-        .file_name()
-        .ok_or_else(|| bad_input(format!("{}: expected a directory path ending in a name", out.display())))?;
-    Ok(out.with_file_name(format!(".{}.{what}", name.to_string_lossy())))
 }
 
 impl FitProgress for FitBar {
@@ -121,7 +121,7 @@ pub fn check_threads(threads: usize) -> Result<()> {
     if threads == 0 {
         return Err(bad_input("--threads: expected at least 1"));
     }
-    macca_causal::set_threads(threads);
+    macca_nn::set_threads(threads);
     Ok(())
 }
 
@@ -149,62 +149,18 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
             overwrite,
             stop_after,
         } => {
-            let threads = options.threads;
-            check_threads(threads)?;
+            options.set_threads()?;
             let ds = Dataset::load(&dataset)?;
-            let cfg = options.resolve(CausalConfig::for_tier(&ds.card.tier))?;
-            cfg.validate().map_err(conv)?;
-            if out.is_file() {
-                return Err(bad_input(format!("{}: exists and is not a directory", out.display())));
-            }
-            // A swap of an --overwrite cut off between its two renames: finish it.
-            let new = sibling(&out, "new")?;
-            if !out.exists() && new.join(macca_causal::fit::MASKS_FILE).is_file() && !resumable(&new) {
-                std::fs::rename(&new, &out).map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", out.display()))?;
-            }
-            // An unfinished fit in `out` is resumed; --overwrite fits beside the old run
-            // (in a sibling that a rerun of the same command resumes) and swaps at the end.
-            let replacing = overwrite && out.is_dir() && !resumable(&out);
-            let work = if replacing { new } else { out.clone() };
-            if !resumable(&out) {
-                refuse_existing(&out, overwrite)?;
-            }
+            let cfg = options.resolve(CausalConfig::for_tier(ds.card.tier))?;
+            cfg.validate()?;
+            let data = DatasetTensors::new(ds);
             let mut progress = FitBar {
                 pb: bar(cfg.steps as u64, "steps"),
                 stop_after,
             };
-            let fresh = |progress: &mut FitBar| -> Result<Result<macca_causal::FitResult, CausalError>> {
-                if work != out {
-                    let _ = std::fs::remove_dir_all(&work);
-                }
-                std::fs::create_dir_all(&work).map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", work.display()))?;
-                macca_envs::io::write_atomic(&work.join("config.toml"), config::to_toml(&cfg)?.as_bytes())?;
-                Ok(fit(&ds, &cfg, Some(&work), progress))
-            };
             let start = Instant::now();
-            let resumed = resumable(&work);
-            let r = match resumed {
-                true => match resume_fit(&ds, &cfg, &work, &mut progress) {
-                    // --overwrite of an unfinished fit of another configuration: start afresh.
-                    Err(CausalError::Mismatch(_)) if overwrite => fresh(&mut progress)?,
-                    r => r,
-                },
-                false => fresh(&mut progress)?,
-            };
+            let r = fit_run_dir(&data, &cfg, &out, overwrite, &mut progress);
             progress.pb.finish_and_clear();
-            let r = match r {
-                Err(CausalError::Interrupted(msg)) => {
-                    say!("{msg}: rerun the same command to resume");
-                    return Ok(ExitCode::SUCCESS);
-                }
-                Err(e @ CausalError::Mismatch(_)) if resumed => {
-                    return Err(bad_input(format!("{e} (the unfinished fit in {})", work.display())))
-                }
-                r => r.map_err(conv),
-            };
-            if replacing && r.is_ok() {
-                macca_data::replace_dir(&work, &out)?;
-            }
             let r = r?;
             let m = &r.masks;
             let ind = match &m.individual_mse {
@@ -215,8 +171,8 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
                 "causal fit {} ({} {}): {} steps of {} in {:.1} s ({:.2} ms/step), graph {}, last loss {:.5}; \
                  team mse {:.5}{ind}, rho_sr {:.3}, rho_ar {:.3}; total {:.1} s; written to {}",
                 dataset.display(),
-                ds.card.env,
-                ds.card.tier,
+                data.card.env,
+                data.card.tier,
                 cfg.steps,
                 cfg.batch_size,
                 r.train_seconds,
@@ -233,7 +189,7 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
         }
         CausalCommand::Plot { run, out } => {
             let out = out.unwrap_or_else(|| run.join("plots"));
-            let p = plot_run(&run, &out).map_err(conv)?;
+            let p = plot_run(&run, &out)?;
             for f in &p.files {
                 say!("{}", f.display());
             }
@@ -255,14 +211,14 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
             noise,
             overwrite,
         } => {
-            let t = SynthTask::from_name(&task).map_err(conv)?;
+            let t = Family::parse(&task)?;
             refuse_existing(&out, overwrite)?;
-            let ds = synth(t, transitions, seed, noise).map_err(conv)?;
+            let ds = family_dataset(t, transitions.unwrap_or(t.transitions()), seed, noise)?;
             ds.save(&out, overwrite)?;
             let tp = ds.card.true_parents.as_ref().expect("synthetic cards have parents");
             say!(
                 "synth {}: {} transitions, {} episodes, {} agents, joint state {}, joint action {}, parents per agent \
-                 (state {:?}, action {:?}), noise {noise}; written to {}",
+                 (state {:?}, action {:?}), noise {noise}, identifiability {}; written to {}",
                 t.name(),
                 ds.len(),
                 ds.card.episodes,
@@ -271,8 +227,103 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
                 ds.n_agents() * ds.action_dim(),
                 tp.state,
                 tp.action,
+                t.identifiability().name(),
                 out.display()
             );
+            Ok(ExitCode::SUCCESS)
+        }
+        CausalCommand::Benchmark {
+            tasks,
+            seed,
+            options,
+            out,
+        } => {
+            options.set_threads()?;
+            let families = match tasks {
+                Some(t) => t.iter().map(|n| Family::parse(n)).collect::<Result<Vec<_>, _>>()?,
+                None => Family::benchmark(),
+            };
+            let cfg = options.resolve(CausalConfig::for_tier(Tier::Synthetic))?;
+            cfg.validate()?;
+            // Finished families are kept in OUT.partial.json: the same command
+            // (same configuration and seed) resumes after the last one.
+            let partial = out
+                .as_ref()
+                .map(|o| PathBuf::from(format!("{}.partial.json", o.display())));
+            let mut done: Vec<macca_causal::benchmark::BenchmarkRow> = Vec::new();
+            if let Some(p) = partial.as_ref().filter(|p| p.exists()) {
+                let v: serde_json::Value = std::fs::read(p)
+                    .ok()
+                    .and_then(|b| serde_json::from_slice(&b).ok())
+                    .ok_or_else(|| {
+                        bad_input(format!(
+                            "{}: not a benchmark record (delete it to start over)",
+                            p.display()
+                        ))
+                    })?;
+                if v["config"] == serde_json::to_value(&cfg)? && v["seed"] == seed {
+                    done = serde_json::from_value(v["rows"].clone()).unwrap_or_default();
+                    say!("resuming: {} families already in {}", done.len(), p.display());
+                }
+            }
+            let mut rows = Vec::new();
+            for f in families {
+                if let Some(r) = done.iter().find(|r| r.family == f.name()) {
+                    rows.push(r.clone());
+                    continue;
+                }
+                let pb = bar(cfg.steps as u64, "steps");
+                pb.set_message(f.name());
+                let mut progress = FitBar { pb, stop_after: None };
+                let row = macca_causal::benchmark::run_family(f, &cfg, seed, &mut progress);
+                progress.pb.finish_and_clear();
+                let row = row?;
+                say!(
+                    "{}: union F1 {:.2} (P {:.2}, R {:.2}), per-agent MSE {:.4} ({:.2}x the reference), rho_sr {:.2}, \
+                     rho_ar {:.2}, targets {}, {:.0} s",
+                    row.family,
+                    row.union.f1,
+                    row.union.precision,
+                    row.union.recall,
+                    row.per_agent_mse,
+                    row.ratio,
+                    row.rho_sr,
+                    row.rho_ar,
+                    if row.targets_met { "met" } else { "not met" },
+                    row.fit_seconds
+                );
+                rows.push(row);
+                if let Some(p) = &partial {
+                    if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+                        std::fs::create_dir_all(dir)
+                            .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", dir.display()))?;
+                    }
+                    let mut all = done.clone();
+                    all.retain(|d| !rows.iter().any(|r| r.family == d.family));
+                    all.extend(rows.iter().cloned());
+                    let json = serde_json::json!({"config": cfg, "seed": seed, "rows": all});
+                    macca_data::write_atomic(p, serde_json::to_string_pretty(&json)?.as_bytes())?;
+                }
+            }
+            let (md, csv) = macca_causal::benchmark::table(&rows);
+            say!("{}", md.trim_end());
+            let met = rows.iter().filter(|r| r.targets_met).count();
+            say!("targets met on {met} of {} families", rows.len());
+            if let Some(o) = out {
+                if let Some(dir) = o.parent().filter(|p| !p.as_os_str().is_empty()) {
+                    std::fs::create_dir_all(dir)
+                        .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", dir.display()))?;
+                }
+                let json = serde_json::json!({"config": cfg, "seed": seed, "rows": rows});
+                for (ext, text) in [("md", md), ("csv", csv), ("json", serde_json::to_string_pretty(&json)?)] {
+                    let p = PathBuf::from(format!("{}.{ext}", o.display()));
+                    macca_data::write_atomic(&p, text.as_bytes())?;
+                    say!("wrote {}", p.display());
+                }
+                if let Some(p) = &partial {
+                    let _ = std::fs::remove_file(p);
+                }
+            }
             Ok(ExitCode::SUCCESS)
         }
         CausalCommand::Eval {
@@ -282,17 +333,17 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
             threads,
         } => {
             check_threads(threads)?;
-            let ds = Dataset::load(&dataset)?;
+            let data = DatasetTensors::new(Dataset::load(&dataset)?);
             let pb = bar(0, "steps");
             pb.set_message("fitting the true-parents reference");
             let mut progress = FitBar { pb, stop_after: None };
-            let r = evaluate_run(&run, &ds, &dataset.display().to_string(), &mut progress).map_err(conv);
+            let r = evaluate_run(&run, &data, &dataset.display().to_string(), &mut progress);
             progress.pb.finish_and_clear();
             let r = r?;
             let out = out.unwrap_or_else(|| run.join("eval.json"));
             let mut text = serde_json::to_string_pretty(&r)?;
             text.push('\n');
-            macca_envs::io::write_atomic(&out, text.as_bytes())?;
+            macca_data::write_atomic(&out, text.as_bytes())?;
             let prf = |p: &macca_causal::Prf| {
                 format!(
                     "F1 {:.4} (precision {:.4}, recall {:.4}; {} of {} predicted are true, {} true)",
@@ -309,30 +360,41 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
                     prf(p)
                 );
             }
+            let scored = r.identifiability == "per-agent" && r.mse_basis == "individual";
             if r.mse_basis == "individual" {
                 say!(
-                    "per-agent reward mse (best permutation {:?}, offsets removed): {:.6} (per agent {}; without \
-                     removing offsets {:.6})",
+                    "per-agent reward (best permutation {:?}, offsets removed): mse {:.6}, mae {:.6} (mse per agent {}; \
+                     without removing offsets {:.6})",
                     r.permutation,
                     r.per_agent_mse,
+                    r.per_agent_mae,
                     fmt_list(&r.per_agent),
                     r.per_agent_mse_raw
                 );
             } else {
                 say!(
-                    "the dataset has no individual rewards: reward mse is the team reward's, {:.6}",
-                    r.per_agent_mse
+                    "the dataset has no individual rewards: reward mse {:.6} and mae {:.6} are the team reward's",
+                    r.per_agent_mse,
+                    r.per_agent_mae
                 );
             }
             say!(
-                "reference ({}): mse {:.6}; ratio {:.3} (target <= 2); team mse {:.6}",
+                "reference ({}): mse {:.6}, mae {:.6}; mse ratio {:.3}{}; team mse {:.6}",
                 r.reference,
                 r.reference_mse,
+                r.reference_mae,
                 r.ratio,
+                if scored {
+                    " (target <= 2)"
+                } else {
+                    " (not scored: the split is not identified)"
+                },
                 r.team_mse
             );
             say!(
-                "targets (union F1 >= 0.95, mse within 2x of the reference): {}; written to {}",
+                "identifiability class {}; targets (union F1 >= 0.9{}): {}; written to {}",
+                r.identifiability,
+                if scored { ", mse within 2x of the reference" } else { "" },
                 if r.targets_met { "met" } else { "not met" },
                 out.display()
             );
@@ -344,12 +406,12 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
 
 /// `macca bench causal`: milliseconds per training step and per `assign` call
 /// on CN-shaped batches of 1024 (3 agents, D_s 54, D_a 6), default options.
-pub fn bench(threads: usize, iterations: usize) -> Result<()> {
+pub fn bench(threads: usize, iterations: usize, sets: &[String]) -> Result<()> {
     if threads == 0 || iterations == 0 {
         return Err(bad_input("--threads and --iterations must be at least 1"));
     }
-    let cfg = CausalConfig::for_tier("expert");
-    let r = macca_causal::bench(&cfg, threads, iterations).map_err(conv)?;
+    let cfg = macca_data::settings::resolve(CausalConfig::for_tier(Tier::Expert), None, sets)?;
+    let r = macca_causal::bench(&cfg, threads, iterations)?;
     say!("{}", r.line());
     Ok(())
 }

@@ -1,22 +1,34 @@
-//! `macca env ...` and the quickstart.
+//! `macca env ...`: conformance check, replay, description.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Result;
-use clap::{Args, Subcommand};
+use clap::Subcommand;
 use macca_envs::reference::{self, ReferenceFile};
+use macca_envs::smac::render::render_episode;
+use macca_envs::smac::{SmacMap, SmacPolicy};
 use macca_envs::{BatchEnv, RandomPolicy, Scenario, EPISODE_LENGTH};
 
 use crate::bad_input;
+
+/// The reference trajectories committed in the repository: under the working
+/// directory when it is a checkout, else in the checkout this binary was built from.
+pub fn default_reference() -> PathBuf {
+    let rel = Path::new("assets/reference/mpe/omar_fork_trajectories.json");
+    if rel.exists() {
+        return rel.to_path_buf();
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(rel)
+}
 
 #[derive(Subcommand)]
 pub enum EnvCommand {
     /// Replays a reference file's episodes and compares every number.
     Check {
         /// Trajectories recorded from the Python fork (JSON).
-        #[arg(long)]
+        #[arg(long, default_value_os_t = default_reference())]
         reference: PathBuf,
         /// Absolute tolerance on observations, rewards, positions and velocities.
         #[arg(long, default_value_t = 1e-6)]
@@ -32,11 +44,42 @@ pub enum EnvCommand {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Describes a scenario: agents, observation sizes, feature names (JSON).
+    /// Describes a scenario: agents, observation sizes, feature names (JSON);
+    /// `smac:MAP` for the SMAC-style maps.
     Info {
         #[arg(long)]
         scenario: String,
     },
+    /// Draws one SMAC battle as an animated GIF.
+    Render {
+        /// smac:2s3z, smac:5m_vs_6m, smac:6h_vs_8z, smac:MMM2, smac:3m or smac:8m.
+        #[arg(long)]
+        scenario: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// random (uniform over the available actions) or scripted (focus the
+        /// weakest enemy in range, else advance).
+        #[arg(long, default_value = "scripted")]
+        policy: String,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Win rates of a built-in policy over seeded SMAC battles.
+    Rollouts {
+        #[arg(long)]
+        scenario: String,
+        /// random or scripted (or spread: every agent its own target).
+        #[arg(long, default_value = "random")]
+        policy: String,
+        #[arg(long, default_value_t = 1000)]
+        episodes: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+}
+
+fn smac_policy(p: &str) -> Result<SmacPolicy> {
+    SmacPolicy::parse(p).ok_or_else(|| bad_input(format!("--policy: expected random, scripted or spread, got '{p}'")))
 }
 
 pub fn run(cmd: EnvCommand) -> Result<ExitCode> {
@@ -49,20 +92,68 @@ pub fn run(cmd: EnvCommand) -> Result<ExitCode> {
         EnvCommand::Replay { reference, out } => {
             let file = ReferenceFile::load(&reference)?;
             let ours = reference::replay(&file)?;
-            ours.save(&out)?;
+            macca_data::write_atomic(&out, &ours.to_json())?;
             say!("replayed {} episodes to {}", ours.episodes.len(), out.display());
             Ok(ExitCode::SUCCESS)
         }
         EnvCommand::Info { scenario } => {
-            let s = Scenario::from_id(&scenario)?;
-            say!("{}", serde_json::to_string_pretty(&s.info())?);
+            if scenario.starts_with("smac:") {
+                say!("{}", serde_json::to_string_pretty(&SmacMap::parse(&scenario)?.info())?);
+            } else {
+                let s = Scenario::from_id(&scenario)?;
+                say!("{}", serde_json::to_string_pretty(&s.info())?);
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        EnvCommand::Render {
+            scenario,
+            seed,
+            policy,
+            out,
+        } => {
+            let map = SmacMap::parse(&scenario)?;
+            let (bytes, outcome, steps) = render_episode(map, seed, smac_policy(&policy)?)?;
+            macca_data::write_atomic(&out, &bytes)?;
+            say!(
+                "{} seed {seed}, {policy} policy: {outcome:?} after {steps} steps; wrote {} ({} frames, {} kB)",
+                map.id(),
+                out.display(),
+                steps + 1,
+                bytes.len() / 1000
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        EnvCommand::Rollouts {
+            scenario,
+            policy,
+            episodes,
+            seed,
+        } => {
+            let map = SmacMap::parse(&scenario)?;
+            if episodes == 0 {
+                return Err(bad_input("--episodes: expected at least 1"));
+            }
+            let r = macca_envs::smac::rollouts(map, smac_policy(&policy)?, episodes, seed);
+            say!(
+                "{} {} policy, {} episodes (seed {seed}): win rate {:.3}, loss {:.3}, draw {:.3}, timeout {:.3}; \
+                 mean return {:.2}, mean length {:.1} steps",
+                map.id(),
+                r.policy,
+                r.episodes,
+                r.win_rate,
+                r.loss_rate,
+                r.draw_rate,
+                r.timeout_rate,
+                r.mean_return,
+                r.mean_length
+            );
             Ok(ExitCode::SUCCESS)
         }
     }
 }
 
 /// Prints one line per scenario and the conformance line; true if all passed.
-fn check_report(reference: &Path, tolerance: f64, json: Option<&Path>) -> Result<bool> {
+pub fn check_report(reference: &Path, tolerance: f64, json: Option<&Path>) -> Result<bool> {
     if !(tolerance.is_finite() && tolerance >= 0.0) {
         return Err(bad_input(format!(
             "--tolerance: expected a non-negative number, got {tolerance}"
@@ -109,7 +200,7 @@ fn check_report(reference: &Path, tolerance: f64, json: Option<&Path>) -> Result
         results.len()
     );
     if let Some(p) = json {
-        macca_envs::io::write_atomic(p, &serde_json::to_vec_pretty(&results)?)?;
+        macca_data::write_atomic(p, &serde_json::to_vec_pretty(&results)?)?;
     }
     Ok(passed == results.len())
 }
@@ -120,93 +211,6 @@ fn check(reference: &Path, tolerance: f64, json: Option<&Path>) -> Result<ExitCo
     } else {
         ExitCode::from(1)
     })
-}
-
-#[derive(Args)]
-pub struct QuickstartArgs {
-    /// Reference trajectories to check against (skipped if absent).
-    #[arg(long, default_value = "../shared/reference/mpe/omar_fork_trajectories.json")]
-    reference: PathBuf,
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Where the quickstart writes its dataset and figures.
-    #[arg(long, default_value = "runs/quickstart")]
-    out: PathBuf,
-    /// Update rounds of the OMAR and MACCA-OMAR runs.
-    #[arg(long, default_value_t = 300)]
-    rounds: usize,
-}
-
-/// What works today, end to end: the conformance check, a random-policy rollout
-/// of every scenario, and the environment benchmark.
-pub fn quickstart(a: QuickstartArgs) -> Result<ExitCode> {
-    say!("== conformance against the Python fork");
-    let mut ok = true;
-    if a.reference.exists() {
-        ok = check_report(&a.reference, 1e-6, None)?;
-    } else {
-        say!("skipped: {} not found", a.reference.display());
-    }
-    say!("== random-policy episodes (1,000 per scenario, seed {})", a.seed);
-    for id in Scenario::IDS {
-        let (mean, std) = random_returns(Scenario::from_id(id)?, 1000, a.seed)?;
-        say!("{id:>9}: evaluation-metric return {mean:8.2} ± {std:.2}");
-    }
-    say!("== environment speed (1 thread)");
-    crate::bench::bench_env("cn", 4096, 1, 1.0)?;
-    say!("== a CN-Expert dataset from the shipped behaviour policy");
-    let ds_dir = a.out.join("cn-expert");
-    crate::behaviour_cmd::collect_into("cn", "expert", 50_000, a.seed, &ds_dir)?;
-    say!("== the causal model on it (a short fit), with its heatmaps");
-    let run = a.out.join("causal");
-    crate::causal_cmd::run(crate::causal_cmd::CausalCommand::Fit {
-        dataset: ds_dir.clone(),
-        out: run.clone(),
-        options: crate::config::Options {
-            config: None,
-            sets: vec![format!("seed={}", a.seed), "steps=1500".into()],
-            threads: 1,
-        },
-        overwrite: true,
-        stop_after: None,
-    })?;
-    crate::causal_cmd::run(crate::causal_cmd::CausalCommand::Plot { run, out: None })?;
-    say!(
-        "== OMAR and MACCA-OMAR on it, briefly ({} update rounds each, 2 threads)",
-        a.rounds
-    );
-    for reward in ["team", "macca"] {
-        let args = crate::learn_cmd::TrainArgs {
-            algo: "omar".into(),
-            reward: reward.into(),
-            dataset: ds_dir.clone(),
-            seed: a.seed,
-            out: a.out.join(format!("omar-{reward}")),
-            options: crate::config::Options {
-                config: None,
-                sets: vec![format!("rounds={}", a.rounds), "eval_every=50".into()],
-                threads: 2,
-            },
-            fresh: true,
-            quiet: true,
-            stop_after: None,
-        };
-        let s = crate::learn_cmd::train_run(&args)?;
-        say!(
-            "{:>10}: final normalised score {:6.1} (return {:.1}), best {:6.1}, {:.0} s",
-            s.column,
-            s.final_score.unwrap_or(f64::NAN),
-            s.final_return,
-            s.best_score.unwrap_or(f64::NAN),
-            s.seconds
-        );
-    }
-    say!(
-        "runs in {} (curve.png, metrics.jsonl, summary.json); the causal heatmaps in {}",
-        a.out.display(),
-        a.out.join("causal/plots").display()
-    );
-    Ok(if ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
 
 /// Mean and std of the evaluation-metric return of uniform random actions.

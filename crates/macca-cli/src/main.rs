@@ -18,10 +18,12 @@ mod dataset_cmd;
 mod env_cmd;
 mod learn_cmd;
 mod progress;
+mod quickstart;
 
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+use macca_envs::ErrorKind;
 
 /// Offline multi-agent reinforcement learning with causal credit assignment.
 #[derive(Parser)]
@@ -34,7 +36,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// The main job on built-in defaults (see README).
-    Quickstart(env_cmd::QuickstartArgs),
+    Quickstart(quickstart::QuickstartArgs),
     /// Particle environments: conformance check, replay, description.
     #[command(subcommand)]
     Env(env_cmd::EnvCommand),
@@ -55,12 +57,16 @@ enum Command {
     Sweep(learn_cmd::SweepArgs),
     /// Tables of finished runs (the paper's Table 1 layout, and others).
     Table(learn_cmd::TableArgs),
+    /// Packs the curves of finished runs into one compact record (gzip'd JSON).
+    Record(learn_cmd::RecordArgs),
+    /// Draws the learning curves of some cells of one table row side by side (PNG).
+    Figure(learn_cmd::FigureArgs),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
 }
 
-/// An error caused by the user's input (exit code 2); anything else exits 1.
+/// An error caused by the user's input (exit code 2) that no library raised.
 #[derive(Debug)]
 pub struct BadInput(pub String);
 
@@ -76,23 +82,36 @@ pub fn bad_input(e: impl std::fmt::Display) -> anyhow::Error {
     anyhow::Error::new(BadInput(e.to_string()))
 }
 
-/// Whether an error is the user's input (exit 2) rather than a failure of the machine (exit 1).
-fn is_bad_input(e: &anyhow::Error) -> bool {
-    use macca_nn::NnError;
-    e.downcast_ref::<BadInput>().is_some()
-        || e.downcast_ref::<macca_envs::EnvError>()
-            .is_some_and(|e| !e.is_write_failure())
-        || e.downcast_ref::<macca_data::DataError>()
-            .is_some_and(|e| !e.is_write_failure())
-        || match e.downcast_ref::<NnError>() {
-            Some(NnError::BadInput(_)) => true,
-            Some(NnError::Env(e)) => !e.is_write_failure(),
-            _ => false,
-        }
+/// The kind of an error: the first error in its chain that knows its kind (every
+/// macca library error does); anything else is a failure of the machine.
+fn kind_of(e: &anyhow::Error) -> ErrorKind {
+    e.chain()
+        .find_map(|c| {
+            if c.is::<BadInput>() {
+                return Some(ErrorKind::BadInput);
+            }
+            macro_rules! kinds {
+                ($($t:ty),*) => {$(
+                    if let Some(x) = c.downcast_ref::<$t>() {
+                        return Some(x.kind());
+                    }
+                )*};
+            }
+            kinds!(
+                macca_envs::EnvError,
+                macca_data::DataError,
+                macca_behaviour::BehaviourError,
+                macca_causal::CausalError,
+                macca_learn::LearnError,
+                macca_report::ReportError,
+                macca_sweep::SweepError
+            );
+            None
+        })
+        .unwrap_or(ErrorKind::Internal)
 }
 
 fn main() -> ExitCode {
-    macca_nn::tune_allocator();
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) if !e.use_stderr() => {
@@ -109,7 +128,7 @@ fn main() -> ExitCode {
         }
     };
     let result = match cli.command {
-        Command::Quickstart(a) => env_cmd::quickstart(a),
+        Command::Quickstart(a) => quickstart::quickstart(a),
         Command::Env(c) => env_cmd::run(c),
         Command::Behaviour(c) => behaviour_cmd::run(c),
         Command::Collect(a) => behaviour_cmd::collect(a),
@@ -118,18 +137,22 @@ fn main() -> ExitCode {
         Command::Train(a) => learn_cmd::train(a),
         Command::Sweep(a) => learn_cmd::sweep(a),
         Command::Table(a) => learn_cmd::table(a),
+        Command::Record(a) => learn_cmd::record(a),
+        Command::Figure(a) => learn_cmd::figure(a),
         Command::Bench(c) => bench::run(c),
     };
     match result {
         Ok(code) => code,
         Err(e) => {
             let msg = format!("{e:#}").replace('\n', " ");
-            eprintln!("error: {msg}");
-            if is_bad_input(&e) {
-                ExitCode::from(2)
+            let kind = kind_of(&e);
+            if kind == ErrorKind::Stopped {
+                // Stopped at a checkpoint as asked: the message says how to resume.
+                say!("{msg}");
             } else {
-                ExitCode::from(1)
+                eprintln!("error: {msg}");
             }
+            ExitCode::from(kind.exit_code())
         }
     }
 }

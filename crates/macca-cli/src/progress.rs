@@ -1,7 +1,7 @@
 //! Progress bars (indicatif) shared by the long-running commands.
 
 use indicatif::{ProgressBar, ProgressStyle};
-use macca_nn::matd3::{EvalPoint, Progress};
+use macca_behaviour::matd3::{EvalPoint, Progress};
 
 /// A bar counting items, hidden when stderr is not a terminal.
 pub fn bar(total: u64, what: &str) -> ProgressBar {

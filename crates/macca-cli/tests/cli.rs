@@ -10,14 +10,11 @@ fn macca(args: &[&str]) -> Output {
         .expect("macca runs")
 }
 
-fn reference() -> Option<PathBuf> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/reference/mpe/omar_fork_trajectories.json");
-    if p.exists() {
-        Some(p)
-    } else {
-        eprintln!("SKIPPED: {} not found (../shared is absent)", p.display());
-        None
-    }
+/// The reference trajectories committed in the repository (a missing file fails).
+fn reference() -> PathBuf {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../assets/reference/mpe/omar_fork_trajectories.json");
+    assert!(p.is_file(), "{} is missing from the checkout", p.display());
+    p
 }
 
 fn tmpdir(tag: &str) -> PathBuf {
@@ -44,9 +41,10 @@ fn assert_bad_input(o: &Output, needle: &str) {
 }
 
 #[test]
-fn env_check_passes_on_the_shared_reference() {
-    let Some(r) = reference() else { return };
-    let o = macca(&["env", "check", "--reference", r.to_str().unwrap()]);
+fn env_check_passes_on_the_committed_reference() {
+    let _ = reference();
+    // The default reference is the repository's copy.
+    let o = macca(&["env", "check"]);
     let out = stdout(&o);
     assert!(o.status.success(), "{out}{}", stderr(&o));
     assert!(out.contains("simple_spread (cn): 9/9 episodes within 1e-6"), "{out}");
@@ -61,7 +59,7 @@ fn env_check_passes_on_the_shared_reference() {
 
 #[test]
 fn env_check_fails_on_a_changed_reference_and_replay_round_trips() {
-    let Some(r) = reference() else { return };
+    let r = reference();
     let d = tmpdir("replay");
     let ours = d.join("ours.json");
     let o = macca(&[
@@ -116,7 +114,7 @@ fn env_check_fails_on_a_changed_reference_and_replay_round_trips() {
 
 #[test]
 fn bad_reference_files_are_one_line_errors_with_exit_2() {
-    let Some(r) = reference() else { return };
+    let r = reference();
     let d = tmpdir("bad");
     let bytes = std::fs::read(&r).unwrap();
     let trunc = d.join("trunc.json");
@@ -647,6 +645,8 @@ fn train_resume_sweep_table_and_bad_inputs() {
         sweep_out.to_str().unwrap(),
         "--out",
         table.to_str().unwrap(),
+        "--marl-eval",
+        "--curves",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let csv = std::fs::read_to_string(d.join("table.csv")).unwrap();
@@ -661,6 +661,55 @@ fn train_resume_sweep_table_and_bad_inputs() {
     assert_eq!(row[2], format!("{score:.1} ± 0.0"));
     assert!(row[3].ends_with(" ± 0.0") && row[1].is_empty() && row[4].is_empty());
     assert!(d.join("table.md").is_file() && d.join("table.marl-eval.json").is_file());
+    assert!(d.join("table-curves").join("Rand_CN__OMAR.png").is_file());
+    // The runs packed into a compact record read back as the same table.
+    let rec = d.join("curves.json.gz");
+    let o = macca(&[
+        "record",
+        run.to_str().unwrap(),
+        sweep_out.to_str().unwrap(),
+        "--out",
+        rec.to_str().unwrap(),
+    ]);
+    assert!(
+        o.status.success() && stdout(&o).contains("2 runs"),
+        "{}{}",
+        stdout(&o),
+        stderr(&o)
+    );
+    let o = macca(&[
+        "table",
+        rec.to_str().unwrap(),
+        "--out",
+        d.join("from-record").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(d.join("from-record.csv")).unwrap(), csv);
+    let fig = d.join("fig.png");
+    let o = macca(&[
+        "figure",
+        rec.to_str().unwrap(),
+        "--row",
+        "Rand(CN)",
+        "--columns",
+        "OMAR,MA-ICQ",
+        "--out",
+        fig.to_str().unwrap(),
+    ]);
+    assert!(o.status.success() && fig.is_file(), "{}", stderr(&o));
+    assert_bad_input(
+        &macca(&[
+            "figure",
+            rec.to_str().unwrap(),
+            "--row",
+            "Rand(CN)",
+            "--columns",
+            "GT-OMAR",
+            "--out",
+            fig.to_str().unwrap(),
+        ]),
+        "no run of GT-OMAR on Rand(CN)",
+    );
     // The marl-eval JSON reads back as input: the same table, without the run directories.
     let back = d.join("back");
     let o = macca(&[
@@ -861,6 +910,9 @@ fn causal_fit_resumes_and_overwrites_atomically() {
             "hidden=32",
             "mask_hidden=32",
             "snapshot_rows=256",
+            // The synthetic tier's warm-up, shortened: the masks train from step 11.
+            "l1_warmup=10",
+            "l1_ramp=10",
         ] {
             args.extend(["--set", s]);
         }
@@ -928,5 +980,334 @@ fn causal_fit_resumes_and_overwrites_atomically() {
         .filter(|n| n.starts_with('.'))
         .collect();
     assert!(names.is_empty(), "left behind: {names:?}");
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+/// `macca train --causal RUN`: the data path as a chain. A model `macca causal
+/// fit` wrote is taken as it is (TCB) or trained on (TCPA); the run records its
+/// digest, and another model is another run.
+#[test]
+fn train_starts_from_a_fitted_causal_model() {
+    let d = tmpdir("causal-init");
+    let data = d.join("cn-random");
+    let o = collect_tiny("cn", "random", 2500, &data);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let fit = |out: &std::path::Path, seed: &str| {
+        let mut args = vec![
+            "causal",
+            "fit",
+            "--dataset",
+            data.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        for s in [
+            "steps=30",
+            "batch_size=128",
+            "hidden=32",
+            "mask_hidden=32",
+            "snapshot_rows=256",
+            seed,
+        ] {
+            args.extend(["--set", s]);
+        }
+        macca(&args)
+    };
+    let (fit_a, fit_b) = (d.join("fit-a"), d.join("fit-b"));
+    assert!(fit(&fit_a, "seed=0").status.success());
+    assert!(fit(&fit_b, "seed=1").status.success());
+    let train = |out: &std::path::Path, causal: &std::path::Path, schedule: &str, extra: &[&str]| {
+        let mut args = vec![
+            "train",
+            "--algo",
+            "omar",
+            "--reward",
+            "macca",
+            "--dataset",
+            data.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--causal",
+            causal.to_str().unwrap(),
+        ];
+        let schedule = format!("schedule={schedule}");
+        for s in [
+            "rounds=10",
+            "eval_every=5",
+            "batch=64",
+            "eval_episodes=3",
+            schedule.as_str(),
+        ] {
+            args.extend(["--set", s]);
+        }
+        args.extend_from_slice(extra);
+        macca(&args)
+    };
+    for schedule in ["tcb", "tcpa"] {
+        let run = d.join(format!("run-{schedule}"));
+        let o = train(&run, &fit_a, schedule, &[]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(stdout(&o).contains("causal model: team MSE"), "{}", stdout(&o));
+        let cfg: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
+        let digest = cfg["causal_init"]["digest"].as_str().unwrap().to_string();
+        assert_eq!(cfg["causal_init"]["steps"], 30);
+        let want = std::fs::read(fit_a.join("model.safetensors")).unwrap();
+        assert!(digest.starts_with(&format!("{}:", want.len())), "{digest}");
+        // The same command finds it finished; another fitted model is another run.
+        assert!(stdout(&train(&run, &fit_a, schedule, &[])).contains("already finished"));
+        assert_bad_input(
+            &train(&run, &fit_b, schedule, &[]),
+            "finished with another configuration",
+        );
+    }
+    // TCB takes the model as it is: its masks and rewards are the fit's.
+    let fitted: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fit_a.join("masks.json")).unwrap()).unwrap();
+    let used: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("run-tcb/causal/masks.json")).unwrap()).unwrap();
+    assert_eq!(fitted["steps"], used["steps"]);
+    assert_eq!(fitted["state_to_reward"], used["state_to_reward"]);
+    // TCPA trains on from it: 10 more steps.
+    let trained: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("run-tcpa/causal/masks.json")).unwrap()).unwrap();
+    assert_eq!(trained["steps"], 40);
+    // A model of another dataset shape, and a run directory that is not one, are refused.
+    let synth = d.join("synth");
+    assert!(macca(&[
+        "causal",
+        "synth",
+        "--task",
+        "linear",
+        "--out",
+        synth.to_str().unwrap(),
+        "--transitions",
+        "500"
+    ])
+    .status
+    .success());
+    let other = d.join("fit-synth");
+    let mut args = vec![
+        "causal",
+        "fit",
+        "--dataset",
+        synth.to_str().unwrap(),
+        "--out",
+        other.to_str().unwrap(),
+    ];
+    for s in [
+        "steps=5",
+        "batch_size=64",
+        "hidden=16",
+        "mask_hidden=16",
+        "snapshot_rows=64",
+    ] {
+        args.extend(["--set", s]);
+    }
+    assert!(macca(&args).status.success());
+    assert_bad_input(
+        &train(&d.join("x"), &other, "tcb", &[]),
+        "the checkpoint is for 3 agents, joint state 18",
+    );
+    assert_bad_input(
+        &train(&d.join("y"), &d.join("nowhere"), "tcb", &[]),
+        "not a run directory",
+    );
+    let o = macca(&[
+        "train",
+        "--algo",
+        "omar",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--out",
+        d.join("z").to_str().unwrap(),
+        "--causal",
+        fit_a.to_str().unwrap(),
+    ]);
+    assert_bad_input(&o, "only reward mode macca uses a causal model");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn smac_info_rollouts_render_and_bench() {
+    let o = macca(&["env", "info", "--scenario", "smac:MMM2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["obs_size"], 176);
+    assert_eq!(v["state_size"], 322);
+    assert_eq!(v["n_actions"], 18);
+
+    let o = macca(&[
+        "env",
+        "rollouts",
+        "--scenario",
+        "smac:3m",
+        "--policy",
+        "scripted",
+        "--episodes",
+        "20",
+        "--seed",
+        "3",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    assert!(
+        out.starts_with("smac:3m scripted policy, 20 episodes (seed 3): win rate "),
+        "{out}"
+    );
+    // Seeded: the same command prints the same line.
+    let again = macca(&[
+        "env",
+        "rollouts",
+        "--scenario",
+        "smac:3m",
+        "--policy",
+        "scripted",
+        "--episodes",
+        "20",
+        "--seed",
+        "3",
+    ]);
+    assert_eq!(stdout(&again), out);
+
+    let d = tmpdir("smac-render");
+    let gif = d.join("ep.gif");
+    let o = macca(&[
+        "env",
+        "render",
+        "--scenario",
+        "smac:2s3z",
+        "--seed",
+        "0",
+        "--policy",
+        "random",
+        "--out",
+        gif.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let bytes = std::fs::read(&gif).unwrap();
+    assert_eq!(&bytes[..6], b"GIF89a");
+
+    let o = macca(&[
+        "bench",
+        "env",
+        "--scenario",
+        "smac:3m",
+        "--envs",
+        "16",
+        "--seconds",
+        "0.1",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("env steps/s"), "{}", stdout(&o));
+
+    // Bad input: one line, exit 2, nothing written.
+    assert_bad_input(
+        &macca(&["env", "info", "--scenario", "smac:4m"]),
+        "unknown scenario 'smac:4m'",
+    );
+    assert_bad_input(
+        &macca(&["env", "rollouts", "--scenario", "smac:3m", "--policy", "clever"]),
+        "--policy: expected random, scripted or spread, got 'clever'",
+    );
+    assert_bad_input(
+        &macca(&["env", "rollouts", "--scenario", "smac:3m", "--episodes", "0"]),
+        "--episodes",
+    );
+    let none = d.join("none.gif");
+    assert_bad_input(
+        &macca(&[
+            "env",
+            "render",
+            "--scenario",
+            "smac:9m",
+            "--out",
+            none.to_str().unwrap(),
+        ]),
+        "unknown scenario",
+    );
+    assert!(!none.exists());
+    assert_bad_input(
+        &macca(&["bench", "env", "--scenario", "smac:2s4z", "--seconds", "0.1"]),
+        "unknown scenario",
+    );
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn causal_benchmark_families_synth_and_resume() {
+    let d = tmpdir("causal-bench");
+    let data = d.join("weak");
+    let o = macca(&[
+        "causal",
+        "synth",
+        "--task",
+        "weak-3",
+        "--transitions",
+        "500",
+        "--out",
+        data.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("identifiability per-agent"), "{}", stdout(&o));
+    let card: serde_json::Value = serde_json::from_slice(&std::fs::read(data.join("card.json")).unwrap()).unwrap();
+    assert_eq!(card["extra"]["family"], "weak-3");
+    assert_bad_input(
+        &macca(&[
+            "causal",
+            "synth",
+            "--task",
+            "weak-0",
+            "--out",
+            d.join("x").to_str().unwrap(),
+        ]),
+        "unknown benchmark task 'weak-0'",
+    );
+    assert!(!d.join("x").exists());
+
+    let out = d.join("bench");
+    let args = [
+        "causal",
+        "bench",
+        "--tasks",
+        "small",
+        "--set",
+        "steps=30",
+        "--set",
+        "hidden=16",
+        "--set",
+        "mask_hidden=16",
+        "--set",
+        "batch_size=64",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let o = macca(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    assert!(text.contains("| small | per-agent | 3 | 24 | 10000 |"), "{text}");
+    assert!(text.contains("targets met on "), "{text}");
+    for ext in ["md", "csv", "json"] {
+        assert!(d.join(format!("bench.{ext}")).exists());
+    }
+    assert!(!d.join("bench.partial.json").exists());
+    // A record of finished families (what an interrupted run leaves) is resumed.
+    std::fs::copy(d.join("bench.json"), d.join("bench.partial.json")).unwrap();
+    let again = macca(&args);
+    assert!(again.status.success(), "{}", stderr(&again));
+    assert!(
+        stdout(&again).contains("resuming: 1 families already in"),
+        "{}",
+        stdout(&again)
+    );
+    assert_eq!(
+        std::fs::read_to_string(d.join("bench.md")).unwrap().lines().count(),
+        3,
+        "one family's table"
+    );
+    assert_bad_input(
+        &macca(&["causal", "bench", "--tasks", "bogus"]),
+        "unknown benchmark task 'bogus'",
+    );
     std::fs::remove_dir_all(&d).unwrap();
 }

@@ -26,7 +26,7 @@
 
 use std::collections::BTreeSet;
 
-use macca_envs::Scenario;
+use macca_envs::{EnvId, Scenario};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
@@ -42,9 +42,83 @@ pub const MAX_DIM: usize = 1 << 20;
 pub const FORMAT_NAME: &str = "macca-dataset";
 /// The format version this crate reads and writes.
 pub const FORMAT_VERSION: u32 = 1;
-/// The accepted tiers: the four behaviour tiers of the papers, and
-/// `synthetic` for generated benchmark data. Any other tier is an error.
-pub const TIERS: [&str; 5] = ["random", "medium-replay", "medium", "expert", "synthetic"];
+/// A dataset's tier: the four behaviour tiers of the papers, and `synthetic`
+/// for generated benchmark data. Any other tier is an error.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Tier {
+    Expert,
+    Medium,
+    MediumReplay,
+    Random,
+    Synthetic,
+}
+
+impl Tier {
+    /// Every tier (from the weakest behaviour up; `Ord` is the order the papers'
+    /// tables list them in: expert first).
+    pub const ALL: [Tier; 5] = [
+        Tier::Random,
+        Tier::MediumReplay,
+        Tier::Medium,
+        Tier::Expert,
+        Tier::Synthetic,
+    ];
+    /// The tiers a behaviour policy collects (every tier but `synthetic`).
+    pub const BEHAVIOUR: [Tier; 4] = [Tier::Random, Tier::MediumReplay, Tier::Medium, Tier::Expert];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Tier::Expert => "expert",
+            Tier::Medium => "medium",
+            Tier::MediumReplay => "medium-replay",
+            Tier::Random => "random",
+            Tier::Synthetic => "synthetic",
+        }
+    }
+
+    /// The names of `tiers`, for messages: `random, medium-replay, ...`.
+    pub fn list(tiers: &[Tier]) -> String {
+        tiers.iter().map(|t| t.as_str()).collect::<Vec<_>>().join(", ")
+    }
+
+    /// Parses a tier name; the error lists the accepted names.
+    pub fn parse(s: &str) -> Result<Tier, String> {
+        Tier::ALL
+            .into_iter()
+            .find(|t| t.as_str() == s)
+            .ok_or_else(|| format!("unknown tier \"{s}\" (expected one of: {})", Tier::list(&Tier::ALL)))
+    }
+
+    /// As a table row names it: `Exp`, `Med`, `Med-R`, `Rand`, `Syn`.
+    pub fn abbrev(self) -> &'static str {
+        match self {
+            Tier::Expert => "Exp",
+            Tier::Medium => "Med",
+            Tier::MediumReplay => "Med-R",
+            Tier::Random => "Rand",
+            Tier::Synthetic => "Syn",
+        }
+    }
+}
+
+impl std::fmt::Display for Tier {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl Serialize for Tier {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
+}
+
+impl<'de> Deserialize<'de> for Tier {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Tier, D::Error> {
+        let s = String::deserialize(d)?;
+        Tier::parse(&s).map_err(serde::de::Error::custom)
+    }
+}
 
 /// How a dataset's episodes are scored.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -75,12 +149,11 @@ impl Metric {
     }
 
     /// The metric of a built-in environment (`None` for other ids).
-    pub fn for_env(id: &str) -> Option<Metric> {
+    pub fn for_env(id: EnvId) -> Metric {
         match id {
-            "cn" => Some(Metric::MeanIndividual),
-            "cn-sparse" => Some(Metric::Team),
-            "pp" | "world" => Some(Metric::Agent0Individual),
-            _ => None,
+            EnvId::Cn => Metric::MeanIndividual,
+            EnvId::CnSparse => Metric::Team,
+            EnvId::Pp | EnvId::World => Metric::Agent0Individual,
         }
     }
 }
@@ -168,8 +241,7 @@ pub struct Card {
     pub version: u32,
     /// Environment id: `cn`, `cn-sparse`, `pp`, `world`, or any name for foreign or synthetic data.
     pub env: String,
-    /// One of [`TIERS`].
-    pub tier: String,
+    pub tier: Tier,
     /// Seed of the collection, when there is one.
     pub seed: Option<u64>,
     /// `N`, the agents in the arrays.
@@ -299,6 +371,11 @@ impl Card {
         s
     }
 
+    /// The built-in environment the card names, if it names one.
+    pub fn env_id(&self) -> Option<EnvId> {
+        EnvId::parse(&self.env).ok()
+    }
+
     /// `O`: the largest observation size (0 when there are no agents).
     pub fn obs_width(&self) -> usize {
         self.obs_dims.iter().copied().max().unwrap_or(0)
@@ -332,12 +409,6 @@ impl Card {
         }
         if self.env.trim().is_empty() {
             return f("env", "expected a non-empty environment id".into());
-        }
-        if !TIERS.contains(&self.tier.as_str()) {
-            return f(
-                "tier",
-                format!("unknown tier \"{}\" (expected one of: {})", self.tier, TIERS.join(", ")),
-            );
         }
         if self.n_agents == 0 {
             return f("n_agents", "expected at least 1 agent, got 0".into());
@@ -467,8 +538,8 @@ impl Card {
         if let Some(tp) = &self.true_parents {
             self.check_parents(tp, label)?;
         }
-        if let Some(want) = Metric::for_env(&self.env) {
-            self.check_builtin(want, label)?;
+        if let Some(id) = self.env_id() {
+            self.check_builtin(id, label)?;
         }
         Ok(())
     }
@@ -508,8 +579,9 @@ impl Card {
     }
 
     /// For `cn`, `cn-sparse`, `pp` and `world`: the card must describe the simulator.
-    fn check_builtin(&self, want: Metric, label: &str) -> Result<(), DataError> {
-        let scn = Scenario::from_id(&self.env).expect("a built-in id");
+    fn check_builtin(&self, id: EnvId, label: &str) -> Result<(), DataError> {
+        let want = Metric::for_env(id);
+        let scn = Scenario::new(id);
         let info = scn.info();
         let ctrl = info.n_controlled;
         if self.n_agents != ctrl && self.n_agents != info.n_agents {

@@ -4,16 +4,15 @@ use macca_envs::{AgentPolicy, BatchEnv, EPISODE_LENGTH};
 use serde_json::{Map, Value};
 
 use crate::card::{
-    ActionSpace, Card, Metric, ReferenceScores, ReturnStats, Returns, FORMAT_NAME, FORMAT_VERSION, TIERS,
+    ActionSpace, Card, Metric, ReferenceScores, ReturnStats, Returns, Tier, FORMAT_NAME, FORMAT_VERSION,
 };
-use crate::dataset::Dataset;
+use crate::dataset::{Arrays, Dataset};
 use crate::error::DataError;
 
 /// What the card records about a collection that the environment cannot tell.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CollectMeta {
-    /// One of [`TIERS`].
-    pub tier: String,
+    pub tier: Tier,
     /// The environments are reset with this seed before collecting.
     pub seed: u64,
     /// The behaviour policy's description; `None` takes the policy's `describe()`.
@@ -23,9 +22,9 @@ pub struct CollectMeta {
 }
 
 impl CollectMeta {
-    pub fn new(tier: &str, seed: u64) -> Self {
+    pub fn new(tier: Tier, seed: u64) -> Self {
         CollectMeta {
-            tier: tier.to_string(),
+            tier,
             seed,
             behaviour: None,
             reference_scores: ReferenceScores::default(),
@@ -55,13 +54,6 @@ pub fn collect(
 ) -> Result<Dataset, DataError> {
     if episodes == 0 {
         return Err(DataError::Invalid("collect: expected at least 1 episode, got 0".into()));
-    }
-    if !TIERS.contains(&meta.tier.as_str()) {
-        return Err(DataError::Invalid(format!(
-            "collect: unknown tier \"{}\" (expected one of: {})",
-            meta.tier,
-            TIERS.join(", ")
-        )));
     }
     let info = env.scenario().info();
     let has_ind = info.has_individual_rewards;
@@ -128,20 +120,18 @@ pub fn collect(
 
     let behaviour = meta.behaviour.clone().unwrap_or_else(|| policy.describe());
     let card = card_for(env, meta, behaviour, episodes);
-    let mut ds = Dataset {
+    Ok(Dataset::from_arrays(
         card,
-        obs,
-        next_obs,
-        actions,
-        team_reward: team,
-        individual_rewards: has_ind.then_some(ind),
-        terminals: vec![0u8; t_all],
-        truncations,
-        state: None,
-        next_state: None,
-    };
-    ds.refresh_card();
-    Ok(ds)
+        Arrays {
+            obs,
+            next_obs,
+            actions,
+            team_reward: team,
+            individual_rewards: has_ind.then_some(ind),
+            truncations,
+            ..Arrays::default()
+        },
+    ))
 }
 
 /// The card of `episodes` whole episodes collected from `env` under `meta` by
@@ -158,7 +148,7 @@ pub fn card_for(env: &BatchEnv, meta: &CollectMeta, mut behaviour: String, episo
         format: FORMAT_NAME.into(),
         version: FORMAT_VERSION,
         env: info.id.clone(),
-        tier: meta.tier.clone(),
+        tier: meta.tier,
         seed: Some(meta.seed),
         n_agents: n,
         obs_dims: env.obs_dims().to_vec(),
@@ -174,7 +164,7 @@ pub fn card_for(env: &BatchEnv, meta: &CollectMeta, mut behaviour: String, episo
         transitions: episodes * EPISODE_LENGTH,
         episodes,
         team_reward: info.team_reward.clone(),
-        metric: Metric::for_env(&info.id).unwrap_or(Metric::Team),
+        metric: Metric::for_env(env.scenario().env_id()),
         returns: Returns {
             metric: zero,
             team: zero,

@@ -6,9 +6,9 @@ use std::path::Path;
 
 use crate::card::Card;
 use crate::error::DataError;
-use crate::fsutil::{read_file, write_dir_atomically, write_file};
 use crate::npy::{ArrayInfo, Elem, NpzReader, NpzWriter};
 use crate::stats::{episode_ranges, EpisodeReturns};
+use crate::store::{read_file, write_dir_atomically, write_file};
 
 /// The arrays a `data.npz` may hold, in the order they are written.
 pub const ARRAYS: [&str; 9] = [
@@ -50,6 +50,24 @@ pub struct Dataset {
     pub next_state: Option<Vec<f32>>,
 }
 
+/// A dataset's arrays, as [`Dataset`] holds them; `Arrays::default()` fills the
+/// optional ones with none and the episode flags with nothing (see
+/// [`Dataset::from_arrays`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Arrays {
+    pub obs: Vec<f32>,
+    pub next_obs: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub team_reward: Vec<f32>,
+    pub individual_rewards: Option<Vec<f32>>,
+    /// Empty: no terminal anywhere.
+    pub terminals: Vec<u8>,
+    /// Empty: a truncation every `card.episode_length` transitions.
+    pub truncations: Vec<u8>,
+    pub state: Option<Vec<f32>>,
+    pub next_state: Option<Vec<f32>>,
+}
+
 /// The joint state `[T, sum(dims)]`: each transition's agents' true-size
 /// observations, concatenated in agent order, from `obs` `[T, n, o]`.
 pub fn joint_state(obs: &[f32], n: usize, o: usize, dims: &[usize]) -> Vec<f32> {
@@ -82,6 +100,47 @@ fn u(v: usize) -> u64 {
 }
 
 impl Dataset {
+    /// The dataset of `card` and `arrays`, with the card's transitions, episodes
+    /// and return statistics computed from the arrays ([`Dataset::refresh_card`]).
+    /// Empty `terminals` mean none; empty `truncations` mean one at the end of
+    /// every `card.episode_length` transitions. Nothing else is checked here:
+    /// [`Dataset::validate`] checks the whole.
+    pub fn from_arrays(card: Card, arrays: Arrays) -> Dataset {
+        let t = arrays.team_reward.len();
+        let len = card.episode_length.max(1);
+        let Arrays {
+            obs,
+            next_obs,
+            actions,
+            team_reward,
+            individual_rewards,
+            terminals,
+            truncations,
+            state,
+            next_state,
+        } = arrays;
+        let terminals = if terminals.is_empty() { vec![0; t] } else { terminals };
+        let truncations = if truncations.is_empty() {
+            (0..t).map(|k| ((k + 1) % len == 0) as u8).collect()
+        } else {
+            truncations
+        };
+        let mut ds = Dataset {
+            card,
+            obs,
+            next_obs,
+            actions,
+            team_reward,
+            individual_rewards,
+            terminals,
+            truncations,
+            state,
+            next_state,
+        };
+        ds.refresh_card();
+        ds
+    }
+
     /// `T`, the number of transitions.
     pub fn len(&self) -> usize {
         self.team_reward.len()

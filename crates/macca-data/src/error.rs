@@ -1,7 +1,7 @@
 //! The errors of this crate. Every one's `Display` is one line that names the
 //! file (and the array or card field) and what was expected.
 
-use macca_envs::EnvError;
+use macca_envs::{EnvError, ErrorKind};
 
 /// Formats a shape or an index as `[a, b, c]`.
 pub(crate) fn fmt_dims(d: &[u64]) -> String {
@@ -112,35 +112,39 @@ pub enum DataError {
     /// Episode boundaries that break the format's rules.
     #[error("{path}: {msg}")]
     Episodes { path: String, msg: String },
-    /// A bad argument (collection settings, import options).
+    /// A bad argument (collection settings, import options, a configuration).
     #[error("{0}")]
     Invalid(String),
+    /// A run directory holds another run than the one asked for.
+    #[error("{path}: {msg}")]
+    Mismatch { path: String, msg: String },
     /// An error of the simulator.
     #[error(transparent)]
     Env(#[from] EnvError),
 }
 
 impl DataError {
-    pub(crate) fn io(path: impl std::fmt::Display, source: std::io::Error) -> Self {
+    pub fn io(path: impl std::fmt::Display, source: std::io::Error) -> Self {
         DataError::Io {
             path: path.to_string(),
             source,
         }
     }
 
-    pub(crate) fn write(path: impl std::fmt::Display, source: std::io::Error) -> Self {
+    pub fn write(path: impl std::fmt::Display, source: std::io::Error) -> Self {
         DataError::Write {
             path: path.to_string(),
             source,
         }
     }
 
-    /// Whether this is a failure to write an output rather than bad input.
-    pub fn is_write_failure(&self) -> bool {
+    /// What kind of failure this is: a failure to write an output, or else bad input.
+    pub fn kind(&self) -> ErrorKind {
         match self {
-            DataError::Write { .. } => true,
-            DataError::Env(e) => e.is_write_failure(),
-            _ => false,
+            DataError::Write { .. } => ErrorKind::Write,
+            DataError::Env(e) => e.kind(),
+            DataError::Mismatch { .. } => ErrorKind::Mismatch,
+            _ => ErrorKind::BadInput,
         }
     }
 

@@ -31,7 +31,7 @@
 //!   `episode_length`; the card's `episodes` equals the number of episode ends;
 //! - the card's return statistics agree with the arrays (relative tolerance
 //!   1e-4), so a card cannot describe other data;
-//! - the tier is one of [`TIERS`] (`random`, `medium-replay`, `medium`,
+//! - the tier is a [`Tier`] (`random`, `medium-replay`, `medium`,
 //!   `expert`, `synthetic`);
 //! - for the built-in environments (`cn`, `cn-sparse`, `pp`, `world`) the card
 //!   agrees with the simulator: agents, observation sizes, action space, metric.
@@ -39,6 +39,11 @@
 //! `data.npz` entries are written uncompressed (zip "stored", as `numpy.savez`
 //! does); stored and deflated entries (`numpy.savez_compressed`) are read.
 //! Arrays must be C-ordered; float32 arrays may be either byte order.
+//!
+//! The crate also holds the plumbing every long job shares: files and
+//! directories written atomically ([`store`]), the run directory's
+//! fresh / resume / finished rule ([`rundir`]) and settings with `--set`
+//! overrides ([`settings`]).
 //!
 //! This crate has no neural-network dependency.
 
@@ -48,19 +53,22 @@ pub mod dataset;
 pub mod error;
 pub mod npy;
 pub mod omar;
+pub mod rundir;
+pub mod settings;
 pub mod stats;
-
-mod fsutil;
+pub mod store;
 
 pub use card::{
-    ActionSpace, Card, Metric, ReferenceScores, ReturnStats, Returns, TrueParents, FORMAT_NAME, FORMAT_VERSION, TIERS,
+    ActionSpace, Card, Metric, ReferenceScores, ReturnStats, Returns, Tier, TrueParents, FORMAT_NAME, FORMAT_VERSION,
 };
 pub use collect::{card_for, collect, CollectMeta};
-pub use dataset::{joint_state, Dataset};
+pub use dataset::{joint_state, Arrays, Dataset};
 pub use error::DataError;
-pub use fsutil::{replace_dir, write_dir_atomically};
+pub use macca_envs::{EnvId, ErrorKind};
 pub use omar::{export_omar, import_omar, ImportOptions};
+pub use rundir::{RunLayout, RunState};
 pub use stats::{episode_ranges, normalised_score, EpisodeReturns};
+pub use store::{replace_dir, write_atomic, write_dir_atomically};
 
 /// The version of macca that wrote a dataset (recorded in its card).
 pub const MACCA_VERSION: &str = env!("CARGO_PKG_VERSION");

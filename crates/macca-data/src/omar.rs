@@ -35,16 +35,16 @@
 use std::collections::BTreeSet;
 use std::path::Path;
 
-use macca_envs::Scenario;
+use macca_envs::{EnvId, Scenario};
 use serde_json::{json, Map, Value};
 
 use crate::card::{
-    ActionSpace, Card, Metric, ReferenceScores, ReturnStats, Returns, FORMAT_NAME, FORMAT_VERSION, TIERS,
+    ActionSpace, Card, Metric, ReferenceScores, ReturnStats, Returns, Tier, FORMAT_NAME, FORMAT_VERSION,
 };
-use crate::dataset::Dataset;
+use crate::dataset::{Arrays, Dataset};
 use crate::error::DataError;
-use crate::fsutil::{read_file, write_dir_atomically, write_file};
 use crate::npy::{npy_info, read_npy_f32, write_npy_f32, ArrayInfo, Elem};
+use crate::store::{read_file, write_dir_atomically, write_file};
 
 /// The name of the note written beside an export.
 pub const EXPORT_NOTE: &str = "macca_export.json";
@@ -228,11 +228,14 @@ fn agent_count(dir: &Path) -> Result<usize, DataError> {
 }
 
 fn infer_env(dims: &[usize]) -> Option<&'static str> {
-    ["cn", "pp", "world"].into_iter().find(|id| {
-        let s = Scenario::from_id(id).expect("built-in");
-        let all = s.obs_dims();
-        dims == &all[..s.n_controlled()] || dims == &all[..]
-    })
+    [EnvId::Cn, EnvId::Pp, EnvId::World]
+        .into_iter()
+        .map(EnvId::as_str)
+        .find(|id| {
+            let s = Scenario::from_id(id).expect("a built-in id");
+            let all = s.obs_dims();
+            dims == &all[..s.n_controlled()] || dims == &all[..]
+        })
 }
 
 fn seed_from_name(dir: &Path) -> Option<u64> {
@@ -240,10 +243,10 @@ fn seed_from_name(dir: &Path) -> Option<u64> {
     name.strip_prefix("seed_")?.strip_suffix("_data")?.parse().ok()
 }
 
-fn tier_from_parent(dir: &Path) -> Option<String> {
+fn tier_from_parent(dir: &Path) -> Option<Tier> {
     let abs = std::fs::canonicalize(dir).ok()?;
     let p = abs.parent()?.file_name()?.to_str()?;
-    TIERS[..4].contains(&p).then(|| p.to_string())
+    Tier::BEHAVIOUR.into_iter().find(|t| t.as_str() == p)
 }
 
 /// Reads the OMAR-layout directory `dir` as a dataset (see the module
@@ -363,22 +366,16 @@ pub fn import_omar(dir: &Path, opts: &ImportOptions) -> Result<Dataset, DataErro
         }
     }
     let tier = match (&opts.tier, &src) {
-        (Some(x), _) => x.clone(),
-        (None, Some(c)) => c.tier.clone(),
+        (Some(x), _) => Tier::parse(x).map_err(DataError::Invalid)?,
+        (None, Some(c)) => c.tier,
         (None, None) => tier_from_parent(dir).ok_or_else(|| {
             DataError::Invalid(format!(
                 "{shown}: cannot tell the tier (the parent directory is not named after one); give one of: {} \
                  (--tier)",
-                TIERS.join(", ")
+                Tier::list(&Tier::ALL)
             ))
         })?,
     };
-    if !TIERS.contains(&tier.as_str()) {
-        return Err(DataError::Invalid(format!(
-            "unknown tier \"{tier}\" (expected one of: {})",
-            TIERS.join(", ")
-        )));
-    }
     let seed = opts
         .seed
         .or(src.as_ref().and_then(|c| c.seed))
@@ -514,7 +511,7 @@ pub fn import_omar(dir: &Path, opts: &ImportOptions) -> Result<Dataset, DataErro
         }
         None => rebuilt_truncations(&terminals, episode_length),
     };
-    let metric = match (Metric::for_env(&env), &src) {
+    let metric = match (EnvId::parse(&env).ok().map(Metric::for_env), &src) {
         (Some(m), _) => m,
         (None, Some(c)) => c.metric,
         (None, None) if individual_rewards.is_some() => Metric::MeanIndividual,
@@ -584,19 +581,20 @@ pub fn import_omar(dir: &Path, opts: &ImportOptions) -> Result<Dataset, DataErro
         true_parents: src.as_ref().and_then(|c| c.true_parents.clone()),
         extra,
     };
-    let mut ds = Dataset {
+    let ds = Dataset::from_arrays(
         card,
-        obs,
-        next_obs,
-        actions,
-        team_reward,
-        individual_rewards,
-        terminals,
-        truncations,
-        state,
-        next_state,
-    };
-    ds.refresh_card();
+        Arrays {
+            obs,
+            next_obs,
+            actions,
+            team_reward,
+            individual_rewards,
+            terminals,
+            truncations,
+            state,
+            next_state,
+        },
+    );
     ds.validate()?;
     Ok(ds)
 }

@@ -2,13 +2,13 @@
 
 mod common;
 
-use macca_data::{collect, CollectMeta, Metric};
+use macca_data::{collect, CollectMeta, Metric, Tier};
 use macca_envs::{AgentPolicy, BatchEnv, RandomPolicy, Scenario, EPISODE_LENGTH};
 
 fn run(id: &str, episodes: usize, n_envs: usize, seed: u64) -> macca_data::Dataset {
     let mut env = BatchEnv::new(Scenario::from_id(id).unwrap(), n_envs, seed).unwrap();
     let mut pol = RandomPolicy::new(seed ^ 0xABCD);
-    collect(&mut env, &mut pol, episodes, &CollectMeta::new("random", seed)).unwrap()
+    collect(&mut env, &mut pol, episodes, &CollectMeta::new(Tier::Random, seed)).unwrap()
 }
 
 #[test]
@@ -105,14 +105,14 @@ fn pp_and_world_score_predator_zero_and_describe_the_prey() {
 fn bad_settings_are_errors() {
     let mut env = BatchEnv::new(Scenario::from_id("cn").unwrap(), 2, 0).unwrap();
     let mut pol = RandomPolicy::new(0);
-    let e = collect(&mut env, &mut pol, 0, &CollectMeta::new("random", 0)).unwrap_err();
+    let e = collect(&mut env, &mut pol, 0, &CollectMeta::new(Tier::Random, 0)).unwrap_err();
     assert!(e.to_string().contains("at least 1 episode"));
-    let e = collect(&mut env, &mut pol, 2, &CollectMeta::new("great", 0)).unwrap_err();
-    assert!(e.to_string().contains("unknown tier \"great\""));
+    let e = Tier::parse("great").unwrap_err();
+    assert!(e.contains("unknown tier \"great\""), "{e}");
     let mut env = BatchEnv::new(Scenario::from_id("cn").unwrap(), 2, 0)
         .unwrap()
         .with_auto_reset(false);
-    let e = collect(&mut env, &mut pol, 4, &CollectMeta::new("random", 0)).unwrap_err();
+    let e = collect(&mut env, &mut pol, 4, &CollectMeta::new(Tier::Random, 0)).unwrap_err();
     assert!(e.to_string().contains("auto-reset"), "{e}");
 
     struct NanPolicy;
@@ -125,7 +125,7 @@ fn bad_settings_are_errors() {
         }
     }
     let mut env = BatchEnv::new(Scenario::from_id("cn").unwrap(), 2, 0).unwrap();
-    let e = collect(&mut env, &mut NanPolicy, 2, &CollectMeta::new("random", 0)).unwrap_err();
+    let e = collect(&mut env, &mut NanPolicy, 2, &CollectMeta::new(Tier::Random, 0)).unwrap_err();
     assert!(e.to_string().contains("not finite"), "{e}");
 }
 
@@ -136,7 +136,7 @@ fn collection_speed() {
     let episodes = 40_000; // 1,000,000 transitions
     let mut env = BatchEnv::new(Scenario::from_id("cn").unwrap(), 1000, 0).unwrap();
     let mut pol = RandomPolicy::new(1);
-    let meta = CollectMeta::new("random", 0);
+    let meta = CollectMeta::new(Tier::Random, 0);
     let _ = collect(&mut env, &mut pol, 1000, &meta).unwrap(); // warm-up
     let t0 = std::time::Instant::now();
     let ds = collect(&mut env, &mut pol, episodes, &meta).unwrap();

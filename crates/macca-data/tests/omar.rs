@@ -4,7 +4,7 @@ mod common;
 
 use common::*;
 use macca_data::npy::read_npy_f32;
-use macca_data::{export_omar, import_omar, Dataset, ImportOptions, Metric};
+use macca_data::{export_omar, import_omar, Dataset, ImportOptions, Metric, Tier};
 
 fn close(a: &[f32], b: &[f32]) -> bool {
     a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-5 * x.abs().max(1.0))
@@ -77,7 +77,7 @@ fn team_reward_only_and_state_round_trip_through_the_note() {
     let s = Scratch::new("omar-sparse");
     let mut env = macca_envs::BatchEnv::new(macca_envs::Scenario::from_id("cn-sparse").unwrap(), 2, 4).unwrap();
     let mut pol = macca_envs::ZeroPolicy;
-    let sparse = macca_data::collect(&mut env, &mut pol, 4, &macca_data::CollectMeta::new("medium", 4)).unwrap();
+    let sparse = macca_data::collect(&mut env, &mut pol, 4, &macca_data::CollectMeta::new(Tier::Medium, 4)).unwrap();
     export_omar(&sparse, &s.path("a"), false).unwrap();
     let (_, r0) = read_npy_f32(&s.path("a/rews_1.npy"), "r", "rews_1").unwrap();
     assert_eq!(
@@ -158,7 +158,7 @@ fn bare_float64_omar_directory_imports_with_inferred_env_tier_and_seed() {
     bare_omar(&dir, &ds, true);
     let back = import_omar(&dir, &ImportOptions::default()).unwrap();
     assert_eq!(back.card.env, "pp");
-    assert_eq!(back.card.tier, "medium-replay");
+    assert_eq!(back.card.tier, Tier::MediumReplay);
     assert_eq!(back.card.seed, Some(2));
     assert_eq!(back.card.metric, Metric::Agent0Individual);
     assert_eq!(back.obs, ds.obs);
@@ -180,7 +180,7 @@ fn bare_float64_omar_directory_imports_with_inferred_env_tier_and_seed() {
 fn run_pp() -> Dataset {
     let mut env = macca_envs::BatchEnv::new(macca_envs::Scenario::from_id("pp").unwrap(), 2, 2).unwrap();
     let mut pol = macca_envs::RandomPolicy::new(3);
-    macca_data::collect(&mut env, &mut pol, 2, &macca_data::CollectMeta::new("random", 2)).unwrap()
+    macca_data::collect(&mut env, &mut pol, 2, &macca_data::CollectMeta::new(Tier::Random, 2)).unwrap()
 }
 
 fn import_err(dir: &std::path::Path, opts: &ImportOptions, parts: &[&str]) {

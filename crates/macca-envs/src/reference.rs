@@ -88,10 +88,9 @@ impl ReferenceFile {
         })
     }
 
-    /// Writes the file atomically as JSON.
-    pub fn save(&self, path: &Path) -> Result<(), EnvError> {
-        let bytes = serde_json::to_vec(self).map_err(|e| EnvError::Invalid(e.to_string()))?;
-        crate::io::write_atomic(path, &bytes)
+    /// The file's JSON text (written by the caller).
+    pub fn to_json(&self) -> Vec<u8> {
+        serde_json::to_vec(self).expect("a reference file serialises")
     }
 }
 

@@ -26,7 +26,7 @@ fn rollout(id: &str, n_envs: usize, threads: usize, seed: u64, steps: usize) -> 
 
 #[test]
 fn same_seed_same_numbers_for_any_thread_count() {
-    for id in Scenario::IDS {
+    for id in macca_envs::EnvId::names() {
         let a = rollout(id, 700, 1, 5, 60);
         let b = rollout(id, 700, 2, 5, 60);
         let c = rollout(id, 700, 3, 5, 60);
@@ -229,7 +229,7 @@ fn bad_actions_are_errors_not_panics() {
 
 #[test]
 fn feature_names_cover_every_dimension() {
-    for id in Scenario::IDS {
+    for id in macca_envs::EnvId::names() {
         let scn = Scenario::from_id(id).unwrap();
         let info = scn.info();
         for (names, &d) in info.feature_names.iter().zip(&info.obs_dims) {

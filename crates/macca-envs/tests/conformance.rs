@@ -4,13 +4,13 @@ mod common;
 
 use macca_envs::reference::{self, ReferenceFile};
 
-fn load() -> Option<ReferenceFile> {
-    common::reference_path().map(|p| ReferenceFile::load(&p).expect("reference file parses"))
+fn load() -> ReferenceFile {
+    ReferenceFile::load(&common::reference_path()).expect("reference file parses")
 }
 
 #[test]
 fn every_reference_episode_matches_to_1e_6() {
-    let Some(file) = load() else { return };
+    let file = load();
     assert!(!file.episodes.is_empty());
     let results = reference::check(&file, 1e-6).unwrap();
     for r in &results {
@@ -31,7 +31,7 @@ fn every_reference_episode_matches_to_1e_6() {
 
 #[test]
 fn a_perturbed_reference_fails_where_it_was_changed() {
-    let Some(mut file) = load() else { return };
+    let mut file = load();
     file.episodes[4].steps[7].rewards[1] += 1e-4;
     file.episodes[12].steps[3].obs[2][5] -= 2e-6;
     let results = reference::check(&file, 1e-6).unwrap();
@@ -48,7 +48,7 @@ fn f64_actions_would_not_conform() {
     // The float32 rounding of the action force is part of the specification:
     // changing an action by less than float32 resolution changes nothing, while
     // changing it by more shows up.
-    let Some(mut file) = load() else { return };
+    let mut file = load();
     let a = file.episodes[1].steps[0].actions[0][0];
     file.episodes[1].steps[0].actions[0][0] = a + 1e-12;
     assert!(reference::check(&file, 1e-6).unwrap()[1].max_abs_error < 1e-12);
@@ -58,7 +58,7 @@ fn f64_actions_would_not_conform() {
 
 #[test]
 fn replay_reproduces_the_reference_and_checks_against_itself() {
-    let Some(file) = load() else { return };
+    let file = load();
     let ours = reference::replay(&file).unwrap();
     assert_eq!(ours.episodes.len(), file.episodes.len());
     let again = reference::check(&ours, 0.0).unwrap();
@@ -74,7 +74,7 @@ fn replay_reproduces_the_reference_and_checks_against_itself() {
 
 #[test]
 fn malformed_files_give_errors_naming_the_place() {
-    let Some(file) = load() else { return };
+    let file = load();
     let mut f = file.clone();
     f.episodes[2].steps[3].actions[1].push(0.5);
     let e = reference::check(&f, 1e-6).unwrap_err().to_string();
@@ -106,7 +106,7 @@ fn malformed_files_give_errors_naming_the_place() {
 
 #[test]
 fn truncated_and_invalid_json_are_errors() {
-    let Some(p) = common::reference_path() else { return };
+    let p = common::reference_path();
     let bytes = std::fs::read(&p).unwrap();
     let dir = std::env::temp_dir().join(format!("macca-ref-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

@@ -1,7 +1,10 @@
 //! Run configuration: the algorithm, the reward mode, and every hyper-parameter,
 //! with OMAR's defaults and its per-task table.
 
+use std::path::Path;
+
 use macca_causal::CausalConfig;
+use macca_data::{Card, EnvId, Tier};
 use serde::{Deserialize, Serialize};
 
 use crate::LearnError;
@@ -26,6 +29,8 @@ impl Algo {
             ))),
         }
     }
+    pub const ALL: [Algo; 3] = [Algo::Icql, Algo::Omar, Algo::Maicq];
+
     pub fn name(self) -> &'static str {
         match self {
             Algo::Icql => "icql",
@@ -73,6 +78,8 @@ impl RewardMode {
             ))),
         }
     }
+    pub const ALL: [RewardMode; 3] = [RewardMode::Team, RewardMode::Individual, RewardMode::Macca];
+
     pub fn name(self) -> &'static str {
         match self {
             RewardMode::Team => "team",
@@ -135,31 +142,34 @@ pub struct TrainConfig {
     pub causal: CausalConfig,
 }
 
-/// OMAR's per-task table (`main.py`, `env_config_map`): (OMAR coefficient, CQL alpha).
-pub fn omar_table(env: &str, tier: &str) -> (f64, f64) {
-    match (env, tier) {
-        ("cn" | "cn-sparse", "random") => (1.0, 0.5),
-        ("cn" | "cn-sparse", "medium-replay") => (1.0, 1.0),
-        ("cn" | "cn-sparse", "medium" | "expert") => (1.0, 5.0),
-        ("pp", "random" | "medium-replay") => (0.9, 0.5),
-        ("pp", "medium") => (0.7, 5.0),
-        ("pp", "expert") => (0.9, 5.0),
-        ("world", "random") => (1.0, 0.5),
-        ("world", "medium-replay") => (0.7, 1.0),
-        ("world", "medium") => (0.1, 0.5),
-        ("world", "expert") => (0.9, 5.0),
+/// OMAR's per-task table (`main.py`, `env_config_map`): (OMAR coefficient, CQL
+/// alpha), for a built-in environment (`None`: foreign data) and a tier.
+pub fn omar_table(env: Option<EnvId>, tier: Tier) -> (f64, f64) {
+    use EnvId::*;
+    use Tier::*;
+    match (env.map(EnvId::base), tier) {
+        (Some(Cn), Random) => (1.0, 0.5),
+        (Some(Cn), MediumReplay) => (1.0, 1.0),
+        (Some(Cn), Medium | Expert) => (1.0, 5.0),
+        (Some(Pp), Random | MediumReplay) => (0.9, 0.5),
+        (Some(Pp), Medium) => (0.7, 5.0),
+        (Some(Pp), Expert) => (0.9, 5.0),
+        (Some(World), Random) => (1.0, 0.5),
+        (Some(World), MediumReplay) => (0.7, 1.0),
+        (Some(World), Medium) => (0.1, 0.5),
+        (Some(World), Expert) => (0.9, 5.0),
         // The paper's table for anything else (expert 0.9 / 5, medium 0.7 / 0.5, ...).
-        (_, "expert") => (0.9, 5.0),
-        (_, "medium") => (0.7, 0.5),
-        (_, "medium-replay") => (0.7, 1.0),
-        (_, "random") => (0.99, 1.0),
+        (_, Expert) => (0.9, 5.0),
+        (_, Medium) => (0.7, 0.5),
+        (_, MediumReplay) => (0.7, 1.0),
+        (_, Random) => (0.99, 1.0),
         _ => (0.9, 1.0),
     }
 }
 
 impl TrainConfig {
     /// Defaults for `algo` with `reward` on a dataset of environment `env` and tier `tier`.
-    pub fn for_task(algo: Algo, reward: RewardMode, env: &str, tier: &str) -> TrainConfig {
+    pub fn for_task(algo: Algo, reward: RewardMode, env: Option<EnvId>, tier: Tier) -> TrainConfig {
         let (omar_coe, cql_alpha) = omar_table(env, tier);
         let mut causal = CausalConfig::for_tier(tier);
         causal.steps = 2_000;
@@ -167,7 +177,7 @@ impl TrainConfig {
             algo,
             reward,
             seed: 0,
-            rounds: if env.starts_with("cn") && tier == "random" {
+            rounds: if env.map(EnvId::base) == Some(EnvId::Cn) && tier == Tier::Random {
                 6_001
             } else {
                 2_001
@@ -195,6 +205,26 @@ impl TrainConfig {
             schedule: Schedule::Tcpa,
             causal,
         }
+    }
+
+    /// The configuration of a run of `algo` with `reward` and `seed` on a dataset
+    /// with `card`: the task's defaults, then the TOML `file`, then the `sets`
+    /// (`key=value`), checked.
+    pub fn resolve(
+        algo: Algo,
+        reward: RewardMode,
+        seed: u64,
+        card: &Card,
+        file: Option<&Path>,
+        sets: &[String],
+    ) -> Result<TrainConfig, LearnError> {
+        let defaults = TrainConfig::for_task(algo, reward, card.env_id(), card.tier);
+        let mut cfg: TrainConfig = macca_data::settings::resolve(defaults, file, sets)?;
+        cfg.algo = algo;
+        cfg.reward = reward;
+        cfg.seed = seed;
+        cfg.validate()?;
+        Ok(cfg)
     }
 
     /// Checks every option; the error names it and the expected value.

@@ -14,9 +14,9 @@
 
 use tch::{Kind, Tensor};
 
-use crate::common::{agent_mean_sum, scalar, ActorCritic, Terms};
 use crate::config::TrainConfig;
 use crate::data::Batch;
+use crate::plumbing::{agent_mean_sum, scalar, ActorCritic, Terms};
 
 /// The critics' step of I-CQL and OMAR: returns (TD loss, CQL term, mean Q) per agent.
 pub fn cql_critic_update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, r: &Tensor) -> (f64, f64, f64) {

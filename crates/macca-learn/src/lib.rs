@@ -3,28 +3,34 @@
 //! Offline multi-agent learners for continuous actions — I-CQL ([`icql`]), OMAR
 //! ([`omar`]) and MA-ICQ ([`maicq`]), one file each — trained on the team
 //! reward, on the dataset's true individual rewards (oracle), or on the
-//! individual rewards the MACCA causal model assigns ([`rewards`]), with runs
-//! that evaluate in the batched simulator, checkpoint and resume exactly
-//! ([`run`]), and the paper's tables ([`table`]) and ablations ([`ablation`]).
+//! individual rewards the MACCA causal model assigns ([`rewards`]), with one
+//! training driver for all of them ([`run`]) that evaluates in the batched
+//! simulator, checkpoints ([`checkpoint`]) and resumes exactly, and the records
+//! a run leaves ([`records`]). The plumbing the learners share (actors and twin
+//! critics with targets and optimisers, loss terms) is in [`plumbing`].
 //!
 //! All agents of a learner are batched: agent `i`'s networks are group `i` of
 //! one [`macca_nn::nets::GroupMlp`], so an update round is a few large tensor
 //! operations, and each agent's loss, gradient clip and Adam state are its own.
 
-pub mod ablation;
-pub mod common;
+pub mod checkpoint;
 pub mod config;
 pub mod data;
 pub mod icql;
+pub mod learner;
 pub mod maicq;
 pub mod omar;
-pub mod plot;
+pub mod plumbing;
+pub mod records;
 pub mod rewards;
 pub mod run;
-pub mod table;
 
 pub use config::{Algo, RewardMode, Schedule, TrainConfig};
-pub use run::{train, RunSummary, TrainProgress};
+pub use data::OfflineData;
+pub use records::{EvalRow, RunConfig, RunSummary};
+pub use run::{train, RunOptions, TrainProgress};
+
+use macca_envs::ErrorKind;
 
 /// Errors of the learners; each is a one-line message.
 #[derive(Debug, thiserror::Error)]
@@ -35,6 +41,7 @@ pub enum LearnError {
     /// A checkpoint or run directory does not match what was asked.
     #[error("{0}")]
     Mismatch(String),
+    /// A file of the run could not be written.
     #[error("{0}")]
     Io(String),
     #[error("{0}")]
@@ -47,7 +54,7 @@ pub enum LearnError {
     #[error(transparent)]
     Causal(#[from] macca_causal::CausalError),
     #[error(transparent)]
-    Nn(#[from] macca_nn::NnError),
+    Behaviour(#[from] macca_behaviour::BehaviourError),
     #[error(transparent)]
     Env(#[from] macca_envs::EnvError),
 }
@@ -57,24 +64,17 @@ impl LearnError {
         LearnError::Io(format!("{}: {e}", path.display()))
     }
 
-    /// Whether the user's input caused it (exit code 2).
-    pub fn is_bad_input(&self) -> bool {
+    pub fn kind(&self) -> ErrorKind {
         match self {
-            LearnError::BadInput(_) | LearnError::Mismatch(_) => true,
-            LearnError::Data(e) => !e.is_write_failure(),
-            LearnError::Env(e) => !e.is_write_failure(),
-            LearnError::Causal(e) => {
-                matches!(
-                    e,
-                    macca_causal::CausalError::BadInput(_) | macca_causal::CausalError::Mismatch(_)
-                ) || matches!(e, macca_causal::CausalError::Data(d) if !d.is_write_failure())
-            }
-            LearnError::Nn(e) => match e {
-                macca_nn::NnError::BadInput(_) => true,
-                macca_nn::NnError::Env(e) => !e.is_write_failure(),
-                _ => false,
-            },
-            _ => false,
+            LearnError::BadInput(_) => ErrorKind::BadInput,
+            LearnError::Mismatch(_) => ErrorKind::Mismatch,
+            LearnError::Io(_) => ErrorKind::Write,
+            LearnError::Diverged(_) => ErrorKind::Diverged,
+            LearnError::Interrupted(_) => ErrorKind::Stopped,
+            LearnError::Data(e) => e.kind(),
+            LearnError::Causal(e) => e.kind(),
+            LearnError::Behaviour(e) => e.kind(),
+            LearnError::Env(e) => e.kind(),
         }
     }
 }

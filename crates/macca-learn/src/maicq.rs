@@ -21,9 +21,9 @@ use macca_nn::nets::{clip_grad_norm_per_group, soft_update, GroupMlp};
 use macca_nn::optim::Adam;
 use tch::{nn, Device, Kind, Tensor};
 
-use crate::common::{agent_mean_sum, scalar, ActorCritic, Terms};
 use crate::config::TrainConfig;
 use crate::data::Batch;
+use crate::plumbing::{agent_mean_sum, scalar, ActorCritic, Terms};
 
 /// Twin QMIX-style mixers: `w(s)` `[2, B, N]` through a linear hypernetwork and
 /// `|·|`, `b(s)` through a 64-unit hypernetwork.

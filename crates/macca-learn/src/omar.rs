@@ -12,10 +12,10 @@
 
 use tch::{Kind, Tensor};
 
-use crate::common::{agent_mean_sum, scalar, ActorCritic, Terms};
 use crate::config::TrainConfig;
 use crate::data::Batch;
 use crate::icql::cql_critic_update;
+use crate::plumbing::{agent_mean_sum, scalar, ActorCritic, Terms};
 
 /// The rectification target `a*` `[N, B, A]` for policy actions `pi` with values `pi_q` `[N, B]`.
 pub fn zeroth_order_target(ac: &ActorCritic, cfg: &TrainConfig, obs: &Tensor, pi: &Tensor, pi_q: &Tensor) -> Tensor {

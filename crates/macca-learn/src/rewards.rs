@@ -6,7 +6,6 @@
 use std::path::Path;
 
 use macca_causal::{CausalModel, FitProgress, Prepared, Supervision};
-use macca_data::Dataset;
 use tch::Tensor;
 
 use crate::config::{RewardMode, Schedule, TrainConfig};
@@ -30,24 +29,25 @@ pub enum RewardSource {
 }
 
 impl RewardSource {
-    /// Builds the source for `cfg`; reward mode `macca` builds (TCPA; with
-    /// `from_dir`, loads the model a checkpoint left in `causal_dir`) or fits (TCB, or loads a
-    /// fitted model from `causal_dir` when it holds one) the causal model.
+    /// Builds the source for `cfg`. Reward mode `macca` starts from the fitted
+    /// model `init` when given (TCB assigns with it as it is; TCPA trains on from
+    /// it), else builds (TCPA) or fits (TCB, into the run's `causal_dir`, resuming
+    /// a fit stopped there, or taking one that finished there) the causal model.
     pub fn new(
         cfg: &TrainConfig,
-        ds: &Dataset,
         data: &OfflineData,
         causal_dir: Option<&Path>,
-        from_dir: bool,
+        init: Option<CausalModel>,
         progress: &mut dyn FitProgress,
     ) -> Result<RewardSource, LearnError> {
+        let card = &data.tensors.card;
         Ok(match cfg.reward {
             RewardMode::Team => RewardSource::Team,
             RewardMode::Individual => {
-                if data.individual.is_none() {
+                if data.individual().is_none() {
                     return Err(LearnError::BadInput(format!(
                         "--reward individual needs the dataset's individual_rewards, which dataset ({} {}) does not have",
-                        ds.card.env, ds.card.tier
+                        card.env, card.tier
                     )));
                 }
                 RewardSource::Individual
@@ -55,32 +55,33 @@ impl RewardSource {
             RewardMode::Macca => {
                 let mut ccfg = cfg.causal.clone();
                 ccfg.seed = cfg.seed;
-                let (model, assigned) = match cfg.schedule {
-                    Schedule::Tcpa => match causal_dir {
-                        Some(dir) if from_dir && dir.join("model.json").is_file() => {
-                            let m = CausalModel::load(dir)?;
-                            m.check_dataset(&ds.card, "the dataset")?;
-                            (m, None)
-                        }
-                        _ => {
-                            let prepared = Prepared::new(ds)?;
-                            (CausalModel::for_dataset(&ds.card, &prepared, &ccfg)?, None)
-                        }
-                    },
-                    Schedule::Tcb => {
-                        let fitted = match causal_dir {
-                            Some(dir) if dir.join("model.json").is_file() && dir.join("masks.json").is_file() => {
+                let label = format!("{} {}", card.env, card.tier);
+                if let Some(m) = &init {
+                    m.check_dataset(card, &label)?;
+                }
+                let (model, assigned) = match (cfg.schedule, init) {
+                    (Schedule::Tcpa, Some(m)) => (m, None),
+                    (Schedule::Tcpa, None) => {
+                        let prepared = Prepared::new(&data.tensors)?;
+                        (CausalModel::for_dataset(card, &prepared, &ccfg)?, None)
+                    }
+                    (Schedule::Tcb, init) => {
+                        let fitted = match (init, causal_dir) {
+                            (Some(m), _) => m,
+                            (None, Some(dir))
+                                if dir.join("model.json").is_file() && dir.join("masks.json").is_file() =>
+                            {
                                 let m = CausalModel::load(dir)?;
-                                m.check_dataset(&ds.card, "the dataset")?;
+                                m.check_dataset(card, &label)?;
                                 m
                             }
                             // A fit stopped at one of its checkpoints (the run kept it).
-                            Some(dir) if macca_causal::resumable(dir) => {
-                                macca_causal::resume_fit(ds, &ccfg, dir, progress)?.model
+                            (None, Some(dir)) if macca_causal::resumable(dir) => {
+                                macca_causal::fit_run::resume_on(&data.tensors, &ccfg, dir, progress)?.model
                             }
-                            _ => macca_causal::fit(ds, &ccfg, causal_dir, progress)?.model,
+                            (None, dir) => macca_causal::fit_on(&data.tensors, &ccfg, dir, progress)?.model,
                         };
-                        let r = fitted.assign_all(&data.state, &data.joint_action)?;
+                        let r = fitted.assign_all(&data.tensors.state, &data.tensors.joint_action())?;
                         (fitted, Some(r))
                     }
                 };
@@ -163,10 +164,8 @@ impl RewardSource {
         let Some(model) = self.model() else { return Ok(None) };
         let k = DENSITY_ROWS.min(data.len as usize) as i64;
         let idx = Tensor::from_slice(&(0..k).map(|i| i * data.len / k).collect::<Vec<i64>>());
-        let m = model.mask_stats(
-            &data.state.index_select(0, &idx),
-            &data.joint_action.index_select(0, &idx),
-        )?;
+        let (s, a) = data.tensors.rows(&idx);
+        let m = model.mask_stats(&s, &a)?;
         Ok(Some((m.rho_sr, m.rho_ar)))
     }
 

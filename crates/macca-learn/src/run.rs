@@ -1,171 +1,36 @@
-//! One training run: the learner, its reward source, periodic evaluation in the
-//! batched simulator, metrics, checkpoints and exact resumption.
+//! One training run, in four phases: open the run directory (fresh, resume or
+//! finished, [`macca_data::RunLayout`]), build the reward source, run the
+//! update rounds with periodic evaluation in the batched simulator, and finish
+//! (the mask report of reward mode `macca`, the final actors, `summary.json`).
 //!
-//! A run directory holds `config.json` (the resolved configuration and the
-//! dataset it trains on), `metrics.jsonl` (one line per evaluation),
-//! `checkpoint.safetensors` (every `checkpoint_every` rounds: everything a
-//! resume needs, in one file; `checkpoint.json` is a copy of its meta to read),
-//! `causal/` (reward mode `macca`: the causal model and its
-//! `masks.json`), `actors.safetensors` (the final actors), `curve.png` and, when
-//! the run has finished, `summary.json`.
-//!
-//! Every random draw of round `k` comes from libtorch's generator seeded with a
-//! hash of `(seed, k)` at the start of the round, and every optimiser's state is
-//! checkpointed, so a run resumed from round `k` computes what an uninterrupted
-//! run computes (for one thread count).
+//! The run directory's files are in [`crate::records`]; its checkpoint in
+//! [`crate::checkpoint`]. Every random draw of round `k` comes from libtorch's
+//! generator seeded with a hash of `(seed, k)` at the start of the round, and
+//! every optimiser's state is checkpointed, so a run resumed from round `k`
+//! computes what an uninterrupted run computes (for one thread count).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use macca_causal::FitProgress;
-use macca_data::{normalised_score, Dataset};
-use macca_envs::io::write_atomic;
+use macca_behaviour::evaluate;
+use macca_causal::{CausalModel, FitProgress, Prepared};
+use macca_data::{normalised_score, write_atomic, Card, DataError, RunState};
 use macca_envs::BatchEnv;
-use serde::{Deserialize, Serialize};
-use tch::Tensor;
 
-use crate::common::{ActorCritic, Terms};
-use crate::config::{Algo, RewardMode, Schedule, TrainConfig};
+use crate::checkpoint::{
+    load_learner, read_checkpoint, save_checkpoint, CheckpointMeta, SavedCheckpoint, CAUSAL_PREFIX,
+};
+use crate::config::{RewardMode, Schedule, TrainConfig};
 use crate::data::{Batch, OfflineData};
-use crate::maicq::Mixer;
+use crate::learner::Learner;
+use crate::plumbing::Terms;
+use crate::records::{
+    final_and_best, read_config, read_summary, CausalInit, CausalSummary, EvalRow, RunConfig, RunSummary, ACTORS_FILE,
+    CAUSAL_DIR, CHECKPOINT_FILE, CHECKPOINT_META, CONFIG_FILE, METRICS_FILE, RUN_LAYOUT, SUMMARY_FILE,
+};
 use crate::rewards::RewardSource;
-use crate::{icql, maicq, omar, LearnError};
-
-pub const CONFIG_FILE: &str = "config.json";
-pub const METRICS_FILE: &str = "metrics.jsonl";
-pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
-pub const CHECKPOINT_META: &str = "checkpoint.json";
-/// The entry of the checkpoint tensors that holds their round.
-const ROUND_TENSOR: &str = "checkpoint.round";
-/// The entry that holds `checkpoint.json`'s text (UTF-8 bytes).
-const META_TENSOR: &str = "checkpoint.meta";
-pub const SUMMARY_FILE: &str = "summary.json";
-pub const ACTORS_FILE: &str = "actors.safetensors";
-
-/// An algorithm's networks.
-pub struct Learner {
-    pub cfg: TrainConfig,
-    pub ac: ActorCritic,
-    /// MA-ICQ on the team reward.
-    pub mixer: Option<Mixer>,
-}
-
-impl Learner {
-    pub fn new(cfg: &TrainConfig, data: &OfflineData) -> Learner {
-        let ac = ActorCritic::new(cfg, data.n, data.obs_dim, data.act_dim);
-        let mixer = (cfg.algo == Algo::Maicq && cfg.reward == RewardMode::Team)
-            .then(|| Mixer::new(cfg, data.n, data.state_dim));
-        Learner {
-            cfg: cfg.clone(),
-            ac,
-            mixer,
-        }
-    }
-
-    /// One update round of every agent on rewards `r` `[N, B]`.
-    pub fn update(&mut self, b: &Batch, r: &Tensor) -> Terms {
-        match self.cfg.algo {
-            Algo::Icql => icql::update(&mut self.ac, &self.cfg, b, r),
-            Algo::Omar => omar::update(&mut self.ac, &self.cfg, b, r),
-            Algo::Maicq => maicq::update(&mut self.ac, self.mixer.as_mut(), &self.cfg, b, r),
-        }
-    }
-
-    pub fn state(&self) -> Vec<(String, Tensor)> {
-        let mut v = self.ac.state();
-        if let Some(m) = &self.mixer {
-            v.extend(m.state());
-        }
-        v
-    }
-}
-
-/// Rows (evenly spaced over the dataset) of the final mask report of reward mode
-/// `macca`: its masks, team MSE and per-agent errors.
-pub const REPORT_ROWS: usize = 100_000;
-
-/// One evaluation.
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct EvalRow {
-    /// Update rounds done before this evaluation.
-    pub round: usize,
-    /// Mean evaluation-metric return over the evaluation episodes.
-    #[serde(rename = "return")]
-    pub ret: f64,
-    /// Normalised score, when the dataset card has reference scores.
-    pub score: Option<f64>,
-    /// Loss terms of the last round before the evaluation.
-    pub terms: Option<Terms>,
-    /// Mean causal-model reward loss over the rounds since the previous evaluation (TCPA).
-    pub causal_mse: Option<f64>,
-    /// Reward mode `macca`: the density rates ρ_sr and ρ_ar of the causal model's
-    /// mean soft masks (entries `>= h`) over a fixed sample of dataset rows.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub rho_sr: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub rho_ar: Option<f64>,
-    pub seconds: f64,
-}
-
-/// What `config.json` holds.
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct RunConfig {
-    pub dataset: String,
-    pub env: String,
-    pub tier: String,
-    pub transitions: usize,
-    /// libtorch's thread count (the numbers are reproducible for a fixed count, so a
-    /// resume must use the same; absent in runs written before it was kept).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub threads: Option<usize>,
-    pub config: TrainConfig,
-}
-
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-struct CheckpointMeta {
-    round: usize,
-    curve: Vec<EvalRow>,
-    seconds: f64,
-    /// The loss terms of the round before the checkpoint and the causal model's
-    /// loss sum and count since the last evaluation: what the next evaluation
-    /// row reports (absent in checkpoints written before they were kept).
-    #[serde(default)]
-    last_terms: Option<Terms>,
-    #[serde(default)]
-    causal_mse: Option<(f64, usize)>,
-}
-
-/// What a finished run reports (`summary.json`).
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct RunSummary {
-    pub algo: String,
-    pub reward: String,
-    /// The paper's column name (`OMAR`, `MACCA-OMAR`, ...).
-    pub column: String,
-    pub schedule: String,
-    pub env: String,
-    pub tier: String,
-    pub dataset: String,
-    pub seed: u64,
-    pub rounds: usize,
-    pub final_return: f64,
-    pub best_return: f64,
-    pub final_score: Option<f64>,
-    pub best_score: Option<f64>,
-    pub seconds: f64,
-    /// Reward mode `macca`: team-reward MSE of the causal model over the dataset,
-    /// its density rates, and per-agent MSE against the true individual rewards.
-    pub causal: Option<CausalSummary>,
-}
-
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct CausalSummary {
-    pub team_mse: f64,
-    pub rho_sr: f64,
-    pub rho_ar: f64,
-    pub individual_mse: Option<Vec<f64>>,
-}
+use crate::LearnError;
 
 /// Progress reports of a run.
 pub trait TrainProgress {
@@ -195,173 +60,6 @@ impl FitProgress for FitNotes<'_> {
     }
 }
 
-/// The files of a run directory (each written through a temporary file).
-const RUN_FILES: [&str; 6] = [
-    CONFIG_FILE,
-    METRICS_FILE,
-    CHECKPOINT_FILE,
-    CHECKPOINT_META,
-    SUMMARY_FILE,
-    ACTORS_FILE,
-];
-
-/// The prefix of the causal model's tensors in a TCPA run's checkpoint.
-const CAUSAL_PREFIX: &str = "causal";
-
-/// Writes the checkpoint as one file, renamed into place once complete: the
-/// learner's tensors, its round and `checkpoint.json`'s text as tensors, and (TCPA)
-/// the causal model's. A kill at any moment leaves either the old checkpoint or
-/// the new one. `checkpoint.json` and `causal/` are then written as copies to read.
-fn save_checkpoint(dir: &Path, learner: &Learner, src: &RewardSource, meta: &CheckpointMeta) -> Result<(), LearnError> {
-    let mut state = learner.state();
-    let text = serde_json::to_string(meta).expect("checkpoint meta serialises");
-    state.push((ROUND_TENSOR.to_string(), Tensor::from_slice(&[meta.round as i64])));
-    state.push((META_TENSOR.to_string(), Tensor::from_slice(text.as_bytes())));
-    if let Some(m) = src.trained_model() {
-        state.extend(m.state(CAUSAL_PREFIX));
-    }
-    let path = dir.join(CHECKPOINT_FILE);
-    let tmp = dir.join(format!(".{CHECKPOINT_FILE}.tmp-{}", std::process::id()));
-    Tensor::write_safetensors(&state, &tmp).map_err(|e| LearnError::io(&path, e))?;
-    macca_envs::io::sync_and_rename(&tmp, &path).map_err(|e| LearnError::io(&path, e))?;
-    write_atomic(&dir.join(CHECKPOINT_META), text.as_bytes()).map_err(|e| LearnError::Io(e.to_string()))?;
-    if let Some(m) = src.model() {
-        let cd = dir.join("causal");
-        std::fs::create_dir_all(&cd).map_err(|e| LearnError::io(&cd, e))?;
-        m.save(&cd)?;
-    }
-    Ok(())
-}
-
-/// A checkpoint read back: its meta and every tensor but the round and meta entries.
-struct SavedCheckpoint {
-    meta: CheckpointMeta,
-    tensors: std::collections::HashMap<String, Tensor>,
-    path: PathBuf,
-}
-
-impl SavedCheckpoint {
-    /// Whether the causal model is in the file (checkpoints before it was kept there
-    /// left it in `causal/` only).
-    fn has_causal(&self) -> bool {
-        self.tensors.contains_key(&format!("{CAUSAL_PREFIX}.steps_done"))
-    }
-}
-
-/// Reads the checkpoint of `dir`; `None` when there is none to resume from.
-fn read_checkpoint(dir: &Path) -> Result<Option<SavedCheckpoint>, LearnError> {
-    let path = dir.join(CHECKPOINT_FILE);
-    let meta_p = dir.join(CHECKPOINT_META);
-    if !path.is_file() {
-        if meta_p.is_file() {
-            return Err(LearnError::Mismatch(format!(
-                "{}: missing, though {} is there; rerun with --fresh",
-                path.display(),
-                meta_p.display()
-            )));
-        }
-        return Ok(None);
-    }
-    let saved = Tensor::read_safetensors(&path).map_err(|e| LearnError::io(&path, e))?;
-    let mut tensors: std::collections::HashMap<String, Tensor> = saved.into_iter().collect();
-    let round = tensors.remove(ROUND_TENSOR);
-    let meta = match tensors.remove(META_TENSOR) {
-        Some(t) => {
-            let bytes = Vec::<u8>::try_from(&t).map_err(|e| LearnError::io(&path, e))?;
-            serde_json::from_slice::<CheckpointMeta>(&bytes)
-                .map_err(|e| LearnError::Mismatch(format!("{}: tensor '{META_TENSOR}': {e}", path.display())))?
-        }
-        // Checkpoints written before the meta was kept in the file: checkpoint.json,
-        // checked against the round the tensors hold (when they hold it).
-        None => {
-            if !meta_p.is_file() {
-                // The first checkpoint, killed between its two renames: start afresh.
-                return Ok(None);
-            }
-            let text = std::fs::read_to_string(&meta_p).map_err(|e| LearnError::io(&meta_p, e))?;
-            let meta: CheckpointMeta = serde_json::from_str(&text)
-                .map_err(|e| LearnError::BadInput(format!("{}: not a macca checkpoint: {e}", meta_p.display())))?;
-            if let Some(r) = round {
-                let r = i64::try_from(&r).unwrap_or(-1);
-                if r != meta.round as i64 {
-                    return Err(LearnError::Mismatch(format!(
-                        "{}: tensors of round {r} but {} says round {} (interrupted while saving); rerun with --fresh",
-                        path.display(),
-                        meta_p.display(),
-                        meta.round
-                    )));
-                }
-            }
-            meta
-        }
-    };
-    Ok(Some(SavedCheckpoint { meta, tensors, path }))
-}
-
-/// The round of the checkpoint in run directory `dir`, if it has one: read from
-/// the checkpoint file's meta entry alone (through the safetensors header), or,
-/// for checkpoints of the older format, from `checkpoint.json`.
-pub fn checkpoint_round(dir: &Path) -> Option<usize> {
-    use std::io::{Read, Seek, SeekFrom};
-    let from_file = || -> Option<usize> {
-        let mut f = std::fs::File::open(dir.join(CHECKPOINT_FILE)).ok()?;
-        let mut n = [0u8; 8];
-        f.read_exact(&mut n).ok()?;
-        let n = u64::from_le_bytes(n);
-        if n > 100_000_000 {
-            return None;
-        }
-        let mut header = vec![0u8; n as usize];
-        f.read_exact(&mut header).ok()?;
-        let header: serde_json::Value = serde_json::from_slice(&header).ok()?;
-        let at = header[META_TENSOR]["data_offsets"].as_array()?;
-        let (a, b) = (at.first()?.as_u64()?, at.get(1)?.as_u64()?);
-        f.seek(SeekFrom::Start(8 + n + a)).ok()?;
-        let mut bytes = vec![0u8; b.checked_sub(a)? as usize];
-        f.read_exact(&mut bytes).ok()?;
-        serde_json::from_slice::<CheckpointMeta>(&bytes).ok().map(|m| m.round)
-    };
-    from_file().or_else(|| {
-        let text = std::fs::read_to_string(dir.join(CHECKPOINT_META)).ok()?;
-        serde_json::from_str::<CheckpointMeta>(&text).ok().map(|m| m.round)
-    })
-}
-
-/// Loads the learner's tensors of `saved` into `learner`.
-fn load_learner(saved: &SavedCheckpoint, learner: &Learner) -> Result<(), LearnError> {
-    let path = &saved.path;
-    let prefix = format!("{CAUSAL_PREFIX}.");
-    let own = saved.tensors.keys().filter(|k| !k.starts_with(&prefix)).count();
-    let state = learner.state();
-    if own != state.len() {
-        return Err(LearnError::Mismatch(format!(
-            "{}: holds {own} learner tensors, the configured learner has {}",
-            path.display(),
-            state.len()
-        )));
-    }
-    tch::no_grad(|| {
-        for (name, t) in &state {
-            let Some(s) = saved.tensors.get(name) else {
-                return Err(LearnError::Mismatch(format!(
-                    "{}: tensor '{name}' missing",
-                    path.display()
-                )));
-            };
-            if s.size() != t.size() {
-                return Err(LearnError::Mismatch(format!(
-                    "{}: tensor '{name}' has shape {:?}, the configured learner needs {:?}",
-                    path.display(),
-                    s.size(),
-                    t.size()
-                )));
-            }
-            t.shallow_clone().copy_(s);
-        }
-        Ok(())
-    })
-}
-
 /// Options of [`train`] beyond the configuration.
 pub struct RunOptions<'a> {
     /// The run directory (None: nothing is written; no resumption).
@@ -373,115 +71,113 @@ pub struct RunOptions<'a> {
     /// Stop after this many rounds with a checkpoint, returning
     /// [`LearnError::Interrupted`] (time-boxed jobs; `out` required).
     pub stop_after: Option<usize>,
+    /// Reward mode `macca`: start from this fitted causal model (its run
+    /// directory), as `macca causal fit` wrote it.
+    pub causal_init: Option<&'a Path>,
 }
 
-/// Trains `cfg.algo` on `ds`, evaluating with `eval_env` (its controlled agents
+/// The identity a run of `cfg` on the dataset with `card` records in `config.json`.
+pub fn run_config(cfg: &TrainConfig, card: &Card, dataset_label: &str, causal_init: Option<CausalInit>) -> RunConfig {
+    RunConfig {
+        dataset: dataset_label.to_string(),
+        env: card.env.clone(),
+        tier: card.tier,
+        transitions: card.transitions,
+        threads: Some(tch::get_num_threads().max(1) as usize),
+        causal_init,
+        config: cfg.clone(),
+    }
+}
+
+/// Refuses the run in `dir` unless it is the run `want` describes.
+fn check_same_run(dir: &Path, want: &RunConfig) -> Result<(), DataError> {
+    let p = dir.join(CONFIG_FILE);
+    let mismatch = |msg: String| DataError::Mismatch {
+        path: p.display().to_string(),
+        msg,
+    };
+    let old = read_config(dir).map_err(|e| mismatch(e.to_string()))?;
+    let finished = dir.join(SUMMARY_FILE).is_file();
+    if !old.same_run_as(want) {
+        return Err(mismatch(if finished {
+            "finished with another configuration or dataset than this one; use another --out or --fresh".into()
+        } else {
+            "the checkpoint in this run directory is from a different configuration or dataset; use another --out \
+             or --fresh"
+                .into()
+        }));
+    }
+    if let (Some(was), Some(now), false) = (old.threads, want.threads, finished) {
+        if was != now {
+            return Err(mismatch(format!(
+                "field threads: the run was started with {was} libtorch thread(s) and would resume with {now}, \
+                 which changes its numbers; resume with --threads {was}, or use another --out or --fresh"
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Where the run of `want` in `dir` stands, without changing anything: finished
+/// (an error if it finished as another run), at the checkpoint of a round, or
+/// not started.
+pub fn run_status(dir: &Path, want: &RunConfig) -> Result<RunStatus, LearnError> {
+    if RUN_LAYOUT.is_finished(dir) {
+        check_same_run(dir, want)?;
+        return Ok(RunStatus::Finished(Box::new(read_summary(dir)?)));
+    }
+    Ok(match crate::checkpoint::checkpoint_round(dir) {
+        Some(r) => RunStatus::AtCheckpoint(r),
+        None => RunStatus::NotStarted,
+    })
+}
+
+/// What [`run_status`] finds.
+#[derive(Clone, Debug, PartialEq)]
+pub enum RunStatus {
+    Finished(Box<RunSummary>),
+    AtCheckpoint(usize),
+    NotStarted,
+}
+
+/// The fitted causal model at `dir` and its record in `config.json`.
+pub fn load_causal_init(dir: &Path) -> Result<(CausalModel, CausalInit), LearnError> {
+    let model = CausalModel::load(dir)?;
+    let digest = macca_causal::store::model_digest(dir)?;
+    let init = CausalInit {
+        run: dir.display().to_string(),
+        digest,
+        steps: model.steps_done(),
+    };
+    Ok((model, init))
+}
+
+/// Trains `cfg.algo` on `data`, evaluating with `eval_env` (its controlled agents
 /// are the dataset's agents; `eval_episodes` environments). Resumes from the
-/// checkpoint in `opts.out` when there is one with the same configuration, and
-/// refuses one with another configuration.
+/// checkpoint in `opts.out` when there is one of the same run, refuses one of
+/// another run, and returns a finished run's summary as it is.
 pub fn train(
-    ds: &Dataset,
+    data: &OfflineData,
     cfg: &TrainConfig,
     eval_env: &mut BatchEnv,
     opts: &RunOptions,
     progress: &mut dyn TrainProgress,
 ) -> Result<RunSummary, LearnError> {
     cfg.validate()?;
-    if cfg.reward == RewardMode::Individual
-        && !ds
-            .individual_rewards
-            .as_ref()
-            .is_some_and(|v| v.iter().all(|x| x.is_finite()))
-    {
+    let card = &data.tensors.card;
+    if cfg.reward == RewardMode::Individual && data.individual().is_none() {
         return Err(LearnError::BadInput(format!(
             "--reward individual needs the dataset's individual_rewards, which dataset ({} {}) does not have",
-            ds.card.env, ds.card.tier
+            card.env, card.tier
         )));
     }
-    let run_cfg = RunConfig {
-        dataset: opts.dataset_label.clone(),
-        env: ds.card.env.clone(),
-        tier: ds.card.tier.clone(),
-        transitions: ds.len(),
-        threads: Some(tch::get_num_threads().max(1) as usize),
-        config: cfg.clone(),
-    };
-    if eval_env.n_controlled() != ds.n_agents() {
+    if eval_env.n_controlled() as i64 != data.n {
         return Err(LearnError::BadInput(format!(
             "the evaluation environment controls {} agents, the dataset has {}",
             eval_env.n_controlled(),
-            ds.n_agents()
+            data.n
         )));
     }
-    // Resume or start afresh.
-    let mut saved: Option<SavedCheckpoint> = None;
-    if let Some(dir) = opts.out {
-        let cp = dir.join(CONFIG_FILE);
-        let has_checkpoint = dir.join(CHECKPOINT_FILE).is_file() || dir.join(CHECKPOINT_META).is_file();
-        if !opts.fresh && cp.is_file() && has_checkpoint {
-            let text = std::fs::read_to_string(&cp).map_err(|e| LearnError::io(&cp, e))?;
-            let old: RunConfig = serde_json::from_str(&text)
-                .map_err(|e| LearnError::Mismatch(format!("{}: not a macca run configuration: {e}", cp.display())))?;
-            if old.config != run_cfg.config
-                || old.env != run_cfg.env
-                || old.tier != run_cfg.tier
-                || old.transitions != run_cfg.transitions
-            {
-                return Err(LearnError::Mismatch(format!(
-                    "{}: the checkpoint in this run directory is from a different configuration or dataset; \
-                     use another --out or --fresh",
-                    cp.display()
-                )));
-            }
-            if let (Some(was), Some(now)) = (old.threads, run_cfg.threads) {
-                if was != now {
-                    return Err(LearnError::Mismatch(format!(
-                        "{}: field threads: the run was started with {was} libtorch thread(s) and would resume \
-                         with {now}, which changes its numbers; resume with --threads {was}, or use another --out or --fresh",
-                        cp.display()
-                    )));
-                }
-            }
-            saved = read_checkpoint(dir)?;
-            if saved.is_none() {
-                progress.note(&format!(
-                    "{}: a checkpoint of the older format without its {CHECKPOINT_META} (cut off at the first \
-                     checkpoint); starting afresh",
-                    dir.join(CHECKPOINT_FILE).display()
-                ));
-            }
-        }
-        // A TCB run stopped while fitting its causal model, or after the fit but
-        // before its first learner checkpoint, keeps causal/: RewardSource resumes
-        // the fit from its checkpoint, or takes the fitted model.
-        let fit_dir = dir.join("causal");
-        let keeps_fit = saved.is_none()
-            && !opts.fresh
-            && cfg.reward == RewardMode::Macca
-            && cfg.schedule == Schedule::Tcb
-            && (macca_causal::resumable(&fit_dir)
-                || fit_dir.join("model.json").is_file() && fit_dir.join("masks.json").is_file())
-            && std::fs::read_to_string(&cp)
-                .ok()
-                .and_then(|t| serde_json::from_str::<RunConfig>(&t).ok())
-                .is_some_and(|old| old == run_cfg);
-        if saved.is_some() || keeps_fit {
-            macca_envs::io::remove_stale_temporaries(dir, &RUN_FILES);
-            macca_envs::io::remove_stale_temporaries(&dir.join("causal"), &macca_causal::fit::RUN_FILES);
-        } else {
-            if dir.exists() {
-                for f in RUN_FILES {
-                    let _ = std::fs::remove_file(dir.join(f));
-                }
-                let _ = std::fs::remove_dir_all(dir.join("causal"));
-            }
-            std::fs::create_dir_all(dir).map_err(|e| LearnError::io(dir, e))?;
-            let mut text = serde_json::to_string_pretty(&run_cfg).expect("config serialises");
-            text.push('\n');
-            write_atomic(&cp, text.as_bytes()).map_err(|e| LearnError::Io(e.to_string()))?;
-        }
-    }
-    let data = OfflineData::new(ds)?;
     if data.obs_dim < eval_env.obs_dim() as i64 {
         return Err(LearnError::BadInput(format!(
             "the dataset's observations are {} wide, the environment's {}",
@@ -489,143 +185,123 @@ pub fn train(
             eval_env.obs_dim()
         )));
     }
-    tch::manual_seed(cfg.seed as i64);
-    let causal_dir: Option<PathBuf> = opts.out.map(|d| d.join("causal"));
-    // A checkpoint that holds the causal model resumes it from there; older ones from causal/.
-    let causal_from_dir = saved.as_ref().is_some_and(|c| !c.has_causal());
-    let mut src = RewardSource::new(
-        cfg,
-        ds,
-        &data,
-        causal_dir.as_deref(),
-        causal_from_dir,
-        &mut FitNotes(progress),
-    )?;
-    tch::manual_seed(cfg.seed as i64 ^ 0x5EED);
-    let mut learner = Learner::new(cfg, &data);
-    let mut batch = Batch::new(&data, cfg.batch);
-    let (mut start_round, mut curve, mut seconds_before) = (0usize, Vec::new(), 0.0);
-    let mut last_terms: Option<Terms> = None;
-    if let Some(saved) = saved {
-        let dir = opts.out.expect("resume needs a directory");
-        load_learner(&saved, &learner)?;
-        if saved.has_causal() {
-            let m = src.trained_model_mut().ok_or_else(|| {
-                LearnError::Mismatch(format!(
-                    "{}: holds a causal model, which this configuration does not train",
-                    saved.path.display()
-                ))
-            })?;
-            m.restore_state(CAUSAL_PREFIX, &saved.tensors, &saved.path)?;
+    let (init_model, init) = match opts.causal_init {
+        Some(dir) if cfg.reward == RewardMode::Macca => {
+            let (m, rec) = load_causal_init(dir)?;
+            m.check_dataset(card, &format!("{} ({} {})", opts.dataset_label, card.env, card.tier))?;
+            (Some(m), Some(rec))
         }
-        let meta = saved.meta;
-        start_round = meta.round;
-        curve = meta.curve;
-        seconds_before = meta.seconds;
-        last_terms = meta.last_terms;
-        if let Some(acc) = meta.causal_mse {
-            src.restore_causal_mse(acc);
-        }
-        // TCPA takes one causal step per round: a causal model at another step
-        // count was saved by a checkpoint that did not finish.
-        if let (Some(m), Schedule::Tcpa) = (src.model(), cfg.schedule) {
-            if m.steps_done() != start_round {
-                return Err(LearnError::Mismatch(format!(
-                    "{}: the causal model is at step {}, the checkpoint at round {start_round} (a checkpoint cut off while being written); rerun with --fresh",
-                    dir.join("causal").display(),
-                    m.steps_done()
-                )));
-            }
-        }
-        progress.note(&format!("resuming from the checkpoint at round {start_round}"));
-    }
-    let mut metrics = match opts.out {
         Some(dir) => {
-            let p = dir.join(METRICS_FILE);
-            let mut text = String::new();
-            for row in &curve {
-                text.push_str(&serde_json::to_string(row).expect("row serialises"));
-                text.push('\n');
-            }
-            write_atomic(&p, text.as_bytes()).map_err(|e| LearnError::Io(e.to_string()))?;
-            let f = std::fs::OpenOptions::new()
-                .append(true)
-                .open(&p)
-                .map_err(|e| LearnError::io(&p, e))?;
-            Some((std::io::BufWriter::new(f), p))
+            return Err(LearnError::BadInput(format!(
+                "--causal {}: only reward mode macca uses a causal model (this run's is {})",
+                dir.display(),
+                cfg.reward.name()
+            )))
         }
+        None => (None, None),
+    };
+    let run_cfg = run_config(cfg, card, &opts.dataset_label, init);
+    // Phase 1: the run directory.
+    let saved = match opts.out {
+        Some(dir) => match open_run(dir, &run_cfg, opts.fresh, progress)? {
+            Opened::Finished(s) => return Ok(*s),
+            Opened::Fresh => None,
+            Opened::Resume(saved) => saved,
+        },
         None => None,
     };
-    let refs = ds.card.reference_scores;
-    let score_of = |ret: f64| match (refs.random, refs.expert) {
-        (Some(r), Some(e)) => normalised_score(ret, r, e),
-        _ => None,
+    // Phase 2: the reward source and the learner.
+    tch::manual_seed(cfg.seed as i64);
+    let causal_dir: Option<PathBuf> = opts.out.map(|d| d.join(CAUSAL_DIR));
+    let init_steps = run_cfg.causal_init.as_ref().map_or(0, |c| c.steps);
+    let mut src = RewardSource::new(cfg, data, causal_dir.as_deref(), init_model, &mut FitNotes(progress))?;
+    tch::manual_seed(cfg.seed as i64 ^ 0x5EED);
+    let mut learner = Learner::new(cfg, data);
+    let mut state = LoopState::default();
+    if let Some(saved) = saved {
+        state = resume(&saved, &learner, &mut src, cfg.schedule, init_steps)?;
+        progress.note(&format!("resuming from the checkpoint at round {}", state.round));
+    }
+    // Phase 3: the update rounds (the dataset is in tensors by now: see tune_allocator).
+    macca_nn::tune_allocator();
+    let mut rounds = Rounds {
+        data,
+        cfg,
+        eval_env,
+        metrics: match opts.out {
+            Some(dir) => Some(Metrics::open(dir, &state.curve)?),
+            None => None,
+        },
+        started: Instant::now(),
+        state,
     };
-    let eval_seed = cfg.seed ^ 0xE7A1_0000;
-    let started = Instant::now();
-    let mut do_eval = |round: usize,
-                       learner: &Learner,
-                       src: &mut RewardSource,
-                       last_terms: &Option<Terms>,
-                       curve: &mut Vec<EvalRow>,
-                       metrics: &mut Option<(std::io::BufWriter<std::fs::File>, PathBuf)>,
-                       progress: &mut dyn TrainProgress|
-     -> Result<(), LearnError> {
-        let (ret, _) = macca_nn::matd3::evaluate(eval_env, &learner.ac.actors, eval_seed)?;
-        let (rho_sr, rho_ar) = src.densities(&data)?.unzip();
-        let row = EvalRow {
-            round,
-            ret,
-            score: score_of(ret),
-            terms: last_terms.clone(),
-            causal_mse: src.take_causal_mse(),
-            rho_sr,
-            rho_ar,
-            seconds: seconds_before + started.elapsed().as_secs_f64(),
-        };
-        if !ret.is_finite() {
-            return Err(LearnError::Diverged(format!(
-                "evaluation return is {ret} at round {round}; training stopped"
-            )));
-        }
-        if let Some((w, p)) = metrics.as_mut() {
-            writeln!(w, "{}", serde_json::to_string(&row).expect("row serialises"))
-                .map_err(|e| LearnError::io(p, e))?;
-        }
-        progress.eval(&row);
-        curve.push(row);
-        Ok(())
+    rounds.run(&mut learner, &mut src, opts, progress)?;
+    let Rounds { mut metrics, state, .. } = rounds;
+    // Phase 4: the report.
+    let seconds = state.seconds;
+    if let Some(m) = metrics.as_mut() {
+        m.flush()?;
+    }
+    let causal = match src.model() {
+        Some(model) => Some(causal_report(model, data, causal_dir.as_deref(), progress)?),
+        None => None,
     };
-    for k in start_round..cfg.rounds {
-        if k % cfg.eval_every == 0 && !curve.iter().any(|r| r.round == k) {
-            do_eval(k, &learner, &mut src, &last_terms, &mut curve, &mut metrics, progress)?;
-        }
-        macca_nn::seed_step(cfg.seed, k);
-        batch.sample(&data);
-        let r = src.rewards(&batch, data.n)?;
-        let terms = learner.update(&batch, &r);
-        if !(terms.critic.is_finite() && terms.actor.is_finite()) {
-            return Err(LearnError::Diverged(format!(
-                "non-finite loss at round {k} (critic {}, actor {}); the last checkpoint is kept",
-                terms.critic, terms.actor
-            )));
-        }
-        last_terms = Some(terms);
-        progress.round(k + 1, cfg.rounds);
-        if let Some(dir) = opts.out {
+    let summary = summarise(cfg, &run_cfg, &state.curve, seconds, causal);
+    if let Some(dir) = opts.out {
+        finish(dir, &learner, &summary)?;
+    }
+    Ok(summary)
+}
+
+/// Phase 3: the update rounds from `state.round` to `cfg.rounds`, with an
+/// evaluation every `eval_every` rounds (and after the last), a checkpoint every
+/// `checkpoint_every` rounds, and `metrics.jsonl` appended to.
+struct Rounds<'a> {
+    data: &'a OfflineData,
+    cfg: &'a TrainConfig,
+    eval_env: &'a mut BatchEnv,
+    metrics: Option<Metrics>,
+    started: Instant,
+    state: LoopState,
+}
+
+impl Rounds<'_> {
+    /// Seconds of the run so far (before this process and since it started).
+    fn seconds(&self) -> f64 {
+        self.state.seconds + self.started.elapsed().as_secs_f64()
+    }
+
+    fn run(
+        &mut self,
+        learner: &mut Learner,
+        src: &mut RewardSource,
+        opts: &RunOptions,
+        progress: &mut dyn TrainProgress,
+    ) -> Result<(), LearnError> {
+        let (cfg, data) = (self.cfg, self.data);
+        let mut batch = Batch::new(data, cfg.batch);
+        for k in self.state.round..cfg.rounds {
+            if k % cfg.eval_every == 0 && !self.state.curve.iter().any(|r| r.round == k) {
+                self.evaluate(k, learner, src, progress)?;
+            }
+            macca_nn::seed_step(cfg.seed, k);
+            batch.sample(data);
+            let r = src.rewards(&batch, data.n)?;
+            let terms = learner.update(&batch, &r);
+            if !(terms.critic.is_finite() && terms.actor.is_finite()) {
+                return Err(LearnError::Diverged(format!(
+                    "non-finite loss at round {k} (critic {}, actor {}); the last checkpoint is kept",
+                    terms.critic, terms.actor
+                )));
+            }
+            self.state.last_terms = Some(terms);
+            progress.round(k + 1, cfg.rounds);
             let stop = opts.stop_after == Some(k + 1);
-            if ((k + 1) % cfg.checkpoint_every == 0 || stop) && k + 1 < cfg.rounds {
-                if let Some((w, p)) = metrics.as_mut() {
-                    w.flush().map_err(|e| LearnError::io(p, e))?;
-                }
-                let meta = CheckpointMeta {
-                    round: k + 1,
-                    curve: curve.clone(),
-                    seconds: seconds_before + started.elapsed().as_secs_f64(),
-                    last_terms: last_terms.clone(),
-                    causal_mse: src.causal_mse_state(),
-                };
-                save_checkpoint(dir, &learner, &src, &meta)?;
+            if let (Some(dir), true) = (
+                opts.out,
+                ((k + 1) % cfg.checkpoint_every == 0 || stop) && k + 1 < cfg.rounds,
+            ) {
+                self.checkpoint(dir, k + 1, learner, src)?;
                 if stop {
                     return Err(LearnError::Interrupted(format!(
                         "stopped after round {} as asked; the run resumes from {}",
@@ -635,52 +311,258 @@ pub fn train(
                 }
             }
         }
-    }
-    if !curve.iter().any(|r| r.round == cfg.rounds) {
-        do_eval(
-            cfg.rounds,
-            &learner,
-            &mut src,
-            &last_terms,
-            &mut curve,
-            &mut metrics,
-            progress,
-        )?;
-    }
-    let seconds = seconds_before + started.elapsed().as_secs_f64();
-    let causal = match src.model() {
-        Some(model) => {
-            let prepared = macca_causal::Prepared::new(ds)?.sample(REPORT_ROWS);
-            progress.note(&format!(
-                "computing the causal model's masks and reward errors over {} dataset rows",
-                prepared.len()
-            ));
-            // TCB's fit left its mask snapshots over training in masks.json: keep them.
-            let snapshots = causal_dir
-                .as_ref()
-                .and_then(|d| std::fs::read_to_string(d.join("masks.json")).ok())
-                .and_then(|t| serde_json::from_str::<macca_causal::fit::MaskReport>(&t).ok())
-                .map(|r| r.snapshots)
-                .unwrap_or_default();
-            let report = macca_causal::fit::mask_report(model, &prepared, snapshots)?;
-            if let Some(dir) = &causal_dir {
-                std::fs::create_dir_all(dir).map_err(|e| LearnError::io(dir, e))?;
-                model.save(dir)?;
-                let mut text = serde_json::to_string_pretty(&report).expect("masks serialise");
-                text.push('\n');
-                write_atomic(&dir.join("masks.json"), text.as_bytes()).map_err(|e| LearnError::Io(e.to_string()))?;
-            }
-            Some(CausalSummary {
-                team_mse: report.team_mse,
-                rho_sr: report.rho_sr,
-                rho_ar: report.rho_ar,
-                individual_mse: report.individual_mse.clone(),
-            })
+        if !self.state.curve.iter().any(|r| r.round == cfg.rounds) {
+            self.evaluate(cfg.rounds, learner, src, progress)?;
         }
-        None => None,
-    };
-    let (last, best) = final_and_best(&curve).expect("at least one evaluation");
-    let summary = RunSummary {
+        self.state.seconds = self.seconds();
+        self.started = Instant::now();
+        Ok(())
+    }
+
+    /// One evaluation before round `round` (the deterministic actors in the
+    /// simulator), appended to the curve and `metrics.jsonl`.
+    fn evaluate(
+        &mut self,
+        round: usize,
+        learner: &Learner,
+        src: &mut RewardSource,
+        progress: &mut dyn TrainProgress,
+    ) -> Result<(), LearnError> {
+        let (ret, _) = evaluate(self.eval_env, &learner.ac.actors, self.cfg.seed ^ 0xE7A1_0000)?;
+        if !ret.is_finite() {
+            return Err(LearnError::Diverged(format!(
+                "evaluation return is {ret} at round {round}; training stopped"
+            )));
+        }
+        let (rho_sr, rho_ar) = src.densities(self.data)?.unzip();
+        let refs = self.data.tensors.card.reference_scores;
+        let row = EvalRow {
+            round,
+            ret,
+            score: match (refs.random, refs.expert) {
+                (Some(r), Some(e)) => normalised_score(ret, r, e),
+                _ => None,
+            },
+            terms: self.state.last_terms.clone(),
+            causal_mse: src.take_causal_mse(),
+            rho_sr,
+            rho_ar,
+            seconds: self.seconds(),
+        };
+        if let Some(m) = self.metrics.as_mut() {
+            m.append(&row)?;
+        }
+        progress.eval(&row);
+        self.state.curve.push(row);
+        Ok(())
+    }
+
+    /// The checkpoint after round `round` (metrics flushed first: a resume keeps
+    /// the curve the checkpoint holds).
+    fn checkpoint(
+        &mut self,
+        dir: &Path,
+        round: usize,
+        learner: &Learner,
+        src: &RewardSource,
+    ) -> Result<(), LearnError> {
+        if let Some(m) = self.metrics.as_mut() {
+            m.flush()?;
+        }
+        let meta = CheckpointMeta {
+            round,
+            curve: self.state.curve.clone(),
+            seconds: self.seconds(),
+            last_terms: self.state.last_terms.clone(),
+            causal_mse: src.causal_mse_state(),
+        };
+        save_checkpoint(dir, learner, src, &meta)
+    }
+}
+
+/// What a run directory holds when it is opened.
+enum Opened {
+    Fresh,
+    /// A checkpoint of the same run (none: a TCB run stopped in its causal fit,
+    /// which the reward source resumes).
+    Resume(Option<SavedCheckpoint>),
+    Finished(Box<RunSummary>),
+}
+
+/// Phase 1: opens run directory `dir` for `run_cfg` (see [`RUN_LAYOUT`]).
+fn open_run(
+    dir: &Path,
+    run_cfg: &RunConfig,
+    fresh: bool,
+    progress: &mut dyn TrainProgress,
+) -> Result<Opened, LearnError> {
+    Ok(match RUN_LAYOUT.open(dir, fresh, |d| check_same_run(d, run_cfg))? {
+        RunState::Finished => Opened::Finished(Box::new(read_summary(dir)?)),
+        RunState::Resume => {
+            let saved = read_checkpoint(dir)?;
+            let fit_kept = dir.join(CAUSAL_DIR).is_dir();
+            if saved.is_none() && !(run_cfg.config.schedule == Schedule::Tcb && fit_kept) {
+                progress.note(&format!(
+                    "{}: a checkpoint of the older format without its {CHECKPOINT_META} (cut off at the first \
+                     checkpoint); starting afresh",
+                    dir.join(CHECKPOINT_FILE).display()
+                ));
+                RUN_LAYOUT.clear(dir)?;
+                write_config(dir, run_cfg)?;
+                return Ok(Opened::Fresh);
+            }
+            Opened::Resume(saved)
+        }
+        RunState::Fresh => {
+            write_config(dir, run_cfg)?;
+            Opened::Fresh
+        }
+    })
+}
+
+fn write_config(dir: &Path, run_cfg: &RunConfig) -> Result<(), LearnError> {
+    let mut text = serde_json::to_string_pretty(run_cfg).expect("config serialises");
+    text.push('\n');
+    Ok(write_atomic(&dir.join(CONFIG_FILE), text.as_bytes())?)
+}
+
+/// Where the loop stands: the next round, the curve so far, the seconds spent
+/// before this process, and the last round's loss terms.
+#[derive(Default)]
+struct LoopState {
+    round: usize,
+    curve: Vec<EvalRow>,
+    seconds: f64,
+    last_terms: Option<Terms>,
+}
+
+/// Loads checkpoint `saved` into `learner` and `src`.
+fn resume(
+    saved: &SavedCheckpoint,
+    learner: &Learner,
+    src: &mut RewardSource,
+    schedule: Schedule,
+    init_steps: usize,
+) -> Result<LoopState, LearnError> {
+    load_learner(saved, learner)?;
+    match (saved.has_causal(), src.trained_model_mut()) {
+        (true, Some(m)) => m.restore_state(CAUSAL_PREFIX, &saved.tensors, &saved.path)?,
+        (true, None) => {
+            return Err(LearnError::Mismatch(format!(
+                "{}: holds a causal model, which this configuration does not train",
+                saved.path.display()
+            )))
+        }
+        (false, Some(_)) => {
+            return Err(LearnError::Mismatch(format!(
+                "{}: a checkpoint without its causal model (an older format); rerun with --fresh",
+                saved.path.display()
+            )))
+        }
+        (false, None) => {}
+    }
+    let meta = &saved.meta;
+    if let Some(acc) = meta.causal_mse {
+        src.restore_causal_mse(acc);
+    }
+    // TCPA takes one causal step per round.
+    if let (Some(m), Schedule::Tcpa) = (src.model(), schedule) {
+        if m.steps_done() != init_steps + meta.round {
+            return Err(LearnError::Mismatch(format!(
+                "{}: the causal model is at step {}, the checkpoint at round {} (a checkpoint cut off while being \
+                 written); rerun with --fresh",
+                saved.path.display(),
+                m.steps_done() - init_steps.min(m.steps_done()),
+                meta.round
+            )));
+        }
+    }
+    Ok(LoopState {
+        round: meta.round,
+        curve: meta.curve.clone(),
+        seconds: meta.seconds,
+        last_terms: meta.last_terms.clone(),
+    })
+}
+
+/// `metrics.jsonl`: rewritten with the curve so far, then appended to.
+struct Metrics {
+    w: std::io::BufWriter<std::fs::File>,
+    path: PathBuf,
+}
+
+impl Metrics {
+    fn open(dir: &Path, curve: &[EvalRow]) -> Result<Metrics, LearnError> {
+        let path = dir.join(METRICS_FILE);
+        let mut text = String::new();
+        for row in curve {
+            text.push_str(&serde_json::to_string(row).expect("row serialises"));
+            text.push('\n');
+        }
+        write_atomic(&path, text.as_bytes())?;
+        let f = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&path)
+            .map_err(|e| LearnError::io(&path, e))?;
+        Ok(Metrics {
+            w: std::io::BufWriter::new(f),
+            path,
+        })
+    }
+
+    fn append(&mut self, row: &EvalRow) -> Result<(), LearnError> {
+        writeln!(self.w, "{}", serde_json::to_string(row).expect("row serialises"))
+            .map_err(|e| LearnError::io(&self.path, e))
+    }
+
+    fn flush(&mut self) -> Result<(), LearnError> {
+        self.w.flush().map_err(|e| LearnError::io(&self.path, e))
+    }
+}
+
+/// The causal model's masks and reward errors over [`macca_causal::fit::REPORT_ROWS`] dataset rows,
+/// kept in the run's `causal/` (with the mask snapshots a TCB fit left there).
+fn causal_report(
+    model: &CausalModel,
+    data: &OfflineData,
+    causal_dir: Option<&Path>,
+    progress: &mut dyn TrainProgress,
+) -> Result<CausalSummary, LearnError> {
+    let prepared = Prepared::new(&data.tensors)?.sample(macca_causal::fit::REPORT_ROWS);
+    progress.note(&format!(
+        "computing the causal model's masks and reward errors over {} dataset rows",
+        prepared.len()
+    ));
+    let snapshots = causal_dir
+        .and_then(|d| macca_causal::MaskReport::load(d).ok())
+        .map(|r| r.snapshots)
+        .unwrap_or_default();
+    let report = macca_causal::fit::mask_report(model, &prepared, snapshots)?;
+    if let Some(dir) = causal_dir {
+        std::fs::create_dir_all(dir).map_err(|e| LearnError::io(dir, e))?;
+        model.save(dir)?;
+        let mut text = serde_json::to_string_pretty(&report).expect("masks serialise");
+        text.push('\n');
+        write_atomic(&dir.join(macca_causal::fit_run::MASKS_FILE), text.as_bytes())?;
+    }
+    Ok(CausalSummary {
+        team_mse: report.team_mse,
+        rho_sr: report.rho_sr,
+        rho_ar: report.rho_ar,
+        individual_mse: report.individual_mse.clone(),
+    })
+}
+
+/// The summary of a run with `curve`.
+fn summarise(
+    cfg: &TrainConfig,
+    run_cfg: &RunConfig,
+    curve: &[EvalRow],
+    seconds: f64,
+    causal: Option<CausalSummary>,
+) -> RunSummary {
+    let (last, best) = final_and_best(curve).expect("at least one evaluation");
+    RunSummary {
         algo: cfg.algo.name().into(),
         reward: cfg.reward.name().into(),
         column: cfg.algo.column(cfg.reward),
@@ -688,9 +570,9 @@ pub fn train(
             Schedule::Tcpa => "tcpa".into(),
             Schedule::Tcb => "tcb".into(),
         },
-        env: ds.card.env.clone(),
-        tier: ds.card.tier.clone(),
-        dataset: opts.dataset_label.clone(),
+        env: run_cfg.env.clone(),
+        tier: run_cfg.tier,
+        dataset: run_cfg.dataset.clone(),
         seed: cfg.seed,
         rounds: cfg.rounds,
         final_return: last.ret,
@@ -699,44 +581,16 @@ pub fn train(
         best_score: best.score,
         seconds,
         causal,
-    };
-    if let Some(dir) = opts.out {
-        if let Some((mut w, p)) = metrics.take() {
-            w.flush().map_err(|e| LearnError::io(&p, e))?;
-        }
-        learner.ac.actors.save(&dir.join(ACTORS_FILE))?;
-        crate::plot::learning_curve(&dir.join("curve.png"), &summary.column, &[&curve])?;
-        let mut text = serde_json::to_string_pretty(&summary).expect("summary serialises");
-        text.push('\n');
-        write_atomic(&dir.join(SUMMARY_FILE), text.as_bytes()).map_err(|e| LearnError::Io(e.to_string()))?;
-        let _ = std::fs::remove_file(dir.join(CHECKPOINT_FILE));
-        let _ = std::fs::remove_file(dir.join(CHECKPOINT_META));
     }
-    Ok(summary)
 }
 
-/// Reads a finished run's `summary.json`.
-pub fn read_summary(dir: &Path) -> Result<RunSummary, LearnError> {
-    let p = dir.join(SUMMARY_FILE);
-    let text = std::fs::read_to_string(&p).map_err(|e| LearnError::io(&p, e))?;
-    serde_json::from_str(&text).map_err(|e| LearnError::BadInput(format!("{}: not a run summary: {e}", p.display())))
-}
-
-/// A curve's final evaluation (the last) and its best (the highest return), as
-/// a run's summary reports them.
-pub fn final_and_best(curve: &[EvalRow]) -> Option<(&EvalRow, &EvalRow)> {
-    Some((curve.last()?, curve.iter().max_by(|a, b| a.ret.total_cmp(&b.ret))?))
-}
-
-/// Reads a run's evaluation curve from `metrics.jsonl`.
-pub fn read_curve(dir: &Path) -> Result<Vec<EvalRow>, LearnError> {
-    let p = dir.join(METRICS_FILE);
-    let text = std::fs::read_to_string(&p).map_err(|e| LearnError::io(&p, e))?;
-    text.lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(k, l)| {
-            serde_json::from_str(l).map_err(|e| LearnError::BadInput(format!("{}: line {}: {e}", p.display(), k + 1)))
-        })
-        .collect()
+/// Phase 4's files: the final actors and `summary.json`; the checkpoint goes.
+fn finish(dir: &Path, learner: &Learner, summary: &RunSummary) -> Result<(), LearnError> {
+    macca_data::store::write_atomic_with(&dir.join(ACTORS_FILE), |p| learner.ac.actors.save(p))?;
+    let mut text = serde_json::to_string_pretty(summary).expect("summary serialises");
+    text.push('\n');
+    write_atomic(&dir.join(SUMMARY_FILE), text.as_bytes())?;
+    let _ = std::fs::remove_file(dir.join(CHECKPOINT_FILE));
+    let _ = std::fs::remove_file(dir.join(CHECKPOINT_META));
+    Ok(())
 }

@@ -1,16 +1,23 @@
-#![allow(clippy::result_large_err)]
 //! Behaviour of the offline learners: exact invariants of the batched critic,
 //! learning on a small offline problem with a known best action, exact resumption.
 
 use std::sync::Mutex;
 
-use macca_data::{ActionSpace, Card, Dataset, Metric, FORMAT_NAME, FORMAT_VERSION};
+use macca_behaviour::policy::env_with_prey;
+use macca_causal::DatasetTensors;
+use macca_data::{ActionSpace, Arrays, Card, Dataset, EnvId, Metric, Tier, FORMAT_NAME, FORMAT_VERSION};
 use macca_envs::{BatchEnv, Scenario};
-use macca_learn::common::TwinCritic;
 use macca_learn::data::{Batch, OfflineData};
+use macca_learn::learner::Learner;
+use macca_learn::records::{read_curve, CHECKPOINT_FILE, CHECKPOINT_META};
 use macca_learn::rewards::RewardSource;
-use macca_learn::run::{Learner, RunOptions};
-use macca_learn::{Algo, LearnError, RewardMode, TrainConfig};
+use macca_learn::{Algo, EvalRow, LearnError, RewardMode, RunOptions, TrainConfig};
+use macca_nn::critic::TwinCritic;
+
+/// The learner's view of `ds` (a copy).
+fn offline(ds: &Dataset) -> OfflineData {
+    OfflineData::new(DatasetTensors::of(ds)).unwrap()
+}
 use tch::{Kind, Tensor};
 
 /// libtorch's generator is global to the process: tests that draw from it run one at a time.
@@ -132,7 +139,7 @@ fn split_first_layer_gradients_and_statistics_equal_the_repeated_batch() {
 struct Notes(Vec<String>);
 impl macca_learn::TrainProgress for Notes {
     fn round(&mut self, _: usize, _: usize) {}
-    fn eval(&mut self, _: &macca_learn::run::EvalRow) {}
+    fn eval(&mut self, _: &EvalRow) {}
     fn note(&mut self, msg: &str) {
         self.0.push(msg.to_string());
     }
@@ -154,7 +161,8 @@ fn a_tcb_run_stopped_in_its_fit_resumes_the_fit() {
     let tmp = std::env::temp_dir().join(format!("macca-tcb-resume-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
     let ds = tiny_cn(&tmp.join("data"));
-    let mut cfg = TrainConfig::for_task(Algo::Omar, RewardMode::Macca, "cn", "random");
+    let data = offline(&ds);
+    let mut cfg = TrainConfig::for_task(Algo::Omar, RewardMode::Macca, Some(EnvId::Cn), Tier::Random);
     cfg.schedule = macca_learn::Schedule::Tcb;
     cfg.rounds = 10;
     cfg.batch = 64;
@@ -167,14 +175,15 @@ fn a_tcb_run_stopped_in_its_fit_resumes_the_fit() {
     cfg.causal.mask_hidden = 32;
     cfg.causal.snapshot_rows = 64;
     let run = |out: &std::path::Path, notes: &mut Notes| {
-        let mut env = macca_nn::behaviour::env_with_prey(&Scenario::from_id("cn").unwrap(), 3, 0, None).unwrap();
+        let mut env = env_with_prey(&Scenario::from_id("cn").unwrap(), 3, 0, None).unwrap();
         let opts = RunOptions {
             out: Some(out),
             dataset_label: "tiny".into(),
             fresh: false,
             stop_after: None,
+            causal_init: None,
         };
-        macca_learn::train(&ds, &cfg, &mut env, &opts, notes).unwrap()
+        macca_learn::train(&data, &cfg, &mut env, &opts, notes).unwrap()
     };
     let (whole, split) = (tmp.join("whole"), tmp.join("split"));
     let a = run(&whole, &mut Notes::default());
@@ -292,7 +301,7 @@ fn bandit(t: usize, seed: u64) -> (Dataset, Tensor) {
         format: FORMAT_NAME.into(),
         version: FORMAT_VERSION,
         env: "bandit".into(),
-        tier: "medium".into(),
+        tier: Tier::Medium,
         seed: Some(seed),
         n_agents: n,
         obs_dims: vec![o; n],
@@ -319,18 +328,19 @@ fn bandit(t: usize, seed: u64) -> (Dataset, Tensor) {
         true_parents: None,
         extra: Default::default(),
     };
-    let ds = Dataset {
+    let ds = Dataset::from_arrays(
         card,
-        next_obs: obs.clone(),
-        obs,
-        actions: act,
-        team_reward: team,
-        individual_rewards: Some(ind),
-        terminals: vec![1; t],
-        truncations: vec![0; t],
-        state: None,
-        next_state: None,
-    };
+        Arrays {
+            next_obs: obs.clone(),
+            obs,
+            actions: act,
+            team_reward: team,
+            individual_rewards: Some(ind),
+            terminals: vec![1; t],
+            truncations: vec![0; t],
+            ..Arrays::default()
+        },
+    );
     // Held-out observations and their best actions, [n, 500, o] and [n, 500, a].
     let h = 500;
     let mut ho = vec![0f32; n * h * o];
@@ -363,8 +373,8 @@ fn policy_error(l: &Learner, held: &Tensor) -> f64 {
 
 fn learns(algo: Algo, reward: RewardMode, input_norm: bool) -> (f64, f64) {
     let (ds, held) = bandit(4000, 1);
-    let data = OfflineData::new(&ds).unwrap();
-    let mut cfg = TrainConfig::for_task(algo, reward, "bandit", "medium");
+    let data = offline(&ds);
+    let mut cfg = TrainConfig::for_task(algo, reward, None, Tier::Medium);
     cfg.batch = 256;
     cfg.lr = 3e-3;
     cfg.input_norm = input_norm;
@@ -372,7 +382,7 @@ fn learns(algo: Algo, reward: RewardMode, input_norm: bool) -> (f64, f64) {
     cfg.causal.hidden = 64;
     cfg.causal.mask_hidden = 64;
     tch::manual_seed(0);
-    let mut src = RewardSource::new(&cfg, &ds, &data, None, false, &mut macca_causal::NoProgress).unwrap();
+    let mut src = RewardSource::new(&cfg, &data, None, None, &mut macca_causal::NoProgress).unwrap();
     let mut l = Learner::new(&cfg, &data);
     let mut b = Batch::new(&data, cfg.batch);
     let before = policy_error(&l, &held);
@@ -400,13 +410,13 @@ fn learns(algo: Algo, reward: RewardMode, input_norm: bool) -> (f64, f64) {
 fn the_reported_critic_term_is_the_td_error() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let (ds, _) = bandit(2000, 2);
-    let data = OfflineData::new(&ds).unwrap();
+    let data = offline(&ds);
     for algo in [Algo::Icql, Algo::Omar] {
-        let mut cfg = TrainConfig::for_task(algo, RewardMode::Individual, "bandit", "medium");
+        let mut cfg = TrainConfig::for_task(algo, RewardMode::Individual, None, Tier::Medium);
         cfg.batch = 128;
         cfg.cql_alpha = 5.0;
         tch::manual_seed(0);
-        let mut src = RewardSource::new(&cfg, &ds, &data, None, false, &mut macca_causal::NoProgress).unwrap();
+        let mut src = RewardSource::new(&cfg, &data, None, None, &mut macca_causal::NoProgress).unwrap();
         let mut l = Learner::new(&cfg, &data);
         let mut b = Batch::new(&data, cfg.batch);
         for k in 0..3 {
@@ -485,7 +495,7 @@ fn tiny_cn(dir: &std::path::Path) -> Dataset {
     let mut env = BatchEnv::new(scn, 20, 3).unwrap();
     let mut policy = macca_envs::RandomPolicy::new(5);
     let meta = macca_data::CollectMeta {
-        tier: "random".into(),
+        tier: Tier::Random,
         seed: 3,
         behaviour: None,
         reference_scores: macca_data::ReferenceScores {
@@ -505,12 +515,13 @@ fn an_interrupted_run_resumes_to_the_same_numbers() {
     let tmp = std::env::temp_dir().join(format!("macca-resume-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
     let ds = tiny_cn(&tmp.join("data"));
+    let data = offline(&ds);
     for (algo, reward) in [
         (Algo::Omar, RewardMode::Team),
         (Algo::Maicq, RewardMode::Team),
         (Algo::Icql, RewardMode::Macca),
     ] {
-        let mut cfg = TrainConfig::for_task(algo, reward, "cn", "random");
+        let mut cfg = TrainConfig::for_task(algo, reward, Some(EnvId::Cn), Tier::Random);
         cfg.rounds = 30;
         cfg.batch = 64;
         cfg.eval_every = 10;
@@ -520,24 +531,25 @@ fn an_interrupted_run_resumes_to_the_same_numbers() {
         cfg.causal.hidden = 32;
         cfg.causal.mask_hidden = 32;
         let run = |name: &str, stop: Option<usize>| {
-            let mut env = macca_nn::behaviour::env_with_prey(&Scenario::from_id("cn").unwrap(), 3, 0, None).unwrap();
+            let mut env = env_with_prey(&Scenario::from_id("cn").unwrap(), 3, 0, None).unwrap();
             let out = tmp.join(name);
             let opts = RunOptions {
                 out: Some(&out),
                 dataset_label: "tiny".into(),
                 fresh: false,
                 stop_after: stop,
+                causal_init: None,
             };
-            macca_learn::train(&ds, &cfg, &mut env, &opts, &mut macca_learn::run::Quiet)
+            macca_learn::train(&data, &cfg, &mut env, &opts, &mut macca_learn::run::Quiet)
         };
         let whole = run(&format!("{algo:?}-whole"), None).unwrap();
         let first = run(&format!("{algo:?}-split"), Some(20));
         assert!(matches!(first, Err(LearnError::Interrupted(_))), "{algo:?}: {first:?}");
         let resumed = run(&format!("{algo:?}-split"), None).unwrap();
-        let a = macca_learn::run::read_curve(&tmp.join(format!("{algo:?}-whole"))).unwrap();
-        let b = macca_learn::run::read_curve(&tmp.join(format!("{algo:?}-split"))).unwrap();
+        let a = read_curve(&tmp.join(format!("{algo:?}-whole"))).unwrap();
+        let b = read_curve(&tmp.join(format!("{algo:?}-split"))).unwrap();
         // Every figure of every evaluation row but the wall-clock seconds.
-        let rows = |c: &[macca_learn::run::EvalRow]| {
+        let rows = |c: &[EvalRow]| {
             c.iter()
                 .map(|r| (r.round, r.ret, r.terms.clone(), r.causal_mse, r.rho_sr, r.rho_ar))
                 .collect::<Vec<_>>()
@@ -553,23 +565,25 @@ fn an_interrupted_run_resumes_to_the_same_numbers() {
         let mut other = cfg.clone();
         other.lr = 0.02;
         let out = tmp.join(format!("{algo:?}-other"));
-        let mut env = macca_nn::behaviour::env_with_prey(&Scenario::from_id("cn").unwrap(), 3, 0, None).unwrap();
+        let mut env = env_with_prey(&Scenario::from_id("cn").unwrap(), 3, 0, None).unwrap();
         let opts = RunOptions {
             out: Some(&out),
             dataset_label: "tiny".into(),
             fresh: false,
             stop_after: Some(10),
+            causal_init: None,
         };
-        let _ = macca_learn::train(&ds, &cfg, &mut env, &opts, &mut macca_learn::run::Quiet);
+        let _ = macca_learn::train(&data, &cfg, &mut env, &opts, &mut macca_learn::run::Quiet);
         let opts = RunOptions {
             out: Some(&out),
             dataset_label: "tiny".into(),
             fresh: false,
             stop_after: None,
+            causal_init: None,
         };
-        let e = macca_learn::train(&ds, &other, &mut env, &opts, &mut macca_learn::run::Quiet).unwrap_err();
+        let e = macca_learn::train(&data, &other, &mut env, &opts, &mut macca_learn::run::Quiet).unwrap_err();
         assert!(
-            matches!(e, LearnError::Mismatch(_)) && e.to_string().contains("different configuration"),
+            e.kind() == macca_envs::ErrorKind::Mismatch && e.to_string().contains("different configuration"),
             "{e}"
         );
         // A kill after the checkpoint file's rename, before its copies to read
@@ -582,10 +596,11 @@ fn an_interrupted_run_resumes_to_the_same_numbers() {
             dataset_label: "tiny".into(),
             fresh: false,
             stop_after: stop,
+            causal_init: None,
         };
-        let first = macca_learn::train(&ds, &cfg, &mut env, &opts(Some(20)), &mut macca_learn::run::Quiet);
+        let first = macca_learn::train(&data, &cfg, &mut env, &opts(Some(20)), &mut macca_learn::run::Quiet);
         assert!(matches!(first, Err(LearnError::Interrupted(_))), "{algo:?}: {first:?}");
-        let meta_p = torn.join(macca_learn::run::CHECKPOINT_META);
+        let meta_p = torn.join(CHECKPOINT_META);
         let mut meta: serde_json::Value = serde_json::from_slice(&std::fs::read(&meta_p).unwrap()).unwrap();
         assert_eq!(meta["round"], 20);
         meta["round"] = serde_json::json!(10);
@@ -597,11 +612,11 @@ fn an_interrupted_run_resumes_to_the_same_numbers() {
         }
         let stale = torn.join(".checkpoint.safetensors.tmp-9999999999");
         std::fs::write(&stale, b"cut off").unwrap();
-        let cp = torn.join(macca_learn::run::CHECKPOINT_FILE);
+        let cp = torn.join(CHECKPOINT_FILE);
         let kept = std::fs::read(&cp).unwrap();
-        let resumed = macca_learn::train(&ds, &cfg, &mut env, &opts(None), &mut macca_learn::run::Quiet).unwrap();
+        let resumed = macca_learn::train(&data, &cfg, &mut env, &opts(None), &mut macca_learn::run::Quiet).unwrap();
         assert_eq!(resumed.final_return, whole.final_return, "{algo:?}: torn checkpoint");
-        let c = macca_learn::run::read_curve(&torn).unwrap();
+        let c = read_curve(&torn).unwrap();
         assert_eq!(
             rows(&c),
             rows(&a),
@@ -611,6 +626,8 @@ fn an_interrupted_run_resumes_to_the_same_numbers() {
         // A checkpoint written before the meta and the causal model were kept in the
         // file reads checkpoint.json, and refuses one whose round disagrees with the
         // tensors' (a kill between the two renames of that format).
+        // (The run finished above: make it unfinished again.)
+        std::fs::remove_file(torn.join("summary.json")).unwrap();
         std::fs::write(&cp, &kept).unwrap();
         let old: Vec<(String, tch::Tensor)> = tch::Tensor::read_safetensors(&cp)
             .unwrap()
@@ -619,7 +636,7 @@ fn an_interrupted_run_resumes_to_the_same_numbers() {
             .collect();
         tch::Tensor::write_safetensors(&old, &cp).unwrap();
         std::fs::write(&meta_p, serde_json::to_vec(&meta).unwrap()).unwrap();
-        let e = macca_learn::train(&ds, &cfg, &mut env, &opts(None), &mut macca_learn::run::Quiet).unwrap_err();
+        let e = macca_learn::train(&data, &cfg, &mut env, &opts(None), &mut macca_learn::run::Quiet).unwrap_err();
         assert!(
             matches!(e, LearnError::Mismatch(_)) && e.to_string().contains("tensors of round 20"),
             "{e}"

@@ -1,13 +1,10 @@
-//! Per-agent deterministic tanh actors, batched over agents, and the
-//! [`ActorPolicy`] that runs them in a [`macca_envs::BatchEnv`].
+//! Per-agent deterministic tanh actors, batched over agents.
 
 use std::path::Path;
 
-use macca_envs::{AgentPolicy, Rng};
-use tch::{nn, Device, Kind, Tensor};
+use tch::{nn, Device, Kind, TchError, Tensor};
 
 use crate::nets::GroupMlp;
-use crate::NnError;
 
 /// `n` actors `obs_dim → hidden → hidden → act_dim`, tanh on the output.
 pub struct Actors {
@@ -100,12 +97,10 @@ impl Actors {
         crate::nets::hard_update(&self.net, &other.net);
     }
 
-    pub fn save(&self, path: &Path) -> Result<(), NnError> {
-        let tmp = path.with_extension("tmp.safetensors");
-        self.vs
-            .save(&tmp)
-            .map_err(|e| NnError::Io(format!("{}: {e}", path.display())))?;
-        std::fs::rename(&tmp, path).map_err(|e| NnError::Io(format!("{}: {e}", path.display())))
+    /// Writes the weights (safetensors) to `path` as they are: the caller makes
+    /// the write atomic.
+    pub fn save(&self, path: &Path) -> Result<(), TchError> {
+        self.vs.save(path)
     }
 
     /// Loads weights saved by [`Actors::save`]; the shapes must match.
@@ -116,14 +111,9 @@ impl Actors {
         act_dim: usize,
         hidden: usize,
         input_norm: bool,
-    ) -> Result<Self, NnError> {
+    ) -> Result<Self, TchError> {
         let mut a = Actors::new(n, obs_dim, act_dim, hidden, input_norm);
-        a.vs.load(path).map_err(|e| {
-            NnError::BadInput(format!(
-                "{}: cannot load actors ({n} agents, obs {obs_dim}, hidden {hidden}): {e}",
-                path.display()
-            ))
-        })?;
+        a.vs.load(path)?;
         Ok(a)
     }
 
@@ -146,47 +136,7 @@ impl Actors {
     }
 }
 
-/// Runs [`Actors`] as an environment policy, with optional Gaussian
-/// exploration noise (clipped to [-1, 1]) from its own seeded stream.
-pub struct ActorPolicy {
-    pub actors: Actors,
-    pub noise_std: f32,
-    rng: Rng,
-    label: String,
-}
-
-impl ActorPolicy {
-    pub fn new(actors: Actors, noise_std: f32, seed: u64, label: impl Into<String>) -> Self {
-        ActorPolicy {
-            actors,
-            noise_std,
-            rng: Rng::new(seed, 0xAC7),
-            label: label.into(),
-        }
-    }
-}
-
-impl AgentPolicy for ActorPolicy {
-    fn act(&mut self, obs: &[f32], n_envs: usize, n_agents: usize, obs_dim: usize, out: &mut [f32]) {
-        debug_assert_eq!(n_agents as i64, self.actors.n);
-        debug_assert!(obs_dim as i64 <= self.actors.obs_dim);
-        self.actors.act_into(obs, n_envs, out);
-        if self.noise_std > 0.0 {
-            for v in out.iter_mut() {
-                *v = (*v + self.noise_std * self.rng.normal() as f32).clamp(-1.0, 1.0);
-            }
-        }
-    }
-    fn describe(&self) -> String {
-        if self.noise_std > 0.0 {
-            format!("{} (Gaussian noise std {})", self.label, self.noise_std)
-        } else {
-            self.label.clone()
-        }
-    }
-}
-
 /// Mean of `x` as f64.
-pub(crate) fn mean_f64(x: &Tensor) -> f64 {
+pub fn mean_f64(x: &Tensor) -> f64 {
     f64::try_from(x.mean(Kind::Float)).unwrap_or(f64::NAN)
 }

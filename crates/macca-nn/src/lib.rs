@@ -1,29 +1,18 @@
 //! # macca-nn
 //!
-//! The neural parts of macca on tch (libtorch 2.11): networks batched over agents,
-//! behaviour policies and their online trainer.
+//! macca's networks on tch (libtorch 2.11), and nothing else: groups of MLPs
+//! batched over agents with their BatchNorm ([`nets`]), per-agent actors
+//! ([`actors`]) and twin critics ([`critic`]), Adam ([`optim`]), and the fused
+//! CPU kernels of the critics' many-action passes ([`fused`], [`fused_grad`]).
+//! It knows nothing of environments or datasets; saving and loading report
+//! libtorch's errors, which the callers put in context.
 
 pub mod actors;
-pub mod behaviour;
+pub mod critic;
 pub mod fused;
 pub mod fused_grad;
-pub mod matd3;
 pub mod nets;
 pub mod optim;
-
-/// Errors of the neural-network crate; each is a one-line message.
-#[derive(Debug, thiserror::Error)]
-pub enum NnError {
-    /// Input the user supplied is wrong (exit code 2 at the CLI).
-    #[error("{0}")]
-    BadInput(String),
-    #[error("{0}")]
-    Io(String),
-    #[error(transparent)]
-    Env(#[from] macca_envs::EnvError),
-    #[error("{0}")]
-    Diverged(String),
-}
 
 /// Sets libtorch's intra-op thread count (call once, early).
 pub fn set_threads(threads: usize) {
@@ -47,10 +36,17 @@ extern "C" {
 /// Keeps freed memory in the process (glibc: no `mmap` for blocks under 1 GiB,
 /// no trimming): the learners allocate and free the same large tensors every
 /// update, and fresh pages from the kernel cost about 8% of an update round.
+/// Call it once a job's dataset is in tensors, not before: with glibc's default
+/// thresholds the dataset's arrays are mapped and unmapped whole, so that
+/// turning them into tensors one by one holds at most one array twice; under
+/// this setting their freed blocks, one alignment short of the next tensor's,
+/// would stay in the heap beside the tensors (a 1M-transition CN run peaked at
+/// 2.1 GB of resident memory that way, 1.0 GB on the settings of this
+/// function alone).
 pub fn tune_allocator() {
     const M_TRIM_THRESHOLD: i32 = -1;
     const M_MMAP_THRESHOLD: i32 = -3;
-    // SAFETY: mallopt only changes allocator parameters; called before threads start.
+    // SAFETY: mallopt only changes allocator parameters (under glibc's arena lock).
     unsafe {
         mallopt(M_MMAP_THRESHOLD, 1 << 30);
         mallopt(M_TRIM_THRESHOLD, i32::MAX);

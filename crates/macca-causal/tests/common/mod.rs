@@ -4,10 +4,13 @@ use std::path::PathBuf;
 
 use macca_causal::CausalConfig;
 
-/// A small, fast configuration on the synthetic tier.
+/// A small, fast configuration on the synthetic tier (its warm-up and ramp
+/// shortened to a quarter of the steps each).
 pub fn tiny(steps: usize) -> CausalConfig {
     CausalConfig {
         steps,
+        l1_warmup: steps / 4,
+        l1_ramp: steps / 4,
         batch_size: 128,
         hidden: 32,
         mask_hidden: 32,
@@ -15,7 +18,7 @@ pub fn tiny(steps: usize) -> CausalConfig {
         checkpoint_every: 20,
         snapshots: 4,
         snapshot_rows: 256,
-        ..CausalConfig::for_tier("synthetic")
+        ..CausalConfig::for_tier(macca_data::Tier::Synthetic)
     }
 }
 

@@ -6,7 +6,7 @@ use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use macca_data::{ActionSpace, Card, Dataset, Metric, ReferenceScores, ReturnStats, Returns, TrueParents};
+use macca_data::{ActionSpace, Arrays, Card, Dataset, Metric, ReferenceScores, ReturnStats, Returns, TrueParents};
 use macca_envs::{BatchEnv, RandomPolicy, Scenario};
 
 static N: AtomicU64 = AtomicU64::new(0);
@@ -54,7 +54,7 @@ pub fn cn(episodes: usize, n_envs: usize, seed: u64) -> Dataset {
         &mut env,
         &mut pol,
         episodes,
-        &macca_data::CollectMeta::new("random", seed),
+        &macca_data::CollectMeta::new(macca_data::Tier::Random, seed),
     )
     .unwrap()
 }
@@ -87,7 +87,7 @@ pub fn synthetic() -> Dataset {
         format: "macca-dataset".into(),
         version: 1,
         env: "toy-linear".into(),
-        tier: "synthetic".into(),
+        tier: macca_data::Tier::Synthetic,
         seed: Some(42),
         n_agents: n,
         obs_dims: dims.to_vec(),
@@ -120,20 +120,20 @@ pub fn synthetic() -> Dataset {
         }),
         extra,
     };
-    let mut ds = Dataset {
+    Dataset::from_arrays(
         card,
-        obs,
-        next_obs,
-        actions,
-        team_reward: team,
-        individual_rewards: Some(ind),
-        terminals: vec![0, 0, 0, 0, 1, 0, 0],
-        truncations: vec![0, 0, 1, 0, 0, 0, 1],
-        state: Some(state),
-        next_state: Some(next_state),
-    };
-    ds.refresh_card();
-    ds
+        Arrays {
+            obs,
+            next_obs,
+            actions,
+            team_reward: team,
+            individual_rewards: Some(ind),
+            terminals: vec![0, 0, 0, 0, 1, 0, 0],
+            truncations: vec![0, 0, 1, 0, 0, 0, 1],
+            state: Some(state),
+            next_state: Some(next_state),
+        },
+    )
 }
 
 /// The bytes of a version-1.0 `.npy` file.

@@ -10,7 +10,7 @@ pub use world::WorldScn;
 
 use crate::core::{Layout, State, StateMut};
 use crate::rng::Rng;
-use crate::EnvError;
+use crate::{EnvError, EnvId};
 
 /// Number type observations are written in (f64 for conformance, f32 for learners).
 pub trait Real: Copy + Default + Send + Sync + 'static {
@@ -107,18 +107,19 @@ macro_rules! dispatch {
 pub(crate) use dispatch;
 
 impl Scenario {
-    /// The scenario ids macca accepts.
-    pub const IDS: [&'static str; 4] = ["cn", "cn-sparse", "pp", "world"];
+    /// The built-in environment `id` with its defaults.
+    pub fn new(id: EnvId) -> Self {
+        match id {
+            EnvId::Cn => Scenario::Spread(Spread::new(3, None).expect("3 agents")),
+            EnvId::CnSparse => Scenario::Spread(Spread::new(3, Some(0.1)).expect("3 agents")),
+            EnvId::Pp => Scenario::Tag(Tag::new()),
+            EnvId::World => Scenario::World(WorldScn::new()),
+        }
+    }
 
     /// Builds a scenario from its id (`cn`, `cn-sparse`, `pp`, `world`) with defaults.
     pub fn from_id(id: &str) -> Result<Self, EnvError> {
-        match id {
-            "cn" => Ok(Scenario::Spread(Spread::new(3, None)?)),
-            "cn-sparse" => Ok(Scenario::Spread(Spread::new(3, Some(0.1))?)),
-            "pp" => Ok(Scenario::Tag(Tag::new())),
-            "world" => Ok(Scenario::World(WorldScn::new())),
-            other => Err(EnvError::UnknownScenario(other.to_string())),
-        }
+        Ok(Scenario::new(EnvId::parse(id)?))
     }
 
     /// Builds the scenario a reference file names (`simple_spread`, `simple_tag`,
@@ -144,13 +145,17 @@ impl Scenario {
         }
     }
 
-    pub fn id(&self) -> &'static str {
+    pub fn env_id(&self) -> EnvId {
         match self {
-            Scenario::Spread(s) if s.sparse_threshold().is_some() => "cn-sparse",
-            Scenario::Spread(_) => "cn",
-            Scenario::Tag(_) => "pp",
-            Scenario::World(_) => "world",
+            Scenario::Spread(s) if s.sparse_threshold().is_some() => EnvId::CnSparse,
+            Scenario::Spread(_) => EnvId::Cn,
+            Scenario::Tag(_) => EnvId::Pp,
+            Scenario::World(_) => EnvId::World,
         }
+    }
+
+    pub fn id(&self) -> &'static str {
+        self.env_id().as_str()
     }
 
     /// The name of the fork's scenario file this one ports.

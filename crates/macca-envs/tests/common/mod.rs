@@ -1,15 +1,13 @@
 use std::path::PathBuf;
 
-/// The shared reference trajectories, or None (with a message) when `../shared` is absent.
-pub fn reference_path() -> Option<PathBuf> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/reference/mpe/omar_fork_trajectories.json");
-    if p.exists() {
-        Some(p)
-    } else {
-        eprintln!(
-            "SKIPPED: reference file {} not found (../shared is absent)",
-            p.display()
-        );
-        None
-    }
+/// The reference trajectories committed in the repository. A missing file fails
+/// the test that asks for it: conformance is never skipped.
+pub fn reference_path() -> PathBuf {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../assets/reference/mpe/omar_fork_trajectories.json");
+    assert!(
+        p.is_file(),
+        "the reference trajectories {} are missing from the checkout",
+        p.display()
+    );
+    p
 }

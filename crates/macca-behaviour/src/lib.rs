@@ -1,0 +1,50 @@
+//! # macca-behaviour
+//!
+//! The stage that makes datasets: behaviour policies trained online
+//! ([`matd3`]: MATD3, as OMAR produced its data), the checkpoints of the four
+//! dataset tiers and the shipped policies ([`tiers`]), and the policies that
+//! run in the simulator: actors with exploration noise, the frozen prey of
+//! `pp` and `world`, evaluation rollouts ([`policy`]), with every
+//! environment's defaults ([`defaults`]).
+
+pub mod defaults;
+pub mod matd3;
+pub mod policy;
+pub mod tiers;
+
+pub use defaults::{default_config, shipped_policies};
+pub use matd3::{Matd3Config, Progress};
+pub use policy::{evaluate, ActorPolicy};
+pub use tiers::{eval_env, train_behaviour, Behaviour};
+
+use macca_envs::ErrorKind;
+
+/// Errors of the behaviour stage; each is a one-line message.
+#[derive(Debug, thiserror::Error)]
+pub enum BehaviourError {
+    /// Input the user supplied is wrong.
+    #[error("{0}")]
+    BadInput(String),
+    /// Training produced a non-finite loss, or a re-run did not reproduce its record.
+    #[error("{0}")]
+    Diverged(String),
+    /// An error inside libtorch.
+    #[error("{0}")]
+    Internal(String),
+    #[error(transparent)]
+    Env(#[from] macca_envs::EnvError),
+    #[error(transparent)]
+    Data(#[from] macca_data::DataError),
+}
+
+impl BehaviourError {
+    pub fn kind(&self) -> ErrorKind {
+        match self {
+            BehaviourError::BadInput(_) => ErrorKind::BadInput,
+            BehaviourError::Diverged(_) => ErrorKind::Diverged,
+            BehaviourError::Internal(_) => ErrorKind::Internal,
+            BehaviourError::Env(e) => e.kind(),
+            BehaviourError::Data(e) => e.kind(),
+        }
+    }
+}

@@ -1,0 +1,431 @@
+//! The ground-truth benchmark's task families: synthetic datasets whose
+//! individual rewards have known parents, in shapes that real rewards take
+//! (state-only parts, weak terms, products of state and own action, another
+//! agent's action, more agents and wider observations, any reward scale, few
+//! transitions), each with its identifiability class: what a team reward can
+//! and cannot pin down about the per-agent split.
+//!
+//! Observations and actions are i.i.d. uniform in [-1, 1] at every step;
+//! episodes last 25 steps. With agent `i`'s own observation dimensions
+//! `p_i = x_{2i mod O}`, `q_i = x_{2i+1 mod O}`, `w_i = x_{2i+2 mod O}` and its
+//! own actions `u_i = act.x`, `v_i = act.y`, the base reward is the bilinear
+//! `b_i = (p_i - 0.8 q_i + 1) u_i`, and:
+//!
+//! | family | r_i (plus Gaussian noise σ, all times the scale) | class |
+//! |---|---|---|
+//! | `product` | `p_i u_i` | per-agent |
+//! | `mixed` | `b_i + 0.8 sin(2 w_i)` (a state-only part) | union |
+//! | `weak-S` | `b_i + c w_i v_i`, `c` such that the weak term's variance is S σ² | per-agent |
+//! | `cross` | `b_i + 0.7 w_i v_{i+1}` (the next agent's action) | union |
+//! | `wide` | `b_i` with N = 5 agents and O = 12 | per-agent |
+//! | `scale-K` | `K b_i` (noise `K σ`) | per-agent |
+//! | `small` | `b_i` on 10,000 transitions | per-agent |
+//!
+//! and the four tasks of [`crate::synth`] (`linear`, `nonlinear`,
+//! `interaction`: per-agent; `nonadditive`: team only). N = 3 and O = 8 unless
+//! said otherwise.
+//!
+//! **Identifiability.** A reward part can move from one agent to another that
+//! sees the same dimensions without changing any team reward. Under the
+//! own-action prior (agent `i`'s action mask covers its own action) a part
+//! that involves agent `i`'s own action belongs to agent `i` alone, so when
+//! every part of every reward does (class *per-agent*), the split is
+//! identified up to constant offsets summing to zero: per-agent errors are
+//! scored against the truth. A part that depends on the state alone can be
+//! credited to any agent; a part that depends on agent `j`'s action is
+//! credited to agent `j`, whatever agent earned it (class *union*): the split
+//! is not identified, and only the union of the parents over agents is scored
+//! (it is identified in every class). Without individual rewards (class
+//! *team*) the team reward's fit is scored.
+
+use macca_data::{
+    ActionSpace, Arrays, Card, Dataset, Metric, ReturnStats, Returns, Tier, TrueParents, FORMAT_NAME, FORMAT_VERSION,
+    MACCA_VERSION,
+};
+use macca_envs::Rng;
+use serde::{Deserialize, Serialize};
+use serde_json::{json, Map, Value};
+
+use crate::synth::{synth, SynthTask, SYNTH_EPISODE, SYNTH_NOISE};
+use crate::CausalError;
+
+/// What a team reward identifies about a task's per-agent split.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Identifiability {
+    /// Every part of every reward involves the agent's own action: the split is
+    /// identified (up to offsets); per-agent errors are scored.
+    PerAgent,
+    /// Some part depends on the state alone or on another agent's action: only
+    /// the union of the parents is identified.
+    Union,
+    /// No individual rewards (a non-additive team reward): the team fit is scored.
+    Team,
+}
+
+impl Identifiability {
+    pub fn name(self) -> &'static str {
+        match self {
+            Identifiability::PerAgent => "per-agent",
+            Identifiability::Union => "union",
+            Identifiability::Team => "team",
+        }
+    }
+}
+
+/// A family of the benchmark, with its parameter.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Family {
+    /// One of [`SynthTask`]'s four tasks (N = 3, O = 6).
+    Task(SynthTask),
+    Product,
+    Mixed,
+    /// A weak term of this signal-to-noise ratio (its variance over the noise's).
+    Weak(f64),
+    Cross,
+    Wide,
+    /// Every reward times this scale.
+    Scale(f64),
+    Small,
+}
+
+/// The benchmark's default noise standard deviation (per agent).
+pub const NOISE: f64 = SYNTH_NOISE;
+/// The benchmark's default size (transitions).
+pub const TRANSITIONS: usize = 50_000;
+
+impl Family {
+    /// The benchmark: every family at its settings.
+    pub fn benchmark() -> Vec<Family> {
+        vec![
+            Family::Task(SynthTask::Linear),
+            Family::Task(SynthTask::Nonlinear),
+            Family::Task(SynthTask::Interaction),
+            Family::Task(SynthTask::Nonadditive),
+            Family::Product,
+            Family::Mixed,
+            Family::Weak(100.0),
+            Family::Weak(10.0),
+            Family::Weak(3.0),
+            Family::Cross,
+            Family::Wide,
+            Family::Scale(0.01),
+            Family::Scale(1000.0),
+            Family::Small,
+        ]
+    }
+
+    /// Its name: `linear`, `weak-3`, `scale-0.01`, ...
+    pub fn name(self) -> String {
+        match self {
+            Family::Task(t) => t.name().to_string(),
+            Family::Product => "product".into(),
+            Family::Mixed => "mixed".into(),
+            Family::Weak(s) => format!("weak-{s}"),
+            Family::Cross => "cross".into(),
+            Family::Wide => "wide".into(),
+            Family::Scale(k) => format!("scale-{k}"),
+            Family::Small => "small".into(),
+        }
+    }
+
+    /// Parses a name as [`Family::name`] writes it.
+    pub fn parse(name: &str) -> Result<Family, CausalError> {
+        let num = |s: &str| s.parse::<f64>().ok().filter(|v| v.is_finite() && *v > 0.0);
+        let f = match name {
+            "product" => Some(Family::Product),
+            "mixed" => Some(Family::Mixed),
+            "cross" => Some(Family::Cross),
+            "wide" => Some(Family::Wide),
+            "small" => Some(Family::Small),
+            n => {
+                if let Some(s) = n.strip_prefix("weak-") {
+                    num(s).map(Family::Weak)
+                } else if let Some(k) = n.strip_prefix("scale-") {
+                    num(k).map(Family::Scale)
+                } else {
+                    SynthTask::from_name(n).ok().map(Family::Task)
+                }
+            }
+        };
+        f.ok_or_else(|| {
+            CausalError::BadInput(format!(
+                "unknown benchmark task '{name}' (expected one of: linear, nonlinear, interaction, nonadditive, \
+                 product, mixed, weak-S, cross, wide, scale-K, small)"
+            ))
+        })
+    }
+
+    pub fn identifiability(self) -> Identifiability {
+        match self {
+            Family::Task(SynthTask::Nonadditive) => Identifiability::Team,
+            Family::Mixed | Family::Cross => Identifiability::Union,
+            _ => Identifiability::PerAgent,
+        }
+    }
+
+    /// Agents and observation dimensions per agent.
+    fn shape(self) -> (usize, usize) {
+        match self {
+            Family::Task(_) => (3, 6),
+            Family::Wide => (5, 12),
+            _ => (3, 8),
+        }
+    }
+
+    /// The default number of transitions.
+    pub fn transitions(self) -> usize {
+        match self {
+            Family::Small => 10_000,
+            _ => TRANSITIONS,
+        }
+    }
+
+    fn scale(self) -> f64 {
+        match self {
+            Family::Scale(k) => k,
+            _ => 1.0,
+        }
+    }
+
+    /// The weak term's coefficient for signal-to-noise ratio `snr` (the term
+    /// `w v` has variance 1/9 for i.i.d. uniform `w`, `v`).
+    fn weak_coefficient(snr: f64, noise: f64) -> f64 {
+        3.0 * noise * snr.sqrt()
+    }
+
+    /// The formula, in words (recorded in the card's `extra`).
+    pub fn formula(self, noise: f64) -> String {
+        let base = "b_i = (p_i - 0.8 q_i + 1) u_i with p_i = x[2i mod O], q_i = x[2i+1 mod O], w_i = x[2i+2 mod O] \
+                    of agent i's own observation and u_i = act.x, v_i = act.y its own action";
+        match self {
+            Family::Task(t) => t.formula(),
+            Family::Product => "r_i = p_i u_i + noise; p_i = x[2i mod O], u_i = act.x of agent i".into(),
+            Family::Mixed => format!("r_i = b_i + 0.8 sin(2 w_i) + noise; {base}"),
+            Family::Weak(s) => format!(
+                "r_i = b_i + {:.4} w_i v_i + noise (the weak term's variance {s} times the noise's); {base}",
+                Family::weak_coefficient(s, noise)
+            ),
+            Family::Cross => format!("r_i = b_i + 0.7 w_i v_(i+1 mod N) + noise (the next agent's action); {base}"),
+            Family::Wide => format!("r_i = b_i + noise, N = 5, O = 12; {base}"),
+            Family::Scale(k) => format!("r_i = {k} (b_i + noise); {base}"),
+            Family::Small => format!("r_i = b_i + noise, 10,000 transitions; {base}"),
+        }
+    }
+
+    /// The parents of each agent's reward (joint-state and joint-action indices).
+    pub fn true_parents(self) -> TrueParents {
+        if let Family::Task(t) = self {
+            return t.true_parents();
+        }
+        let (n, o) = self.shape();
+        let own = |i: usize, k: usize| o * i + (2 * i + k) % o;
+        let (mut state, mut action) = (Vec::new(), Vec::new());
+        for i in 0..n {
+            let (p, q, w) = (own(i, 0), own(i, 1), own(i, 2));
+            let (u, v) = (2 * i, 2 * i + 1);
+            let (s, a) = match self {
+                Family::Product => (vec![p], vec![u]),
+                Family::Mixed => (vec![p, q, w], vec![u]),
+                Family::Weak(_) => (vec![p, q, w], vec![u, v]),
+                Family::Cross => (vec![p, q, w], vec![u, 2 * ((i + 1) % n) + 1]),
+                _ => (vec![p, q], vec![u]),
+            };
+            state.push(s);
+            action.push(a);
+        }
+        TrueParents { state, action }
+    }
+
+    /// Noise-free individual rewards of one step.
+    fn rewards(self, x: &[f64], u: &[f64], noise: f64) -> Vec<f64> {
+        let (n, o) = self.shape();
+        let own = |i: usize, k: usize| x[o * i + (2 * i + k) % o];
+        (0..n)
+            .map(|i| {
+                let (p, q, w) = (own(i, 0), own(i, 1), own(i, 2));
+                let (ui, vi) = (u[2 * i], u[2 * i + 1]);
+                let b = (p - 0.8 * q + 1.0) * ui;
+                match self {
+                    Family::Product => p * ui,
+                    Family::Mixed => b + 0.8 * (2.0 * w).sin(),
+                    Family::Weak(s) => b + Family::weak_coefficient(s, noise) * w * vi,
+                    Family::Cross => b + 0.7 * w * u[2 * ((i + 1) % n) + 1],
+                    _ => b,
+                }
+            })
+            .collect()
+    }
+}
+
+/// The dataset of `family` with `transitions` transitions (whole episodes),
+/// noise `noise` (per agent, before scaling), drawn from `seed`; it validates
+/// against macca's format, with `true_parents` and the identifiability class
+/// (`extra.identifiability`) on its card.
+pub fn family_dataset(family: Family, transitions: usize, seed: u64, noise: f64) -> Result<Dataset, CausalError> {
+    let mut ds = match family {
+        Family::Task(t) => synth(t, transitions, seed, noise)?,
+        _ => generate(family, transitions, seed, noise)?,
+    };
+    ds.card.env = format!("synth-{}", family.name());
+    ds.card.extra.insert("family".into(), Value::from(family.name()));
+    ds.card
+        .extra
+        .insert("identifiability".into(), Value::from(family.identifiability().name()));
+    Ok(ds)
+}
+
+fn generate(family: Family, transitions: usize, seed: u64, noise: f64) -> Result<Dataset, CausalError> {
+    if transitions == 0 {
+        return Err(CausalError::BadInput("--transitions: expected at least 1".into()));
+    }
+    if !(noise.is_finite() && noise >= 0.0) {
+        return Err(CausalError::BadInput(format!(
+            "--noise: expected a finite number >= 0, got {noise}"
+        )));
+    }
+    let (n, o) = family.shape();
+    let scale = family.scale();
+    let episodes = transitions.div_ceil(SYNTH_EPISODE);
+    let t = episodes * SYNTH_EPISODE;
+    // Every scale draws the same inputs and noise: scale-K is scale-1 times K.
+    let stream = match family {
+        Family::Scale(_) => "scale".to_string(),
+        _ => family.name(),
+    };
+    let tag = stream
+        .bytes()
+        .fold(0u64, |h, b| h.wrapping_mul(31).wrapping_add(b as u64));
+    let mut rng = Rng::new(seed, 0xFA41 ^ tag);
+    let mut noise_rng = Rng::new(seed, 0x9015 ^ tag);
+    let mut draw = |len: usize| -> Vec<f64> { (0..len).map(|_| rng.uniform(-1.0, 1.0)).collect() };
+    let (mut obs, mut next_obs, mut actions) = (
+        Vec::with_capacity(t * n * o),
+        Vec::with_capacity(t * n * o),
+        Vec::with_capacity(t * n * 2),
+    );
+    let (mut team, mut ind) = (Vec::with_capacity(t), Vec::with_capacity(t * n));
+    for _ in 0..episodes {
+        let states: Vec<Vec<f64>> = (0..=SYNTH_EPISODE).map(|_| draw(n * o)).collect();
+        for k in 0..SYNTH_EPISODE {
+            let u = draw(n * 2);
+            let mut sum = 0f32;
+            for r in family.rewards(&states[k], &u, noise) {
+                let v = (scale * (r + noise * noise_rng.normal())) as f32;
+                ind.push(v);
+                sum += v;
+            }
+            team.push(sum);
+            obs.extend(states[k].iter().map(|&v| v as f32));
+            next_obs.extend(states[k + 1].iter().map(|&v| v as f32));
+            actions.extend(u.iter().map(|&v| v as f32));
+        }
+    }
+    let mut extra = Map::new();
+    extra.insert("reward".into(), Value::from(family.formula(noise)));
+    extra.insert("noise_std".into(), json!(noise * scale));
+    extra.insert(
+        "distribution".into(),
+        Value::from("observations and actions i.i.d. uniform in [-1, 1] at every step"),
+    );
+    let zero = ReturnStats::of(&[]);
+    let card = Card {
+        format: FORMAT_NAME.into(),
+        version: FORMAT_VERSION,
+        env: format!("synth-{}", family.name()),
+        tier: Tier::Synthetic,
+        seed: Some(seed),
+        n_agents: n,
+        obs_dims: vec![o; n],
+        obs_features: vec![(0..o).map(|k| format!("x{k}")).collect(); n],
+        action_space: ActionSpace {
+            kind: "continuous".into(),
+            dim: 2,
+            low: -1.0,
+            high: 1.0,
+        },
+        state_dim: None,
+        episode_length: SYNTH_EPISODE,
+        transitions: t,
+        episodes,
+        team_reward: "sum of the agents' individual rewards".into(),
+        metric: Metric::MeanIndividual,
+        returns: Returns {
+            metric: zero,
+            team: zero,
+        },
+        reference_scores: Default::default(),
+        behaviour_policy: "uniform random actions (synthetic, i.i.d. steps)".into(),
+        macca_version: MACCA_VERSION.into(),
+        true_parents: Some(family.true_parents()),
+        extra,
+    };
+    let ds = Dataset::from_arrays(
+        card,
+        Arrays {
+            obs,
+            next_obs,
+            actions,
+            team_reward: team,
+            individual_rewards: Some(ind),
+            ..Arrays::default()
+        },
+    );
+    ds.validate()?;
+    Ok(ds)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_family_validates_names_round_trip_and_parents_fit_the_shapes() {
+        for f in Family::benchmark() {
+            assert_eq!(Family::parse(&f.name()).unwrap(), f, "{}", f.name());
+            let ds = family_dataset(f, 100, 1, NOISE).unwrap();
+            ds.validate().unwrap();
+            let tp = ds.card.true_parents.as_ref().unwrap();
+            assert_eq!(tp.state.len(), ds.n_agents());
+            assert_eq!(ds.card.extra["identifiability"], f.identifiability().name());
+            if let Some(ind) = &ds.individual_rewards {
+                let n = ds.n_agents();
+                for t in 0..ds.len() {
+                    let s: f32 = ind[t * n..t * n + n].iter().sum();
+                    assert!((s - ds.team_reward[t]).abs() <= 1e-5 * s.abs().max(1.0));
+                }
+            }
+        }
+        let wide = family_dataset(Family::Wide, 50, 0, NOISE).unwrap();
+        assert_eq!((wide.n_agents(), wide.card.joint_state_dim()), (5, 60));
+        assert!(Family::parse("weak-0").is_err() && Family::parse("bogus").is_err());
+    }
+
+    #[test]
+    fn the_weak_term_has_its_signal_to_noise_ratio_and_scale_scales() {
+        // Weak-S minus the base reward, over many rows: the weak term's variance
+        // S σ² plus the noise's σ².
+        let snr = 10.0;
+        let d = family_dataset(Family::Weak(snr), 200_000, 3, NOISE).unwrap();
+        let base = family_dataset(Family::Product, 25, 0, 0.0).unwrap();
+        assert_eq!(base.n_agents(), 3);
+        let (n, o) = (3, 8);
+        let mut sum2 = 0.0;
+        let ind = d.individual_rewards.as_ref().unwrap();
+        for t in 0..d.len() {
+            let x = &d.obs[t * n * o..(t + 1) * n * o];
+            let u = &d.actions[t * n * 2..(t + 1) * n * 2];
+            let (p, q) = (x[0] as f64, x[1] as f64);
+            let b = (p - 0.8 * q + 1.0) * u[0] as f64;
+            sum2 += (ind[t * n] as f64 - b).powi(2);
+        }
+        let var = sum2 / d.len() as f64;
+        let want = (snr + 1.0) * NOISE * NOISE;
+        assert!((var - want).abs() < 0.03 * want, "{var} vs {want}");
+        let a = family_dataset(Family::Scale(1000.0), 50, 4, NOISE).unwrap();
+        let b = family_dataset(Family::Scale(0.01), 50, 4, NOISE).unwrap();
+        for (x, y) in a.team_reward.iter().zip(&b.team_reward) {
+            assert!((x / 1000.0 - y / 0.01).abs() < 1e-3 * (x / 1000.0).abs().max(1.0));
+        }
+    }
+}

@@ -1,0 +1,63 @@
+//! The errors of the simulators, and the error kinds every macca crate shares.
+
+/// What kind of failure an error is: the one classification that decides a
+/// command's exit code. Every macca library error reports its kind.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ErrorKind {
+    /// The user's input is wrong: an argument, a file, a configuration (exit 2).
+    BadInput,
+    /// Two inputs disagree: a checkpoint and a configuration, a model and a dataset (exit 2).
+    Mismatch,
+    /// A job stopped at a checkpoint as asked; it resumes from there (exit 0).
+    Stopped,
+    /// Training produced a non-finite number (exit 1).
+    Diverged,
+    /// An output could not be written: disk full, no permission (exit 1).
+    Write,
+    /// A failure inside a library (libtorch, plotting) or of the machine (exit 1).
+    Internal,
+}
+
+impl ErrorKind {
+    /// The exit code of a command that failed with this kind.
+    pub fn exit_code(self) -> u8 {
+        match self {
+            ErrorKind::BadInput | ErrorKind::Mismatch => 2,
+            ErrorKind::Stopped => 0,
+            ErrorKind::Diverged | ErrorKind::Write | ErrorKind::Internal => 1,
+        }
+    }
+}
+
+/// Errors of the environments; every one is a user-facing, one-line message.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    #[error("unknown scenario '{0}' (expected one of: {ids})", ids = crate::EnvId::names().join(", "))]
+    UnknownScenario(String),
+    #[error("actions: expected {expected} values ([{envs} envs, {agents} agents, 2]), got {got}")]
+    ActionShape {
+        expected: usize,
+        envs: usize,
+        agents: usize,
+        got: usize,
+    },
+    #[error("actions: value at index {0} is not finite ({1})")]
+    NonFiniteAction(usize, f32),
+    #[error("{0}")]
+    Invalid(String),
+    #[error("{path}: {msg}")]
+    Reference { path: String, msg: String },
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+impl EnvError {
+    /// Every error of a simulator is the caller's input.
+    pub fn kind(&self) -> ErrorKind {
+        ErrorKind::BadInput
+    }
+}

@@ -1,0 +1,105 @@
+//! The names of the built-in environments.
+
+use crate::EnvError;
+
+/// A built-in environment, by the id commands and dataset cards use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum EnvId {
+    /// Cooperative Navigation (`simple_spread`), additive reward.
+    Cn,
+    /// Cooperative Navigation with a non-additive 0/1 team reward.
+    CnSparse,
+    /// Predator-Prey (`simple_tag`).
+    Pp,
+    /// World (`simple_world_comm`).
+    World,
+}
+
+impl EnvId {
+    /// Every built-in environment, in the order tables list them.
+    pub const ALL: [EnvId; 4] = [EnvId::Cn, EnvId::Pp, EnvId::World, EnvId::CnSparse];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            EnvId::Cn => "cn",
+            EnvId::CnSparse => "cn-sparse",
+            EnvId::Pp => "pp",
+            EnvId::World => "world",
+        }
+    }
+
+    /// The ids, as commands accept them.
+    pub fn names() -> Vec<&'static str> {
+        [EnvId::Cn, EnvId::CnSparse, EnvId::Pp, EnvId::World]
+            .iter()
+            .map(|e| e.as_str())
+            .collect()
+    }
+
+    pub fn parse(s: &str) -> Result<EnvId, EnvError> {
+        EnvId::ALL
+            .into_iter()
+            .find(|e| e.as_str() == s)
+            .ok_or_else(|| EnvError::UnknownScenario(s.to_string()))
+    }
+
+    /// The environment whose behaviour policies and simulator this one shares:
+    /// `cn-sparse` is `cn` with another team reward.
+    pub fn base(self) -> EnvId {
+        match self {
+            EnvId::CnSparse => EnvId::Cn,
+            e => e,
+        }
+    }
+
+    /// Whether an environment-driven prey runs beside the controlled agents.
+    pub fn has_prey(self) -> bool {
+        matches!(self, EnvId::Pp | EnvId::World)
+    }
+}
+
+impl std::fmt::Display for EnvId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for EnvId {
+    type Err = EnvError;
+    fn from_str(s: &str) -> Result<EnvId, EnvError> {
+        EnvId::parse(s)
+    }
+}
+
+impl serde::Serialize for EnvId {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for EnvId {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<EnvId, D::Error> {
+        let s = String::deserialize(d)?;
+        EnvId::parse(&s).map_err(serde::de::Error::custom)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ids_round_trip_and_unknown_ones_are_named() {
+        for e in EnvId::ALL {
+            assert_eq!(EnvId::parse(e.as_str()).unwrap(), e);
+            assert_eq!(serde_json::to_string(&e).unwrap(), format!("\"{e}\""));
+        }
+        let err = EnvId::parse("mpe").unwrap_err().to_string();
+        assert_eq!(
+            err,
+            "unknown scenario 'mpe' (expected one of: cn, cn-sparse, pp, world)"
+        );
+        assert_eq!(EnvId::CnSparse.base(), EnvId::Cn);
+        assert!(EnvId::Pp.has_prey() && !EnvId::Cn.has_prey());
+    }
+}

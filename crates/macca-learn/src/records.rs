@@ -1,0 +1,189 @@
+//! What a learner run leaves in its directory and the reports read back: the
+//! resolved configuration (`config.json`), the evaluation curve
+//! (`metrics.jsonl`) and the summary of a finished run (`summary.json`).
+
+use std::path::Path;
+
+use macca_data::{RunLayout, Tier};
+use serde::{Deserialize, Serialize};
+
+use crate::config::TrainConfig;
+use crate::plumbing::Terms;
+use crate::LearnError;
+
+pub const CONFIG_FILE: &str = "config.json";
+pub const METRICS_FILE: &str = "metrics.jsonl";
+pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+pub const CHECKPOINT_META: &str = "checkpoint.json";
+pub const SUMMARY_FILE: &str = "summary.json";
+pub const ACTORS_FILE: &str = "actors.safetensors";
+/// The learning-curve figure the CLI draws beside a finished run.
+pub const CURVE_FILE: &str = "curve.png";
+/// Reward mode `macca`: the causal model's directory inside the run.
+pub const CAUSAL_DIR: &str = "causal";
+
+/// A learner run's directory: finished once `summary.json` is there; a checkpoint
+/// is the learner's, or (a TCB run stopped in its causal fit) the fit's.
+pub const RUN_LAYOUT: RunLayout<'static> = RunLayout {
+    finished: SUMMARY_FILE,
+    checkpoints: &[
+        CHECKPOINT_FILE,
+        CHECKPOINT_META,
+        "causal/fit-checkpoint.safetensors",
+        "causal/masks.json",
+    ],
+    files: &[
+        CONFIG_FILE,
+        METRICS_FILE,
+        CHECKPOINT_FILE,
+        CHECKPOINT_META,
+        SUMMARY_FILE,
+        ACTORS_FILE,
+        CURVE_FILE,
+    ],
+    dirs: &[(CAUSAL_DIR, &macca_causal::fit_run::RUN_FILES)],
+};
+
+/// One evaluation.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct EvalRow {
+    /// Update rounds done before this evaluation.
+    pub round: usize,
+    /// Mean evaluation-metric return over the evaluation episodes.
+    #[serde(rename = "return")]
+    pub ret: f64,
+    /// Normalised score, when the dataset card has reference scores.
+    pub score: Option<f64>,
+    /// Loss terms of the last round before the evaluation.
+    pub terms: Option<Terms>,
+    /// Mean causal-model reward loss over the rounds since the previous evaluation (TCPA).
+    pub causal_mse: Option<f64>,
+    /// Reward mode `macca`: the density rates ρ_sr and ρ_ar of the causal model's
+    /// mean soft masks (entries `>= h`) over a fixed sample of dataset rows.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rho_sr: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rho_ar: Option<f64>,
+    pub seconds: f64,
+}
+
+impl EvalRow {
+    /// A row of a curve read back from a report (no loss terms or timing).
+    pub fn point(round: usize, ret: f64, score: Option<f64>) -> EvalRow {
+        EvalRow {
+            round,
+            ret,
+            score,
+            terms: None,
+            causal_mse: None,
+            rho_sr: None,
+            rho_ar: None,
+            seconds: 0.0,
+        }
+    }
+}
+
+/// The fitted causal model a run started from (`macca train --causal RUN`).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct CausalInit {
+    /// The fit's run directory, as given.
+    pub run: String,
+    /// The digest of its `model.safetensors` (length and FNV-1a-64).
+    pub digest: String,
+    /// The training steps the model had done.
+    pub steps: usize,
+}
+
+/// What `config.json` holds: the run's identity.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct RunConfig {
+    pub dataset: String,
+    pub env: String,
+    pub tier: Tier,
+    pub transitions: usize,
+    /// libtorch's thread count (the numbers are reproducible for a fixed count, so a
+    /// resume must use the same; absent in runs written before it was kept).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub threads: Option<usize>,
+    /// Reward mode `macca` started from a fitted causal model.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub causal_init: Option<CausalInit>,
+    pub config: TrainConfig,
+}
+
+impl RunConfig {
+    /// Whether `self` (the run on disk) is the run `want` asks for: the same
+    /// configuration, dataset and causal model (the dataset's path may differ).
+    pub fn same_run_as(&self, want: &RunConfig) -> bool {
+        self.config == want.config
+            && self.env == want.env
+            && self.tier == want.tier
+            && self.transitions == want.transitions
+            && self.causal_init == want.causal_init
+    }
+}
+
+/// Reads a run's `config.json`.
+pub fn read_config(dir: &Path) -> Result<RunConfig, LearnError> {
+    let p = dir.join(CONFIG_FILE);
+    let text = std::fs::read_to_string(&p).map_err(|e| LearnError::BadInput(format!("{}: {e}", p.display())))?;
+    serde_json::from_str(&text)
+        .map_err(|e| LearnError::Mismatch(format!("{}: not a macca run configuration: {e}", p.display())))
+}
+
+/// What a finished run reports (`summary.json`).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct RunSummary {
+    pub algo: String,
+    pub reward: String,
+    /// The paper's column name (`OMAR`, `MACCA-OMAR`, ...).
+    pub column: String,
+    pub schedule: String,
+    pub env: String,
+    pub tier: Tier,
+    pub dataset: String,
+    pub seed: u64,
+    pub rounds: usize,
+    pub final_return: f64,
+    pub best_return: f64,
+    pub final_score: Option<f64>,
+    pub best_score: Option<f64>,
+    pub seconds: f64,
+    /// Reward mode `macca`: team-reward MSE of the causal model over the dataset,
+    /// its density rates, and per-agent MSE against the true individual rewards.
+    pub causal: Option<CausalSummary>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct CausalSummary {
+    pub team_mse: f64,
+    pub rho_sr: f64,
+    pub rho_ar: f64,
+    pub individual_mse: Option<Vec<f64>>,
+}
+
+/// Reads a finished run's `summary.json`.
+pub fn read_summary(dir: &Path) -> Result<RunSummary, LearnError> {
+    let p = dir.join(SUMMARY_FILE);
+    let text = std::fs::read_to_string(&p).map_err(|e| LearnError::io(&p, e))?;
+    serde_json::from_str(&text).map_err(|e| LearnError::BadInput(format!("{}: not a run summary: {e}", p.display())))
+}
+
+/// A curve's final evaluation (the last) and its best (the highest return), as
+/// a run's summary reports them.
+pub fn final_and_best(curve: &[EvalRow]) -> Option<(&EvalRow, &EvalRow)> {
+    Some((curve.last()?, curve.iter().max_by(|a, b| a.ret.total_cmp(&b.ret))?))
+}
+
+/// Reads a run's evaluation curve from `metrics.jsonl`.
+pub fn read_curve(dir: &Path) -> Result<Vec<EvalRow>, LearnError> {
+    let p = dir.join(METRICS_FILE);
+    let text = std::fs::read_to_string(&p).map_err(|e| LearnError::io(&p, e))?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(k, l)| {
+            serde_json::from_str(l).map_err(|e| LearnError::BadInput(format!("{}: line {}: {e}", p.display(), k + 1)))
+        })
+        .collect()
+}

@@ -1,0 +1,123 @@
+//! Learning curves (PNG): normalised score (or return, when the dataset has no
+//! reference scores) against update rounds; several seeds as thin lines and
+//! their mean as a thick one; several methods as panels side by side on one
+//! scale.
+
+use std::path::Path;
+
+use macca_learn::EvalRow;
+use plotters::prelude::*;
+
+use crate::ReportError;
+
+fn value(r: &EvalRow) -> f64 {
+    r.score.unwrap_or(r.ret)
+}
+
+/// Draws `curves` (one per seed) into `path` with `title`.
+pub fn learning_curve(path: &Path, title: &str, curves: &[&[EvalRow]]) -> Result<(), ReportError> {
+    panels(path, (800, 500), &[(title, curves)])
+}
+
+/// Draws one panel per method, side by side on a common scale: `(title, seeds' curves)`.
+pub fn side_by_side(path: &Path, methods: &[(&str, &[&[EvalRow]])]) -> Result<(), ReportError> {
+    panels(path, (520 * methods.len() as u32, 420), methods)
+}
+
+fn panels(path: &Path, size: (u32, u32), methods: &[(&str, &[&[EvalRow]])]) -> Result<(), ReportError> {
+    let err = |e: &dyn std::fmt::Display| ReportError::Write(format!("{}: cannot write: {e}", path.display()));
+    let pts: Vec<&EvalRow> = methods.iter().flat_map(|m| m.1.iter().copied().flatten()).collect();
+    if pts.is_empty() {
+        return Err(ReportError::BadInput(format!(
+            "{}: no evaluations to plot",
+            path.display()
+        )));
+    }
+    let scored = pts.iter().all(|r| r.score.is_some());
+    let x_max = pts.iter().map(|r| r.round).max().unwrap_or(1).max(1) as f64;
+    let (mut lo, mut hi) = pts.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), r| {
+        let v = value(r);
+        (a.min(v), b.max(v))
+    });
+    if hi - lo < 1e-9 {
+        lo -= 1.0;
+        hi += 1.0;
+    }
+    let pad = 0.05 * (hi - lo);
+    // plotters picks the format from the extension, which the temporary keeps.
+    let tmp = macca_data::store::temporary_for(path);
+    let text = macca_causal::plot::font().is_some();
+    let drawn = (|| -> Result<(), ReportError> {
+        let root = BitMapBackend::new(&tmp, size).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| err(&e))?;
+        let areas = root.split_evenly((1, methods.len()));
+        for ((title, curves), area) in methods.iter().zip(&areas) {
+            let mut b = ChartBuilder::on(area);
+            b.margin(15);
+            if text {
+                b.caption(title, ("sans-serif", 22))
+                    .x_label_area_size(40)
+                    .y_label_area_size(60);
+            }
+            let mut chart = b
+                .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))
+                .map_err(|e| err(&e))?;
+            if text {
+                chart
+                    .configure_mesh()
+                    .x_desc("update rounds")
+                    .y_desc(if scored { "normalised score" } else { "return" })
+                    .x_label_formatter(&|x| format!("{x:.0}"))
+                    .y_label_formatter(&|y| format!("{y:.0}"))
+                    .draw()
+                    .map_err(|e| err(&e))?;
+            } else {
+                chart.configure_mesh().disable_mesh().draw().map_err(|e| err(&e))?;
+            }
+            // One seed: a thick line; several: thin ones and their mean thick.
+            let thin = if curves.len() > 1 {
+                BLUE.mix(0.35).stroke_width(1)
+            } else {
+                BLUE.stroke_width(3)
+            };
+            for c in curves.iter() {
+                chart
+                    .draw_series(LineSeries::new(c.iter().map(|r| (r.round as f64, value(r))), thin))
+                    .map_err(|e| err(&e))?;
+            }
+            if curves.len() > 1 {
+                let len = curves.iter().map(|c| c.len()).min().unwrap_or(0);
+                let mean: Vec<(f64, f64)> = (0..len)
+                    .map(|k| {
+                        let x = curves[0][k].round as f64;
+                        (
+                            x,
+                            curves.iter().map(|c| value(&c[k])).sum::<f64>() / curves.len() as f64,
+                        )
+                    })
+                    .collect();
+                chart
+                    .draw_series(LineSeries::new(mean, BLUE.stroke_width(3)))
+                    .map_err(|e| err(&e))?;
+            }
+        }
+        root.present().map_err(|e| err(&e))
+    })();
+    match drawn.and_then(|()| macca_data::store::sync_and_rename(&tmp, path).map_err(|e| err(&e))) {
+        Ok(()) => Ok(()),
+        Err(e) => {
+            let _ = std::fs::remove_file(&tmp);
+            Err(e)
+        }
+    }
+}
+
+/// Writes one figure per cell of `table` into `dir` (`ROW_COLUMN.png`).
+pub fn table_curves(dir: &Path, table: &crate::cells::Table) -> Result<usize, ReportError> {
+    std::fs::create_dir_all(dir).map_err(|e| ReportError::Write(format!("{}: cannot write: {e}", dir.display())))?;
+    for (stem, title, curves) in &table.curves {
+        let refs: Vec<&[EvalRow]> = curves.iter().map(|c| c.as_slice()).collect();
+        learning_curve(&dir.join(format!("{stem}.png")), title, &refs)?;
+    }
+    Ok(table.curves.len())
+}

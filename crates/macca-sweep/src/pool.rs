@@ -1,0 +1,106 @@
+//! The local backend: a pool of worker threads, each running one job at a time
+//! as its own `macca train` process, and the sweep's `results.jsonl` (one line
+//! per finished run).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::Mutex;
+
+use macca_learn::records::read_summary;
+use macca_learn::RunSummary;
+
+use crate::grid::Job;
+use crate::SweepError;
+
+/// What the pool tells its caller as runs end.
+pub trait PoolProgress: Sync {
+    fn finished(&self, job: &Job, summary: &RunSummary);
+    fn failed(&self, job: &Job, error: &str);
+}
+
+/// Appends one line `{"run": out, "summary": s}` to `results`.
+pub fn append_result(results: &Path, out: &Path, s: &RunSummary) -> std::io::Result<()> {
+    let line = serde_json::json!({"run": out.display().to_string(), "summary": s}).to_string();
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(results)?;
+    std::io::Write::write_all(&mut f, format!("{line}\n").as_bytes())
+}
+
+/// Adds the finished runs that `results` does not list yet (a sweep stopped
+/// between a run's end and its line).
+pub fn record_finished(results: &Path, finished: &[&Job]) -> Result<(), SweepError> {
+    let listed: std::collections::HashSet<String> = std::fs::read_to_string(results)
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v["run"].as_str().map(str::to_string))
+        .collect();
+    for j in finished
+        .iter()
+        .filter(|j| !listed.contains(&j.out.display().to_string()))
+    {
+        let s = read_summary(&j.out)?;
+        append_result(results, &j.out, &s).map_err(|e| SweepError::Write(format!("{}: {e}", results.display())))?;
+    }
+    Ok(())
+}
+
+/// Runs `jobs`, `workers` at a time, each as `exe train ...`; appends each
+/// finished run to `results`. Returns the failures (`run: last line of stderr`).
+pub fn run_local(
+    jobs: Vec<Job>,
+    workers: usize,
+    exe: &Path,
+    results: &Path,
+    progress: &dyn PoolProgress,
+) -> Vec<String> {
+    let queue = Mutex::new(jobs.into_iter());
+    let failures = Mutex::new(Vec::<String>::new());
+    let writer = Mutex::new(());
+    std::thread::scope(|sc| {
+        for _ in 0..workers.max(1) {
+            sc.spawn(|| loop {
+                let Some(job) = queue.lock().expect("queue").next() else {
+                    break;
+                };
+                let fail = |e: String| {
+                    progress.failed(&job, &e);
+                    failures
+                        .lock()
+                        .expect("failures")
+                        .push(format!("{}: {e}", job.out.display()));
+                };
+                let status = Command::new(exe)
+                    .args(job.argv())
+                    .stdout(Stdio::null())
+                    .stderr(Stdio::piped())
+                    .output();
+                match status {
+                    Ok(o) if o.status.success() => {
+                        let recorded = read_summary(&job.out).map_err(|e| e.to_string()).and_then(|s| {
+                            let _g = writer.lock().expect("writer");
+                            append_result(results, &job.out, &s)
+                                .map_err(|e| format!("{}: {e}", results.display()))
+                                .map(|()| s)
+                        });
+                        match recorded {
+                            Ok(s) => progress.finished(&job, &s),
+                            Err(e) => fail(e),
+                        }
+                    }
+                    Ok(o) => {
+                        let err = String::from_utf8_lossy(&o.stderr);
+                        let last = err.lines().rfind(|l| !l.trim().is_empty()).unwrap_or("").to_string();
+                        fail(last);
+                    }
+                    Err(e) => fail(e.to_string()),
+                }
+            });
+        }
+    });
+    failures.into_inner().expect("failures")
+}
+
+/// `OUT/results.jsonl` of a grid.
+pub fn results_file(out: &Path) -> PathBuf {
+    out.join("results.jsonl")
+}
