@@ -453,3 +453,43 @@ fn the_gif_of_a_battle() {
     assert!(bytes.starts_with(b"GIF89a") && bytes.len() > 10_000);
     assert!(outcome != Outcome::Running && steps > 5);
 }
+
+/// An observation's values on a hand-built 2s3z scene: a seen enemy and a
+/// seen ally give SMAC's distance, offsets over the sight range (9), health and
+/// shield fractions and one type bit; a unit out of sight gives zeros.
+#[test]
+fn observation_values_by_hand() {
+    let mut env = SmacEnv::new(SmacMap::S2z3, 0);
+    let (n, m) = (env.n_agents(), env.n_enemies());
+    for u in 0..n + m {
+        // Everyone far from agent 0 (more than 9 away) but on the band.
+        env.set_position(u, 28.0, 10.0 + u as f32);
+    }
+    env.set_position(0, 10.0, 16.0);
+    env.set_position(n, 13.0, 20.0); // enemy0: 5 away
+    env.set_position(1, 10.0, 19.0); // ally1: 3 away
+    let (hp, sh) = (env.units()[n].stats.hp, env.units()[n].stats.shield);
+    env.set_health(n, 0.5 * hp, 0.25 * sh);
+    let names = names::obs_names(&env, 0);
+    let mut o = vec![f32::NAN; env.obs_size()];
+    env.obs_into(0, &mut o);
+    let at = |name: &str| o[names.iter().position(|k| k == name).unwrap_or_else(|| panic!("{name}"))];
+    let close = |a: f32, b: f32| (a - b).abs() < 1e-6;
+    assert!(close(at("enemy0.dist"), 5.0 / 9.0));
+    assert!(close(at("enemy0.dx"), 3.0 / 9.0) && close(at("enemy0.dy"), 4.0 / 9.0));
+    assert!(close(at("enemy0.health"), 0.5) && close(at("enemy0.shield"), 0.25));
+    assert_eq!(at("enemy0.type.zealot") + at("enemy0.type.stalker"), 1.0);
+    assert!(close(at("ally1.dist"), 3.0 / 9.0));
+    assert!(close(at("ally1.dx"), 0.0) && close(at("ally1.dy"), 3.0 / 9.0));
+    assert_eq!(at("ally1.visible"), 1.0);
+    let block = |prefix: &str| -> Vec<f32> {
+        names
+            .iter()
+            .zip(&o)
+            .filter(|(k, _)| k.starts_with(prefix))
+            .map(|(_, v)| *v)
+            .collect()
+    };
+    assert!(!block("enemy1.").is_empty() && block("enemy1.").iter().all(|&v| v == 0.0));
+    assert!(!block("ally2.").is_empty() && block("ally2.").iter().all(|&v| v == 0.0));
+}

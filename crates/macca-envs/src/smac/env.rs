@@ -732,44 +732,17 @@ impl SmacEnv {
         let nf_en = 4 + tb + 1 + usize::from(pe);
         for e in 0..self.n_enemies {
             let v = &self.units[self.n_agents + e];
-            let d = u.dist(v);
-            if v.alive && d < SIGHT_RANGE {
-                let o = &mut out[k..k + nf_en];
-                o[0] = avail[N_ACTIONS_NO_ATTACK + e] as f32;
-                o[1] = d / SIGHT_RANGE;
-                o[2] = (v.x - u.x) / SIGHT_RANGE;
-                o[3] = (v.y - u.y) / SIGHT_RANGE;
-                o[4] = v.hp / v.stats.hp;
-                let mut m = 5;
-                if pe {
-                    o[m] = v.shield / v.stats.shield;
-                    m += 1;
-                }
-                if tb > 0 {
-                    o[m + v.type_id] = 1.0;
-                }
+            if v.alive && u.dist(v) < SIGHT_RANGE {
+                let first = avail[N_ACTIONS_NO_ATTACK + e] as f32;
+                seen_unit_features(&mut out[k..k + nf_en], first, u, v, pe, tb);
             }
             k += nf_en;
         }
         let nf_al = 4 + tb + 1 + usize::from(pa);
         for j in (0..self.n_agents).filter(|&j| j != agent) {
             let v = &self.units[j];
-            let d = u.dist(v);
-            if v.alive && d < SIGHT_RANGE {
-                let o = &mut out[k..k + nf_al];
-                o[0] = 1.0;
-                o[1] = d / SIGHT_RANGE;
-                o[2] = (v.x - u.x) / SIGHT_RANGE;
-                o[3] = (v.y - u.y) / SIGHT_RANGE;
-                o[4] = v.hp / v.stats.hp;
-                let mut m = 5;
-                if pa {
-                    o[m] = v.shield / v.stats.shield;
-                    m += 1;
-                }
-                if tb > 0 {
-                    o[m + v.type_id] = 1.0;
-                }
+            if v.alive && u.dist(v) < SIGHT_RANGE {
+                seen_unit_features(&mut out[k..k + nf_al], 1.0, u, v, pa, tb);
             }
             k += nf_al;
         }
@@ -843,5 +816,25 @@ impl SmacEnv {
     /// Agent `agent`'s unit.
     pub fn agent_kind(&self, agent: usize) -> Kind {
         self.units[agent].stats.kind
+    }
+}
+
+/// One seen unit's block of an observation, as SMAC lays it out: `first` (for
+/// an enemy, whether it can be attacked; for an ally, 1), the distance and the
+/// relative x and y over the sight range, the health fraction, the shield
+/// fraction where that side has shields, and the unit-type bits.
+fn seen_unit_features(o: &mut [f32], first: f32, u: &Unit, v: &Unit, shields: bool, type_bits: usize) {
+    o[0] = first;
+    o[1] = u.dist(v) / SIGHT_RANGE;
+    o[2] = (v.x - u.x) / SIGHT_RANGE;
+    o[3] = (v.y - u.y) / SIGHT_RANGE;
+    o[4] = v.hp / v.stats.hp;
+    let mut m = 5;
+    if shields {
+        o[m] = v.shield / v.stats.shield;
+        m += 1;
+    }
+    if type_bits > 0 {
+        o[m + v.type_id] = 1.0;
     }
 }
