@@ -342,16 +342,7 @@ impl BatchEnv {
 
     /// Steps environments on up to `threads` threads (1: on the caller's thread).
     pub fn with_threads(mut self, threads: usize) -> Result<Self, EnvError> {
-        self.pool = if threads > 1 {
-            Some(
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
-                    .build()
-                    .map_err(|e| EnvError::Invalid(format!("cannot start {threads} threads: {e}")))?,
-            )
-        } else {
-            None
-        };
+        self.pool = thread_pool(threads)?;
         self.grain = (self.n_envs / (4 * threads.max(1))).max(64);
         Ok(self)
     }
@@ -632,4 +623,17 @@ impl SingleEnv {
             (0..n).map(|i| [self.vx[i], self.vy[i]]).collect(),
         )
     }
+}
+
+/// The pool a batch steps its environments on: none for one thread (the
+/// caller's), else `threads` rayon workers.
+pub(crate) fn thread_pool(threads: usize) -> Result<Option<rayon::ThreadPool>, EnvError> {
+    if threads <= 1 {
+        return Ok(None);
+    }
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map(Some)
+        .map_err(|e| EnvError::Invalid(format!("cannot start {threads} threads: {e}")))
 }

@@ -492,4 +492,26 @@ fn observation_values_by_hand() {
     };
     assert!(!block("enemy1.").is_empty() && block("enemy1.").iter().all(|&v| v == 0.0));
     assert!(!block("ally2.").is_empty() && block("ally2.").iter().all(|&v| v == 0.0));
+    // The own block: full health and shield, one type bit.
+    assert_eq!((at("own.health"), at("own.shield")), (1.0, 1.0));
+    assert_eq!(block("own.type.").iter().sum::<f32>(), 1.0);
+    // The state: positions relative to the centre over the map's size, health
+    // and shield fractions, one type bit per unit.
+    let sn = names::state_names(&env);
+    let mut st = vec![f32::NAN; env.state_size()];
+    env.state_into(&mut st);
+    let sat = |name: &str| st[sn.iter().position(|k| k == name).unwrap_or_else(|| panic!("{name}"))];
+    let stype = |prefix: &str| -> f32 {
+        sn.iter()
+            .zip(&st)
+            .filter(|(k, _)| k.starts_with(prefix))
+            .map(|(_, v)| *v)
+            .sum()
+    };
+    assert!(close(sat("ally0.x"), -6.0 / 32.0) && close(sat("ally0.y"), 0.0));
+    assert_eq!((sat("ally0.health"), sat("ally0.shield")), (1.0, 1.0));
+    assert_eq!(stype("ally0.type."), 1.0);
+    assert!(close(sat("enemy0.x"), -3.0 / 32.0) && close(sat("enemy0.y"), 4.0 / 32.0));
+    assert!(close(sat("enemy0.health"), 0.5) && close(sat("enemy0.shield"), 0.25));
+    assert_eq!(stype("enemy0.type."), 1.0);
 }

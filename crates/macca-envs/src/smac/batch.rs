@@ -70,16 +70,7 @@ impl SmacBatch {
 
     /// Steps on up to `threads` threads (1: on the caller's thread).
     pub fn with_threads(mut self, threads: usize) -> Result<SmacBatch, EnvError> {
-        self.pool = if threads > 1 {
-            Some(
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
-                    .build()
-                    .map_err(|e| EnvError::Invalid(format!("cannot start {threads} threads: {e}")))?,
-            )
-        } else {
-            None
-        };
+        self.pool = crate::batch::thread_pool(threads)?;
         Ok(self)
     }
 

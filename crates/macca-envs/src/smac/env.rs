@@ -747,14 +747,7 @@ impl SmacEnv {
             k += nf_al;
         }
         out[k] = u.hp / u.stats.hp;
-        k += 1;
-        if pa {
-            out[k] = u.shield / u.stats.shield;
-            k += 1;
-        }
-        if tb > 0 {
-            out[k + u.type_id] = 1.0;
-        }
+        shield_and_type(&mut out[k + 1..], u, pa, tb);
     }
 
     /// The state into `out` (`state_size` values): allies, enemies, last actions.
@@ -776,14 +769,7 @@ impl SmacEnv {
                 };
                 o[2] = (u.x - cx) / w;
                 o[3] = (u.y - cy) / h;
-                let mut m = 4;
-                if pa {
-                    o[m] = u.shield / u.stats.shield;
-                    m += 1;
-                }
-                if tb > 0 {
-                    o[m + u.type_id] = 1.0;
-                }
+                shield_and_type(&mut o[4..], u, pa, tb);
             }
             k += s_al;
         }
@@ -794,14 +780,7 @@ impl SmacEnv {
                 o[0] = u.hp / u.stats.hp;
                 o[1] = (u.x - cx) / w;
                 o[2] = (u.y - cy) / h;
-                let mut m = 3;
-                if pe {
-                    o[m] = u.shield / u.stats.shield;
-                    m += 1;
-                }
-                if tb > 0 {
-                    o[m + u.type_id] = 1.0;
-                }
+                shield_and_type(&mut o[3..], u, pe, tb);
             }
             k += s_en;
         }
@@ -829,12 +808,17 @@ fn seen_unit_features(o: &mut [f32], first: f32, u: &Unit, v: &Unit, shields: bo
     o[2] = (v.x - u.x) / SIGHT_RANGE;
     o[3] = (v.y - u.y) / SIGHT_RANGE;
     o[4] = v.hp / v.stats.hp;
-    let mut m = 5;
+    shield_and_type(&mut o[5..], v, shields, type_bits);
+}
+
+/// The tail every unit block of SMAC's observation and state ends with: the
+/// shield fraction where that side has shields, then the unit-type bits.
+fn shield_and_type(o: &mut [f32], u: &Unit, shields: bool, type_bits: usize) {
+    let m = usize::from(shields);
     if shields {
-        o[m] = v.shield / v.stats.shield;
-        m += 1;
+        o[0] = u.shield / u.stats.shield;
     }
     if type_bits > 0 {
-        o[m + v.type_id] = 1.0;
+        o[m + u.type_id] = 1.0;
     }
 }
