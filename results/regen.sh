@@ -1,7 +1,8 @@
 #!/bin/sh
 # Regenerates the tables in results/ (see README.md here for the sweeps that made the runs).
 #
-#   sh results/regen.sh            Table 1 (final, last 20) and the reward-mode tables from the
+#   sh results/regen.sh            Table 1 (final, last 20), the reward-mode tables and the robust
+#                                  rerun of CN-Expert's MACCA-OMAR cell (curves-robust.json.gz) from the
 #                                  committed record of every run's curve, curves.json.gz; with run
 #                                  directories under runs/sweep, their runs are added to the record
 #                                  first (a run already in it must be identical). Byte for byte
@@ -10,8 +11,10 @@
 #                                  results/generated/ (not committed): a learning-curve PNG per
 #                                  cell and every table's JSON.
 #   sh results/regen.sh ablations  the ablation tables, from their run directories under
-#                                  runs/sweep/cn-expert and runs/ablation (not in the record: their
-#                                  layouts read each run's configuration).
+#                                  runs/robust and runs/robust-ablation (not in the record: their
+#                                  layouts read each run's configuration); `ablations-paper` the
+#                                  paper-preset ones in results/paper-preset/ from runs/sweep and
+#                                  runs/ablation.
 set -e
 M=${MACCA:-macca}
 R=results/curves.json.gz
@@ -23,6 +26,13 @@ $M table "$R" --layout mpe --out results/table1
 $M table "$R" --layout mpe --last 20 --out results/table1-last20
 $M table "$R" --layout rewards --tasks $REWARDS --out results/rewards
 $M table "$R" --layout rewards --tasks $REWARDS --best --out results/rewards-best
+# CN-Expert's MACCA-OMAR cell with the robust causal default (results/grid-robust-cn-expert.toml).
+RR=results/curves-robust.json.gz
+if [ -d runs/robust ]; then
+  $M record "$RR" runs/robust --out "$RR"
+fi
+$M table "$RR" --layout mpe --tasks cn-expert --out results/table1-cn-robust
+$M table "$RR" --layout mpe --last 20 --tasks cn-expert --out results/table1-cn-robust-last20
 case "${1:-}" in
 figures)
   G=results/generated
@@ -34,15 +44,27 @@ figures)
   $M figure "$R" --row 'Exp(CN)' --columns OMAR,MACCA-OMAR,GT-OMAR --out docs/figures/exp-cn-omar.png
   ;;
 ablations)
-  A=runs/ablation/cn-expert/omar-macca
-  $M table runs/sweep/cn-expert/omar-macca $A-lambda1-* --layout lambda1 --out results/ablation-lambda1 --marl-eval
-  $M table runs/sweep/cn-expert/omar-macca $A-graph-* $A-no-h-clip --layout graph --out results/ablation-graph --marl-eval
-  $M table runs/sweep/cn-expert/omar-macca $A-tcb --layout schedule --out results/ablation-schedule --marl-eval
+  # The CN-Expert ablations of MACCA-OMAR with the default (robust) causal settings, beside the
+  # default's 5 seeds: results/grid-robust-cn-expert.toml and results/grid-robust-ablation-cn.toml.
+  D=runs/robust/cn-expert/omar-macca
+  A=runs/robust-ablation/cn-expert/omar-macca
+  $M table $D $A-lambda1-* --layout lambda1 --out results/ablation-lambda1 --marl-eval
+  $M table $D $A-lambda2-* --layout lambda2 --out results/ablation-lambda2 --marl-eval
+  $M table $D $A-graph-* $A-no-h-clip --layout graph --out results/ablation-graph --marl-eval
+  $M table $D $A-tcb --layout schedule --out results/ablation-schedule --marl-eval
+  $M table $D $A-no-h-clip $A-h-* --layout h --out results/ablation-h --marl-eval
   $M table runs/ablation/cn-sparse-expert --layout sparse --out results/ablation-sparse --marl-eval
   $M table runs/ablation/cn-sparse-expert --layout sparse --last 20 --out results/ablation-sparse-last20 --marl-eval
-  if ls -d $A-lambda2-* >/dev/null 2>&1; then
-    $M table runs/sweep/cn-expert/omar-macca $A-lambda2-* --layout lambda2 --out results/ablation-lambda2 --marl-eval
-  fi
-  $M table runs/sweep/cn-expert/omar-macca $A-no-h-clip $(ls -d $A-h-* 2>/dev/null) --layout h --out results/ablation-h --marl-eval
+  ;;
+ablations-paper)
+  # The same ablations with the paper's causal settings (results/grid-ablation-cn*.toml), beside
+  # Table 1's default runs in runs/sweep/cn-expert/omar-macca, into results/paper-preset/.
+  P=results/paper-preset
+  A=runs/ablation/cn-expert/omar-macca
+  $M table runs/sweep/cn-expert/omar-macca $A-lambda1-* --layout lambda1 --out $P/ablation-lambda1 --marl-eval
+  $M table runs/sweep/cn-expert/omar-macca $A-graph-* $A-no-h-clip --layout graph --out $P/ablation-graph --marl-eval
+  $M table runs/sweep/cn-expert/omar-macca $A-tcb --layout schedule --out $P/ablation-schedule --marl-eval
+  $M table runs/sweep/cn-expert/omar-macca $A-lambda2-* --layout lambda2 --out $P/ablation-lambda2 --marl-eval
+  $M table runs/sweep/cn-expert/omar-macca $A-no-h-clip $(ls -d $A-h-* 2>/dev/null) --layout h --out $P/ablation-h --marl-eval
   ;;
 esac

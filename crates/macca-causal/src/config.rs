@@ -81,6 +81,25 @@ pub enum RewardLoss {
     Log,
 }
 
+/// Which defaults the other options are resolved over.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preset {
+    /// [`CausalConfig::robust`]: the settings measured on the ground-truth
+    /// benchmark and on CN-Expert (the default of every tier).
+    #[default]
+    Robust,
+    /// The paper's settings per tier ([`CausalConfig::paper`]), with which
+    /// Table 1's MACCA cells were trained.
+    Paper,
+}
+
+impl Preset {
+    fn saved_before_presets() -> Preset {
+        Preset::Paper
+    }
+}
+
 /// Options of `macca causal fit` (TOML file and `--set key=value`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -158,6 +177,21 @@ pub struct CausalConfig {
     /// draws the masks psi_g gives, as after it.
     #[serde(default)]
     pub warmup_open: bool,
+    /// The dataset size `lambda1` and `lambda2` are set for (0: they are used
+    /// as given). On a dataset of `T` transitions both are multiplied by
+    /// `sqrt(lambda_rows / T)`, the rate at which a lasso's penalty must
+    /// shrink with the sample size: the evidence an edge brings grows with
+    /// `T`, while the noise a reward network can fit on spurious edges
+    /// shrinks as `1 / sqrt(T)`.
+    #[serde(default)]
+    pub lambda_rows: usize,
+    /// The defaults the other options were resolved over: `robust` or `paper`
+    /// (a file or `--set` naming `preset = "paper"` gets the paper's per-tier
+    /// settings under its own overrides). Every value is explicit once
+    /// resolved; this records which defaults they came from (a configuration
+    /// saved before presets existed, without the key, had the paper's).
+    #[serde(default = "Preset::saved_before_presets")]
+    pub preset: Preset,
 }
 
 impl Default for CausalConfig {
@@ -167,14 +201,43 @@ impl Default for CausalConfig {
 }
 
 impl CausalConfig {
-    /// The defaults for a dataset tier: lambda1 and lambda2 from the paper's
-    /// hyper-parameter table (expert 7e-3/7e-3, medium 5e-3/5e-3,
-    /// medium-replay 5e-3/7e-3, random 1e-7/1e-3), h = 0.1, batch 1024, psi_r
-    /// and psi_g 256 wide; Adam at 1e-3, Bernoulli mask draws in training and
-    /// the own-action prior (the crate documentation gives the measurements
-    /// behind these three). The `synthetic` tier uses
-    /// [`CausalConfig::robust`]'s recovery settings instead.
+    /// The defaults for a dataset tier: [`CausalConfig::robust`] over
+    /// [`CausalConfig::paper`] (the same for every tier: lambda scales with
+    /// the dataset's size instead of following the tier).
     pub fn for_tier(tier: Tier) -> Self {
+        CausalConfig::preset_for(Preset::Robust, tier)
+    }
+
+    /// The defaults of `preset` for `tier`.
+    pub fn preset_for(preset: Preset, tier: Tier) -> Self {
+        match preset {
+            Preset::Robust => CausalConfig::paper(tier).robust(),
+            Preset::Paper => CausalConfig::paper(tier),
+        }
+    }
+
+    /// Options resolved by `layers` (a file, then `--set`s) over the robust
+    /// defaults of `tier`; when they name `preset = "paper"`, resolved again
+    /// over the paper's defaults.
+    pub fn resolve_preset<E>(
+        tier: Tier,
+        layers: impl Fn(CausalConfig) -> Result<CausalConfig, E>,
+    ) -> Result<CausalConfig, E> {
+        let cfg = layers(CausalConfig::for_tier(tier))?;
+        match cfg.preset {
+            Preset::Robust => Ok(cfg),
+            Preset::Paper => layers(CausalConfig::preset_for(Preset::Paper, tier)),
+        }
+    }
+
+    /// The paper's settings for a dataset tier (`preset = "paper"`, Table 1's
+    /// MACCA cells): lambda1 and lambda2 from the paper's hyper-parameter
+    /// table (expert 7e-3/7e-3, medium 5e-3/5e-3, medium-replay 5e-3/7e-3,
+    /// random 1e-7/1e-3) on the MSE in reward units from the first step,
+    /// h = 0.1, 20,000 steps of 1,024, psi_r and psi_g 256 wide; Adam at
+    /// 1e-3, Bernoulli mask draws in training and the own-action prior (the
+    /// crate documentation gives the measurements behind these three).
+    pub fn paper(tier: Tier) -> Self {
         let (lambda1, lambda2) = match tier {
             Tier::Expert => (7e-3, 7e-3),
             Tier::Medium => (5e-3, 5e-3),
@@ -182,7 +245,7 @@ impl CausalConfig {
             Tier::Random => (1e-7, 1e-3),
             Tier::Synthetic => (5e-3, 5e-3),
         };
-        let paper = CausalConfig {
+        CausalConfig {
             seed: 0,
             steps: 20_000,
             batch_size: 1024,
@@ -211,25 +274,26 @@ impl CausalConfig {
             l1_warmup: 0,
             l1_ramp: 0,
             warmup_open: false,
-        };
-        match tier {
-            Tier::Synthetic => paper.robust(),
-            _ => paper,
+            lambda_rows: 0,
+            preset: Preset::Paper,
         }
     }
 
     /// The structure-recovery settings that meet the ground-truth benchmark's
-    /// targets on all of its families (the crate documentation has the
-    /// measurements): the `log` reward loss with lambda1 = lambda2 = 0.02 (a
-    /// fraction of the remaining error, not a weight in reward units), 1,000
-    /// warm-up steps with open masks, then the L1 term ramped in over 2,000
-    /// steps; 8,000 steps of 512 with psi_r and psi_g 128 wide. The MPE tiers
-    /// keep the settings Table 1 was trained with until it is rerun with these.
+    /// targets on all of its families and fit CN-Expert better than the
+    /// paper's (the crate documentation has the measurements): the `log`
+    /// reward loss with lambda1 = lambda2 = 0.01 (a fraction of the remaining
+    /// error, not a weight in reward units) for 50,000 transitions, scaled by
+    /// `sqrt(50,000 / T)` on a dataset of `T`; 1,000 warm-up steps with open
+    /// masks, then the L1 term ramped in over 2,000 steps; 8,000 steps of 512
+    /// with psi_r and psi_g 128 wide.
     pub fn robust(self) -> Self {
         CausalConfig {
             reward_loss: RewardLoss::Log,
-            lambda1: 0.02,
-            lambda2: 0.02,
+            lambda1: 0.01,
+            lambda2: 0.01,
+            lambda_rows: 50_000,
+            preset: Preset::Robust,
             l1_warmup: 1000,
             l1_ramp: 2000,
             warmup_open: true,
@@ -238,6 +302,28 @@ impl CausalConfig {
             hidden: 128,
             mask_hidden: 128,
             ..self
+        }
+    }
+
+    /// `steps` training steps, with the warm-up and the ramp at the same
+    /// fractions of them as before.
+    pub fn with_steps(self, steps: usize) -> Self {
+        let part = |k: usize| (k as u128 * steps as u128 / self.steps.max(1) as u128) as usize;
+        CausalConfig {
+            l1_warmup: part(self.l1_warmup),
+            l1_ramp: part(self.l1_ramp),
+            steps,
+            ..self
+        }
+    }
+
+    /// The factor on `lambda1` and `lambda2` for a dataset of `rows`
+    /// transitions: `sqrt(lambda_rows / rows)`, or 1 when `lambda_rows` is 0.
+    pub fn lambda_factor(&self, rows: usize) -> f64 {
+        if self.lambda_rows == 0 || rows == 0 {
+            1.0
+        } else {
+            (self.lambda_rows as f64 / rows as f64).sqrt()
         }
     }
 
@@ -312,28 +398,70 @@ mod tests {
     use super::*;
 
     #[test]
-    fn tier_defaults_follow_the_paper() {
+    fn paper_preset_follows_the_paper() {
         let l = |t: &str| {
-            let c = CausalConfig::for_tier(Tier::parse(t).unwrap());
+            let c = CausalConfig::preset_for(Preset::Paper, Tier::parse(t).unwrap());
             (c.lambda1, c.lambda2)
         };
         assert_eq!(l("expert"), (7e-3, 7e-3));
         assert_eq!(l("medium"), (5e-3, 5e-3));
         assert_eq!(l("medium-replay"), (5e-3, 7e-3));
         assert_eq!(l("random"), (1e-7, 1e-3));
-        let c = CausalConfig::for_tier(macca_data::Tier::Expert);
-        assert_eq!((c.threshold, c.batch_size, c.hidden), (0.1, 1024, 256));
-        assert_eq!((c.reward_loss, c.l1_warmup, c.warmup_open), (RewardLoss::Mse, 0, false));
+        let c = CausalConfig::paper(Tier::Expert);
+        assert_eq!((c.threshold, c.batch_size, c.hidden, c.steps), (0.1, 1024, 256, 20_000));
+        assert_eq!(
+            (c.reward_loss, c.l1_warmup, c.warmup_open, c.lambda_rows),
+            (RewardLoss::Mse, 0, false, 0)
+        );
+        assert_eq!(c.preset, Preset::Paper);
         c.validate().unwrap();
-        // The synthetic tier: the robust settings.
-        let s = CausalConfig::for_tier(Tier::Synthetic);
-        assert_eq!((s.lambda1, s.lambda2, s.reward_loss), (0.02, 0.02, RewardLoss::Log));
-        assert_eq!((s.steps, s.batch_size, s.hidden, s.mask_hidden), (8000, 512, 128, 128));
-        assert_eq!((s.l1_warmup, s.l1_ramp, s.warmup_open), (1000, 2000, true));
-        assert_eq!(s.l1_weight_at(1000), 0.0);
-        assert_eq!(s.l1_weight_at(2000), 0.5);
-        assert_eq!(s.l1_weight_at(3001), 1.0);
-        s.validate().unwrap();
+    }
+
+    #[test]
+    fn every_tier_defaults_to_the_robust_settings() {
+        for t in ["expert", "medium", "medium-replay", "random", "synthetic"] {
+            let s = CausalConfig::for_tier(Tier::parse(t).unwrap());
+            assert_eq!(s, CausalConfig::for_tier(Tier::Synthetic), "{t}");
+            assert_eq!((s.lambda1, s.lambda2, s.reward_loss), (0.01, 0.01, RewardLoss::Log));
+            assert_eq!((s.lambda_rows, s.preset, s.threshold), (50_000, Preset::Robust, 0.1));
+            assert_eq!((s.steps, s.batch_size, s.hidden, s.mask_hidden), (8000, 512, 128, 128));
+            assert_eq!((s.l1_warmup, s.l1_ramp, s.warmup_open), (1000, 2000, true));
+            assert_eq!(s.l1_weight_at(1000), 0.0);
+            assert_eq!(s.l1_weight_at(2000), 0.5);
+            assert_eq!(s.l1_weight_at(3001), 1.0);
+            s.validate().unwrap();
+        }
+        // The lasso rate: 4x the rows, half the weight.
+        let s = CausalConfig::default();
+        assert_eq!(s.lambda_factor(200_000), 0.5);
+        assert_eq!(s.lambda_factor(12_500), 2.0);
+        // Fewer steps keep the warm-up and ramp at an eighth and a quarter.
+        let short = s.with_steps(2001);
+        assert_eq!((short.steps, short.l1_warmup, short.l1_ramp), (2001, 250, 500));
+    }
+
+    #[test]
+    fn naming_the_paper_preset_resolves_over_the_paper_defaults() {
+        let layers = |sets: &[&'static str]| {
+            let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+            move |d: CausalConfig| macca_data::settings::resolve(d, None, &sets)
+        };
+        let c = CausalConfig::resolve_preset(Tier::Medium, layers(&["preset=\"paper\"", "seed=3"])).unwrap();
+        assert_eq!(
+            c,
+            CausalConfig {
+                seed: 3,
+                ..CausalConfig::paper(Tier::Medium)
+            }
+        );
+        let r = CausalConfig::resolve_preset(Tier::Medium, layers(&["lambda1=0.5"])).unwrap();
+        assert_eq!(
+            r,
+            CausalConfig {
+                lambda1: 0.5,
+                ..CausalConfig::for_tier(Tier::Medium)
+            }
+        );
     }
 
     #[test]

@@ -14,10 +14,10 @@
 //!   `(s_t, a_t, one-hot i)` to soft masks `c^{i,s->r} = sigmoid(.)` over the
 //!   `D_s` state dimensions and `c^{i,a->r}` over the `D_a` action dimensions
 //!   (one output layer of `D_s + D_a` logits, split). Two hidden ReLU layers of
-//!   `mask_hidden` (256) units.
+//!   `mask_hidden` units (128; the paper preset 256).
 //! - **psi_r** (individual-reward predictor): input
 //!   `(c^{i,s->r} ⊙ s_t, c^{i,a->r} ⊙ a_t, one-hot i)`, three ReLU layers of
-//!   `hidden` (256) units, one output.
+//!   `hidden` units (128; the paper preset 256), one output.
 //! - Loss `L_m = E[(R_t - sum_i psi_r(..))^2] + lambda1 E[sum_i |c^{i,s->r}|_1] +
 //!   lambda2 E[sum_i |c^{i,a->r}|_1]` (the L1 terms: batch mean of the per-agent
 //!   sums), Adam.
@@ -85,53 +85,58 @@
 //! (union F1 0.5 on `nonlinear`), while the fixed graph's logits train well at
 //! 1e-2 to 3e-2. Both rates are options (`lr_reward`, `lr_mask`).
 //!
-//! ## Structure recovery across reward shapes (the synthetic tier's settings)
+//! ## Structure recovery across reward shapes (the default: `preset = "robust"`)
 //!
-//! The paper's settings above (the MSE in the reward's units, the L1 term
-//! from the first step, 20,000 steps of 1,024, 256 wide) recover the four
-//! shipped tasks but fail on shapes real rewards take ([`families`]): on
-//! `product` the masks collapsed in 4,000 steps (union F1 0.00, MSE 12x the
-//! reference), and
-//! the L1 weights are tied to one reward scale. [`CausalConfig::robust`],
-//! the synthetic tier's default, changes four things, each measured on the
-//! whole benchmark (`macca causal benchmark`, seed 0, 1 thread):
+//! The paper's settings (`preset = "paper"`, [`CausalConfig::paper`]: the MSE
+//! in the reward's units, the L1 term from the first step, lambda per tier,
+//! 20,000 steps of 1,024, 256 wide; Table 1's MACCA cells were trained with
+//! them) recover the four shipped tasks but fail on shapes real rewards take
+//! ([`families`]): on `product` the masks collapsed in 4,000 steps (union F1
+//! 0.00, MSE 12x the reference), and the L1 weights are tied to one reward
+//! scale and one dataset size. [`CausalConfig::robust`], every tier's
+//! default, changes five things, each measured on the whole benchmark
+//! (`macca causal benchmark`, seed 0, 1 thread) and on CN-Expert:
 //!
 //! 1. **`reward_loss = "log"`**: `log MSE` instead of the MSE. A mask entry is
 //!    then kept when it lowers the remaining error by more than a `lambda`
 //!    fraction of itself, whatever the reward's scale: `scale-0.01` and
-//!    `scale-1000` meet the targets with the same lambda (union F1 0.95 and
-//!    1.00), where under the MSE in reward units a lambda is tied to one scale. `"variance"` (the MSE over the
-//!    target's variance) is scale-free too but prices a weak term against the
-//!    whole reward's variance and dropped it (weak-3: union F1 0.75, MSE 4.2x).
+//!    `scale-1000` meet the targets with the same lambda, where under the MSE
+//!    in reward units a lambda is tied to one scale. `"variance"` (the MSE over
+//!    the target's variance) is scale-free too but prices a weak term against
+//!    the whole reward's variance and dropped it (weak-3: union F1 0.75, MSE
+//!    4.2x).
 //! 2. **An open warm-up, `l1_warmup = 1000`, `warmup_open = true`**: psi_r
 //!    first learns the whole reward on every allowed edge, then the masks
 //!    train. With the warm-up drawing psi_g's masks (`warmup_open = false`),
 //!    an edge whose reward part psi_r had not yet learnt closed before it
 //!    could, and a closed edge (p = 0.018) is almost never drawn again: weak-3
 //!    lost two agents' weak terms (union F1 0.85, MSE 3.2x), weak-10 one
-//!    (0.93, 4.7x). With it open, both meet the targets (1.00 and 0.97; 1.15x
-//!    and 1.17x).
-//! 3. **`lambda1 = lambda2 = 0.02`**, reached over `l1_ramp = 2000` steps.
-//!    At the medium tier's 5e-3 the open warm-up let psi_r fit the noise of
-//!    `small`'s 10,000 transitions with every dimension, and the masks stayed
-//!    open (rho_sr 1.00, union F1 0.46); a shorter warm-up (250 steps) gave
-//!    0.72, lambda 0.01 0.46 again; 0.02 gives 1.00 there and keeps weak-3's
-//!    parents.
+//!    (0.93, 4.7x).
+//! 3. **`lambda1 = lambda2 = 0.01` at `lambda_rows = 50,000` transitions,
+//!    scaled by `sqrt(50,000 / T)`** on a dataset of `T` (the rate at which a
+//!    lasso's penalty must shrink with the sample size), reached over
+//!    `l1_ramp = 2000` steps. One fixed lambda served only one size: at 5e-3
+//!    or 0.01 psi_r fitted the noise of `small`'s 10,000 transitions with every
+//!    dimension (union F1 0.46), while 0.02, which fixed `small`, collapsed the
+//!    masks on CN-Expert's 1,000,000 (rho_sr 0.02, team MSE 115). Scaled, `small`
+//!    gets 0.022 and CN-Expert 0.0022.
 //! 4. **8,000 steps of 512 with psi_r and psi_g 128 wide** (a step costs
 //!    a fifth of the paper-size one at CN size; see `docs/speed.md`).
+//! 5. **In a learner run** (`macca train --reward macca`) the causal model
+//!    takes one step per round on the learner's batch (TCPA) or as many steps
+//!    before the first round (TCB), with the warm-up and the ramp at the same
+//!    fractions: 250 and 500 of 2,001 rounds ([`CausalConfig::with_steps`]).
 //!
-//! The table is in `results/causal-benchmark.md`: every family meets the
-//! targets (`results/causal-benchmark-candidates.md` has the candidates').
-//! Three limits remain. On CN-Expert these settings collapse the masks
-//! (rho_sr 0.02, team MSE 115 against 34.5 for the paper-era settings at
-//! the same size), while lambda 5e-3 and 0.01 there fit better than the
-//! paper-era settings (team MSE 16.9 and 17.4) but miss `small`: no lambda
-//! tried serves both. The per-agent precision is 0.27-0.50 (each
-//! agent's mask also keeps other agents' parents; a likely cause, not yet
-//! tested, is that psi_g sees the joint action, so a dynamic mask over agent
-//! j's state can carry agent j's action; the per-agent MSE is unaffected).
-//! And the MPE tiers keep the paper's settings: changing them means
-//! rerunning Table 1's MACCA rows and the CN ablations.
+//! The tables are in `results/causal-benchmark.md` (every family meets the
+//! targets) and `results/causal-benchmark-candidates.md` (the candidates, and
+//! CN-Expert: team MSE 14.1 and per-agent MSE 2.50 against the true
+//! individual rewards, where the paper's settings at the same size give 34.5
+//! and 7.02). Two limits remain. The per-agent precision is 0.27-0.50 on the
+//! benchmark (each agent's mask also keeps other agents' parents; the
+//! per-agent MSE is unaffected). On CN-Expert the three agents' rows are
+//! identical: each keeps every dimension but the constant communication ones
+//! (the `other*` dimensions included), so CN's split comes from psi_r's agent
+//! input and the own-action prior, not from distinct state masks.
 //!
 //! ## Modules
 //! - [`config`]: [`CausalConfig`] and the paper's per-tier defaults;
@@ -164,7 +169,7 @@ pub mod tensors;
 mod names;
 
 pub use bench::*;
-pub use config::{CausalConfig, Graph, MaskTrain, RewardLoss, Supervision};
+pub use config::{CausalConfig, Graph, MaskTrain, Preset, RewardLoss, Supervision};
 pub use data::{ModelDims, Prepared};
 pub use eval::*;
 pub use fit::{FitProgress, FitResult, MaskReport, NoProgress};

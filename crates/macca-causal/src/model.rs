@@ -316,6 +316,12 @@ impl CausalModel {
                 }
             });
         }
+        let factor = cfg.lambda_factor(data.len());
+        if factor != 1.0 {
+            tch::no_grad(|| {
+                let _ = m.l1_weight.shallow_clone().g_mul_scalar_(factor);
+            });
+        }
         if cfg.graph == Graph::TrueParents {
             let tp = card.true_parents.as_ref().ok_or_else(|| {
                 CausalError::BadInput(format!(
@@ -908,9 +914,10 @@ mod tests {
     #[test]
     fn train_step_reduces_the_loss_and_non_finite_stops() {
         for graph in [Graph::Dynamic, Graph::Fixed, Graph::Full] {
+            // The paper's settings: the sparsity term from the first step.
             let mut m = model(&CausalConfig {
                 graph,
-                ..CausalConfig::default()
+                ..CausalConfig::paper(macca_data::Tier::Expert)
             });
             let (s, a) = batch(256);
             let target = s.select(1, 0) * 2.0 + a.select(1, 3);
@@ -1040,5 +1047,45 @@ mod tests {
             .restore_state("causal", &missing, Path::new("ck.safetensors"))
             .unwrap_err();
         assert!(e.to_string().contains("has shape [3, 1, 7]"), "{e}");
+    }
+
+    #[test]
+    fn sparsity_weights_shrink_with_the_dataset_at_the_lasso_rate() {
+        macca_nn::set_threads(1);
+        let data =
+            crate::DatasetTensors::new(crate::synth(crate::SynthTask::Linear, 2000, 1, crate::SYNTH_NOISE).unwrap());
+        let prepared = Prepared::new(&data).unwrap();
+        let base = CausalConfig {
+            lambda1: 0.01,
+            lambda2: 0.03,
+            lambda_rows: 0,
+            ..CausalConfig::default()
+        };
+        let weights = |cfg: &CausalConfig| -> Vec<f32> {
+            let m = CausalModel::for_dataset(&data.card, &prepared, cfg).unwrap();
+            Vec::<f32>::try_from(m.l1_weight.flatten(0, -1)).unwrap()
+        };
+        let plain = weights(&base);
+        let scaled = weights(&CausalConfig {
+            lambda_rows: 50_000,
+            ..base.clone()
+        });
+        // 2,000 rows against 50,000: sqrt(25) = 5 times the weights.
+        assert_eq!(base.lambda_factor(2000), 1.0);
+        assert_eq!(
+            CausalConfig {
+                lambda_rows: 50_000,
+                ..base.clone()
+            }
+            .lambda_factor(2000),
+            5.0
+        );
+        let ds = data.card.joint_state_dim();
+        let d = plain.len() / data.card.n_agents;
+        for (k, (&p, &s)) in plain.iter().zip(&scaled).enumerate() {
+            let want = if k % d < ds { 0.01f32 } else { 0.03 };
+            assert!((p - want).abs() < 1e-9, "entry {k}: {p}");
+            assert!((s - 5.0 * want).abs() < 1e-7, "entry {k}: {s}");
+        }
     }
 }

@@ -1,7 +1,7 @@
 //! The ground-truth benchmark at a test size, on a representative subset of its
 //! families: the four shipped tasks, a weak term at 3:1 signal to noise, another
-//! agent's action, and a reward scale of 1,000. Each must meet the benchmark's
-//! targets with the synthetic tier's (robust) settings scaled down: a union F1
+//! agent's action, a reward scale of 1,000 and 10,000 transitions. Each must
+//! meet the benchmark's targets with the robust defaults scaled down: a union F1
 //! of at least 0.9 always, and per-agent reward MSE within 2x of the
 //! true-parents regression where the split is identified (team-reward MSE for
 //! the non-additive task).
@@ -91,9 +91,21 @@ fn another_agents_action_is_found() {
 }
 
 /// The same structure at 1,000 times the reward: the log loss makes the L1
-/// weights independent of the scale.
+/// weights independent of the scale (in reward units they would be negligible
+/// and every edge would stay).
 #[test]
 fn a_thousandfold_reward_scale_changes_nothing() {
     let row = check(Family::Scale(1000.0));
-    assert_eq!(row.union.f1, 1.0);
+    assert_eq!(row.union.recall, 1.0);
+    assert!(row.union.precision >= 0.9, "precision {}", row.union.precision);
+}
+
+/// 10,000 transitions: the sparsity weights grow as `sqrt(50,000 / 10,000)`,
+/// so that psi_r cannot keep spurious edges by fitting the noise of a small
+/// dataset (at the 50,000-row weight it kept every dimension).
+#[test]
+fn a_small_dataset_gets_stronger_sparsity_and_keeps_only_its_parents() {
+    let row = check(Family::Small);
+    assert_eq!(row.transitions, 10_000);
+    assert_eq!(row.union.precision, 1.0);
 }

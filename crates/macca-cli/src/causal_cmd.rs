@@ -65,7 +65,7 @@ pub enum CausalCommand {
         overwrite: bool,
     },
     /// The ground-truth benchmark: every task family fitted with one configuration
-    /// (the synthetic tier's defaults, then --config / --set) and scored.
+    /// (the defaults, then --config / --set) and scored.
     #[command(alias = "bench")]
     Benchmark {
         /// Families to run (default: all), e.g. linear,mixed,weak-3,scale-1000.
@@ -151,7 +151,7 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
         } => {
             options.set_threads()?;
             let ds = Dataset::load(&dataset)?;
-            let cfg = options.resolve(CausalConfig::for_tier(ds.card.tier))?;
+            let cfg = CausalConfig::resolve_preset(ds.card.tier, |d| options.resolve(d))?;
             cfg.validate()?;
             let data = DatasetTensors::new(ds);
             let mut progress = FitBar {
@@ -243,7 +243,7 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
                 Some(t) => t.iter().map(|n| Family::parse(n)).collect::<Result<Vec<_>, _>>()?,
                 None => Family::benchmark(),
             };
-            let cfg = options.resolve(CausalConfig::for_tier(Tier::Synthetic))?;
+            let cfg = CausalConfig::resolve_preset(Tier::Synthetic, |d| options.resolve(d))?;
             cfg.validate()?;
             // Finished families are kept in OUT.partial.json: the same command
             // (same configuration and seed) resumes after the last one.
@@ -410,7 +410,7 @@ pub fn bench(threads: usize, iterations: usize, sets: &[String]) -> Result<()> {
     if threads == 0 || iterations == 0 {
         return Err(bad_input("--threads and --iterations must be at least 1"));
     }
-    let cfg = macca_data::settings::resolve(CausalConfig::for_tier(Tier::Expert), None, sets)?;
+    let cfg = CausalConfig::resolve_preset(Tier::Expert, |d| macca_data::settings::resolve(d, None, sets))?;
     let r = macca_causal::bench(&cfg, threads, iterations)?;
     say!("{}", r.line());
     Ok(())

@@ -37,8 +37,9 @@ pub struct QuickstartArgs {
     /// Transitions of the CN-Expert dataset.
     #[arg(long, default_value_t = 1_000_000)]
     transitions: usize,
-    /// Training steps of the causal model.
-    #[arg(long, default_value_t = 1_000)]
+    /// Training steps of the causal model (the default fit's 8,000; fewer keep
+    /// its warm-up and ramp in proportion).
+    #[arg(long, default_value_t = 8_000)]
     fit_steps: usize,
     /// Update rounds of each learner run (the full runs are 2,001).
     #[arg(long, default_value_t = 400)]
@@ -98,9 +99,8 @@ pub fn quickstart(a: QuickstartArgs) -> Result<ExitCode> {
     };
     options(vec![]).set_threads()?;
     let causal = a.out.join("causal");
-    let mut cfg = CausalConfig::for_tier(Tier::Expert);
+    let mut cfg = CausalConfig::for_tier(Tier::Expert).with_steps(a.fit_steps);
     cfg.seed = a.seed;
-    cfg.steps = a.fit_steps;
     cfg.checkpoint_every = a.fit_steps.max(1);
     let data = DatasetTensors::new(Dataset::load(&ds_dir)?);
     let fit_start = Instant::now();

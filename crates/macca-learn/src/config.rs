@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use macca_causal::CausalConfig;
+use macca_causal::{CausalConfig, Preset};
 use macca_data::{Card, EnvId, Tier};
 use serde::{Deserialize, Serialize};
 
@@ -170,19 +170,44 @@ pub fn omar_table(env: Option<EnvId>, tier: Tier) -> (f64, f64) {
 impl TrainConfig {
     /// Defaults for `algo` with `reward` on a dataset of environment `env` and tier `tier`.
     pub fn for_task(algo: Algo, reward: RewardMode, env: Option<EnvId>, tier: Tier) -> TrainConfig {
+        TrainConfig::for_task_preset(algo, reward, env, tier, Preset::Robust)
+    }
+
+    /// [`TrainConfig::for_task`] with the causal model's defaults of `preset`.
+    /// Robust: the causal model takes as many steps as the run has rounds (one
+    /// per round under TCPA, all before the first under TCB), on batches of the
+    /// learner's size, with the warm-up and ramp at the standalone fit's
+    /// fractions of them. Paper: the paper's tier settings, 2,000 steps for TCB.
+    pub fn for_task_preset(
+        algo: Algo,
+        reward: RewardMode,
+        env: Option<EnvId>,
+        tier: Tier,
+        preset: Preset,
+    ) -> TrainConfig {
         let (omar_coe, cql_alpha) = omar_table(env, tier);
-        let mut causal = CausalConfig::for_tier(tier);
-        causal.steps = 2_000;
+        let rounds = if env.map(EnvId::base) == Some(EnvId::Cn) && tier == Tier::Random {
+            6_001
+        } else {
+            2_001
+        };
+        let batch = 1024;
+        let causal = match preset {
+            Preset::Robust => CausalConfig {
+                batch_size: batch,
+                ..CausalConfig::for_tier(tier).with_steps(rounds)
+            },
+            Preset::Paper => CausalConfig {
+                steps: 2_000,
+                ..CausalConfig::preset_for(Preset::Paper, tier)
+            },
+        };
         TrainConfig {
             algo,
             reward,
             seed: 0,
-            rounds: if env.map(EnvId::base) == Some(EnvId::Cn) && tier == Tier::Random {
-                6_001
-            } else {
-                2_001
-            },
-            batch: 1024,
+            rounds,
+            batch,
             hidden: 64,
             lr: 0.01,
             gamma: 0.95,
@@ -218,8 +243,16 @@ impl TrainConfig {
         file: Option<&Path>,
         sets: &[String],
     ) -> Result<TrainConfig, LearnError> {
-        let defaults = TrainConfig::for_task(algo, reward, card.env_id(), card.tier);
-        let mut cfg: TrainConfig = macca_data::settings::resolve(defaults, file, sets)?;
+        let layers = |preset| {
+            let defaults = TrainConfig::for_task_preset(algo, reward, card.env_id(), card.tier, preset);
+            macca_data::settings::resolve(defaults, file, sets)
+        };
+        // A file or `--set` naming `causal.preset = "paper"` gets the paper's
+        // causal defaults under the same overrides.
+        let mut cfg: TrainConfig = layers(Preset::Robust)?;
+        if cfg.causal.preset == Preset::Paper {
+            cfg = layers(Preset::Paper)?;
+        }
         cfg.algo = algo;
         cfg.reward = reward;
         cfg.seed = seed;

@@ -36,6 +36,18 @@ fn the_committed_tables_regenerate_from_the_committed_record() {
         assert_eq!(t.markdown, committed(&format!("{name}.md")), "{name}.md");
         assert_eq!(t.csv, committed(&format!("{name}.csv")), "{name}.csv");
     }
+    // CN-Expert's MACCA-OMAR cell rerun with the robust causal default (issue 18).
+    let robust = record::read(&results().join("curves-robust.json.gz")).unwrap();
+    assert_eq!(robust.len(), 5, "seeds 0-4");
+    let cn = ["cn-expert".to_string()];
+    for (name, pick) in [
+        ("table1-cn-robust", Pick::Final),
+        ("table1-cn-robust-last20", Pick::Last(20)),
+    ] {
+        let t = build(&robust, "mpe", pick, Some(&cn)).unwrap();
+        assert_eq!(t.markdown, committed(&format!("{name}.md")), "{name}.md");
+        assert_eq!(t.csv, committed(&format!("{name}.csv")), "{name}.csv");
+    }
 }
 
 fn scratch(tag: &str) -> PathBuf {
