@@ -53,8 +53,9 @@ ablations)
   $M table $D $A-graph-* $A-no-h-clip --layout graph --out results/ablation-graph --marl-eval
   $M table $D $A-tcb --layout schedule --out results/ablation-schedule --marl-eval
   $M table $D $A-no-h-clip $A-h-* --layout h --out results/ablation-h --marl-eval
-  $M table runs/ablation/cn-sparse-expert --layout sparse --out results/ablation-sparse --marl-eval
-  $M table runs/ablation/cn-sparse-expert --layout sparse --last 20 --out results/ablation-sparse-last20 --marl-eval
+  # MACCA-OMAR on cn-sparse with the robust default (results/grid-robust-cn-sparse.toml).
+  $M table runs/robust-sparse/cn-sparse-expert --layout sparse --out results/ablation-sparse-robust --marl-eval
+  $M table runs/robust-sparse/cn-sparse-expert --layout sparse --last 20 --out results/ablation-sparse-robust-last20 --marl-eval
   ;;
 ablations-paper)
   # The same ablations with the paper's causal settings (results/grid-ablation-cn*.toml), beside
@@ -66,5 +67,8 @@ ablations-paper)
   $M table runs/sweep/cn-expert/omar-macca $A-tcb --layout schedule --out $P/ablation-schedule --marl-eval
   $M table runs/sweep/cn-expert/omar-macca $A-lambda2-* --layout lambda2 --out $P/ablation-lambda2 --marl-eval
   $M table runs/sweep/cn-expert/omar-macca $A-no-h-clip $(ls -d $A-h-* 2>/dev/null) --layout h --out $P/ablation-h --marl-eval
+  # cn-sparse, OMAR and MACCA-OMAR with the paper's settings (results/grid-cn-sparse*.toml).
+  $M table runs/ablation/cn-sparse-expert --layout sparse --out results/ablation-sparse --marl-eval
+  $M table runs/ablation/cn-sparse-expert --layout sparse --last 20 --out results/ablation-sparse-last20 --marl-eval
   ;;
 esac

@@ -644,3 +644,34 @@ fn an_interrupted_run_resumes_to_the_same_numbers() {
     }
     let _ = std::fs::remove_dir_all(&tmp);
 }
+
+/// A run's causal defaults: the robust preset sized to the run (a step per round,
+/// the warm-up and ramp at an eighth and a quarter of them, the learner's batch),
+/// and `causal.preset = "paper"` resolves over the paper's settings instead,
+/// under the same overrides.
+#[test]
+fn run_causal_defaults_follow_the_preset() {
+    let tmp = std::env::temp_dir().join(format!("macca-preset-{}", std::process::id()));
+    let ds = tiny_cn(&tmp);
+    let resolve = |sets: &[&str]| {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        TrainConfig::resolve(Algo::Omar, RewardMode::Macca, 0, &ds.card, None, &sets).unwrap()
+    };
+    let robust = resolve(&[]);
+    assert_eq!(robust.rounds, 6001, "CN-Random");
+    let c = &robust.causal;
+    assert_eq!(c.preset, macca_causal::Preset::Robust);
+    assert_eq!((c.steps, c.batch_size, c.l1_warmup, c.l1_ramp), (6001, 1024, 750, 1500));
+    assert_eq!((c.lambda1, c.lambda_rows, c.hidden), (0.01, 50_000, 128));
+    let paper = resolve(&["causal.preset=paper", "causal.lambda2=0.5"]);
+    assert_eq!(
+        paper.causal,
+        macca_causal::CausalConfig {
+            steps: 2000,
+            lambda2: 0.5,
+            ..macca_causal::CausalConfig::paper(Tier::Random)
+        }
+    );
+    assert_eq!(paper.rounds, robust.rounds);
+    let _ = std::fs::remove_dir_all(&tmp);
+}
