@@ -98,6 +98,17 @@ impl Preset {
     fn saved_before_presets() -> Preset {
         Preset::Paper
     }
+
+    /// Options resolved by `layers` (a file, then `--set`s) over the defaults
+    /// of a preset: first the robust ones; when the result names
+    /// `preset = "paper"` (read by `preset_of`), again over the paper's.
+    pub fn resolve<T, E>(layers: impl Fn(Preset) -> Result<T, E>, preset_of: impl Fn(&T) -> Preset) -> Result<T, E> {
+        let cfg = layers(Preset::Robust)?;
+        match preset_of(&cfg) {
+            Preset::Robust => Ok(cfg),
+            Preset::Paper => layers(Preset::Paper),
+        }
+    }
 }
 
 /// Options of `macca causal fit` (TOML file and `--set key=value`).
@@ -223,11 +234,7 @@ impl CausalConfig {
         tier: Tier,
         layers: impl Fn(CausalConfig) -> Result<CausalConfig, E>,
     ) -> Result<CausalConfig, E> {
-        let cfg = layers(CausalConfig::for_tier(tier))?;
-        match cfg.preset {
-            Preset::Robust => Ok(cfg),
-            Preset::Paper => layers(CausalConfig::preset_for(Preset::Paper, tier)),
-        }
+        Preset::resolve(|p| layers(CausalConfig::preset_for(p, tier)), |c| c.preset)
     }
 
     /// The paper's settings for a dataset tier (`preset = "paper"`, Table 1's

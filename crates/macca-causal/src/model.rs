@@ -1065,21 +1065,14 @@ mod tests {
             let m = CausalModel::for_dataset(&data.card, &prepared, cfg).unwrap();
             Vec::<f32>::try_from(m.l1_weight.flatten(0, -1)).unwrap()
         };
-        let plain = weights(&base);
-        let scaled = weights(&CausalConfig {
+        let at_50k = CausalConfig {
             lambda_rows: 50_000,
             ..base.clone()
-        });
+        };
+        let (plain, scaled) = (weights(&base), weights(&at_50k));
         // 2,000 rows against 50,000: sqrt(25) = 5 times the weights.
         assert_eq!(base.lambda_factor(2000), 1.0);
-        assert_eq!(
-            CausalConfig {
-                lambda_rows: 50_000,
-                ..base.clone()
-            }
-            .lambda_factor(2000),
-            5.0
-        );
+        assert_eq!(at_50k.lambda_factor(2000), 5.0);
         let ds = data.card.joint_state_dim();
         let d = plain.len() / data.card.n_agents;
         for (k, (&p, &s)) in plain.iter().zip(&scaled).enumerate() {

@@ -199,7 +199,7 @@ impl TrainConfig {
             },
             Preset::Paper => CausalConfig {
                 steps: 2_000,
-                ..CausalConfig::preset_for(Preset::Paper, tier)
+                ..CausalConfig::paper(tier)
             },
         };
         TrainConfig {
@@ -243,16 +243,15 @@ impl TrainConfig {
         file: Option<&Path>,
         sets: &[String],
     ) -> Result<TrainConfig, LearnError> {
-        let layers = |preset| {
-            let defaults = TrainConfig::for_task_preset(algo, reward, card.env_id(), card.tier, preset);
-            macca_data::settings::resolve(defaults, file, sets)
-        };
         // A file or `--set` naming `causal.preset = "paper"` gets the paper's
         // causal defaults under the same overrides.
-        let mut cfg: TrainConfig = layers(Preset::Robust)?;
-        if cfg.causal.preset == Preset::Paper {
-            cfg = layers(Preset::Paper)?;
-        }
+        let mut cfg: TrainConfig = Preset::resolve(
+            |preset| {
+                let defaults = TrainConfig::for_task_preset(algo, reward, card.env_id(), card.tier, preset);
+                macca_data::settings::resolve(defaults, file, sets)
+            },
+            |c: &TrainConfig| c.causal.preset,
+        )?;
         cfg.algo = algo;
         cfg.reward = reward;
         cfg.seed = seed;
