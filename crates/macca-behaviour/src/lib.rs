@@ -5,17 +5,20 @@
 //! dataset tiers and the shipped policies ([`tiers`]), and the policies that
 //! run in the simulator: actors with exploration noise, the frozen prey of
 //! `pp` and `world`, evaluation rollouts ([`policy`]), with every
-//! environment's defaults ([`defaults`]).
+//! environment's defaults ([`defaults`]), and one vectorised interface over
+//! every simulator ([`vec_env`]).
 
 pub mod defaults;
 pub mod matd3;
 pub mod policy;
 pub mod tiers;
+pub mod vec_env;
 
 pub use defaults::{default_config, shipped_policies};
 pub use matd3::{Matd3Config, Progress};
 pub use policy::{evaluate, ActorPolicy};
 pub use tiers::{eval_env, train_behaviour, Behaviour};
+pub use vec_env::{rollout, ActionSpec, EnvSpec, Prey, Rollout, VecEnv};
 
 use macca_envs::ErrorKind;
 

@@ -379,6 +379,59 @@ pub fn replay_dataset(
     ))
 }
 
+/// What `macca collect` and the Python package's `macca.collect` make:
+/// `transitions` (rounded up to whole episodes; Medium-Replay: the training
+/// buffer up to Medium) of `tier` in `env` with the behaviour policies in
+/// `policies` (default: the shipped ones), Gaussian exploration noise `noise`,
+/// the simulator on `threads` threads. Every argument is checked first.
+pub fn collect_dataset(
+    env: &str,
+    tier: &str,
+    transitions: usize,
+    seed: u64,
+    noise: f32,
+    threads: usize,
+    policies: Option<&Path>,
+    progress: &mut dyn Progress,
+) -> Result<Dataset, BehaviourError> {
+    let env = EnvId::parse(env)?;
+    let tier = Tier::parse(tier)
+        .ok()
+        .filter(|t| Tier::BEHAVIOUR.contains(t))
+        .ok_or_else(|| {
+            BehaviourError::BadInput(format!(
+                "--tier: unknown tier '{tier}' (expected {})",
+                Tier::list(&Tier::BEHAVIOUR)
+            ))
+        })?;
+    if tier == Tier::MediumReplay && env != env.base() {
+        return Err(BehaviourError::BadInput(format!(
+            "--tier medium-replay is not available for {env} (the training buffer holds {}'s rewards)",
+            env.base()
+        )));
+    }
+    if transitions == 0 {
+        return Err(BehaviourError::BadInput("--transitions: expected at least 1".into()));
+    }
+    if !(noise.is_finite() && noise >= 0.0) {
+        return Err(BehaviourError::BadInput(format!(
+            "--noise: expected a non-negative number, got {noise}"
+        )));
+    }
+    let dir = policies.map_or_else(|| crate::shipped_policies(env), Path::to_path_buf);
+    let b = Behaviour::load(&dir)?;
+    macca_nn::set_threads(1);
+    b.collect_tier(
+        env,
+        tier,
+        transitions.div_ceil(EPISODE_LENGTH),
+        seed,
+        noise,
+        threads.max(1),
+        progress,
+    )
+}
+
 /// The environment a dataset of `env` is evaluated in: its scenario with the
 /// shipped frozen prey where there is one, `episodes` environments.
 pub fn eval_env(env: EnvId, episodes: usize, seed: u64) -> Result<BatchEnv, BehaviourError> {

@@ -26,6 +26,12 @@ pub trait FitProgress {
     fn stop_after_checkpoint(&mut self, _step: usize) -> bool {
         false
     }
+    /// Asked after every `log_every` steps: true writes a checkpoint there at
+    /// once (in a run directory) and stops with [`CausalError::Interrupted`]
+    /// (an interrupt from the user: Ctrl-C in Python).
+    fn interrupted(&mut self) -> bool {
+        false
+    }
 }
 
 /// Progress that goes nowhere.
@@ -293,6 +299,18 @@ pub fn run_steps(
                     cfg.steps
                 )));
             }
+        }
+        if step % cfg.log_every == 0 && step != cfg.steps && progress.interrupted() {
+            if sink.keeps_checkpoints() && last_ckpt != step {
+                sink.checkpoint(
+                    &model,
+                    &state(&model, offset + start.elapsed().as_secs_f64(), &snapshots, &last),
+                )?;
+            }
+            return Err(CausalError::Interrupted(format!(
+                "interrupted after step {step} of {}",
+                cfg.steps
+            )));
         }
     }
     let train_seconds = offset + start.elapsed().as_secs_f64();

@@ -10,6 +10,7 @@ use tch::{nn, Device, Kind, Tensor};
 
 use crate::config::{CausalConfig, Graph, MaskTrain, RewardLoss, Supervision};
 use crate::data::{ModelDims, Prepared};
+use crate::tensors::DatasetTensors;
 use crate::CausalError;
 
 /// Rows per chunk when a whole dataset goes through the model.
@@ -649,6 +650,17 @@ impl CausalModel {
             start += len;
         }
         Ok(Tensor::cat(&parts, 0))
+    }
+
+    /// The individual rewards `[T, N]` (row-major) of every transition of `data`,
+    /// a dataset of the task this model was fitted on: what `macca causal
+    /// assign` writes and the Python package's `model.assign` returns.
+    pub fn assign_dataset(&self, data: &DatasetTensors) -> Result<Vec<f32>, CausalError> {
+        let r = self.assign_all(&data.state, &data.joint_action())?;
+        let len = r.numel();
+        let mut out = vec![0f32; len];
+        r.contiguous().copy_data(&mut out, len);
+        Ok(out)
     }
 
     /// One Adam step on a batch: `state` `[B, D_s]`, `action` `[B, D_a]` and

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use clap::{Args, Subcommand};
-use macca_behaviour::{default_config, shipped_policies, train_behaviour, Behaviour};
+use macca_behaviour::{default_config, train_behaviour, Behaviour};
 use macca_data::{EnvId, Tier};
 use macca_envs::EPISODE_LENGTH;
 
@@ -109,32 +109,6 @@ pub fn collect_into(env: EnvId, tier: Tier, transitions: usize, seed: u64, out: 
 }
 
 pub fn collect(a: CollectArgs) -> Result<ExitCode> {
-    let env = EnvId::parse(&a.env)?;
-    let tier = Tier::parse(&a.tier)
-        .ok()
-        .filter(|t| Tier::BEHAVIOUR.contains(t))
-        .ok_or_else(|| {
-            bad_input(format!(
-                "--tier: unknown tier '{}' (expected {})",
-                a.tier,
-                Tier::list(&Tier::BEHAVIOUR)
-            ))
-        })?;
-    if tier == Tier::MediumReplay && env != env.base() {
-        return Err(bad_input(format!(
-            "--tier medium-replay is not available for {env} (the training buffer holds {}'s rewards)",
-            env.base()
-        )));
-    }
-    if a.transitions == 0 {
-        return Err(bad_input("--transitions: expected at least 1"));
-    }
-    if !(a.noise.is_finite() && a.noise >= 0.0) {
-        return Err(bad_input(format!(
-            "--noise: expected a non-negative number, got {}",
-            a.noise
-        )));
-    }
     if a.out.exists()
         && !a.overwrite
         && std::fs::read_dir(&a.out)
@@ -146,20 +120,30 @@ pub fn collect(a: CollectArgs) -> Result<ExitCode> {
             a.out.display()
         )));
     }
-    let dir = a.policies.clone().unwrap_or_else(|| shipped_policies(env));
-    let b = Behaviour::load(&dir)?;
+    let tier = Tier::parse(&a.tier).ok();
+    let env = a.env.as_str();
     let episodes = a.transitions.div_ceil(EPISODE_LENGTH);
     let start = std::time::Instant::now();
     let pb = bar(episodes as u64 * EPISODE_LENGTH as u64, "transitions");
     let mut progress = TrainBar { pb, quiet: true };
-    if tier != Tier::MediumReplay {
+    if tier != Some(Tier::MediumReplay) {
         progress.pb.set_message("collecting");
     } else {
         progress.pb.set_message("re-running the behaviour training to Medium");
     }
-    macca_nn::set_threads(1);
-    let ds = b.collect_tier(env, tier, episodes, a.seed, a.noise, a.threads.max(1), &mut progress)?;
+    let ds = macca_behaviour::tiers::collect_dataset(
+        env,
+        &a.tier,
+        a.transitions,
+        a.seed,
+        a.noise,
+        a.threads,
+        a.policies.as_deref(),
+        &mut progress,
+    );
     progress.pb.finish_and_clear();
+    let ds = ds?;
+    let tier = ds.card.tier;
     let secs = start.elapsed().as_secs_f64();
     ds.save(&a.out, a.overwrite)?;
     let r = &ds.card.returns.metric;

@@ -79,6 +79,21 @@ pub enum CausalCommand {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Writes the individual rewards a fitted model assigns to every transition
+    /// of a dataset (float32 .npy [T, N]).
+    Assign {
+        /// Run directory (from `macca causal fit`).
+        run: PathBuf,
+        /// Dataset directory of the same task.
+        #[arg(long)]
+        dataset: PathBuf,
+        /// .npy file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// libtorch threads.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+    },
     /// Scores a fitted model against a dataset whose card has true_parents.
     Eval {
         /// Run directory (from `macca causal fit`).
@@ -324,6 +339,26 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
                     let _ = std::fs::remove_file(p);
                 }
             }
+            Ok(ExitCode::SUCCESS)
+        }
+        CausalCommand::Assign {
+            run,
+            dataset,
+            out,
+            threads,
+        } => {
+            check_threads(threads)?;
+            let model = macca_causal::CausalModel::load(&run)?;
+            let data = DatasetTensors::new(Dataset::load(&dataset)?);
+            model.check_dataset(&data.card, &dataset.display().to_string())?;
+            let r = model.assign_dataset(&data)?;
+            let (t, n) = (data.card.transitions as u64, data.card.n_agents as u64);
+            let label = out.display().to_string();
+            macca_data::store::write_atomic_with(&out, |tmp| macca_data::npy::write_npy_f32(tmp, &label, &[t, n], &r))?;
+            say!(
+                "assigned the rewards of {t} transitions of {n} agents; written to {}",
+                out.display()
+            );
             Ok(ExitCode::SUCCESS)
         }
         CausalCommand::Eval {

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use clap::Subcommand;
+use macca_behaviour::{Prey, VecEnv};
 use macca_envs::reference::{self, ReferenceFile};
 use macca_envs::smac::render::render_episode;
 use macca_envs::smac::{SmacMap, SmacPolicy};
@@ -61,6 +62,30 @@ pub enum EnvCommand {
         /// weakest enemy in range, else advance).
         #[arg(long, default_value = "scripted")]
         policy: String,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Steps every environment of a scenario with given actions and writes what
+    /// each step returned (the Python package's `step` is checked against it).
+    Rollout {
+        /// cn, cn-sparse, pp, world or smac:MAP.
+        #[arg(long)]
+        scenario: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 1)]
+        envs: usize,
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// The prey of pp and world: frozen (the shipped policy) or random.
+        #[arg(long, default_value = "frozen")]
+        prey: String,
+        /// float32 .npy of shape [K, envs, agents, A] (A: the action size, or 1
+        /// action index on SMAC maps).
+        #[arg(long)]
+        actions: PathBuf,
+        /// .npz to write: obs0 and state0 (after the reset), then per step obs,
+        /// rewards, team_reward, terminals, truncations and state, each [K, ...].
         #[arg(long)]
         out: PathBuf,
     },
@@ -120,6 +145,50 @@ pub fn run(cmd: EnvCommand) -> Result<ExitCode> {
                 out.display(),
                 steps + 1,
                 bytes.len() / 1000
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        EnvCommand::Rollout {
+            scenario,
+            seed,
+            envs,
+            threads,
+            prey,
+            actions,
+            out,
+        } => {
+            let mut env = VecEnv::make(&scenario, envs, seed, threads, Prey::parse(&prey)?, true)?;
+            let label = actions.display().to_string();
+            let (info, a) = macca_data::npy::read_npy_f32(&actions, &label, "actions")?;
+            let s = env.spec().clone();
+            let want = [s.n_envs as u64, s.n_agents as u64, s.action_width() as u64];
+            if info.shape.len() != 4 || info.shape[1..] != want {
+                return Err(bad_input(format!(
+                    "{label}: actions: expected shape [K, {}, {}, {}], got {:?}",
+                    want[0], want[1], want[2], info.shape
+                )));
+            }
+            let k = info.shape[0];
+            let r = macca_behaviour::rollout(&mut env, &a)?;
+            let (e, n) = (s.n_envs as u64, s.n_agents as u64);
+            let (o, sd) = (s.obs_width as u64, s.state_dim as u64);
+            let label = out.display().to_string();
+            macca_data::store::write_atomic_with(&out, |tmp| {
+                let mut w = macca_data::npy::NpzWriter::create(tmp, &label)?;
+                w.add_f32("obs0", &[e, n, o], &r.obs0)?;
+                w.add_f32("state0", &[e, sd], &r.state0)?;
+                w.add_f32("obs", &[k, e, n, o], &r.obs)?;
+                w.add_f32("rewards", &[k, e, n], &r.rewards)?;
+                w.add_f32("team_reward", &[k, e], &r.team_reward)?;
+                w.add_u8("terminals", &[k, e], &r.terminals)?;
+                w.add_u8("truncations", &[k, e], &r.truncations)?;
+                w.add_f32("state", &[k, e, sd], &r.state)?;
+                w.finish()
+            })?;
+            say!(
+                "{} seed {seed}: {k} steps of {e} environments written to {}",
+                s.name,
+                out.display()
             );
             Ok(ExitCode::SUCCESS)
         }

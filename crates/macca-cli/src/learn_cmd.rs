@@ -8,11 +8,9 @@ use std::time::Instant;
 
 use anyhow::Result;
 use clap::Args;
-use macca_causal::DatasetTensors;
-use macca_data::Dataset;
 use macca_learn::records::CURVE_FILE;
-use macca_learn::run::{run_status, RunOptions, RunStatus, TrainProgress};
-use macca_learn::{Algo, EvalRow, OfflineData, RewardMode, RunSummary, TrainConfig};
+use macca_learn::run::{RunStatus, TrainProgress, TrainRequest};
+use macca_learn::{EvalRow, RunSummary};
 use macca_report::Pick;
 use macca_sweep::{Grid, Job, PoolProgress};
 
@@ -56,18 +54,21 @@ pub struct TrainArgs {
     pub stop_after: Option<usize>,
 }
 
-/// The resolved configuration of `args` for a dataset with `card`.
-pub fn resolve_config(args: &TrainArgs, card: &macca_data::Card) -> Result<TrainConfig> {
-    let algo = Algo::parse(&args.algo)?;
-    let reward = RewardMode::parse(&args.reward)?;
-    Ok(TrainConfig::resolve(
-        algo,
-        reward,
-        args.seed,
-        card,
-        args.options.config.as_deref(),
-        &args.options.sets,
-    )?)
+impl TrainArgs {
+    fn request(&self) -> TrainRequest<'_> {
+        TrainRequest {
+            algo: &self.algo,
+            reward: &self.reward,
+            dataset: &self.dataset,
+            seed: self.seed,
+            out: &self.out,
+            causal: self.causal.as_deref(),
+            config: self.options.config.as_deref(),
+            sets: &self.options.sets,
+            fresh: self.fresh,
+            stop_after: self.stop_after,
+        }
+    }
 }
 
 struct Bar {
@@ -105,46 +106,19 @@ impl TrainProgress for Bar {
 /// returns its summary and whether it was finished already.
 pub fn train_run(args: &TrainArgs) -> Result<(RunSummary, bool)> {
     args.options.set_threads()?;
-    let card = Dataset::load_card(&args.dataset)?;
-    let cfg = resolve_config(args, &card)?;
-    let label = args.dataset.display().to_string();
-    let init = match &args.causal {
-        Some(dir) if cfg.reward == RewardMode::Macca => Some(macca_learn::run::load_causal_init(dir)?.1),
-        _ => None,
-    };
-    let want = macca_learn::run::run_config(&cfg, &card, &label, init);
-    if !args.fresh {
-        if let RunStatus::Finished(s) = run_status(&args.out, &want)? {
-            return Ok((*s, true));
-        }
-    }
-    let env = card.env_id().ok_or_else(|| {
-        bad_input(format!(
-            "{}: dataset card: env '{}' has no simulator to evaluate in (expected one of: {})",
-            args.dataset.display(),
-            card.env,
-            macca_data::EnvId::names().join(", ")
-        ))
-    })?;
-    let data = OfflineData::new(DatasetTensors::new(Dataset::load(&args.dataset)?))?;
-    let mut eval_env = macca_behaviour::eval_env(env, cfg.eval_episodes, cfg.seed)?;
+    // The bar's length is set by the first round's report.
     let mut progress = Bar {
-        pb: bar(cfg.rounds as u64, "rounds"),
+        pb: bar(0, "rounds"),
         quiet: args.quiet,
     };
-    let opts = RunOptions {
-        out: Some(&args.out),
-        dataset_label: label,
-        fresh: args.fresh,
-        stop_after: args.stop_after,
-        causal_init: args.causal.as_deref(),
-    };
-    let r = macca_learn::train(&data, &cfg, &mut eval_env, &opts, &mut progress);
+    let r = macca_learn::run::train_request(&args.request(), &mut progress);
     progress.pb.finish_and_clear();
-    let s = r?;
-    let curve = macca_learn::records::read_curve(&args.out)?;
-    macca_report::plot::learning_curve(&args.out.join(CURVE_FILE), &s.column, &[&curve])?;
-    Ok((s, false))
+    let (s, finished) = r?;
+    if !finished {
+        let curve = macca_learn::records::read_curve(&args.out)?;
+        macca_report::plot::learning_curve(&args.out.join(CURVE_FILE), &s.column, &[&curve])?;
+    }
+    Ok((s, finished))
 }
 
 fn fmt_score(s: Option<f64>) -> String {

@@ -71,17 +71,24 @@ pub struct Arrays {
 /// The joint state `[T, sum(dims)]`: each transition's agents' true-size
 /// observations, concatenated in agent order, from `obs` `[T, n, o]`.
 pub fn joint_state(obs: &[f32], n: usize, o: usize, dims: &[usize]) -> Vec<f32> {
-    let width: usize = dims.iter().sum();
+    let mut out = Vec::new();
+    joint_state_into(obs, n, o, dims, &mut out);
+    out
+}
+
+/// [`joint_state`] into `out` (cleared first; no allocation once it is large enough).
+pub fn joint_state_into(obs: &[f32], n: usize, o: usize, dims: &[usize], out: &mut Vec<f32>) {
+    out.clear();
     if n * o == 0 {
-        return Vec::new();
+        return;
     }
-    let mut out = Vec::with_capacity(obs.len() / (n * o) * width);
+    let width: usize = dims.iter().sum();
+    out.reserve(obs.len() / (n * o) * width);
     for row in obs.chunks_exact(n * o) {
         for (i, &d) in dims.iter().enumerate().take(n) {
             out.extend_from_slice(&row[i * o..i * o + d]);
         }
     }
-    out
 }
 
 /// Row-major index of flat position `k` in `shape`.

@@ -62,7 +62,7 @@ pub use card::{
     ActionSpace, Card, Metric, ReferenceScores, ReturnStats, Returns, Tier, TrueParents, FORMAT_NAME, FORMAT_VERSION,
 };
 pub use collect::{card_for, collect, CollectMeta};
-pub use dataset::{joint_state, Arrays, Dataset};
+pub use dataset::{joint_state, joint_state_into, Arrays, Dataset};
 pub use error::DataError;
 pub use macca_envs::{EnvId, ErrorKind};
 pub use omar::{export_omar, import_omar, ImportOptions};

@@ -152,6 +152,70 @@ pub fn load_causal_init(dir: &Path) -> Result<(CausalModel, CausalInit), LearnEr
     Ok((model, init))
 }
 
+/// A run of one learner on a dataset directory, as `macca train` and the
+/// Python package's `macca.train` start it.
+pub struct TrainRequest<'a> {
+    /// icql, omar or maicq.
+    pub algo: &'a str,
+    /// team, individual or macca.
+    pub reward: &'a str,
+    pub dataset: &'a Path,
+    pub seed: u64,
+    pub out: &'a Path,
+    /// Reward mode macca: start from the causal model fitted in this run directory.
+    pub causal: Option<&'a Path>,
+    /// A TOML configuration file, then `key=value` overrides.
+    pub config: Option<&'a Path>,
+    pub sets: &'a [String],
+    pub fresh: bool,
+    pub stop_after: Option<usize>,
+}
+
+/// The resolved configuration of `req` for a dataset with `card`.
+pub fn request_config(req: &TrainRequest, card: &Card) -> Result<TrainConfig, LearnError> {
+    let algo = crate::Algo::parse(req.algo)?;
+    let reward = RewardMode::parse(req.reward)?;
+    TrainConfig::resolve(algo, reward, req.seed, card, req.config, req.sets)
+}
+
+/// Trains (or resumes, or finds finished) the run of `req`: its summary, and
+/// whether it was finished already.
+pub fn train_request(req: &TrainRequest, progress: &mut dyn TrainProgress) -> Result<(RunSummary, bool), LearnError> {
+    let card = macca_data::Dataset::load_card(req.dataset)?;
+    let cfg = request_config(req, &card)?;
+    let label = req.dataset.display().to_string();
+    let init = match req.causal {
+        Some(dir) if cfg.reward == RewardMode::Macca => Some(load_causal_init(dir)?.1),
+        _ => None,
+    };
+    let want = run_config(&cfg, &card, &label, init);
+    if !req.fresh {
+        if let RunStatus::Finished(s) = run_status(req.out, &want)? {
+            return Ok((*s, true));
+        }
+    }
+    let env = card.env_id().ok_or_else(|| {
+        LearnError::BadInput(format!(
+            "{}: dataset card: env '{}' has no simulator to evaluate in (expected one of: {})",
+            req.dataset.display(),
+            card.env,
+            macca_data::EnvId::names().join(", ")
+        ))
+    })?;
+    let data = OfflineData::new(macca_causal::DatasetTensors::new(macca_data::Dataset::load(
+        req.dataset,
+    )?))?;
+    let mut eval_env = macca_behaviour::eval_env(env, cfg.eval_episodes, cfg.seed)?;
+    let opts = RunOptions {
+        out: Some(req.out),
+        dataset_label: label,
+        fresh: req.fresh,
+        stop_after: req.stop_after,
+        causal_init: req.causal,
+    };
+    Ok((train(&data, &cfg, &mut eval_env, &opts, progress)?, false))
+}
+
 /// Trains `cfg.algo` on `data`, evaluating with `eval_env` (its controlled agents
 /// are the dataset's agents; `eval_episodes` environments). Resumes from the
 /// checkpoint in `opts.out` when there is one of the same run, refuses one of

@@ -1,0 +1,39 @@
+"""`macca.train` is the CLI's run: the same summary and curve for the same
+arguments, and a finished run found as it is."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import macca
+from conftest import cli
+
+SETS = {"rounds": 6, "eval_every": 3, "eval_episodes": 4, "batch": 64}
+
+
+def test_train_equals_the_cli(cn_small, tmp_path):
+    s = macca.train("omar", cn_small, tmp_path / "py", reward="team", seed=2, **SETS)
+    args = []
+    for k, v in SETS.items():
+        args += ["--set", f"{k}={v}"]
+    cli("train", "--algo", "omar", "--dataset", str(cn_small), "--seed", "2", "--out", str(tmp_path / "cli"), "--quiet", *args)
+    ref = json.loads((tmp_path / "cli" / "summary.json").read_text())
+    for k in ("final_return", "best_return", "rounds", "column", "env", "tier"):
+        assert s[k] == ref[k], k
+    py_rows = [json.loads(l) for l in (tmp_path / "py" / "metrics.jsonl").read_text().splitlines()]
+    cli_rows = [json.loads(l) for l in (tmp_path / "cli" / "metrics.jsonl").read_text().splitlines()]
+    strip = lambda rows: [{k: v for k, v in r.items() if "second" not in k} for r in rows]
+    assert strip(py_rows) == strip(cli_rows)
+    assert (tmp_path / "py" / "curve.png").is_file()
+    # Finished: returned as it is.
+    again = macca.train("omar", cn_small, tmp_path / "py", reward="team", seed=2, **SETS)
+    assert again["final_return"] == s["final_return"]
+
+
+def test_train_refuses_bad_arguments(cn_small, tmp_path):
+    with pytest.raises(ValueError, match="algo|unknown"):
+        macca.train("ppo", cn_small, tmp_path / "a")
+    with pytest.raises(ValueError, match="missing|not a directory"):
+        macca.train("omar", tmp_path / "nothing", tmp_path / "b")
