@@ -17,7 +17,7 @@ PYTHON="${PYTHON:-python3}"
 VENV="${MACCA_VENV:-$REPO/.venv}"
 msg() { printf 'setup-python: %s\n' "$*"; }
 
-scripts/setup-libtorch.sh >/dev/null
+scripts/setup.sh >/dev/null
 if [[ ! -x "$VENV/bin/python" ]]; then
     msg "creating $VENV"
     "$PYTHON" -m venv "$VENV"

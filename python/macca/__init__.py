@@ -245,7 +245,9 @@ def make(
     """``num_envs`` environments of ``name`` (see ``env_names()``), reset with
     ``seed`` and stepped on ``threads`` threads (the numbers depend on the seed
     only). ``prey``: ``frozen`` (the shipped policy) or ``random``, for ``pp``
-    and ``world``."""
+    and ``world``; the frozen prey's network runs on libtorch's threads
+    (``set_threads``), and its actions are identical for one libtorch thread
+    count (``macca env rollout`` uses 1)."""
     return Env(name, num_envs=num_envs, seed=seed, threads=threads, prey=prey, auto_reset=auto_reset)
 
 
@@ -262,6 +264,9 @@ _ARRAYS = (
     "truncations",
     "state",
     "next_state",
+    "avail_actions",
+    "next_avail_actions",
+    "battle_won",
 )
 
 
@@ -281,6 +286,11 @@ class Dataset:
     individual_rewards: Optional[np.ndarray] = None  #: float32 [T, N] (ground truth; evaluation only)
     state: Optional[np.ndarray] = None  #: float32 [T, S]
     next_state: Optional[np.ndarray] = None  #: float32 [T, S]
+    #: Discrete datasets (format version 2, the SMAC maps): ``actions`` are
+    #: int64 ``[T, N]`` indices, with these uint8 arrays.
+    avail_actions: Optional[np.ndarray] = None  #: uint8 [T, N, n_actions]
+    next_avail_actions: Optional[np.ndarray] = None  #: uint8 [T, N, n_actions]
+    battle_won: Optional[np.ndarray] = None  #: uint8 [episodes]
 
     def __len__(self) -> int:
         return int(self.team_reward.shape[0])
@@ -296,8 +306,13 @@ class Dataset:
         dims = self.card["obs_dims"]
         return np.concatenate([self.obs[:, i, : dims[i]] for i in range(len(dims))], axis=1)
 
+    @property
+    def discrete(self) -> bool:
+        """Whether the actions are indices (format version 2)."""
+        return self.card["action_space"]["kind"] == "discrete"
+
     def joint_action(self) -> np.ndarray:
-        """``[T, N * A]``."""
+        """``[T, N * A]`` (discrete datasets: ``[T, N]`` indices)."""
         return self.actions.reshape(len(self), -1)
 
     def _arrays(self) -> Dict[str, np.ndarray]:
@@ -307,10 +322,14 @@ class Dataset:
             if v is None:
                 continue
             a = np.asarray(v)
-            if k in ("terminals", "truncations"):
+            if k in ("terminals", "truncations", "avail_actions", "next_avail_actions", "battle_won"):
                 if a.dtype.kind not in "biu":
                     raise TypeError(f"{k}: expected a bool or integer array of 0/1, got dtype {a.dtype}")
                 a = np.ascontiguousarray(a, dtype=np.uint8)
+            elif k == "actions" and self.discrete:
+                if a.dtype.kind not in "iu":
+                    raise TypeError(f"actions: expected integer action indices for a discrete dataset, got dtype {a.dtype}")
+                a = np.ascontiguousarray(a, dtype=np.float32)
             else:
                 a = _float_array(a, k)
             out[k] = a
@@ -430,7 +449,7 @@ def save_dataset(dataset: Dataset, dir: PathLike, overwrite: bool = False) -> Da
 def collect(
     env: str,
     tier: str,
-    transitions: int,
+    transitions: int = 1_000_000,
     seed: int = 0,
     out: Optional[PathLike] = None,
     overwrite: bool = False,
@@ -438,10 +457,13 @@ def collect(
     threads: int = 2,
     policies: Optional[PathLike] = None,
     progress: Union[bool, Callable[[int, int], None]] = False,
+    episodes: Optional[int] = None,
 ) -> Dataset:
     """``macca collect``: ``transitions`` (rounded up to whole episodes) of a
     dataset tier (random, medium-replay, medium, expert) collected in ``env``
-    with the shipped behaviour policies; written to ``out`` when given."""
+    with the shipped behaviour policies; written to ``out`` when given. On the
+    SMAC maps (``smac:MAP``): ``episodes`` whole episodes (default 5,000; the
+    random tier only, for now), a discrete dataset (format version 2)."""
     from ._progress import counter
 
     cb = counter("collecting", "transitions") if progress is True else (progress or None)
@@ -456,6 +478,7 @@ def collect(
         None if out is None else os.fspath(out),
         bool(overwrite),
         cb,
+        None if episodes is None else int(episodes),
     )
     return _dataset(d)
 

@@ -113,3 +113,31 @@ def test_bad_arrays_raise_and_leave_nothing(cn_small, tmp_path):
     with pytest.raises(ValueError, match="exists"):
         macca.save_dataset(ds, tmp_path / "ok")
     macca.save_dataset(ds, tmp_path / "ok", overwrite=True)
+
+
+def test_smac_datasets_are_discrete_and_round_trip(tmp_path):
+    d = tmp_path / "smac"
+    cli("collect", "--env", "smac:3m", "--tier", "random", "--episodes", "12", "--seed", "2", "--out", str(d))
+    ds = macca.load_dataset(d)
+    t = len(ds)
+    assert ds.discrete and ds.card["version"] == 2 and ds.card["metric"] == "win_rate"
+    assert ds.actions.dtype == np.int64 and ds.actions.shape == (t, 3)
+    assert ds.avail_actions.shape == (t, 3, 9) and ds.battle_won.shape == (12,)
+    # Every recorded action was available.
+    assert ds.avail_actions[np.arange(t)[:, None], np.arange(3)[None, :], ds.actions].all()
+    py = macca.collect("smac:3m", "random", episodes=12, seed=2)
+    np.testing.assert_array_equal(py.actions, ds.actions)
+    np.testing.assert_array_equal(py.battle_won, ds.battle_won)
+    macca.save_dataset(ds, tmp_path / "again")
+    assert "validation: ok" in cli("dataset", "info", str(tmp_path / "again")).stdout
+    import dataclasses
+
+    bad = ds.actions.copy()
+    row = np.argwhere(~ds.avail_actions[0, 0].astype(bool))[0][0]
+    bad[0, 0] = row
+    with pytest.raises(ValueError, match=r"actions': \[0\]\[0\] is .*unavailable"):
+        macca.save_dataset(dataclasses.replace(ds, actions=bad), tmp_path / "bad")
+    with pytest.raises(TypeError, match="integer action indices"):
+        macca.save_dataset(dataclasses.replace(ds, actions=ds.actions.astype(np.float32)), tmp_path / "bad")
+    with pytest.raises(ValueError, match="QMIX behaviour policies"):
+        macca.collect("smac:3m", "expert", episodes=2)

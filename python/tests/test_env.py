@@ -30,6 +30,9 @@ def random_actions(env: macca.Env, steps: int, seed: int) -> np.ndarray:
 
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_step_equals_the_cli_rollout(name, tmp_path):
+    # The frozen prey's network runs on libtorch's threads, whose count changes
+    # its sums in the last bits: the CLI's rollout uses one.
+    macca.set_threads(1)
     steps, envs = 60, 5
     env = macca.make(name, num_envs=envs, seed=7, threads=2)
     acts = random_actions(env, steps, seed=11)

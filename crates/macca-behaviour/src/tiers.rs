@@ -379,6 +379,36 @@ pub fn replay_dataset(
     ))
 }
 
+/// The SMAC maps' tiers (`env` is `smac:MAP`): `episodes` whole episodes.
+/// Random is uniform over the available actions; Medium, Expert and
+/// Medium-Replay need the QMIX behaviour policies, which are not built yet.
+pub fn collect_smac(
+    env: &str,
+    tier: &str,
+    episodes: usize,
+    seed: u64,
+    threads: usize,
+) -> Result<Dataset, BehaviourError> {
+    let map = macca_envs::smac::SmacMap::parse(env)?;
+    let tier = Tier::parse(tier)
+        .ok()
+        .filter(|t| Tier::BEHAVIOUR.contains(t))
+        .ok_or_else(|| {
+            BehaviourError::BadInput(format!(
+                "--tier: unknown tier '{tier}' (expected {})",
+                Tier::list(&Tier::BEHAVIOUR)
+            ))
+        })?;
+    if tier != Tier::Random {
+        return Err(BehaviourError::BadInput(format!(
+            "--tier {tier} on {}: needs the QMIX behaviour policies of the SMAC maps, which this macca does not \
+             ship yet (the random tier is available)",
+            map.id()
+        )));
+    }
+    Ok(macca_data::smac::collect_random(map, episodes, seed, threads)?)
+}
+
 /// What `macca collect` and the Python package's `macca.collect` make:
 /// `transitions` (rounded up to whole episodes; Medium-Replay: the training
 /// buffer up to Medium) of `tier` in `env` with the behaviour policies in

@@ -92,8 +92,10 @@ enum Sim {
 pub struct VecEnv {
     sim: Sim,
     spec: EnvSpec,
-    /// Particle scenarios: the joint state of `obs` (refreshed by reset and step).
+    /// Particle scenarios: the joint state of `obs`, computed when asked for
+    /// (`stale` after a reset or step).
     state: Vec<f32>,
+    stale: bool,
 }
 
 /// The names [`VecEnv::make`] accepts.
@@ -145,6 +147,7 @@ impl VecEnv {
                 sim: Sim::Smac(Box::new(b)),
                 spec,
                 state: Vec::new(),
+                stale: false,
             });
         }
         let id = EnvId::parse(name).map_err(|_| {
@@ -187,12 +190,16 @@ impl VecEnv {
             },
             spec,
             state: Vec::new(),
+            stale: true,
         };
         v.refresh_state();
         Ok(v)
     }
 
     fn refresh_state(&mut self) {
+        if !std::mem::take(&mut self.stale) {
+            return;
+        }
         if let Sim::Mpe { env, .. } = &self.sim {
             joint_state_into(
                 env.obs(),
@@ -218,7 +225,7 @@ impl VecEnv {
             }
             Sim::Smac(b) => b.reset(seed),
         }
-        self.refresh_state();
+        self.stale = matches!(self.sim, Sim::Mpe { .. });
     }
 
     /// One step of every environment. `actions` is `[E, N, A]` numbers in the
@@ -232,7 +239,7 @@ impl VecEnv {
             }
             Sim::Smac(b) => b.step_f32(actions)?,
         }
-        self.refresh_state();
+        self.stale = matches!(self.sim, Sim::Mpe { .. });
         Ok(())
     }
 
@@ -289,7 +296,8 @@ impl VecEnv {
     }
 
     /// `[E, state_dim]`: the joint state of [`VecEnv::obs`].
-    pub fn state(&self) -> &[f32] {
+    pub fn state(&mut self) -> &[f32] {
+        self.refresh_state();
         match &self.sim {
             Sim::Mpe { .. } => &self.state,
             Sim::Smac(b) => b.state(),

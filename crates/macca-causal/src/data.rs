@@ -65,6 +65,13 @@ impl Prepared {
         if data.is_empty() {
             return Err(CausalError::BadInput("the dataset has no transitions".into()));
         }
+        if data.card.action_space.n_discrete().is_some() {
+            return Err(CausalError::BadInput(format!(
+                "the dataset ({} {}) has discrete actions: the causal model on discrete actions (one-hot joint \
+                 actions, the SMAC wave) is not built yet",
+                data.card.env, data.card.tier
+            )));
+        }
         if let Some((k, v)) = data.non_finite_team() {
             return Err(CausalError::BadInput(format!(
                 "the dataset has no usable team reward (team_reward[{k}] is {v})"

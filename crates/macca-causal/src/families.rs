@@ -343,6 +343,7 @@ fn generate(family: Family, transitions: usize, seed: u64, noise: f64) -> Result
             dim: 2,
             low: -1.0,
             high: 1.0,
+            n: None,
         },
         state_dim: None,
         episode_length: SYNTH_EPISODE,

@@ -267,6 +267,7 @@ pub fn synth(task: SynthTask, transitions: usize, seed: u64, noise: f64) -> Resu
             dim: d,
             low: -1.0,
             high: 1.0,
+            n: None,
         },
         state_dim: None,
         episode_length: SYNTH_EPISODE,

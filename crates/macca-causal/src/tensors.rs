@@ -58,6 +58,7 @@ impl DatasetTensors {
             truncations: _,
             state,
             next_state,
+            discrete: _,
         } = ds;
         let (ti, ni, oi, ai) = (t as i64, n as i64, o as i64, a as i64);
         // The joint state: the state array, a view of the observations, or (padded
@@ -186,6 +187,7 @@ mod tests {
                 dim: 1,
                 low: -1.0,
                 high: 1.0,
+                n: None,
             },
             state_dim,
             episode_length: 2,

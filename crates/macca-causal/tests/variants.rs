@@ -10,8 +10,17 @@ use tch::{Device, Kind, Tensor};
 mod common;
 use common::{tiny, tmp};
 
+/// libtorch's random generator is global: one fit at a time keeps every
+/// result reproducible (the tests of this file run on parallel threads).
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 #[test]
 fn every_variant_trains_and_reports() {
+    let _one = one_at_a_time();
     set_threads(1);
     let ds = synth(SynthTask::Linear, 2000, 1, SYNTH_NOISE).unwrap();
     let variants = [
@@ -115,6 +124,7 @@ fn every_variant_trains_and_reports() {
 /// masks — and every allowed entry without h clipping.
 #[test]
 fn density_rates_are_per_row_over_the_allowed_entries() {
+    let _one = one_at_a_time();
     set_threads(1);
     let ds = synth(SynthTask::Linear, 1000, 3, SYNTH_NOISE).unwrap();
     let data = Prepared::new(&DatasetTensors::of(&ds)).unwrap();
@@ -181,6 +191,7 @@ fn density_rates_are_per_row_over_the_allowed_entries() {
 
 #[test]
 fn run_directory_checkpoint_and_plots() {
+    let _one = one_at_a_time();
     set_threads(1);
     let ds = synth(SynthTask::Interaction, 1000, 2, SYNTH_NOISE).unwrap();
     let dir = tmp("run");
@@ -241,6 +252,7 @@ fn run_directory_checkpoint_and_plots() {
 
 #[test]
 fn bad_input_is_one_line() {
+    let _one = one_at_a_time();
     set_threads(1);
     let one_line = |e: &CausalError| {
         let s = e.to_string();
@@ -340,6 +352,7 @@ fn bad_input_is_one_line() {
 
 #[test]
 fn bench_reports_positive_timings() {
+    let _one = one_at_a_time();
     let cfg = CausalConfig {
         batch_size: 64,
         hidden: 32,

@@ -75,6 +75,10 @@ pub struct CollectArgs {
     /// medium-replay, whose size is the training buffer's up to Medium.
     #[arg(long, default_value_t = 1_000_000)]
     transitions: usize,
+    /// SMAC maps (`--env smac:MAP`): whole episodes to collect (CFCQL's 5,000
+    /// by default; --transitions does not apply).
+    #[arg(long)]
+    episodes: Option<usize>,
     /// Dataset directory to create.
     #[arg(long)]
     out: PathBuf,
@@ -104,6 +108,7 @@ pub fn collect_into(env: EnvId, tier: Tier, transitions: usize, seed: u64, out: 
         noise: 0.1,
         overwrite: true,
         threads: 2,
+        episodes: None,
     })
     .map(|_| ())
 }
@@ -118,6 +123,15 @@ pub fn collect(a: CollectArgs) -> Result<ExitCode> {
         return Err(bad_input(format!(
             "{}: exists (pass --overwrite to replace it)",
             a.out.display()
+        )));
+    }
+    if a.env.starts_with("smac:") {
+        return collect_smac(&a);
+    }
+    if a.episodes.is_some() {
+        return Err(bad_input(format!(
+            "--episodes: only for the SMAC maps (smac:MAP); {} takes --transitions",
+            a.env
         )));
     }
     let tier = Tier::parse(&a.tier).ok();
@@ -160,6 +174,31 @@ pub fn collect(a: CollectArgs) -> Result<ExitCode> {
         r.max,
         secs,
         ds.card.transitions as f64 / secs,
+        a.out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `macca collect --env smac:MAP`: whole episodes of a SMAC map.
+fn collect_smac(a: &CollectArgs) -> Result<ExitCode> {
+    let episodes = a.episodes.unwrap_or(5000);
+    let start = std::time::Instant::now();
+    let ds = macca_behaviour::tiers::collect_smac(&a.env, &a.tier, episodes, a.seed, a.threads)?;
+    let secs = start.elapsed().as_secs_f64();
+    ds.save(&a.out, a.overwrite)?;
+    let c = &ds.card;
+    say!(
+        "collected {} {}: {} episodes, {} transitions, win rate {:.3}, team return {:.2} ± {:.2} in {:.1} s ({:.0} \
+         transitions/s); written to {}",
+        c.env,
+        c.tier,
+        c.episodes,
+        c.transitions,
+        c.returns.metric.mean,
+        c.returns.team.mean,
+        c.returns.team.std,
+        secs,
+        c.transitions as f64 / secs,
         a.out.display()
     );
     Ok(ExitCode::SUCCESS)

@@ -16,25 +16,27 @@ pub enum DatasetCommand {
         /// Dataset directory (card.json and data.npz).
         dir: PathBuf,
     },
-    /// Writes a dataset in another layout (omar: OMAR's obs_i/acs_i/rews_i/next_obs_i/dones_i.npy).
+    /// Writes a dataset in another layout (omar: OMAR's obs_i/acs_i/rews_i/next_obs_i/dones_i.npy;
+    /// cfcql: the CFCQL/MACCA SMAC .h5 file).
     Export {
-        /// Output layout: omar.
+        /// Output layout: omar or cfcql.
         #[arg(long)]
         format: String,
         /// Dataset directory to read.
         dir: PathBuf,
-        /// Directory to create.
+        /// Directory to create (cfcql: the .h5 file).
         out: PathBuf,
         /// Replace `out` if it exists.
         #[arg(long)]
         overwrite: bool,
     },
-    /// Reads a dataset in another layout (omar) and writes it as a macca dataset.
+    /// Reads a dataset in another layout (omar, or cfcql: a CFCQL/MACCA SMAC .h5
+    /// file) and writes it as a macca dataset.
     Import {
-        /// Input layout: omar.
+        /// Input layout: omar or cfcql.
         #[arg(long)]
         format: String,
-        /// Directory to read.
+        /// Directory to read (cfcql: the .h5 file, named <map>_<quality>.h5).
         dir: PathBuf,
         /// Dataset directory to create.
         out: PathBuf,
@@ -49,6 +51,9 @@ pub enum DatasetCommand {
         /// Seed; default: from macca_export.json, else N of a seed_N_data directory.
         #[arg(long)]
         seed: Option<u64>,
+        /// cfcql: the SMAC map (default: from the file name <map>_<quality>.h5).
+        #[arg(long)]
+        map: Option<String>,
         /// Replace `out` if it exists.
         #[arg(long)]
         overwrite: bool,
@@ -66,6 +71,19 @@ pub fn run(cmd: DatasetCommand) -> Result<ExitCode> {
         } => {
             check_format(&format)?;
             let ds = Dataset::load(&dir).map_err(bad_input)?;
+            if format == "cfcql" {
+                macca_data::cfcql::export_cfcql(&ds, &out, overwrite).map_err(bad_input)?;
+                say!(
+                    "exported {} episodes ({} transitions, {} agents) to {} (CFCQL layout: [episodes, {}, ...]; \
+                     timeouts as terminated, probs 0)",
+                    ds.card.episodes,
+                    ds.len(),
+                    ds.n_agents(),
+                    out.display(),
+                    ds.card.episode_length + 1
+                );
+                return Ok(ExitCode::SUCCESS);
+            }
             export_omar(&ds, &out, overwrite).map_err(bad_input)?;
             let rews = if ds.individual_rewards.is_some() {
                 "agent i's individual reward"
@@ -87,10 +105,22 @@ pub fn run(cmd: DatasetCommand) -> Result<ExitCode> {
             env,
             tier,
             seed,
+            map,
             overwrite,
         } => {
             check_format(&format)?;
-            let ds = import_omar(&dir, &ImportOptions { env, tier, seed }).map_err(bad_input)?;
+            let ds = if format == "cfcql" {
+                if env.is_some() {
+                    return Err(bad_input("--env: not for --format cfcql (use --map)"));
+                }
+                let opts = macca_data::cfcql::CfcqlImport { map, tier, seed };
+                macca_data::cfcql::import_cfcql(&dir, &opts).map_err(bad_input)?
+            } else {
+                if map.is_some() {
+                    return Err(bad_input("--map: only for --format cfcql"));
+                }
+                import_omar(&dir, &ImportOptions { env, tier, seed }).map_err(bad_input)?
+            };
             ds.save(&out, overwrite).map_err(bad_input)?;
             let c = &ds.card;
             say!(
@@ -108,8 +138,8 @@ pub fn run(cmd: DatasetCommand) -> Result<ExitCode> {
 }
 
 fn check_format(format: &str) -> Result<()> {
-    if format != "omar" {
-        return Err(bad_input(format!("--format: expected omar, got '{format}'")));
+    if format != "omar" && format != "cfcql" {
+        return Err(bad_input(format!("--format: expected omar or cfcql, got '{format}'")));
     }
     Ok(())
 }
@@ -146,7 +176,10 @@ fn info(dir: &Path) -> Result<ExitCode> {
         c.obs_dims,
         c.obs_width()
     );
-    say!("actions: {} {} per agent in [{}, {}]", a.kind, a.dim, a.low, a.high);
+    match a.n_discrete() {
+        Some(n) => say!("actions: discrete, one of {n} per agent (int64 indices; available actions recorded)"),
+        None => say!("actions: {} {} per agent in [{}, {}]", a.kind, a.dim, a.low, a.high),
+    }
     match c.state_dim {
         Some(s) => say!("state: {s} dimensions (arrays 'state', 'next_state')"),
         None => say!(
@@ -166,6 +199,18 @@ fn info(dir: &Path) -> Result<ExitCode> {
         ends(&ds.terminals),
         ends(&ds.truncations)
     );
+    match ds.discrete.as_ref().map(|d| d.battle_won.as_deref()) {
+        Some(Some(w)) => {
+            let won = w.iter().filter(|&&x| x != 0).count();
+            say!(
+                "battles: {won} of {} won (win rate {:.3})",
+                w.len(),
+                won as f64 / w.len().max(1) as f64
+            );
+        }
+        Some(None) => say!("battles: outcomes not recorded (no battle_won array)"),
+        None => {}
+    }
     say!("team reward: {}", c.team_reward);
     say!(
         "individual rewards: {}",

@@ -77,7 +77,8 @@ pub enum EnvCommand {
         envs: usize,
         #[arg(long, default_value_t = 1)]
         threads: usize,
-        /// The prey of pp and world: frozen (the shipped policy) or random.
+        /// The prey of pp and world: frozen (the shipped policy, its network on one
+        /// libtorch thread) or random.
         #[arg(long, default_value = "frozen")]
         prey: String,
         /// float32 .npy of shape [K, envs, agents, A] (A: the action size, or 1
@@ -157,6 +158,9 @@ pub fn run(cmd: EnvCommand) -> Result<ExitCode> {
             actions,
             out,
         } => {
+            // The frozen prey's network on one libtorch thread, as collection runs it
+            // (libtorch's sums depend on its thread count).
+            macca_nn::set_threads(1);
             let mut env = VecEnv::make(&scenario, envs, seed, threads, Prey::parse(&prey)?, true)?;
             let label = actions.display().to_string();
             let (info, a) = macca_data::npy::read_npy_f32(&actions, &label, "actions")?;

@@ -1311,3 +1311,92 @@ fn causal_benchmark_families_synth_and_resume() {
     );
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+#[test]
+fn smac_random_tier_collects_a_discrete_dataset_and_other_tiers_say_why_not() {
+    let dir = tmpdir("smac-collect");
+    let out = dir.join("3m-random");
+    let o = macca(&[
+        "collect",
+        "--env",
+        "smac:3m",
+        "--tier",
+        "random",
+        "--episodes",
+        "20",
+        "--seed",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stdout(&o).contains("collected smac:3m random: 20 episodes"),
+        "{}",
+        stdout(&o)
+    );
+    let info = macca(&["dataset", "info", out.to_str().unwrap()]);
+    let text = stdout(&info);
+    assert!(info.status.success(), "{}", stderr(&info));
+    for needle in [
+        "format: macca-dataset version 2",
+        "actions: discrete, one of 9 per agent",
+        "battles: ",
+        "metric: win_rate",
+        "validation: ok",
+    ] {
+        assert!(text.contains(needle), "lacks {needle:?}: {text}");
+    }
+    let e = dir.join("3m-expert");
+    assert_bad_input(
+        &macca(&[
+            "collect",
+            "--env",
+            "smac:3m",
+            "--tier",
+            "expert",
+            "--out",
+            e.to_str().unwrap(),
+        ]),
+        "needs the QMIX behaviour policies",
+    );
+    assert!(!e.exists(), "nothing written");
+    assert_bad_input(
+        &macca(&[
+            "collect",
+            "--env",
+            "cn",
+            "--tier",
+            "random",
+            "--episodes",
+            "3",
+            "--out",
+            e.to_str().unwrap(),
+        ]),
+        "--episodes: only for the SMAC maps",
+    );
+    // OMAR's layout is continuous: a discrete dataset is refused, and learners say why not.
+    assert_bad_input(
+        &macca(&[
+            "dataset",
+            "export",
+            "--format",
+            "omar",
+            out.to_str().unwrap(),
+            e.to_str().unwrap(),
+        ]),
+        "OMAR's layout holds continuous actions",
+    );
+    assert_bad_input(
+        &macca(&[
+            "causal",
+            "fit",
+            "--dataset",
+            out.to_str().unwrap(),
+            "--out",
+            e.to_str().unwrap(),
+        ]),
+        "discrete actions",
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -26,6 +26,7 @@
 
 use std::collections::BTreeSet;
 
+use macca_envs::smac::SmacMap;
 use macca_envs::{EnvId, Scenario};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
@@ -40,8 +41,11 @@ pub const MAX_AGENTS: usize = 1 << 10;
 pub const MAX_DIM: usize = 1 << 20;
 
 pub const FORMAT_NAME: &str = "macca-dataset";
-/// The format version this crate reads and writes.
+/// The format version of continuous-action datasets (the particle environments).
 pub const FORMAT_VERSION: u32 = 1;
+/// The format version of discrete-action, episodic datasets (the SMAC maps):
+/// integer actions, available actions, per-episode battle outcomes.
+pub const FORMAT_VERSION_DISCRETE: u32 = 2;
 /// A dataset's tier: the four behaviour tiers of the papers, and `synthetic`
 /// for generated benchmark data. Any other tier is an error.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -132,6 +136,10 @@ pub enum Metric {
     /// The team return (when there are no individual rewards, e.g. `cn-sparse`).
     #[serde(rename = "team")]
     Team,
+    /// Whether the episode was won (the `battle_won` array; the SMAC maps):
+    /// the mean over episodes is the win rate.
+    #[serde(rename = "win_rate")]
+    WinRate,
 }
 
 impl Metric {
@@ -140,12 +148,13 @@ impl Metric {
             Metric::MeanIndividual => "mean_individual",
             Metric::Agent0Individual => "agent0_individual",
             Metric::Team => "team",
+            Metric::WinRate => "win_rate",
         }
     }
 
     /// Whether scoring needs the `individual_rewards` array.
     pub fn needs_individual(self) -> bool {
-        self != Metric::Team
+        !matches!(self, Metric::Team | Metric::WinRate)
     }
 
     /// The metric of a built-in environment (`None` for other ids).
@@ -158,15 +167,38 @@ impl Metric {
     }
 }
 
-/// The action space: continuous boxes `[low, high]^dim` per agent.
+/// The action space: continuous boxes `[low, high]^dim` per agent (version
+/// 1), or one index in `0..n` per agent (`"discrete"`, version 2: `dim` 1,
+/// `low` 0, `high` n - 1).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ActionSpace {
-    /// Always `"continuous"` in version 1.
+    /// `"continuous"` or `"discrete"`.
     pub kind: String,
     pub dim: usize,
     pub low: f64,
     pub high: f64,
+    /// The number of actions (discrete only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub n: Option<usize>,
+}
+
+impl ActionSpace {
+    /// `n` actions per agent, as format version 2 writes it.
+    pub fn discrete(n: usize) -> ActionSpace {
+        ActionSpace {
+            kind: "discrete".into(),
+            dim: 1,
+            low: 0.0,
+            high: n.saturating_sub(1) as f64,
+            n: Some(n),
+        }
+    }
+
+    /// The number of actions of a discrete space (`None` for a continuous one).
+    pub fn n_discrete(&self) -> Option<usize> {
+        (self.kind == "discrete").then_some(self.n).flatten()
+    }
 }
 
 /// Mean, population standard deviation, minimum and maximum of per-episode returns.
@@ -398,14 +430,22 @@ impl Card {
         if self.format != FORMAT_NAME {
             return f("format", format!("expected \"{FORMAT_NAME}\", got \"{}\"", self.format));
         }
-        if self.version != FORMAT_VERSION {
-            return f(
-                "version",
-                format!(
-                    "expected {FORMAT_VERSION} (the version this macca reads), got {}",
-                    self.version
-                ),
-            );
+        let discrete = self.action_space.kind == "discrete";
+        let want = if discrete {
+            FORMAT_VERSION_DISCRETE
+        } else {
+            FORMAT_VERSION
+        };
+        if self.version != want {
+            let (k, why) = if self.version == FORMAT_VERSION || self.version == FORMAT_VERSION_DISCRETE {
+                ("", format!(" for a {} action space", self.action_space.kind))
+            } else {
+                (
+                    " (the versions this macca reads: 1 continuous, 2 discrete)",
+                    String::new(),
+                )
+            };
+            return f("version", format!("expected {want}{why}{k}, got {}", self.version));
         }
         if self.env.trim().is_empty() {
             return f("env", "expected a non-empty environment id".into());
@@ -463,11 +503,42 @@ impl Card {
             }
         }
         let a = &self.action_space;
-        if a.kind != "continuous" {
+        if a.kind != "continuous" && a.kind != "discrete" {
             return f(
                 "action_space.kind",
-                format!("expected \"continuous\", got \"{}\"", a.kind),
+                format!("expected \"continuous\" or \"discrete\", got \"{}\"", a.kind),
             );
+        }
+        if discrete {
+            let n = match a.n {
+                Some(n) if (2..=MAX_DIM).contains(&n) => n,
+                Some(n) => {
+                    return f(
+                        "action_space.n",
+                        format!("expected between 2 and {MAX_DIM} actions, got {n}"),
+                    )
+                }
+                None => {
+                    return f(
+                        "action_space.n",
+                        "missing (required for a discrete action space)".into(),
+                    )
+                }
+            };
+            if a.dim != 1 || a.low != 0.0 || a.high != (n - 1) as f64 {
+                return f(
+                    "action_space",
+                    format!(
+                        "expected dim 1, low 0 and high {} (one index in 0..{n} per agent), got dim {}, low {} and high {}",
+                        n - 1,
+                        a.dim,
+                        a.low,
+                        a.high
+                    ),
+                );
+            }
+        } else if a.n.is_some() {
+            return f("action_space.n", "expected no 'n' for a continuous action space".into());
         }
         if a.dim == 0 {
             return f("action_space.dim", "expected at least 1, got 0".into());
@@ -476,6 +547,12 @@ impl Card {
             return f(
                 "action_space",
                 format!("expected finite low < high, got low {} and high {}", a.low, a.high),
+            );
+        }
+        if self.metric == Metric::WinRate && !discrete {
+            return f(
+                "metric",
+                "expected win_rate only for a discrete action space (format version 2, with battle_won)".into(),
             );
         }
         if self.state_dim == Some(0) {
@@ -540,6 +617,68 @@ impl Card {
         }
         if let Some(id) = self.env_id() {
             self.check_builtin(id, label)?;
+        } else if self.env.starts_with("smac:") {
+            self.check_smac(label)?;
+        }
+        Ok(())
+    }
+
+    /// For the SMAC-style maps (`smac:MAP`): the card must describe the map.
+    fn check_smac(&self, label: &str) -> Result<(), DataError> {
+        let f = |field: &str, msg: String| Err(DataError::field(label, field, msg));
+        let map = match SmacMap::parse(&self.env) {
+            Ok(m) => m,
+            Err(e) => return f("env", e.to_string()),
+        };
+        let info = map.info();
+        let id = &info.id;
+        if self.n_agents != info.n_agents {
+            return f(
+                "n_agents",
+                format!("expected {} (the allies of {id}), got {}", info.n_agents, self.n_agents),
+            );
+        }
+        if self.obs_dims.iter().any(|&d| d != info.obs_size) {
+            return f(
+                "obs_dims",
+                format!(
+                    "expected {} for every agent ({id}), got {:?}",
+                    info.obs_size, self.obs_dims
+                ),
+            );
+        }
+        if self.state_dim != Some(info.state_size) {
+            return f(
+                "state_dim",
+                format!("expected {} ({id}'s state), got {:?}", info.state_size, self.state_dim),
+            );
+        }
+        if self.action_space.n_discrete() != Some(info.n_actions) {
+            return f(
+                "action_space",
+                format!(
+                    "expected {{\"kind\": \"discrete\", \"n\": {}}} ({id}'s actions), got kind \"{}\" with n {:?}",
+                    info.n_actions, self.action_space.kind, self.action_space.n
+                ),
+            );
+        }
+        if self.episode_length != info.episode_limit {
+            return f(
+                "episode_length",
+                format!(
+                    "expected {} ({id}'s episode limit), got {}",
+                    info.episode_limit, self.episode_length
+                ),
+            );
+        }
+        if !matches!(self.metric, Metric::WinRate | Metric::Team) {
+            return f(
+                "metric",
+                format!(
+                    "expected \"win_rate\" for {id} (or \"team\" where the outcomes are unknown), got \"{}\"",
+                    self.metric.name()
+                ),
+            );
         }
         Ok(())
     }

@@ -158,6 +158,7 @@ pub fn card_for(env: &BatchEnv, meta: &CollectMeta, mut behaviour: String, episo
             dim: info.action_dim,
             low: info.action_low as f64,
             high: info.action_high as f64,
+            n: None,
         },
         state_dim: None,
         episode_length: EPISODE_LENGTH,

@@ -4,14 +4,15 @@ use std::borrow::Cow;
 use std::ops::Range;
 use std::path::Path;
 
-use crate::card::Card;
+use crate::card::{Card, Metric};
 use crate::error::DataError;
 use crate::npy::{ArrayInfo, Elem, NpzReader, NpzWriter};
 use crate::stats::{episode_ranges, EpisodeReturns};
 use crate::store::{read_file, write_dir_atomically, write_file};
 
-/// The arrays a `data.npz` may hold, in the order they are written.
-pub const ARRAYS: [&str; 9] = [
+/// The arrays a `data.npz` may hold, in the order they are written (the last
+/// three in discrete datasets only, format version 2).
+pub const ARRAYS: [&str; 12] = [
     "obs",
     "next_obs",
     "actions",
@@ -21,9 +22,23 @@ pub const ARRAYS: [&str; 9] = [
     "truncations",
     "state",
     "next_state",
+    "avail_actions",
+    "next_avail_actions",
+    "battle_won",
 ];
 
-const U8_ARRAYS: [&str; 2] = ["terminals", "truncations"];
+/// The arrays of discrete datasets only (format version 2; `battle_won` is
+/// required by the win-rate metric, and absent where the outcomes are unknown,
+/// as in imported CFCQL files).
+pub const DISCRETE_ARRAYS: [&str; 3] = ["avail_actions", "next_avail_actions", "battle_won"];
+
+const U8_ARRAYS: [&str; 5] = [
+    "terminals",
+    "truncations",
+    "avail_actions",
+    "next_avail_actions",
+    "battle_won",
+];
 const CARD_FILE: &str = "card.json";
 const DATA_FILE: &str = "data.npz";
 const LAYOUT: &str = "a dataset directory holds card.json and data.npz";
@@ -48,6 +63,22 @@ pub struct Dataset {
     pub truncations: Vec<u8>,
     pub state: Option<Vec<f32>>,
     pub next_state: Option<Vec<f32>>,
+    /// Discrete datasets (format version 2): available actions and outcomes.
+    pub discrete: Option<Discrete>,
+}
+
+/// What a discrete, episodic dataset (format version 2, the SMAC maps) holds
+/// beyond the common arrays; `actions` are then `[T, N]` action indices
+/// (int64 in `data.npz`; whole numbers in [`Dataset::actions`], `[T, N, 1]`).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Discrete {
+    /// `[T, N, n_actions]` 0/1: the actions each agent could take at `obs`.
+    pub avail_actions: Vec<u8>,
+    /// `[T, N, n_actions]` 0/1: at `next_obs`.
+    pub next_avail_actions: Vec<u8>,
+    /// `[episodes]` 0/1: whether each episode was won (only an episode that
+    /// ends in a terminal can be); `None` where unknown (metric `team`).
+    pub battle_won: Option<Vec<u8>>,
 }
 
 /// A dataset's arrays, as [`Dataset`] holds them; `Arrays::default()` fills the
@@ -66,6 +97,7 @@ pub struct Arrays {
     pub truncations: Vec<u8>,
     pub state: Option<Vec<f32>>,
     pub next_state: Option<Vec<f32>>,
+    pub discrete: Option<Discrete>,
 }
 
 /// The joint state `[T, sum(dims)]`: each transition's agents' true-size
@@ -125,6 +157,7 @@ impl Dataset {
             truncations,
             state,
             next_state,
+            discrete,
         } = arrays;
         let terminals = if terminals.is_empty() { vec![0; t] } else { terminals };
         let truncations = if truncations.is_empty() {
@@ -143,6 +176,7 @@ impl Dataset {
             truncations,
             state,
             next_state,
+            discrete,
         };
         ds.refresh_card();
         ds
@@ -223,15 +257,27 @@ impl Dataset {
         episode_ranges(&self.terminals, &self.truncations)
     }
 
-    /// Per-episode returns on the card's metric and on the team reward.
+    /// Per-episode returns on the card's metric and on the team reward (the
+    /// win rate's metric: 1 for a won episode, else 0).
     pub fn episode_returns(&self) -> EpisodeReturns {
-        EpisodeReturns::compute(
+        let mut r = EpisodeReturns::compute(
             &self.episodes(),
             self.card.metric,
             &self.team_reward,
             self.individual_rewards.as_deref(),
             self.n_agents(),
-        )
+        );
+        if self.card.metric == Metric::WinRate {
+            let won = self
+                .discrete
+                .as_ref()
+                .and_then(|d| d.battle_won.as_deref())
+                .unwrap_or(&[]);
+            for (k, m) in r.metric.iter_mut().enumerate() {
+                *m = won.get(k).map_or(0.0, |&w| w as f64);
+            }
+        }
+        r
     }
 
     /// Sets the card's `transitions`, `episodes` and `returns` from the arrays.
@@ -298,6 +344,8 @@ impl Dataset {
             self.individual_rewards.is_some(),
             self.state.is_some(),
             self.next_state.is_some(),
+            self.discrete.is_some(),
+            self.discrete.as_ref().is_some_and(|d| d.battle_won.is_some()),
         )?;
         let floats: [(&str, Option<&[f32]>); 7] = [
             ("obs", Some(&self.obs)),
@@ -308,7 +356,20 @@ impl Dataset {
             ("state", self.state.as_deref()),
             ("next_state", self.next_state.as_deref()),
         ];
-        let flags: [(&str, &[u8]); 2] = [("terminals", &self.terminals), ("truncations", &self.truncations)];
+        let d = self.discrete.as_ref();
+        let flags: Vec<(&str, &[u8])> = [
+            ("terminals", &self.terminals[..]),
+            ("truncations", &self.truncations[..]),
+        ]
+        .into_iter()
+        .chain(d.into_iter().flat_map(|d| {
+            [
+                ("avail_actions", &d.avail_actions[..]),
+                ("next_avail_actions", &d.next_avail_actions[..]),
+            ]
+        }))
+        .chain(d.and_then(|d| d.battle_won.as_deref()).map(|w| ("battle_won", w)))
+        .collect();
         for (name, len) in floats
             .iter()
             .filter_map(|(n, v)| v.map(|v| (*n, v.len())))
@@ -342,18 +403,76 @@ impl Dataset {
         for (name, v) in [("obs", &self.obs), ("next_obs", &self.next_obs)] {
             self.check_padding(name, v, &npz_l)?;
         }
-        for (name, v) in flags {
+        for (name, v) in &flags {
             if let Some(k) = v.iter().position(|&x| x > 1) {
                 return Err(DataError::NotBinary {
                     path: npz_l.clone(),
                     array: name.to_string(),
-                    index: vec![u(k)],
+                    index: unravel(k, &self.expected_shape(name)),
                     value: v[k] as f64,
                 });
             }
         }
         self.check_episodes(&npz_l, &card_l)?;
+        if let Some(d) = &self.discrete {
+            self.check_discrete(d, &npz_l)?;
+        }
         c.check_returns(&self.episode_returns().stats(), &card_l)
+    }
+
+    /// Actions are available indices; every agent has an available action at
+    /// every step; only an episode that ends in a terminal is won.
+    fn check_discrete(&self, d: &Discrete, npz_l: &str) -> Result<(), DataError> {
+        let bad = |array: &str, msg: String| DataError::ArrayValue {
+            path: npz_l.to_string(),
+            array: array.to_string(),
+            msg,
+        };
+        let k = self.card.action_space.n_discrete().unwrap_or(0);
+        let n = self.n_agents();
+        for (row, &a) in self.actions.iter().enumerate() {
+            let (t, i) = (row / n, row % n);
+            if !(a >= 0.0 && a.fract() == 0.0 && (a as usize) < k) {
+                return Err(bad(
+                    "actions",
+                    format!("[{t}][{i}] is {a}, expected an action index in 0..{k}"),
+                ));
+            }
+            if d.avail_actions[row * k + a as usize] == 0 {
+                return Err(bad(
+                    "actions",
+                    format!("[{t}][{i}] is {a}, which avail_actions[{t}][{i}] marks unavailable"),
+                ));
+            }
+        }
+        for (name, v) in [
+            ("avail_actions", &d.avail_actions),
+            ("next_avail_actions", &d.next_avail_actions),
+        ] {
+            if let Some(row) = v.chunks_exact(k.max(1)).position(|r| r.iter().all(|&x| x == 0)) {
+                return Err(bad(
+                    name,
+                    format!(
+                        "[{}][{}] has no available action, expected at least one (the no-op of a dead unit)",
+                        row / n,
+                        row % n
+                    ),
+                ));
+            }
+        }
+        let won = d.battle_won.as_deref().unwrap_or(&[]);
+        for (e, r) in self.episodes().iter().enumerate().take(won.len()) {
+            if won[e] != 0 && self.terminals[r.end - 1] == 0 {
+                return Err(bad(
+                    "battle_won",
+                    format!(
+                        "[{e}] is 1, but episode {e} (transitions {}..{}) ends in a truncation, not a terminal",
+                        r.start, r.end
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 
     fn check_padding(&self, name: &str, v: &[f32], label: &str) -> Result<(), DataError> {
@@ -440,14 +559,22 @@ impl Dataset {
                 ("state", self.state.as_deref()),
                 ("next_state", self.next_state.as_deref()),
             ];
+            let d = self.discrete.as_ref();
             for name in ARRAYS {
                 let shape = self.expected_shape(name);
-                if let Some((_, Some(v))) = floats.iter().find(|(n, _)| *n == name) {
-                    w.add_f32(name, &shape, v)?;
-                } else if name == "terminals" {
-                    w.add_u8(name, &shape, &self.terminals)?;
-                } else if name == "truncations" {
-                    w.add_u8(name, &shape, &self.truncations)?;
+                match (name, floats.iter().find(|(n, _)| *n == name)) {
+                    ("actions", _) if d.is_some() => w.add_i64_from_f32(name, &shape, &self.actions)?,
+                    (_, Some((_, Some(v)))) => w.add_f32(name, &shape, v)?,
+                    ("terminals", _) => w.add_u8(name, &shape, &self.terminals)?,
+                    ("truncations", _) => w.add_u8(name, &shape, &self.truncations)?,
+                    ("avail_actions", _) if d.is_some() => w.add_u8(name, &shape, &d.unwrap().avail_actions)?,
+                    ("next_avail_actions", _) if d.is_some() => {
+                        w.add_u8(name, &shape, &d.unwrap().next_avail_actions)?
+                    }
+                    ("battle_won", _) if d.is_some_and(|d| d.battle_won.is_some()) => {
+                        w.add_u8(name, &shape, d.and_then(|d| d.battle_won.as_deref()).unwrap_or(&[]))?
+                    }
+                    _ => {}
                 }
             }
             w.finish()
@@ -497,10 +624,17 @@ impl Dataset {
             });
         }
         let mut infos: Vec<(&str, ArrayInfo)> = Vec::new();
+        let discrete = card.action_space.n_discrete().is_some();
         for name in ARRAYS {
             if let Some(info) = z.info(name)? {
                 let (want, label) = if U8_ARRAYS.contains(&name) {
                     (Elem::U8, "uint8 ('|u1')")
+                } else if name == "actions" && discrete {
+                    // int32 is read too (a user's arrays); macca writes int64.
+                    (
+                        if info.elem == Elem::I32 { Elem::I32 } else { Elem::I64 },
+                        "int64 ('<i8') action indices",
+                    )
                 } else {
                     (Elem::F32, "float32 ('<f4')")
                 };
@@ -532,10 +666,25 @@ impl Dataset {
             has("individual_rewards"),
             has("state"),
             has("next_state"),
+            DISCRETE_ARRAYS.iter().any(|n| has(n)),
+            has("battle_won"),
         )?;
+        if discrete {
+            if let Some(m) = DISCRETE_ARRAYS[..2].iter().find(|n| !has(n)) {
+                return Err(DataError::MissingArray {
+                    path: npz_l,
+                    array: m.to_string(),
+                    why: format!("required by {card_l}'s discrete action space"),
+                });
+            }
+        }
         // Every array agrees on T but the card does not: the card is wrong.
-        let firsts: Vec<u64> = infos.iter().filter_map(|(_, i)| i.shape.first().copied()).collect();
-        if firsts.len() == infos.len() && firsts.windows(2).all(|w| w[0] == w[1]) && firsts[0] != u(card.transitions) {
+        let firsts: Vec<u64> = infos
+            .iter()
+            .filter(|(n, _)| *n != "battle_won")
+            .filter_map(|(_, i)| i.shape.first().copied())
+            .collect();
+        if !firsts.is_empty() && firsts.windows(2).all(|w| w[0] == w[1]) && firsts[0] != u(card.transitions) {
             return Err(DataError::field(
                 &card_l,
                 "transitions",
@@ -567,6 +716,17 @@ impl Dataset {
         let next_state = f32s("next_state")?;
         let terminals = z.read_u8("terminals")?.map(|(_, v)| v).unwrap_or_default();
         let truncations = z.read_u8("truncations")?.map(|(_, v)| v).unwrap_or_default();
+        let discrete = if discrete {
+            let mut u8s =
+                |name: &str| -> Result<Vec<u8>, DataError> { Ok(z.read_u8(name)?.map(|(_, v)| v).unwrap_or_default()) };
+            Some(Discrete {
+                avail_actions: u8s("avail_actions")?,
+                next_avail_actions: u8s("next_avail_actions")?,
+                battle_won: z.read_u8("battle_won")?.map(|(_, v)| v),
+            })
+        } else {
+            None
+        };
         let ds = Dataset {
             card,
             obs,
@@ -578,6 +738,7 @@ impl Dataset {
             truncations,
             state,
             next_state,
+            discrete,
         };
         ds.validate_in(dir)?;
         Ok(ds)
@@ -594,7 +755,10 @@ fn expected_shape(card: &Card, name: &str) -> Vec<u64> {
     );
     match name {
         "obs" | "next_obs" => vec![t, n, o],
+        "actions" if card.action_space.n_discrete().is_some() => vec![t, n],
         "actions" => vec![t, n, a],
+        "avail_actions" | "next_avail_actions" => vec![t, n, u(card.action_space.n_discrete().unwrap_or(0))],
+        "battle_won" => vec![u(card.episodes)],
         "individual_rewards" => vec![t, n],
         "state" | "next_state" => vec![t, u(card.state_dim.unwrap_or(0))],
         _ => vec![t],
@@ -609,12 +773,37 @@ fn presence_rules(
     individual: bool,
     state: bool,
     next_state: bool,
+    discrete: bool,
+    battle_won: bool,
 ) -> Result<(), DataError> {
     let missing = |array: &str, why: String| DataError::MissingArray {
         path: npz_l.to_string(),
         array: array.to_string(),
         why,
     };
+    let is_discrete = card.action_space.n_discrete().is_some();
+    if is_discrete && !discrete {
+        return Err(missing(
+            "avail_actions",
+            format!("required (with next_avail_actions) by {card_l}'s discrete action space"),
+        ));
+    }
+    if discrete && !is_discrete {
+        return Err(DataError::ArrayValue {
+            path: npz_l.to_string(),
+            array: "avail_actions".into(),
+            msg: format!(
+                "unexpected: avail_actions, next_avail_actions and battle_won belong to discrete datasets, and \
+                 {card_l}'s action space is continuous"
+            ),
+        });
+    }
+    if !battle_won && card.metric == Metric::WinRate {
+        return Err(missing(
+            "battle_won",
+            format!("required by {card_l}'s metric \"win_rate\""),
+        ));
+    }
     if !individual && card.metric.needs_individual() {
         return Err(missing(
             "individual_rewards",

@@ -109,6 +109,10 @@ pub enum DataError {
         agent: usize,
         size: usize,
     },
+    /// A value the format forbids (an unavailable action, a won episode that
+    /// timed out, ...).
+    #[error("{path}: array '{array}': {msg}")]
+    ArrayValue { path: String, array: String, msg: String },
     /// Episode boundaries that break the format's rules.
     #[error("{path}: {msg}")]
     Episodes { path: String, msg: String },

@@ -23,9 +23,25 @@
 //! Without `state`, the joint state is the concatenation of the agents'
 //! true-size observations ([`Dataset::joint_state`]).
 //!
+//! ## Version 2: discrete, episodic data (the SMAC maps)
+//!
+//! The card's `action_space` is `{"kind": "discrete", "dim": 1, "low": 0,
+//! "high": n - 1, "n": n}` and its `version` 2; `actions` are int64 action
+//! indices `[T, N]` (int32 is read too), and three arrays join ([`Discrete`]):
+//!
+//! | array | dtype | shape | |
+//! |---|---|---|---|
+//! | `avail_actions`, `next_avail_actions` | uint8 | `[T, N, n]` | required; 0 or 1 |
+//! | `battle_won` | uint8 | `[episodes]` | required by the metric `win_rate` |
+//!
+//! Every action was available in its step; every agent has an available
+//! action at every step; only an episode that ends in a terminal is won. On
+//! a `smac:MAP` card the sizes are the map's ([`smac`] collects them; [`cfcql`]
+//! reads and writes the CFCQL/MACCA `.h5` layout).
+//!
 //! Strict rules, checked by [`Dataset::validate`] and [`Dataset::load`]:
 //! - every value finite; padding beyond an agent's observation size exactly 0;
-//! - no array other than the nine above (a misspelt optional array is an error,
+//! - no array other than those above (a misspelt optional array is an error,
 //!   not silently absent);
 //! - the last transition ends an episode; no episode longer than the card's
 //!   `episode_length`; the card's `episodes` equals the number of episode ends;
@@ -48,6 +64,7 @@
 //! This crate has no neural-network dependency.
 
 pub mod card;
+pub mod cfcql;
 pub mod collect;
 pub mod dataset;
 pub mod error;
@@ -55,14 +72,16 @@ pub mod npy;
 pub mod omar;
 pub mod rundir;
 pub mod settings;
+pub mod smac;
 pub mod stats;
 pub mod store;
 
 pub use card::{
     ActionSpace, Card, Metric, ReferenceScores, ReturnStats, Returns, Tier, TrueParents, FORMAT_NAME, FORMAT_VERSION,
+    FORMAT_VERSION_DISCRETE,
 };
 pub use collect::{card_for, collect, CollectMeta};
-pub use dataset::{joint_state, joint_state_into, Arrays, Dataset};
+pub use dataset::{joint_state, joint_state_into, Arrays, Dataset, Discrete};
 pub use error::DataError;
 pub use macca_envs::{EnvId, ErrorKind};
 pub use omar::{export_omar, import_omar, ImportOptions};

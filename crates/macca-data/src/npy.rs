@@ -26,7 +26,10 @@ pub enum Elem {
     F64,
     U8,
     Bool,
-    /// Anything else (integers wider than a byte, complex, strings, records, objects).
+    /// Signed integers of 8 and 4 bytes (action indices).
+    I64,
+    I32,
+    /// Anything else (other integers, complex, strings, records, objects).
     Other,
 }
 
@@ -64,6 +67,8 @@ impl ArrayInfo {
             Elem::F64 => "float64",
             Elem::U8 => "uint8",
             Elem::Bool => "bool",
+            Elem::I64 => "int64",
+            Elem::I32 => "int32",
             Elem::Other => return format!("'{}'", self.descr.trim_matches('\'')),
         };
         format!("{name} ('{}')", self.descr.trim_matches('\''))
@@ -72,7 +77,8 @@ impl ArrayInfo {
     fn item_size(&self) -> u64 {
         match self.elem {
             Elem::F32 => 4,
-            Elem::F64 => 8,
+            Elem::F64 | Elem::I64 => 8,
+            Elem::I32 => 4,
             Elem::U8 | Elem::Bool => 1,
             Elem::Other => 0,
         }
@@ -120,6 +126,8 @@ fn classify(ts: &TypeStr) -> (Elem, bool) {
         (TypeChar::Float, 8) => Elem::F64,
         (TypeChar::Uint, 1) => Elem::U8,
         (TypeChar::Bool, 1) => Elem::Bool,
+        (TypeChar::Int, 8) => Elem::I64,
+        (TypeChar::Int, 4) => Elem::I32,
         _ => Elem::Other,
     };
     (elem, big)
@@ -141,7 +149,7 @@ fn check_readable(info: &ArrayInfo, stored: Option<u64>, label: &str, array: &st
         return Err(DataError::Dtype {
             path: label.to_string(),
             array: array.to_string(),
-            expected: "float32, float64, uint8 or bool".into(),
+            expected: "float32, float64, uint8, bool, int64 or int32".into(),
             got: info.dtype_name(),
         });
     }
@@ -216,6 +224,23 @@ fn body_f32(r: &mut dyn Read, info: &ArrayInfo) -> io::Result<Vec<f32>> {
             }) as f32
         }),
         Elem::U8 | Elem::Bool => read_chunked(r, n, 1, |c| c[0] as f32),
+        // Action indices: exact in float32 below 2^24 (the validation bounds them).
+        Elem::I64 => read_chunked(r, n, 8, |c| {
+            let b = [c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]];
+            (if big {
+                i64::from_be_bytes(b)
+            } else {
+                i64::from_le_bytes(b)
+            }) as f32
+        }),
+        Elem::I32 => read_chunked(r, n, 4, |c| {
+            let b = [c[0], c[1], c[2], c[3]];
+            (if big {
+                i32::from_be_bytes(b)
+            } else {
+                i32::from_le_bytes(b)
+            }) as f32
+        }),
         Elem::Other => Err(io::Error::new(io::ErrorKind::InvalidData, "unsupported dtype")),
     }
 }
@@ -385,6 +410,27 @@ impl NpzWriter {
         let label = self.label.clone();
         write_header(&mut self.zip, "<f4", shape)
             .and_then(|_| write_f32_body(&mut self.zip, data))
+            .map_err(|e| DataError::write(format!("{label}: array '{name}'"), e))
+    }
+
+    /// Adds an int64 array (little-endian `'<i8'`) of whole numbers held as
+    /// float32 (action indices).
+    pub fn add_i64_from_f32(&mut self, name: &str, shape: &[u64], data: &[f32]) -> Result<(), DataError> {
+        check_len(&self.label, name, shape, data.len())?;
+        self.start(name, data.len() as u64 * 8)?;
+        let label = self.label.clone();
+        write_header(&mut self.zip, "<i8", shape)
+            .and_then(|_| {
+                let mut buf = Vec::with_capacity(CHUNK);
+                for chunk in data.chunks(CHUNK / 8) {
+                    buf.clear();
+                    for v in chunk {
+                        buf.extend_from_slice(&(*v as i64).to_le_bytes());
+                    }
+                    self.zip.write_all(&buf)?;
+                }
+                Ok(())
+            })
             .map_err(|e| DataError::write(format!("{label}: array '{name}'"), e))
     }
 

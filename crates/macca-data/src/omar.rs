@@ -76,6 +76,12 @@ fn rebuilt_truncations(terminals: &[u8], len: usize) -> Vec<u8> {
 /// `out`. An existing non-empty `out` is an error unless `overwrite`.
 pub fn export_omar(ds: &Dataset, out: &Path, overwrite: bool) -> Result<(), DataError> {
     ds.validate()?;
+    if ds.discrete.is_some() {
+        return Err(DataError::Invalid(format!(
+            "--format omar: OMAR's layout holds continuous actions, and this {} dataset's are discrete",
+            ds.card.env
+        )));
+    }
     let (t, n, o, a) = (ds.len(), ds.n_agents(), ds.obs_width(), ds.action_dim());
     let dims = ds.obs_dims().to_vec();
     let label = |f: &str| out.join(f).display().to_string();
@@ -527,6 +533,7 @@ pub fn import_omar(dir: &Path, opts: &ImportOptions) -> Result<Dataset, DataErro
                     dim: info.action_dim,
                     low: info.action_low as f64,
                     high: info.action_high as f64,
+                    n: None,
                 },
             )
         }
@@ -540,6 +547,7 @@ pub fn import_omar(dir: &Path, opts: &ImportOptions) -> Result<Dataset, DataErro
                 dim: a,
                 low: -1.0,
                 high: 1.0,
+                n: None,
             },
         ),
     };
@@ -593,6 +601,7 @@ pub fn import_omar(dir: &Path, opts: &ImportOptions) -> Result<Dataset, DataErro
             truncations,
             state,
             next_state,
+            discrete: None,
         },
     );
     ds.validate()?;

@@ -49,7 +49,9 @@ impl EpisodeReturns {
         for r in episodes {
             let team_ret: f64 = team[r.clone()].iter().map(|&v| v as f64).sum();
             let metric_ret = match (metric, individual) {
-                (Metric::Team, _) | (_, None) => team_ret,
+                // The win rate's per-episode metric comes from `battle_won`
+                // (Dataset::episode_returns); the team return stands in here.
+                (Metric::Team | Metric::WinRate, _) | (_, None) => team_ret,
                 (Metric::MeanIndividual, Some(ind)) => r
                     .clone()
                     .map(|t| {

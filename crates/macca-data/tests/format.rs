@@ -267,7 +267,13 @@ fn wrong_dtypes() {
     edit_npz(&dir, "team_reward", Some(npy_bytes("<i8", &[50], false, &[0; 400])));
     load_err(
         &dir,
-        &["array 'team_reward': expected dtype float32, float64, uint8 or bool, got '<i8'"],
+        &["array 'team_reward': expected dtype float32 ('<f4'), got int64 ('<i8')"],
+    );
+    let (_s4, dir) = saved(&ds);
+    edit_npz(&dir, "team_reward", Some(npy_bytes("<i2", &[50], false, &[0; 100])));
+    load_err(
+        &dir,
+        &["array 'team_reward': expected dtype float32, float64, uint8, bool, int64 or int32, got '<i2'"],
     );
 }
 
@@ -411,7 +417,12 @@ fn card_errors_name_the_field() {
             "field 'tier': unknown tier \"mediocre\" (expected one of: random, medium-replay, medium, expert, synthetic)",
         ),
         ("format", json!("other"), "field 'format': expected \"macca-dataset\", got \"other\""),
-        ("version", json!(2), "field 'version': expected 1 (the version this macca reads), got 2"),
+        ("version", json!(2), "field 'version': expected 1 for a continuous action space, got 2"),
+        (
+            "version",
+            json!(3),
+            "field 'version': expected 1 (the versions this macca reads: 1 continuous, 2 discrete), got 3",
+        ),
         ("n_agents", json!("three"), "field 'n_agents': invalid type: string \"three\", expected usize"),
         ("obs_dims", json!([18, 18]), "field 'obs_dims': expected 3 sizes (n_agents), got 2"),
         (
@@ -435,7 +446,9 @@ fn card_errors_name_the_field() {
             json!({"random": 3.0, "expert": 3.0}),
             "field 'reference_scores': expected different random and expert scores, got 3 for both",
         ),
-        ("action_space", json!({"kind": "discrete", "dim": 5, "low": 0, "high": 4}), "field 'action_space.kind': expected \"continuous\", got \"discrete\""),
+        ("action_space", json!({"kind": "discrete", "dim": 5, "low": 0, "high": 4}), "field 'version': expected 2 for a discrete action space, got 1"),
+        ("action_space", json!({"kind": "box", "dim": 5, "low": 0, "high": 4}), "field 'action_space.kind': expected \"continuous\" or \"discrete\", got \"box\""),
+        ("action_space", json!({"kind": "continuous", "dim": 2, "low": -1, "high": 1, "n": 3}), "field 'action_space.n': expected no 'n' for a continuous action space"),
         ("behaviour_policy", serde_json::Value::Null, "field 'behaviour_policy': invalid type: null, expected a string"),
         // Sizes whose products would overflow.
         (

@@ -26,6 +26,13 @@ pub struct OfflineData {
 impl OfflineData {
     pub fn new(tensors: DatasetTensors) -> Result<OfflineData, LearnError> {
         let t = tensors.len;
+        if tensors.card.action_space.n_discrete().is_some() {
+            return Err(LearnError::BadInput(format!(
+                "the dataset ({} {}) has discrete actions: the SMAC learners are not built yet (I-CQL, OMAR and \
+                 MA-ICQ here act in continuous action spaces)",
+                tensors.card.env, tensors.card.tier
+            )));
+        }
         if t < 2 {
             return Err(LearnError::BadInput(format!(
                 "the dataset has {t} transitions (need at least 2)"

@@ -311,6 +311,7 @@ fn bandit(t: usize, seed: u64) -> (Dataset, Tensor) {
             dim: a,
             low: -1.0,
             high: 1.0,
+            n: None,
         },
         state_dim: None,
         episode_length: 1,

@@ -21,7 +21,14 @@ pub fn to_dict<'py>(py: Python<'py>, ds: &Dataset) -> PyResult<Bound<'py, PyDict
     let a = ds.action_dim();
     d.set_item("obs", array(py, &ds.obs, &[t, n, o])?)?;
     d.set_item("next_obs", array(py, &ds.next_obs, &[t, n, o])?)?;
-    d.set_item("actions", array(py, &ds.actions, &[t, n, a])?)?;
+    match &ds.discrete {
+        // Action indices, as numpy's default integers.
+        Some(_) => {
+            let idx: Vec<i64> = ds.actions.iter().map(|&v| v as i64).collect();
+            d.set_item("actions", array(py, &idx, &[t, n])?)?;
+        }
+        None => d.set_item("actions", array(py, &ds.actions, &[t, n, a])?)?,
+    }
     d.set_item("team_reward", array(py, &ds.team_reward, &[t])?)?;
     if let Some(r) = &ds.individual_rewards {
         d.set_item("individual_rewards", array(py, r, &[t, n])?)?;
@@ -31,6 +38,13 @@ pub fn to_dict<'py>(py: Python<'py>, ds: &Dataset) -> PyResult<Bound<'py, PyDict
     if let (Some(s), Some(ns), Some(sd)) = (&ds.state, &ds.next_state, ds.state_dim()) {
         d.set_item("state", array(py, s, &[t, sd])?)?;
         d.set_item("next_state", array(py, ns, &[t, sd])?)?;
+    }
+    if let (Some(x), Some(k)) = (&ds.discrete, ds.card.action_space.n_discrete()) {
+        d.set_item("avail_actions", array(py, &x.avail_actions, &[t, n, k])?)?;
+        d.set_item("next_avail_actions", array(py, &x.next_avail_actions, &[t, n, k])?)?;
+        if let Some(w) = &x.battle_won {
+            d.set_item("battle_won", array(py, w, &[w.len()])?)?;
+        }
     }
     d.set_item("card", ds.card.to_json())?;
     Ok(d)
@@ -83,13 +97,65 @@ pub fn from_dict(arrays: &Bound<'_, PyDict>, card: &str) -> PyResult<Dataset> {
     let need = |name: &str, v: Option<Vec<f32>>| v.ok_or_else(|| bad(format!("{name}: missing (required)")));
     let obs = need("obs", take(arrays, "obs", &[t, n, o], "float32")?)?;
     let next_obs = need("next_obs", take(arrays, "next_obs", &[t, n, o], "float32")?)?;
-    let actions = need("actions", take(arrays, "actions", &[t, n, a], "float32")?)?;
+    let k = card.action_space.n_discrete();
+    // Discrete actions come as float32 [T, N] indices (the Python layer converts).
+    let actions = match k {
+        Some(_) => need("actions", take(arrays, "actions", &[t, n], "float32")?)?,
+        None => need("actions", take(arrays, "actions", &[t, n, a], "float32")?)?,
+    };
     let individual_rewards = take(arrays, "individual_rewards", &[t, n], "float32")?;
     let terminals: Vec<u8> = take(arrays, "terminals", &[t], "uint8")?.unwrap_or_default();
     let truncations: Vec<u8> = take(arrays, "truncations", &[t], "uint8")?.unwrap_or_default();
     let sd = card.state_dim.unwrap_or(0);
     let state = take(arrays, "state", &[t, sd], "float32")?;
     let next_state = take(arrays, "next_state", &[t, sd], "float32")?;
+    let discrete = match k {
+        Some(k) => {
+            let need8 = |name: &str, v: Option<Vec<u8>>| {
+                v.ok_or_else(|| {
+                    bad(format!(
+                        "{name}: missing (required by the card's discrete action space)"
+                    ))
+                })
+            };
+            let avail = need8("avail_actions", take(arrays, "avail_actions", &[t, n, k], "uint8")?)?;
+            let next = need8(
+                "next_avail_actions",
+                take(arrays, "next_avail_actions", &[t, n, k], "uint8")?,
+            )?;
+            let won: Option<Vec<u8>> = match arrays.get_item("battle_won")? {
+                Some(v) if !v.is_none() => {
+                    let a: PyReadonlyArrayDyn<'_, u8> = v
+                        .extract()
+                        .map_err(|_| bad("battle_won: expected a numpy array of dtype uint8"))?;
+                    if a.ndim() != 1 {
+                        return Err(bad(format!(
+                            "battle_won: expected shape [episodes], got {:?}",
+                            a.shape()
+                        )));
+                    }
+                    Some(a.to_vec().map_err(|_| bad("battle_won: not readable"))?)
+                }
+                _ => None,
+            };
+            Some(macca_data::Discrete {
+                avail_actions: avail,
+                next_avail_actions: next,
+                battle_won: won,
+            })
+        }
+        None => {
+            if let Some(x) = macca_data::dataset::DISCRETE_ARRAYS
+                .iter()
+                .find(|x| arrays.contains(**x).unwrap_or(false))
+            {
+                return Err(bad(format!(
+                    "{x}: only for discrete datasets (the card's action space is continuous)"
+                )));
+            }
+            None
+        }
+    };
     for k in arrays.keys() {
         let k: String = k.extract()?;
         if !macca_data::dataset::ARRAYS.contains(&k.as_str()) {
@@ -111,6 +177,7 @@ pub fn from_dict(arrays: &Bound<'_, PyDict>, card: &str) -> PyResult<Dataset> {
             truncations,
             state,
             next_state,
+            discrete,
         },
     );
     ds.validate().py()?;
@@ -169,7 +236,7 @@ impl macca_behaviour::Progress for Collecting {
 /// `macca collect`: a dataset tier collected with the shipped behaviour
 /// policies (or those in `policies`); written to `out` when given.
 #[pyfunction]
-#[pyo3(signature = (env, tier, transitions, seed = 0, noise = 0.1, threads = 2, policies = None, out = None, overwrite = false, progress = None))]
+#[pyo3(signature = (env, tier, transitions, seed = 0, noise = 0.1, threads = 2, policies = None, out = None, overwrite = false, progress = None, episodes = None))]
 pub fn collect<'py>(
     py: Python<'py>,
     env: &str,
@@ -182,6 +249,7 @@ pub fn collect<'py>(
     out: Option<PathBuf>,
     overwrite: bool,
     progress: Option<PyObject>,
+    episodes: Option<usize>,
 ) -> PyResult<Bound<'py, PyDict>> {
     if let Some(o) = &out {
         if o.exists() && !overwrite && std::fs::read_dir(o).map(|mut d| d.next().is_some()).unwrap_or(true) {
@@ -195,7 +263,16 @@ pub fn collect<'py>(
         callback: progress,
         error: None,
     };
+    let smac = env.starts_with("smac:");
+    if episodes.is_some() && !smac {
+        return Err(bad(format!(
+            "episodes: only for the SMAC maps (smac:MAP); {env} takes transitions"
+        )));
+    }
     let ds = py.allow_threads(|| {
+        if smac {
+            return macca_behaviour::tiers::collect_smac(env, tier, episodes.unwrap_or(5000), seed, threads);
+        }
         macca_behaviour::tiers::collect_dataset(
             env,
             tier,

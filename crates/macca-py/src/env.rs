@@ -151,9 +151,9 @@ impl VecEnv {
 
     /// The joint state of the observations to act on, `[E, state_dim]`.
     fn state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-        let env = self.env();
-        let s = env.spec();
-        array(py, env.state(), &[s.n_envs, s.state_dim])
+        let mut env = self.env();
+        let shape = [env.spec().n_envs, env.spec().state_dim];
+        array(py, env.state(), &shape)
     }
 
     /// `[E, N, n_actions]` bool (SMAC maps; None in the particle scenarios,

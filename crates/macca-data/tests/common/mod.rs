@@ -97,6 +97,7 @@ pub fn synthetic() -> Dataset {
             dim: a,
             low: -1.0,
             high: 1.0,
+            n: None,
         },
         state_dim: Some(s),
         episode_length: 3,
@@ -132,6 +133,7 @@ pub fn synthetic() -> Dataset {
             truncations: vec![0, 0, 1, 0, 0, 0, 1],
             state: Some(state),
             next_state: Some(next_state),
+            discrete: None,
         },
     )
 }

@@ -1,0 +1,227 @@
+//! Format version 2 (discrete, episodic data of the SMAC maps): collection of
+//! the Random tier, exact round trips, numpy's dtypes, and the one-line errors
+//! of the rules the version adds.
+
+mod common;
+
+use common::*;
+use macca_data::npy::{Elem, NpzReader};
+use macca_data::smac::collect_random;
+use macca_data::{Dataset, Metric};
+use macca_envs::smac::SmacMap;
+
+fn map(id: &str) -> SmacMap {
+    SmacMap::parse(id).unwrap()
+}
+
+fn err_of(ds: &Dataset) -> String {
+    let msg = ds.validate().expect_err("expected validation to fail").to_string();
+    assert!(!msg.contains('\n'), "{msg}");
+    msg
+}
+
+#[test]
+fn random_tier_collects_valid_episodes_whatever_the_threads() {
+    let a = collect_random(map("smac:3m"), 30, 4, 1).unwrap();
+    let b = collect_random(map("smac:3m"), 30, 4, 2).unwrap();
+    assert_eq!(a, b, "the thread count changes nothing");
+    let c = &a.card;
+    assert_eq!((c.env.as_str(), c.version, c.episodes), ("smac:3m", 2, 30));
+    assert_eq!(c.metric, Metric::WinRate);
+    assert_eq!(c.action_space.n_discrete(), Some(9));
+    let d = a.discrete.as_ref().unwrap();
+    let won = d.battle_won.as_ref().unwrap();
+    assert_eq!(won.len(), 30);
+    assert_eq!(d.avail_actions.len(), c.transitions * 3 * 9);
+    let rate = won.iter().map(|&w| w as f64).sum::<f64>() / 30.0;
+    assert!((c.returns.metric.mean - rate).abs() < 1e-12);
+    // Every episode ends once, in a terminal or a truncation at the limit.
+    for r in a.episodes() {
+        assert!(r.len() <= c.episode_length);
+    }
+    // The next step's observations and availability are the following row's within an episode.
+    let (n, o, k) = (3, c.obs_width(), 9);
+    for t in 0..c.transitions - 1 {
+        if !a.is_episode_end(t) {
+            assert_eq!(
+                a.next_obs[t * n * o..(t + 1) * n * o],
+                a.obs[(t + 1) * n * o..(t + 2) * n * o]
+            );
+            assert_eq!(
+                d.next_avail_actions[t * n * k..(t + 1) * n * k],
+                d.avail_actions[(t + 1) * n * k..(t + 2) * n * k]
+            );
+        }
+    }
+    assert!(a.individual_rewards.is_some() && a.state.is_some());
+    let other = collect_random(map("smac:3m"), 30, 5, 1).unwrap();
+    assert_ne!(other.actions, a.actions, "another seed, other battles");
+}
+
+#[test]
+fn version_2_round_trips_with_integer_actions() {
+    let ds = collect_random(map("smac:2s3z"), 6, 1, 2).unwrap();
+    let s = Scratch::new("v2");
+    let dir = s.path("ds");
+    ds.save(&dir, false).unwrap();
+    let back = Dataset::load(&dir).unwrap();
+    assert_eq!(back, ds);
+    let mut z = NpzReader::open(&dir.join("data.npz"), "data.npz").unwrap();
+    let t = ds.len() as u64;
+    let info = z.info("actions").unwrap().unwrap();
+    assert_eq!((info.elem, info.shape.clone()), (Elem::I64, vec![t, 5]));
+    let info = z.info("avail_actions").unwrap().unwrap();
+    assert_eq!(
+        (info.elem, info.shape.clone()),
+        (Elem::U8, vec![t, 5, ds.card.action_space.n.unwrap() as u64])
+    );
+    assert_eq!(z.info("battle_won").unwrap().unwrap().shape, vec![6]);
+    let card: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("card.json")).unwrap()).unwrap();
+    assert_eq!(card["version"], 2);
+    assert_eq!(card["action_space"]["kind"], "discrete");
+    assert_eq!(card["metric"], "win_rate");
+}
+
+#[test]
+fn the_rules_of_version_2_name_the_array_and_the_value() {
+    let ds = collect_random(map("smac:3m"), 8, 2, 1).unwrap();
+    let k = 9;
+    // An action that was not available in its step.
+    let mut bad = ds.clone();
+    let d = bad.discrete.as_ref().unwrap();
+    let (row, a) = (0..bad.actions.len())
+        .flat_map(|r| (0..k).map(move |a| (r, a)))
+        .find(|&(r, a)| d.avail_actions[r * k + a] == 0)
+        .expect("some action is unavailable");
+    bad.actions[row] = a as f32;
+    let msg = err_of(&bad);
+    assert!(
+        msg.contains(&format!(
+            "array 'actions': [{}][{}] is {a}, which avail_actions",
+            row / 3,
+            row % 3
+        )),
+        "{msg}"
+    );
+    // An index out of range, and a fraction.
+    let mut bad = ds.clone();
+    bad.actions[4] = 9.0;
+    assert!(err_of(&bad).contains("[1][1] is 9, expected an action index in 0..9"));
+    bad.actions[4] = 0.5;
+    assert!(err_of(&bad).contains("is 0.5, expected an action index"));
+    // A row with no available action.
+    let mut bad = ds.clone();
+    bad.discrete.as_mut().unwrap().next_avail_actions[..k].fill(0);
+    assert!(err_of(&bad).contains("next_avail_actions': [0][0] has no available action"));
+    // A win recorded for an episode that did not end in a terminal.
+    let mut bad = ds.clone();
+    let eps = bad.episodes();
+    let e = eps.len() - 1;
+    let end = eps[e].end - 1;
+    bad.terminals[end] = 0;
+    bad.truncations[end] = 1;
+    bad.discrete.as_mut().unwrap().battle_won.as_mut().unwrap()[e] = 1;
+    bad.refresh_card();
+    assert!(err_of(&bad).contains(&format!("array 'battle_won': [{e}] is 1, but episode {e}")));
+    // Discrete arrays missing, or a card of another version.
+    let mut bad = ds.clone();
+    bad.discrete = None;
+    assert!(err_of(&bad).contains("array 'avail_actions' is missing"));
+    let mut bad = ds.clone();
+    bad.card.version = 1;
+    assert!(err_of(&bad).contains("field 'version': expected 2 for a discrete action space, got 1"));
+    let mut bad = ds.clone();
+    bad.card.metric = Metric::MeanIndividual;
+    assert!(err_of(&bad).contains("field 'metric': expected \"win_rate\" for smac:3m"));
+    let mut bad = ds.clone();
+    bad.discrete.as_mut().unwrap().battle_won = None;
+    assert!(err_of(&bad).contains("array 'battle_won' is missing (required by card.json's metric \"win_rate\")"));
+    let mut bad = ds.clone();
+    bad.card.state_dim = Some(3);
+    assert!(err_of(&bad).contains("field 'state_dim'"));
+    // The particle datasets keep version 1 and refuse the discrete arrays.
+    let mut cont = cn(2, 2, 0);
+    cont.discrete = ds.discrete.clone();
+    assert!(err_of(&cont).contains("unexpected: avail_actions"));
+}
+
+#[test]
+fn a_float_action_array_in_a_version_2_file_is_a_dtype_error() {
+    let ds = collect_random(map("smac:3m"), 3, 0, 1).unwrap();
+    let s = Scratch::new("v2dtype");
+    let dir = s.path("ds");
+    ds.save(&dir, false).unwrap();
+    // Rewrite data.npz with float32 actions of the same shape.
+    let mut z = NpzReader::open(&dir.join("data.npz"), "x").unwrap();
+    let names = z.array_names();
+    let mut w = macca_data::npy::NpzWriter::create(&s.path("data.npz"), "x").unwrap();
+    for name in names {
+        let info = z.info(&name).unwrap().unwrap();
+        if info.elem == Elem::U8 {
+            let (_, v) = z.read_u8(&name).unwrap().unwrap();
+            w.add_u8(&name, &info.shape, &v).unwrap();
+        } else {
+            let (_, v) = z.read_f32(&name).unwrap().unwrap();
+            w.add_f32(&name, &info.shape, &v).unwrap();
+        }
+    }
+    w.finish().unwrap();
+    std::fs::rename(s.path("data.npz"), dir.join("data.npz")).unwrap();
+    let msg = Dataset::load(&dir).unwrap_err().to_string();
+    assert!(
+        msg.contains("array 'actions': expected dtype int64 ('<i8') action indices, got float32"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn the_cfcql_layout_round_trips_what_it_holds() {
+    use macca_data::cfcql::{export_cfcql, import_cfcql, CfcqlImport};
+    let ds = collect_random(map("smac:3m"), 12, 3, 2).unwrap();
+    let s = Scratch::new("cfcql");
+    let h5 = s.path("3m_random.h5");
+    export_cfcql(&ds, &h5, false).unwrap();
+    assert!(export_cfcql(&ds, &h5, false)
+        .unwrap_err()
+        .to_string()
+        .contains("already exists"));
+    let back = import_cfcql(&h5, &CfcqlImport::default()).unwrap();
+    let c = &back.card;
+    assert_eq!(
+        (c.env.as_str(), c.tier, c.episodes, c.transitions),
+        ("smac:3m", ds.card.tier, 12, ds.len())
+    );
+    assert_eq!(c.metric, Metric::Team, "the layout keeps no outcomes");
+    // Everything the layout holds comes back exactly.
+    assert_eq!(back.obs, ds.obs);
+    assert_eq!(back.next_obs, ds.next_obs);
+    assert_eq!(back.actions, ds.actions);
+    assert_eq!(back.team_reward, ds.team_reward);
+    assert_eq!(back.state, ds.state);
+    assert_eq!(back.next_state, ds.next_state);
+    let (d0, d1) = (ds.discrete.as_ref().unwrap(), back.discrete.as_ref().unwrap());
+    assert_eq!(d1.avail_actions, d0.avail_actions);
+    assert_eq!(d1.next_avail_actions, d0.next_avail_actions);
+    assert!(d1.battle_won.is_none() && back.individual_rewards.is_none());
+    // Episode ends: a timeout at the limit is a truncation, any other end a terminal.
+    for r in ds.episodes() {
+        let last = r.end - 1;
+        assert_eq!(back.truncations[last], u8::from(r.len() == c.episode_length));
+        assert_eq!(back.terminals[last] + back.truncations[last], 1);
+    }
+    // A continuous dataset is refused; so is a file that is not HDF5.
+    let e = export_cfcql(&cn(2, 2, 0), &s.path("cn.h5"), false)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("the CFCQL layout holds discrete actions"), "{e}");
+    std::fs::write(s.path("junk_expert.h5"), b"not hdf5").unwrap();
+    let e = import_cfcql(&s.path("junk_expert.h5"), &CfcqlImport::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("not an HDF5 file") && !e.contains('\n'), "{e}");
+    let e = import_cfcql(&s.path("nothing.h5"), &CfcqlImport::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("missing"), "{e}");
+}
