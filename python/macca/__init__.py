@@ -254,20 +254,8 @@ def make(
 # --------------------------------------------------------------------------
 # Datasets
 
-_ARRAYS = (
-    "obs",
-    "next_obs",
-    "actions",
-    "team_reward",
-    "individual_rewards",
-    "terminals",
-    "truncations",
-    "state",
-    "next_state",
-    "avail_actions",
-    "next_avail_actions",
-    "battle_won",
-)
+#: The arrays of the format, in the order macca writes them.
+_ARRAYS = tuple(_macca.ARRAYS)
 
 
 @dataclasses.dataclass

@@ -9,6 +9,7 @@ import numpy.typing as npt
 
 __version__: str
 LIBTORCH_VERSION: str
+ARRAYS: List[str]
 
 _Path = Union[str, PathLike[str]]
 F32 = npt.NDArray[np.float32]

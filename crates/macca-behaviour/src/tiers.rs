@@ -379,6 +379,19 @@ pub fn replay_dataset(
     ))
 }
 
+/// One of the behaviour tiers (random, medium-replay, medium, expert).
+fn behaviour_tier(tier: &str) -> Result<Tier, BehaviourError> {
+    Tier::parse(tier)
+        .ok()
+        .filter(|t| Tier::BEHAVIOUR.contains(t))
+        .ok_or_else(|| {
+            BehaviourError::BadInput(format!(
+                "--tier: unknown tier '{tier}' (expected {})",
+                Tier::list(&Tier::BEHAVIOUR)
+            ))
+        })
+}
+
 /// The SMAC maps' tiers (`env` is `smac:MAP`): `episodes` whole episodes.
 /// Random is uniform over the available actions; Medium, Expert and
 /// Medium-Replay need the QMIX behaviour policies, which are not built yet.
@@ -390,15 +403,7 @@ pub fn collect_smac(
     threads: usize,
 ) -> Result<Dataset, BehaviourError> {
     let map = macca_envs::smac::SmacMap::parse(env)?;
-    let tier = Tier::parse(tier)
-        .ok()
-        .filter(|t| Tier::BEHAVIOUR.contains(t))
-        .ok_or_else(|| {
-            BehaviourError::BadInput(format!(
-                "--tier: unknown tier '{tier}' (expected {})",
-                Tier::list(&Tier::BEHAVIOUR)
-            ))
-        })?;
+    let tier = behaviour_tier(tier)?;
     if tier != Tier::Random {
         return Err(BehaviourError::BadInput(format!(
             "--tier {tier} on {}: needs the QMIX behaviour policies of the SMAC maps, which this macca does not \
@@ -425,15 +430,7 @@ pub fn collect_dataset(
     progress: &mut dyn Progress,
 ) -> Result<Dataset, BehaviourError> {
     let env = EnvId::parse(env)?;
-    let tier = Tier::parse(tier)
-        .ok()
-        .filter(|t| Tier::BEHAVIOUR.contains(t))
-        .ok_or_else(|| {
-            BehaviourError::BadInput(format!(
-                "--tier: unknown tier '{tier}' (expected {})",
-                Tier::list(&Tier::BEHAVIOUR)
-            ))
-        })?;
+    let tier = behaviour_tier(tier)?;
     if tier == Tier::MediumReplay && env != env.base() {
         return Err(BehaviourError::BadInput(format!(
             "--tier medium-replay is not available for {env} (the training buffer holds {}'s rewards)",

@@ -20,6 +20,7 @@ mod learn;
 fn _macca(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("LIBTORCH_VERSION", "2.11.0")?;
+    m.add("ARRAYS", macca_data::dataset::ARRAYS.to_vec())?;
     m.add_class::<env::VecEnv>()?;
     m.add_function(wrap_pyfunction!(env::env_names, m)?)?;
     m.add_function(wrap_pyfunction!(data::load_dataset, m)?)?;
