@@ -192,10 +192,6 @@ class Env:
         where an episode ended; on SMAC maps ``battle_won`` and ``avail_actions``).
         """
         a = _float_array(actions, "actions")
-        if self.discrete:
-            ia = np.asarray(actions)
-            if ia.dtype.kind == "f" and not np.all(np.isfinite(ia)):
-                raise ValueError("actions: expected action indices, got a NaN or an infinity")
         obs, rew, team, term, trunc, info = self._env.step(a)
         if self.discrete:
             info["avail_actions"] = self._env.avail_actions()

@@ -82,8 +82,9 @@ impl EnvSpec {
 enum Sim {
     Mpe {
         env: Box<BatchEnv>,
-        truncs: Vec<u8>,
-        terms: Vec<u8>,
+        /// `[E]` zeros: the particle worlds never terminate (episodes end by
+        /// truncation, [`BatchEnv::dones`]).
+        no_terminals: Vec<u8>,
     },
     Smac(Box<SmacBatch>),
 }
@@ -93,7 +94,7 @@ pub struct VecEnv {
     sim: Sim,
     spec: EnvSpec,
     /// Particle scenarios: the joint state of `obs`, computed when asked for
-    /// (`stale` after a reset or step).
+    /// (`stale` after a reset or step; SMAC maps keep their own).
     state: Vec<f32>,
     stale: bool,
 }
@@ -185,8 +186,7 @@ impl VecEnv {
         let mut v = VecEnv {
             sim: Sim::Mpe {
                 env: Box::new(env),
-                truncs: vec![0; n_envs],
-                terms: vec![0; n_envs],
+                no_terminals: vec![0; n_envs],
             },
             spec,
             state: Vec::new(),
@@ -218,14 +218,10 @@ impl VecEnv {
     /// Restarts every environment; environment `b` draws from stream `b` of `seed`.
     pub fn reset(&mut self, seed: u64) {
         match &mut self.sim {
-            Sim::Mpe { env, truncs, terms } => {
-                env.reset(seed);
-                truncs.fill(0);
-                terms.fill(0);
-            }
+            Sim::Mpe { env, .. } => env.reset(seed),
             Sim::Smac(b) => b.reset(seed),
         }
-        self.stale = matches!(self.sim, Sim::Mpe { .. });
+        self.stale = true;
     }
 
     /// One step of every environment. `actions` is `[E, N, A]` numbers in the
@@ -233,13 +229,10 @@ impl VecEnv {
     /// A wrong count or a NaN is an error naming it, and nothing changes.
     pub fn step(&mut self, actions: &[f32]) -> Result<(), BehaviourError> {
         match &mut self.sim {
-            Sim::Mpe { env, truncs, .. } => {
-                env.step(actions)?;
-                truncs.copy_from_slice(env.dones());
-            }
+            Sim::Mpe { env, .. } => env.step(actions)?,
             Sim::Smac(b) => b.step_f32(actions)?,
         }
-        self.stale = matches!(self.sim, Sim::Mpe { .. });
+        self.stale = true;
         Ok(())
     }
 
@@ -282,7 +275,7 @@ impl VecEnv {
     /// (a SMAC battle won, lost or drawn; never in the particle worlds).
     pub fn terminals(&self) -> &[u8] {
         match &self.sim {
-            Sim::Mpe { terms, .. } => terms,
+            Sim::Mpe { no_terminals, .. } => no_terminals,
             Sim::Smac(b) => b.terminated(),
         }
     }
@@ -290,7 +283,7 @@ impl VecEnv {
     /// `[E]`: 1 where the last step reached the episode limit.
     pub fn truncations(&self) -> &[u8] {
         match &self.sim {
-            Sim::Mpe { truncs, .. } => truncs,
+            Sim::Mpe { env, .. } => env.dones(),
             Sim::Smac(b) => b.truncated(),
         }
     }

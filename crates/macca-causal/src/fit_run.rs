@@ -399,7 +399,7 @@ pub fn fit_run_dir(
     }
     let replacing = overwrite && out.is_dir() && !resumable(out);
     let work = if replacing { new } else { out.to_path_buf() };
-    let non_empty = out.exists() && std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(true);
+    let non_empty = macca_data::store::holds_something(out);
     if !resumable(out) && non_empty && !overwrite {
         return Err(CausalError::BadInput(format!(
             "{}: exists (pass --overwrite to replace it)",

@@ -114,17 +114,7 @@ pub fn collect_into(env: EnvId, tier: Tier, transitions: usize, seed: u64, out: 
 }
 
 pub fn collect(a: CollectArgs) -> Result<ExitCode> {
-    if a.out.exists()
-        && !a.overwrite
-        && std::fs::read_dir(&a.out)
-            .map(|mut d| d.next().is_some())
-            .unwrap_or(true)
-    {
-        return Err(bad_input(format!(
-            "{}: exists (pass --overwrite to replace it)",
-            a.out.display()
-        )));
-    }
+    crate::causal_cmd::refuse_existing(&a.out, a.overwrite)?;
     if a.env.starts_with("smac:") {
         return collect_smac(&a);
     }

@@ -140,8 +140,8 @@ pub fn check_threads(threads: usize) -> Result<()> {
     Ok(())
 }
 
-fn refuse_existing(out: &Path, overwrite: bool) -> Result<()> {
-    if out.exists() && !overwrite && std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(true) {
+pub fn refuse_existing(out: &Path, overwrite: bool) -> Result<()> {
+    if !overwrite && macca_data::store::holds_something(out) {
         return Err(bad_input(format!(
             "{}: exists (pass --overwrite to replace it)",
             out.display()

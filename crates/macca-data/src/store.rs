@@ -18,6 +18,13 @@ fn sibling(parent: &Path, name: &str, what: &str) -> PathBuf {
     parent.join(format!(".{name}.{what}-{}-{n}", std::process::id()))
 }
 
+/// Whether `path` exists and is not an empty directory (a file, an unreadable
+/// directory or one with entries): what a new output must not replace
+/// without `overwrite`.
+pub fn holds_something(path: &Path) -> bool {
+    path.exists() && std::fs::read_dir(path).map(|mut d| d.next().is_some()).unwrap_or(true)
+}
+
 /// Whether `dir` exists and holds at least one entry.
 fn non_empty(dir: &Path) -> Result<bool, DataError> {
     let mut it = std::fs::read_dir(dir).map_err(|e| DataError::io(dir.display(), e))?;

@@ -252,7 +252,7 @@ pub fn collect<'py>(
     episodes: Option<usize>,
 ) -> PyResult<Bound<'py, PyDict>> {
     if let Some(o) = &out {
-        if o.exists() && !overwrite && std::fs::read_dir(o).map(|mut d| d.next().is_some()).unwrap_or(true) {
+        if !overwrite && macca_data::store::holds_something(o) {
             return Err(bad(format!(
                 "{}: exists (pass overwrite=True to replace it)",
                 o.display()
