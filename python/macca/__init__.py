@@ -446,8 +446,9 @@ def collect(
     """``macca collect``: ``transitions`` (rounded up to whole episodes) of a
     dataset tier (random, medium-replay, medium, expert) collected in ``env``
     with the shipped behaviour policies; written to ``out`` when given. On the
-    SMAC maps (``smac:MAP``): ``episodes`` whole episodes (default 5,000; the
-    random tier only, for now), a discrete dataset (format version 2)."""
+    SMAC maps (``smac:MAP``): ``episodes`` whole episodes (default 5,000;
+    Medium-Replay: the QMIX training buffer at Medium), a discrete dataset
+    (format version 2), with the shipped QMIX policies or those in ``policies``."""
     from ._progress import counter
 
     cb = counter("collecting", "transitions") if progress is True else (progress or None)

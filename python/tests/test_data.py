@@ -139,5 +139,16 @@ def test_smac_datasets_are_discrete_and_round_trip(tmp_path):
         macca.save_dataset(dataclasses.replace(ds, actions=bad), tmp_path / "bad")
     with pytest.raises(TypeError, match="integer action indices"):
         macca.save_dataset(dataclasses.replace(ds, actions=ds.actions.astype(np.float32)), tmp_path / "bad")
-    with pytest.raises(ValueError, match="QMIX behaviour policies"):
-        macca.collect("smac:3m", "expert", episodes=2)
+    with pytest.raises(ValueError, match="cannot read behaviour record"):
+        macca.collect("smac:3m", "expert", episodes=2, policies=tmp_path / "none")
+
+
+def test_smac_expert_tier_is_the_cli_s(tmp_path):
+    """Greedy episodes of the shipped 3m QMIX policy, from Python and from the CLI."""
+    d = tmp_path / "expert"
+    cli("collect", "--env", "smac:3m", "--tier", "expert", "--episodes", "20", "--seed", "4", "--out", str(d))
+    ds = macca.load_dataset(d)
+    py = macca.collect("smac:3m", "expert", episodes=20, seed=4)
+    np.testing.assert_array_equal(py.actions, ds.actions)
+    np.testing.assert_array_equal(py.battle_won, ds.battle_won)
+    assert "QMIX Expert snapshot" in py.card["behaviour_policy"]

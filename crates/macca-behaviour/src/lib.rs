@@ -1,7 +1,8 @@
 //! # macca-behaviour
 //!
 //! The stage that makes datasets: behaviour policies trained online
-//! ([`matd3`]: MATD3, as OMAR produced its data), the checkpoints of the four
+//! ([`matd3`]: MATD3, as OMAR produced its data; [`qmix`]: QMIX for the SMAC
+//! maps, whose tiers [`smac_tiers`] chooses), the checkpoints of the four
 //! dataset tiers and the shipped policies ([`tiers`]), and the policies that
 //! run in the simulator: actors with exploration noise, the frozen prey of
 //! `pp` and `world`, evaluation rollouts ([`policy`]), with every
@@ -11,6 +12,8 @@
 pub mod defaults;
 pub mod matd3;
 pub mod policy;
+pub mod qmix;
+pub mod smac_tiers;
 pub mod tiers;
 pub mod vec_env;
 

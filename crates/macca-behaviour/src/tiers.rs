@@ -392,26 +392,29 @@ fn behaviour_tier(tier: &str) -> Result<Tier, BehaviourError> {
         })
 }
 
-/// The SMAC maps' tiers (`env` is `smac:MAP`): `episodes` whole episodes.
-/// Random is uniform over the available actions; Medium, Expert and
-/// Medium-Replay need the QMIX behaviour policies, which are not built yet.
+/// The SMAC maps' tiers (`env` is `smac:MAP`): `episodes` whole episodes
+/// (Medium-Replay: the training buffer at Medium), with the QMIX policies in
+/// `policies` (default: the shipped ones; Random needs none).
 pub fn collect_smac(
     env: &str,
     tier: &str,
     episodes: usize,
     seed: u64,
     threads: usize,
+    policies: Option<&Path>,
+    progress: &mut dyn crate::qmix::QmixProgress,
 ) -> Result<Dataset, BehaviourError> {
     let map = macca_envs::smac::SmacMap::parse(env)?;
     let tier = behaviour_tier(tier)?;
-    if tier != Tier::Random {
-        return Err(BehaviourError::BadInput(format!(
-            "--tier {tier} on {}: needs the QMIX behaviour policies of the SMAC maps, which this macca does not \
-             ship yet (the random tier is available)",
-            map.id()
-        )));
+    if episodes == 0 {
+        return Err(BehaviourError::BadInput("--episodes: expected at least 1".into()));
     }
-    Ok(macca_data::smac::collect_random(map, episodes, seed, threads)?)
+    if tier == Tier::Random {
+        return Ok(macca_data::smac::collect_random(map, episodes, seed, threads)?);
+    }
+    let dir = policies.map_or_else(|| crate::smac_tiers::shipped(map), Path::to_path_buf);
+    let b = crate::smac_tiers::SmacBehaviour::load(&dir, map)?;
+    b.collect(map, tier, episodes, seed, threads.max(1), progress)
 }
 
 /// What `macca collect` and the Python package's `macca.collect` make:

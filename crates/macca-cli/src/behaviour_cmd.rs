@@ -15,7 +15,18 @@ use crate::{bad_input, config};
 
 #[derive(Subcommand)]
 pub enum BehaviourCommand {
-    /// Trains behaviour policies online (MATD3) and chooses the tier checkpoints.
+    /// Draws a SMAC policy directory's learning curve (greedy win rate against steps) as a PNG.
+    Plot {
+        /// The policy directory (behaviour.json).
+        policies: PathBuf,
+        #[arg(long)]
+        env: String,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Trains behaviour policies online (MATD3; QMIX on the SMAC maps) and
+    /// chooses the tier checkpoints. A SMAC run checkpoints into --out as it
+    /// goes; the same command resumes it.
     Train {
         #[arg(long)]
         env: String,
@@ -31,12 +42,22 @@ pub enum BehaviourCommand {
 
 pub fn run(cmd: BehaviourCommand) -> Result<ExitCode> {
     match cmd {
+        BehaviourCommand::Plot { policies, env, out } => {
+            let map = macca_envs::smac::SmacMap::parse(&env)?;
+            let b = macca_behaviour::smac_tiers::SmacBehaviour::load(&policies, map)?;
+            plot_smac(&b.record, &out)?;
+            say!("learning curve of {} written to {}", b.record.env, out.display());
+            Ok(ExitCode::SUCCESS)
+        }
         BehaviourCommand::Train {
             env,
             seed,
             out,
             options,
         } => {
+            if env.starts_with("smac:") {
+                return train_smac(&env, seed, &out, &options);
+            }
             let env = EnvId::parse(&env)?;
             let cfg = options.resolve(default_config(env, seed))?;
             Behaviour::check_output(&out)?;
@@ -60,6 +81,51 @@ pub fn run(cmd: BehaviourCommand) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+/// `macca behaviour train --env smac:MAP`: QMIX, resumable, then the tiers.
+fn train_smac(env: &str, seed: u64, out: &Path, options: &config::Options) -> Result<ExitCode> {
+    let map = macca_envs::smac::SmacMap::parse(env)?;
+    options.set_threads()?;
+    let cfg = options.resolve(macca_behaviour::qmix::QmixConfig {
+        seed,
+        ..Default::default()
+    })?;
+    let pb = bar(cfg.steps as u64, "steps");
+    let mut progress = TrainBar { pb, quiet: false };
+    let b = macca_behaviour::smac_tiers::train_smac(map, &cfg, options.threads, out, &mut progress)?;
+    progress.pb.finish_and_clear();
+    let Some(b) = b else {
+        say!("interrupted; resume with the same command ({})", out.display());
+        return Ok(ExitCode::from(130));
+    };
+    let r = &b.record;
+    plot_smac(r, &out.join("curve.png"))?;
+    say!(
+        "behaviour {}: greedy win rate over {} battles: random {:.3}, medium {:.3} (at {} steps, target {:.3}), expert          {:.3} (at {} steps); {:.0} s of training; written to {}",
+        r.env,
+        r.expert.greedy.episodes,
+        r.random.win_rate,
+        r.medium.greedy.win_rate,
+        r.medium.steps,
+        r.medium_target,
+        r.expert.greedy.win_rate,
+        r.expert.steps,
+        r.train_seconds,
+        out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The greedy win rate of a QMIX run's evaluations against its steps.
+fn plot_smac(r: &macca_behaviour::smac_tiers::SmacRecord, out: &Path) -> Result<()> {
+    let pts: Vec<(f64, f64)> = r.curve.iter().map(|p| (p.steps as f64, p.win_rate)).collect();
+    let title = format!(
+        "QMIX on {} (seed {}, {} greedy battles per point)",
+        r.env, r.config.seed, r.config.eval_episodes
+    );
+    macca_report::plot::xy_curve(out, &title, ("environment steps", "greedy win rate"), &pts)?;
+    Ok(())
 }
 
 #[derive(Args)]
@@ -173,7 +239,24 @@ pub fn collect(a: CollectArgs) -> Result<ExitCode> {
 fn collect_smac(a: &CollectArgs) -> Result<ExitCode> {
     let episodes = a.episodes.unwrap_or(5000);
     let start = std::time::Instant::now();
-    let ds = macca_behaviour::tiers::collect_smac(&a.env, &a.tier, episodes, a.seed, a.threads)?;
+    let pb = bar(0, "steps");
+    pb.set_message(if a.tier == "medium-replay" {
+        "re-running the QMIX training to Medium"
+    } else {
+        "collecting"
+    });
+    let mut progress = TrainBar { pb, quiet: true };
+    let ds = macca_behaviour::tiers::collect_smac(
+        &a.env,
+        &a.tier,
+        episodes,
+        a.seed,
+        a.threads,
+        a.policies.as_deref(),
+        &mut progress,
+    );
+    progress.pb.finish_and_clear();
+    let ds = ds?;
     let secs = start.elapsed().as_secs_f64();
     ds.save(&a.out, a.overwrite)?;
     let c = &ds.card;

@@ -13,7 +13,8 @@ use crate::bad_input;
 
 #[derive(Subcommand)]
 pub enum BenchCommand {
-    /// Transitions per second collecting a tier with the shipped policies.
+    /// Transitions per second collecting the Expert tier with the shipped
+    /// policies (`--env smac:MAP`: 5,000 greedy episodes; --transitions does not apply).
     Collect {
         #[arg(long, default_value = "cn")]
         env: String,
@@ -65,6 +66,9 @@ pub enum BenchCommand {
 
 /// Collection speed with the shipped behaviour policies (nothing is written).
 fn bench_collect(env: &str, transitions: usize, threads: usize) -> Result<f64> {
+    if env.starts_with("smac:") {
+        return bench_collect_smac(env, threads);
+    }
     let env = EnvId::parse(env)?;
     let b = Behaviour::load(&macca_behaviour::shipped_policies(env))?;
     macca_nn::set_threads(1);
@@ -79,6 +83,24 @@ fn bench_collect(env: &str, transitions: usize, threads: usize) -> Result<f64> {
     let rate = ds.len() as f64 / secs;
     say!(
         "bench collect: {env} expert, {} transitions, {threads} env thread(s): {} transitions/s ({secs:.2} s)",
+        ds.len(),
+        group(rate as u64)
+    );
+    Ok(rate)
+}
+
+/// 5,000 greedy Expert episodes of a SMAC map with its shipped QMIX policy.
+fn bench_collect_smac(env: &str, threads: usize) -> Result<f64> {
+    let map = macca_envs::smac::SmacMap::parse(env)?;
+    let b = macca_behaviour::smac_tiers::SmacBehaviour::load(&macca_behaviour::smac_tiers::shipped(map), map)?;
+    let start = Instant::now();
+    let ds = b.collect(map, Tier::Expert, 5000, 0, threads, &mut macca_behaviour::qmix::Silent)?;
+    let secs = start.elapsed().as_secs_f64();
+    let rate = ds.len() as f64 / secs;
+    say!(
+        "bench collect: {} expert, {} episodes, {} transitions, {threads} thread(s): {} transitions/s ({secs:.2} s)",
+        map.id(),
+        ds.card.episodes,
         ds.len(),
         group(rate as u64)
     );

@@ -42,3 +42,30 @@ impl Progress for TrainBar {
         }
     }
 }
+
+impl macca_behaviour::qmix::QmixProgress for TrainBar {
+    fn steps(&mut self, done: usize, total: usize) {
+        self.pb.set_length(total as u64);
+        self.pb.set_position(done as u64);
+    }
+    fn eval(&mut self, p: &macca_behaviour::qmix::QmixPoint) {
+        self.pb.set_message(format!("win rate {:.2}", p.win_rate));
+        if !self.quiet {
+            let line = format!(
+                "eval at {:>9} steps ({:>6} updates, ε {:.3}): greedy win rate {:.3}, return {:6.2}, length {:5.1}, TD loss {}",
+                p.steps,
+                p.updates,
+                p.epsilon,
+                p.win_rate,
+                p.mean_return,
+                p.mean_length,
+                p.loss.map_or("-".into(), |l| format!("{l:.4}"))
+            );
+            if self.pb.is_hidden() {
+                eprintln!("{line}");
+            } else {
+                self.pb.println(line);
+            }
+        }
+    }
+}

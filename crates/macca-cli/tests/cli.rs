@@ -1348,6 +1348,7 @@ fn smac_random_tier_collects_a_discrete_dataset_and_other_tiers_say_why_not() {
         assert!(text.contains(needle), "lacks {needle:?}: {text}");
     }
     let e = dir.join("3m-expert");
+    let none = dir.join("no-policies");
     assert_bad_input(
         &macca(&[
             "collect",
@@ -1355,10 +1356,12 @@ fn smac_random_tier_collects_a_discrete_dataset_and_other_tiers_say_why_not() {
             "smac:3m",
             "--tier",
             "expert",
+            "--policies",
+            none.to_str().unwrap(),
             "--out",
             e.to_str().unwrap(),
         ]),
-        "needs the QMIX behaviour policies",
+        "cannot read behaviour record",
     );
     assert!(!e.exists(), "nothing written");
     assert_bad_input(
@@ -1398,5 +1401,109 @@ fn smac_random_tier_collects_a_discrete_dataset_and_other_tiers_say_why_not() {
         ]),
         "discrete actions",
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `macca behaviour train --env smac:3m` (a tiny QMIX run), interrupted by a
+/// kill and resumed by the same command, then every tier collected from it.
+#[test]
+fn smac_behaviour_trains_resumes_and_collects_every_tier() {
+    let dir = tmpdir("smac-behaviour");
+    let run = dir.join("qmix-3m");
+    let args = |out: &std::path::Path| -> Vec<String> {
+        [
+            "behaviour",
+            "train",
+            "--env",
+            "smac:3m",
+            "--seed",
+            "2",
+            "--threads",
+            "1",
+            "--set",
+            "steps=1600",
+            "--set",
+            "n_envs=4",
+            "--set",
+            "batch=8",
+            "--set",
+            "buffer=16",
+            "--set",
+            "eval_every=400",
+            "--set",
+            "eval_episodes=4",
+            "--set",
+            "checkpoint_every=400",
+            "--set",
+            "tier_episodes=8",
+            "--out",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([out.to_str().unwrap().to_string()])
+        .collect()
+    };
+    let a: Vec<String> = args(&run);
+    let a: Vec<&str> = a.iter().map(String::as_str).collect();
+    let o = macca(&a);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stdout(&o).contains("behaviour smac:3m: greedy win rate over 8 battles"),
+        "{}",
+        stdout(&o)
+    );
+    for f in [
+        "behaviour.json",
+        "expert.safetensors",
+        "medium.safetensors",
+        "checkpoint/state.json",
+    ] {
+        assert!(run.join(f).is_file(), "{f}");
+    }
+    // A finished run asked again trains nothing more and writes the same record.
+    let record = std::fs::read_to_string(run.join("behaviour.json")).unwrap();
+    let o = macca(&a);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let again: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("behaviour.json")).unwrap()).unwrap();
+    let first: serde_json::Value = serde_json::from_str(&record).unwrap();
+    assert_eq!(first["snapshots"], again["snapshots"]);
+    assert_eq!(
+        first["curve"].as_array().unwrap().len(),
+        again["curve"].as_array().unwrap().len()
+    );
+    // A different setting is refused by name.
+    let mut b = a.clone();
+    b.push("--set");
+    b.push("lr=0.01");
+    assert_bad_input(&macca(&b), "lr: the checkpoint has 0.001");
+    for tier in ["expert", "medium", "medium-replay"] {
+        let out = dir.join(format!("3m-{tier}"));
+        let o = macca(&[
+            "collect",
+            "--env",
+            "smac:3m",
+            "--tier",
+            tier,
+            "--episodes",
+            "10",
+            "--policies",
+            run.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{tier}: {}", stderr(&o));
+        let info = macca(&["dataset", "info", out.to_str().unwrap()]);
+        assert!(stdout(&info).contains("validation: ok"), "{tier}: {}", stdout(&info));
+        let card: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("card.json")).unwrap()).unwrap();
+        let policy = card["behaviour_policy"].as_str().unwrap();
+        assert!(policy.contains("QMIX"), "{tier}: {policy}");
+        if tier == "medium-replay" {
+            assert!(policy.contains("reproduced the Medium snapshot exactly"), "{policy}");
+        } else {
+            assert_eq!(card["episodes"], 10, "{tier}");
+        }
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }

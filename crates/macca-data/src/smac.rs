@@ -3,9 +3,15 @@
 //! actions, team reward, each ally's hidden credit (`individual_rewards`) and
 //! the battle outcomes.
 //!
-//! Episode `k` is battle `k` of the seed (its own simulator and policy
-//! streams), so a dataset depends on the seed and the episode count only, not
-//! on the thread count.
+//! Episodes run in lock-step rounds ([`run_round`]): one battle per episode, a
+//! [`BatchPolicy`] choosing every live battle's actions at once (a network's
+//! forward pass over the round), the battles stepped on a thread pool. Episode
+//! `k` is battle `k` of the seed with its own simulator and policy streams, so
+//! a dataset depends on the seed, the episode count and the policy only, not on
+//! the thread count. The online QMIX trainer fills its replay buffer with the
+//! same rounds and the same [`Episode`] records.
+
+use std::io::{Read, Write};
 
 use macca_envs::smac::{Outcome, SmacEnv, SmacMap, SmacPolicy};
 use macca_envs::Rng;
@@ -16,74 +22,247 @@ use crate::dataset::{Arrays, Dataset, Discrete};
 use crate::error::DataError;
 use crate::{FORMAT_NAME, FORMAT_VERSION_DISCRETE, MACCA_VERSION};
 
-/// One episode's rows, laid out as the dataset's arrays.
-#[derive(Default)]
-struct Episode {
-    obs: Vec<f32>,
-    next_obs: Vec<f32>,
-    state: Vec<f32>,
-    next_state: Vec<f32>,
-    avail: Vec<u8>,
-    next_avail: Vec<u8>,
-    actions: Vec<f32>,
-    team: Vec<f32>,
-    credit: Vec<f32>,
-    terminals: Vec<u8>,
-    truncations: Vec<u8>,
-    won: u8,
+/// One episode as the battle produced it: `len + 1` rows of what the agents
+/// saw (the last one after the final step) and `len` rows of what they did
+/// and earned (the CFCQL layout, one episode).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Episode {
+    /// `[len + 1, N, obs_size]`.
+    pub obs: Vec<f32>,
+    /// `[len + 1, state_size]`.
+    pub state: Vec<f32>,
+    /// `[len + 1, N, n_actions]`, 0/1.
+    pub avail: Vec<u8>,
+    /// `[len, N]` action indices.
+    pub actions: Vec<u16>,
+    /// `[len]`.
+    pub team: Vec<f32>,
+    /// `[len, N]`: each ally's own credit.
+    pub credit: Vec<f32>,
+    /// How it ended (won, lost, drawn: terminal; timeout: truncated).
+    pub outcome: Outcome,
 }
 
-/// The simulator seed of episode `k`.
-fn episode_seed(seed: u64, k: usize) -> u64 {
+impl Episode {
+    /// Steps taken.
+    pub fn len(&self) -> usize {
+        self.team.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.team.is_empty()
+    }
+    /// Whether it ended in a terminal state (a win, a loss or a draw), not at the limit.
+    pub fn terminal(&self) -> bool {
+        matches!(self.outcome, Outcome::Won | Outcome::Lost | Outcome::Draw)
+    }
+    pub fn won(&self) -> bool {
+        self.outcome == Outcome::Won
+    }
+    /// The sum of the team reward.
+    pub fn team_return(&self) -> f64 {
+        self.team.iter().map(|&r| r as f64).sum()
+    }
+
+    /// Appends what the agents see in `env` now.
+    pub fn observe(&mut self, env: &SmacEnv) {
+        let (n, o, s, a) = (env.n_agents(), env.obs_size(), env.state_size(), env.n_actions());
+        let (lo, ls, la) = (self.obs.len(), self.state.len(), self.avail.len());
+        self.obs.resize(lo + n * o, 0.0);
+        self.state.resize(ls + s, 0.0);
+        self.avail.resize(la + n * a, 0);
+        for i in 0..n {
+            env.obs_into(i, &mut self.obs[lo + i * o..lo + (i + 1) * o]);
+            env.avail_into(i, &mut self.avail[la + i * a..la + (i + 1) * a]);
+        }
+        env.state_into(&mut self.state[ls..]);
+    }
+
+    /// Steps `env` with `actions` (each available) and records the step and what follows it.
+    pub fn step(&mut self, env: &mut SmacEnv, actions: &[usize]) {
+        env.step(actions).expect("the policy chooses available actions");
+        self.actions.extend(actions.iter().map(|&a| a as u16));
+        self.team.push(env.reward() as f32);
+        self.credit.extend(env.credit().iter().map(|&c| c as f32));
+        self.outcome = env.outcome();
+        self.observe(env);
+    }
+
+    /// Writes the episode (little-endian, lengths first) for a checkpoint.
+    pub fn write_to(&self, w: &mut impl Write) -> std::io::Result<()> {
+        let code: u8 = match self.outcome {
+            Outcome::Running => 0,
+            Outcome::Won => 1,
+            Outcome::Lost => 2,
+            Outcome::Draw => 3,
+            Outcome::Timeout => 4,
+        };
+        w.write_all(&[code])?;
+        for n in [
+            self.obs.len(),
+            self.state.len(),
+            self.avail.len(),
+            self.actions.len(),
+            self.team.len(),
+            self.credit.len(),
+        ] {
+            w.write_all(&(n as u64).to_le_bytes())?;
+        }
+        let f32s = |w: &mut dyn Write, v: &[f32]| -> std::io::Result<()> {
+            let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
+            w.write_all(&bytes)
+        };
+        f32s(w, &self.obs)?;
+        f32s(w, &self.state)?;
+        w.write_all(&self.avail)?;
+        let acts: Vec<u8> = self.actions.iter().flat_map(|x| x.to_le_bytes()).collect();
+        w.write_all(&acts)?;
+        f32s(w, &self.team)?;
+        f32s(w, &self.credit)
+    }
+
+    /// Reads what [`Episode::write_to`] wrote.
+    pub fn read_from(r: &mut impl Read) -> std::io::Result<Episode> {
+        let mut code = [0u8; 1];
+        r.read_exact(&mut code)?;
+        let outcome = match code[0] {
+            0 => Outcome::Running,
+            1 => Outcome::Won,
+            2 => Outcome::Lost,
+            3 => Outcome::Draw,
+            4 => Outcome::Timeout,
+            c => {
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::InvalidData,
+                    format!("outcome code {c}"),
+                ))
+            }
+        };
+        let mut lens = [0usize; 6];
+        for l in &mut lens {
+            let mut b = [0u8; 8];
+            r.read_exact(&mut b)?;
+            *l = u64::from_le_bytes(b) as usize;
+            if *l > 1 << 32 {
+                return Err(std::io::Error::new(std::io::ErrorKind::InvalidData, "array length"));
+            }
+        }
+        let bytes = |r: &mut dyn Read, n: usize| -> std::io::Result<Vec<u8>> {
+            let mut v = vec![0u8; n];
+            r.read_exact(&mut v)?;
+            Ok(v)
+        };
+        let f32s = |r: &mut dyn Read, n: usize| -> std::io::Result<Vec<f32>> {
+            Ok(bytes(r, 4 * n)?
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect())
+        };
+        Ok(Episode {
+            obs: f32s(r, lens[0])?,
+            state: f32s(r, lens[1])?,
+            avail: bytes(r, lens[2])?,
+            actions: bytes(r, 2 * lens[3])?
+                .chunks_exact(2)
+                .map(|c| u16::from_le_bytes([c[0], c[1]]))
+                .collect(),
+            team: f32s(r, lens[4])?,
+            credit: f32s(r, lens[5])?,
+            outcome,
+        })
+    }
+}
+
+/// Chooses the actions of a round of battles at once.
+pub trait BatchPolicy {
+    /// A round of `n` battles starts (recurrent policies clear their memory).
+    fn begin(&mut self, n: usize);
+    /// Fills `out` (`[n, N]`) with every battle's actions, each available;
+    /// `live[b]` says whether battle `b` is still running (the actions of the
+    /// others are ignored). `rngs[b]` is battle `b`'s own stream.
+    fn act(&mut self, envs: &[SmacEnv], live: &[bool], rngs: &mut [Rng], out: &mut [usize]);
+}
+
+/// Uniform over each agent's available actions.
+pub struct RandomPolicy;
+
+impl BatchPolicy for RandomPolicy {
+    fn begin(&mut self, _n: usize) {}
+    fn act(&mut self, envs: &[SmacEnv], live: &[bool], rngs: &mut [Rng], out: &mut [usize]) {
+        let n = envs.first().map_or(0, SmacEnv::n_agents);
+        for (b, env) in envs.iter().enumerate() {
+            if live[b] {
+                SmacPolicy::Random.act(env, &mut rngs[b], &mut out[b * n..(b + 1) * n]);
+            }
+        }
+    }
+}
+
+/// The simulator seed of episode `k` of a job seeded `seed`.
+pub fn episode_seed(seed: u64, k: usize) -> u64 {
     let mut z = seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x5A4C_DA7A;
     macca_envs::rng::splitmix64(&mut z)
 }
 
-fn observe(env: &SmacEnv, obs: &mut Vec<f32>, state: &mut Vec<f32>, avail: &mut Vec<u8>) {
-    let (n, o, s, a) = (env.n_agents(), env.obs_size(), env.state_size(), env.n_actions());
-    let (lo, ls, la) = (obs.len(), state.len(), avail.len());
-    obs.resize(lo + n * o, 0.0);
-    state.resize(ls + s, 0.0);
-    avail.resize(la + n * a, 0);
-    for i in 0..n {
-        env.obs_into(i, &mut obs[lo + i * o..lo + (i + 1) * o]);
-        env.avail_into(i, &mut avail[la + i * a..la + (i + 1) * a]);
-    }
-    env.state_into(&mut state[ls..]);
+/// The policy stream of episode `k` of a job seeded `seed`.
+pub fn episode_rng(seed: u64, k: usize) -> Rng {
+    Rng::new(seed, 0x5A4C_0000 ^ k as u64)
 }
 
-fn run_episode(
+/// A thread pool of `threads` threads for stepping battles.
+pub fn pool(threads: usize) -> Result<rayon::ThreadPool, DataError> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.max(1))
+        .build()
+        .map_err(|e| DataError::Invalid(format!("--threads: cannot start {threads} threads: {e}")))
+}
+
+/// Runs episodes `first .. first + count` of the job seeded `seed` on `map` to
+/// their ends in lock-step under `policy`, stepping the battles on `pool`.
+pub fn run_round(
     map: SmacMap,
     seed: u64,
-    k: usize,
-    policy: &(dyn Fn(&SmacEnv, &mut Rng, &mut [usize]) + Sync),
-) -> Episode {
-    let mut env = SmacEnv::new(map, episode_seed(seed, k));
-    let mut rng = Rng::new(seed, 0x5A4C_0000 ^ k as u64);
-    let n = env.n_agents();
-    let mut acts = vec![0usize; n];
-    let mut e = Episode::default();
-    while !env.done() {
-        observe(&env, &mut e.obs, &mut e.state, &mut e.avail);
-        policy(&env, &mut rng, &mut acts);
-        env.step(&acts).expect("the policy chooses available actions");
-        e.actions.extend(acts.iter().map(|&a| a as f32));
-        e.team.push(env.reward() as f32);
-        e.credit.extend(env.credit().iter().map(|&c| c as f32));
-        let outcome = env.outcome();
-        e.terminals.push(u8::from(matches!(
-            outcome,
-            Outcome::Won | Outcome::Lost | Outcome::Draw
-        )));
-        e.truncations.push(u8::from(outcome == Outcome::Timeout));
-        observe(&env, &mut e.next_obs, &mut e.next_state, &mut e.next_avail);
+    first: usize,
+    count: usize,
+    policy: &mut dyn BatchPolicy,
+    pool: &rayon::ThreadPool,
+) -> Vec<Episode> {
+    let mut envs: Vec<SmacEnv> = (first..first + count)
+        .map(|k| SmacEnv::new(map, episode_seed(seed, k)))
+        .collect();
+    let mut rngs: Vec<Rng> = (first..first + count).map(|k| episode_rng(seed, k)).collect();
+    let mut eps: Vec<Episode> = envs
+        .iter()
+        .map(|env| {
+            let mut e = Episode::default();
+            e.observe(env);
+            e
+        })
+        .collect();
+    let n = map.agents().len();
+    let mut acts = vec![0usize; count * n];
+    let mut live = vec![true; count];
+    policy.begin(count);
+    while live.iter().any(|&l| l) {
+        policy.act(&envs, &live, &mut rngs, &mut acts);
+        pool.install(|| {
+            envs.par_iter_mut()
+                .zip(eps.par_iter_mut())
+                .zip(acts.par_chunks(n))
+                .filter(|((env, _), _)| !env.done())
+                .for_each(|((env, e), a)| e.step(env, a))
+        });
+        for (l, env) in live.iter_mut().zip(&envs) {
+            *l = !env.done();
+        }
     }
-    e.won = u8::from(env.outcome() == Outcome::Won);
-    e
+    eps
 }
 
-/// `episodes` episodes of `map` under `policy` (given the battle, its stream
-/// and the actions to fill), on `threads` threads, as a dataset of `tier`.
+/// Battles per round when collecting a dataset.
+const ROUND: usize = 256;
+
+/// `episodes` episodes of `map` under `policy` on `threads` threads, in rounds
+/// of 256 battles, as a dataset of `tier`.
 pub fn collect_episodes(
     map: SmacMap,
     tier: Tier,
@@ -91,42 +270,55 @@ pub fn collect_episodes(
     seed: u64,
     threads: usize,
     behaviour: &str,
-    policy: &(dyn Fn(&SmacEnv, &mut Rng, &mut [usize]) + Sync),
+    policy: &mut dyn BatchPolicy,
 ) -> Result<Dataset, DataError> {
     if episodes == 0 {
         return Err(DataError::Invalid("--episodes: expected at least 1".into()));
     }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads.max(1))
-        .build()
-        .map_err(|e| DataError::Invalid(format!("--threads: cannot start {threads} threads: {e}")))?;
-    let eps: Vec<Episode> = pool.install(|| {
-        (0..episodes)
-            .into_par_iter()
-            .map(|k| run_episode(map, seed, k, policy))
-            .collect()
-    });
+    let pool = pool(threads)?;
+    let mut eps = Vec::with_capacity(episodes);
+    for first in (0..episodes).step_by(ROUND) {
+        eps.extend(run_round(map, seed, first, ROUND.min(episodes - first), policy, &pool));
+    }
+    episodes_dataset(map, tier, seed, behaviour, &eps)
+}
+
+/// The dataset of `eps` (episodes of `map`), as `tier`.
+pub fn episodes_dataset(
+    map: SmacMap,
+    tier: Tier,
+    seed: u64,
+    behaviour: &str,
+    eps: &[Episode],
+) -> Result<Dataset, DataError> {
+    let info = map.info();
+    let (n, o, s, na) = (info.n_agents, info.obs_size, info.state_size, info.n_actions);
+    let rows: usize = eps.iter().map(Episode::len).sum();
     let mut a = Arrays {
-        individual_rewards: Some(Vec::new()),
-        state: Some(Vec::new()),
-        next_state: Some(Vec::new()),
+        individual_rewards: Some(Vec::with_capacity(rows * n)),
+        state: Some(Vec::with_capacity(rows * s)),
+        next_state: Some(Vec::with_capacity(rows * s)),
         ..Arrays::default()
     };
+    a.obs.reserve(rows * n * o);
+    a.next_obs.reserve(rows * n * o);
     let mut d = Discrete::default();
-    let mut won = Vec::with_capacity(episodes);
+    let mut won = Vec::with_capacity(eps.len());
     for e in eps {
-        a.obs.extend(e.obs);
-        a.next_obs.extend(e.next_obs);
-        a.actions.extend(e.actions);
-        a.team_reward.extend(e.team);
-        a.individual_rewards.as_mut().expect("set").extend(e.credit);
-        a.terminals.extend(e.terminals);
-        a.truncations.extend(e.truncations);
-        a.state.as_mut().expect("set").extend(e.state);
-        a.next_state.as_mut().expect("set").extend(e.next_state);
-        d.avail_actions.extend(e.avail);
-        d.next_avail_actions.extend(e.next_avail);
-        won.push(e.won);
+        let l = e.len();
+        a.obs.extend_from_slice(&e.obs[..l * n * o]);
+        a.next_obs.extend_from_slice(&e.obs[n * o..]);
+        a.actions.extend(e.actions.iter().map(|&x| x as f32));
+        a.team_reward.extend_from_slice(&e.team);
+        a.individual_rewards.as_mut().expect("set").extend_from_slice(&e.credit);
+        a.terminals.extend((0..l).map(|t| u8::from(t + 1 == l && e.terminal())));
+        a.truncations
+            .extend((0..l).map(|t| u8::from(t + 1 == l && e.outcome == Outcome::Timeout)));
+        a.state.as_mut().expect("set").extend_from_slice(&e.state[..l * s]);
+        a.next_state.as_mut().expect("set").extend_from_slice(&e.state[s..]);
+        d.avail_actions.extend_from_slice(&e.avail[..l * n * na]);
+        d.next_avail_actions.extend_from_slice(&e.avail[n * na..]);
+        won.push(u8::from(e.won()));
     }
     d.battle_won = Some(won);
     a.discrete = Some(d);
@@ -144,7 +336,7 @@ pub fn collect_random(map: SmacMap, episodes: usize, seed: u64, threads: usize) 
         seed,
         threads,
         "uniform random over each agent's available actions",
-        &|env, rng, out| SmacPolicy::Random.act(env, rng, out),
+        &mut RandomPolicy,
     )
 }
 

@@ -3,7 +3,8 @@
 //! macca's networks on tch (libtorch 2.11), and nothing else: groups of MLPs
 //! batched over agents with their BatchNorm ([`nets`]), per-agent actors
 //! ([`actors`]) and twin critics ([`critic`]), Adam ([`optim`]), and the fused
-//! CPU kernels of the critics' many-action passes ([`fused`], [`fused_grad`]).
+//! CPU kernels of the critics' many-action passes ([`fused`], [`fused_grad`]),
+//! and the discrete learners' recurrent agent and QMIX mixer ([`qnets`]).
 //! It knows nothing of environments or datasets; saving and loading report
 //! libtorch's errors, which the callers put in context.
 
@@ -13,6 +14,7 @@ pub mod fused;
 pub mod fused_grad;
 pub mod nets;
 pub mod optim;
+pub mod qnets;
 
 /// Sets libtorch's intra-op thread count (call once, early).
 pub fn set_threads(threads: usize) {

@@ -271,7 +271,15 @@ pub fn collect<'py>(
     }
     let ds = py.allow_threads(|| {
         if smac {
-            return macca_behaviour::tiers::collect_smac(env, tier, episodes.unwrap_or(5000), seed, threads);
+            return macca_behaviour::tiers::collect_smac(
+                env,
+                tier,
+                episodes.unwrap_or(5000),
+                seed,
+                threads,
+                policies.as_deref(),
+                &mut macca_behaviour::qmix::Silent,
+            );
         }
         macca_behaviour::tiers::collect_dataset(
             env,

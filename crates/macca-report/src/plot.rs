@@ -14,31 +14,64 @@ fn value(r: &EvalRow) -> f64 {
     r.score.unwrap_or(r.ret)
 }
 
+/// One panel's curves (one per seed), as (x, y) points.
+type Curves = Vec<Vec<(f64, f64)>>;
+
+fn xy(curves: &[&[EvalRow]]) -> Curves {
+    curves
+        .iter()
+        .map(|c| c.iter().map(|r| (r.round as f64, value(r))).collect())
+        .collect()
+}
+
+fn y_desc(methods: &[(&str, &[&[EvalRow]])]) -> &'static str {
+    let scored = methods
+        .iter()
+        .flat_map(|m| m.1.iter().copied().flatten())
+        .all(|r| r.score.is_some());
+    if scored {
+        "normalised score"
+    } else {
+        "return"
+    }
+}
+
 /// Draws `curves` (one per seed) into `path` with `title`.
 pub fn learning_curve(path: &Path, title: &str, curves: &[&[EvalRow]]) -> Result<(), ReportError> {
-    panels(path, (800, 500), &[(title, curves)])
+    let y = y_desc(&[(title, curves)]);
+    panels(path, (800, 500), &[(title, xy(curves))], ("update rounds", y))
 }
 
 /// Draws one panel per method, side by side on a common scale: `(title, seeds' curves)`.
 pub fn side_by_side(path: &Path, methods: &[(&str, &[&[EvalRow]])]) -> Result<(), ReportError> {
-    panels(path, (520 * methods.len() as u32, 420), methods)
+    let panels_xy: Vec<(&str, Curves)> = methods.iter().map(|(t, c)| (*t, xy(c))).collect();
+    panels(
+        path,
+        (520 * methods.len() as u32, 420),
+        &panels_xy,
+        ("update rounds", y_desc(methods)),
+    )
 }
 
-fn panels(path: &Path, size: (u32, u32), methods: &[(&str, &[&[EvalRow]])]) -> Result<(), ReportError> {
+/// Draws one curve of (x, y) points with its axis names (a behaviour run's
+/// greedy win rate against environment steps, say).
+pub fn xy_curve(path: &Path, title: &str, axes: (&str, &str), points: &[(f64, f64)]) -> Result<(), ReportError> {
+    panels(path, (800, 500), &[(title, vec![points.to_vec()])], axes)
+}
+
+fn panels(path: &Path, size: (u32, u32), methods: &[(&str, Curves)], axes: (&str, &str)) -> Result<(), ReportError> {
     let err = |e: &dyn std::fmt::Display| ReportError::Write(format!("{}: cannot write: {e}", path.display()));
-    let pts: Vec<&EvalRow> = methods.iter().flat_map(|m| m.1.iter().copied().flatten()).collect();
+    let pts: Vec<(f64, f64)> = methods.iter().flat_map(|m| m.1.iter().flatten().copied()).collect();
     if pts.is_empty() {
         return Err(ReportError::BadInput(format!(
             "{}: no evaluations to plot",
             path.display()
         )));
     }
-    let scored = pts.iter().all(|r| r.score.is_some());
-    let x_max = pts.iter().map(|r| r.round).max().unwrap_or(1).max(1) as f64;
-    let (mut lo, mut hi) = pts.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), r| {
-        let v = value(r);
-        (a.min(v), b.max(v))
-    });
+    let x_max = pts.iter().map(|p| p.0).fold(1.0, f64::max);
+    let (mut lo, mut hi) = pts
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
     if hi - lo < 1e-9 {
         lo -= 1.0;
         hi += 1.0;
@@ -65,10 +98,16 @@ fn panels(path: &Path, size: (u32, u32), methods: &[(&str, &[&[EvalRow]])]) -> R
             if text {
                 chart
                     .configure_mesh()
-                    .x_desc("update rounds")
-                    .y_desc(if scored { "normalised score" } else { "return" })
+                    .x_desc(axes.0)
+                    .y_desc(axes.1)
                     .x_label_formatter(&|x| format!("{x:.0}"))
-                    .y_label_formatter(&|y| format!("{y:.0}"))
+                    .y_label_formatter(&|y| {
+                        if hi - lo <= 2.0 {
+                            format!("{y:.2}")
+                        } else {
+                            format!("{y:.0}")
+                        }
+                    })
                     .draw()
                     .map_err(|e| err(&e))?;
             } else {
@@ -82,18 +121,15 @@ fn panels(path: &Path, size: (u32, u32), methods: &[(&str, &[&[EvalRow]])]) -> R
             };
             for c in curves.iter() {
                 chart
-                    .draw_series(LineSeries::new(c.iter().map(|r| (r.round as f64, value(r))), thin))
+                    .draw_series(LineSeries::new(c.iter().copied(), thin))
                     .map_err(|e| err(&e))?;
             }
             if curves.len() > 1 {
                 let len = curves.iter().map(|c| c.len()).min().unwrap_or(0);
                 let mean: Vec<(f64, f64)> = (0..len)
                     .map(|k| {
-                        let x = curves[0][k].round as f64;
-                        (
-                            x,
-                            curves.iter().map(|c| value(&c[k])).sum::<f64>() / curves.len() as f64,
-                        )
+                        let x = curves[0][k].0;
+                        (x, curves.iter().map(|c| c[k].1).sum::<f64>() / curves.len() as f64)
                     })
                     .collect();
                 chart

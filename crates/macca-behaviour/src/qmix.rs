@@ -1,0 +1,832 @@
+//! Online QMIX, the behaviour-policy trainer of the SMAC maps (PyMARL2's
+//! recipe, as CFCQL and MACCA made their datasets).
+//!
+//! One recurrent agent network Q(τ_i, ·) shared by all agents (inputs: the
+//! observation, the last action one-hot, the agent id one-hot), mixed by QMIX:
+//!   Q_tot(τ, u, s) = Mixer([Q_i(τ_i, u_i)]_i, s)
+//! trained on whole episodes sampled from a buffer of the last `buffer`
+//! episodes, with TD(λ) targets of the target networks and double-Q
+//! action choice over the available actions:
+//!   ū_{t,i} = argmax_{u available} Q_i(τ_{t,i}, u)            (online network)
+//!   G_T = Q'_tot(ū_T, s_T) (0 after a terminal step)
+//!   G_t = λγ G_{t+1} + r_t + (1 − λ) γ (1 − d_t) Q'_tot(ū_{t+1}, s_{t+1})
+//!   L = Σ_{t < len} (Q_tot(u_t, s_t) − G_t)² / Σ_{t < len} 1
+//! with Adam, global gradient-norm clipping and the target networks copied
+//! every `target_every` episodes. Acting is ε-greedy over the available
+//! actions (ε annealed linearly over `eps_anneal` steps); a round of `n_envs`
+//! battles runs to its end, goes into the buffer, and one update follows.
+//!
+//! Every random choice has its own stream of the seed: episode `k`'s battle
+//! and ε draws (by its index), each update's batch (by its number); the
+//! networks start from libtorch's generator seeded with the seed. So a run
+//! resumed from its checkpoint continues to the numbers of an uninterrupted
+//! one (for a fixed libtorch thread count).
+
+use std::collections::VecDeque;
+use std::io::{BufReader, BufWriter};
+use std::path::{Path, PathBuf};
+
+use macca_data::smac::{pool, run_round, BatchPolicy, Episode};
+use macca_envs::smac::{SmacEnv, SmacMap};
+use macca_envs::Rng;
+use macca_nn::nets::clip_grad_norm_per_group;
+use macca_nn::optim::Adam;
+use macca_nn::qnets::{QMixer, RnnAgent};
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
+
+use crate::BehaviourError;
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct QmixConfig {
+    pub hidden: usize,
+    pub mixer_embed: usize,
+    pub hypernet: usize,
+    pub lr: f64,
+    /// Episodes per update.
+    pub batch: usize,
+    /// Episodes the buffer keeps (the latest).
+    pub buffer: usize,
+    /// Battles run in parallel per round (one update per round).
+    pub n_envs: usize,
+    pub eps_start: f64,
+    pub eps_end: f64,
+    /// Steps over which ε falls from `eps_start` to `eps_end`.
+    pub eps_anneal: usize,
+    pub td_lambda: f64,
+    pub gamma: f64,
+    /// Copy the target networks every this many episodes.
+    pub target_every: usize,
+    pub grad_clip: f64,
+    /// Environment steps to train for.
+    pub steps: usize,
+    /// Evaluate greedily (and keep a snapshot of the agent) every this many steps.
+    pub eval_every: usize,
+    pub eval_episodes: usize,
+    /// Write a resumable checkpoint every this many steps.
+    pub checkpoint_every: usize,
+    /// Greedy episodes measuring each snapshot when the tiers are chosen.
+    pub tier_episodes: usize,
+    pub seed: u64,
+}
+
+impl Default for QmixConfig {
+    fn default() -> Self {
+        QmixConfig {
+            hidden: 64,
+            mixer_embed: 32,
+            hypernet: 64,
+            lr: 1e-3,
+            batch: 128,
+            buffer: 5000,
+            n_envs: 8,
+            eps_start: 1.0,
+            eps_end: 0.05,
+            eps_anneal: 100_000,
+            td_lambda: 0.6,
+            gamma: 0.99,
+            target_every: 200,
+            grad_clip: 10.0,
+            steps: 2_000_000,
+            eval_every: 20_000,
+            eval_episodes: 32,
+            checkpoint_every: 100_000,
+            tier_episodes: 1000,
+            seed: 0,
+        }
+    }
+}
+
+impl QmixConfig {
+    /// Every field that must be positive is.
+    pub fn check(&self) -> Result<(), BehaviourError> {
+        let positive = [
+            ("hidden", self.hidden),
+            ("mixer_embed", self.mixer_embed),
+            ("hypernet", self.hypernet),
+            ("batch", self.batch),
+            ("buffer", self.buffer),
+            ("n_envs", self.n_envs),
+            ("target_every", self.target_every),
+            ("eval_every", self.eval_every),
+            ("eval_episodes", self.eval_episodes),
+            ("checkpoint_every", self.checkpoint_every),
+            ("tier_episodes", self.tier_episodes),
+        ];
+        for (name, v) in positive {
+            if v == 0 {
+                return Err(BehaviourError::BadInput(format!("{name}: expected at least 1, got 0")));
+            }
+        }
+        if self.batch > self.buffer {
+            return Err(BehaviourError::BadInput(format!(
+                "batch: expected at most buffer ({}), got {}",
+                self.buffer, self.batch
+            )));
+        }
+        for (name, v, lo, hi) in [
+            ("lr", self.lr, f64::MIN_POSITIVE, f64::INFINITY),
+            ("gamma", self.gamma, 0.0, 1.0),
+            ("td_lambda", self.td_lambda, 0.0, 1.0),
+            ("eps_start", self.eps_start, 0.0, 1.0),
+            ("eps_end", self.eps_end, 0.0, 1.0),
+            ("grad_clip", self.grad_clip, f64::MIN_POSITIVE, f64::INFINITY),
+        ] {
+            if !(v.is_finite() && v >= lo && v <= hi) {
+                return Err(BehaviourError::BadInput(format!(
+                    "{name}: expected a number in [{lo}, {hi}], got {v}"
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// ε after `t_env` steps.
+    pub fn epsilon(&self, t_env: usize) -> f64 {
+        let frac = (t_env as f64 / self.eps_anneal.max(1) as f64).min(1.0);
+        self.eps_start + (self.eps_end - self.eps_start) * frac
+    }
+}
+
+/// One greedy evaluation of the training run.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct QmixPoint {
+    pub steps: usize,
+    pub episodes: usize,
+    pub updates: usize,
+    pub win_rate: f64,
+    pub mean_return: f64,
+    pub mean_length: f64,
+    /// Mean TD loss of the updates since the previous point (none before the first update).
+    pub loss: Option<f64>,
+    pub epsilon: f64,
+    pub seconds: f64,
+}
+
+/// The agent network's input size on a map: observation, last action, agent id.
+pub fn input_size(map: SmacMap) -> usize {
+    let info = map.info();
+    info.obs_size + info.n_actions + info.n_agents
+}
+
+/// Writes agent `i`'s input row: its observation `obs`, its last action one-hot
+/// (zeros at the first step) and its id one-hot.
+fn input_row(obs: &[f32], last: Option<u16>, i: usize, n_actions: usize, out: &mut [f32]) {
+    let o = obs.len();
+    out[..o].copy_from_slice(obs);
+    out[o..].iter_mut().for_each(|v| *v = 0.0);
+    if let Some(a) = last {
+        out[o + a as usize] = 1.0;
+    }
+    out[o + n_actions + i] = 1.0;
+}
+
+/// Masks unavailable actions of `q` `[R, A]` with −∞ (`avail` 0/1 `[R, A]`).
+fn masked(q: &Tensor, avail: &Tensor) -> Tensor {
+    q.masked_fill(&avail.eq(0), f64::NEG_INFINITY)
+}
+
+/// ε-greedy (ε = 0: greedy) play of a recurrent agent network over battles.
+pub struct QPolicy<'a> {
+    pub agent: &'a RnnAgent,
+    pub epsilon: f64,
+    h: Tensor,
+    x: Vec<f32>,
+    avail: Vec<u8>,
+}
+
+impl<'a> QPolicy<'a> {
+    pub fn new(agent: &'a RnnAgent, epsilon: f64) -> QPolicy<'a> {
+        QPolicy {
+            agent,
+            epsilon,
+            h: Tensor::zeros([0], (Kind::Float, Device::Cpu)),
+            x: Vec::new(),
+            avail: Vec::new(),
+        }
+    }
+}
+
+impl BatchPolicy for QPolicy<'_> {
+    /// Clears the memory; the first step of the round sizes it.
+    fn begin(&mut self, _n: usize) {
+        self.h = self.agent.initial(0);
+    }
+
+    fn act(&mut self, envs: &[SmacEnv], live: &[bool], rngs: &mut [Rng], out: &mut [usize]) {
+        let (n, o, na) = (envs[0].n_agents(), envs[0].obs_size(), envs[0].n_actions());
+        let inp = o + na + n;
+        let rows = envs.len() * n;
+        self.x.resize(rows * inp, 0.0);
+        self.avail.resize(rows * na, 0);
+        let mut obs = vec![0.0f32; o];
+        for (b, env) in envs.iter().enumerate() {
+            for i in 0..n {
+                let r = b * n + i;
+                env.obs_into(i, &mut obs);
+                let last = (env.steps() > 0).then(|| env.last_actions()[i] as u16);
+                input_row(&obs, last, i, na, &mut self.x[r * inp..(r + 1) * inp]);
+                env.avail_into(i, &mut self.avail[r * na..(r + 1) * na]);
+            }
+        }
+        let greedy: Vec<i64> = tch::no_grad(|| {
+            if self.h.size()[0] != rows as i64 {
+                self.h = self.agent.initial(rows as i64);
+            }
+            let x = Tensor::from_slice(&self.x).view([rows as i64, inp as i64]);
+            let (q, h) = self.agent.step(&x, &self.h);
+            self.h = h;
+            let avail = Tensor::from_slice(&self.avail).view([rows as i64, na as i64]);
+            Vec::<i64>::try_from(masked(&q, &avail).argmax(1, false)).expect("argmax is int64")
+        });
+        for (b, rng) in rngs.iter_mut().enumerate() {
+            if !live[b] {
+                continue;
+            }
+            for i in 0..n {
+                let r = b * n + i;
+                let av = &self.avail[r * na..(r + 1) * na];
+                out[r] = if self.epsilon > 0.0 && rng.next_f64() < self.epsilon {
+                    let choices: Vec<usize> = (0..na).filter(|&k| av[k] == 1).collect();
+                    choices[(rng.next_u64() % choices.len() as u64) as usize]
+                } else {
+                    greedy[r] as usize
+                };
+            }
+        }
+    }
+}
+
+/// The outcome of greedy episodes.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Greedy {
+    pub episodes: usize,
+    pub win_rate: f64,
+    pub mean_return: f64,
+    pub mean_length: f64,
+}
+
+impl Greedy {
+    pub fn of(eps: &[Episode]) -> Greedy {
+        let e = eps.len().max(1) as f64;
+        Greedy {
+            episodes: eps.len(),
+            win_rate: eps.iter().filter(|x| x.won()).count() as f64 / e,
+            mean_return: eps.iter().map(Episode::team_return).sum::<f64>() / e,
+            mean_length: eps.iter().map(Episode::len).sum::<usize>() as f64 / e,
+        }
+    }
+}
+
+/// Stream salts: evaluation battles, update batches.
+const EVAL_SALT: u64 = 0xE7A1_0000;
+const BATCH_SALT: u64 = 0xBA7C_0000;
+
+/// Plays `episodes` greedy battles of `map` (the evaluation battles of `seed`)
+/// in rounds of at most 256, stepping on `threads` threads.
+pub fn evaluate(
+    map: SmacMap,
+    agent: &RnnAgent,
+    episodes: usize,
+    seed: u64,
+    threads: usize,
+) -> Result<Greedy, BehaviourError> {
+    let pool = pool(threads)?;
+    let mut eps = Vec::with_capacity(episodes);
+    for first in (0..episodes).step_by(256) {
+        let mut policy = QPolicy::new(agent, 0.0);
+        eps.extend(run_round(
+            map,
+            seed ^ EVAL_SALT,
+            first,
+            256.min(episodes - first),
+            &mut policy,
+            &pool,
+        ));
+    }
+    Ok(Greedy::of(&eps))
+}
+
+/// A training run: the networks, the optimiser, the buffer and the counters.
+pub struct Qmix {
+    pub map: SmacMap,
+    pub cfg: QmixConfig,
+    pub agent: RnnAgent,
+    target_agent: RnnAgent,
+    mixer: QMixer,
+    target_mixer: QMixer,
+    adam: Adam,
+    pub buffer: VecDeque<Episode>,
+    pub counters: Counters,
+    pub curve: Vec<QmixPoint>,
+}
+
+/// Where a run stands (checkpointed with it).
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct Counters {
+    pub steps: usize,
+    pub episodes: usize,
+    pub updates: usize,
+    pub last_target_update: usize,
+    pub next_eval: usize,
+    pub next_checkpoint: usize,
+    /// Sum and count of the TD losses since the last evaluation point.
+    pub loss_sum: f64,
+    pub loss_count: usize,
+    pub seconds: f64,
+}
+
+/// What a run's `checkpoint/state.json` holds.
+#[derive(Serialize, Deserialize)]
+struct CheckpointRecord {
+    map: String,
+    config: QmixConfig,
+    threads: usize,
+    counters: Counters,
+    curve: Vec<QmixPoint>,
+    buffer_episodes: usize,
+}
+
+/// Notified as a run goes.
+pub trait QmixProgress {
+    fn steps(&mut self, done: usize, total: usize);
+    fn eval(&mut self, point: &QmixPoint);
+    /// Asked after every round: true stops the run (after a checkpoint, where it has a directory).
+    fn interrupted(&mut self) -> bool {
+        false
+    }
+}
+
+/// Progress that reports nothing.
+pub struct Silent;
+impl QmixProgress for Silent {
+    fn steps(&mut self, _: usize, _: usize) {}
+    fn eval(&mut self, _: &QmixPoint) {}
+}
+
+/// A padded, time-major batch of episodes.
+struct Batch {
+    /// `[T + 1, B·N, input]`.
+    x: Tensor,
+    /// `[T + 1, B·N, A]` 0/1.
+    avail: Tensor,
+    /// `[T, B·N, 1]`.
+    actions: Tensor,
+    /// `[T + 1, B, S]`.
+    state: Tensor,
+    /// `[T, B]` (row-major `t * B + b`).
+    reward: Vec<f32>,
+    mask: Vec<f32>,
+    terminal: Vec<f32>,
+    t: usize,
+}
+
+fn batch_of(eps: &[&Episode], n: usize, o: usize, na: usize, s: usize) -> Batch {
+    let b = eps.len();
+    let t = eps.iter().map(|e| e.len()).max().unwrap_or(0);
+    let inp = o + na + n;
+    let mut x = vec![0.0f32; (t + 1) * b * n * inp];
+    let mut avail = vec![0u8; (t + 1) * b * n * na];
+    let mut actions = vec![0i64; t * b * n];
+    let mut state = vec![0.0f32; (t + 1) * b * s];
+    let (mut reward, mut mask, mut terminal) = (vec![0.0; t * b], vec![0.0; t * b], vec![0.0; t * b]);
+    for (j, e) in eps.iter().enumerate() {
+        let l = e.len();
+        for k in 0..=l {
+            for i in 0..n {
+                let r = (k * b + j) * n + i;
+                let last = (k > 0).then(|| e.actions[(k - 1) * n + i]);
+                input_row(
+                    &e.obs[(k * n + i) * o..(k * n + i + 1) * o],
+                    last,
+                    i,
+                    na,
+                    &mut x[r * inp..(r + 1) * inp],
+                );
+                avail[r * na..(r + 1) * na].copy_from_slice(&e.avail[(k * n + i) * na..(k * n + i + 1) * na]);
+                if k < l {
+                    actions[r] = e.actions[k * n + i] as i64;
+                }
+            }
+            state[(k * b + j) * s..(k * b + j + 1) * s].copy_from_slice(&e.state[k * s..(k + 1) * s]);
+            if k < l {
+                reward[k * b + j] = e.team[k];
+                mask[k * b + j] = 1.0;
+                terminal[k * b + j] = f32::from(k + 1 == l && e.terminal());
+            }
+        }
+        // Padding rows after the end: any available action (no-op) keeps the argmax finite.
+        for k in l + 1..=t {
+            for i in 0..n {
+                avail[((k * b + j) * n + i) * na] = 1;
+            }
+        }
+    }
+    let (t1, bn) = ((t + 1) as i64, (b * n) as i64);
+    Batch {
+        x: Tensor::from_slice(&x).view([t1, bn, inp as i64]),
+        avail: Tensor::from_slice(&avail).view([t1, bn, na as i64]),
+        actions: Tensor::from_slice(&actions).view([t as i64, bn, 1]),
+        state: Tensor::from_slice(&state).view([t1, b as i64, s as i64]),
+        reward,
+        mask,
+        terminal,
+        t,
+    }
+}
+
+/// TD(λ) returns `[T, B]` from the target Q_tot `[T + 1, B]` (PyMARL's
+/// `build_td_lambda_targets`; terminals cut the bootstrap).
+fn td_lambda_targets(batch: &Batch, target_tot: &[f32], b: usize, gamma: f64, lambda: f64) -> Vec<f32> {
+    let t = batch.t;
+    let mut g = vec![0.0f64; b];
+    for j in 0..b {
+        // After the longest episode: bootstrap unless the episode ended terminally.
+        let ended = (0..t).any(|k| batch.terminal[k * b + j] > 0.0);
+        g[j] = if ended { 0.0 } else { target_tot[t * b + j] as f64 };
+    }
+    let mut out = vec![0.0f32; t * b];
+    for k in (0..t).rev() {
+        for j in 0..b {
+            let i = k * b + j;
+            let boot = (1.0 - lambda) * gamma * target_tot[(k + 1) * b + j] as f64 * (1.0 - batch.terminal[i] as f64);
+            g[j] = lambda * gamma * g[j] + batch.mask[i] as f64 * (batch.reward[i] as f64 + boot);
+            out[i] = g[j] as f32;
+        }
+    }
+    out
+}
+
+impl Qmix {
+    /// A fresh run on `map`.
+    pub fn new(map: SmacMap, cfg: &QmixConfig) -> Result<Qmix, BehaviourError> {
+        cfg.check()?;
+        let info = map.info();
+        tch::manual_seed(cfg.seed as i64 & i64::MAX);
+        let agent = RnnAgent::new(input_size(map), cfg.hidden, info.n_actions);
+        let mixer = QMixer::new(info.n_agents, info.state_size, cfg.mixer_embed, cfg.hypernet);
+        let mut target_agent = RnnAgent::new(input_size(map), cfg.hidden, info.n_actions);
+        target_agent.copy_from(&agent);
+        let mut target_mixer = QMixer::new(info.n_agents, info.state_size, cfg.mixer_embed, cfg.hypernet);
+        target_mixer.copy_from(&mixer);
+        let mut vars = agent.vs.trainable_variables();
+        vars.extend(mixer.vs.trainable_variables());
+        let adam = Adam::for_vars(vars, cfg.lr);
+        Ok(Qmix {
+            map,
+            cfg: cfg.clone(),
+            agent,
+            target_agent,
+            mixer,
+            target_mixer,
+            adam,
+            buffer: VecDeque::with_capacity(cfg.buffer),
+            counters: Counters::default(),
+            curve: Vec::new(),
+        })
+    }
+
+    /// One TD(λ) update on `batch` episodes sampled without replacement; returns the loss.
+    fn update(&mut self) -> f64 {
+        let info = self.map.info();
+        let (n, o, na, s) = (info.n_agents, info.obs_size, info.n_actions, info.state_size);
+        let bsz = self.cfg.batch;
+        let mut rng = Rng::new(self.cfg.seed, BATCH_SALT ^ self.counters.updates as u64);
+        let len = self.buffer.len();
+        // A partial Fisher–Yates shuffle: the first `bsz` of a random permutation.
+        let mut idx: Vec<usize> = (0..len).collect();
+        for k in 0..bsz {
+            let j = k + (rng.next_u64() % (len - k) as u64) as usize;
+            idx.swap(k, j);
+        }
+        let eps: Vec<&Episode> = idx[..bsz].iter().map(|&k| &self.buffer[k]).collect();
+        let batch = batch_of(&eps, n, o, na, s);
+        let (t, t1, b) = (batch.t as i64, batch.t as i64 + 1, bsz as i64);
+        let q = self.agent.unroll(&batch.x); // [T+1, B·N, A]
+        let targets = tch::no_grad(|| {
+            let tq = self.target_agent.unroll(&batch.x);
+            let choice = masked(&q.detach(), &batch.avail).argmax(2, true);
+            let tmax = tq.gather(2, &choice, false).view([t1 * b, n as i64]);
+            let ttot = self.target_mixer.forward(&tmax, &batch.state.view([t1 * b, s as i64]));
+            let ttot = Vec::<f32>::try_from(ttot).expect("float target");
+            td_lambda_targets(&batch, &ttot, bsz, self.cfg.gamma, self.cfg.td_lambda)
+        });
+        let chosen = q
+            .narrow(0, 0, t)
+            .gather(2, &batch.actions, false)
+            .view([t * b, n as i64]);
+        let qtot = self
+            .mixer
+            .forward(&chosen, &batch.state.narrow(0, 0, t).view([t * b, s as i64]));
+        let mask = Tensor::from_slice(&batch.mask);
+        let td = (qtot - Tensor::from_slice(&targets)) * &mask;
+        let loss = td.square().sum(Kind::Float) / mask.sum(Kind::Float);
+        self.adam.zero_grad();
+        loss.backward();
+        let mut params = self.agent.vs.trainable_variables();
+        params.extend(self.mixer.vs.trainable_variables());
+        let refs: Vec<&Tensor> = params.iter().collect();
+        clip_grad_norm_per_group(&refs, 1, self.cfg.grad_clip);
+        self.adam.step();
+        self.counters.updates += 1;
+        f64::try_from(loss).expect("scalar loss")
+    }
+
+    /// Trains until `until` steps (at most the configured steps), evaluating,
+    /// snapshotting and checkpointing into `dir` where given; stops early (after
+    /// a checkpoint) when `progress` says it was interrupted. Returns whether it
+    /// reached `until`.
+    pub fn train(
+        &mut self,
+        until: usize,
+        threads: usize,
+        dir: Option<&Path>,
+        progress: &mut dyn QmixProgress,
+    ) -> Result<bool, BehaviourError> {
+        let pool = pool(threads)?;
+        let until = until.min(self.cfg.steps);
+        let start = std::time::Instant::now();
+        let base_seconds = self.counters.seconds;
+        loop {
+            self.counters.seconds = base_seconds + start.elapsed().as_secs_f64();
+            let at_end = self.counters.steps >= self.cfg.steps
+                && self.curve.last().map(|p| p.steps) != Some(self.counters.steps);
+            if self.counters.steps >= self.counters.next_eval || at_end {
+                let point = self.eval_point(threads)?;
+                if let Some(d) = dir {
+                    self.save_snapshot(d)?;
+                }
+                progress.eval(&point);
+                self.curve.push(point);
+                self.counters.next_eval += self.cfg.eval_every;
+            }
+            if self.counters.steps >= until {
+                if let Some(d) = dir {
+                    self.checkpoint(d, threads)?;
+                }
+                return Ok(true);
+            }
+            let epsilon = self.cfg.epsilon(self.counters.steps);
+            let mut policy = QPolicy::new(&self.agent, epsilon);
+            let round = run_round(
+                self.map,
+                self.cfg.seed,
+                self.counters.episodes,
+                self.cfg.n_envs,
+                &mut policy,
+                &pool,
+            );
+            for e in round {
+                self.counters.steps += e.len();
+                self.counters.episodes += 1;
+                if self.buffer.len() == self.cfg.buffer {
+                    self.buffer.pop_front();
+                }
+                self.buffer.push_back(e);
+            }
+            if self.buffer.len() >= self.cfg.batch {
+                let loss = self.update();
+                if !loss.is_finite() {
+                    return Err(BehaviourError::Diverged(format!(
+                        "QMIX on {}: the TD loss became {loss} at update {} (try a smaller lr)",
+                        self.map.id(),
+                        self.counters.updates
+                    )));
+                }
+                self.counters.loss_sum += loss;
+                self.counters.loss_count += 1;
+            }
+            if self.counters.episodes - self.counters.last_target_update >= self.cfg.target_every {
+                self.target_agent.copy_from(&self.agent);
+                self.target_mixer.copy_from(&self.mixer);
+                self.counters.last_target_update = self.counters.episodes;
+            }
+            progress.steps(self.counters.steps, until);
+            if let Some(d) = dir {
+                if self.counters.steps >= self.counters.next_checkpoint {
+                    self.counters.seconds = base_seconds + start.elapsed().as_secs_f64();
+                    self.checkpoint(d, threads)?;
+                    self.counters.next_checkpoint += self.cfg.checkpoint_every;
+                }
+            }
+            if progress.interrupted() {
+                if let Some(d) = dir {
+                    self.counters.seconds = base_seconds + start.elapsed().as_secs_f64();
+                    self.checkpoint(d, threads)?;
+                }
+                return Ok(false);
+            }
+        }
+    }
+
+    fn eval_point(&mut self, threads: usize) -> Result<QmixPoint, BehaviourError> {
+        let g = evaluate(self.map, &self.agent, self.cfg.eval_episodes, self.cfg.seed, threads)?;
+        let c = &mut self.counters;
+        let loss = (c.loss_count > 0).then(|| c.loss_sum / c.loss_count as f64);
+        c.loss_sum = 0.0;
+        c.loss_count = 0;
+        Ok(QmixPoint {
+            steps: c.steps,
+            episodes: c.episodes,
+            updates: c.updates,
+            win_rate: g.win_rate,
+            mean_return: g.mean_return,
+            mean_length: g.mean_length,
+            loss,
+            epsilon: self.cfg.epsilon(c.steps),
+            seconds: c.seconds,
+        })
+    }
+
+    fn save_snapshot(&self, dir: &Path) -> Result<(), BehaviourError> {
+        let snaps = dir.join(SNAPSHOTS);
+        std::fs::create_dir_all(&snaps).map_err(|e| io_err(&snaps, e))?;
+        let path = snapshot_path(dir, self.counters.steps);
+        macca_data::store::write_atomic_with(&path, |p| self.agent.save(p))
+            .map_err(|e| BehaviourError::Internal(format!("{}: cannot write snapshot: {e}", path.display())))
+    }
+
+    /// Writes the resumable state as `dir/checkpoint` (whole, or not at all).
+    pub fn checkpoint(&self, dir: &Path, threads: usize) -> Result<(), BehaviourError> {
+        std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
+        macca_data::write_dir_atomically(&dir.join(CHECKPOINT), true, |d| -> Result<(), BehaviourError> {
+            let mut named: Vec<(String, Tensor)> = Vec::new();
+            for (prefix, vs) in [
+                ("agent", &self.agent.vs),
+                ("target_agent", &self.target_agent.vs),
+                ("mixer", &self.mixer.vs),
+                ("target_mixer", &self.target_mixer.vs),
+            ] {
+                for (k, v) in vs.variables() {
+                    named.push((format!("{prefix}.{k}"), v));
+                }
+            }
+            named.extend(self.adam.state("adam"));
+            let p = d.join("nets.safetensors");
+            Tensor::write_safetensors(&named, &p)
+                .map_err(|e| BehaviourError::Internal(format!("{}: {e}", p.display())))?;
+            let p = d.join("buffer.bin");
+            let f = std::fs::File::create(&p).map_err(|e| io_err(&p, e))?;
+            let mut w = BufWriter::new(f);
+            for e in &self.buffer {
+                e.write_to(&mut w).map_err(|e| io_err(&p, e))?;
+            }
+            std::io::Write::flush(&mut w).map_err(|e| io_err(&p, e))?;
+            let rec = CheckpointRecord {
+                map: self.map.id(),
+                config: self.cfg.clone(),
+                threads,
+                counters: self.counters.clone(),
+                curve: self.curve.clone(),
+                buffer_episodes: self.buffer.len(),
+            };
+            let json = serde_json::to_vec_pretty(&rec).expect("a checkpoint record serialises");
+            macca_data::write_atomic(&d.join("state.json"), &json)?;
+            Ok(())
+        })
+    }
+
+    /// Resumes the run checkpointed in `dir`, which must have been started with
+    /// `cfg` on `map` (a different configuration is an error naming the field).
+    pub fn resume(dir: &Path, map: SmacMap, cfg: &QmixConfig) -> Result<Qmix, BehaviourError> {
+        let ck = dir.join(CHECKPOINT);
+        let p = ck.join("state.json");
+        let text = std::fs::read_to_string(&p).map_err(|e| io_err(&p, e))?;
+        let rec: CheckpointRecord = serde_json::from_str(&text)
+            .map_err(|e| BehaviourError::BadInput(format!("{}: invalid checkpoint record: {e}", p.display())))?;
+        if rec.map != map.id() {
+            return Err(BehaviourError::BadInput(format!(
+                "{}: map: the checkpoint is of {}, expected {}",
+                p.display(),
+                rec.map,
+                map.id()
+            )));
+        }
+        let mut want = cfg.clone();
+        want.steps = rec.config.steps;
+        if want != rec.config {
+            let (a, b) = (serde_json::to_value(&rec.config).ok(), serde_json::to_value(cfg).ok());
+            let field = match (a, b) {
+                (Some(serde_json::Value::Object(a)), Some(serde_json::Value::Object(b))) => a
+                    .iter()
+                    .find(|(k, v)| k.as_str() != "steps" && b.get(k.as_str()) != Some(v))
+                    .map(|(k, v)| format!("{k}: the checkpoint has {v}, the run asks for {}", b[k.as_str()]))
+                    .unwrap_or_default(),
+                _ => String::new(),
+            };
+            return Err(BehaviourError::BadInput(format!(
+                "{}: {field} (resume with the same settings, or train into a new directory)",
+                p.display()
+            )));
+        }
+        let mut q = Qmix::new(map, &rec.config)?;
+        q.cfg.steps = cfg.steps;
+        let p = ck.join("nets.safetensors");
+        let tensors =
+            Tensor::read_safetensors(&p).map_err(|e| BehaviourError::BadInput(format!("{}: {e}", p.display())))?;
+        let table: std::collections::HashMap<String, Tensor> = tensors.into_iter().collect();
+        let mut targets: Vec<(String, Tensor)> = Vec::new();
+        for (prefix, vs) in [
+            ("agent", &q.agent.vs),
+            ("target_agent", &q.target_agent.vs),
+            ("mixer", &q.mixer.vs),
+            ("target_mixer", &q.target_mixer.vs),
+        ] {
+            for (k, v) in vs.variables() {
+                targets.push((format!("{prefix}.{k}"), v));
+            }
+        }
+        targets.extend(q.adam.state("adam"));
+        tch::no_grad(|| -> Result<(), BehaviourError> {
+            for (k, mut v) in targets {
+                let src = table
+                    .get(&k)
+                    .ok_or_else(|| BehaviourError::BadInput(format!("{}: missing tensor {k}", p.display())))?;
+                if src.size() != v.size() {
+                    return Err(BehaviourError::BadInput(format!(
+                        "{}: tensor {k}: expected shape {:?}, got {:?}",
+                        p.display(),
+                        v.size(),
+                        src.size()
+                    )));
+                }
+                v.copy_(src);
+            }
+            Ok(())
+        })?;
+        let p = ck.join("buffer.bin");
+        let f = std::fs::File::open(&p).map_err(|e| io_err(&p, e))?;
+        let mut r = BufReader::new(f);
+        for _ in 0..rec.buffer_episodes {
+            let e = Episode::read_from(&mut r)
+                .map_err(|e| BehaviourError::BadInput(format!("{}: truncated or corrupt episode: {e}", p.display())))?;
+            q.buffer.push_back(e);
+        }
+        q.counters = rec.counters;
+        q.curve = rec.curve;
+        Ok(q)
+    }
+}
+
+fn io_err(p: &Path, e: std::io::Error) -> BehaviourError {
+    BehaviourError::BadInput(format!("{}: {e}", p.display()))
+}
+
+/// A run directory's resumable state.
+pub const CHECKPOINT: &str = "checkpoint";
+/// A run directory's agent snapshots, one per evaluation point.
+pub const SNAPSHOTS: &str = "snapshots";
+
+/// The agent snapshot after `steps` steps.
+pub fn snapshot_path(dir: &Path, steps: usize) -> PathBuf {
+    dir.join(SNAPSHOTS).join(format!("agent-{steps:09}.safetensors"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn episode(len: usize, terminal: bool, rewards: &[f32]) -> Episode {
+        let (n, o, na, s) = (1, 1, 2, 1);
+        Episode {
+            obs: vec![0.0; (len + 1) * n * o],
+            state: vec![0.0; (len + 1) * s],
+            avail: vec![1; (len + 1) * n * na],
+            actions: vec![0; len * n],
+            team: rewards.to_vec(),
+            credit: rewards.to_vec(),
+            outcome: if terminal {
+                macca_envs::smac::Outcome::Won
+            } else {
+                macca_envs::smac::Outcome::Timeout
+            },
+        }
+    }
+
+    /// TD(λ) targets equal the λ-return written out by hand: a terminal
+    /// episode of 2 steps padded to 3, and a truncated one of 3 steps.
+    #[test]
+    fn td_lambda_targets_by_hand() {
+        let a = episode(2, true, &[1.0, 2.0]);
+        let b = episode(3, false, &[0.5, 0.0, 1.0]);
+        let batch = batch_of(&[&a, &b], 1, 1, 2, 1);
+        assert_eq!(batch.t, 3);
+        // target Q_tot [T+1, B]: rows t, columns (a, b)
+        let tq = [10.0, 20.0, 11.0, 21.0, 12.0, 22.0, 13.0, 23.0];
+        let (g, l) = (0.9f64, 0.5f64);
+        let out = td_lambda_targets(&batch, &tq, 2, g, l);
+        // a: G1 = 2 (terminal); G0 = r0 + γ((1−λ) Q'(1) + λ G1)
+        let a1 = 2.0;
+        let a0 = 1.0 + g * ((1.0 - l) * 11.0 + l * a1);
+        // b: G3 = Q'(3) = 23; G2 = 1 + γ 23; G1 = 0 + γ((1−λ) 22 + λ G2); G0 = 0.5 + γ((1−λ) 21 + λ G1)
+        let b2 = 1.0 + g * 23.0;
+        let b1 = g * ((1.0 - l) * 22.0 + l * b2);
+        let b0 = 0.5 + g * ((1.0 - l) * 21.0 + l * b1);
+        let want = [a0, b0, a1, b1, 0.0, b2];
+        for (k, (&got, w)) in out.iter().zip(want).enumerate() {
+            assert!((got as f64 - w).abs() < 1e-4, "target {k}: {got} vs {w}");
+        }
+        assert_eq!(batch.mask, vec![1.0, 1.0, 1.0, 1.0, 0.0, 1.0]);
+    }
+}

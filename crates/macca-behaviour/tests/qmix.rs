@@ -1,0 +1,186 @@
+//! Online QMIX on the SMAC-style simulator: it learns 3m, a run resumed from
+//! its checkpoint ends where an uninterrupted one does, the tiers come from
+//! its snapshots, and Medium-Replay's re-run reproduces the Medium snapshot.
+
+use std::path::PathBuf;
+use std::sync::Mutex;
+
+use macca_behaviour::qmix::{Qmix, QmixConfig, QmixPoint, QmixProgress, Silent};
+use macca_behaviour::smac_tiers::{train_smac, SmacBehaviour};
+use macca_data::Tier;
+use macca_envs::smac::SmacMap;
+
+/// libtorch's generator is global: one training at a time.
+static ONE: Mutex<()> = Mutex::new(());
+
+fn map(s: &str) -> SmacMap {
+    SmacMap::parse(s).unwrap()
+}
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("macca-qmix-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+struct Print;
+impl QmixProgress for Print {
+    fn steps(&mut self, _: usize, _: usize) {}
+    fn eval(&mut self, p: &QmixPoint) {
+        eprintln!(
+            "{:>7} steps {:>5} updates: win {:.3} return {:6.2} length {:5.1} loss {:?}",
+            p.steps, p.updates, p.win_rate, p.mean_return, p.mean_length, p.loss
+        );
+    }
+}
+
+/// The recipe with a smaller batch (32 episodes) and ε annealed over 50k steps,
+/// so that the test runs in well under a minute: the greedy win rate on 3m
+/// starts at 0 and reaches 0.9 within 120k steps.
+#[test]
+fn qmix_learns_3m() {
+    let _one = ONE.lock().unwrap_or_else(|e| e.into_inner());
+    let cfg = QmixConfig {
+        steps: 120_000,
+        eval_every: 10_000,
+        eval_episodes: 64,
+        batch: 32,
+        eps_anneal: 50_000,
+        seed: 1,
+        ..QmixConfig::default()
+    };
+    let mut q = Qmix::new(map("smac:3m"), &cfg).unwrap();
+    q.train(cfg.steps, 2, None, &mut Print).unwrap();
+    assert_eq!(q.curve[0].win_rate, 0.0, "the untrained network does not win");
+    let best = q.curve.iter().map(|p| p.win_rate).fold(0.0, f64::max);
+    assert!(best >= 0.9, "best greedy win rate {best}: {:?}", q.curve);
+}
+
+fn tiny() -> QmixConfig {
+    QmixConfig {
+        steps: 2400,
+        n_envs: 4,
+        batch: 8,
+        buffer: 24,
+        eval_every: 600,
+        eval_episodes: 4,
+        checkpoint_every: 500,
+        tier_episodes: 8,
+        target_every: 8,
+        seed: 3,
+        ..QmixConfig::default()
+    }
+}
+
+/// Stops after `n` rounds.
+struct StopAfter(usize);
+impl QmixProgress for StopAfter {
+    fn steps(&mut self, _: usize, _: usize) {}
+    fn eval(&mut self, _: &QmixPoint) {}
+    fn interrupted(&mut self) -> bool {
+        self.0 = self.0.saturating_sub(1);
+        self.0 == 0
+    }
+}
+
+fn without_seconds(mut v: Vec<QmixPoint>) -> Vec<QmixPoint> {
+    v.iter_mut().for_each(|p| p.seconds = 0.0);
+    v
+}
+
+#[test]
+fn resumed_run_ends_where_an_uninterrupted_one_does_and_medium_replay_reproduces_medium() {
+    let _one = ONE.lock().unwrap_or_else(|e| e.into_inner());
+    let (a, b) = (tmpdir("whole"), tmpdir("resumed"));
+    let m = map("smac:3m");
+    let whole = train_smac(m, &tiny(), 1, &a, &mut Silent)
+        .unwrap()
+        .expect("not interrupted");
+    // Interrupted twice, then resumed to the end.
+    assert!(train_smac(m, &tiny(), 1, &b, &mut StopAfter(7)).unwrap().is_none());
+    assert!(train_smac(m, &tiny(), 1, &b, &mut StopAfter(5)).unwrap().is_none());
+    let resumed = train_smac(m, &tiny(), 1, &b, &mut Silent).unwrap().expect("finished");
+    assert_eq!(
+        without_seconds(whole.record.curve.clone()),
+        without_seconds(resumed.record.curve.clone())
+    );
+    assert_eq!(whole.record.snapshots, resumed.record.snapshots);
+    for (x, y) in [(&whole.expert, &resumed.expert), (&whole.medium, &resumed.medium)] {
+        for (k, v) in x.vs.variables() {
+            assert!(v.equal(&y.vs.variables()[&k]), "{k} differs");
+        }
+    }
+    // A different setting is refused by name.
+    let other = QmixConfig { lr: 5e-4, ..tiny() };
+    let e = train_smac(m, &other, 1, &b, &mut Silent)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("lr: the checkpoint has 0.001"), "{e}");
+    // The tiers: Medium is no later than Expert; the record loads back.
+    let loaded = SmacBehaviour::load(&a, m).unwrap();
+    assert_eq!(loaded.record, whole.record);
+    assert!(loaded.record.medium.steps <= loaded.record.expert.steps);
+    // Medium-Replay re-runs the training to Medium: the same network, and the buffer as data.
+    let ds = loaded.collect(m, Tier::MediumReplay, 0, 0, 1, &mut Silent).unwrap();
+    assert!(
+        ds.card
+            .behaviour_policy
+            .contains("reproduced the Medium snapshot exactly"),
+        "{}",
+        ds.card.behaviour_policy
+    );
+    assert!(ds.card.episodes <= tiny().buffer && ds.card.episodes > 0);
+    ds.validate().unwrap();
+    // Greedy Expert episodes: the same data on 1 and 2 threads.
+    let e1 = loaded.collect(m, Tier::Expert, 12, 5, 1, &mut Silent).unwrap();
+    let e2 = loaded.collect(m, Tier::Expert, 12, 5, 2, &mut Silent).unwrap();
+    assert_eq!(e1.card.episodes, 12);
+    assert_eq!(e1.actions, e2.actions);
+    assert_eq!(e1.team_reward, e2.team_reward);
+    // A directory that is not a run is refused before training.
+    let c = tmpdir("other");
+    std::fs::create_dir_all(&c).unwrap();
+    std::fs::write(c.join("notes.txt"), "mine").unwrap();
+    let e = train_smac(m, &tiny(), 1, &c, &mut Silent)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("holds no QMIX checkpoint"), "{e}");
+    assert!(!c.join("checkpoint").exists());
+    for d in [a, b, c] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+/// Every shipped SMAC policy directory: over 200 battles of a fresh seed, the
+/// Expert tier wins more often than Medium and Medium more than Random, and
+/// Expert is within 0.1 of the win rate its record measured.
+#[test]
+fn shipped_smac_tiers_are_ordered_in_win_rate() {
+    let _one = ONE.lock().unwrap_or_else(|e| e.into_inner());
+    let mut maps = Vec::new();
+    for id in ["smac:3m", "smac:2s3z", "smac:5m_vs_6m", "smac:6h_vs_8z", "smac:MMM2"] {
+        let m = map(id);
+        let dir = macca_behaviour::smac_tiers::shipped(m);
+        if !dir.join("behaviour.json").is_file() {
+            continue;
+        }
+        let b = SmacBehaviour::load(&dir, m).unwrap();
+        let win = |tier: Tier| {
+            let ds = b.collect(m, tier, 200, 77, 2, &mut Silent).unwrap();
+            let won = ds.discrete.as_ref().unwrap().battle_won.as_ref().unwrap();
+            won.iter().map(|&w| w as f64).sum::<f64>() / won.len() as f64
+        };
+        let (r, md, e) = (win(Tier::Random), win(Tier::Medium), win(Tier::Expert));
+        eprintln!("{id}: random {r:.3}, medium {md:.3}, expert {e:.3}");
+        assert!(e > md && md > r, "{id}: random {r}, medium {md}, expert {e}");
+        assert!(
+            (e - b.record.expert.greedy.win_rate).abs() <= 0.1,
+            "{id}: expert {e} vs {:?}",
+            b.record.expert
+        );
+        maps.push(id);
+    }
+    assert!(maps.contains(&"smac:3m"), "the shipped 3m policies are missing");
+}
