@@ -93,6 +93,8 @@ fn train_smac(env: &str, seed: u64, out: &Path, options: &config::Options) -> Re
     })?;
     let pb = bar(cfg.steps as u64, "steps");
     let mut progress = TrainBar { pb, quiet: false };
+    // Ctrl-C and TERM: a checkpoint after the current round, then exit 130.
+    crate::learn_cmd::stop_on_signals(&[crate::learn_cmd::SIGINT, crate::learn_cmd::SIGTERM]);
     let b = macca_behaviour::smac_tiers::train_smac(map, &cfg, options.threads, out, &mut progress)?;
     progress.pb.finish_and_clear();
     let Some(b) = b else {

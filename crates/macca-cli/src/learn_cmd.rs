@@ -186,9 +186,40 @@ pub struct SweepArgs {
     #[arg(long, default_value_t = 1)]
     pub workers: usize,
     /// Print where each run of the grid stands (finished with its final score, at a
-    /// checkpoint, not started) and train nothing.
+    /// checkpoint, not started; its Slurm state where a Slurm job was submitted)
+    /// and train nothing.
     #[arg(long)]
     pub status: bool,
+    /// local (a pool of processes on this machine) or slurm (one job array, one task per run).
+    #[arg(long, default_value = "local")]
+    pub backend: String,
+    /// Slurm: the partition.
+    #[arg(long)]
+    pub partition: Option<String>,
+    /// Slurm: wall-clock limit per run (task).
+    #[arg(long, default_value = "24:00:00")]
+    pub time: String,
+    /// Slurm: CPUs per task (default: the grid's threads per run).
+    #[arg(long)]
+    pub cpus_per_task: Option<usize>,
+    /// Slurm: memory per task (e.g. 4G).
+    #[arg(long)]
+    pub mem: Option<String>,
+    /// Slurm: tasks running at once.
+    #[arg(long)]
+    pub max_parallel: Option<usize>,
+    /// Slurm: the account to charge.
+    #[arg(long)]
+    pub account: Option<String>,
+    /// Slurm: seconds before the time limit at which a run checkpoints, stops and is requeued.
+    #[arg(long, default_value_t = 120)]
+    pub signal_before: u32,
+    /// Slurm: print the job script and submit nothing.
+    #[arg(long)]
+    pub dry_run: bool,
+    /// Run only run K of the grid, as a local worker would (what each Slurm array task runs).
+    #[arg(long, value_name = "K", hide = true)]
+    pub task: Option<usize>,
 }
 
 struct SweepBar(indicatif::ProgressBar);
@@ -214,27 +245,46 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
     if args.workers == 0 {
         return Err(bad_input("--workers must be at least 1"));
     }
+    if !matches!(args.backend.as_str(), "local" | "slurm") {
+        return Err(bad_input(format!(
+            "--backend: expected local or slurm, got '{}'",
+            args.backend
+        )));
+    }
     let grid = Grid::load(&args.grid)?;
     let jobs = grid.jobs(&args.grid)?;
+    if let Some(k) = args.task {
+        return sweep_task(&grid, jobs, k);
+    }
     let total = jobs.len();
     let mut statuses = Vec::with_capacity(total);
     for j in &jobs {
         statuses.push(j.status()?);
     }
+    let slurm_job = macca_sweep::slurm::read_job(&grid.out)?;
+    let slurm_states = slurm_job
+        .as_ref()
+        .map(|j| macca_sweep::slurm::task_states(&j.job_id))
+        .unwrap_or_default();
     if args.status {
         let (mut done, mut partial) = (0, 0);
-        for (j, st) in jobs.iter().zip(&statuses) {
+        for (k, (j, st)) in jobs.iter().zip(&statuses).enumerate() {
             let out = j.out.display();
+            let slurm = match (&slurm_job, slurm_states.get(&k)) {
+                (Some(job), Some(state)) => format!(" (Slurm task {}_{k}: {state})", job.job_id),
+                (Some(job), None) => format!(" (Slurm task {}_{k}: no longer queued)", job.job_id),
+                (None, _) => String::new(),
+            };
             match st {
                 RunStatus::Finished(s) => {
                     done += 1;
-                    say!("{out}: finished, final score {}", fmt_score(s.final_score));
+                    say!("{out}: finished, final score {}{slurm}", fmt_score(s.final_score));
                 }
                 RunStatus::AtCheckpoint(r) => {
                     partial += 1;
-                    say!("{out}: at its checkpoint of round {r}");
+                    say!("{out}: at its checkpoint of round {r}{slurm}");
                 }
-                RunStatus::NotStarted => say!("{out}: not started"),
+                RunStatus::NotStarted => say!("{out}: not started{slurm}"),
             }
         }
         say!(
@@ -242,6 +292,9 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
             total - done - partial
         );
         return Ok(ExitCode::SUCCESS);
+    }
+    if args.backend == "slurm" {
+        return sweep_slurm(&args, &grid, &jobs, &statuses);
     }
     std::fs::create_dir_all(&grid.out).map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", grid.out.display()))?;
     let results = macca_sweep::pool::results_file(&grid.out);
@@ -277,6 +330,147 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
         None => Ok(ExitCode::SUCCESS),
         Some(first) => Err(anyhow::anyhow!("{} runs failed; first: {first}", failures.len())),
     }
+}
+
+/// `macca sweep --backend slurm`: writes the job-array script under the sweep
+/// directory and submits it (or prints it, with --dry-run). Nothing is left
+/// behind when the submission fails.
+fn sweep_slurm(args: &SweepArgs, grid: &Grid, jobs: &[Job], statuses: &[RunStatus]) -> Result<ExitCode> {
+    use macca_sweep::slurm;
+    let exe = std::env::current_exe()?;
+    let grid_path =
+        std::fs::canonicalize(&args.grid).map_err(|e| bad_input(format!("{}: {e}", args.grid.display())))?;
+    let out = std::path::absolute(&grid.out).map_err(|e| bad_input(format!("{}: {e}", grid.out.display())))?;
+    let threads = jobs.first().map_or(1, |j| j.threads);
+    let o = slurm::SlurmOptions {
+        partition: args.partition.clone(),
+        time: args.time.clone(),
+        cpus_per_task: args.cpus_per_task.unwrap_or(threads),
+        mem: args.mem.clone(),
+        max_parallel: args.max_parallel,
+        account: args.account.clone(),
+        signal_before: args.signal_before,
+    };
+    if o.cpus_per_task == 0 || o.max_parallel == Some(0) {
+        return Err(bad_input("--cpus-per-task and --max-parallel: expected at least 1"));
+    }
+    let script = slurm::script(&exe, &grid_path, jobs.len(), &out, &o);
+    if args.dry_run {
+        print!("{script}");
+        return Ok(ExitCode::SUCCESS);
+    }
+    if !slurm::on_path("sbatch") {
+        return Err(bad_input(
+            "--backend slurm: sbatch is not on the PATH (run on a Slurm login node, or start a local cluster with \
+             scripts/slurm-local.sh start)",
+        ));
+    }
+    let created = !out.exists();
+    let dir = slurm::slurm_dir(&out);
+    let had_dir = dir.exists();
+    let cleanup = || {
+        if created {
+            let _ = std::fs::remove_dir_all(&out);
+        } else if !had_dir {
+            let _ = std::fs::remove_dir_all(&dir);
+        }
+    };
+    let submitted = (|| -> Result<String> {
+        std::fs::create_dir_all(dir.join("logs"))
+            .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", dir.display()))?;
+        let path = dir.join("sweep.sbatch");
+        macca_data::write_atomic(&path, script.as_bytes())?;
+        let id = slurm::submit(&path)?;
+        let rec = slurm::SlurmJob {
+            job_id: id.clone(),
+            tasks: jobs.len(),
+            grid: grid_path.display().to_string(),
+        };
+        let json = serde_json::to_vec_pretty(&rec).expect("a job record serialises");
+        macca_data::write_atomic(&dir.join("job.json"), &json)?;
+        Ok(id)
+    })();
+    let id = match submitted {
+        Ok(id) => id,
+        Err(e) => {
+            cleanup();
+            return Err(e);
+        }
+    };
+    let finished: Vec<&Job> = jobs
+        .iter()
+        .zip(statuses)
+        .filter(|(_, st)| matches!(st, RunStatus::Finished(_)))
+        .map(|(j, _)| j)
+        .collect();
+    macca_sweep::pool::record_finished(&macca_sweep::pool::results_file(&grid.out), &finished)?;
+    say!(
+        "submitted Slurm job {id}: {} array tasks ({} finished runs are skipped); script {}, logs {}",
+        jobs.len(),
+        finished.len(),
+        dir.join("sweep.sbatch").display(),
+        dir.join("logs").display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+extern "C" fn on_stop_signal(_: i32) {
+    macca_learn::run::request_stop();
+}
+
+extern "C" {
+    fn signal(signum: i32, handler: extern "C" fn(i32)) -> usize;
+}
+
+/// From now on the given signals ask the running job to checkpoint and stop
+/// (`macca_learn::run::request_stop`) instead of killing the process.
+pub fn stop_on_signals(signals: &[i32]) {
+    for &s in signals {
+        // SAFETY: the handler only stores an atomic (async-signal-safe).
+        unsafe {
+            signal(s, on_stop_signal);
+        }
+    }
+}
+
+pub const SIGINT: i32 = 2;
+pub const SIGUSR1: i32 = 10;
+pub const SIGTERM: i32 = 15;
+
+/// `macca sweep GRID --task K`: run `K` of the grid, as a local worker runs it
+/// (skipped when finished; resumed from its checkpoint), then its result line.
+/// USR1 and TERM make the run checkpoint after its current round and stop.
+fn sweep_task(grid: &Grid, jobs: Vec<Job>, k: usize) -> Result<ExitCode> {
+    let n = jobs.len();
+    let Some(job) = jobs.into_iter().nth(k) else {
+        return Err(bad_input(format!("--task: expected a run index below {n}, got {k}")));
+    };
+    stop_on_signals(&[SIGUSR1, SIGTERM]);
+    std::fs::create_dir_all(&grid.out).map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", grid.out.display()))?;
+    let results = macca_sweep::pool::results_file(&grid.out);
+    let args = TrainArgs {
+        algo: job.algo.name().into(),
+        reward: job.reward.name().into(),
+        dataset: job.dataset.clone(),
+        seed: job.seed,
+        out: job.out.clone(),
+        causal: None,
+        options: config::Options {
+            config: None,
+            sets: job.sets.clone(),
+            threads: job.threads,
+        },
+        fresh: false,
+        quiet: true,
+        stop_after: None,
+    };
+    let (s, _) = train_run(&args)?;
+    if !macca_sweep::pool::listed(&results).contains(&job.out.display().to_string()) {
+        macca_sweep::pool::append_result(&results, &job.out, &s)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", results.display()))?;
+    }
+    say!("{}: final score {}", job.out.display(), fmt_score(s.final_score));
+    Ok(ExitCode::SUCCESS)
 }
 
 #[derive(Args)]

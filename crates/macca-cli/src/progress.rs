@@ -44,6 +44,10 @@ impl Progress for TrainBar {
 }
 
 impl macca_behaviour::qmix::QmixProgress for TrainBar {
+    /// After Ctrl-C or TERM (see `behaviour_cmd`), the run checkpoints and stops.
+    fn interrupted(&mut self) -> bool {
+        macca_learn::run::stop_requested()
+    }
     fn steps(&mut self, done: usize, total: usize) {
         self.pb.set_length(total as u64);
         self.pb.set_position(done as u64);

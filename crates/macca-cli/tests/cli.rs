@@ -1505,5 +1505,35 @@ fn smac_behaviour_trains_resumes_and_collects_every_tier() {
             assert_eq!(card["episodes"], 10, "{tier}");
         }
     }
+    // Ctrl-C: a checkpoint, then exit 130 with how to resume.
+    let long = dir.join("qmix-3m-long");
+    let mut a: Vec<String> = args(&long);
+    let at = a.iter().position(|s| s == "steps=1600").unwrap();
+    a[at] = "steps=1000000".into();
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_macca"))
+        .args(&a)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    while !long.join("checkpoint/state.json").is_file() {
+        assert!(start.elapsed().as_secs() < 120, "no checkpoint");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(130), "{}", stdout(&o));
+    assert!(
+        stdout(&o).contains("interrupted; resume with the same command"),
+        "{}",
+        stdout(&o)
+    );
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(long.join("checkpoint/state.json")).unwrap()).unwrap();
+    assert!(state["counters"]["steps"].as_u64().unwrap() < 1_000_000);
     let _ = std::fs::remove_dir_all(&dir);
 }

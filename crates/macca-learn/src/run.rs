@@ -11,6 +11,7 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use macca_behaviour::evaluate;
@@ -116,6 +117,22 @@ fn check_same_run(dir: &Path, want: &RunConfig) -> Result<(), DataError> {
         }
     }
     Ok(())
+}
+
+/// Set by [`request_stop`] (from a signal handler: a cluster's warning before
+/// its time limit, say); a run asked to stop writes a checkpoint after its
+/// current round and returns [`LearnError::Interrupted`].
+static STOP: AtomicBool = AtomicBool::new(false);
+
+/// Asks the running training to checkpoint and stop after its current round
+/// (async-signal-safe: one atomic store).
+pub fn request_stop() {
+    STOP.store(true, Ordering::Relaxed);
+}
+
+/// Whether [`request_stop`] was called.
+pub fn stop_requested() -> bool {
+    STOP.load(Ordering::Relaxed)
 }
 
 /// Where the run of `want` in `dir` stands, without changing anything: finished
@@ -360,7 +377,7 @@ impl Rounds<'_> {
             }
             self.state.last_terms = Some(terms);
             progress.round(k + 1, cfg.rounds);
-            let stop = opts.stop_after == Some(k + 1);
+            let stop = opts.stop_after == Some(k + 1) || stop_requested();
             if let (Some(dir), true) = (
                 opts.out,
                 ((k + 1) % cfg.checkpoint_every == 0 || stop) && k + 1 < cfg.rounds,
@@ -368,7 +385,7 @@ impl Rounds<'_> {
                 self.checkpoint(dir, k + 1, learner, src)?;
                 if stop {
                     return Err(LearnError::Interrupted(format!(
-                        "stopped after round {} as asked; the run resumes from {}",
+                        "stopped after round {} as asked (--stop-after or a signal); the run resumes from {}",
                         k + 1,
                         dir.display()
                     )));

@@ -3,10 +3,12 @@
 //! Grids of runs: a TOML grid expands into jobs with their run directories and
 //! `macca train` arguments ([`grid`]); a job knows where it stands (finished,
 //! at a checkpoint, not started); the local backend runs jobs in a pool of
-//! processes and records each finished run in `results.jsonl` ([`pool`]).
+//! processes and records each finished run in `results.jsonl` ([`pool`]); the
+//! Slurm backend runs each job as a task of one job array ([`slurm`]).
 
 pub mod grid;
 pub mod pool;
+pub mod slurm;
 
 pub use grid::{Grid, Job};
 pub use pool::{run_local, PoolProgress};

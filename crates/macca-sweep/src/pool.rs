@@ -18,22 +18,36 @@ pub trait PoolProgress: Sync {
     fn failed(&self, job: &Job, error: &str);
 }
 
-/// Appends one line `{"run": out, "summary": s}` to `results`.
+/// Appends one line `{"run": out, "summary": s}` to `results`, holding an
+/// exclusive lock on `results.lock` beside it (so that processes on many
+/// nodes of a shared file system append whole lines, one at a time).
 pub fn append_result(results: &Path, out: &Path, s: &RunSummary) -> std::io::Result<()> {
     let line = serde_json::json!({"run": out.display().to_string(), "summary": s}).to_string();
+    let lock = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(results.with_extension("lock"))?;
+    lock.lock()?;
     let mut f = std::fs::OpenOptions::new().create(true).append(true).open(results)?;
-    std::io::Write::write_all(&mut f, format!("{line}\n").as_bytes())
+    std::io::Write::write_all(&mut f, format!("{line}\n").as_bytes())?;
+    f.sync_data()
+}
+
+/// The runs `results` lists.
+pub fn listed(results: &Path) -> std::collections::HashSet<String> {
+    std::fs::read_to_string(results)
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v["run"].as_str().map(str::to_string))
+        .collect()
 }
 
 /// Adds the finished runs that `results` does not list yet (a sweep stopped
 /// between a run's end and its line).
 pub fn record_finished(results: &Path, finished: &[&Job]) -> Result<(), SweepError> {
-    let listed: std::collections::HashSet<String> = std::fs::read_to_string(results)
-        .unwrap_or_default()
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter_map(|v| v["run"].as_str().map(str::to_string))
-        .collect();
+    let listed = listed(results);
     for j in finished
         .iter()
         .filter(|j| !listed.contains(&j.out.display().to_string()))
