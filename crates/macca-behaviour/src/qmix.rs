@@ -365,6 +365,25 @@ impl QmixProgress for Silent {
     fn eval(&mut self, _: &QmixPoint) {}
 }
 
+/// Seconds spent in each phase of the updates timed (`Qmix::bench_updates`).
+#[derive(Clone, Debug, Default)]
+pub struct Phases {
+    /// Sampling the episodes and laying out the padded batch.
+    pub batch: f64,
+    /// The online agent's unroll (forward).
+    pub online: f64,
+    /// The target agent's unroll, the double-Q choice, the target mixer and TD(λ).
+    pub target: f64,
+    /// The online mixer and the loss (forward).
+    pub mixer: f64,
+    pub backward: f64,
+    /// Gradient clipping and Adam.
+    pub optimiser: f64,
+    pub updates: usize,
+    /// Padded episode steps (T × batch) summed over the updates.
+    pub rows: usize,
+}
+
 /// A padded, time-major batch of episodes.
 struct Batch {
     /// `[T + 1, B·N, input]`.
@@ -489,6 +508,17 @@ impl Qmix {
 
     /// One TD(λ) update on `batch` episodes sampled without replacement; returns the loss.
     fn update(&mut self) -> f64 {
+        self.update_timed(&mut Phases::default())
+    }
+
+    /// [`Qmix::update`], adding each phase's seconds to `ph`.
+    fn update_timed(&mut self, ph: &mut Phases) -> f64 {
+        let mut clock = std::time::Instant::now();
+        let mut lap = |slot: &mut f64| {
+            let now = std::time::Instant::now();
+            *slot += (now - clock).as_secs_f64();
+            clock = now;
+        };
         let info = self.map.info();
         let (n, o, na, s) = (info.n_agents, info.obs_size, info.n_actions, info.state_size);
         let bsz = self.cfg.batch;
@@ -502,8 +532,10 @@ impl Qmix {
         }
         let eps: Vec<&Episode> = idx[..bsz].iter().map(|&k| &self.buffer[k]).collect();
         let batch = batch_of(&eps, n, o, na, s);
+        lap(&mut ph.batch);
         let (t, t1, b) = (batch.t as i64, batch.t as i64 + 1, bsz as i64);
         let q = self.agent.unroll(&batch.x); // [T+1, B·N, A]
+        lap(&mut ph.online);
         let targets = tch::no_grad(|| {
             let tq = self.target_agent.unroll(&batch.x);
             let choice = masked(&q.detach(), &batch.avail).argmax(2, true);
@@ -512,6 +544,7 @@ impl Qmix {
             let ttot = Vec::<f32>::try_from(ttot).expect("float target");
             td_lambda_targets(&batch, &ttot, bsz, self.cfg.gamma, self.cfg.td_lambda)
         });
+        lap(&mut ph.target);
         let chosen = q
             .narrow(0, 0, t)
             .gather(2, &batch.actions, false)
@@ -522,15 +555,41 @@ impl Qmix {
         let mask = Tensor::from_slice(&batch.mask);
         let td = (qtot - Tensor::from_slice(&targets)) * &mask;
         let loss = td.square().sum(Kind::Float) / mask.sum(Kind::Float);
+        lap(&mut ph.mixer);
         self.adam.zero_grad();
         loss.backward();
+        lap(&mut ph.backward);
         let mut params = self.agent.vs.trainable_variables();
         params.extend(self.mixer.vs.trainable_variables());
         let refs: Vec<&Tensor> = params.iter().collect();
         clip_grad_norm_per_group(&refs, 1, self.cfg.grad_clip);
         self.adam.step();
         self.counters.updates += 1;
-        f64::try_from(loss).expect("scalar loss")
+        let loss = f64::try_from(loss).expect("scalar loss");
+        lap(&mut ph.optimiser);
+        ph.updates += 1;
+        ph.rows += batch.t * bsz;
+        loss
+    }
+
+    /// Times `updates` updates on a buffer of `batch` ε-greedy (ε = 1: uniform)
+    /// episodes, after one untimed warm-up update.
+    pub fn bench_updates(&mut self, updates: usize, threads: usize) -> Result<Phases, BehaviourError> {
+        let pool = pool(threads)?;
+        while self.buffer.len() < self.cfg.batch {
+            let mut policy = QPolicy::new(&self.agent, 1.0);
+            let n = self.cfg.n_envs.min(self.cfg.batch - self.buffer.len());
+            let first = self.counters.episodes;
+            self.buffer
+                .extend(run_round(self.map, self.cfg.seed, first, n, &mut policy, &pool));
+            self.counters.episodes += n;
+        }
+        self.update();
+        let mut ph = Phases::default();
+        for _ in 0..updates {
+            self.update_timed(&mut ph);
+        }
+        Ok(ph)
     }
 
     /// Trains until `until` steps (at most the configured steps), evaluating,

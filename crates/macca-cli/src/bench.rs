@@ -49,6 +49,15 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 1)]
         threads: usize,
     },
+    /// Milliseconds per QMIX update (batch 128 episodes) on a SMAC map, by phase.
+    Qmix {
+        #[arg(long, default_value = "smac:2s3z")]
+        env: String,
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        #[arg(long, default_value_t = 10)]
+        updates: usize,
+    },
     /// Environment steps per second of the batched simulator.
     Env {
         #[arg(long, default_value = "cn")]
@@ -131,6 +140,33 @@ pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
             sets,
         } => {
             crate::causal_cmd::bench(threads, iterations, &sets)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        BenchCommand::Qmix { env, threads, updates } => {
+            let map = macca_envs::smac::SmacMap::parse(&env)?;
+            if threads == 0 || updates == 0 {
+                return Err(bad_input("--threads and --updates: expected at least 1"));
+            }
+            macca_nn::set_threads(threads);
+            let cfg = macca_behaviour::qmix::QmixConfig::default();
+            let mut q = macca_behaviour::qmix::Qmix::new(map, &cfg)?;
+            let p = q.bench_updates(updates, threads)?;
+            let ms = |x: f64| x * 1e3 / p.updates as f64;
+            let total = p.batch + p.online + p.target + p.mixer + p.backward + p.optimiser;
+            say!(
+                "bench qmix: {} batch {} (mean padded length {:.0}), {threads} thread(s): {:.0} ms per update = batch {:.0} + \
+                 online unroll {:.0} + target {:.0} + mixer and loss {:.0} + backward {:.0} + clip and Adam {:.0}",
+                map.id(),
+                cfg.batch,
+                p.rows as f64 / (p.updates * cfg.batch) as f64,
+                ms(total),
+                ms(p.batch),
+                ms(p.online),
+                ms(p.target),
+                ms(p.mixer),
+                ms(p.backward),
+                ms(p.optimiser)
+            );
             Ok(ExitCode::SUCCESS)
         }
         BenchCommand::Update { threads } => {

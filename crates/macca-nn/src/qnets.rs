@@ -91,8 +91,11 @@ impl RnnAgent {
         let gi = self.fc1.forward(x).relu().linear(&self.w_ih, Some(&self.b_ih));
         let mut h = self.initial(r);
         let mut hs = Vec::with_capacity(t as usize);
-        for k in 0..t {
-            h = self.cell(&gi.get(k), &h);
+        // One unbind, not a select per step: select's backward writes a zero
+        // tensor of the whole sequence per step (quadratic in its length),
+        // unbind's stacks the steps' gradients once. The values are the same.
+        for g in gi.unbind(0) {
+            h = self.cell(&g, &h);
             hs.push(h.shallow_clone());
         }
         self.fc2.forward(&Tensor::stack(&hs, 0))
