@@ -706,22 +706,28 @@ impl Qmix {
             .map_err(|e| BehaviourError::Internal(format!("{}: cannot write snapshot: {e}", path.display())))
     }
 
+    /// The four networks' and Adam's tensors, named (shallow: for saving, or for loading into in place).
+    fn state_tensors(&self) -> Vec<(String, Tensor)> {
+        let mut named: Vec<(String, Tensor)> = Vec::new();
+        for (prefix, vs) in [
+            ("agent", &self.agent.vs),
+            ("target_agent", &self.target_agent.vs),
+            ("mixer", &self.mixer.vs),
+            ("target_mixer", &self.target_mixer.vs),
+        ] {
+            for (k, v) in vs.variables() {
+                named.push((format!("{prefix}.{k}"), v));
+            }
+        }
+        named.extend(self.adam.state("adam"));
+        named
+    }
+
     /// Writes the resumable state as `dir/checkpoint` (whole, or not at all).
     pub fn checkpoint(&self, dir: &Path, threads: usize) -> Result<(), BehaviourError> {
         std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
         macca_data::write_dir_atomically(&dir.join(CHECKPOINT), true, |d| -> Result<(), BehaviourError> {
-            let mut named: Vec<(String, Tensor)> = Vec::new();
-            for (prefix, vs) in [
-                ("agent", &self.agent.vs),
-                ("target_agent", &self.target_agent.vs),
-                ("mixer", &self.mixer.vs),
-                ("target_mixer", &self.target_mixer.vs),
-            ] {
-                for (k, v) in vs.variables() {
-                    named.push((format!("{prefix}.{k}"), v));
-                }
-            }
-            named.extend(self.adam.state("adam"));
+            let named = self.state_tensors();
             let p = d.join("nets.safetensors");
             Tensor::write_safetensors(&named, &p)
                 .map_err(|e| BehaviourError::Internal(format!("{}: {e}", p.display())))?;
@@ -785,18 +791,7 @@ impl Qmix {
         let tensors =
             Tensor::read_safetensors(&p).map_err(|e| BehaviourError::BadInput(format!("{}: {e}", p.display())))?;
         let table: std::collections::HashMap<String, Tensor> = tensors.into_iter().collect();
-        let mut targets: Vec<(String, Tensor)> = Vec::new();
-        for (prefix, vs) in [
-            ("agent", &q.agent.vs),
-            ("target_agent", &q.target_agent.vs),
-            ("mixer", &q.mixer.vs),
-            ("target_mixer", &q.target_mixer.vs),
-        ] {
-            for (k, v) in vs.variables() {
-                targets.push((format!("{prefix}.{k}"), v));
-            }
-        }
-        targets.extend(q.adam.state("adam"));
+        let targets = q.state_tensors();
         tch::no_grad(|| -> Result<(), BehaviourError> {
             for (k, mut v) in targets {
                 let src = table
