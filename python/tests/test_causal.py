@@ -112,7 +112,9 @@ def test_bad_inputs_raise(fitted, synth_small, tmp_path):
 
 
 CHILD = r"""
-import sys, macca
+import signal, sys, macca
+# A shell's background job starts with SIGINT ignored, and Python then installs no handler of its own.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 try:
     macca.causal.fit(sys.argv[1], sys.argv[2], progress=lambda step, total, *f: print("step", step, flush=True),
                      steps=2000, log_every=50, l1_warmup=100, l1_ramp=200, hidden=64, batch_size=256)
