@@ -26,7 +26,7 @@ use std::collections::VecDeque;
 use std::io::{BufReader, BufWriter};
 use std::path::{Path, PathBuf};
 
-use macca_data::smac::{pool, run_round, BatchPolicy, Episode};
+use macca_data::smac::{pool, run_round, run_rounds, BatchPolicy, Episode};
 use macca_envs::smac::{SmacEnv, SmacMap};
 use macca_envs::Rng;
 use macca_nn::nets::clip_grad_norm_per_group;
@@ -292,19 +292,8 @@ pub fn evaluate(
     seed: u64,
     threads: usize,
 ) -> Result<Greedy, BehaviourError> {
-    let pool = pool(threads)?;
-    let mut eps = Vec::with_capacity(episodes);
-    for first in (0..episodes).step_by(256) {
-        let mut policy = QPolicy::new(agent, 0.0);
-        eps.extend(run_round(
-            map,
-            seed ^ EVAL_SALT,
-            first,
-            256.min(episodes - first),
-            &mut policy,
-            &pool,
-        ));
-    }
+    let mut policy = QPolicy::new(agent, 0.0);
+    let eps = run_rounds(map, seed ^ EVAL_SALT, episodes, &mut policy, &pool(threads)?);
     Ok(Greedy::of(&eps))
 }
 

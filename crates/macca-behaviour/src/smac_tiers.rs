@@ -18,7 +18,7 @@
 
 use std::path::{Path, PathBuf};
 
-use macca_data::smac::{collect_episodes, collect_random, episodes_dataset, pool, run_round, RandomPolicy};
+use macca_data::smac::{collect_episodes, collect_random, episodes_dataset, pool, run_rounds, RandomPolicy};
 use macca_data::{write_atomic, Dataset, Tier};
 use macca_envs::smac::SmacMap;
 use macca_nn::qnets::RnnAgent;
@@ -126,18 +126,7 @@ fn choose_tiers(q: &Qmix, threads: usize, dir: &Path) -> Result<SmacBehaviour, B
         let greedy = evaluate(map, &agent, cfg.tier_episodes, seed, threads)?;
         snaps.push(Measured { steps: p.steps, greedy });
     }
-    let pool = pool(threads)?;
-    let mut random = Vec::with_capacity(cfg.tier_episodes);
-    for first in (0..cfg.tier_episodes).step_by(256) {
-        random.extend(run_round(
-            map,
-            seed,
-            first,
-            256.min(cfg.tier_episodes - first),
-            &mut RandomPolicy,
-            &pool,
-        ));
-    }
+    let random = run_rounds(map, seed, cfg.tier_episodes, &mut RandomPolicy, &pool(threads)?);
     // Expert and Medium are training checkpoints: after the initial network
     // (so that Medium's replay buffer holds something), Medium no later than Expert.
     let first = 1.min(snaps.len().saturating_sub(1));

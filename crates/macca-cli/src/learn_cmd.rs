@@ -359,12 +359,7 @@ fn sweep_slurm(args: &SweepArgs, grid: &Grid, jobs: &[Job], statuses: &[RunStatu
         print!("{script}");
         return Ok(ExitCode::SUCCESS);
     }
-    if !slurm::on_path("sbatch") {
-        return Err(bad_input(
-            "--backend slurm: sbatch is not on the PATH (run on a Slurm login node, or start a local cluster with \
-             scripts/slurm-local.sh start)",
-        ));
-    }
+    slurm::require_sbatch()?;
     let created = !out.exists();
     let dir = slurm::slurm_dir(&out);
     let had_dir = dir.exists();

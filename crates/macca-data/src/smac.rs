@@ -258,8 +258,24 @@ pub fn run_round(
     eps
 }
 
-/// Battles per round when collecting a dataset.
+/// Battles per round when many episodes are played.
 const ROUND: usize = 256;
+
+/// Episodes `0 .. episodes` of the job seeded `seed`, in rounds of at most 256
+/// battles ([`run_round`]).
+pub fn run_rounds(
+    map: SmacMap,
+    seed: u64,
+    episodes: usize,
+    policy: &mut dyn BatchPolicy,
+    pool: &rayon::ThreadPool,
+) -> Vec<Episode> {
+    let mut eps = Vec::with_capacity(episodes);
+    for first in (0..episodes).step_by(ROUND) {
+        eps.extend(run_round(map, seed, first, ROUND.min(episodes - first), policy, pool));
+    }
+    eps
+}
 
 /// `episodes` episodes of `map` under `policy` on `threads` threads, in rounds
 /// of 256 battles, as a dataset of `tier`.
@@ -275,11 +291,7 @@ pub fn collect_episodes(
     if episodes == 0 {
         return Err(DataError::Invalid("--episodes: expected at least 1".into()));
     }
-    let pool = pool(threads)?;
-    let mut eps = Vec::with_capacity(episodes);
-    for first in (0..episodes).step_by(ROUND) {
-        eps.extend(run_round(map, seed, first, ROUND.min(episodes - first), policy, &pool));
-    }
+    let eps = run_rounds(map, seed, episodes, policy, &pool(threads)?);
     episodes_dataset(map, tier, seed, behaviour, &eps)
 }
 

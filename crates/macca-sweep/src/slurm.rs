@@ -99,8 +99,8 @@ pub fn on_path(program: &str) -> bool {
     std::env::var_os("PATH").is_some_and(|p| std::env::split_paths(&p).any(|d| d.join(program).is_file()))
 }
 
-/// Submits `script` with `sbatch --parsable`; returns the job id.
-pub fn submit(script: &Path) -> Result<String, SweepError> {
+/// Refuses a machine without `sbatch` on the PATH (check before writing anything).
+pub fn require_sbatch() -> Result<(), SweepError> {
     if !on_path("sbatch") {
         return Err(SweepError::BadInput(
             "--backend slurm: sbatch is not on the PATH (run on a Slurm login node, or start a local cluster with \
@@ -108,6 +108,11 @@ pub fn submit(script: &Path) -> Result<String, SweepError> {
                 .into(),
         ));
     }
+    Ok(())
+}
+
+/// Submits `script` with `sbatch --parsable` (after [`require_sbatch`]); returns the job id.
+pub fn submit(script: &Path) -> Result<String, SweepError> {
     let o = Command::new("sbatch")
         .arg("--parsable")
         .arg(script)
