@@ -442,13 +442,17 @@ def collect(
     policies: Optional[PathLike] = None,
     progress: Union[bool, Callable[[int, int], None]] = False,
     episodes: Optional[int] = None,
+    accept_drift: bool = False,
 ) -> Dataset:
     """``macca collect``: ``transitions`` (rounded up to whole episodes) of a
     dataset tier (random, medium-replay, medium, expert) collected in ``env``
     with the shipped behaviour policies; written to ``out`` when given. On the
     SMAC maps (``smac:MAP``): ``episodes`` whole episodes (default 5,000;
     Medium-Replay: the QMIX training buffer at Medium), a discrete dataset
-    (format version 2), with the shipped QMIX policies or those in ``policies``."""
+    (format version 2), with the shipped QMIX policies or those in ``policies``.
+    ``accept_drift`` (particle Medium-Replay): keep this processor's re-run of
+    the behaviour training where it drifts from the shipped record (the card's
+    ``extra.medium_replay_rerun`` says where) instead of raising."""
     from ._progress import counter
 
     cb = counter("collecting", "transitions") if progress is True else (progress or None)
@@ -464,6 +468,7 @@ def collect(
         bool(overwrite),
         cb,
         None if episodes is None else int(episodes),
+        bool(accept_drift),
     )
     return _dataset(d)
 

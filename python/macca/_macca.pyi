@@ -46,6 +46,8 @@ def collect(
     out: Optional[_Path] = None,
     overwrite: bool = False,
     progress: Optional[Callable[[int, int], None]] = None,
+    episodes: Optional[int] = None,
+    accept_drift: bool = False,
 ) -> Dict[str, Any]: ...
 
 class CausalModel:

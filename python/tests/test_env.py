@@ -9,7 +9,7 @@ import pytest
 import macca
 from conftest import cli, rng
 
-SCENARIOS = ["cn", "cn-sparse", "pp", "world", "smac:3m", "smac:2s3z", "smac:5m_vs_6m", "smac:6h_vs_8z", "smac:MMM2"]
+SCENARIOS = ["cn", "cn-sparse", "pp", "pp-credit", "world", "world-credit", "smac:3m", "smac:2s3z", "smac:5m_vs_6m", "smac:6h_vs_8z", "smac:MMM2"]
 
 
 def random_actions(env: macca.Env, steps: int, seed: int) -> np.ndarray:

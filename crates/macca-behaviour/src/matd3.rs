@@ -88,15 +88,19 @@ impl Default for Matd3Config {
 pub struct Replay {
     pub obs: Tensor,
     pub actions: Tensor,
+    /// The rewards the agents are trained on.
     pub rewards: Tensor,
     pub team: Tensor,
     pub next_obs: Tensor,
+    /// In `pp-credit` and `world-credit`: every agent's own reward (the
+    /// simulator's individual rewards), beside the base's rewards in `rewards`.
+    pub own: Option<Tensor>,
     pub len: i64,
     cap: i64,
 }
 
 impl Replay {
-    fn new(cap: usize, n: usize, o: usize) -> Self {
+    fn new(cap: usize, n: usize, o: usize, own: bool) -> Self {
         let (cap, n, o) = (cap as i64, n as i64, o as i64);
         let opts = (Kind::Float, Device::Cpu);
         Replay {
@@ -105,12 +109,23 @@ impl Replay {
             rewards: Tensor::zeros([cap, n], opts),
             team: Tensor::zeros([cap], opts),
             next_obs: Tensor::zeros([cap, n, o], opts),
+            own: own.then(|| Tensor::zeros([cap, n], opts)),
             len: 0,
             cap,
         }
     }
 
-    fn push(&mut self, obs: &[f32], actions: &[f32], rewards: &[f32], team: &[f32], next_obs: &[f32], b: i64) {
+    #[allow(clippy::too_many_arguments)]
+    fn push(
+        &mut self,
+        obs: &[f32],
+        actions: &[f32],
+        rewards: &[f32],
+        team: &[f32],
+        next_obs: &[f32],
+        own: Option<&[f32]>,
+        b: i64,
+    ) {
         if self.len + b > self.cap {
             return; // full: keep the first `cap` transitions (the run is sized to fit)
         }
@@ -129,6 +144,9 @@ impl Replay {
             self.next_obs
                 .narrow(0, self.len, b)
                 .copy_(&Tensor::from_slice(next_obs).view([b, n, o]));
+            if let (Some(dst), Some(src)) = (&mut self.own, own) {
+                dst.narrow(0, self.len, b).copy_(&Tensor::from_slice(src).view([b, n]));
+            }
         });
         self.len += b;
     }
@@ -286,11 +304,11 @@ impl Learner {
 pub fn bench_update(n: usize, o: usize, rounds: usize, cfg: &Matd3Config) -> Result<f64, BehaviourError> {
     let mut learner = Learner::new(cfg, n, o)?;
     let t = 20_000usize;
-    let mut replay = Replay::new(t, n, o);
+    let mut replay = Replay::new(t, n, o, false);
     let mut rng = Rng::new(1, 1);
     let mut draw = |k: usize| (0..k).map(|_| rng.uniform_f32(-1.0, 1.0)).collect::<Vec<f32>>();
     let (ob, ac, rw, tm, nx) = (draw(t * n * o), draw(t * n * 2), draw(t * n), draw(t), draw(t * n * o));
-    replay.push(&ob, &ac, &rw, &tm, &nx, t as i64);
+    replay.push(&ob, &ac, &rw, &tm, &nx, None, t as i64);
     for _ in 0..5 {
         learner.update(&replay);
     }
@@ -338,7 +356,12 @@ pub fn train(
     let (n, o, b) = (env.n_controlled(), env.obs_dim(), cfg.n_envs);
     let total = until.unwrap_or(cfg.transitions).min(cfg.transitions);
     let mut learner = Learner::new(cfg, n, o)?;
-    let mut replay = Replay::new(cfg.buffer.min(cfg.transitions), n, o);
+    // The credit variants train exactly as their base: every predator on the team
+    // reward (the base's shared predator reward, bit for bit), the prey on its own.
+    let credit = scenario.env_id().is_credit();
+    let n_pred = scenario.n_controlled();
+    let mut train_rew = vec![0.0f32; if credit { b * n } else { 0 }];
+    let mut replay = Replay::new(cfg.buffer.min(cfg.transitions), n, o, credit);
     let mut rng = Rng::new(cfg.seed, 0xB1A5);
     let snap = |a: &Actors| a.duplicate();
     let mut snapshots = vec![snap(&learner.actors)];
@@ -383,7 +406,32 @@ pub fn train(
             }
         }
         env.step(&act)?;
-        replay.push(&obs, &act, env.rewards(), env.team_rewards(), env.next_obs(), b as i64);
+        if credit {
+            train_rew.copy_from_slice(env.rewards());
+            for (e, &team) in env.team_rewards().iter().enumerate() {
+                train_rew[e * n..e * n + n_pred].fill(team);
+            }
+            let own = Some(env.rewards());
+            replay.push(
+                &obs,
+                &act,
+                &train_rew,
+                env.team_rewards(),
+                env.next_obs(),
+                own,
+                b as i64,
+            );
+        } else {
+            replay.push(
+                &obs,
+                &act,
+                env.rewards(),
+                env.team_rewards(),
+                env.next_obs(),
+                None,
+                b as i64,
+            );
+        }
         done += b;
         while done >= next_update {
             if replay.len >= cfg.batch as i64 {

@@ -67,6 +67,10 @@ pub struct Behaviour {
     pub expert: Actors,
     /// The frozen prey of `pp` and `world`.
     pub prey: Option<Actors>,
+    /// Medium-Replay: keep a re-run of the training that drifted from the record
+    /// (another processor's rounding) instead of refusing it; its card says where
+    /// it drifted and by how much. False unless the caller sets it.
+    pub accept_drift: bool,
 }
 
 fn trains_prey(s: &Scenario) -> bool {
@@ -82,9 +86,11 @@ pub fn train_behaviour(
 ) -> Result<Behaviour, BehaviourError> {
     let scn = Scenario::new(env);
     if env != env.base() {
-        return Err(BehaviourError::BadInput(
-            "cn-sparse has no individual rewards to train behaviour policies on; it reuses cn's policies".into(),
-        ));
+        return Err(BehaviourError::BadInput(format!(
+            "{env} reuses {}'s behaviour policies (train them with --env {})",
+            env.base(),
+            env.base()
+        )));
     }
     macca_nn::set_threads(threads);
     let start = std::time::Instant::now();
@@ -141,6 +147,7 @@ pub fn train_behaviour(
         expert: pick(last),
         prey,
         record,
+        accept_drift: false,
     })
 }
 
@@ -219,6 +226,7 @@ impl Behaviour {
                 None
             },
             record,
+            accept_drift: false,
         })
     }
 
@@ -243,11 +251,13 @@ impl Behaviour {
         }
         let mut meta = CollectMeta::new(tier, seed);
         meta.reference_scores = self.record.reference_scores;
-        if env != env.base() {
+        // A credit variant's metric (its team reward) is the base's (predator 0's
+        // shared reward), so the base's reference scores hold; cn-sparse's is not.
+        if env != env.base() && !env.is_credit() {
             meta.reference_scores = ReferenceScores::default();
         }
         let mut ds = if tier == Tier::MediumReplay {
-            if env != env.base() {
+            if env != env.base() && !env.is_credit() {
                 return Err(BehaviourError::BadInput(format!(
                     "tier medium-replay is not available for {env} (the training buffer holds {}'s rewards)",
                     env.base()
@@ -288,24 +298,42 @@ impl Behaviour {
     ) -> Result<Dataset, BehaviourError> {
         let rec = &self.record;
         macca_nn::set_threads(rec.threads);
-        let base = Scenario::new(rec.env);
+        // The base itself, or a credit variant, which trains exactly as its base and
+        // keeps its own rewards beside the base's in the buffer.
         let t = train(
-            &base,
+            scn,
             rec.trains_prey,
             &rec.config,
             Some(rec.medium_replay_transitions),
             progress,
         )?;
-        for (a, b) in t.curve.iter().zip(&rec.curve) {
-            if a.transitions != b.transitions || (a.ret - b.ret).abs() > 1e-3 * b.ret.abs().max(1.0) {
-                return Err(BehaviourError::Diverged(format!(
-                    "re-running the behaviour training did not reproduce its record at {} transitions \
-                     (return {:.3} vs {:.3}); the record was made with {} libtorch thread(s)",
-                    b.transitions, a.ret, b.ret, rec.threads
-                )));
+        let drift = t
+            .curve
+            .iter()
+            .zip(&rec.curve)
+            .find(|(a, b)| a.transitions != b.transitions || (a.ret - b.ret).abs() > 1e-3 * b.ret.abs().max(1.0));
+        let mut meta = meta.clone();
+        let rerun = match drift {
+            None => "reproduced the record at every evaluation".to_string(),
+            Some((a, b)) => {
+                let what = format!(
+                    "did not reproduce its record at {} transitions (return {:.3} vs {:.3})",
+                    b.transitions, a.ret, b.ret
+                );
+                if !self.accept_drift {
+                    return Err(BehaviourError::Diverged(format!(
+                        "re-running the behaviour training {what}; the record was made with {} libtorch \
+                         thread(s), and a processor with other kernels rounds differently (--accept-drift keeps \
+                         this processor's re-run, and its card says so)",
+                        rec.threads
+                    )));
+                }
+                let at_medium = t.curve.last().map_or(f64::NAN, |p| p.ret);
+                format!("{what}: this processor's re-run, return {at_medium:.3} at its last evaluation")
             }
-        }
-        replay_dataset(scn, &t, rec.medium_replay_transitions, meta)
+        };
+        meta.extra.insert("medium_replay_rerun".into(), rerun.into());
+        replay_dataset(scn, &t, rec.medium_replay_transitions, &meta)
     }
 }
 
@@ -351,7 +379,7 @@ pub fn replay_dataset(
     let obs = take(&t.replay.obs, o);
     let next_obs = take(&t.replay.next_obs, o);
     let actions = take(&t.replay.actions, 2);
-    let ind = take(&t.replay.rewards, 0);
+    let ind = take(t.replay.own.as_ref().unwrap_or(&t.replay.rewards), 0);
     let team_t = t.replay.team.index_select(0, &idx).contiguous();
     let mut team = vec![0.0f32; total];
     team_t.copy_data(&mut team, total);
@@ -421,7 +449,9 @@ pub fn collect_smac(
 /// `transitions` (rounded up to whole episodes; Medium-Replay: the training
 /// buffer up to Medium) of `tier` in `env` with the behaviour policies in
 /// `policies` (default: the shipped ones), Gaussian exploration noise `noise`,
-/// the simulator on `threads` threads. Every argument is checked first.
+/// the simulator on `threads` threads; `accept_drift` as
+/// [`Behaviour::accept_drift`]. Every argument is checked first.
+#[allow(clippy::too_many_arguments)]
 pub fn collect_dataset(
     env: &str,
     tier: &str,
@@ -430,11 +460,12 @@ pub fn collect_dataset(
     noise: f32,
     threads: usize,
     policies: Option<&Path>,
+    accept_drift: bool,
     progress: &mut dyn Progress,
 ) -> Result<Dataset, BehaviourError> {
     let env = EnvId::parse(env)?;
     let tier = behaviour_tier(tier)?;
-    if tier == Tier::MediumReplay && env != env.base() {
+    if tier == Tier::MediumReplay && env != env.base() && !env.is_credit() {
         return Err(BehaviourError::BadInput(format!(
             "--tier medium-replay is not available for {env} (the training buffer holds {}'s rewards)",
             env.base()
@@ -449,7 +480,8 @@ pub fn collect_dataset(
         )));
     }
     let dir = policies.map_or_else(|| crate::shipped_policies(env), Path::to_path_buf);
-    let b = Behaviour::load(&dir)?;
+    let mut b = Behaviour::load(&dir)?;
+    b.accept_drift = accept_drift;
     macca_nn::set_threads(1);
     b.collect_tier(
         env,

@@ -126,6 +126,75 @@ fn predators_and_prey_train_together_and_ship_separately() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// `pp-credit` from `pp`'s policies: the same episodes (observations, actions,
+/// the prey), the team reward equal to `pp`'s per-predator reward, individual
+/// rewards that differ between predators and sum to it, and `pp`'s reference
+/// scores; Medium-Replay re-runs `pp`'s training exactly and keeps each
+/// predator's own reward.
+#[test]
+fn credit_variants_collect_the_bases_episodes_with_each_predators_own_reward() {
+    let _guard = serial();
+    macca_nn::set_threads(1);
+    let cfg = small(6_000);
+    let b = train_behaviour(EnvId::Pp, &cfg, 1, &mut Quiet).unwrap();
+    for tier in [Tier::Expert, Tier::MediumReplay] {
+        let base = b.collect_tier(EnvId::Pp, tier, 40, 3, 0.1, 1, &mut Quiet).unwrap();
+        let ds = b
+            .collect_tier(EnvId::PpCredit, tier, 40, 3, 0.1, 1, &mut Quiet)
+            .unwrap();
+        ds.validate().unwrap();
+        assert!(!ds.is_empty() && ds.len() == base.len(), "{tier}");
+        assert_eq!(ds.obs, base.obs, "{tier}");
+        assert_eq!(ds.actions, base.actions, "{tier}");
+        assert_eq!(ds.next_obs, base.next_obs, "{tier}");
+        let (own, shared) = (
+            ds.individual_rewards.as_ref().unwrap(),
+            base.individual_rewards.as_ref().unwrap(),
+        );
+        let mut unequal = 0;
+        for t in 0..ds.len() {
+            assert_eq!(
+                ds.team_reward[t],
+                shared[t * 3],
+                "{tier} {t}: the team reward is pp's shared reward"
+            );
+            let sum: f32 = own[t * 3..t * 3 + 3].iter().sum();
+            assert!(
+                (sum - ds.team_reward[t]).abs() < 1e-4,
+                "{tier} {t}: {sum} vs {}",
+                ds.team_reward[t]
+            );
+            unequal += (own[t * 3] != own[t * 3 + 1]) as usize;
+        }
+        assert_eq!(
+            unequal,
+            ds.len(),
+            "{tier}: every step gives the predators unequal rewards"
+        );
+        assert_eq!(ds.card.env, "pp-credit");
+        assert_eq!(ds.card.metric, macca_data::Metric::Team);
+        assert_eq!(ds.card.reference_scores, b.record.reference_scores);
+        assert!(
+            ds.card.team_reward.contains("its own distance"),
+            "{}",
+            ds.card.team_reward
+        );
+        // The metric (the team return) is pp's (predator 0's shared return).
+        assert!(
+            (ds.card.returns.metric.mean - base.card.returns.metric.mean).abs()
+                < 1e-6 * base.card.returns.metric.mean.abs().max(1.0)
+        );
+        let tp = ds.card.true_parents.as_ref().unwrap();
+        assert_eq!(tp.state, vec![vec![12, 13], vec![28, 29], vec![44, 45]]);
+        assert_eq!(ds.card.extra["identifiability"], "per-agent");
+    }
+    let e = train_behaviour(EnvId::WorldCredit, &cfg, 1, &mut Quiet)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("world-credit reuses world's behaviour policies"), "{e}");
+}
+
 #[test]
 fn shipped_policies_give_ordered_tiers() {
     let _guard = serial();

@@ -108,6 +108,22 @@ pub struct EvalReport {
     pub permutation: Vec<usize>,
     /// Per true agent, the parents of its matched predicted agent's masks.
     pub per_agent_parents: Vec<Prf>,
+    /// Per agent, the centred MSE of the model's own agent `i` against true agent
+    /// `i` (no permutation: the split as a learner receives it), with offsets
+    /// removed; empty without individual rewards.
+    #[serde(default)]
+    pub own_order: Vec<f64>,
+    /// Their mean, and the same mean without removing the offsets.
+    #[serde(default)]
+    pub own_order_mse: f64,
+    #[serde(default)]
+    pub own_order_mse_raw: f64,
+    /// The centred mean absolute error in the same order.
+    #[serde(default)]
+    pub own_order_mae: f64,
+    /// Per agent, agent `i`'s own masks against its own true parents.
+    #[serde(default)]
+    pub own_order_parents: Vec<Prf>,
     /// Team-reward MSE of the model on the dataset.
     pub team_mse: f64,
     /// The same figure for the true-parents regression.
@@ -242,6 +258,24 @@ pub fn matched_mae(pred: &[f64], truth: &[f64], n: usize, perm: &[usize]) -> f64
     total / n.max(1) as f64
 }
 
+/// Per-agent MSE of predicted agent `i` against true agent `i` (both `[T, N]`):
+/// `(centred mean, raw mean, per-agent centred)`.
+pub fn own_order_mse(pred: &[f64], truth: &[f64], n: usize) -> (f64, f64, Vec<f64>) {
+    let t = (truth.len() / n.max(1)).max(1) as f64;
+    let (mut per, mut raw) = (vec![0f64; n], 0f64);
+    for (i, c) in per.iter_mut().enumerate() {
+        let (mut sum, mut sq) = (0f64, 0f64);
+        for (p, q) in pred.iter().skip(i).step_by(n).zip(truth.iter().skip(i).step_by(n)) {
+            sum += p - q;
+            sq += (p - q) * (p - q);
+        }
+        raw += sq / t;
+        *c = (sq / t - (sum / t) * (sum / t)).max(0.0);
+    }
+    let nf = n.max(1) as f64;
+    (per.iter().sum::<f64>() / nf, raw / nf, per)
+}
+
 /// A model's reward errors on a dataset (see [`reward_figures`]).
 struct Figures {
     mse: f64,
@@ -249,6 +283,8 @@ struct Figures {
     per_agent: Vec<f64>,
     permutation: Vec<usize>,
     mae: f64,
+    /// Without permutation: (centred mean, raw mean, per agent, centred MAE).
+    own: (f64, f64, Vec<f64>, f64),
     team_mse: f64,
 }
 
@@ -263,12 +299,15 @@ fn reward_figures(model: &CausalModel, data: &Prepared) -> Result<Figures, Causa
             let (pred, truth) = (to_f64(&r), to_f64(truth));
             let (mse, raw, per_agent, permutation) = matched_mse(&pred, &truth, n);
             let mae = matched_mae(&pred, &truth, n, &permutation);
+            let (own_mse, own_raw, own_per) = own_order_mse(&pred, &truth, n);
+            let own_mae = matched_mae(&pred, &truth, n, &(0..n).collect::<Vec<_>>());
             Ok(Figures {
                 mse,
                 raw,
                 per_agent,
                 permutation,
                 mae,
+                own: (own_mse, own_raw, own_per, own_mae),
                 team_mse,
             })
         }
@@ -278,6 +317,7 @@ fn reward_figures(model: &CausalModel, data: &Prepared) -> Result<Figures, Causa
             per_agent: vec![],
             permutation: (0..n).collect(),
             mae: f64::try_from(team_err.abs().mean(Kind::Double)).unwrap_or(f64::NAN),
+            own: (f64::NAN, f64::NAN, vec![], f64::NAN),
             team_mse,
         }),
     }
@@ -314,24 +354,23 @@ pub fn evaluate(
     let fig = reward_figures(model, &data)?;
     let perm = fig.permutation.clone();
     let n = model.dims.n_agents;
-    let per_agent_parents: Vec<Prf> = (0..n)
-        .map(|i| {
-            let p = perm[i];
-            let pred: Vec<bool> = masks.state_to_reward.binary[p]
-                .iter()
-                .chain(&masks.action_to_reward.binary[p])
-                .map(|&b| b != 0)
-                .collect();
-            let mut truth = vec![false; pred.len()];
-            for &k in &tp.state[i] {
-                truth[k] = true;
-            }
-            for &k in &tp.action[i] {
-                truth[model.dims.state_dim + k] = true;
-            }
-            Prf::of(&pred, &truth)
-        })
-        .collect();
+    let parents_of = |i: usize, p: usize| {
+        let pred: Vec<bool> = masks.state_to_reward.binary[p]
+            .iter()
+            .chain(&masks.action_to_reward.binary[p])
+            .map(|&b| b != 0)
+            .collect();
+        let mut truth = vec![false; pred.len()];
+        for &k in &tp.state[i] {
+            truth[k] = true;
+        }
+        for &k in &tp.action[i] {
+            truth[model.dims.state_dim + k] = true;
+        }
+        Prf::of(&pred, &truth)
+    };
+    let own_order_parents: Vec<Prf> = (0..n).map(|i| parents_of(i, i)).collect();
+    let per_agent_parents: Vec<Prf> = (0..n).map(|i| parents_of(i, perm[i])).collect();
     let individual = data.individual.is_some();
     let rcfg = CausalConfig {
         graph: Graph::TrueParents,
@@ -369,6 +408,11 @@ pub fn evaluate(
         identifiability,
         permutation: perm,
         per_agent_parents,
+        own_order: fig.own.2,
+        own_order_mse: fig.own.0,
+        own_order_mse_raw: fig.own.1,
+        own_order_mae: fig.own.3,
+        own_order_parents,
         team_mse: fig.team_mse,
         reference_mse: ref_mse,
         reference_mae: ref_fig.mae,
@@ -436,5 +480,13 @@ mod tests {
         assert_eq!(perm, vec![2, 0, 1]);
         assert!((raw - 2.0 / 3.0).abs() < 1e-12, "{raw}");
         assert!(per.iter().all(|&v| v < 1e-12));
+        // In the model's own order the relabelling is an error; the offsets are not.
+        let (own, own_raw, own_per) = own_order_mse(&pred, &truth, 3);
+        assert!(own > 0.5 && own_per.iter().all(|&v| v > 0.1), "{own} {own_per:?}");
+        assert!(own_raw > own);
+        let shifted: Vec<f64> = truth.iter().enumerate().map(|(k, v)| v + off[k % 3]).collect();
+        let (own, own_raw, own_per) = own_order_mse(&shifted, &truth, 3);
+        assert!(own < 1e-12 && own_per.iter().all(|&v| v < 1e-12), "{own}");
+        assert!((own_raw - 2.0 / 3.0).abs() < 1e-12, "{own_raw}");
     }
 }

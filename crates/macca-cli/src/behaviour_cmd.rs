@@ -162,6 +162,11 @@ pub struct CollectArgs {
     /// Threads stepping the environments.
     #[arg(long, default_value_t = 2)]
     threads: usize,
+    /// Medium-Replay (particle environments): keep this processor's re-run of the behaviour
+    /// training where its rounding drifts from the shipped record (the card says where and by how
+    /// much) instead of refusing.
+    #[arg(long)]
+    accept_drift: bool,
 }
 
 /// Collects `transitions` of `tier` with the shipped policies into `out` (replacing it).
@@ -177,6 +182,7 @@ pub fn collect_into(env: EnvId, tier: Tier, transitions: usize, seed: u64, out: 
         overwrite: true,
         threads: 2,
         episodes: None,
+        accept_drift: false,
     })
     .map(|_| ())
 }
@@ -211,6 +217,7 @@ pub fn collect(a: CollectArgs) -> Result<ExitCode> {
         a.noise,
         a.threads,
         a.policies.as_deref(),
+        a.accept_drift,
         &mut progress,
     );
     progress.pb.finish_and_clear();
@@ -239,6 +246,13 @@ pub fn collect(a: CollectArgs) -> Result<ExitCode> {
 
 /// `macca collect --env smac:MAP`: whole episodes of a SMAC map.
 fn collect_smac(a: &CollectArgs) -> Result<ExitCode> {
+    if a.accept_drift {
+        return Err(bad_input(format!(
+            "--accept-drift: only for the particle environments' medium-replay ({} keeps its QMIX re-run, \
+             and its card says whether it reproduced the Medium snapshot)",
+            a.env
+        )));
+    }
     let episodes = a.episodes.unwrap_or(5000);
     let start = std::time::Instant::now();
     let pb = bar(0, "steps");

@@ -406,6 +406,15 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
                     fmt_list(&r.per_agent),
                     r.per_agent_mse_raw
                 );
+                say!(
+                    "per-agent reward in the model's own agent order (as a learner receives it; offsets removed): \
+                     mse {:.6}, mae {:.6} (mse per agent {}; without removing offsets {:.6}); own parents F1 per agent {}",
+                    r.own_order_mse,
+                    r.own_order_mae,
+                    fmt_list(&r.own_order),
+                    r.own_order_mse_raw,
+                    fmt_list(&r.own_order_parents.iter().map(|p| p.f1).collect::<Vec<_>>())
+                );
             } else {
                 say!(
                     "the dataset has no individual rewards: reward mse {:.6} and mae {:.6} are the team reward's",

@@ -1537,3 +1537,54 @@ fn smac_behaviour_trains_resumes_and_collects_every_tier() {
     assert!(state["counters"]["steps"].as_u64().unwrap() < 1_000_000);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `pp-credit` and `world-credit` collect from the shipped `pp` and `world`
+/// policies, with cards that record the reward rule, the team metric, `pp`'s
+/// reference scores and the true parents; `--accept-drift` is refused off the
+/// particle environments.
+#[test]
+fn credit_variants_collect_from_the_shipped_policies() {
+    let d = tmpdir("credit");
+    for (env, base) in [("pp-credit", "pp"), ("world-credit", "world")] {
+        let out = d.join(env);
+        let o = collect_tiny(env, "expert", 500, &out);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let card: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("card.json")).unwrap()).unwrap();
+        assert_eq!(card["env"], env);
+        assert_eq!(card["metric"], "team");
+        assert!(
+            card["team_reward"]
+                .as_str()
+                .unwrap()
+                .contains("its own distance to the prey"),
+            "{card}"
+        );
+        assert_eq!(card["true_parents"]["state"].as_array().unwrap().len(), 3);
+        let base_card: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(
+                std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                    .join(format!("../../assets/behaviour/{base}/behaviour.json")),
+            )
+            .unwrap(),
+        )
+        .unwrap();
+        assert_eq!(card["reference_scores"], base_card["reference_scores"]);
+    }
+    let smac = d.join("smac");
+    let o = macca(&[
+        "collect",
+        "--env",
+        "smac:3m",
+        "--tier",
+        "random",
+        "--episodes",
+        "4",
+        "--accept-drift",
+        "--out",
+        smac.to_str().unwrap(),
+    ]);
+    assert_bad_input(&o, "--accept-drift: only for the particle environments");
+    assert!(!smac.exists(), "no partial output");
+    std::fs::remove_dir_all(&d).unwrap();
+}

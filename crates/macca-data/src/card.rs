@@ -161,7 +161,7 @@ impl Metric {
     pub fn for_env(id: EnvId) -> Metric {
         match id {
             EnvId::Cn => Metric::MeanIndividual,
-            EnvId::CnSparse => Metric::Team,
+            EnvId::CnSparse | EnvId::PpCredit | EnvId::WorldCredit => Metric::Team,
             EnvId::Pp | EnvId::World => Metric::Agent0Individual,
         }
     }

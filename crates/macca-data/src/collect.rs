@@ -4,7 +4,7 @@ use macca_envs::{AgentPolicy, BatchEnv, EPISODE_LENGTH};
 use serde_json::{Map, Value};
 
 use crate::card::{
-    ActionSpace, Card, Metric, ReferenceScores, ReturnStats, Returns, Tier, FORMAT_NAME, FORMAT_VERSION,
+    ActionSpace, Card, Metric, ReferenceScores, ReturnStats, Returns, Tier, TrueParents, FORMAT_NAME, FORMAT_VERSION,
 };
 use crate::dataset::{Arrays, Dataset};
 use crate::error::DataError;
@@ -173,7 +173,18 @@ pub fn card_for(env: &BatchEnv, meta: &CollectMeta, mut behaviour: String, episo
         reference_scores: meta.reference_scores,
         behaviour_policy: behaviour,
         macca_version: crate::MACCA_VERSION.into(),
-        true_parents: None,
-        extra: meta.extra.clone(),
+        true_parents: env.scenario().reward_state_parents().map(|state| TrueParents {
+            action: vec![Vec::new(); state.len()],
+            state,
+        }),
+        extra: {
+            let mut extra = meta.extra.clone();
+            if env.scenario().env_id().is_credit() {
+                // Each predator's reward depends on its own offset to the prey alone,
+                // so the additive split is identified (up to constants).
+                extra.insert("identifiability".into(), "per-agent".into());
+            }
+            extra
+        },
     }
 }

@@ -13,11 +13,23 @@ pub enum EnvId {
     Pp,
     /// World (`simple_world_comm`).
     World,
+    /// Predator-Prey with each predator's own reward (its own distance term and
+    /// its own catches); the team reward is their sum.
+    PpCredit,
+    /// World with each predator's own reward, as `pp-credit`.
+    WorldCredit,
 }
 
 impl EnvId {
     /// Every built-in environment, in the order tables list them.
-    pub const ALL: [EnvId; 4] = [EnvId::Cn, EnvId::Pp, EnvId::World, EnvId::CnSparse];
+    pub const ALL: [EnvId; 6] = [
+        EnvId::Cn,
+        EnvId::Pp,
+        EnvId::World,
+        EnvId::CnSparse,
+        EnvId::PpCredit,
+        EnvId::WorldCredit,
+    ];
 
     pub fn as_str(self) -> &'static str {
         match self {
@@ -25,15 +37,24 @@ impl EnvId {
             EnvId::CnSparse => "cn-sparse",
             EnvId::Pp => "pp",
             EnvId::World => "world",
+            EnvId::PpCredit => "pp-credit",
+            EnvId::WorldCredit => "world-credit",
         }
     }
 
     /// The ids, as commands accept them.
     pub fn names() -> Vec<&'static str> {
-        [EnvId::Cn, EnvId::CnSparse, EnvId::Pp, EnvId::World]
-            .iter()
-            .map(|e| e.as_str())
-            .collect()
+        [
+            EnvId::Cn,
+            EnvId::CnSparse,
+            EnvId::Pp,
+            EnvId::PpCredit,
+            EnvId::World,
+            EnvId::WorldCredit,
+        ]
+        .iter()
+        .map(|e| e.as_str())
+        .collect()
     }
 
     pub fn parse(s: &str) -> Result<EnvId, EnvError> {
@@ -44,17 +65,27 @@ impl EnvId {
     }
 
     /// The environment whose behaviour policies and simulator this one shares:
-    /// `cn-sparse` is `cn` with another team reward.
+    /// `cn-sparse` is `cn` with another team reward, `pp-credit` and
+    /// `world-credit` are `pp` and `world` with their predators' own rewards.
     pub fn base(self) -> EnvId {
         match self {
             EnvId::CnSparse => EnvId::Cn,
+            EnvId::PpCredit => EnvId::Pp,
+            EnvId::WorldCredit => EnvId::World,
             e => e,
         }
     }
 
     /// Whether an environment-driven prey runs beside the controlled agents.
     pub fn has_prey(self) -> bool {
-        matches!(self, EnvId::Pp | EnvId::World)
+        matches!(self.base(), EnvId::Pp | EnvId::World)
+    }
+
+    /// Whether the predators earn their own rewards (`pp-credit`, `world-credit`).
+    /// Their team reward is the base's per-predator reward, so policies, scores and
+    /// reference scores carry over from the base unchanged.
+    pub fn is_credit(self) -> bool {
+        matches!(self, EnvId::PpCredit | EnvId::WorldCredit)
     }
 }
 
@@ -97,9 +128,12 @@ mod tests {
         let err = EnvId::parse("mpe").unwrap_err().to_string();
         assert_eq!(
             err,
-            "unknown scenario 'mpe' (expected one of: cn, cn-sparse, pp, world)"
+            "unknown scenario 'mpe' (expected one of: cn, cn-sparse, pp, pp-credit, world, world-credit)"
         );
         assert_eq!(EnvId::CnSparse.base(), EnvId::Cn);
-        assert!(EnvId::Pp.has_prey() && !EnvId::Cn.has_prey());
+        assert_eq!(EnvId::PpCredit.base(), EnvId::Pp);
+        assert_eq!(EnvId::WorldCredit.base(), EnvId::World);
+        assert!(EnvId::Pp.has_prey() && EnvId::WorldCredit.has_prey() && !EnvId::Cn.has_prey());
+        assert!(EnvId::PpCredit.is_credit() && !EnvId::Pp.is_credit());
     }
 }

@@ -235,11 +235,18 @@ impl MaxErr {
 
 /// Replays every episode's actions through macca's simulator.
 pub fn replay(file: &ReferenceFile) -> Result<ReferenceFile, EnvError> {
+    replay_with(file, |s| s)
+}
+
+/// Replays every episode's actions through `variant` of its scenario (e.g. the
+/// credit variant of `simple_tag`, whose physics and observations are the fork's
+/// and whose rewards are not).
+pub fn replay_with(file: &ReferenceFile, variant: impl Fn(Scenario) -> Scenario) -> Result<ReferenceFile, EnvError> {
     let episodes = file
         .episodes
         .iter()
         .enumerate()
-        .map(|(k, ep)| simulate(validate(k, ep)?, ep))
+        .map(|(k, ep)| simulate(variant(validate(k, ep)?), ep))
         .collect::<Result<Vec<_>, _>>()?;
     Ok(ReferenceFile {
         source: format!(

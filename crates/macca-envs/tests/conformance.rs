@@ -122,3 +122,62 @@ fn truncated_and_invalid_json_are_errors() {
     assert!(e.contains("absent.json"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `pp-credit` and `world-credit` on the fork's recorded episodes: the physics,
+/// observations and prey reward are the fork's; each predator's reward is its
+/// own distance term and catches, computed here from the recorded positions,
+/// and the predators' rewards sum to the fork's shared predator reward.
+#[test]
+fn credit_variants_keep_the_forks_world_and_split_its_predator_reward() {
+    use macca_envs::{EnvId, Scenario};
+    let file = load();
+    let ours = reference::replay_with(&file, |s| match s.env_id() {
+        EnvId::Pp => Scenario::new(EnvId::PpCredit),
+        EnvId::World => Scenario::new(EnvId::WorldCredit),
+        _ => s,
+    })
+    .unwrap();
+    let (mut steps, mut catches, mut unequal) = (0, 0, 0);
+    let close = |a: &[Vec<f64>], b: &[Vec<f64>]| {
+        a.iter()
+            .flatten()
+            .zip(b.iter().flatten())
+            .all(|(x, y)| (x - y).abs() < 1e-12)
+    };
+    for (a, b) in ours.episodes.iter().zip(&file.episodes) {
+        let (catch, prey_size) = match b.scenario.as_str() {
+            "simple_tag" => (10.0, 0.05),
+            "simple_world" => (5.0, 0.045),
+            _ => continue,
+        };
+        for (x, y) in a.steps.iter().zip(&b.steps) {
+            assert!(close(&x.obs, &y.obs) && close(&x.agent_pos, &y.agent_pos) && close(&x.agent_vel, &y.agent_vel));
+            assert!(
+                (x.rewards[3] - y.rewards[3]).abs() < 1e-12,
+                "the prey's reward is the fork's"
+            );
+            for i in 0..3 {
+                let d = ((y.agent_pos[i][0] - y.agent_pos[3][0]).powi(2)
+                    + (y.agent_pos[i][1] - y.agent_pos[3][1]).powi(2))
+                .sqrt();
+                let caught = d < 0.075 + prey_size;
+                catches += caught as usize;
+                let want = -0.1 * d + if caught { catch } else { 0.0 };
+                assert!((x.rewards[i] - want).abs() < 1e-9, "{} vs {want}", x.rewards[i]);
+            }
+            let sum: f64 = x.rewards[..3].iter().sum();
+            assert!(
+                (sum - y.rewards[0]).abs() < 1e-9,
+                "{sum} vs the fork's {}",
+                y.rewards[0]
+            );
+            unequal += (x.rewards[0] != x.rewards[1]) as usize;
+            steps += 1;
+        }
+    }
+    assert!(
+        steps > 0 && unequal == steps,
+        "{unequal} of {steps} steps give predators unequal rewards"
+    );
+    eprintln!("{steps} predator steps checked, {catches} catches");
+}

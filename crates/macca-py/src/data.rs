@@ -236,7 +236,7 @@ impl macca_behaviour::Progress for Collecting {
 /// `macca collect`: a dataset tier collected with the shipped behaviour
 /// policies (or those in `policies`); written to `out` when given.
 #[pyfunction]
-#[pyo3(signature = (env, tier, transitions, seed = 0, noise = 0.1, threads = 2, policies = None, out = None, overwrite = false, progress = None, episodes = None))]
+#[pyo3(signature = (env, tier, transitions, seed = 0, noise = 0.1, threads = 2, policies = None, out = None, overwrite = false, progress = None, episodes = None, accept_drift = false))]
 pub fn collect<'py>(
     py: Python<'py>,
     env: &str,
@@ -250,6 +250,7 @@ pub fn collect<'py>(
     overwrite: bool,
     progress: Option<PyObject>,
     episodes: Option<usize>,
+    accept_drift: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     if let Some(o) = &out {
         if !overwrite && macca_data::store::holds_something(o) {
@@ -289,6 +290,7 @@ pub fn collect<'py>(
             noise,
             threads,
             policies.as_deref(),
+            accept_drift,
             &mut p,
         )
     });

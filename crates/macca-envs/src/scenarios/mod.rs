@@ -114,10 +114,13 @@ impl Scenario {
             EnvId::CnSparse => Scenario::Spread(Spread::new(3, Some(0.1)).expect("3 agents")),
             EnvId::Pp => Scenario::Tag(Tag::new()),
             EnvId::World => Scenario::World(WorldScn::new()),
+            EnvId::PpCredit => Scenario::Tag(Tag::with_credit(true)),
+            EnvId::WorldCredit => Scenario::World(WorldScn::with_credit(true)),
         }
     }
 
-    /// Builds a scenario from its id (`cn`, `cn-sparse`, `pp`, `world`) with defaults.
+    /// Builds a scenario from its id (`cn`, `cn-sparse`, `pp`, `pp-credit`, `world`,
+    /// `world-credit`) with defaults.
     pub fn from_id(id: &str) -> Result<Self, EnvError> {
         Ok(Scenario::new(EnvId::parse(id)?))
     }
@@ -149,7 +152,9 @@ impl Scenario {
         match self {
             Scenario::Spread(s) if s.sparse_threshold().is_some() => EnvId::CnSparse,
             Scenario::Spread(_) => EnvId::Cn,
+            Scenario::Tag(s) if s.credit() => EnvId::PpCredit,
             Scenario::Tag(_) => EnvId::Pp,
+            Scenario::World(s) if s.credit() => EnvId::WorldCredit,
             Scenario::World(_) => EnvId::World,
         }
     }
@@ -192,11 +197,15 @@ impl Scenario {
     }
 
     /// The per-step evaluation metric: `cn` the mean individual reward of the
-    /// agents, `cn-sparse` the team reward, `pp`/`world` predator 0's reward.
+    /// agents, `cn-sparse` the team reward, `pp`/`world` predator 0's reward, and
+    /// `pp-credit`/`world-credit` the team reward (the same number as `pp`'s and
+    /// `world`'s: their team reward is the fork's shared predator reward).
     pub fn metric_step(&self, individual: &[f64], team: f64) -> f64 {
         match self {
             Scenario::Spread(s) if s.sparse_threshold().is_some() => team,
             Scenario::Spread(s) => individual[..s.n_agents()].iter().sum::<f64>() / s.n_agents() as f64,
+            Scenario::Tag(s) if s.credit() => team,
+            Scenario::World(s) if s.credit() => team,
             Scenario::Tag(_) | Scenario::World(_) => individual[0],
         }
     }
@@ -209,6 +218,14 @@ impl Scenario {
                 }
                 None => "sum of the agents' individual rewards".to_string(),
             },
+            _ if self.env_id().is_credit() => {
+                let catch = if matches!(self, Scenario::Tag(_)) { 10 } else { 5 };
+                format!(
+                    "sum of the predators' own rewards: predator i earns -0.1 x its own distance to the prey, \
+                     plus {catch} when it touches the prey itself (the fork's shared predator reward, \
+                     summed in the fork's order)"
+                )
+            }
             _ => "sum of the predators' individual rewards".to_string(),
         };
         ScenarioInfo {
@@ -233,6 +250,30 @@ impl Scenario {
         (0..self.n_controlled())
             .flat_map(|i| self.feature_names(i).into_iter().map(move |f| format!("agent{i}.{f}")))
             .collect()
+    }
+
+    /// The joint-state dimensions each controlled agent's individual reward is a
+    /// function of, where the scenario says: in `pp-credit` and `world-credit`,
+    /// predator i's own offset to the prey (`agent{i}.other3.dx/dy`). The same
+    /// offset can also be computed from other agents' features (predator j's
+    /// offsets to the prey and to predator i), so these parents are one exact
+    /// choice among several. None elsewhere.
+    pub fn reward_state_parents(&self) -> Option<Vec<Vec<usize>>> {
+        if !self.env_id().is_credit() {
+            return None;
+        }
+        let names = self.joint_state_features();
+        let at = |f: String| {
+            names
+                .iter()
+                .position(|n| *n == f)
+                .expect("the prey offset is a feature")
+        };
+        Some(
+            (0..self.n_controlled())
+                .map(|i| vec![at(format!("agent{i}.other3.dx")), at(format!("agent{i}.other3.dy"))])
+                .collect(),
+        )
     }
 
     /// Names of the joint-action dimensions of the controlled agents.

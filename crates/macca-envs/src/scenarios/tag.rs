@@ -1,5 +1,6 @@
 //! Predator-Prey: the fork's `simple_tag.py` (`pp`). Three predators (the
-//! controlled agents) chase one prey among two obstacles.
+//! controlled agents) chase one prey among two obstacles. `pp-credit` is the
+//! same world with each predator's own reward (see [`own_predator_rewards`]).
 
 use super::{bound, is_collision, ObsWriter, Real, Rules};
 use crate::core::{Entity, Layout, State, StateMut};
@@ -9,10 +10,12 @@ pub(crate) const N_PRED: usize = 3;
 pub(crate) const PREY: usize = 3;
 
 /// Predators: size 0.075, accel 3, max speed 1. Prey: size 0.05, accel 4, max
-/// speed 1.3. Obstacles: size 0.2, collide.
+/// speed 1.3. Obstacles: size 0.2, collide. With `credit` (`pp-credit`) each
+/// predator earns its own reward instead of the fork's shared one.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Tag {
     layout: Layout,
+    credit: bool,
 }
 
 impl Default for Tag {
@@ -60,6 +63,35 @@ pub(crate) fn predator_reward(layout: &Layout, st: &State<'_>, catch: f64) -> f6
     rew
 }
 
+/// The credit variants' predator rewards: predator i earns minus 0.1 times its
+/// own distance to the prey, plus `catch` when it touches the prey itself. Their
+/// sum is [`predator_reward`], the fork's shared reward (which the variants
+/// keep, in the fork's order of summation, as their team reward).
+pub(crate) fn own_predator_rewards(layout: &Layout, st: &State<'_>, catch: f64, out: &mut [f64]) {
+    for (adv, r) in out.iter_mut().enumerate().take(N_PRED) {
+        *r = -0.1 * st.dist(PREY, adv)
+            + if is_collision(layout, st, PREY, adv) {
+                catch
+            } else {
+                0.0
+            };
+    }
+}
+
+/// The predators' rewards into `out[..N_PRED]` and the team reward: the fork's
+/// shared reward for every predator (team: three times it), or with `credit`
+/// each predator's own (team: the shared reward, their sum).
+pub(crate) fn predators(layout: &Layout, st: &State<'_>, catch: f64, credit: bool, out: &mut [f64]) -> f64 {
+    let pred = predator_reward(layout, st, catch);
+    if credit {
+        own_predator_rewards(layout, st, catch, out);
+        pred
+    } else {
+        out[..N_PRED].fill(pred);
+        (pred + pred) + pred
+    }
+}
+
 /// The prey's shaped distance term, catch penalty and `bound_scale * bound(|x|)`.
 pub(crate) fn prey_reward_base(layout: &Layout, st: &State<'_>, caught: f64, bound_scale: f64) -> f64 {
     let mut rew = 0.0;
@@ -90,13 +122,25 @@ pub(crate) fn reset_agents_and_landmarks(layout: &Layout, rng: &mut Rng, st: &mu
 }
 
 impl Tag {
+    /// The fork's `simple_tag` (`pp`).
     pub fn new() -> Self {
+        Self::with_credit(false)
+    }
+
+    /// `pp` (`credit` false) or `pp-credit`.
+    pub fn with_credit(credit: bool) -> Self {
         let landmarks = (0..2)
             .map(|i| Entity::landmark(format!("landmark {i}"), 0.2, true))
             .collect();
         Tag {
             layout: Layout::new(predators_and_prey(0.05), landmarks),
+            credit,
         }
+    }
+
+    /// Whether each predator earns its own reward (`pp-credit`).
+    pub fn credit(&self) -> bool {
+        self.credit
     }
 }
 
@@ -140,9 +184,8 @@ impl Rules for Tag {
     }
 
     fn rewards(&self, st: State<'_>, out: &mut [f64]) -> f64 {
-        let pred = predator_reward(&self.layout, &st, 10.0);
-        out[..N_PRED].fill(pred);
+        let team = predators(&self.layout, &st, 10.0, self.credit, out);
         out[PREY] = prey_reward_base(&self.layout, &st, 10.0, 1.0);
-        (pred + pred) + pred
+        team
     }
 }

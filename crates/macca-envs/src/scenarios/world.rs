@@ -1,7 +1,8 @@
 //! The fork's `simple_world.py` (`world`): three predators (the controlled
 //! agents) and one prey, with an obstacle, two foods and two forests.
+//! `world-credit` is the same world with each predator's own reward.
 
-use super::tag::{other_agent_features, predator_reward, predators_and_prey, prey_reward_base, N_PRED, PREY};
+use super::tag::{other_agent_features, predators, predators_and_prey, prey_reward_base, PREY};
 use super::{is_collision, ObsWriter, Real, Rules};
 use crate::core::{Entity, Layout, State, StateMut};
 use crate::rng::Rng;
@@ -12,10 +13,12 @@ const FOREST: [usize; 2] = [PREY + 4, PREY + 5];
 
 /// Predators as in `pp`; the prey is smaller (0.045). Entity order after the
 /// agents: obstacle (0.2, collides), food 0 and 1 (0.03), forest 0 and 1 (0.3).
-/// Every agent is a "leader" in the fork, so forests never hide anyone.
+/// Every agent is a "leader" in the fork, so forests never hide anyone. With
+/// `credit` (`world-credit`) each predator earns its own reward.
 #[derive(Clone, Debug, PartialEq)]
 pub struct WorldScn {
     layout: Layout,
+    credit: bool,
 }
 
 impl Default for WorldScn {
@@ -25,7 +28,18 @@ impl Default for WorldScn {
 }
 
 impl WorldScn {
+    /// The fork's `simple_world` (`world`).
     pub fn new() -> Self {
+        Self::with_credit(false)
+    }
+
+    /// Whether each predator earns its own reward (`world-credit`).
+    pub fn credit(&self) -> bool {
+        self.credit
+    }
+
+    /// `world` (`credit` false) or `world-credit`.
+    pub fn with_credit(credit: bool) -> Self {
         let landmarks = vec![
             Entity::landmark("landmark 0", 0.2, true),
             Entity::landmark("food 0", 0.03, false),
@@ -35,6 +49,7 @@ impl WorldScn {
         ];
         WorldScn {
             layout: Layout::new(predators_and_prey(0.045), landmarks),
+            credit,
         }
     }
 }
@@ -88,8 +103,7 @@ impl Rules for WorldScn {
     }
 
     fn rewards(&self, st: State<'_>, out: &mut [f64]) -> f64 {
-        let pred = predator_reward(&self.layout, &st, 5.0);
-        out[..N_PRED].fill(pred);
+        let team = predators(&self.layout, &st, 5.0, self.credit, out);
         let mut rew = prey_reward_base(&self.layout, &st, 5.0, 2.0);
         for f in FOOD {
             if is_collision(&self.layout, &st, PREY, f) {
@@ -98,6 +112,6 @@ impl Rules for WorldScn {
         }
         rew += 0.05 * st.dist(FOOD[0], PREY).min(st.dist(FOOD[1], PREY));
         out[PREY] = rew;
-        (pred + pred) + pred
+        team
     }
 }
