@@ -2,9 +2,10 @@
 # Regenerates the tables in results/ (see README.md here for the sweeps that made the runs).
 #
 #   sh results/regen.sh            Table 1 (final, last 20), the reward-mode tables and the robust
-#                                  rerun of CN-Expert's MACCA-OMAR cell (curves-robust.json.gz) from the
+#                                  rerun of CN-Expert's MACCA-OMAR cell (curves-robust.json.gz) and the
+#                                  pp-credit / world-credit tables (curves-credit.json.gz) from the
 #                                  committed record of every run's curve, curves.json.gz; with run
-#                                  directories under runs/sweep, their runs are added to the record
+#                                  directories under runs/sweep (runs/sweep-credit), their runs are added to the record
 #                                  first (a run already in it must be identical). Byte for byte
 #                                  what is committed (a test checks it).
 #   sh results/regen.sh figures    as above, then the figures and marl-eval JSON, on demand, into
@@ -33,6 +34,13 @@ if [ -d runs/robust ]; then
 fi
 $M table "$RR" --layout mpe --tasks cn-expert --out results/table1-cn-robust
 $M table "$RR" --layout mpe --last 20 --tasks cn-expert --out results/table1-cn-robust-last20
+# pp-credit and world-credit: each predator's own reward (issue 23; results/grid-table1-credit.toml).
+RC=results/curves-credit.json.gz
+if [ -d runs/sweep-credit ]; then
+  if [ -f "$RC" ]; then $M record "$RC" runs/sweep-credit --out "$RC"; else $M record runs/sweep-credit --out "$RC"; fi
+fi
+$M table "$RC" --layout mpe --out results/table1-credit
+$M table "$RC" --layout rewards --out results/table1-credit-rewards
 case "${1:-}" in
 figures)
   G=results/generated

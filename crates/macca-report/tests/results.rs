@@ -48,6 +48,14 @@ fn the_committed_tables_regenerate_from_the_committed_record() {
         assert_eq!(t.markdown, committed(&format!("{name}.md")), "{name}.md");
         assert_eq!(t.csv, committed(&format!("{name}.csv")), "{name}.csv");
     }
+    // pp-credit and world-credit (issue 23), as far as the sweep has gone.
+    let credit = record::read(&results().join("curves-credit.json.gz")).unwrap();
+    assert!(credit.len() >= 36, "{} runs", credit.len());
+    for (name, layout) in [("table1-credit", "mpe"), ("table1-credit-rewards", "rewards")] {
+        let t = build(&credit, layout, Pick::Final, None).unwrap();
+        assert_eq!(t.markdown, committed(&format!("{name}.md")), "{name}.md");
+        assert_eq!(t.csv, committed(&format!("{name}.csv")), "{name}.csv");
+    }
 }
 
 fn scratch(tag: &str) -> PathBuf {
