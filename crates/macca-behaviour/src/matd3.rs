@@ -406,32 +406,16 @@ pub fn train(
             }
         }
         env.step(&act)?;
-        if credit {
+        let (rewards, own) = if credit {
             train_rew.copy_from_slice(env.rewards());
             for (e, &team) in env.team_rewards().iter().enumerate() {
                 train_rew[e * n..e * n + n_pred].fill(team);
             }
-            let own = Some(env.rewards());
-            replay.push(
-                &obs,
-                &act,
-                &train_rew,
-                env.team_rewards(),
-                env.next_obs(),
-                own,
-                b as i64,
-            );
+            (&train_rew[..], Some(env.rewards()))
         } else {
-            replay.push(
-                &obs,
-                &act,
-                env.rewards(),
-                env.team_rewards(),
-                env.next_obs(),
-                None,
-                b as i64,
-            );
-        }
+            (env.rewards(), None)
+        };
+        replay.push(&obs, &act, rewards, env.team_rewards(), env.next_obs(), own, b as i64);
         done += b;
         while done >= next_update {
             if replay.len >= cfg.batch as i64 {

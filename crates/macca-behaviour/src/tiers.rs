@@ -253,11 +253,11 @@ impl Behaviour {
         meta.reference_scores = self.record.reference_scores;
         // A credit variant's metric (its team reward) is the base's (predator 0's
         // shared reward), so the base's reference scores hold; cn-sparse's is not.
-        if env != env.base() && !env.is_credit() {
+        if !env.served_by_base() {
             meta.reference_scores = ReferenceScores::default();
         }
         let mut ds = if tier == Tier::MediumReplay {
-            if env != env.base() && !env.is_credit() {
+            if !env.served_by_base() {
                 return Err(BehaviourError::BadInput(format!(
                     "tier medium-replay is not available for {env} (the training buffer holds {}'s rewards)",
                     env.base()
@@ -465,7 +465,7 @@ pub fn collect_dataset(
 ) -> Result<Dataset, BehaviourError> {
     let env = EnvId::parse(env)?;
     let tier = behaviour_tier(tier)?;
-    if tier == Tier::MediumReplay && env != env.base() && !env.is_credit() {
+    if tier == Tier::MediumReplay && !env.served_by_base() {
         return Err(BehaviourError::BadInput(format!(
             "--tier medium-replay is not available for {env} (the training buffer holds {}'s rewards)",
             env.base()

@@ -81,6 +81,14 @@ impl EnvId {
         matches!(self.base(), EnvId::Pp | EnvId::World)
     }
 
+    /// Whether the base's behaviour training serves this id whole: its tiers,
+    /// Medium-Replay buffer and reference scores. True for the base itself and the
+    /// credit variants (their team reward is the base's per-predator reward), false
+    /// for `cn-sparse` (another reward and metric).
+    pub fn served_by_base(self) -> bool {
+        self == self.base() || self.is_credit()
+    }
+
     /// Whether the predators earn their own rewards (`pp-credit`, `world-credit`).
     /// Their team reward is the base's per-predator reward, so policies, scores and
     /// reference scores carry over from the base unchanged.
