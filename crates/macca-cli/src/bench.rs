@@ -33,10 +33,13 @@ pub enum BenchCommand {
         #[arg(long = "set", value_name = "KEY=VALUE")]
         sets: Vec<String>,
     },
-    /// Seconds for OMAR and MACCA-OMAR runs on a CN-Expert dataset (evaluations included).
+    /// Seconds for OMAR and MACCA-OMAR runs on a CN-Expert dataset (evaluations
+    /// included), by phase, at each thread count, and the fused kernels' path
+    /// (`MACCA_KERNEL=avx512|avx2|portable` forces one).
     Train {
-        #[arg(long, default_value_t = 2)]
-        threads: usize,
+        /// Thread counts to time, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        threads: Vec<usize>,
         /// Update rounds to time (OMAR's full run is 2,001; fewer are projected to 2,001).
         #[arg(long, default_value_t = 2001)]
         rounds: usize,
@@ -131,7 +134,10 @@ pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
             rounds,
             transitions,
         } => {
-            bench_train(threads, rounds, transitions)?;
+            if threads.is_empty() || threads.contains(&0) || rounds == 0 || transitions == 0 {
+                return Err(bad_input("--threads, --rounds and --transitions: expected at least 1"));
+            }
+            bench_train(&threads, rounds, transitions)?;
             Ok(ExitCode::SUCCESS)
         }
         BenchCommand::Causal {
@@ -315,48 +321,95 @@ impl macca_learn::TrainProgress for RoundClock {
 }
 
 /// Times OMAR (team reward) and MACCA-OMAR (TCPA) runs of `rounds` update rounds
-/// on a CN-Expert dataset, evaluations included; prints each and its projection
-/// to OMAR's 2,001 rounds.
-fn bench_train(threads: usize, rounds: usize, transitions: usize) -> Result<()> {
+/// on a CN-Expert dataset, evaluations included, at each thread count; prints
+/// each run, its projection to OMAR's 2,001 rounds and its time per phase, then
+/// the speed-up of every thread count over the first.
+fn bench_train(threads: &[usize], rounds: usize, transitions: usize) -> Result<()> {
     use macca_learn::{Algo, OfflineData, RewardMode, TrainConfig};
+    let path = macca_nn::fused::KernelPath::current();
     let dir = std::env::temp_dir().join(format!("macca-bench-train-{}", std::process::id()));
     crate::behaviour_cmd::collect_into(EnvId::Cn, Tier::Expert, transitions, 0, &dir)?;
     let ds = macca_data::Dataset::load(&dir)?;
     let _ = std::fs::remove_dir_all(&dir);
     let data = OfflineData::new(macca_causal::DatasetTensors::new(ds))?;
-    // After the collection, which runs libtorch on one thread.
-    macca_nn::set_threads(threads);
-    for reward in [RewardMode::Team, RewardMode::Macca] {
-        let mut cfg = TrainConfig::for_task(Algo::Omar, reward, Some(EnvId::Cn), Tier::Expert);
-        cfg.rounds = rounds;
-        let mut env = macca_behaviour::eval_env(EnvId::Cn, cfg.eval_episodes, 0)?;
-        let opts = macca_learn::RunOptions {
-            out: None,
-            dataset_label: "bench".into(),
-            fresh: true,
-            stop_after: None,
-            causal_init: None,
-        };
-        let start = Instant::now();
-        let mut clock = RoundClock { start, first: None };
-        let s = macca_learn::train(&data, &cfg, &mut env, &opts, &mut clock)?;
-        let secs = start.elapsed().as_secs_f64();
-        // Setup (tensors, networks, the first evaluation and round) once; the
-        // later rounds' rate (evaluations and the final report included) for the rest.
-        let first = clock.first.unwrap_or(secs);
-        let per_round = if rounds > 1 {
-            (secs - first) / (rounds - 1) as f64
-        } else {
-            secs
-        };
-        say!(
-            "bench train: {} on CN-Expert ({} transitions), {rounds} rounds with {} evaluations, {threads} thread(s): {secs:.1} s (first round {first:.2} s, then {:.1} ms per round; 2,001 rounds: {:.0} s)",
-            s.column,
-            data.len,
-            rounds / cfg.eval_every + 1,
-            per_round * 1e3,
-            first + per_round * 2000.0
-        );
+    say!("bench train: {}; fused kernels: {} path", cpu_summary(), path.name());
+    let mut projected: Vec<(String, usize, f64)> = Vec::new();
+    for &t in threads {
+        // After the collection, which runs libtorch on one thread.
+        macca_nn::set_threads(t);
+        for reward in [RewardMode::Team, RewardMode::Macca] {
+            let mut cfg = TrainConfig::for_task(Algo::Omar, reward, Some(EnvId::Cn), Tier::Expert);
+            cfg.rounds = rounds;
+            let mut env = macca_behaviour::eval_env(EnvId::Cn, cfg.eval_episodes, 0)?;
+            let opts = macca_learn::RunOptions {
+                out: None,
+                dataset_label: "bench".into(),
+                fresh: true,
+                stop_after: None,
+                causal_init: None,
+            };
+            let _ = macca_learn::phases::take();
+            let start = Instant::now();
+            let mut clock = RoundClock { start, first: None };
+            let s = macca_learn::train(&data, &cfg, &mut env, &opts, &mut clock)?;
+            let secs = start.elapsed().as_secs_f64();
+            let phases = macca_learn::phases::take();
+            // Setup (tensors, networks, the first evaluation and round) once; the
+            // later rounds' rate (evaluations and the final report included) for the rest.
+            let first = clock.first.unwrap_or(secs);
+            let per_round = if rounds > 1 {
+                (secs - first) / (rounds - 1) as f64
+            } else {
+                secs
+            };
+            let full = first + per_round * 2000.0;
+            say!(
+                "bench train: {} on CN-Expert ({} transitions), {rounds} rounds with {} evaluations, {t} thread(s): {secs:.1} s (first round {first:.2} s, then {:.1} ms per round; 2,001 rounds: {full:.0} s)",
+                s.column,
+                data.len,
+                rounds / cfg.eval_every + 1,
+                per_round * 1e3,
+            );
+            let ms = |x: f64| x * 1e3 / rounds as f64;
+            let known: f64 = phases.iter().map(|(_, x)| x).sum();
+            let mut parts: Vec<String> = phases
+                .iter()
+                .filter(|(_, x)| *x > 0.0)
+                .map(|(p, x)| format!("{} {:.1}", p.name(), ms(*x)))
+                .collect();
+            parts.push(format!("other {:.1}", ms((secs - known).max(0.0))));
+            say!("  ms per round by phase: {}", parts.join(", "));
+            projected.push((s.column.clone(), t, full));
+        }
+    }
+    for (col, t, full) in &projected {
+        if let Some((_, t0, base)) = projected.iter().find(|(c, _, _)| c == col) {
+            if t != t0 {
+                say!("bench train: {col}: {t} threads {:.2}x faster than {t0}", base / full);
+            }
+        }
     }
     Ok(())
+}
+
+/// The processor's model and vector extensions, from `/proc/cpuinfo` where there is one.
+fn cpu_summary() -> String {
+    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let field = |name: &str| {
+        info.lines()
+            .find(|l| l.starts_with(name))
+            .and_then(|l| l.split_once(':'))
+            .map(|(_, v)| v.trim().to_string())
+    };
+    let model = field("model name").unwrap_or_else(|| std::env::consts::ARCH.to_string());
+    let flags = field("flags").unwrap_or_default();
+    let vec: Vec<&str> = flags
+        .split_whitespace()
+        .filter(|f| ["avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl"].contains(f))
+        .collect();
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    format!(
+        "{model}, {cores} cores, flags {}",
+        if vec.is_empty() { "-".into() } else { vec.join(" ") }
+    )
 }

@@ -127,6 +127,11 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    // The fused kernels' path: a bad MACCA_KERNEL stops every command here.
+    if let Err(e) = macca_nn::fused::KernelPath::from_env() {
+        eprintln!("error: {e}");
+        return ExitCode::from(ErrorKind::BadInput.exit_code());
+    }
     let result = match cli.command {
         Command::Quickstart(a) => quickstart::quickstart(a),
         Command::Env(c) => env_cmd::run(c),

@@ -219,24 +219,78 @@ fn bench_env_prints_a_rate() {
 }
 
 #[test]
-fn bench_train_times_both_runs_and_projects_them() {
-    let o = macca(&["bench", "train", "--rounds", "3", "--transitions", "2000"]);
+fn bench_train_times_both_runs_by_phase_and_thread_count() {
+    let o = macca(&[
+        "bench",
+        "train",
+        "--rounds",
+        "3",
+        "--transitions",
+        "2000",
+        "--threads",
+        "1,2",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = stdout(&o);
     let lines: Vec<&str> = out.lines().filter(|l| l.starts_with("bench train: ")).collect();
-    assert_eq!(lines.len(), 2, "{out}");
-    for (line, column) in lines.iter().zip(["OMAR", "MACCA-OMAR"]) {
+    assert_eq!(lines.len(), 7, "{out}");
+    assert!(
+        lines[0].contains(" cores, flags ") && lines[0].contains("fused kernels: "),
+        "{}",
+        lines[0]
+    );
+    let runs = [("OMAR", 1), ("MACCA-OMAR", 1), ("OMAR", 2), ("MACCA-OMAR", 2)];
+    for (line, (column, t)) in lines[1..5].iter().zip(runs) {
         assert!(
             line.starts_with(&format!(
                 "bench train: {column} on CN-Expert (2000 transitions), 3 rounds"
             )),
             "{line}"
         );
+        assert!(line.contains(&format!(", {t} thread(s): ")), "{line}");
         assert!(
             line.contains("first round ") && line.contains(" ms per round; 2,001 rounds: "),
             "{line}"
         );
     }
+    let phases: Vec<&str> = out
+        .lines()
+        .filter(|l| l.starts_with("  ms per round by phase: "))
+        .collect();
+    assert_eq!(phases.len(), 4, "{out}");
+    for p in &phases {
+        assert!(
+            p.contains("CQL sampled actions ") && p.contains("OMAR search ") && p.contains("other "),
+            "{p}"
+        );
+    }
+    // The team reward's lookup costs nothing; MACCA's causal step does.
+    let causal = |p: &str| -> f64 {
+        let rest = p.split("causal step ").nth(1).expect("a causal step phase");
+        rest.split(',').next().unwrap().trim().parse().expect("ms")
+    };
+    assert!(
+        causal(phases[0]) < 1.0 && causal(phases[1]) > causal(phases[0]),
+        "{out}"
+    );
+    assert!(
+        lines[5].starts_with("bench train: OMAR: 2 threads ") && lines[5].ends_with("x faster than 1"),
+        "{out}"
+    );
+}
+
+#[test]
+fn a_bad_kernel_path_is_one_line_and_exit_2() {
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_macca"))
+        .args(["bench", "env", "--seconds", "0.01"])
+        .env("MACCA_KERNEL", "sse9")
+        .output()
+        .expect("run macca");
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.contains("MACCA_KERNEL=sse9") && err.contains("portable"), "{err}");
+    assert!(o.stdout.is_empty());
 }
 
 /// A tiny behaviour run (seconds) for the collection tests.

@@ -16,36 +16,44 @@ use tch::{Kind, Tensor};
 
 use crate::config::TrainConfig;
 use crate::data::Batch;
+use crate::phases::{timed, Phase};
 use crate::plumbing::{agent_mean_sum, scalar, ActorCritic, Terms};
 
 /// The critics' step of I-CQL and OMAR: returns (TD loss, CQL term, mean Q) per agent.
 pub fn cql_critic_update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, r: &Tensor) -> (f64, f64, f64) {
-    let y = tch::no_grad(|| {
-        let a2 = ac.target_actors.forward(&b.next_obs);
-        let q2 = ac.target_critic.both(&b.next_obs, &a2).min_dim(0, false).0; // [N, B]
-        r + q2 * b.not_done.unsqueeze(0) * cfg.gamma
+    let y = timed(Phase::Target, || {
+        tch::no_grad(|| {
+            let a2 = ac.target_actors.forward(&b.next_obs);
+            let q2 = ac.target_critic.both(&b.next_obs, &a2).min_dim(0, false).0; // [N, B]
+            r + q2 * b.not_done.unsqueeze(0) * cfg.gamma
+        })
     });
-    let q = ac.critic.both(&b.obs, &b.act); // [2, N, B]
-    let td = agent_mean_sum(&(&q - y.unsqueeze(0)).square().transpose(0, 1).contiguous()) * 2.0;
+    let (q, td) = timed(Phase::CriticForward, || {
+        let q = ac.critic.both(&b.obs, &b.act); // [2, N, B]
+        let td = agent_mean_sum(&(&q - y.unsqueeze(0)).square().transpose(0, 1).contiguous()) * 2.0;
+        (q, td)
+    });
     // The loss is a new tensor: an in-place `+=` on a shallow clone of `td` would change `td`.
-    let (loss, cql_v) = if cfg.cql_alpha > 0.0 {
-        let (n, bsz) = (ac.n, b.obs.size()[1]);
-        let a_dim = b.act.size()[2];
-        let m = cfg.cql_samples as i64;
-        let rand_a = Tensor::empty([n, bsz, m, a_dim], (Kind::Float, tch::Device::Cpu)).uniform_(-1.0, 1.0);
-        let log_pi = (0.5f64).powi(a_dim as i32).ln();
-        let ho = ac.critic.obs_part(&b.obs, true);
-        // The loss's gradient with respect to each logsumexp is α / B (the mean
-        // over the B observations and the 2 heads, times 2); `lse_grad` carries it.
-        let (lse, lse_grad) = ac.critic.rep_logsumexp(&ho, &rand_a, cfg.cql_alpha / bsz as f64);
-        let lse = lse.view([2, n, bsz]) - log_pi;
-        let cql = agent_mean_sum(&(lse - &q).transpose(0, 1).contiguous()) * 2.0;
-        let cql_v = scalar(&cql) / (2.0 * n as f64);
-        (&td + cql * cfg.cql_alpha + lse_grad, cql_v)
-    } else {
-        (td.shallow_clone(), 0.0)
-    };
-    ac.critic_step(&loss);
+    let (loss, cql_v) = timed(Phase::CqlSampled, || {
+        if cfg.cql_alpha > 0.0 {
+            let (n, bsz) = (ac.n, b.obs.size()[1]);
+            let a_dim = b.act.size()[2];
+            let m = cfg.cql_samples as i64;
+            let rand_a = Tensor::empty([n, bsz, m, a_dim], (Kind::Float, tch::Device::Cpu)).uniform_(-1.0, 1.0);
+            let log_pi = (0.5f64).powi(a_dim as i32).ln();
+            let ho = ac.critic.obs_part(&b.obs, true);
+            // The loss's gradient with respect to each logsumexp is α / B (the mean
+            // over the B observations and the 2 heads, times 2); `lse_grad` carries it.
+            let (lse, lse_grad) = ac.critic.rep_logsumexp(&ho, &rand_a, cfg.cql_alpha / bsz as f64);
+            let lse = lse.view([2, n, bsz]) - log_pi;
+            let cql = agent_mean_sum(&(lse - &q).transpose(0, 1).contiguous()) * 2.0;
+            let cql_v = scalar(&cql) / (2.0 * n as f64);
+            (&td + cql * cfg.cql_alpha + lse_grad, cql_v)
+        } else {
+            (td.shallow_clone(), 0.0)
+        }
+    });
+    timed(Phase::CriticStep, || ac.critic_step(&loss));
     let n = ac.n as f64;
     (scalar(&td) / (2.0 * n), cql_v, scalar(&q.mean(Kind::Float)))
 }
@@ -53,11 +61,14 @@ pub fn cql_critic_update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, r: 
 /// One I-CQL update round of every agent on rewards `r` `[N, B]`.
 pub fn update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, r: &Tensor) -> Terms {
     let (critic, cql, q_mean) = cql_critic_update(ac, cfg, b, r);
-    let pi = ac.actors.forward(&b.obs);
-    let q1 = ac.critic.q1(&b.obs, &pi);
-    let loss = -agent_mean_sum(&q1) + agent_mean_sum(&pi.square()) * 1e-3;
-    ac.actor_step(&loss);
-    ac.update_targets();
+    let loss = timed(Phase::Actor, || {
+        let pi = ac.actors.forward(&b.obs);
+        let q1 = ac.critic.q1(&b.obs, &pi);
+        let loss = -agent_mean_sum(&q1) + agent_mean_sum(&pi.square()) * 1e-3;
+        ac.actor_step(&loss);
+        loss
+    });
+    timed(Phase::TargetUpdate, || ac.update_targets());
     Terms {
         critic,
         actor: scalar(&loss) / ac.n as f64,

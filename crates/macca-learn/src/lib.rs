@@ -20,6 +20,7 @@ pub mod icql;
 pub mod learner;
 pub mod maicq;
 pub mod omar;
+pub mod phases;
 pub mod plumbing;
 pub mod records;
 pub mod rewards;

@@ -15,6 +15,7 @@ use tch::{Kind, Tensor};
 use crate::config::TrainConfig;
 use crate::data::Batch;
 use crate::icql::cql_critic_update;
+use crate::phases::{timed, Phase};
 use crate::plumbing::{agent_mean_sum, scalar, ActorCritic, Terms};
 
 /// The rectification target `a*` `[N, B, A]` for policy actions `pi` with values `pi_q` `[N, B]`.
@@ -50,14 +51,22 @@ pub fn zeroth_order_target(ac: &ActorCritic, cfg: &TrainConfig, obs: &Tensor, pi
 /// One OMAR update round of every agent on rewards `r` `[N, B]`.
 pub fn update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, r: &Tensor) -> Terms {
     let (critic, cql, q_mean) = cql_critic_update(ac, cfg, b, r);
-    let pi = ac.actors.forward(&b.obs);
-    let pi_q = ac.critic.q1(&b.obs, &pi);
-    let target = zeroth_order_target(ac, cfg, &b.obs, &pi, &pi_q.detach());
-    let mimic = agent_mean_sum(&(&pi - target).square());
-    let loss =
-        &mimic * cfg.omar_coe - agent_mean_sum(&pi_q) * (1.0 - cfg.omar_coe) + agent_mean_sum(&pi.square()) * 1e-3;
-    ac.actor_step(&loss);
-    ac.update_targets();
+    let (pi, pi_q) = timed(Phase::Actor, || {
+        let pi = ac.actors.forward(&b.obs);
+        let pi_q = ac.critic.q1(&b.obs, &pi);
+        (pi, pi_q)
+    });
+    let target = timed(Phase::Search, || {
+        zeroth_order_target(ac, cfg, &b.obs, &pi, &pi_q.detach())
+    });
+    let (loss, mimic) = timed(Phase::Actor, || {
+        let mimic = agent_mean_sum(&(&pi - target).square());
+        let loss =
+            &mimic * cfg.omar_coe - agent_mean_sum(&pi_q) * (1.0 - cfg.omar_coe) + agent_mean_sum(&pi.square()) * 1e-3;
+        ac.actor_step(&loss);
+        (loss, mimic)
+    });
+    timed(Phase::TargetUpdate, || ac.update_targets());
     let n = ac.n as f64;
     Terms {
         critic,

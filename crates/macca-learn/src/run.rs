@@ -25,6 +25,7 @@ use crate::checkpoint::{
 use crate::config::{RewardMode, Schedule, TrainConfig};
 use crate::data::{Batch, OfflineData};
 use crate::learner::Learner;
+use crate::phases::{timed, Phase};
 use crate::plumbing::Terms;
 use crate::records::{
     final_and_best, read_config, read_summary, CausalInit, CausalSummary, EvalRow, RunConfig, RunSummary, ACTORS_FILE,
@@ -366,8 +367,8 @@ impl Rounds<'_> {
                 self.evaluate(k, learner, src, progress)?;
             }
             macca_nn::seed_step(cfg.seed, k);
-            batch.sample(data);
-            let r = src.rewards(&batch, data.n)?;
+            timed(Phase::Sample, || batch.sample(data));
+            let r = timed(Phase::Causal, || src.rewards(&batch, data.n))?;
             let terms = learner.update(&batch, &r);
             if !(terms.critic.is_finite() && terms.actor.is_finite()) {
                 return Err(LearnError::Diverged(format!(
@@ -409,7 +410,9 @@ impl Rounds<'_> {
         src: &mut RewardSource,
         progress: &mut dyn TrainProgress,
     ) -> Result<(), LearnError> {
-        let (ret, _) = evaluate(self.eval_env, &learner.ac.actors, self.cfg.seed ^ 0xE7A1_0000)?;
+        let (ret, _) = timed(Phase::Eval, || {
+            evaluate(self.eval_env, &learner.ac.actors, self.cfg.seed ^ 0xE7A1_0000)
+        })?;
         if !ret.is_finite() {
             return Err(LearnError::Diverged(format!(
                 "evaluation return is {ret} at round {round}; training stopped"

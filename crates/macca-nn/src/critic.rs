@@ -125,8 +125,8 @@ impl TwinCritic {
 
     /// [`TwinCritic::rep_forward`] without gradient, for the two-hidden-layer
     /// critics the learners build: the hidden layers run fused, observation by
-    /// observation ([`crate::fused::head_values`]), instead of as whole-batch
-    /// tensors. The input BatchNorm's statistics and running averages move as in
+    /// observation ([`crate::fused::head_values_on`], on libtorch's thread
+    /// count), instead of as whole-batch tensors. The input BatchNorm's statistics and running averages move as in
     /// [`TwinCritic::rep_forward`].
     pub fn rep_values(&self, ho: &Tensor, act: &Tensor) -> Tensor {
         let sz = &self.mlp.sizes;
@@ -135,9 +135,17 @@ impl TwinCritic {
         }
         tch::no_grad(|| {
             let (d, xa, inputs) = self.head_inputs(ho, act);
-            let v = inputs.each_ref().map(to_vec);
+            let v = inputs.each_ref().map(Flat::new);
             let mut q = vec![0f32; d.groups * d.obs * d.rows_per_obs];
-            crate::fused::head_values(d, &v[0], &to_vec(&xa), &head_params(&v), &mut q);
+            let threads = tch::get_num_threads().max(1) as usize;
+            crate::fused::head_values_on(
+                d,
+                v[0].values(),
+                Flat::new(&xa).values(),
+                &head_params(&v),
+                &mut q,
+                threads,
+            );
             Tensor::from_slice(&q).view([d.groups as i64, d.obs as i64, d.rows_per_obs as i64])
         })
     }
@@ -161,11 +169,18 @@ impl TwinCritic {
             return (l.detach(), term);
         }
         let (d, xa, inputs) = self.head_inputs(ho, act);
-        let v = inputs.each_ref().map(to_vec);
+        let v = inputs.each_ref().map(Flat::new);
         let up = vec![w as f32; d.groups * d.obs];
         let threads = tch::get_num_threads().max(1) as usize;
         let (l, gr) = tch::no_grad(|| {
-            crate::fused_grad::head_logsumexp_on(d, &v[0], &to_vec(&xa), &head_params(&v), &up, threads)
+            crate::fused_grad::head_logsumexp_on(
+                d,
+                v[0].values(),
+                Flat::new(&xa).values(),
+                &head_params(&v),
+                &up,
+                threads,
+            )
         });
         // Σ_t <t, ∂t>: its gradient with respect to each input t is ∂t.
         let grads = [gr.ho, gr.wa, gr.w2, gr.b2, gr.w3, gr.b3];
@@ -239,18 +254,35 @@ impl TwinCritic {
     }
 }
 
-/// A tensor's values, copied out (without gradient).
-fn to_vec(t: &Tensor) -> Vec<f32> {
-    Vec::<f32>::try_from(t.detach().contiguous().view([-1])).expect("f32 tensor")
+/// A tensor's values as one contiguous run of `f32`, without gradient: the
+/// tensor's own storage where it is contiguous (no copy), else a contiguous copy.
+struct Flat(Tensor);
+
+impl Flat {
+    fn new(t: &Tensor) -> Flat {
+        assert_eq!(t.kind(), Kind::Float, "a fused head's input is not f32");
+        Flat(t.detach().contiguous())
+    }
+
+    fn values(&self) -> &[f32] {
+        let n = self.0.numel();
+        if n == 0 {
+            return &[];
+        }
+        // SAFETY: the tensor is contiguous f32 on the CPU with `n` elements, and
+        // its storage lives (and is not written: nothing runs beside the fused
+        // kernel that reads it) as long as `self`.
+        unsafe { std::slice::from_raw_parts(self.0.data_ptr() as *const f32, n) }
+    }
 }
 
-/// The parameters of [`TwinCritic::head_inputs`]' copies `[ho', W_a, W2, b2, w3, b3]`.
-fn head_params(v: &[Vec<f32>; 6]) -> crate::fused::HeadParams<'_> {
+/// The parameters of [`TwinCritic::head_inputs`]' values `[ho', W_a, W2, b2, w3, b3]`.
+fn head_params(v: &[Flat; 6]) -> crate::fused::HeadParams<'_> {
     crate::fused::HeadParams {
-        wa: &v[1],
-        w2: &v[2],
-        b2: &v[3],
-        w3: &v[4],
-        b3: &v[5],
+        wa: v[1].values(),
+        w2: v[2].values(),
+        b2: v[3].values(),
+        w3: v[4].values(),
+        b3: v[5].values(),
     }
 }

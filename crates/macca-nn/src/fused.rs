@@ -12,6 +12,93 @@
 //! with `ho` the observation part of the first layer (its bias included) and `x`
 //! the action features (any input normalisation already folded into `Wa`).
 
+/// The code path of the fused kernels: the best the processor has, or the one
+/// the environment variable `MACCA_KERNEL` names (`avx512`, `avx2` or
+/// `portable`), read once per process.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum KernelPath {
+    /// Plain Rust that the compiler vectorises for the build's target.
+    Portable,
+    /// AVX2 and FMA.
+    Avx2,
+    /// AVX-512F.
+    Avx512,
+}
+
+impl KernelPath {
+    pub const ALL: [KernelPath; 3] = [KernelPath::Avx512, KernelPath::Avx2, KernelPath::Portable];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            KernelPath::Portable => "portable",
+            KernelPath::Avx2 => "avx2",
+            KernelPath::Avx512 => "avx512",
+        }
+    }
+
+    /// Whether this processor can run the path.
+    pub fn available(self) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            match self {
+                KernelPath::Portable => true,
+                KernelPath::Avx2 => {
+                    std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+                }
+                KernelPath::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            self == KernelPath::Portable
+        }
+    }
+
+    /// The fastest path this processor can run.
+    pub fn best() -> KernelPath {
+        KernelPath::ALL
+            .into_iter()
+            .find(|p| p.available())
+            .unwrap_or(KernelPath::Portable)
+    }
+
+    /// The path `MACCA_KERNEL` asks for (unset or empty: the best one), or a
+    /// one-line error naming the variable, its value and what is expected.
+    pub fn from_env() -> Result<KernelPath, String> {
+        KernelPath::parse(&std::env::var("MACCA_KERNEL").unwrap_or_default())
+    }
+
+    /// [`KernelPath::from_env`] for the value `v`.
+    pub fn parse(v: &str) -> Result<KernelPath, String> {
+        if v.is_empty() {
+            return Ok(KernelPath::best());
+        }
+        let p = KernelPath::ALL
+            .into_iter()
+            .find(|p| p.name() == v)
+            .ok_or_else(|| format!("MACCA_KERNEL={v}: expected one of avx512, avx2, portable (or unset)"))?;
+        if !p.available() {
+            let have: Vec<_> = KernelPath::ALL
+                .iter()
+                .filter(|p| p.available())
+                .map(|p| p.name())
+                .collect();
+            return Err(format!(
+                "MACCA_KERNEL={v}: this processor cannot run it (expected one of: {})",
+                have.join(", ")
+            ));
+        }
+        Ok(p)
+    }
+
+    /// The path the kernels take in this process: [`KernelPath::from_env`], or
+    /// the best one where that is an error (the CLI reports the error first).
+    pub fn current() -> KernelPath {
+        static PATH: std::sync::OnceLock<KernelPath> = std::sync::OnceLock::new();
+        *PATH.get_or_init(|| KernelPath::from_env().unwrap_or_else(|_| KernelPath::best()))
+    }
+}
+
 /// The shapes of one call: `G` groups, `B` observations, `K` rows per
 /// observation, `A` action features, `H` hidden units.
 #[derive(Clone, Copy, Debug)]
@@ -50,31 +137,76 @@ pub struct HeadParams<'a> {
 }
 
 /// `q` `[G, B K]` from `ho` `[G, B, H]` and `x` `[G, B K, A]` (see the module
-/// docs), on the calling thread. (A second thread measured slower in the
-/// learners: it competes with libtorch's OpenMP worker, which spins for a while
-/// after every parallel op.) Uses AVX-512 or AVX2 when the processor has them; every path computes
+/// docs), on the calling thread ([`head_values_on`] splits it). Takes [`KernelPath::current`]; every path computes
 /// the same sums in the same order, up to fused multiply-adds.
 pub fn head_values(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32]) {
+    head_values_with(KernelPath::current(), d, ho, x, p, q)
+}
+
+/// [`head_values`] with the observations split between `threads` threads
+/// ([`crate::pool`]); every row is computed alone, so the numbers do not depend
+/// on the split.
+pub fn head_values_on(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32], threads: usize) {
+    let (b, k, a, h) = (d.obs, d.rows_per_obs, d.act, d.hidden);
+    d.check(ho, x, p, "head_values");
+    assert_eq!(q.len(), d.groups * b * k, "head_values: q");
+    if threads <= 1 || d.groups * b < 2 {
+        return head_values(d, ho, x, p, q);
+    }
+    // A few chunks per thread, none across groups.
+    let per = b.div_ceil((4 * threads).div_ceil(d.groups)).max(1);
+    let chunks: Vec<(usize, usize, usize)> = (0..d.groups)
+        .flat_map(|gi| (0..b).step_by(per).map(move |b0| (gi, b0, per.min(b - b0))))
+        .collect();
+    let parts = crate::pool::parallel_map(chunks.len(), threads, |c| {
+        let (gi, b0, n) = chunks[c];
+        let o = gi * b + b0;
+        let pp = HeadParams {
+            wa: &p.wa[gi * a * h..(gi + 1) * a * h],
+            w2: &p.w2[gi * h * h..(gi + 1) * h * h],
+            b2: &p.b2[gi * h..(gi + 1) * h],
+            w3: &p.w3[gi * h..(gi + 1) * h],
+            b3: &p.b3[gi..gi + 1],
+        };
+        let mut qc = vec![0f32; n * k];
+        let dd = HeadDims { groups: 1, obs: n, ..d };
+        head_values(
+            dd,
+            &ho[o * h..(o + n) * h],
+            &x[o * k * a..(o + n) * k * a],
+            &pp,
+            &mut qc,
+        );
+        qc
+    });
+    let mut at = 0;
+    for qc in parts {
+        q[at..at + qc.len()].copy_from_slice(&qc);
+        at += qc.len();
+    }
+}
+
+/// [`head_values`] on the given path (panics if the processor cannot run it).
+pub fn head_values_with(path: KernelPath, d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32]) {
     let (h, k) = (d.hidden, d.rows_per_obs);
     d.check(ho, x, p, "head_values");
     assert_eq!(q.len(), d.groups * d.obs * k, "head_values: q");
-    #[cfg(target_arch = "x86_64")]
-    {
-        if h == 64 && std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the processor has AVX-512F (checked just above).
-            unsafe { avx512::values64(d, ho, x, p, q) };
-            return;
-        }
-        if h == 64 && std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-            // SAFETY: the processor has AVX2 and FMA (checked just above).
-            unsafe { values_avx2::<64>(d, ho, x, p, q) };
-            return;
-        }
+    assert!(
+        path.available(),
+        "head_values: this processor cannot run the {} path",
+        path.name()
+    );
+    if h != 64 {
+        return values_any(d, ho, x, p, q);
     }
-    if h == 64 {
-        values::<64>(d, ho, x, p, q);
-    } else {
-        values_any(d, ho, x, p, q);
+    match path {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the processor has AVX-512F (asserted above).
+        KernelPath::Avx512 => unsafe { avx512::values64(d, ho, x, p, q) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the processor has AVX2 and FMA (asserted above).
+        KernelPath::Avx2 => unsafe { values_avx2(d, ho, x, p, q) },
+        _ => values::<64>(d, ho, x, p, q),
     }
 }
 
@@ -167,15 +299,42 @@ mod avx512 {
     }
 }
 
+/// The AVX2 + FMA kernel for 64 hidden units, row by row ([`crate::avx2`]).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn values_avx2<const H: usize>(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32]) {
-    values::<H>(d, ho, x, p, q)
+unsafe fn values_avx2(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32]) {
+    use crate::avx2::{forward_row, Group, H};
+    let (b, k, a) = (d.obs, d.rows_per_obs, d.act);
+    let (mut h1, mut h2) = ([0f32; H], [0f32; H]);
+    for gi in 0..d.groups {
+        let grp = Group {
+            wa: p.wa.as_ptr().add(gi * a * H),
+            a,
+            w2: p.w2.as_ptr().add(gi * H * H),
+            b2: p.b2.as_ptr().add(gi * H),
+            w3: p.w3.as_ptr().add(gi * H),
+            b3: p.b3[gi],
+        };
+        for o in gi * b..(gi + 1) * b {
+            for r in 0..k {
+                let row = o * k + r;
+                let (v, _, _) = forward_row(
+                    &grp,
+                    ho.as_ptr().add(o * H),
+                    x.as_ptr().add(row * a),
+                    h1.as_mut_ptr(),
+                    h2.as_mut_ptr(),
+                );
+                q[row] = v;
+            }
+        }
+    }
 }
 
 /// The kernel for a hidden width known at compile time: the compiler keeps a
-/// row's `H` accumulators in vector registers. Inlined into the
-/// `target_feature` wrappers above, so each gets its own vector code.
+/// row's `H` accumulators in vector registers. The portable path, vectorised
+/// for the build's target (without fused multiply-adds: Rust does not contract
+/// `a * b + c`).
 #[inline(always)]
 fn values<const H: usize>(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32]) {
     const { assert!(H <= 256, "unit indices are bytes") };
@@ -339,7 +498,8 @@ pub(crate) mod tests {
         }
     }
 
-    fn check_with(h: usize, kernel: Kernel) {
+    /// The kernel's values, checked against the f64 reference.
+    fn check_with(h: usize, kernel: Kernel) -> Vec<f32> {
         let d = HeadDims {
             groups: 3,
             obs: 7,
@@ -358,6 +518,7 @@ pub(crate) mod tests {
             spread = spread.max((w - want[0]).abs());
         }
         assert!(spread > 1e-2, "the rows differ");
+        q
     }
 
     #[test]
@@ -365,15 +526,55 @@ pub(crate) mod tests {
         check(64);
     }
 
-    /// The paths this processor does not take by default.
+    /// Every path this processor can run, forced, on the same inputs; the paths
+    /// agree with each other to rounding.
     #[test]
     fn every_kernel_path_matches_the_f64_reference() {
-        check_with(64, values::<64>);
         check_with(64, values_any);
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-            // SAFETY: the processor has AVX2 and FMA (checked just above).
-            check_with(64, |d, ho, x, p, q| unsafe { values_avx2::<64>(d, ho, x, p, q) });
+        let mut runs = Vec::new();
+        for path in KernelPath::ALL.into_iter().filter(|p| p.available()) {
+            let kernel: Kernel = match path {
+                KernelPath::Avx512 => |d, ho, x, p, q| head_values_with(KernelPath::Avx512, d, ho, x, p, q),
+                KernelPath::Avx2 => |d, ho, x, p, q| head_values_with(KernelPath::Avx2, d, ho, x, p, q),
+                KernelPath::Portable => |d, ho, x, p, q| head_values_with(KernelPath::Portable, d, ho, x, p, q),
+            };
+            runs.push((path, check_with(64, kernel)));
+        }
+        assert!(runs.iter().any(|(p, _)| *p == KernelPath::Portable));
+        let (_, base) = &runs[0];
+        for (path, q) in &runs {
+            for (a, b) in q.iter().zip(base) {
+                assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "{}: {a} vs {b}", path.name());
+            }
+        }
+    }
+
+    #[test]
+    fn kernel_path_names_parse_or_name_the_variable() {
+        let e = KernelPath::parse("bogus").unwrap_err();
+        assert!(e.contains("MACCA_KERNEL=bogus") && e.contains("portable"), "{e}");
+        assert_eq!(KernelPath::parse("portable"), Ok(KernelPath::Portable));
+        assert_eq!(KernelPath::parse(""), Ok(KernelPath::best()));
+        assert!(KernelPath::best().available());
+        for p in KernelPath::ALL {
+            match KernelPath::parse(p.name()) {
+                Ok(q) => assert!(q == p && p.available()),
+                Err(e) => assert!(!p.available() && e.contains("cannot run"), "{e}"),
+            }
+        }
+    }
+
+    /// Split between threads, every value is the one the single thread gives.
+    #[test]
+    fn threads_give_the_same_values() {
+        let one = check_with(64, head_values);
+        let split: [Kernel; 3] = [
+            |d, ho, x, p, q| head_values_on(d, ho, x, p, q, 2),
+            |d, ho, x, p, q| head_values_on(d, ho, x, p, q, 3),
+            |d, ho, x, p, q| head_values_on(d, ho, x, p, q, 8),
+        ];
+        for (t, kernel) in split.into_iter().enumerate() {
+            assert_eq!(check_with(64, kernel), one, "split {t}");
         }
     }
 

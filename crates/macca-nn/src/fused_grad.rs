@@ -13,7 +13,7 @@
 //! (sums over the rows of every observation of the group; ReLU's gradient is 0
 //! at 0, as in libtorch).
 
-use crate::fused::{HeadDims, HeadParams};
+use crate::fused::{HeadDims, HeadParams, KernelPath};
 
 /// Gradients of `Σ w l` with respect to each input of [`head_logsumexp`], laid
 /// out as the inputs are.
@@ -58,9 +58,9 @@ pub fn head_logsumexp(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f
     head_logsumexp_on(d, ho, x, p, w, 1)
 }
 
-/// [`head_logsumexp`] with the groups split between `threads` threads (the
-/// calling one and scoped others); the numbers do not depend on the split, as
-/// every group is computed alone.
+/// [`head_logsumexp`] with the groups split between `threads` threads
+/// ([`crate::pool`]); the numbers do not depend on the split, as every group is
+/// computed alone.
 pub fn head_logsumexp_on(
     d: HeadDims,
     ho: &[f32],
@@ -74,33 +74,29 @@ pub fn head_logsumexp_on(
         return head_logsumexp_one(d, ho, x, p, w);
     }
     let (b, k, a, h) = (d.obs, d.rows_per_obs, d.act, d.hidden);
-    let per = d.groups.div_ceil(t);
-    let parts: Vec<(Vec<f32>, HeadGrads)> = std::thread::scope(|s| {
-        let spans: Vec<(usize, usize)> = (0..d.groups)
-            .step_by(per)
-            .map(|g0| (g0, per.min(d.groups - g0)))
-            .collect();
-        let run = move |(g0, n): (usize, usize)| {
-            let dd = HeadDims { groups: n, ..d };
-            let pp = HeadParams {
-                wa: &p.wa[g0 * a * h..(g0 + n) * a * h],
-                w2: &p.w2[g0 * h * h..(g0 + n) * h * h],
-                b2: &p.b2[g0 * h..(g0 + n) * h],
-                w3: &p.w3[g0 * h..(g0 + n) * h],
-                b3: &p.b3[g0..g0 + n],
-            };
-            head_logsumexp_one(
-                dd,
-                &ho[g0 * b * h..(g0 + n) * b * h],
-                &x[g0 * b * k * a..(g0 + n) * b * k * a],
-                &pp,
-                &w[g0 * b..(g0 + n) * b],
-            )
+    // One group per chunk: a thread that is late to start takes fewer.
+    let per = 1;
+    let spans: Vec<(usize, usize)> = (0..d.groups)
+        .step_by(per)
+        .map(|g0| (g0, per.min(d.groups - g0)))
+        .collect();
+    let parts = crate::pool::parallel_map(spans.len(), t, |c| {
+        let (g0, n) = spans[c];
+        let dd = HeadDims { groups: n, ..d };
+        let pp = HeadParams {
+            wa: &p.wa[g0 * a * h..(g0 + n) * a * h],
+            w2: &p.w2[g0 * h * h..(g0 + n) * h * h],
+            b2: &p.b2[g0 * h..(g0 + n) * h],
+            w3: &p.w3[g0 * h..(g0 + n) * h],
+            b3: &p.b3[g0..g0 + n],
         };
-        let others: Vec<_> = spans[1..].iter().map(|&sp| s.spawn(move || run(sp))).collect();
-        let mut out = vec![run(spans[0])];
-        out.extend(others.into_iter().map(|j| j.join().expect("a kernel thread")));
-        out
+        head_logsumexp_one(
+            dd,
+            &ho[g0 * b * h..(g0 + n) * b * h],
+            &x[g0 * b * k * a..(g0 + n) * b * k * a],
+            &pp,
+            &w[g0 * b..(g0 + n) * b],
+        )
     });
     let mut l = Vec::with_capacity(d.groups * b);
     let mut gr = HeadGrads::zeros(HeadDims { groups: 0, ..d });
@@ -117,22 +113,36 @@ pub fn head_logsumexp_on(
 }
 
 fn head_logsumexp_one(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]) -> (Vec<f32>, HeadGrads) {
+    head_logsumexp_with(KernelPath::current(), d, ho, x, p, w)
+}
+
+/// [`head_logsumexp`] on the given path (panics if the processor cannot run it).
+pub fn head_logsumexp_with(
+    path: KernelPath,
+    d: HeadDims,
+    ho: &[f32],
+    x: &[f32],
+    p: &HeadParams,
+    w: &[f32],
+) -> (Vec<f32>, HeadGrads) {
     assert!(supports(d.hidden), "head_logsumexp: hidden width {}", d.hidden);
     assert!(d.rows_per_obs > 0, "head_logsumexp: no rows per observation");
     d.check(ho, x, p, "head_logsumexp");
     assert_eq!(w.len(), d.groups * d.obs, "head_logsumexp: w");
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the processor has AVX-512F (checked just above).
-            return unsafe { avx512::lse64(d, ho, x, p, w) };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-            // SAFETY: the processor has AVX2 and FMA (checked just above).
-            return unsafe { lse_avx2::<64>(d, ho, x, p, w) };
-        }
+    assert!(
+        path.available(),
+        "head_logsumexp: this processor cannot run the {} path",
+        path.name()
+    );
+    match path {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the processor has AVX-512F (asserted above).
+        KernelPath::Avx512 => unsafe { avx512::lse64(d, ho, x, p, w) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the processor has AVX2 and FMA (asserted above).
+        KernelPath::Avx2 => unsafe { lse_avx2(d, ho, x, p, w) },
+        _ => lse::<64>(d, ho, x, p, w),
     }
-    lse::<64>(d, ho, x, p, w)
 }
 
 /// The AVX-512 kernel for 64 hidden units: a row's 64 values are 4 vectors,
@@ -328,16 +338,118 @@ mod avx512 {
     }
 }
 
+/// The AVX2 + FMA kernel for 64 hidden units ([`crate::avx2`]), structured as
+/// the AVX-512 one with one chain of multiply-adds: forward row by row, the
+/// backward pass row by row over the active units, and `∂W2` over the
+/// observation's rows at once.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn lse_avx2<const H: usize>(
-    d: HeadDims,
-    ho: &[f32],
-    x: &[f32],
-    p: &HeadParams,
-    w: &[f32],
-) -> (Vec<f32>, HeadGrads) {
-    lse::<H>(d, ho, x, p, w)
+unsafe fn lse_avx2(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]) -> (Vec<f32>, HeadGrads) {
+    use crate::avx2::{axpy, axpy_bits, forward_row, keep, load, store, zero, Group, H};
+    use std::arch::x86_64::*;
+    let (g, b, k, a) = (d.groups, d.obs, d.rows_per_obs, d.act);
+    let mut l = vec![0f32; g * b];
+    let mut gr = HeadGrads::zeros(d);
+    let mut h1 = vec![0f32; k * H];
+    let mut h2 = vec![0f32; k * H];
+    let mut m1 = vec![0u64; k];
+    let mut m2 = vec![0u64; k];
+    let mut dz2s = vec![0f32; k * H];
+    let mut q = vec![0f32; k];
+    let mut w2t = vec![0f32; H * H];
+    let zv = _mm256_setzero_ps();
+    for gi in 0..g {
+        let grp = Group {
+            wa: p.wa.as_ptr().add(gi * a * H),
+            a,
+            w2: p.w2.as_ptr().add(gi * H * H),
+            b2: p.b2.as_ptr().add(gi * H),
+            w3: p.w3.as_ptr().add(gi * H),
+            b3: p.b3[gi],
+        };
+        for i in 0..H {
+            for j in 0..H {
+                w2t[j * H + i] = p.w2[gi * H * H + i * H + j];
+            }
+        }
+        let gwa = gr.wa.as_mut_ptr().add(gi * a * H);
+        let gw2 = gr.w2.as_mut_ptr().add(gi * H * H);
+        let (mut gb2, mut gw3) = ([0f32; H], [0f32; H]);
+        let mut gb3 = 0f32;
+        for bi in 0..b {
+            let o = gi * b + bi;
+            let xo = x.as_ptr().add(o * k * a);
+            // Forward: both hidden layers and the value of every row.
+            for r in 0..k {
+                (q[r], m1[r], m2[r]) = forward_row(
+                    &grp,
+                    ho.as_ptr().add(o * H),
+                    xo.add(r * a),
+                    h1.as_mut_ptr().add(r * H),
+                    h2.as_mut_ptr().add(r * H),
+                );
+            }
+            // logsumexp and the softmax weights of the rows.
+            let s;
+            (l[o], s) = exp_shifted(&mut q);
+            let wo = w[o] / s;
+            // Backward, row by row.
+            let mut gho = zero();
+            for r in 0..k {
+                let dq = wo * q[r];
+                gb3 += dq;
+                let dqv = _mm256_set1_ps(dq);
+                let h2r = load(h2.as_ptr().add(r * H));
+                let mut acc3 = load(gw3.as_ptr());
+                let mut accb = load(gb2.as_ptr());
+                let mut dz2 = zero();
+                for c in 0..dz2.len() {
+                    acc3[c] = _mm256_fmadd_ps(dqv, h2r[c], acc3[c]);
+                    let on = _mm256_cmp_ps::<_CMP_GT_OQ>(h2r[c], zv);
+                    dz2[c] = _mm256_and_ps(_mm256_mul_ps(dqv, _mm256_loadu_ps(grp.w3.add(8 * c))), on);
+                    accb[c] = _mm256_add_ps(accb[c], dz2[c]);
+                }
+                store(gw3.as_mut_ptr(), &acc3);
+                store(gb2.as_mut_ptr(), &accb);
+                // (∂W2 takes the observation's rows at once, below.)
+                store(dz2s.as_mut_ptr().add(r * H), &dz2);
+                // dh1 = dz2 W2ᵀ over the active units of the second layer.
+                let mut dh1 = zero();
+                axpy_bits(&mut dh1, m2[r], dz2s.as_ptr().add(r * H), w2t.as_ptr());
+                keep(&mut dh1, m1[r]);
+                for c in 0..gho.len() {
+                    gho[c] = _mm256_add_ps(gho[c], dh1[c]);
+                }
+                for f in 0..a {
+                    let row = gwa.add(f * H);
+                    let mut acc = load(row);
+                    let xs = _mm256_set1_ps(*xo.add(r * a + f));
+                    for c in 0..acc.len() {
+                        acc[c] = _mm256_fmadd_ps(xs, dh1[c], acc[c]);
+                    }
+                    store(row, &acc);
+                }
+            }
+            store(gr.ho.as_mut_ptr().add(o * H), &gho);
+            // ∂W2 += h1ᵀ dz2 over the observation's rows: each row of ∂W2 is
+            // loaded and stored once (h1 is 0 at inactive units).
+            let mut bits = m1[..k].iter().fold(0u64, |u, m| u | m);
+            while bits != 0 {
+                let i = bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let row = gw2.add(i * H);
+                let mut acc = load(row);
+                for r in 0..k {
+                    axpy(&mut acc, h1[r * H + i], dz2s.as_ptr().add(r * H));
+                }
+                store(row, &acc);
+            }
+        }
+        gr.b2[gi * H..(gi + 1) * H].copy_from_slice(&gb2);
+        gr.w3[gi * H..(gi + 1) * H].copy_from_slice(&gw3);
+        gr.b3[gi] = gb3;
+    }
+    (l, gr)
 }
 
 /// Replaces `q` by `exp(q - max q)`; returns `log Σ exp q` and the sum of the new `q`.
@@ -608,14 +720,19 @@ mod tests {
         });
     }
 
-    /// The paths this processor does not take by default.
+    /// Every path this processor can run, forced, on the same inputs.
     #[test]
     fn every_kernel_path_matches_the_f64_chain_rule() {
-        check_with(lse::<64>);
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-            // SAFETY: the processor has AVX2 and FMA (checked just above).
-            check_with(|d, ho, x, p, w| unsafe { lse_avx2::<64>(d, ho, x, p, w) });
+        let mut ran = 0;
+        for path in KernelPath::ALL.into_iter().filter(|p| p.available()) {
+            let kernel: Kernel = match path {
+                KernelPath::Avx512 => |d, ho, x, p, w| head_logsumexp_with(KernelPath::Avx512, d, ho, x, p, w),
+                KernelPath::Avx2 => |d, ho, x, p, w| head_logsumexp_with(KernelPath::Avx2, d, ho, x, p, w),
+                KernelPath::Portable => |d, ho, x, p, w| head_logsumexp_with(KernelPath::Portable, d, ho, x, p, w),
+            };
+            check_with(kernel);
+            ran += 1;
         }
+        assert!(ran >= 1);
     }
 }

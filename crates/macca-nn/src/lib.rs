@@ -9,11 +9,14 @@
 //! libtorch's errors, which the callers put in context.
 
 pub mod actors;
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 pub mod critic;
 pub mod fused;
 pub mod fused_grad;
 pub mod nets;
 pub mod optim;
+pub mod pool;
 pub mod qnets;
 
 /// Sets libtorch's intra-op thread count (call once, early).

@@ -1,0 +1,108 @@
+//! Where an update round's time goes: wall time accumulated per phase on the
+//! calling thread (libtorch's CPU ops return when done, so a phase's wall time
+//! is its cost). `macca bench train` prints the split; the cost is two clock
+//! reads per phase per round.
+
+use std::cell::RefCell;
+use std::time::Instant;
+
+/// The phases of a round, in the order they run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Phase {
+    /// Drawing the batch's rows and gathering them.
+    Sample,
+    /// MACCA's causal-model step and its reward assignment (TCPA), or the
+    /// stored assignment's lookup.
+    Causal,
+    /// The critics' TD targets (target actors and critics, no gradient).
+    Target,
+    /// The critics' forward pass on the batch's own actions and the TD loss.
+    CriticForward,
+    /// CQL's sampled actions: the fused logsumexp head, forward and backward.
+    CqlSampled,
+    /// The critics' backward pass, clip and Adam step.
+    CriticStep,
+    /// OMAR's zeroth-order search on the critic (no gradient).
+    Search,
+    /// The actors' forward pass, loss, backward pass, clip and Adam step (and
+    /// MA-ICQ's mixer).
+    Actor,
+    /// The soft target updates.
+    TargetUpdate,
+    /// The periodic evaluations in the simulator.
+    Eval,
+}
+
+impl Phase {
+    pub const ALL: [Phase; 10] = [
+        Phase::Sample,
+        Phase::Causal,
+        Phase::Target,
+        Phase::CriticForward,
+        Phase::CqlSampled,
+        Phase::CriticStep,
+        Phase::Search,
+        Phase::Actor,
+        Phase::TargetUpdate,
+        Phase::Eval,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::Sample => "sampling",
+            Phase::Causal => "causal step",
+            Phase::Target => "TD target",
+            Phase::CriticForward => "critic forward",
+            Phase::CqlSampled => "CQL sampled actions",
+            Phase::CriticStep => "critic backward+step",
+            Phase::Search => "OMAR search",
+            Phase::Actor => "actor",
+            Phase::TargetUpdate => "target update",
+            Phase::Eval => "evaluation",
+        }
+    }
+}
+
+thread_local! {
+    static SECONDS: RefCell<[f64; Phase::ALL.len()]> = const { RefCell::new([0.0; Phase::ALL.len()]) };
+}
+
+/// Runs `f`, adding its wall time to phase `p` of this thread.
+pub fn timed<T>(p: Phase, f: impl FnOnce() -> T) -> T {
+    let start = Instant::now();
+    let out = f();
+    let secs = start.elapsed().as_secs_f64();
+    SECONDS.with(|s| s.borrow_mut()[p as usize] += secs);
+    out
+}
+
+/// Seconds per phase on this thread since the last call, in [`Phase::ALL`]'s
+/// order; resets them.
+pub fn take() -> Vec<(Phase, f64)> {
+    SECONDS.with(|s| {
+        let v = std::mem::take(&mut *s.borrow_mut());
+        Phase::ALL.iter().map(|&p| (p, v[p as usize])).collect()
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn phases_accumulate_and_reset() {
+        let _ = take();
+        let x = timed(Phase::Search, || {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+            7
+        });
+        assert_eq!(x, 7);
+        timed(Phase::Search, || {
+            std::thread::sleep(std::time::Duration::from_millis(5))
+        });
+        let t = take();
+        assert!(t[Phase::Search as usize].1 >= 0.01, "{t:?}");
+        assert!(t.iter().filter(|(p, _)| *p != Phase::Search).all(|(_, s)| *s == 0.0));
+        assert!(take().iter().all(|(_, s)| *s == 0.0), "reset");
+    }
+}

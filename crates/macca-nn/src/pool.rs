@@ -1,0 +1,136 @@
+//! Parallel loops for the fused kernels on libtorch's own OpenMP threads.
+//!
+//! libtorch runs its parallel ops on a GNU OpenMP team whose workers spin for a
+//! while after each op. Threads of our own beside them competed with those
+//! spinning workers for the cores: on 2 cores a second thread of ours made the
+//! fused kernels no faster. Here the kernels' chunks run as an OpenMP parallel
+//! region of the same library (`GOMP_parallel`, found in the process at run
+//! time), so the workers that spin are the ones that take the work. Where the
+//! process has no GNU OpenMP (another libtorch build), scoped threads do it.
+//!
+//! Chunks are handed out in order from one counter, and each chunk's result is
+//! its own: the numbers never depend on which thread ran a chunk.
+
+use std::ffi::{c_char, c_uint, c_void};
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Mutex, OnceLock};
+
+type GompParallel = unsafe extern "C" fn(extern "C" fn(*mut c_void), *mut c_void, c_uint, c_uint);
+
+#[cfg(target_os = "linux")]
+fn gomp_parallel() -> Option<GompParallel> {
+    extern "C" {
+        fn dlsym(handle: *mut c_void, symbol: *const c_char) -> *mut c_void;
+    }
+    static F: OnceLock<Option<GompParallel>> = OnceLock::new();
+    *F.get_or_init(|| {
+        // SAFETY: RTLD_DEFAULT (null on glibc) searches the loaded objects; the
+        // name is NUL-terminated. The symbol, where present, is libgomp's
+        // `void GOMP_parallel(void (*)(void *), void *, unsigned, unsigned)`.
+        let p = unsafe { dlsym(std::ptr::null_mut(), c"GOMP_parallel".as_ptr()) };
+        (!p.is_null()).then(|| unsafe { std::mem::transmute::<*mut c_void, GompParallel>(p) })
+    })
+}
+
+#[cfg(not(target_os = "linux"))]
+fn gomp_parallel() -> Option<GompParallel> {
+    None
+}
+
+struct Region<'a, T> {
+    next: AtomicUsize,
+    n: usize,
+    f: &'a (dyn Fn(usize) -> T + Sync),
+    out: &'a [Mutex<Option<T>>],
+    panicked: AtomicBool,
+}
+
+impl<T> Region<'_, T> {
+    /// Takes chunks until none is left (on every thread of the region).
+    fn work(&self) {
+        loop {
+            let i = self.next.fetch_add(1, Ordering::Relaxed);
+            if i >= self.n || self.panicked.load(Ordering::Relaxed) {
+                return;
+            }
+            match catch_unwind(AssertUnwindSafe(|| (self.f)(i))) {
+                Ok(v) => *self.out[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(v),
+                Err(_) => self.panicked.store(true, Ordering::Relaxed),
+            }
+        }
+    }
+}
+
+extern "C" fn trampoline<T>(data: *mut c_void) {
+    // SAFETY: `data` is the `Region<T>` that `parallel_map` passed, alive until
+    // GOMP_parallel returns (it waits for every thread of the region).
+    let region = unsafe { &*(data as *const Region<T>) };
+    region.work();
+}
+
+/// `[f(0), f(1), ..., f(n - 1)]`, the calls spread over `threads` threads
+/// (libtorch's OpenMP team where there is one; see the module docs).
+pub fn parallel_map<T: Send>(n: usize, threads: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
+    let t = threads.clamp(1, n.max(1));
+    if t == 1 {
+        return (0..n).map(f).collect();
+    }
+    let out: Vec<Mutex<Option<T>>> = (0..n).map(|_| Mutex::new(None)).collect();
+    let region = Region {
+        next: AtomicUsize::new(0),
+        n,
+        f: &f,
+        out: &out,
+        panicked: AtomicBool::new(false),
+    };
+    match gomp_parallel() {
+        // SAFETY: the trampoline matches the region's type, and the region
+        // outlives the call, which returns when every thread has finished.
+        Some(par) => unsafe {
+            par(
+                trampoline::<T>,
+                &region as *const Region<T> as *mut c_void,
+                t as c_uint,
+                0,
+            )
+        },
+        None => std::thread::scope(|s| {
+            for _ in 1..t {
+                s.spawn(|| region.work());
+            }
+            region.work();
+        }),
+    }
+    assert!(
+        !region.panicked.load(Ordering::Relaxed),
+        "parallel_map: a chunk panicked"
+    );
+    out.into_iter()
+        .map(|m| {
+            m.into_inner()
+                .unwrap_or_else(|e| e.into_inner())
+                .expect("every chunk ran")
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_chunk_runs_once_in_order() {
+        for t in [1, 2, 3, 8] {
+            let v = parallel_map(37, t, |i| i * i);
+            assert_eq!(v, (0..37).map(|i| i * i).collect::<Vec<_>>(), "{t} threads");
+        }
+        assert!(parallel_map(0, 4, |i| i).is_empty());
+    }
+
+    #[test]
+    fn a_panicking_chunk_panics_the_caller() {
+        let r = std::panic::catch_unwind(|| parallel_map(8, 2, |i| assert!(i != 5, "chunk 5")));
+        assert!(r.is_err());
+    }
+}
