@@ -367,7 +367,8 @@ fn bench_train(threads: &[usize], rounds: usize, transitions: usize) -> Result<(
                 "bench train: {} on CN-Expert ({} transitions), {rounds} rounds with {} evaluations, {t} thread(s): {secs:.1} s (first round {first:.2} s, then {:.1} ms per round; 2,001 rounds: {full:.0} s)",
                 s.column,
                 data.len,
-                rounds / cfg.eval_every + 1,
+                // Before every `eval_every`-th round, and after the last.
+                rounds.div_ceil(cfg.eval_every) + 1,
                 per_round * 1e3,
             );
             let ms = |x: f64| x * 1e3 / rounds as f64;

@@ -37,7 +37,16 @@ fn set_path(v: &mut Value, key: &str, val: Value, origin: &str) -> Result<(), Da
     Ok(())
 }
 
-fn merge_toml(v: &mut Value, t: &toml::Value, prefix: &str, origin: &str) -> Result<(), DataError> {
+/// One override: the key, its value and where it came from (a file or a `--set`).
+type Override = (String, Value, String);
+
+fn merge_toml(
+    v: &mut Value,
+    t: &toml::Value,
+    prefix: &str,
+    origin: &str,
+    done: &mut Vec<Override>,
+) -> Result<(), DataError> {
     if let toml::Value::Table(tab) = t {
         for (k, val) in tab {
             let key = if prefix.is_empty() {
@@ -46,10 +55,11 @@ fn merge_toml(v: &mut Value, t: &toml::Value, prefix: &str, origin: &str) -> Res
                 format!("{prefix}.{k}")
             };
             if matches!(val, toml::Value::Table(_)) {
-                merge_toml(v, val, &key, origin)?;
+                merge_toml(v, val, &key, origin, done)?;
             } else {
                 let j = serde_json::to_value(val).map_err(|e| bad(format!("{origin}: {key}: {e}")))?;
-                set_path(v, &key, j, origin)?;
+                set_path(v, &key, j.clone(), origin)?;
+                done.push((key, j, origin.to_string()));
             }
         }
     }
@@ -62,26 +72,41 @@ fn parse_value(s: &str) -> Value {
 }
 
 /// `defaults`, then the TOML `file`, then each `key=value` of `sets`. Errors name
-/// the file or the `--set` and the key, with the keys known.
+/// the file or the `--set` and the key, with the keys known or the type expected.
 pub fn resolve<T: Serialize + DeserializeOwned>(
     defaults: T,
     file: Option<&Path>,
     sets: &[String],
 ) -> Result<T, DataError> {
     let mut v = serde_json::to_value(&defaults).map_err(|e| bad(format!("configuration: {e}")))?;
+    let base = v.clone();
+    let mut done: Vec<Override> = Vec::new();
     if let Some(f) = file {
         let text = std::fs::read_to_string(f).map_err(|e| DataError::io(f.display(), e))?;
         let t: toml::Value =
             toml::from_str(&text).map_err(|e| bad(format!("{}: {}", f.display(), e.to_string().replace('\n', " "))))?;
-        merge_toml(&mut v, &t, "", &f.display().to_string())?;
+        merge_toml(&mut v, &t, "", &f.display().to_string(), &mut done)?;
     }
     for s in sets {
         let (k, val) = s
             .split_once('=')
             .ok_or_else(|| bad(format!("--set {s}: expected key=value")))?;
-        set_path(&mut v, k.trim(), parse_value(val.trim()), &format!("--set {s}"))?;
+        let (key, val, origin) = (k.trim().to_string(), parse_value(val.trim()), format!("--set {s}"));
+        set_path(&mut v, &key, val.clone(), &origin)?;
+        done.push((key, val, origin));
     }
-    serde_json::from_value(v).map_err(|e| bad(format!("configuration: {e}")))
+    serde_json::from_value(v).map_err(|e| {
+        // Name the first override that is wrong on its own, where one is.
+        for (key, val, origin) in &done {
+            let mut one = base.clone();
+            if set_path(&mut one, key, val.clone(), origin).is_ok() {
+                if let Err(e1) = serde_json::from_value::<T>(one) {
+                    return bad(format!("{origin}: {key}: {e1}"));
+                }
+            }
+        }
+        bad(format!("configuration: {e}"))
+    })
 }
 
 /// The resolved configuration as TOML text (saved beside a run's outputs).
@@ -142,13 +167,29 @@ mod tests {
         let e = resolve(d(), None, &["lrr=1".into()]).unwrap_err().to_string();
         assert!(e.contains("unknown key 'lrr'") && e.contains("lr, name"), "{e}");
         let e = resolve(d(), None, &["lr=fast".into()]).unwrap_err().to_string();
-        assert!(e.contains("configuration"), "{e}");
+        assert!(
+            e.starts_with("--set lr=fast: lr: ") && e.contains("expected f64"),
+            "{e}"
+        );
+        let e = resolve(d(), None, &["lr=0.3".into(), "inner.h=true".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("--set inner.h=true: inner.h: ") && e.contains("expected f64"),
+            "{e}"
+        );
         let dir = std::env::temp_dir().join(format!("macca-cfg-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let f = dir.join("c.toml");
         std::fs::write(&f, "lr = 0.5\n[inner]\nh = 0.9\n").unwrap();
         let c = resolve(d(), Some(&f), &["lr=0.7".into()]).unwrap();
         assert_eq!((c.lr, c.inner.h), (0.7, 0.9));
+        std::fs::write(&f, "[inner]\nh = \"high\"\n").unwrap();
+        let e = resolve(d(), Some(&f), &[]).unwrap_err().to_string();
+        assert!(
+            e.starts_with(&format!("{}: inner.h: ", f.display())) && e.contains("expected f64"),
+            "{e}"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

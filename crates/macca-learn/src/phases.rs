@@ -22,10 +22,11 @@ pub enum Phase {
     CqlSampled,
     /// The critics' backward pass, clip and Adam step.
     CriticStep,
-    /// OMAR's zeroth-order search on the critic (no gradient).
+    /// OMAR's zeroth-order search on the critic (no gradient): the fused
+    /// forward passes and the sampling and softmax ops around them.
     Search,
-    /// The actors' forward pass, loss, backward pass, clip and Adam step (and
-    /// MA-ICQ's mixer).
+    /// The actors' forward pass, loss, backward pass, clip and Adam step
+    /// (I-CQL and OMAR; MA-ICQ's update is not split and counts as "other").
     Actor,
     /// The soft target updates.
     TargetUpdate,

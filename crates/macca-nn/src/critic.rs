@@ -261,11 +261,13 @@ struct Flat(Tensor);
 impl Flat {
     fn new(t: &Tensor) -> Flat {
         assert_eq!(t.kind(), Kind::Float, "a fused head's input is not f32");
+        assert_eq!(t.device(), Device::Cpu, "a fused head's input is not on the CPU");
         Flat(t.detach().contiguous())
     }
 
     fn values(&self) -> &[f32] {
         let n = self.0.numel();
+        debug_assert!(self.0.is_contiguous());
         if n == 0 {
             return &[];
         }

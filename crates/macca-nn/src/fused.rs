@@ -92,7 +92,8 @@ impl KernelPath {
     }
 
     /// The path the kernels take in this process: [`KernelPath::from_env`], or
-    /// the best one where that is an error (the CLI reports the error first).
+    /// the best one where that is an error (the `macca` CLI refuses to start
+    /// on that error; a library caller can check [`KernelPath::from_env`]).
     pub fn current() -> KernelPath {
         static PATH: std::sync::OnceLock<KernelPath> = std::sync::OnceLock::new();
         *PATH.get_or_init(|| KernelPath::from_env().unwrap_or_else(|_| KernelPath::best()))
@@ -137,8 +138,9 @@ pub struct HeadParams<'a> {
 }
 
 /// `q` `[G, B K]` from `ho` `[G, B, H]` and `x` `[G, B K, A]` (see the module
-/// docs), on the calling thread ([`head_values_on`] splits it). Takes [`KernelPath::current`]; every path computes
-/// the same sums in the same order, up to fused multiply-adds.
+/// docs), on the calling thread ([`head_values_on`] splits it). Takes
+/// [`KernelPath::current`]; the paths agree to rounding (they differ in fused
+/// multiply-adds and in how the output's dot product is split into lanes).
 pub fn head_values(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32]) {
     head_values_with(KernelPath::current(), d, ho, x, p, q)
 }

@@ -50,10 +50,11 @@ pub fn supports(hidden: usize) -> bool {
 /// `l` `[G, B]` and the gradients of `Σ w l` for upstream gradients `w` `[G, B]`,
 /// from `ho` `[G, B, H]` and `x` `[G, B K, A]` (see the module docs), on the
 /// calling thread ([`head_logsumexp_on`] splits it between threads). Only for
-/// the widths of [`supports`]. Uses AVX-512 or AVX2 code when the processor has
-/// them. The AVX-512 path sums its products in two interleaved chains, the
-/// others in one, so the numbers differ between processors at the rounding level
-/// (and a run resumed on another processor is not bit-identical).
+/// the widths of [`supports`]. Takes [`KernelPath::current`]. The AVX-512 path
+/// sums its products in two interleaved chains, the others in one; the AVX2 and
+/// AVX-512 paths use fused multiply-adds, the portable one does not: the paths
+/// agree to rounding, not bit for bit (a run resumed on another processor or
+/// path is not bit-identical).
 pub fn head_logsumexp(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]) -> (Vec<f32>, HeadGrads) {
     head_logsumexp_on(d, ho, x, p, w, 1)
 }
@@ -145,12 +146,53 @@ pub fn head_logsumexp_with(
     }
 }
 
+/// The buffers of the bitmask kernels (AVX-512, AVX2) for one observation's
+/// `K` rows of 64 units: both layers' activations and active units, the second
+/// layer's gradients, the values, and `W2` transposed.
+#[cfg(target_arch = "x86_64")]
+struct MaskScratch {
+    h1: Vec<f32>,
+    h2: Vec<f32>,
+    m1: Vec<u64>,
+    m2: Vec<u64>,
+    dz2s: Vec<f32>,
+    q: Vec<f32>,
+    w2t: Vec<f32>,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl MaskScratch {
+    fn new(k: usize) -> MaskScratch {
+        const H: usize = 64;
+        MaskScratch {
+            h1: vec![0f32; k * H],
+            h2: vec![0f32; k * H],
+            m1: vec![0u64; k],
+            m2: vec![0u64; k],
+            dz2s: vec![0f32; k * H],
+            q: vec![0f32; k],
+            w2t: vec![0f32; H * H],
+        }
+    }
+}
+
+/// `t = wᵀ` for 64 x 64 row-major matrices.
+#[cfg(target_arch = "x86_64")]
+fn transpose64(t: &mut [f32], w: &[f32]) {
+    const H: usize = 64;
+    for i in 0..H {
+        for j in 0..H {
+            t[j * H + i] = w[i * H + j];
+        }
+    }
+}
+
 /// The AVX-512 kernel for 64 hidden units: a row's 64 values are 4 vectors,
 /// ReLU's active units are bit masks, and the products over a layer's inputs
 /// visit the set bits only.
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use super::{HeadDims, HeadGrads, HeadParams};
+    use super::{transpose64, HeadDims, HeadGrads, HeadParams, MaskScratch};
     use std::arch::x86_64::*;
 
     const H: usize = 64;
@@ -217,13 +259,15 @@ mod avx512 {
         let (g, b, k, a) = (d.groups, d.obs, d.rows_per_obs, d.act);
         let mut l = vec![0f32; g * b];
         let mut gr = HeadGrads::zeros(d);
-        let mut h1 = vec![0f32; k * H];
-        let mut h2 = vec![0f32; k * H];
-        let mut m1 = vec![0u64; k];
-        let mut m2 = vec![0u64; k];
-        let mut dz2s = vec![0f32; k * H];
-        let mut q = vec![0f32; k];
-        let mut w2t = vec![0f32; H * H];
+        let MaskScratch {
+            mut h1,
+            mut h2,
+            mut m1,
+            mut m2,
+            mut dz2s,
+            mut q,
+            mut w2t,
+        } = MaskScratch::new(k);
         let zero = _mm512_setzero_ps();
         for gi in 0..g {
             let wa = p.wa.as_ptr().add(gi * a * H);
@@ -231,11 +275,7 @@ mod avx512 {
             let b2 = load(p.b2.as_ptr().add(gi * H));
             let w3 = load(p.w3.as_ptr().add(gi * H));
             let b3 = p.b3[gi];
-            for i in 0..H {
-                for j in 0..H {
-                    w2t[j * H + i] = p.w2[gi * H * H + i * H + j];
-                }
-            }
+            transpose64(&mut w2t, &p.w2[gi * H * H..(gi + 1) * H * H]);
             let gwa = gr.wa.as_mut_ptr().add(gi * a * H);
             let gw2 = gr.w2.as_mut_ptr().add(gi * H * H);
             let mut gb2 = [zero; V];
@@ -350,13 +390,15 @@ unsafe fn lse_avx2(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]
     let (g, b, k, a) = (d.groups, d.obs, d.rows_per_obs, d.act);
     let mut l = vec![0f32; g * b];
     let mut gr = HeadGrads::zeros(d);
-    let mut h1 = vec![0f32; k * H];
-    let mut h2 = vec![0f32; k * H];
-    let mut m1 = vec![0u64; k];
-    let mut m2 = vec![0u64; k];
-    let mut dz2s = vec![0f32; k * H];
-    let mut q = vec![0f32; k];
-    let mut w2t = vec![0f32; H * H];
+    let MaskScratch {
+        mut h1,
+        mut h2,
+        mut m1,
+        mut m2,
+        mut dz2s,
+        mut q,
+        mut w2t,
+    } = MaskScratch::new(k);
     let zv = _mm256_setzero_ps();
     for gi in 0..g {
         let grp = Group {
@@ -367,11 +409,7 @@ unsafe fn lse_avx2(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]
             w3: p.w3.as_ptr().add(gi * H),
             b3: p.b3[gi],
         };
-        for i in 0..H {
-            for j in 0..H {
-                w2t[j * H + i] = p.w2[gi * H * H + i * H + j];
-            }
-        }
+        transpose64(&mut w2t, &p.w2[gi * H * H..(gi + 1) * H * H]);
         let gwa = gr.wa.as_mut_ptr().add(gi * a * H);
         let gw2 = gr.w2.as_mut_ptr().add(gi * H * H);
         let (mut gb2, mut gw3) = ([0f32; H], [0f32; H]);
@@ -432,7 +470,8 @@ unsafe fn lse_avx2(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]
             }
             store(gr.ho.as_mut_ptr().add(o * H), &gho);
             // ∂W2 += h1ᵀ dz2 over the observation's rows: each row of ∂W2 is
-            // loaded and stored once (h1 is 0 at inactive units).
+            // loaded and stored once (h1 is 0 at inactive units, and 0 times
+            // a finite dz2 adds nothing; a non-finite loss stops the run anyway).
             let mut bits = m1[..k].iter().fold(0u64, |u, m| u | m);
             while bits != 0 {
                 let i = bits.trailing_zeros() as usize;
@@ -473,10 +512,9 @@ fn row_mut<const H: usize>(s: &mut [f32], i: usize) -> &mut [f32; H] {
 }
 
 /// The kernel for a hidden width known at compile time (the compiler keeps a
-/// row's `H` values in vector registers). Inlined into the `target_feature`
-/// wrappers above, so each gets its own vector code. Each layer's matrix
-/// products run over the active (positive) units only, listed without branches.
-#[inline(always)]
+/// row's `H` values in vector registers): the portable path. Each layer's
+/// matrix products run over the active (positive) units only, listed without
+/// branches.
 fn lse<const H: usize>(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]) -> (Vec<f32>, HeadGrads) {
     const { assert!(H <= 256, "unit indices are bytes") };
     let (g, b, k, a) = (d.groups, d.obs, d.rows_per_obs, d.act);

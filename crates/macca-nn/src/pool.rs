@@ -5,12 +5,15 @@
 //! spinning workers for the cores: on 2 cores a second thread of ours made the
 //! fused kernels no faster. Here the kernels' chunks run as an OpenMP parallel
 //! region of the same library (`GOMP_parallel`, found in the process at run
-//! time), so the workers that spin are the ones that take the work. Where the
-//! process has no GNU OpenMP (another libtorch build), scoped threads do it.
+//! time), so the workers that spin are the ones that take the work (LLVM's and
+//! Intel's OpenMP runtimes export the same entry point). Where the process has
+//! none, scoped threads do it. Each thread that calls in gets its own team, as
+//! with any OpenMP region.
 //!
 //! Chunks are handed out in order from one counter, and each chunk's result is
 //! its own: the numbers never depend on which thread ran a chunk.
 
+use std::any::Any;
 use std::ffi::{c_char, c_uint, c_void};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -44,6 +47,8 @@ struct Region<'a, T> {
     f: &'a (dyn Fn(usize) -> T + Sync),
     out: &'a [Mutex<Option<T>>],
     panicked: AtomicBool,
+    /// The first chunk's panic, raised again on the calling thread.
+    payload: Mutex<Option<Box<dyn Any + Send>>>,
 }
 
 impl<T> Region<'_, T> {
@@ -56,7 +61,10 @@ impl<T> Region<'_, T> {
             }
             match catch_unwind(AssertUnwindSafe(|| (self.f)(i))) {
                 Ok(v) => *self.out[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(v),
-                Err(_) => self.panicked.store(true, Ordering::Relaxed),
+                Err(p) => {
+                    self.panicked.store(true, Ordering::Relaxed);
+                    self.payload.lock().unwrap_or_else(|e| e.into_inner()).get_or_insert(p);
+                }
             }
         }
     }
@@ -83,6 +91,7 @@ pub fn parallel_map<T: Send>(n: usize, threads: usize, f: impl Fn(usize) -> T + 
         f: &f,
         out: &out,
         panicked: AtomicBool::new(false),
+        payload: Mutex::new(None),
     };
     match gomp_parallel() {
         // SAFETY: the trampoline matches the region's type, and the region
@@ -102,10 +111,9 @@ pub fn parallel_map<T: Send>(n: usize, threads: usize, f: impl Fn(usize) -> T + 
             region.work();
         }),
     }
-    assert!(
-        !region.panicked.load(Ordering::Relaxed),
-        "parallel_map: a chunk panicked"
-    );
+    if let Some(p) = region.payload.into_inner().unwrap_or_else(|e| e.into_inner()) {
+        std::panic::resume_unwind(p);
+    }
     out.into_iter()
         .map(|m| {
             m.into_inner()
@@ -131,6 +139,10 @@ mod tests {
     #[test]
     fn a_panicking_chunk_panics_the_caller() {
         let r = std::panic::catch_unwind(|| parallel_map(8, 2, |i| assert!(i != 5, "chunk 5")));
-        assert!(r.is_err());
+        let msg = r.expect_err("it panics");
+        let msg = (msg.downcast_ref::<String>().map(String::as_str))
+            .or_else(|| msg.downcast_ref::<&str>().copied())
+            .unwrap_or_default();
+        assert!(msg.contains("chunk 5"), "{msg}");
     }
 }
