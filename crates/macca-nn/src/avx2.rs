@@ -102,6 +102,21 @@ pub(crate) struct Group {
     pub b3: f32,
 }
 
+impl Group {
+    /// Group `gi` of `p` (64 hidden units, `a` action features).
+    pub fn of(p: &crate::fused::HeadParams, gi: usize, a: usize) -> Group {
+        let one = p.groups(gi, 1, a, H);
+        Group {
+            wa: one.wa.as_ptr(),
+            a,
+            w2: one.w2.as_ptr(),
+            b2: one.b2.as_ptr(),
+            w3: one.w3.as_ptr(),
+            b3: one.b3[0],
+        }
+    }
+}
+
 /// One action row through the head: `h1 = relu(ho + x Wa)` and
 /// `h2 = relu(b2 + h1 W2)` written to `h1` and `h2` (64 each); returns the value
 /// `h2 · w3 + b3` and the active units of both layers.

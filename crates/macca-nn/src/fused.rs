@@ -137,6 +137,19 @@ pub struct HeadParams<'a> {
     pub b3: &'a [f32],
 }
 
+impl<'a> HeadParams<'a> {
+    /// Groups `g0..g0 + n` of parameters with `a` action features and `h` hidden units.
+    pub fn groups(&self, g0: usize, n: usize, a: usize, h: usize) -> HeadParams<'a> {
+        HeadParams {
+            wa: &self.wa[g0 * a * h..(g0 + n) * a * h],
+            w2: &self.w2[g0 * h * h..(g0 + n) * h * h],
+            b2: &self.b2[g0 * h..(g0 + n) * h],
+            w3: &self.w3[g0 * h..(g0 + n) * h],
+            b3: &self.b3[g0..g0 + n],
+        }
+    }
+}
+
 /// `q` `[G, B K]` from `ho` `[G, B, H]` and `x` `[G, B K, A]` (see the module
 /// docs), on the calling thread ([`head_values_on`] splits it). Takes
 /// [`KernelPath::current`]; the paths agree to rounding (they differ in fused
@@ -163,13 +176,7 @@ pub fn head_values_on(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mu
     let parts = crate::pool::parallel_map(chunks.len(), threads, |c| {
         let (gi, b0, n) = chunks[c];
         let o = gi * b + b0;
-        let pp = HeadParams {
-            wa: &p.wa[gi * a * h..(gi + 1) * a * h],
-            w2: &p.w2[gi * h * h..(gi + 1) * h * h],
-            b2: &p.b2[gi * h..(gi + 1) * h],
-            w3: &p.w3[gi * h..(gi + 1) * h],
-            b3: &p.b3[gi..gi + 1],
-        };
+        let pp = p.groups(gi, 1, a, h);
         let mut qc = vec![0f32; n * k];
         let dd = HeadDims { groups: 1, obs: n, ..d };
         head_values(
@@ -309,14 +316,7 @@ unsafe fn values_avx2(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mu
     let (b, k, a) = (d.obs, d.rows_per_obs, d.act);
     let (mut h1, mut h2) = ([0f32; H], [0f32; H]);
     for gi in 0..d.groups {
-        let grp = Group {
-            wa: p.wa.as_ptr().add(gi * a * H),
-            a,
-            w2: p.w2.as_ptr().add(gi * H * H),
-            b2: p.b2.as_ptr().add(gi * H),
-            w3: p.w3.as_ptr().add(gi * H),
-            b3: p.b3[gi],
-        };
+        let grp = Group::of(p, gi, a);
         for o in gi * b..(gi + 1) * b {
             for r in 0..k {
                 let row = o * k + r;

@@ -84,13 +84,7 @@ pub fn head_logsumexp_on(
     let parts = crate::pool::parallel_map(spans.len(), t, |c| {
         let (g0, n) = spans[c];
         let dd = HeadDims { groups: n, ..d };
-        let pp = HeadParams {
-            wa: &p.wa[g0 * a * h..(g0 + n) * a * h],
-            w2: &p.w2[g0 * h * h..(g0 + n) * h * h],
-            b2: &p.b2[g0 * h..(g0 + n) * h],
-            w3: &p.w3[g0 * h..(g0 + n) * h],
-            b3: &p.b3[g0..g0 + n],
-        };
+        let pp = p.groups(g0, n, a, h);
         head_logsumexp_one(
             dd,
             &ho[g0 * b * h..(g0 + n) * b * h],
@@ -401,14 +395,7 @@ unsafe fn lse_avx2(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]
     } = MaskScratch::new(k);
     let zv = _mm256_setzero_ps();
     for gi in 0..g {
-        let grp = Group {
-            wa: p.wa.as_ptr().add(gi * a * H),
-            a,
-            w2: p.w2.as_ptr().add(gi * H * H),
-            b2: p.b2.as_ptr().add(gi * H),
-            w3: p.w3.as_ptr().add(gi * H),
-            b3: p.b3[gi],
-        };
+        let grp = Group::of(p, gi, a);
         transpose64(&mut w2t, &p.w2[gi * H * H..(gi + 1) * H * H]);
         let gwa = gr.wa.as_mut_ptr().add(gi * a * H);
         let gw2 = gr.w2.as_mut_ptr().add(gi * H * H);
