@@ -121,10 +121,12 @@ fn choose_tiers(q: &Qmix, threads: usize, dir: &Path) -> Result<SmacBehaviour, B
     let (map, cfg) = (q.map, &q.cfg);
     let seed = cfg.seed ^ TIER_SALT;
     let mut snaps = Vec::with_capacity(q.curve.len());
+    let mut agents = Vec::with_capacity(q.curve.len());
     for p in &q.curve {
         let agent = load_agent(map, cfg, &snapshot_path(dir, p.steps))?;
         let greedy = evaluate(map, &agent, cfg.tier_episodes, seed, threads)?;
         snaps.push(Measured { steps: p.steps, greedy });
+        agents.push(Some(agent));
     }
     let random = run_rounds(map, seed, cfg.tier_episodes, &mut RandomPolicy, &pool(threads)?);
     // Expert and Medium are training checkpoints: after the initial network
@@ -145,8 +147,12 @@ fn choose_tiers(q: &Qmix, threads: usize, dir: &Path) -> Result<SmacBehaviour, B
         })
         .expect("at least the expert");
     Ok(SmacBehaviour {
-        medium: load_agent(map, cfg, &snapshot_path(dir, snaps[m].steps))?,
-        expert: load_agent(map, cfg, &snapshot_path(dir, snaps[e].steps))?,
+        medium: agents[m]
+            .take()
+            .map_or_else(|| load_agent(map, cfg, &snapshot_path(dir, snaps[m].steps)), Ok)?,
+        expert: agents[e]
+            .take()
+            .map_or_else(|| load_agent(map, cfg, &snapshot_path(dir, snaps[e].steps)), Ok)?,
         record: SmacRecord {
             env: map.id(),
             threads,

@@ -434,9 +434,7 @@ pub fn collect_smac(
 ) -> Result<Dataset, BehaviourError> {
     let map = macca_envs::smac::SmacMap::parse(env)?;
     let tier = behaviour_tier(tier)?;
-    if episodes == 0 {
-        return Err(BehaviourError::BadInput("--episodes: expected at least 1".into()));
-    }
+    macca_data::smac::check_episodes(episodes)?;
     if tier == Tier::Random {
         return Ok(macca_data::smac::collect_random(map, episodes, seed, threads)?);
     }

@@ -46,6 +46,22 @@ pub enum BenchCommand {
         /// Transitions of the CN-Expert dataset collected for it (with the shipped policy).
         #[arg(long, default_value_t = 1_000_000)]
         transitions: usize,
+        /// Times to run the whole set, the thread counts taking turns (every other
+        /// set in reverse order), so that a machine's drift over minutes falls on
+        /// all of them alike; the speed-ups are of the median times.
+        #[arg(long, default_value_t = 1)]
+        repeat: usize,
+    },
+    /// The cores' arithmetic together: fused multiply-adds per second on one
+    /// thread and on each thread count at once (the ceiling of an arithmetic-bound
+    /// kernel's speed-up; `bench train` prints it too).
+    Cores {
+        /// Thread counts to time together, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        threads: Vec<usize>,
+        /// Seconds of each measurement.
+        #[arg(long, default_value_t = 1.0)]
+        seconds: f64,
     },
     /// Milliseconds per MATD3 behaviour update round.
     Update {
@@ -133,11 +149,23 @@ pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
             threads,
             rounds,
             transitions,
+            repeat,
         } => {
-            if threads.is_empty() || threads.contains(&0) || rounds == 0 || transitions == 0 {
-                return Err(bad_input("--threads, --rounds and --transitions: expected at least 1"));
+            if threads.is_empty() || threads.contains(&0) || rounds == 0 || transitions == 0 || repeat == 0 {
+                return Err(bad_input(
+                    "--threads, --rounds, --transitions and --repeat: expected at least 1",
+                ));
             }
-            bench_train(&threads, rounds, transitions)?;
+            bench_train(&threads, rounds, transitions, repeat)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        BenchCommand::Cores { threads, seconds } => {
+            if threads.is_empty() || threads.contains(&0) || !(seconds > 0.0 && seconds <= 60.0) {
+                return Err(bad_input(
+                    "--threads: expected counts of at least 1; --seconds: expected a number in (0, 60]",
+                ));
+            }
+            bench_cores(&threads, seconds);
             Ok(ExitCode::SUCCESS)
         }
         BenchCommand::Causal {
@@ -323,8 +351,9 @@ impl macca_learn::TrainProgress for RoundClock {
 /// Times OMAR (team reward) and MACCA-OMAR (TCPA) runs of `rounds` update rounds
 /// on a CN-Expert dataset, evaluations included, at each thread count; prints
 /// each run, its projection to OMAR's 2,001 rounds and its time per phase, then
-/// the speed-up of every thread count over the first.
-fn bench_train(threads: &[usize], rounds: usize, transitions: usize) -> Result<()> {
+/// the speed-up of every thread count over the first (of the median of
+/// `repeat` runs, the thread counts taking turns).
+fn bench_train(threads: &[usize], rounds: usize, transitions: usize, repeat: usize) -> Result<()> {
     use macca_learn::{Algo, OfflineData, RewardMode, TrainConfig};
     let path = macca_nn::fused::KernelPath::current();
     let dir = std::env::temp_dir().join(format!("macca-bench-train-{}", std::process::id()));
@@ -333,8 +362,21 @@ fn bench_train(threads: &[usize], rounds: usize, transitions: usize) -> Result<(
     let _ = std::fs::remove_dir_all(&dir);
     let data = OfflineData::new(macca_causal::DatasetTensors::new(ds))?;
     say!("bench train: {}; fused kernels: {} path", cpu_summary(), path.name());
+    // What the cores give together, before the learners start libtorch's threads.
+    bench_cores(threads, 1.0);
     let mut projected: Vec<(String, usize, f64)> = Vec::new();
-    for &t in threads {
+    // Every other set in reverse order (1, 2, 2, 1, 1, 2, ...): a drift that is
+    // linear in time then falls on every thread count alike.
+    let order: Vec<usize> = (0..repeat)
+        .flat_map(|r| {
+            let mut v = threads.to_vec();
+            if r % 2 == 1 {
+                v.reverse();
+            }
+            v
+        })
+        .collect();
+    for &t in &order {
         // After the collection, which runs libtorch on one thread.
         macca_nn::set_threads(t);
         for reward in [RewardMode::Team, RewardMode::Macca] {
@@ -383,14 +425,62 @@ fn bench_train(threads: &[usize], rounds: usize, transitions: usize) -> Result<(
             projected.push((s.column.clone(), t, full));
         }
     }
+    // The median projection of every (column, thread count), in the order first run.
+    let mut medians: Vec<(String, usize, f64, Vec<f64>)> = Vec::new();
     for (col, t, full) in &projected {
-        if let Some((_, t0, base)) = projected.iter().find(|(c, _, _)| c == col) {
+        match medians.iter_mut().find(|(c, u, _, _)| c == col && u == t) {
+            Some(m) => m.3.push(*full),
+            None => medians.push((col.clone(), *t, 0.0, vec![*full])),
+        }
+    }
+    for m in &mut medians {
+        m.3.sort_by(f64::total_cmp);
+        let v = &m.3;
+        m.2 = if v.len() % 2 == 1 {
+            v[v.len() / 2]
+        } else {
+            (v[v.len() / 2 - 1] + v[v.len() / 2]) / 2.0
+        };
+        if repeat > 1 {
+            let runs: Vec<String> = v.iter().map(|x| format!("{x:.0}")).collect();
+            say!(
+                "bench train: {}, {} thread(s): median {:.0} s of {} runs ({} s)",
+                m.0,
+                m.1,
+                m.2,
+                v.len(),
+                runs.join(", ")
+            );
+        }
+    }
+    for (col, t, full, _) in &medians {
+        if let Some((_, t0, base, _)) = medians.iter().find(|(c, _, _, _)| c == col) {
             if t != t0 {
                 say!("bench train: {col}: {t} threads {:.2}x faster than {t0}", base / full);
             }
         }
     }
     Ok(())
+}
+
+/// Prints the combined fused multiply-add rate of each thread count and its
+/// ratio to one thread's.
+fn bench_cores(threads: &[usize], seconds: f64) {
+    let iters = macca_nn::probe::iters_for(seconds);
+    let lp = if macca_nn::probe::vector_loop() {
+        "AVX2 + FMA"
+    } else {
+        "portable"
+    };
+    let one = macca_nn::probe::gflops(1, iters);
+    let parts: Vec<String> = threads
+        .iter()
+        .map(|&t| {
+            let r = if t == 1 { one } else { macca_nn::probe::gflops(t, iters) };
+            format!("{t} thread(s) {r:.1} GFLOP/s ({:.2}x)", r / one)
+        })
+        .collect();
+    say!("bench cores: {}; {lp} loop: {}", cpu_summary(), parts.join(", "));
 }
 
 /// The processor's model and vector extensions, from `/proc/cpuinfo` where there is one.

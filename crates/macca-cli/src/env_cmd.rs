@@ -203,9 +203,7 @@ pub fn run(cmd: EnvCommand) -> Result<ExitCode> {
             seed,
         } => {
             let map = SmacMap::parse(&scenario)?;
-            if episodes == 0 {
-                return Err(bad_input("--episodes: expected at least 1"));
-            }
+            macca_data::smac::check_episodes(episodes)?;
             let r = macca_envs::smac::rollouts(map, smac_policy(&policy)?, episodes, seed);
             say!(
                 "{} {} policy, {} episodes (seed {seed}): win rate {:.3}, loss {:.3}, draw {:.3}, timeout {:.3}; \

@@ -171,6 +171,22 @@ fn unknown_scenarios_are_rejected() {
 }
 
 #[test]
+fn bench_cores_prints_each_thread_counts_rate() {
+    let o = macca(&["bench", "cores", "--threads", "1,2", "--seconds", "0.05"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    assert!(text.starts_with("bench cores: "), "{text}");
+    for needle in ["1 thread(s) ", "2 thread(s) ", "GFLOP/s (1.00x)"] {
+        assert!(text.contains(needle), "lacks {needle:?}: {text}");
+    }
+    assert_bad_input(
+        &macca(&["bench", "cores", "--seconds", "0"]),
+        "--seconds: expected a number in (0, 60]",
+    );
+    assert_bad_input(&macca(&["bench", "cores", "--threads", "0"]), "--threads");
+}
+
+#[test]
 fn env_info_describes_cn() {
     let o = macca(&["env", "info", "--scenario", "cn"]);
     assert!(o.status.success());
@@ -276,6 +292,45 @@ fn bench_train_times_both_runs_by_phase_and_thread_count() {
     assert!(
         lines[5].starts_with("bench train: OMAR: 2 threads ") && lines[5].ends_with("x faster than 1"),
         "{out}"
+    );
+}
+
+#[test]
+fn bench_train_repeats_take_turns_and_report_medians() {
+    let o = macca(&[
+        "bench",
+        "train",
+        "--rounds",
+        "2",
+        "--transitions",
+        "2000",
+        "--threads",
+        "1,2",
+        "--repeat",
+        "2",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    let threads: Vec<&str> = out
+        .lines()
+        .filter(|l| l.contains(" on CN-Expert ("))
+        .map(|l| l.split(", ").find(|p| p.contains(" thread(s): ")).unwrap_or(""))
+        .collect();
+    assert_eq!(threads.len(), 8, "{out}");
+    // 1, 1, 2, 2 (OMAR and MACCA-OMAR at each count), then in reverse.
+    let counts: Vec<char> = threads.iter().map(|p| p.chars().next().unwrap()).collect();
+    assert_eq!(counts, ['1', '1', '2', '2', '2', '2', '1', '1'], "{out}");
+    let medians: Vec<&str> = out.lines().filter(|l| l.contains(": median ")).collect();
+    assert_eq!(medians.len(), 4, "{out}");
+    assert!(medians.iter().all(|l| l.contains(" s of 2 runs (")), "{out}");
+    assert_eq!(
+        out.lines().filter(|l| l.ends_with("x faster than 1")).count(),
+        2,
+        "{out}"
+    );
+    assert_bad_input(
+        &macca(&["bench", "train", "--repeat", "0"]),
+        "--repeat: expected at least 1",
     );
 }
 
@@ -1431,6 +1486,28 @@ fn smac_random_tier_collects_a_discrete_dataset_and_other_tiers_say_why_not() {
             e.to_str().unwrap(),
         ]),
         "--episodes: only for the SMAC maps",
+    );
+    // An empty collection or rollout is refused before any work, every tier alike.
+    for tier in ["random", "expert"] {
+        assert_bad_input(
+            &macca(&[
+                "collect",
+                "--env",
+                "smac:3m",
+                "--tier",
+                tier,
+                "--episodes",
+                "0",
+                "--out",
+                e.to_str().unwrap(),
+            ]),
+            "--episodes: expected at least 1",
+        );
+        assert!(!e.exists(), "nothing written");
+    }
+    assert_bad_input(
+        &macca(&["env", "rollouts", "--scenario", "smac:3m", "--episodes", "0"]),
+        "--episodes: expected at least 1",
     );
     // OMAR's layout is continuous: a discrete dataset is refused, and learners say why not.
     assert_bad_input(

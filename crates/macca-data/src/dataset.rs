@@ -347,29 +347,7 @@ impl Dataset {
             self.discrete.is_some(),
             self.discrete.as_ref().is_some_and(|d| d.battle_won.is_some()),
         )?;
-        let floats: [(&str, Option<&[f32]>); 7] = [
-            ("obs", Some(&self.obs)),
-            ("next_obs", Some(&self.next_obs)),
-            ("actions", Some(&self.actions)),
-            ("team_reward", Some(&self.team_reward)),
-            ("individual_rewards", self.individual_rewards.as_deref()),
-            ("state", self.state.as_deref()),
-            ("next_state", self.next_state.as_deref()),
-        ];
-        let d = self.discrete.as_ref();
-        let flags: Vec<(&str, &[u8])> = [
-            ("terminals", &self.terminals[..]),
-            ("truncations", &self.truncations[..]),
-        ]
-        .into_iter()
-        .chain(d.into_iter().flat_map(|d| {
-            [
-                ("avail_actions", &d.avail_actions[..]),
-                ("next_avail_actions", &d.next_avail_actions[..]),
-            ]
-        }))
-        .chain(d.and_then(|d| d.battle_won.as_deref()).map(|w| ("battle_won", w)))
-        .collect();
+        let (floats, flags) = (self.float_arrays(), self.flag_arrays());
         for (name, len) in floats
             .iter()
             .filter_map(|(n, v)| v.map(|v| (*n, v.len())))
@@ -539,6 +517,37 @@ impl Dataset {
         Ok(())
     }
 
+    /// The float arrays by file name (`None`: an optional array this dataset lacks).
+    fn float_arrays(&self) -> [(&'static str, Option<&[f32]>); 7] {
+        [
+            ("obs", Some(&self.obs)),
+            ("next_obs", Some(&self.next_obs)),
+            ("actions", Some(&self.actions)),
+            ("team_reward", Some(&self.team_reward)),
+            ("individual_rewards", self.individual_rewards.as_deref()),
+            ("state", self.state.as_deref()),
+            ("next_state", self.next_state.as_deref()),
+        ]
+    }
+
+    /// The 0/1 arrays this dataset has, by file name.
+    fn flag_arrays(&self) -> Vec<(&'static str, &[u8])> {
+        let d = self.discrete.as_ref();
+        [
+            ("terminals", &self.terminals[..]),
+            ("truncations", &self.truncations[..]),
+        ]
+        .into_iter()
+        .chain(d.into_iter().flat_map(|d| {
+            [
+                ("avail_actions", &d.avail_actions[..]),
+                ("next_avail_actions", &d.next_avail_actions[..]),
+            ]
+        }))
+        .chain(d.and_then(|d| d.battle_won.as_deref()).map(|w| ("battle_won", w)))
+        .collect()
+    }
+
     /// Writes the dataset to directory `dir` (`card.json` and `data.npz`)
     /// after validating it. The files are built in a temporary sibling
     /// directory that is then renamed to `dir`, so `dir` is never partial. An
@@ -550,31 +559,19 @@ impl Dataset {
         write_dir_atomically(dir, overwrite, |tmp| {
             write_file(&tmp.join(CARD_FILE), &card_l, self.card.to_json().as_bytes())?;
             let mut w = NpzWriter::create(&tmp.join(DATA_FILE), &npz_l)?;
-            let floats: [(&str, Option<&[f32]>); 7] = [
-                ("obs", Some(&self.obs)),
-                ("next_obs", Some(&self.next_obs)),
-                ("actions", Some(&self.actions)),
-                ("team_reward", Some(&self.team_reward)),
-                ("individual_rewards", self.individual_rewards.as_deref()),
-                ("state", self.state.as_deref()),
-                ("next_state", self.next_state.as_deref()),
-            ];
-            let d = self.discrete.as_ref();
+            let (floats, flags) = (self.float_arrays(), self.flag_arrays());
             for name in ARRAYS {
                 let shape = self.expected_shape(name);
-                match (name, floats.iter().find(|(n, _)| *n == name)) {
-                    ("actions", _) if d.is_some() => w.add_i64_from_f32(name, &shape, &self.actions)?,
-                    (_, Some((_, Some(v)))) => w.add_f32(name, &shape, v)?,
-                    ("terminals", _) => w.add_u8(name, &shape, &self.terminals)?,
-                    ("truncations", _) => w.add_u8(name, &shape, &self.truncations)?,
-                    ("avail_actions", _) if d.is_some() => w.add_u8(name, &shape, &d.unwrap().avail_actions)?,
-                    ("next_avail_actions", _) if d.is_some() => {
-                        w.add_u8(name, &shape, &d.unwrap().next_avail_actions)?
+                let float = floats.iter().find(|(n, _)| *n == name).and_then(|(_, v)| *v);
+                let flag = flags.iter().find(|(n, _)| *n == name).map(|(_, v)| *v);
+                match (float, flag) {
+                    // Discrete actions are held as f32 and stored as indices.
+                    (Some(v), _) if name == "actions" && self.discrete.is_some() => {
+                        w.add_i64_from_f32(name, &shape, v)?
                     }
-                    ("battle_won", _) if d.is_some_and(|d| d.battle_won.is_some()) => {
-                        w.add_u8(name, &shape, d.and_then(|d| d.battle_won.as_deref()).unwrap_or(&[]))?
-                    }
-                    _ => {}
+                    (Some(v), _) => w.add_f32(name, &shape, v)?,
+                    (None, Some(v)) => w.add_u8(name, &shape, v)?,
+                    (None, None) => {}
                 }
             }
             w.finish()

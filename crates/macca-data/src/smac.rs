@@ -277,6 +277,14 @@ pub fn run_rounds(
     eps
 }
 
+/// The refusal of an empty collection or rollout (`--episodes 0`), before any work.
+pub fn check_episodes(episodes: usize) -> Result<(), DataError> {
+    if episodes == 0 {
+        return Err(DataError::Invalid("--episodes: expected at least 1".into()));
+    }
+    Ok(())
+}
+
 /// `episodes` episodes of `map` under `policy` on `threads` threads, in rounds
 /// of 256 battles, as a dataset of `tier`.
 pub fn collect_episodes(
@@ -288,9 +296,7 @@ pub fn collect_episodes(
     behaviour: &str,
     policy: &mut dyn BatchPolicy,
 ) -> Result<Dataset, DataError> {
-    if episodes == 0 {
-        return Err(DataError::Invalid("--episodes: expected at least 1".into()));
-    }
+    check_episodes(episodes)?;
     let eps = run_rounds(map, seed, episodes, policy, &pool(threads)?);
     episodes_dataset(map, tier, seed, behaviour, &eps)
 }

@@ -63,7 +63,7 @@ pub fn update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, r: &Tensor) ->
     let (critic, cql, q_mean) = cql_critic_update(ac, cfg, b, r);
     let loss = timed(Phase::Actor, || {
         let pi = ac.actors.forward(&b.obs);
-        let q1 = ac.critic.q1(&b.obs, &pi);
+        let q1 = ac.critic.q1_for_actor(&b.obs, &pi);
         let loss = -agent_mean_sum(&q1) + agent_mean_sum(&pi.square()) * 1e-3;
         ac.actor_step(&loss);
         loss

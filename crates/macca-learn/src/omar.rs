@@ -53,7 +53,7 @@ pub fn update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, r: &Tensor) ->
     let (critic, cql, q_mean) = cql_critic_update(ac, cfg, b, r);
     let (pi, pi_q) = timed(Phase::Actor, || {
         let pi = ac.actors.forward(&b.obs);
-        let pi_q = ac.critic.q1(&b.obs, &pi);
+        let pi_q = ac.critic.q1_for_actor(&b.obs, &pi);
         (pi, pi_q)
     });
     let target = timed(Phase::Search, || {

@@ -60,7 +60,6 @@ impl ActorCritic {
     /// One clipped Adam step of the actors on `loss` (the sum of the agents' losses).
     pub fn actor_step(&mut self, loss: &Tensor) {
         self.actor_opt.zero_grad();
-        self.critic_opt.zero_grad();
         loss.backward();
         clip_grad_norm_per_group(&self.actors.net.params(), self.n, self.grad_clip);
         self.actor_opt.step();

@@ -56,6 +56,53 @@ fn split_first_layer_equals_the_repeated_batch() {
     assert!(max_abs(&want.get(0), &want.get(1)) > 1e-3);
 }
 
+#[test]
+fn the_actors_q_holds_the_critic_constant_and_gives_the_same_actor_gradient() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    tch::manual_seed(5);
+    let (n, b, o, a) = (3, 128, 6, 2);
+    let (c1, c2) = twin_critics(n, o + a, 64, 0.1);
+    let actors = macca_nn::actors::Actors::new(n as usize, o as usize, a as usize, 64, true);
+    let obs = Tensor::randn([n, b, o], (Kind::Float, tch::Device::Cpu)) * 2.0 + 0.5;
+    let actor_grads = |c: &TwinCritic, frozen: bool| {
+        for t in actors.vs.trainable_variables() {
+            let mut g = t.grad();
+            if g.defined() {
+                let _ = g.zero_();
+            }
+        }
+        let pi = actors.forward(&obs);
+        let q = if frozen {
+            c.q1_for_actor(&obs, &pi)
+        } else {
+            c.q1(&obs, &pi)
+        };
+        (-q.mean(Kind::Float)).backward();
+        let grads: Vec<Tensor> = actors
+            .vs
+            .trainable_variables()
+            .iter()
+            .map(|t| t.grad().copy())
+            .collect();
+        (q.detach(), grads)
+    };
+    let (q_ref, g_ref) = actor_grads(&c1, false);
+    let (q_new, g_new) = actor_grads(&c2, true);
+    assert!(q_ref.equal(&q_new), "the values are those of q1");
+    assert!(!g_ref.is_empty());
+    for (x, y) in g_ref.iter().zip(&g_new) {
+        assert!(x.equal(y), "the actor's gradient is bit for bit that of q1");
+        assert!(f64::try_from(x.abs().sum(Kind::Float)).unwrap() > 0.0);
+    }
+    // The reference formed critic gradients; the constant critic formed none, and
+    // its parameters are trainable again afterwards.
+    assert!(c1.params().iter().any(|t| t.grad().defined()));
+    for t in c2.params() {
+        assert!(!t.grad().defined(), "no gradient for the critic's weights");
+        assert!(t.requires_grad());
+    }
+}
+
 /// Two critics with the same weights, moved by noise of `scale` from their
 /// initialisation (so the BatchNorm parameters are not trivial).
 fn twin_critics(n: i64, input: i64, hidden: i64, scale: f64) -> (TwinCritic, TwinCritic) {

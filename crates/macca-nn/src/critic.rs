@@ -54,6 +54,24 @@ impl TwinCritic {
         self.mlp.forward_range(&x, 0, self.n).squeeze_dim(2)
     }
 
+    /// [`TwinCritic::q1`] for an actor's loss: the critic's parameters are held
+    /// constant while the graph is recorded, so a backward pass reaches `act` (and
+    /// through it the actor) and forms no gradient for the critic's weights, which
+    /// the actor's step would discard. The values and the gradient reaching `act`
+    /// are those of [`TwinCritic::q1`], bit for bit (the same ops run).
+    pub fn q1_for_actor(&self, obs: &Tensor, act: &Tensor) -> Tensor {
+        let vars = self.vs.trainable_variables();
+        let set = |on: bool| {
+            for v in &vars {
+                let _ = v.set_requires_grad(on);
+            }
+        };
+        set(false);
+        let q = self.q1(obs, act);
+        set(true);
+        q
+    }
+
     /// The observation half of the first layer (input BatchNorm on the `B`
     /// observations, weights, bias): `[G, B, H]`, `G = 2N` for both heads or `N`
     /// for the first. For calls on `K` actions per observation (CQL's uniform

@@ -17,6 +17,7 @@ pub mod fused_grad;
 pub mod nets;
 pub mod optim;
 pub mod pool;
+pub mod probe;
 pub mod qnets;
 
 /// Sets libtorch's intra-op thread count (call once, early).

@@ -75,23 +75,33 @@ fn take<T: numpy::Element + Copy>(
     Ok(Some(a.to_vec().map_err(|_| bad(format!("{name}: not readable")))?))
 }
 
+/// The one-dimensional array `name` of `arrays` (of length `len`, for messages),
+/// `None` where it is absent.
+fn take_1d<T: numpy::Element + Copy>(
+    arrays: &Bound<'_, PyDict>,
+    name: &str,
+    len: &str,
+    dtype: &str,
+) -> PyResult<Option<Vec<T>>> {
+    let Some(v) = arrays.get_item(name)?.filter(|v| !v.is_none()) else {
+        return Ok(None);
+    };
+    let a: PyReadonlyArrayDyn<'_, T> = v
+        .extract()
+        .map_err(|_| bad(format!("{name}: expected a numpy array of dtype {dtype}")))?;
+    if a.ndim() != 1 {
+        return Err(bad(format!("{name}: expected shape [{len}], got {:?}", a.shape())));
+    }
+    Ok(Some(a.to_vec().map_err(|_| bad(format!("{name}: not readable")))?))
+}
+
 /// The [`Dataset`] of a card (JSON) and arrays (numpy, by name): the card's
 /// transitions, episodes and returns are computed from the arrays, then the
 /// whole is validated as `macca dataset info` validates it.
 pub fn from_dict(arrays: &Bound<'_, PyDict>, card: &str) -> PyResult<Dataset> {
     let card = Card::from_json(card, "card").py()?;
-    let team_reward: Vec<f32> = {
-        let Some(v) = arrays.get_item("team_reward")? else {
-            return Err(bad("team_reward: missing (required)"));
-        };
-        let a: PyReadonlyArrayDyn<'_, f32> = v
-            .extract()
-            .map_err(|_| bad("team_reward: expected a numpy array of dtype float32"))?;
-        if a.ndim() != 1 {
-            return Err(bad(format!("team_reward: expected shape [T], got {:?}", a.shape())));
-        }
-        a.to_vec().map_err(|_| bad("team_reward: not readable"))?
-    };
+    let team_reward: Vec<f32> =
+        take_1d(arrays, "team_reward", "T", "float32")?.ok_or_else(|| bad("team_reward: missing (required)"))?;
     let t = team_reward.len();
     let (n, o, a) = (card.n_agents, card.obs_width(), card.action_space.dim);
     let need = |name: &str, v: Option<Vec<f32>>| v.ok_or_else(|| bad(format!("{name}: missing (required)")));
@@ -123,21 +133,7 @@ pub fn from_dict(arrays: &Bound<'_, PyDict>, card: &str) -> PyResult<Dataset> {
                 "next_avail_actions",
                 take(arrays, "next_avail_actions", &[t, n, k], "uint8")?,
             )?;
-            let won: Option<Vec<u8>> = match arrays.get_item("battle_won")? {
-                Some(v) if !v.is_none() => {
-                    let a: PyReadonlyArrayDyn<'_, u8> = v
-                        .extract()
-                        .map_err(|_| bad("battle_won: expected a numpy array of dtype uint8"))?;
-                    if a.ndim() != 1 {
-                        return Err(bad(format!(
-                            "battle_won: expected shape [episodes], got {:?}",
-                            a.shape()
-                        )));
-                    }
-                    Some(a.to_vec().map_err(|_| bad("battle_won: not readable"))?)
-                }
-                _ => None,
-            };
+            let won: Option<Vec<u8>> = take_1d(arrays, "battle_won", "episodes", "uint8")?;
             Some(macca_data::Discrete {
                 avail_actions: avail,
                 next_avail_actions: next,
