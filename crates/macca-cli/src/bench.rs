@@ -156,6 +156,7 @@ pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
                     "--threads, --rounds, --transitions and --repeat: expected at least 1",
                 ));
             }
+            distinct_threads(&threads)?;
             bench_train(&threads, rounds, transitions, repeat)?;
             Ok(ExitCode::SUCCESS)
         }
@@ -165,6 +166,7 @@ pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
                     "--threads: expected counts of at least 1; --seconds: expected a number in (0, 60]",
                 ));
             }
+            distinct_threads(&threads)?;
             bench_cores(&threads, seconds);
             Ok(ExitCode::SUCCESS)
         }
@@ -434,6 +436,8 @@ fn bench_train(threads: &[usize], rounds: usize, transitions: usize, repeat: usi
         }
     }
     for m in &mut medians {
+        // The runs in the order they ran; sorted for the median.
+        let runs: Vec<String> = m.3.iter().map(|x| format!("{x:.0}")).collect();
         m.3.sort_by(f64::total_cmp);
         let v = &m.3;
         m.2 = if v.len() % 2 == 1 {
@@ -442,7 +446,6 @@ fn bench_train(threads: &[usize], rounds: usize, transitions: usize, repeat: usi
             (v[v.len() / 2 - 1] + v[v.len() / 2]) / 2.0
         };
         if repeat > 1 {
-            let runs: Vec<String> = v.iter().map(|x| format!("{x:.0}")).collect();
             say!(
                 "bench train: {}, {} thread(s): median {:.0} s of {} runs ({} s)",
                 m.0,
@@ -459,6 +462,18 @@ fn bench_train(threads: &[usize], rounds: usize, transitions: usize, repeat: usi
                 say!("bench train: {col}: {t} threads {:.2}x faster than {t0}", base / full);
             }
         }
+    }
+    Ok(())
+}
+
+/// Refuses a thread count given twice (`--repeat` is the way to time one again).
+fn distinct_threads(threads: &[usize]) -> Result<()> {
+    if let Some((i, t)) = threads.iter().enumerate().find(|(i, t)| threads[..*i].contains(t)) {
+        return Err(bad_input(format!(
+            "--threads: expected distinct counts, got {t} twice (at positions {} and {}); use --repeat to time again",
+            threads.iter().position(|u| u == t).unwrap_or(0) + 1,
+            i + 1
+        )));
     }
     Ok(())
 }

@@ -332,6 +332,11 @@ fn bench_train_repeats_take_turns_and_report_medians() {
         &macca(&["bench", "train", "--repeat", "0"]),
         "--repeat: expected at least 1",
     );
+    assert_bad_input(
+        &macca(&["bench", "train", "--threads", "1,2,1"]),
+        "--threads: expected distinct counts, got 1 twice (at positions 1 and 3)",
+    );
+    assert_bad_input(&macca(&["bench", "cores", "--threads", "2,2"]), "got 2 twice");
 }
 
 #[test]

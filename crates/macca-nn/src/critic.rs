@@ -60,16 +60,20 @@ impl TwinCritic {
     /// the actor's step would discard. The values and the gradient reaching `act`
     /// are those of [`TwinCritic::q1`], bit for bit (the same ops run).
     pub fn q1_for_actor(&self, obs: &Tensor, act: &Tensor) -> Tensor {
-        let vars = self.vs.trainable_variables();
-        let set = |on: bool| {
-            for v in &vars {
-                let _ = v.set_requires_grad(on);
+        /// Makes the variables trainable again when dropped, even by a panic.
+        struct Held(Vec<Tensor>);
+        impl Drop for Held {
+            fn drop(&mut self) {
+                for v in &self.0 {
+                    let _ = v.set_requires_grad(true);
+                }
             }
-        };
-        set(false);
-        let q = self.q1(obs, act);
-        set(true);
-        q
+        }
+        let held = Held(self.vs.trainable_variables());
+        for v in &held.0 {
+            let _ = v.set_requires_grad(false);
+        }
+        self.q1(obs, act)
     }
 
     /// The observation half of the first layer (input BatchNorm on the `B`

@@ -97,7 +97,8 @@ pub fn gflops(threads: usize, iters: usize) -> f64 {
 pub fn iters_for(seconds: f64) -> usize {
     let trial = 1 << 20;
     let start = Instant::now();
-    std::hint::black_box(chains(trial, 1.0, 0.999_999, 1e-6));
+    use std::hint::black_box as bb;
+    bb(chains(bb(trial), bb(1.0), bb(0.999_999), bb(1e-6)));
     let per = start.elapsed().as_secs_f64() / trial as f64;
     ((seconds / per.max(1e-12)) as usize).clamp(trial, 1 << 34)
 }
