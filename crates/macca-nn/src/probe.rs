@@ -48,17 +48,11 @@ unsafe fn chains_avx2(iters: usize, x0: f32, m: f32, c: f32) -> [[f32; LANES]; C
     out
 }
 
-/// Whether this processor runs the vector loop (AVX2 and FMA); otherwise the
-/// probe times the portable loop, which the compiler vectorises for its baseline.
+/// Whether this processor runs the vector loop (AVX2 and FMA: the fused kernels'
+/// AVX2 path); otherwise the probe times the portable loop, which the compiler
+/// vectorises for its baseline.
 pub fn vector_loop() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    crate::fused::KernelPath::Avx2.available()
 }
 
 /// [`chains_portable`] on the vector loop where the processor has one.
