@@ -186,7 +186,7 @@ fn credit_variants_collect_the_bases_episodes_with_each_predators_own_reward() {
         );
         let tp = ds.card.true_parents.as_ref().unwrap();
         assert_eq!(tp.state, vec![vec![12, 13], vec![28, 29], vec![44, 45]]);
-        assert_eq!(ds.card.extra["identifiability"], "per-agent");
+        assert_eq!(ds.card.extra[macca_data::Identifiability::KEY], "per-agent");
     }
     let e = train_behaviour(EnvId::WorldCredit, &cfg, 1, &mut Quiet)
         .err()

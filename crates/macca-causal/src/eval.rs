@@ -24,7 +24,7 @@
 
 use std::path::Path;
 
-use macca_data::TrueParents;
+use macca_data::{Identifiability, TrueParents};
 use serde::{Deserialize, Serialize};
 use tch::Kind;
 
@@ -386,14 +386,8 @@ pub fn evaluate(
     let ref_fig = reward_figures(&reference.model, &data)?;
     let ref_mse = ref_fig.mse;
     let ratio = fig.mse / ref_mse.max(1e-300);
-    let identifiability = ds
-        .card
-        .extra
-        .get("identifiability")
-        .and_then(|v| v.as_str())
-        .unwrap_or("per-agent")
-        .to_string();
-    let split_scored = identifiability == "per-agent" && individual;
+    let split_scored = ds.card.identifiability() == Identifiability::PerAgent && individual;
+    let identifiability = ds.card.identifiability().name().to_string();
     Ok(EvalReport {
         run: run_l.to_string(),
         dataset: ds_l.to_string(),

@@ -43,35 +43,12 @@ use macca_data::{
     MACCA_VERSION,
 };
 use macca_envs::Rng;
-use serde::{Deserialize, Serialize};
 use serde_json::{json, Map, Value};
 
 use crate::synth::{synth, SynthTask, SYNTH_EPISODE, SYNTH_NOISE};
 use crate::CausalError;
 
-/// What a team reward identifies about a task's per-agent split.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Identifiability {
-    /// Every part of every reward involves the agent's own action: the split is
-    /// identified (up to offsets); per-agent errors are scored.
-    PerAgent,
-    /// Some part depends on the state alone or on another agent's action: only
-    /// the union of the parents is identified.
-    Union,
-    /// No individual rewards (a non-additive team reward): the team fit is scored.
-    Team,
-}
-
-impl Identifiability {
-    pub fn name(self) -> &'static str {
-        match self {
-            Identifiability::PerAgent => "per-agent",
-            Identifiability::Union => "union",
-            Identifiability::Team => "team",
-        }
-    }
-}
+pub use macca_data::Identifiability;
 
 /// A family of the benchmark, with its parameter.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -269,9 +246,7 @@ pub fn family_dataset(family: Family, transitions: usize, seed: u64, noise: f64)
     };
     ds.card.env = format!("synth-{}", family.name());
     ds.card.extra.insert("family".into(), Value::from(family.name()));
-    ds.card
-        .extra
-        .insert("identifiability".into(), Value::from(family.identifiability().name()));
+    ds.card.set_identifiability(family.identifiability());
     Ok(ds)
 }
 
@@ -388,7 +363,7 @@ mod tests {
             ds.validate().unwrap();
             let tp = ds.card.true_parents.as_ref().unwrap();
             assert_eq!(tp.state.len(), ds.n_agents());
-            assert_eq!(ds.card.extra["identifiability"], f.identifiability().name());
+            assert_eq!(ds.card.identifiability(), f.identifiability());
             if let Some(ind) = &ds.individual_rewards {
                 let n = ds.n_agents();
                 for t in 0..ds.len() {

@@ -167,6 +167,41 @@ impl Metric {
     }
 }
 
+/// What a team reward identifies about a dataset's per-agent split: the card's
+/// `extra.identifiability` (absent: `per-agent`), written by whatever made the
+/// data and read by the causal model's evaluation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Identifiability {
+    /// Every part of every agent's reward involves that agent alone (its own
+    /// action, or as in `pp-credit` its own offsets): the split is identified
+    /// up to offsets, and per-agent errors are scored.
+    PerAgent,
+    /// Some part depends on the state alone or on another agent's action: only
+    /// the union of the parents is identified.
+    Union,
+    /// No individual rewards (a non-additive team reward): the team fit is scored.
+    Team,
+}
+
+impl Identifiability {
+    /// The key under the card's `extra`.
+    pub const KEY: &'static str = "identifiability";
+    const ALL: [Identifiability; 3] = [Identifiability::PerAgent, Identifiability::Union, Identifiability::Team];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Identifiability::PerAgent => "per-agent",
+            Identifiability::Union => "union",
+            Identifiability::Team => "team",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Identifiability> {
+        Self::ALL.into_iter().find(|i| i.name() == s)
+    }
+}
+
 /// The action space: continuous boxes `[low, high]^dim` per agent (version
 /// 1), or one index in `0..n` per agent (`"discrete"`, version 2: `dim` 1,
 /// `low` 0, `high` n - 1).
@@ -418,6 +453,21 @@ impl Card {
         self.state_dim.unwrap_or_else(|| self.obs_dims.iter().sum())
     }
 
+    /// The card's [`Identifiability`] (`per-agent` when `extra` has none; a
+    /// value [`Card::check`] would refuse also reads as `per-agent`).
+    pub fn identifiability(&self) -> Identifiability {
+        self.extra
+            .get(Identifiability::KEY)
+            .and_then(Value::as_str)
+            .and_then(Identifiability::parse)
+            .unwrap_or(Identifiability::PerAgent)
+    }
+
+    /// Records `i` under `extra`.
+    pub fn set_identifiability(&mut self, i: Identifiability) {
+        self.extra.insert(Identifiability::KEY.into(), Value::from(i.name()));
+    }
+
     /// The normalised score of `score` against this card's reference scores.
     pub fn normalise(&self, score: f64) -> Option<f64> {
         crate::normalised_score(score, self.reference_scores.random?, self.reference_scores.expert?)
@@ -614,6 +664,14 @@ impl Card {
         }
         if let Some(tp) = &self.true_parents {
             self.check_parents(tp, label)?;
+        }
+        if let Some(v) = self.extra.get(Identifiability::KEY) {
+            if v.as_str().and_then(Identifiability::parse).is_none() {
+                return f(
+                    "extra.identifiability",
+                    format!("expected \"per-agent\", \"union\" or \"team\", got {v}"),
+                );
+            }
         }
         if let Some(id) = self.env_id() {
             self.check_builtin(id, label)?;

@@ -4,7 +4,8 @@ use macca_envs::{AgentPolicy, BatchEnv, EPISODE_LENGTH};
 use serde_json::{Map, Value};
 
 use crate::card::{
-    ActionSpace, Card, Metric, ReferenceScores, ReturnStats, Returns, Tier, TrueParents, FORMAT_NAME, FORMAT_VERSION,
+    ActionSpace, Card, Identifiability, Metric, ReferenceScores, ReturnStats, Returns, Tier, TrueParents, FORMAT_NAME,
+    FORMAT_VERSION,
 };
 use crate::dataset::{Arrays, Dataset};
 use crate::error::DataError;
@@ -144,7 +145,7 @@ pub fn card_for(env: &BatchEnv, meta: &CollectMeta, mut behaviour: String, episo
         behaviour.push_str(&format!("; the environment's own agents: {p}"));
     }
     let zero = ReturnStats::of(&[]);
-    Card {
+    let mut card = Card {
         format: FORMAT_NAME.into(),
         version: FORMAT_VERSION,
         env: info.id.clone(),
@@ -177,14 +178,12 @@ pub fn card_for(env: &BatchEnv, meta: &CollectMeta, mut behaviour: String, episo
             action: vec![Vec::new(); state.len()],
             state,
         }),
-        extra: {
-            let mut extra = meta.extra.clone();
-            if env.scenario().env_id().is_credit() {
-                // Each predator's reward depends on its own offset to the prey alone,
-                // so the additive split is identified (up to constants).
-                extra.insert("identifiability".into(), "per-agent".into());
-            }
-            extra
-        },
+        extra: meta.extra.clone(),
+    };
+    if env.scenario().env_id().is_credit() {
+        // Each predator's reward depends on its own offset to the prey alone,
+        // so the additive split is identified (up to constants).
+        card.set_identifiability(Identifiability::PerAgent);
     }
+    card
 }

@@ -77,8 +77,8 @@ pub mod stats;
 pub mod store;
 
 pub use card::{
-    ActionSpace, Card, Metric, ReferenceScores, ReturnStats, Returns, Tier, TrueParents, FORMAT_NAME, FORMAT_VERSION,
-    FORMAT_VERSION_DISCRETE,
+    ActionSpace, Card, Identifiability, Metric, ReferenceScores, ReturnStats, Returns, Tier, TrueParents, FORMAT_NAME,
+    FORMAT_VERSION, FORMAT_VERSION_DISCRETE,
 };
 pub use collect::{card_for, collect, CollectMeta};
 pub use dataset::{joint_state, joint_state_into, Arrays, Dataset, Discrete};

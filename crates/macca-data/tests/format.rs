@@ -4,7 +4,7 @@
 mod common;
 
 use common::*;
-use macca_data::{DataError, Dataset};
+use macca_data::{DataError, Dataset, Identifiability};
 use serde_json::json;
 
 /// Saves `ds` into a fresh scratch directory; returns it and the dataset path.
@@ -437,6 +437,11 @@ fn card_errors_name_the_field() {
         ("colour", json!("blue"), "field 'colour': unknown field (put free-form data under 'extra'"),
         ("extra", json!([1, 2]), "field 'extra': invalid type: sequence, expected a map"),
         (
+            "extra",
+            json!({"identifiability": "partial"}),
+            "field 'extra.identifiability': expected \"per-agent\", \"union\" or \"team\", got \"partial\"",
+        ),
+        (
             "true_parents",
             json!({"state": [[0], [1], [99]], "action": [[0], [1], [2]]}),
             "field 'true_parents.state[2]': index 99 out of range (expected < 54, the joint-state dimensions)",
@@ -544,5 +549,20 @@ fn saving_is_deterministic() {
             std::fs::read(d2.join(f)).unwrap(),
             "{f}"
         );
+    }
+}
+
+#[test]
+fn identifiability_round_trips_and_defaults_to_per_agent() {
+    let mut ds = cn(2, 2, 0);
+    assert_eq!(ds.card.identifiability(), Identifiability::PerAgent);
+    assert!(!ds.card.extra.contains_key(Identifiability::KEY));
+    for i in [Identifiability::Union, Identifiability::Team, Identifiability::PerAgent] {
+        ds.card.set_identifiability(i);
+        let (_s, dir) = saved(&ds);
+        let back = Dataset::load(&dir).unwrap();
+        assert_eq!(back.card.identifiability(), i);
+        assert_eq!(back.card.extra[Identifiability::KEY], i.name());
+        assert_eq!(Identifiability::parse(i.name()), Some(i));
     }
 }
