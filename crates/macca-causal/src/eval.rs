@@ -386,8 +386,9 @@ pub fn evaluate(
     let ref_fig = reward_figures(&reference.model, &data)?;
     let ref_mse = ref_fig.mse;
     let ratio = fig.mse / ref_mse.max(1e-300);
-    let split_scored = ds.card.identifiability() == Identifiability::PerAgent && individual;
-    let identifiability = ds.card.identifiability().name().to_string();
+    let class = ds.card.identifiability();
+    let split_scored = class == Identifiability::PerAgent && individual;
+    let identifiability = class.name().to_string();
     Ok(EvalReport {
         run: run_l.to_string(),
         dataset: ds_l.to_string(),
