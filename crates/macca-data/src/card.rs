@@ -200,6 +200,13 @@ impl Identifiability {
     pub fn parse(s: &str) -> Option<Identifiability> {
         Self::ALL.into_iter().find(|i| i.name() == s)
     }
+
+    /// The accepted names, quoted, for error messages: `"a", "b" or "c"`.
+    fn expected() -> String {
+        let q: Vec<String> = Self::ALL.iter().map(|i| format!("\"{}\"", i.name())).collect();
+        let (last, rest) = q.split_last().expect("ALL is not empty");
+        format!("{} or {last}", rest.join(", "))
+    }
 }
 
 /// The action space: continuous boxes `[low, high]^dim` per agent (version
@@ -669,7 +676,7 @@ impl Card {
             if v.as_str().and_then(Identifiability::parse).is_none() {
                 return f(
                     "extra.identifiability",
-                    format!("expected \"per-agent\", \"union\" or \"team\", got {v}"),
+                    format!("expected {}, got {v}", Identifiability::expected()),
                 );
             }
         }
