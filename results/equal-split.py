@@ -14,7 +14,14 @@ import numpy as np
 
 
 def equal_split(path):
-    z = np.load(f"{path}/data.npz")
+    file = f"{path}/data.npz"
+    try:
+        z = np.load(file)
+    except OSError as e:
+        sys.exit(f"{file}: cannot read it ({e.strerror or e})")
+    for key in ("individual_rewards", "team_reward"):
+        if key not in z.files:
+            sys.exit(f"{file}: no array {key!r} (expected a dataset with each agent's own reward)")
     own = z["individual_rewards"]
     own = own.reshape(-1, own.shape[-1]).astype(np.float64)
     team = z["team_reward"].reshape(-1).astype(np.float64)
@@ -28,9 +35,12 @@ def main(paths):
         sys.exit("usage: python results/equal-split.py DATASET_DIR...")
     for path in paths:
         mse, var = equal_split(path)
-        each = " / ".join(f"{x:.2f}" for x in mse)
-        print(f"{path}: equal split per-agent MSE {mse.mean():.2f} ({each}); "
-              f"own-reward variance {' / '.join(f'{x:.2f}' for x in var)}")
+        print(f"{path}: equal split per-agent MSE {mse.mean():.2f} ({per_agent(mse)}); "
+              f"own-reward variance {per_agent(var)}")
+
+
+def per_agent(values):
+    return " / ".join(f"{x:.2f}" for x in values)
 
 
 if __name__ == "__main__":
