@@ -17,6 +17,8 @@
 //!   true parents as fixed binary masks (graph `true-parents`), fitted to the
 //!   true individual rewards (or to the team reward when there are none), and
 //!   scored the same way.
+//! - **Equal split**: every agent given `R / N`, scored in the same convention
+//!   (own order, offsets removed): what a split with no causal model achieves.
 //! - **Targets**, by the dataset's identifiability class (its card's
 //!   `extra.identifiability`, see [`crate::families`]; *per-agent* when it
 //!   names none): union F1 `>= 0.9` in every class, and `per_agent_mse <= 2 *
@@ -132,6 +134,13 @@ pub struct EvalReport {
     #[serde(default)]
     pub reference_mae: f64,
     pub reference: String,
+    /// The equal split's per-agent MSE (every agent given `R / N`), in the
+    /// convention of `own_order_mse`, and per agent; NaN and empty without
+    /// individual rewards.
+    #[serde(default)]
+    pub equal_split_mse: f64,
+    #[serde(default)]
+    pub equal_split: Vec<f64>,
     /// `per_agent_mse / reference_mse`.
     pub ratio: f64,
     /// Union F1 >= 0.9, and ratio <= 2 where the per-agent split is identified.
@@ -276,6 +285,15 @@ pub fn own_order_mse(pred: &[f64], truth: &[f64], n: usize) -> (f64, f64, Vec<f6
     (per.iter().sum::<f64>() / nf, raw / nf, per)
 }
 
+/// The equal split's errors: every agent of `team` (`[T]`) given `R / n`,
+/// against `truth` (`[T, N]`), as [`own_order_mse`]: `(centred mean, per agent)`.
+pub fn equal_split_mse(team: &[f64], truth: &[f64], n: usize) -> (f64, Vec<f64>) {
+    let share = 1.0 / n.max(1) as f64;
+    let pred: Vec<f64> = team.iter().flat_map(|r| std::iter::repeat_n(r * share, n)).collect();
+    let (mse, _, per) = own_order_mse(&pred, truth, n);
+    (mse, per)
+}
+
 /// A model's reward errors on a dataset (see [`reward_figures`]).
 struct Figures {
     mse: f64,
@@ -385,6 +403,10 @@ pub fn evaluate(
     let reference = fit_on(ds, &rcfg, None, progress)?;
     let ref_fig = reward_figures(&reference.model, &data)?;
     let ref_mse = ref_fig.mse;
+    let (equal_split_mse, equal_split) = match &data.individual {
+        Some(truth) => self::equal_split_mse(&to_f64(&data.team), &to_f64(truth), n),
+        None => (f64::NAN, vec![]),
+    };
     let ratio = fig.mse / ref_mse.max(1e-300);
     let class = ds.card.identifiability();
     let split_scored = class == Identifiability::PerAgent && individual;
@@ -418,6 +440,8 @@ pub fn evaluate(
             rcfg.batch_size,
             if individual { "true individual" } else { "team" }
         ),
+        equal_split_mse,
+        equal_split,
         ratio,
         targets_met: union.f1 >= 0.9 && (!split_scored || ratio <= 2.0),
     })
@@ -483,5 +507,26 @@ mod tests {
         let (own, own_raw, own_per) = own_order_mse(&shifted, &truth, 3);
         assert!(own < 1e-12 && own_per.iter().all(|&v| v < 1e-12), "{own}");
         assert!((own_raw - 2.0 / 3.0).abs() < 1e-12, "{own_raw}");
+    }
+
+    #[test]
+    fn equal_split_scores_r_over_n() {
+        // Truth that is R/2 each plus constant offsets: the equal split is exact.
+        let team = [2.0, -4.0, 6.0];
+        let truth = [2.0, 0.0, -1.0, -3.0, 4.0, 2.0];
+        let (mse, per) = equal_split_mse(&team, &truth, 2);
+        assert!(mse < 1e-12 && per.iter().all(|&v| v < 1e-12), "{mse} {per:?}");
+        // Agent 0 earns everything: its error R/2 - R = -R/2 has variance var(R)/4,
+        // and agent 1's R/2 the same.
+        let team = [1.0, 3.0, 0.0, 4.0];
+        let truth: Vec<f64> = team.iter().flat_map(|&r| [r, 0.0]).collect();
+        let mean = team.iter().sum::<f64>() / 4.0;
+        let var = team.iter().map(|r| (r - mean) * (r - mean)).sum::<f64>() / 4.0;
+        let (mse, per) = equal_split_mse(&team, &truth, 2);
+        assert!(
+            (per[0] - var / 4.0).abs() < 1e-12 && (per[1] - var / 4.0).abs() < 1e-12,
+            "{per:?}"
+        );
+        assert!((mse - var / 4.0).abs() < 1e-12, "{mse}");
     }
 }

@@ -415,6 +415,12 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
                     r.own_order_mse_raw,
                     fmt_list(&r.own_order_parents.iter().map(|p| p.f1).collect::<Vec<_>>())
                 );
+                say!(
+                    "equal split (every agent given R / {}; same convention): mse {:.6} (per agent {})",
+                    r.own_order.len(),
+                    r.equal_split_mse,
+                    fmt_list(&r.equal_split)
+                );
             } else {
                 say!(
                     "the dataset has no individual rewards: reward mse {:.6} and mae {:.6} are the team reward's",

@@ -993,6 +993,66 @@ fn collect_tiny(env: &str, tier: &str, transitions: usize, out: &std::path::Path
     ])
 }
 
+/// `macca causal eval`: the report beside the model's split carries the equal
+/// split's (every agent given R / N) and the true-parents reference's.
+#[test]
+fn causal_eval_reports_the_equal_split_and_the_reference() {
+    let d = tmpdir("causal-eval");
+    let data = d.join("synth");
+    let fit = d.join("fit");
+    let o = macca(&[
+        "causal",
+        "synth",
+        "--task",
+        "linear",
+        "--out",
+        data.to_str().unwrap(),
+        "--transitions",
+        "2000",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut args = vec![
+        "causal",
+        "fit",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--out",
+        fit.to_str().unwrap(),
+    ];
+    for s in ["steps=40", "batch_size=128", "hidden=32", "mask_hidden=32"] {
+        args.extend(["--set", s]);
+    }
+    let o = macca(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = macca(&[
+        "causal",
+        "eval",
+        fit.to_str().unwrap(),
+        "--dataset",
+        data.to_str().unwrap(),
+    ]);
+    let out = stdout(&o);
+    assert!(o.status.success(), "{out}{}", stderr(&o));
+    assert!(
+        out.contains("equal split (every agent given R / 3; same convention): mse "),
+        "{out}"
+    );
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(fit.join("eval.json")).unwrap()).unwrap();
+    let per: Vec<f64> = r["equal_split"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let mean = r["equal_split_mse"].as_f64().unwrap();
+    assert_eq!(per.len(), 3);
+    // The linear task gives each agent its own terms: R/3 misses them all.
+    assert!(per.iter().all(|&v| v > 0.01), "{per:?}");
+    assert!((mean - per.iter().sum::<f64>() / 3.0).abs() < 1e-12, "{mean} {per:?}");
+    assert!(r["reference_mse"].as_f64().unwrap() > 0.0 && r["own_order"].as_array().unwrap().len() == 3);
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
 #[test]
 fn causal_fit_resumes_and_overwrites_atomically() {
     let d = tmpdir("causal-fit");
