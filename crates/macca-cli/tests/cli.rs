@@ -993,13 +993,9 @@ fn collect_tiny(env: &str, tier: &str, transitions: usize, out: &std::path::Path
     ])
 }
 
-/// `macca causal eval`: the report beside the model's split carries the equal
-/// split's (every agent given R / N) and the true-parents reference's.
-#[test]
-fn causal_eval_reports_the_equal_split_and_the_reference() {
-    let d = tmpdir("causal-eval");
-    let data = d.join("synth");
-    let fit = d.join("fit");
+/// `DIR/synth`: 2,000 transitions of the synthetic linear task.
+fn synth_linear(dir: &std::path::Path) -> PathBuf {
+    let data = dir.join("synth");
     let o = macca(&[
         "causal",
         "synth",
@@ -1011,6 +1007,16 @@ fn causal_eval_reports_the_equal_split_and_the_reference() {
         "2000",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
+    data
+}
+
+/// `macca causal eval`: the report beside the model's split carries the equal
+/// split's (every agent given R / N) and the true-parents reference's.
+#[test]
+fn causal_eval_reports_the_equal_split_and_the_reference() {
+    let d = tmpdir("causal-eval");
+    let data = synth_linear(&d);
+    let fit = d.join("fit");
     let mut args = vec![
         "causal",
         "fit",
@@ -1056,18 +1062,7 @@ fn causal_eval_reports_the_equal_split_and_the_reference() {
 #[test]
 fn causal_fit_resumes_and_overwrites_atomically() {
     let d = tmpdir("causal-fit");
-    let data = d.join("synth");
-    let o = macca(&[
-        "causal",
-        "synth",
-        "--task",
-        "linear",
-        "--out",
-        data.to_str().unwrap(),
-        "--transitions",
-        "2000",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    let data = synth_linear(&d);
     let fit = |out: &std::path::Path, extra: &[&str]| {
         let mut args = vec![
             "causal",
