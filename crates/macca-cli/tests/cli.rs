@@ -1010,6 +1010,23 @@ fn synth_linear(dir: &std::path::Path) -> PathBuf {
     data
 }
 
+/// `macca causal fit --dataset DATA --out OUT`, each of `sets` as `--set`, then `extra`.
+fn causal_fit(data: &std::path::Path, out: &std::path::Path, sets: &[&str], extra: &[&str]) -> Output {
+    let mut args = vec![
+        "causal",
+        "fit",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    for s in sets {
+        args.extend(["--set", s]);
+    }
+    args.extend(extra);
+    macca(&args)
+}
+
 /// `macca causal eval`: the report beside the model's split carries the equal
 /// split's (every agent given R / N) and the true-parents reference's.
 #[test]
@@ -1017,18 +1034,12 @@ fn causal_eval_reports_the_equal_split_and_the_reference() {
     let d = tmpdir("causal-eval");
     let data = synth_linear(&d);
     let fit = d.join("fit");
-    let mut args = vec![
-        "causal",
-        "fit",
-        "--dataset",
-        data.to_str().unwrap(),
-        "--out",
-        fit.to_str().unwrap(),
-    ];
-    for s in ["steps=40", "batch_size=128", "hidden=32", "mask_hidden=32"] {
-        args.extend(["--set", s]);
-    }
-    let o = macca(&args);
+    let o = causal_fit(
+        &data,
+        &fit,
+        &["steps=40", "batch_size=128", "hidden=32", "mask_hidden=32"],
+        &[],
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     let o = macca(&[
         "causal",
@@ -1064,15 +1075,7 @@ fn causal_fit_resumes_and_overwrites_atomically() {
     let d = tmpdir("causal-fit");
     let data = synth_linear(&d);
     let fit = |out: &std::path::Path, extra: &[&str]| {
-        let mut args = vec![
-            "causal",
-            "fit",
-            "--dataset",
-            data.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ];
-        for s in [
+        let sets = [
             "steps=60",
             "checkpoint_every=20",
             "batch_size=128",
@@ -1082,11 +1085,8 @@ fn causal_fit_resumes_and_overwrites_atomically() {
             // The synthetic tier's warm-up, shortened: the masks train from step 11.
             "l1_warmup=10",
             "l1_ramp=10",
-        ] {
-            args.extend(["--set", s]);
-        }
-        args.extend(extra);
-        macca(&args)
+        ];
+        causal_fit(&data, out, &sets, extra)
     };
     let whole = d.join("whole");
     let o = fit(&whole, &[]);
@@ -1162,25 +1162,15 @@ fn train_starts_from_a_fitted_causal_model() {
     let o = collect_tiny("cn", "random", 2500, &data);
     assert!(o.status.success(), "{}", stderr(&o));
     let fit = |out: &std::path::Path, seed: &str| {
-        let mut args = vec![
-            "causal",
-            "fit",
-            "--dataset",
-            data.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ];
-        for s in [
+        let sets = [
             "steps=30",
             "batch_size=128",
             "hidden=32",
             "mask_hidden=32",
             "snapshot_rows=256",
             seed,
-        ] {
-            args.extend(["--set", s]);
-        }
-        macca(&args)
+        ];
+        causal_fit(&data, out, &sets, &[])
     };
     let (fit_a, fit_b) = (d.join("fit-a"), d.join("fit-b"));
     assert!(fit(&fit_a, "seed=0").status.success());
@@ -1256,24 +1246,14 @@ fn train_starts_from_a_fitted_causal_model() {
     .status
     .success());
     let other = d.join("fit-synth");
-    let mut args = vec![
-        "causal",
-        "fit",
-        "--dataset",
-        synth.to_str().unwrap(),
-        "--out",
-        other.to_str().unwrap(),
-    ];
-    for s in [
+    let sets = [
         "steps=5",
         "batch_size=64",
         "hidden=16",
         "mask_hidden=16",
         "snapshot_rows=64",
-    ] {
-        args.extend(["--set", s]);
-    }
-    assert!(macca(&args).status.success());
+    ];
+    assert!(causal_fit(&synth, &other, &sets, &[]).status.success());
     assert_bad_input(
         &train(&d.join("x"), &other, "tcb", &[]),
         "the checkpoint is for 3 agents, joint state 18",
@@ -1581,17 +1561,7 @@ fn smac_random_tier_collects_a_discrete_dataset_and_other_tiers_say_why_not() {
         ]),
         "OMAR's layout holds continuous actions",
     );
-    assert_bad_input(
-        &macca(&[
-            "causal",
-            "fit",
-            "--dataset",
-            out.to_str().unwrap(),
-            "--out",
-            e.to_str().unwrap(),
-        ]),
-        "discrete actions",
-    );
+    assert_bad_input(&causal_fit(&out, &e, &[], &[]), "discrete actions");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
