@@ -463,7 +463,7 @@ impl CausalModel {
 
     /// The masks psi_r sees in training, from the logits `[B or 1, N, D]`
     /// (see [`MaskTrain`]), expanded to `[b, N, D]`.
-    fn training_masks(&self, logits: &Tensor, b: i64) -> Tensor {
+    fn training_masks(&self, logits: &Tensor, b: i64, noise: Option<&Tensor>) -> Tensor {
         let n = self.dims.n_agents as i64;
         let d = self.dims.mask_dim() as i64;
         let soft = logits.sigmoid();
@@ -476,8 +476,8 @@ impl CausalModel {
             MaskTrain::Gumbel => {
                 // One Bernoulli draw per transition, agent and dimension.
                 let l = logits.expand([b, n, d], false);
-                let u = Tensor::rand([b, n, d], (Kind::Float, Device::Cpu)).clamp(1e-6, 1.0 - 1e-6);
-                let z = &l + u.log() - (-&u).log1p();
+                let u = noise.expect("checked in train_step_with");
+                let z = &l + u.log() - (-u).log1p();
                 let relaxed = (z.shallow_clone() / self.cfg.gumbel_tau).sigmoid();
                 let hard = z.gt(0.0).to_kind(Kind::Float);
                 hard + &relaxed - relaxed.detach()
@@ -670,6 +670,29 @@ impl CausalModel {
     /// unchanged and returns [`CausalError::Diverged`].
     pub fn train_step(&mut self, state: &Tensor, action: &Tensor, target: &Tensor) -> Result<StepMetrics, CausalError> {
         let b = self.check_batch(state, action)?;
+        self.check_target(b, target)?;
+        let noise = self.step_noise(b);
+        self.train_step_with(state, action, target, noise)
+    }
+
+    /// The random numbers the next training step on a batch of `b` rows draws
+    /// from libtorch's generator (the uniforms of `mask_train = "gumbel"`
+    /// `[b, N, D]`, clamped to (1e-6, 1 - 1e-6)), drawn now; none where that
+    /// step draws none. With [`CausalModel::train_step_with`] the step can run
+    /// on another thread while this one goes on drawing in the same order.
+    pub fn step_noise(&self, b: i64) -> Option<Tensor> {
+        self.step_noise_shape(b)
+            .map(|shape| Tensor::rand(shape, (Kind::Float, Device::Cpu)).clamp(1e-6, 1.0 - 1e-6))
+    }
+
+    fn step_noise_shape(&self, b: i64) -> Option<Vec<i64>> {
+        let open_warmup = self.cfg.warmup_open && self.steps_done < self.cfg.l1_warmup;
+        let has_logits = matches!(self.cfg.graph, Graph::Dynamic | Graph::Fixed);
+        let (n, d) = (self.dims.n_agents as i64, self.dims.mask_dim() as i64);
+        (has_logits && !open_warmup && self.cfg.mask_train == MaskTrain::Gumbel).then(|| vec![b, n, d])
+    }
+
+    fn check_target(&self, b: i64, target: &Tensor) -> Result<(), CausalError> {
         let n = self.dims.n_agents as i64;
         let want: Vec<i64> = match self.cfg.supervision {
             Supervision::Team => vec![b],
@@ -683,6 +706,32 @@ impl CausalModel {
                     Supervision::Individual => "individual",
                 },
                 target.size()
+            )));
+        }
+        Ok(())
+    }
+
+    /// [`CausalModel::train_step`] with its random numbers drawn before, by
+    /// [`CausalModel::step_noise`] on a batch of the same size and at the same
+    /// step; it draws nothing itself.
+    pub fn train_step_with(
+        &mut self,
+        state: &Tensor,
+        action: &Tensor,
+        target: &Tensor,
+        noise: Option<Tensor>,
+    ) -> Result<StepMetrics, CausalError> {
+        let b = self.check_batch(state, action)?;
+        self.check_target(b, target)?;
+        let want_noise = self.step_noise_shape(b);
+        let got = noise.as_ref().map(|u| u.size());
+        if got != want_noise {
+            let show = |v: Option<Vec<i64>>| v.map_or("none".to_string(), |v| format!("{v:?}"));
+            return Err(CausalError::BadInput(format!(
+                "causal model step {}: expected noise of shape {} from step_noise, got {}",
+                self.steps_done + 1,
+                show(want_noise),
+                show(got)
             )));
         }
         let x = self.inputs(state, action);
@@ -701,7 +750,7 @@ impl CausalModel {
                     None => ones,
                 }
             }
-            Some(l) => self.training_masks(l, b),
+            Some(l) => self.training_masks(l, b, noise.as_ref()),
             None => soft.shallow_clone(),
         };
         let r = self.rewards(&x, &used);
@@ -956,6 +1005,42 @@ mod tests {
             let after = m.assign(&s, &a);
             assert_eq!(scalar(&(before - after).abs().max()), 0.0, "parameters unchanged");
         }
+    }
+
+    #[test]
+    fn a_step_takes_exactly_the_noise_step_noise_draws() {
+        let mut m = model(&CausalConfig {
+            l1_warmup: 2,
+            ..CausalConfig::paper(macca_data::Tier::Expert)
+        });
+        let mut open = model(&CausalConfig {
+            l1_warmup: 2,
+            warmup_open: true,
+            ..CausalConfig::paper(macca_data::Tier::Expert)
+        });
+        let (s, a) = batch(16);
+        let t = s.select(1, 0);
+        assert_eq!(m.step_noise(16).map(|u| u.size()), Some(vec![16, 3, 11]));
+        // Open warm-up steps draw none; the Gumbel steps after them do.
+        assert!(open.step_noise(16).is_none());
+        open.train_step_with(&s, &a, &t, None).unwrap();
+        open.train_step_with(&s, &a, &t, None).unwrap();
+        assert!(open.step_noise(16).is_some());
+        let before = m.assign(&s, &a);
+        for wrong in [None, Some(Tensor::rand([8, 3, 11], (Kind::Float, Device::Cpu)))] {
+            let e = m.train_step_with(&s, &a, &t, wrong).unwrap_err();
+            assert!(
+                matches!(e, CausalError::BadInput(_)) && e.to_string().contains("expected noise of shape [16, 3, 11]"),
+                "{e}"
+            );
+        }
+        assert_eq!(
+            scalar(&(before - m.assign(&s, &a)).abs().max()),
+            0.0,
+            "parameters unchanged"
+        );
+        let u = m.step_noise(16);
+        assert_eq!(m.train_step_with(&s, &a, &t, u).unwrap().step, 1);
     }
 
     #[test]

@@ -419,11 +419,19 @@ fn bench_train(threads: &[usize], rounds: usize, transitions: usize, repeat: usi
             let known: f64 = phases.iter().map(|(_, x)| x).sum();
             let mut parts: Vec<String> = phases
                 .iter()
-                .filter(|(_, x)| *x > 0.0)
+                .filter(|(_, x)| *x != 0.0)
                 .map(|(p, x)| format!("{} {:.1}", p.name(), ms(*x)))
                 .collect();
             parts.push(format!("other {:.1}", ms((secs - known).max(0.0))));
             say!("  ms per round by phase: {}", parts.join(", "));
+            if phases
+                .iter()
+                .any(|(p, x)| *p == macca_learn::phases::Phase::Overlap && *x != 0.0)
+            {
+                say!(
+                    "  (the causal step ran beside TD target, critic forward and CQL sampled actions; overlap is minus the time that saved)"
+                );
+            }
             projected.push((s.column.clone(), t, full));
         }
     }

@@ -118,6 +118,25 @@ impl Batch {
         }
     }
 
+    /// The same batch, in new handles to the same tensors (to hand to another thread).
+    pub fn shallow(&self) -> Batch {
+        Batch {
+            rows: self.rows.shallow_clone(),
+            staging: self.staging.each_ref().map(Tensor::shallow_clone),
+            obs: self.obs.shallow_clone(),
+            next_obs: self.next_obs.shallow_clone(),
+            act: self.act.shallow_clone(),
+            next_act: self.next_act.shallow_clone(),
+            state: self.state.shallow_clone(),
+            next_state: self.next_state.shallow_clone(),
+            joint_action: self.joint_action.shallow_clone(),
+            team: self.team.shallow_clone(),
+            individual: self.individual.as_ref().map(Tensor::shallow_clone),
+            not_done: self.not_done.shallow_clone(),
+            has_next_action: self.has_next_action.shallow_clone(),
+        }
+    }
+
     /// Draws `B` rows uniformly with replacement (libtorch's generator) and gathers them in place.
     pub fn sample(&mut self, data: &OfflineData) {
         tch::no_grad(|| {

@@ -19,23 +19,28 @@ use crate::data::Batch;
 use crate::phases::{timed, Phase};
 use crate::plumbing::{agent_mean_sum, scalar, ActorCritic, Terms};
 
-/// The critics' step of I-CQL and OMAR: returns (TD loss, CQL term, mean Q) per agent.
-pub fn cql_critic_update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, r: &Tensor) -> (f64, f64, f64) {
-    let y = timed(Phase::Target, || {
+/// The parts of the critics' loss that do not depend on the rewards: the
+/// targets' values `q2` `[N, B]` (no gradient), the critics' values `q`
+/// `[2, N, B]` and CQL's term ([`critic_before_reward`]).
+pub struct CriticPart {
+    q2: Tensor,
+    q: Tensor,
+    /// `α · cql + lse_grad` (see [`critic_before_reward`]) and the CQL term's value.
+    cql: Option<(Tensor, f64)>,
+}
+
+/// The critics' loss without its TD term: what [`critic_after_reward`]
+/// needs besides the rewards. It draws CQL's sampled actions.
+pub fn critic_before_reward(ac: &ActorCritic, cfg: &TrainConfig, b: &Batch) -> CriticPart {
+    let q2 = timed(Phase::Target, || {
         tch::no_grad(|| {
             let a2 = ac.target_actors.forward(&b.next_obs);
-            let q2 = ac.target_critic.both(&b.next_obs, &a2).min_dim(0, false).0; // [N, B]
-            r + q2 * b.not_done.unsqueeze(0) * cfg.gamma
+            ac.target_critic.both(&b.next_obs, &a2).min_dim(0, false).0 // [N, B]
         })
     });
-    let (q, td) = timed(Phase::CriticForward, || {
-        let q = ac.critic.both(&b.obs, &b.act); // [2, N, B]
-        let td = agent_mean_sum(&(&q - y.unsqueeze(0)).square().transpose(0, 1).contiguous()) * 2.0;
-        (q, td)
-    });
-    // The loss is a new tensor: an in-place `+=` on a shallow clone of `td` would change `td`.
-    let (loss, cql_v) = timed(Phase::CqlSampled, || {
-        if cfg.cql_alpha > 0.0 {
+    let q = timed(Phase::CriticForward, || ac.critic.both(&b.obs, &b.act)); // [2, N, B]
+    let cql = timed(Phase::CqlSampled, || {
+        (cfg.cql_alpha > 0.0).then(|| {
             let (n, bsz) = (ac.n, b.obs.size()[1]);
             let a_dim = b.act.size()[2];
             let m = cfg.cql_samples as i64;
@@ -48,19 +53,42 @@ pub fn cql_critic_update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, r: 
             let lse = lse.view([2, n, bsz]) - log_pi;
             let cql = agent_mean_sum(&(lse - &q).transpose(0, 1).contiguous()) * 2.0;
             let cql_v = scalar(&cql) / (2.0 * n as f64);
-            (&td + cql * cfg.cql_alpha + lse_grad, cql_v)
-        } else {
-            (td.shallow_clone(), 0.0)
-        }
+            (cql * cfg.cql_alpha + lse_grad, cql_v)
+        })
     });
+    CriticPart { q2, q, cql }
+}
+
+/// The critics' step of I-CQL and OMAR on rewards `r` `[N, B]`, from the part
+/// of their loss computed before: returns (TD loss, CQL term, mean Q) per agent.
+pub fn critic_after_reward(
+    ac: &mut ActorCritic,
+    cfg: &TrainConfig,
+    b: &Batch,
+    part: CriticPart,
+    r: &Tensor,
+) -> (f64, f64, f64) {
+    let CriticPart { q2, q, cql } = part;
+    let y = timed(Phase::Target, || {
+        tch::no_grad(|| r + q2 * b.not_done.unsqueeze(0) * cfg.gamma)
+    });
+    let td = timed(Phase::CriticForward, || {
+        agent_mean_sum(&(&q - y.unsqueeze(0)).square().transpose(0, 1).contiguous()) * 2.0
+    });
+    // The loss is a new tensor: an in-place `+=` on a shallow clone of `td` would change `td`.
+    let (loss, cql_v) = match cql {
+        Some((c, v)) => (&td + c, v),
+        None => (td.shallow_clone(), 0.0),
+    };
     timed(Phase::CriticStep, || ac.critic_step(&loss));
     let n = ac.n as f64;
     (scalar(&td) / (2.0 * n), cql_v, scalar(&q.mean(Kind::Float)))
 }
 
-/// One I-CQL update round of every agent on rewards `r` `[N, B]`.
-pub fn update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, r: &Tensor) -> Terms {
-    let (critic, cql, q_mean) = cql_critic_update(ac, cfg, b, r);
+/// One I-CQL update round of every agent on rewards `r` `[N, B]`, from the
+/// critics' part ([`critic_before_reward`]).
+pub fn update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, part: CriticPart, r: &Tensor) -> Terms {
+    let (critic, cql, q_mean) = critic_after_reward(ac, cfg, b, part, r);
     let loss = timed(Phase::Actor, || {
         let pi = ac.actors.forward(&b.obs);
         let q1 = ac.critic.q1_for_actor(&b.obs, &pi);

@@ -9,6 +9,9 @@ use crate::maicq::Mixer;
 use crate::plumbing::{ActorCritic, Terms};
 use crate::{icql, maicq, omar};
 
+/// What [`Learner::before_reward`] computed.
+pub struct BeforeReward(Option<icql::CriticPart>);
+
 /// An algorithm's networks.
 pub struct Learner {
     pub cfg: TrainConfig,
@@ -31,10 +34,27 @@ impl Learner {
 
     /// One update round of every agent on rewards `r` `[N, B]`.
     pub fn update(&mut self, b: &Batch, r: &Tensor) -> Terms {
-        match self.cfg.algo {
-            Algo::Icql => icql::update(&mut self.ac, &self.cfg, b, r),
-            Algo::Omar => omar::update(&mut self.ac, &self.cfg, b, r),
-            Algo::Maicq => maicq::update(&mut self.ac, self.mixer.as_mut(), &self.cfg, b, r),
+        let part = self.before_reward(b);
+        self.after_reward(part, b, r)
+    }
+
+    /// The part of an update round on batch `b` that does not need its
+    /// rewards (I-CQL and OMAR: the critics' loss without its TD term; MA-ICQ:
+    /// none); it changes no parameter, so the rewards may be computed beside it.
+    pub fn before_reward(&mut self, b: &Batch) -> BeforeReward {
+        BeforeReward(match self.cfg.algo {
+            Algo::Icql | Algo::Omar => Some(icql::critic_before_reward(&self.ac, &self.cfg, b)),
+            Algo::Maicq => None,
+        })
+    }
+
+    /// The rest of the update round on batch `b` and its rewards `r` `[N, B]`.
+    pub fn after_reward(&mut self, part: BeforeReward, b: &Batch, r: &Tensor) -> Terms {
+        match (self.cfg.algo, part.0) {
+            (Algo::Icql, Some(p)) => icql::update(&mut self.ac, &self.cfg, b, p, r),
+            (Algo::Omar, Some(p)) => omar::update(&mut self.ac, &self.cfg, b, p, r),
+            (Algo::Maicq, None) => maicq::update(&mut self.ac, self.mixer.as_mut(), &self.cfg, b, r),
+            _ => unreachable!("before_reward made the part of this learner"),
         }
     }
 

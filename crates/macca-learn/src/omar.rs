@@ -14,7 +14,7 @@ use tch::{Kind, Tensor};
 
 use crate::config::TrainConfig;
 use crate::data::Batch;
-use crate::icql::cql_critic_update;
+use crate::icql::{critic_after_reward, CriticPart};
 use crate::phases::{timed, Phase};
 use crate::plumbing::{agent_mean_sum, scalar, ActorCritic, Terms};
 
@@ -48,9 +48,10 @@ pub fn zeroth_order_target(ac: &ActorCritic, cfg: &TrainConfig, obs: &Tensor, pi
     })
 }
 
-/// One OMAR update round of every agent on rewards `r` `[N, B]`.
-pub fn update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, r: &Tensor) -> Terms {
-    let (critic, cql, q_mean) = cql_critic_update(ac, cfg, b, r);
+/// One OMAR update round of every agent on rewards `r` `[N, B]`, from the
+/// critics' part ([`crate::icql::critic_before_reward`]).
+pub fn update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, part: CriticPart, r: &Tensor) -> Terms {
+    let (critic, cql, q_mean) = critic_after_reward(ac, cfg, b, part, r);
     let (pi, pi_q) = timed(Phase::Actor, || {
         let pi = ac.actors.forward(&b.obs);
         let pi_q = ac.critic.q1_for_actor(&b.obs, &pi);

@@ -32,10 +32,14 @@ pub enum Phase {
     TargetUpdate,
     /// The periodic evaluations in the simulator.
     Eval,
+    /// Minus the time saved by running phases at once (MACCA's TCPA causal
+    /// step beside the critics' phases that do not need the rewards), so that
+    /// the phases still add up to the wall time.
+    Overlap,
 }
 
 impl Phase {
-    pub const ALL: [Phase; 10] = [
+    pub const ALL: [Phase; 11] = [
         Phase::Sample,
         Phase::Causal,
         Phase::Target,
@@ -46,6 +50,7 @@ impl Phase {
         Phase::Actor,
         Phase::TargetUpdate,
         Phase::Eval,
+        Phase::Overlap,
     ];
 
     pub fn name(self) -> &'static str {
@@ -60,6 +65,7 @@ impl Phase {
             Phase::Actor => "actor",
             Phase::TargetUpdate => "target update",
             Phase::Eval => "evaluation",
+            Phase::Overlap => "overlap",
         }
     }
 }
@@ -75,6 +81,36 @@ pub fn timed<T>(p: Phase, f: impl FnOnce() -> T) -> T {
     let secs = start.elapsed().as_secs_f64();
     SECONDS.with(|s| s.borrow_mut()[p as usize] += secs);
     out
+}
+
+/// Seconds per phase, in [`Phase::ALL`]'s order.
+pub type Split = [f64; Phase::ALL.len()];
+
+/// Runs `f` and returns, beside its result, the seconds it added to each phase
+/// of the thread that ran it, taken off that thread's totals: work that may run
+/// on another thread is counted on the caller's with [`add`].
+pub fn carried<T>(f: impl FnOnce() -> T) -> (T, Split) {
+    let before = SECONDS.with(|s| *s.borrow());
+    let out = f();
+    let split = SECONDS.with(|s| {
+        let mut s = s.borrow_mut();
+        let mut d = [0.0; Phase::ALL.len()];
+        for k in 0..d.len() {
+            d[k] = s[k] - before[k];
+            s[k] = before[k];
+        }
+        d
+    });
+    (out, split)
+}
+
+/// Adds `split` to this thread's phases.
+pub fn add(split: &Split) {
+    SECONDS.with(|s| {
+        for (t, x) in s.borrow_mut().iter_mut().zip(split) {
+            *t += x;
+        }
+    });
 }
 
 /// Seconds per phase on this thread since the last call, in [`Phase::ALL`]'s
@@ -105,5 +141,33 @@ mod tests {
         assert!(t[Phase::Search as usize].1 >= 0.01, "{t:?}");
         assert!(t.iter().filter(|(p, _)| *p != Phase::Search).all(|(_, s)| *s == 0.0));
         assert!(take().iter().all(|(_, s)| *s == 0.0), "reset");
+    }
+
+    #[test]
+    fn carried_seconds_move_to_the_caller() {
+        let _ = take();
+        let (x, split) = std::thread::scope(|s| {
+            s.spawn(|| {
+                carried(|| {
+                    timed(Phase::Causal, || {
+                        std::thread::sleep(std::time::Duration::from_millis(5))
+                    })
+                })
+            })
+            .join()
+            .expect("no panic")
+        });
+        assert_eq!(x, ());
+        assert!(take().iter().all(|(_, s)| *s == 0.0), "nothing on this thread yet");
+        add(&split);
+        let t = take();
+        assert!(t[Phase::Causal as usize].1 >= 0.005, "{t:?}");
+        // On the thread that ran it, the carried seconds are taken off.
+        let ms = || std::thread::sleep(std::time::Duration::from_millis(1));
+        timed(Phase::Actor, ms);
+        let ((), inner) = carried(|| timed(Phase::Search, ms));
+        let t = take();
+        assert_eq!(t[Phase::Search as usize].1, 0.0);
+        assert!(inner[Phase::Search as usize] >= 0.001 && t[Phase::Actor as usize].1 >= 0.001);
     }
 }

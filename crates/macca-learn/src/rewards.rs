@@ -28,6 +28,16 @@ pub enum RewardSource {
     },
 }
 
+/// What one TCPA causal-model step takes: the batch's joint states, joint
+/// actions and reward targets, and its random numbers, drawn beforehand
+/// ([`RewardSource::step_inputs`]).
+pub struct StepInputs {
+    state: Tensor,
+    action: Tensor,
+    target: Tensor,
+    noise: Option<Tensor>,
+}
+
 impl RewardSource {
     /// Builds the source for `cfg`. Reward mode `macca` starts from the fitted
     /// model `init` when given (TCB assigns with it as it is; TCPA trains on from
@@ -97,35 +107,70 @@ impl RewardSource {
 
     /// The rewards `[N, B]` of batch `b` (TCPA: after one causal-model step on it).
     pub fn rewards(&mut self, b: &Batch, n: i64) -> Result<Tensor, LearnError> {
-        Ok(match self {
-            RewardSource::Team => b.team.unsqueeze(0).expand([n, -1], false),
-            RewardSource::Individual => b.individual.as_ref().expect("checked at construction").transpose(0, 1),
-            RewardSource::Macca { assigned: Some(r), .. } => r.index_select(0, &b.rows).transpose(0, 1),
-            RewardSource::Macca {
-                model,
-                assigned: None,
-                mse_sum,
-                mse_count,
-            } => {
-                let target = match model.cfg.supervision {
-                    Supervision::Team => &b.team,
-                    Supervision::Individual => b.individual.as_ref().ok_or_else(|| {
-                        LearnError::BadInput(
-                            "causal.supervision = individual needs the dataset's individual_rewards".into(),
-                        )
-                    })?,
-                };
-                let m = model
-                    .train_step(&b.state, &b.joint_action, target)
-                    .map_err(|e| match e {
-                        macca_causal::CausalError::Diverged(m) => LearnError::Diverged(m),
-                        e => e.into(),
-                    })?;
-                *mse_sum += m.mse;
-                *mse_count += 1;
-                model.assign(&b.state, &b.joint_action).transpose(0, 1)
-            }
+        Ok(match self.step_inputs(b)? {
+            Some(inputs) => self.step(inputs)?,
+            None => match self {
+                RewardSource::Team => b.team.unsqueeze(0).expand([n, -1], false),
+                RewardSource::Individual => b.individual.as_ref().expect("checked at construction").transpose(0, 1),
+                RewardSource::Macca { assigned: Some(r), .. } => r.index_select(0, &b.rows).transpose(0, 1),
+                RewardSource::Macca { assigned: None, .. } => unreachable!("TCPA has step inputs"),
+            },
         })
+    }
+
+    /// TCPA: the inputs of the causal-model step on batch `b`, with the random
+    /// numbers it needs drawn now (in the order [`RewardSource::rewards`]
+    /// draws them); `None` for every other source.
+    pub fn step_inputs(&self, b: &Batch) -> Result<Option<StepInputs>, LearnError> {
+        let RewardSource::Macca {
+            model, assigned: None, ..
+        } = self
+        else {
+            return Ok(None);
+        };
+        let target = match model.cfg.supervision {
+            Supervision::Team => &b.team,
+            Supervision::Individual => b.individual.as_ref().ok_or_else(|| {
+                LearnError::BadInput("causal.supervision = individual needs the dataset's individual_rewards".into())
+            })?,
+        };
+        Ok(Some(StepInputs {
+            state: b.state.shallow_clone(),
+            action: b.joint_action.shallow_clone(),
+            target: target.shallow_clone(),
+            noise: model.step_noise(b.state.size()[0]),
+        }))
+    }
+
+    /// TCPA: one causal-model step on `inputs`, then its rewards `[N, B]` for
+    /// them. It draws no random numbers, so it may run on another thread.
+    pub fn step(&mut self, inputs: StepInputs) -> Result<Tensor, LearnError> {
+        let RewardSource::Macca {
+            model,
+            assigned: None,
+            mse_sum,
+            mse_count,
+        } = self
+        else {
+            return Err(LearnError::BadInput(
+                "a causal-model step needs reward mode macca under TCPA".into(),
+            ));
+        };
+        let StepInputs {
+            state,
+            action,
+            target,
+            noise,
+        } = inputs;
+        let m = model
+            .train_step_with(&state, &action, &target, noise)
+            .map_err(|e| match e {
+                macca_causal::CausalError::Diverged(m) => LearnError::Diverged(m),
+                e => e.into(),
+            })?;
+        *mse_sum += m.mse;
+        *mse_count += 1;
+        Ok(model.assign(&state, &action).transpose(0, 1))
     }
 
     /// The causal-model loss sum and count since the last

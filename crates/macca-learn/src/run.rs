@@ -25,7 +25,7 @@ use crate::checkpoint::{
 use crate::config::{RewardMode, Schedule, TrainConfig};
 use crate::data::{Batch, OfflineData};
 use crate::learner::Learner;
-use crate::phases::{timed, Phase};
+use crate::phases::{self, timed, Phase};
 use crate::plumbing::Terms;
 use crate::records::{
     final_and_best, read_config, read_summary, CausalInit, CausalSummary, EvalRow, RunConfig, RunSummary, ACTORS_FILE,
@@ -335,6 +335,36 @@ pub fn train(
     Ok(summary)
 }
 
+/// One update round on batch `b`. Under TCPA the causal-model step (its
+/// random numbers drawn first, here, in the order of a sequential round) runs
+/// beside the part of the update that does not need the rewards, on two of
+/// libtorch's threads where there are two: the numbers do not depend on
+/// which thread runs which, as neither draws nor shares what the other writes.
+pub fn round(learner: &mut Learner, src: &mut RewardSource, b: &Batch) -> Result<Terms, LearnError> {
+    let n = b.obs.size()[0];
+    let Some(inputs) = src.step_inputs(b)? else {
+        let r = timed(Phase::Causal, || src.rewards(b, n))?;
+        return Ok(learner.update(b, &r));
+    };
+    let threads = tch::get_num_threads().max(1) as usize;
+    let own = b.shallow();
+    let (l, s) = (&mut *learner, &mut *src);
+    let start = Instant::now();
+    let ((part, inner_a), (r, inner_b)) = macca_nn::pool::join(
+        threads,
+        move || phases::carried(|| l.before_reward(&own)),
+        move || phases::carried(|| timed(Phase::Causal, || s.step(inputs))),
+    );
+    let wall = start.elapsed().as_secs_f64();
+    phases::add(&inner_a);
+    phases::add(&inner_b);
+    let busy: f64 = inner_a.iter().chain(&inner_b).sum();
+    let mut saved = [0.0; Phase::ALL.len()];
+    saved[Phase::Overlap as usize] = (wall - busy).min(0.0);
+    phases::add(&saved);
+    Ok(learner.after_reward(part, b, &r?))
+}
+
 /// Phase 3: the update rounds from `state.round` to `cfg.rounds`, with an
 /// evaluation every `eval_every` rounds (and after the last), a checkpoint every
 /// `checkpoint_every` rounds, and `metrics.jsonl` appended to.
@@ -368,8 +398,7 @@ impl Rounds<'_> {
             }
             macca_nn::seed_step(cfg.seed, k);
             timed(Phase::Sample, || batch.sample(data));
-            let r = timed(Phase::Causal, || src.rewards(&batch, data.n))?;
-            let terms = learner.update(&batch, &r);
+            let terms = round(learner, src, &batch)?;
             if !(terms.critic.is_finite() && terms.actor.is_finite()) {
                 return Err(LearnError::Diverged(format!(
                     "non-finite loss at round {k} (critic {}, actor {}); the last checkpoint is kept",

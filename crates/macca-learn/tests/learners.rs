@@ -493,6 +493,54 @@ fn the_reported_critic_term_is_the_td_error() {
     }
 }
 
+/// A TCPA round whose causal-model step runs beside the critics' reward-free
+/// part (on a second thread where libtorch has two) computes what the
+/// sequential round computes: the step's random numbers are drawn first, in
+/// the sequential order, and neither half draws or writes what the other reads.
+#[test]
+fn a_round_with_the_causal_step_beside_the_critics_equals_the_sequential_round() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (ds, _) = bandit(2000, 4);
+    let data = offline(&ds);
+    for algo in [Algo::Omar, Algo::Icql, Algo::Maicq] {
+        let mut cfg = TrainConfig::for_task(algo, RewardMode::Macca, None, Tier::Medium);
+        cfg.batch = 128;
+        cfg.causal.batch_size = 128;
+        cfg.causal.hidden = 32;
+        cfg.causal.mask_hidden = 32;
+        // Open masks for 3 steps, then the Gumbel masks' draws.
+        cfg.causal.l1_warmup = 3;
+        let build = || {
+            tch::manual_seed(0);
+            let src = RewardSource::new(&cfg, &data, None, None, &mut macca_causal::NoProgress).unwrap();
+            (src, Learner::new(&cfg, &data), Batch::new(&data, cfg.batch))
+        };
+        let (mut src_a, mut la, mut ba) = build();
+        let (mut src_b, mut lb, mut bb) = build();
+        for k in 0..8 {
+            macca_nn::seed_step(0, k);
+            ba.sample(&data);
+            let r = src_a.rewards(&ba, data.n).unwrap();
+            let ta = la.update(&ba, &r);
+            macca_nn::seed_step(0, k);
+            bb.sample(&data);
+            let tb = macca_learn::run::round(&mut lb, &mut src_b, &bb).unwrap();
+            let close = |x: f64, y: f64| (x - y).abs() <= 1e-6 * x.abs().max(1.0);
+            assert!(
+                close(ta.critic, tb.critic) && close(ta.actor, tb.actor),
+                "{algo:?} round {k}: {ta:?} against {tb:?}"
+            );
+        }
+        let (sa, sb) = (la.state(), lb.state());
+        let ma = src_a.model().expect("macca").state("m");
+        let mb = src_b.model().expect("macca").state("m");
+        for ((name, x), (_, y)) in sa.iter().zip(&sb).chain(ma.iter().zip(&mb)) {
+            let d = max_abs(&x.to_kind(Kind::Double), &y.to_kind(Kind::Double));
+            assert!(d <= 1e-6, "{algo:?}: {name} differs by {d}");
+        }
+    }
+}
+
 /// Without the input BatchNorm every learner (and MACCA's assigned rewards)
 /// finds the best action within 300 rounds.
 #[test]

@@ -123,6 +123,40 @@ pub fn parallel_map<T: Send>(n: usize, threads: usize, f: impl Fn(usize) -> T + 
         .collect()
 }
 
+/// `(a(), b())` with the two run at once on two threads of the team (see the
+/// module docs) when `threads` is at least 2, else one after the other on
+/// this thread. Either may run on either thread: both must be `Send`, and
+/// neither may rely on the calling thread's thread-local state.
+pub fn join<A: Send, B: Send>(threads: usize, a: impl FnOnce() -> A + Send, b: impl FnOnce() -> B + Send) -> (A, B) {
+    enum Either<A, B> {
+        A(A),
+        B(B),
+    }
+    let fa = Mutex::new(Some(a));
+    let fb = Mutex::new(Some(b));
+    let mut out = parallel_map(2, threads, |i| {
+        if i == 0 {
+            let f = fa
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .take()
+                .expect("chunk 0 runs once");
+            Either::A(f())
+        } else {
+            let f = fb
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .take()
+                .expect("chunk 1 runs once");
+            Either::B(f())
+        }
+    });
+    match (out.pop(), out.pop()) {
+        (Some(Either::B(y)), Some(Either::A(x))) => (x, y),
+        _ => unreachable!("parallel_map returns its chunks in order"),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -134,6 +168,33 @@ mod tests {
             assert_eq!(v, (0..37).map(|i| i * i).collect::<Vec<_>>(), "{t} threads");
         }
         assert!(parallel_map(0, 4, |i| i).is_empty());
+    }
+
+    #[test]
+    fn join_runs_both_on_two_threads() {
+        for t in [1, 2] {
+            let (x, y) = join(
+                t,
+                || (std::thread::current().id(), 3),
+                || (std::thread::current().id(), "b"),
+            );
+            assert_eq!((x.1, y.1), (3, "b"), "{t} threads");
+            if t == 1 {
+                assert_eq!(x.0, y.0, "one thread runs both");
+            }
+        }
+        // Both at once: each waits for the other to start (one thread alone would deadlock).
+        let started = [AtomicBool::new(false), AtomicBool::new(false)];
+        let meet = |i: usize| {
+            started[i].store(true, Ordering::SeqCst);
+            let t0 = std::time::Instant::now();
+            while !started[1 - i].load(Ordering::SeqCst) {
+                assert!(t0.elapsed().as_secs() < 20, "the other half never started");
+                std::hint::spin_loop();
+            }
+            i
+        };
+        assert_eq!(join(2, || meet(0), || meet(1)), (0, 1));
     }
 
     #[test]
