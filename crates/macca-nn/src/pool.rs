@@ -132,23 +132,20 @@ pub fn join<A: Send, B: Send>(threads: usize, a: impl FnOnce() -> A + Send, b: i
         A(A),
         B(B),
     }
+    /// The closure in `m`, taken out (each chunk runs once).
+    fn once<F>(m: &Mutex<Option<F>>) -> F {
+        m.lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .take()
+            .expect("each chunk runs once")
+    }
     let fa = Mutex::new(Some(a));
     let fb = Mutex::new(Some(b));
     let mut out = parallel_map(2, threads, |i| {
         if i == 0 {
-            let f = fa
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .take()
-                .expect("chunk 0 runs once");
-            Either::A(f())
+            Either::A(once(&fa)())
         } else {
-            let f = fb
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .take()
-                .expect("chunk 1 runs once");
-            Either::B(f())
+            Either::B(once(&fb)())
         }
     });
     match (out.pop(), out.pop()) {
