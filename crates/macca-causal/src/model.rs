@@ -672,7 +672,7 @@ impl CausalModel {
         let b = self.check_batch(state, action)?;
         self.check_target(b, target)?;
         let noise = self.step_noise(b);
-        self.train_step_with(state, action, target, noise)
+        self.step_checked(b, state, action, target, noise)
     }
 
     /// The random numbers the next training step on a batch of `b` rows draws
@@ -734,6 +734,18 @@ impl CausalModel {
                 show(got)
             )));
         }
+        self.step_checked(b, state, action, target, noise)
+    }
+
+    /// The training step on a batch of `b` rows whose shapes and noise are checked.
+    fn step_checked(
+        &mut self,
+        b: i64,
+        state: &Tensor,
+        action: &Tensor,
+        target: &Tensor,
+        noise: Option<Tensor>,
+    ) -> Result<StepMetrics, CausalError> {
         let x = self.inputs(state, action);
         let logits = self.mask_logits(&x);
         let soft = match (&logits, &self.allowed) {
