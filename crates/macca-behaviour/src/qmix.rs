@@ -68,7 +68,19 @@ pub struct QmixConfig {
     pub checkpoint_every: usize,
     /// Greedy episodes measuring each snapshot when the tiers are chosen.
     pub tier_episodes: usize,
+    /// Greedy episodes of a first pass over every snapshot when the tiers are
+    /// chosen (0: none; every snapshot plays `tier_episodes`). With a first
+    /// pass, only each tier's `tier_finalists` best candidates play the full
+    /// `tier_episodes` (long runs have hundreds of snapshots).
+    #[serde(default)]
+    pub tier_screen: usize,
+    #[serde(default = "default_finalists")]
+    pub tier_finalists: usize,
     pub seed: u64,
+}
+
+fn default_finalists() -> usize {
+    5
 }
 
 impl Default for QmixConfig {
@@ -93,12 +105,28 @@ impl Default for QmixConfig {
             eval_episodes: 32,
             checkpoint_every: 100_000,
             tier_episodes: 1000,
+            tier_screen: 0,
+            tier_finalists: default_finalists(),
             seed: 0,
         }
     }
 }
 
 impl QmixConfig {
+    /// PyMARL2's settings for `map`: the defaults, but on 6h_vs_8z ε falls over
+    /// 500k steps and λ is 0.3 (its QMIX config's comments for that map).
+    pub fn for_map(map: SmacMap) -> QmixConfig {
+        let d = QmixConfig::default();
+        match map {
+            SmacMap::H6v8z => QmixConfig {
+                eps_anneal: 500_000,
+                td_lambda: 0.3,
+                ..d
+            },
+            _ => d,
+        }
+    }
+
     /// Every field that must be positive is.
     pub fn check(&self) -> Result<(), BehaviourError> {
         let positive = [
@@ -113,6 +141,7 @@ impl QmixConfig {
             ("eval_episodes", self.eval_episodes),
             ("checkpoint_every", self.checkpoint_every),
             ("tier_episodes", self.tier_episodes),
+            ("tier_finalists", self.tier_finalists),
         ];
         for (name, v) in positive {
             if v == 0 {
@@ -744,6 +773,7 @@ impl Qmix {
     /// Resumes the run checkpointed in `dir`, which must have been started with
     /// `cfg` on `map` (a different configuration is an error naming the field).
     pub fn resume(dir: &Path, map: SmacMap, cfg: &QmixConfig) -> Result<Qmix, BehaviourError> {
+        cfg.check()?;
         let ck = dir.join(CHECKPOINT);
         let p = ck.join("state.json");
         let text = std::fs::read_to_string(&p).map_err(|e| io_err(&p, e))?;
@@ -757,14 +787,20 @@ impl Qmix {
                 map.id()
             )));
         }
+        // How long to train and how to measure the snapshots afterwards may
+        // change; every setting of the training itself may not.
+        const FREE: [&str; 4] = ["steps", "tier_episodes", "tier_screen", "tier_finalists"];
         let mut want = cfg.clone();
         want.steps = rec.config.steps;
+        want.tier_episodes = rec.config.tier_episodes;
+        want.tier_screen = rec.config.tier_screen;
+        want.tier_finalists = rec.config.tier_finalists;
         if want != rec.config {
             let (a, b) = (serde_json::to_value(&rec.config).ok(), serde_json::to_value(cfg).ok());
             let field = match (a, b) {
                 (Some(serde_json::Value::Object(a)), Some(serde_json::Value::Object(b))) => a
                     .iter()
-                    .find(|(k, v)| k.as_str() != "steps" && b.get(k.as_str()) != Some(v))
+                    .find(|(k, v)| !FREE.contains(&k.as_str()) && b.get(k.as_str()) != Some(v))
                     .map(|(k, v)| format!("{k}: the checkpoint has {v}, the run asks for {}", b[k.as_str()]))
                     .unwrap_or_default(),
                 _ => String::new(),
@@ -776,6 +812,9 @@ impl Qmix {
         }
         let mut q = Qmix::new(map, &rec.config)?;
         q.cfg.steps = cfg.steps;
+        q.cfg.tier_episodes = cfg.tier_episodes;
+        q.cfg.tier_screen = cfg.tier_screen;
+        q.cfg.tier_finalists = cfg.tier_finalists;
         let p = ck.join("nets.safetensors");
         let tensors =
             Tensor::read_safetensors(&p).map_err(|e| BehaviourError::BadInput(format!("{}: {e}", p.display())))?;

@@ -1,7 +1,9 @@
 //! The SMAC maps' behaviour policies and tiers, the CFCQL way: an online QMIX
 //! run ([`crate::qmix`]) keeps a snapshot of its agent network at every
 //! evaluation point; once it ends, every snapshot plays `tier_episodes` greedy
-//! battles, and
+//! battles (or, for long runs, a first pass of `tier_screen` battles and then
+//! the full count for each tier's `tier_finalists` best candidates; see
+//! [`pick_tiers`]), and
 //! - Expert is the snapshot with the best win rate (then the best mean return,
 //!   then the first);
 //! - Medium is the snapshot whose win rate is nearest half of Expert's (the
@@ -45,7 +47,8 @@ pub struct SmacRecord {
     pub threads: usize,
     pub config: QmixConfig,
     pub curve: Vec<QmixPoint>,
-    /// Every snapshot over `tier_episodes` greedy battles.
+    /// Every snapshot over `tier_episodes` greedy battles (with a first pass,
+    /// the finalists; the rest over `tier_screen`).
     pub snapshots: Vec<Measured>,
     pub random: Greedy,
     pub medium: Measured,
@@ -116,52 +119,105 @@ fn load_agent(map: SmacMap, cfg: &QmixConfig, path: &Path) -> Result<RnnAgent, B
         .map_err(|e| BehaviourError::BadInput(format!("{}: cannot load the agent network: {e}", path.display())))
 }
 
-/// Measures every snapshot of the finished run `q` (in `dir`) and picks the tiers.
+/// Where the tiers fall among a run's snapshots.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Picked {
+    /// Every snapshot's measurement: `tier_episodes` battles for the
+    /// finalists (all of them without a first pass), `tier_screen` for the rest.
+    pub snapshots: Vec<Greedy>,
+    pub expert: usize,
+    pub medium: usize,
+    /// Half of Expert's win rate.
+    pub medium_target: f64,
+}
+
+/// Chooses Expert and Medium among `n` snapshots (in training order), where
+/// `measure(k, e)` plays `e` greedy battles of snapshot `k`.
+/// - Expert: the best win rate, then the best mean return, then the first;
+///   Medium: the win rate nearest half of Expert's, then the first; both after
+///   the initial network (when there is more than one snapshot), Medium no
+///   later than Expert.
+/// - With a first pass (`0 < tier_screen < tier_episodes`) every snapshot
+///   plays `tier_screen` battles; the `tier_finalists` best for Expert by that
+///   measure play `tier_episodes` and Expert is the best of them; then so do
+///   the `tier_finalists` nearest Medium's target, and Medium is the nearest of them.
+pub fn pick_tiers(
+    n: usize,
+    cfg: &QmixConfig,
+    mut measure: impl FnMut(usize, usize) -> Result<Greedy, BehaviourError>,
+) -> Result<Picked, BehaviourError> {
+    if n == 0 {
+        return Err(BehaviourError::BadInput("the run has no evaluation points".into()));
+    }
+    let full = cfg.tier_episodes;
+    let screen = (cfg.tier_screen > 0 && cfg.tier_screen < full).then_some(cfg.tier_screen);
+    let mut g = (0..n)
+        .map(|k| measure(k, screen.unwrap_or(full)))
+        .collect::<Result<Vec<_>, _>>()?;
+    // Ranks `ks` by `order` (ties: the earlier snapshot first); with a first
+    // pass, the finalists play the full count and only they are ranked.
+    let mut rank = |g: &mut Vec<Greedy>,
+                    ks: std::ops::Range<usize>,
+                    order: &dyn Fn(&Greedy, &Greedy) -> std::cmp::Ordering|
+     -> Result<usize, BehaviourError> {
+        let mut ks: Vec<usize> = ks.collect();
+        ks.sort_by(|&a, &b| order(&g[a], &g[b]).then(a.cmp(&b)));
+        if screen.is_some() {
+            ks.truncate(cfg.tier_finalists);
+            for &k in &ks {
+                if g[k].episodes != full {
+                    g[k] = measure(k, full)?;
+                }
+            }
+            ks.sort_by(|&a, &b| order(&g[a], &g[b]).then(a.cmp(&b)));
+        }
+        Ok(ks[0])
+    };
+    let first = 1.min(n - 1);
+    let expert = rank(&mut g, first..n, &|a, b| {
+        b.win_rate
+            .total_cmp(&a.win_rate)
+            .then(b.mean_return.total_cmp(&a.mean_return))
+    })?;
+    let target = g[expert].win_rate / 2.0;
+    let medium = rank(&mut g, first..expert + 1, &|a, b| {
+        (a.win_rate - target).abs().total_cmp(&(b.win_rate - target).abs())
+    })?;
+    Ok(Picked {
+        snapshots: g,
+        expert,
+        medium,
+        medium_target: target,
+    })
+}
+
+/// Measures the snapshots of the finished run `q` (in `dir`) and picks the tiers.
 fn choose_tiers(q: &Qmix, threads: usize, dir: &Path) -> Result<SmacBehaviour, BehaviourError> {
     let (map, cfg) = (q.map, &q.cfg);
     let seed = cfg.seed ^ TIER_SALT;
-    let mut snaps = Vec::with_capacity(q.curve.len());
-    let mut agents = Vec::with_capacity(q.curve.len());
-    for p in &q.curve {
-        let agent = load_agent(map, cfg, &snapshot_path(dir, p.steps))?;
-        let greedy = evaluate(map, &agent, cfg.tier_episodes, seed, threads)?;
-        snaps.push(Measured { steps: p.steps, greedy });
-        agents.push(Some(agent));
-    }
+    let agent_at = |k: usize| load_agent(map, cfg, &snapshot_path(dir, q.curve[k].steps));
+    let picked = pick_tiers(q.curve.len(), cfg, |k, episodes| {
+        evaluate(map, &agent_at(k)?, episodes, seed, threads)
+    })?;
     let random = run_rounds(map, seed, cfg.tier_episodes, &mut RandomPolicy, &pool(threads)?);
-    // Expert and Medium are training checkpoints: after the initial network
-    // (so that Medium's replay buffer holds something), Medium no later than Expert.
-    let first = 1.min(snaps.len().saturating_sub(1));
-    let e = (first..snaps.len())
-        .max_by(|&a, &b| {
-            let key = |k: usize| (snaps[k].greedy.win_rate, snaps[k].greedy.mean_return);
-            let (x, y) = (key(a), key(b));
-            x.0.total_cmp(&y.0).then(x.1.total_cmp(&y.1)).then(b.cmp(&a))
-        })
-        .ok_or_else(|| BehaviourError::BadInput("the run has no evaluation points".into()))?;
-    let target = snaps[e].greedy.win_rate / 2.0;
-    let m = (first..=e)
-        .min_by(|&a, &b| {
-            let d = |k: usize| (snaps[k].greedy.win_rate - target).abs();
-            d(a).total_cmp(&d(b)).then(a.cmp(&b))
-        })
-        .expect("at least the expert");
+    let snaps: Vec<Measured> = q
+        .curve
+        .iter()
+        .zip(&picked.snapshots)
+        .map(|(p, &greedy)| Measured { steps: p.steps, greedy })
+        .collect();
     Ok(SmacBehaviour {
-        medium: agents[m]
-            .take()
-            .map_or_else(|| load_agent(map, cfg, &snapshot_path(dir, snaps[m].steps)), Ok)?,
-        expert: agents[e]
-            .take()
-            .map_or_else(|| load_agent(map, cfg, &snapshot_path(dir, snaps[e].steps)), Ok)?,
+        medium: agent_at(picked.medium)?,
+        expert: agent_at(picked.expert)?,
         record: SmacRecord {
             env: map.id(),
             threads,
             config: cfg.clone(),
             curve: q.curve.clone(),
             random: Greedy::of(&random),
-            medium: snaps[m].clone(),
-            expert: snaps[e].clone(),
-            medium_target: target,
+            medium: snaps[picked.medium].clone(),
+            expert: snaps[picked.expert].clone(),
+            medium_target: picked.medium_target,
             snapshots: snaps,
             train_seconds: q.counters.seconds,
             macca_version: env!("CARGO_PKG_VERSION").to_string(),
@@ -281,5 +337,98 @@ impl SmacBehaviour {
                 "--tier: {other} is not a behaviour tier"
             ))),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn g(episodes: usize, win_rate: f64, mean_return: f64) -> Greedy {
+        Greedy {
+            episodes,
+            win_rate,
+            mean_return,
+            mean_length: 0.0,
+        }
+    }
+
+    fn cfg(screen: usize, finalists: usize) -> QmixConfig {
+        QmixConfig {
+            tier_episodes: 1000,
+            tier_screen: screen,
+            tier_finalists: finalists,
+            ..QmixConfig::default()
+        }
+    }
+
+    /// Plays from two tables (the first pass's and the full count's), logging each call.
+    fn table<'a>(
+        screen: &'a [f64],
+        full: &'a [f64],
+        calls: &'a mut Vec<(usize, usize)>,
+    ) -> impl FnMut(usize, usize) -> Result<Greedy, BehaviourError> + 'a {
+        move |k, e| {
+            calls.push((k, e));
+            let w = if e == 1000 { full[k] } else { screen[k] };
+            Ok(g(e, w, 10.0 * w))
+        }
+    }
+
+    #[test]
+    fn without_a_first_pass_every_snapshot_plays_the_full_count() {
+        let full = [0.9, 0.1, 0.5, 0.8, 0.8, 0.3];
+        let mut calls = Vec::new();
+        let p = pick_tiers(full.len(), &cfg(0, 2), table(&full, &full, &mut calls)).unwrap();
+        // The initial network is left out of Expert; of the equal 0.8s, the first.
+        assert_eq!((p.expert, p.medium, p.medium_target), (3, 2, 0.4));
+        assert_eq!(calls, (0..6).map(|k| (k, 1000)).collect::<Vec<_>>());
+        // A first pass as long as the full count is no first pass.
+        let mut again = Vec::new();
+        let q = pick_tiers(full.len(), &cfg(1000, 2), table(&full, &full, &mut again)).unwrap();
+        assert_eq!((q, again), (p, calls));
+    }
+
+    #[test]
+    fn with_a_first_pass_only_the_finalists_play_the_full_count() {
+        // Snapshot 5 looks best in the first pass but is not; 4 is Expert.
+        let screen = [0.0, 0.2, 0.45, 0.68, 0.85, 0.9, 0.6];
+        let full = [0.0, 0.25, 0.4, 0.65, 0.9, 0.8, 0.7];
+        let mut calls = Vec::new();
+        let p = pick_tiers(screen.len(), &cfg(100, 2), table(&screen, &full, &mut calls)).unwrap();
+        assert_eq!(p.expert, 4);
+        assert_eq!(p.medium_target, 0.45);
+        // Medium's finalists by the first pass, no later than Expert: 2 (0.45) and 3 (0.68);
+        // at the full count 2 (0.4) is nearer 0.45 than 3 (0.65).
+        assert_eq!(p.medium, 2);
+        let fulls: Vec<usize> = calls.iter().filter(|c| c.1 == 1000).map(|c| c.0).collect();
+        assert_eq!(fulls, vec![5, 4, 2, 3]);
+        assert_eq!(calls.len(), screen.len() + 4);
+        // The record holds the full count for the finalists, the first pass for the rest.
+        let counts: Vec<usize> = p.snapshots.iter().map(|x| x.episodes).collect();
+        assert_eq!(counts, vec![100, 100, 1000, 1000, 1000, 1000, 100]);
+        assert_eq!(p.snapshots[4].win_rate, 0.9);
+        assert_eq!(p.snapshots[6].win_rate, 0.6);
+    }
+
+    #[test]
+    fn a_finalist_already_measured_is_not_played_again_and_a_failure_is_passed_on() {
+        // Expert's finalists (2, 1) include Medium's nearest (1).
+        let screen = [0.0, 0.5, 0.9];
+        let full = [0.0, 0.45, 0.9];
+        let mut calls = Vec::new();
+        let p = pick_tiers(3, &cfg(50, 2), table(&screen, &full, &mut calls)).unwrap();
+        assert_eq!((p.expert, p.medium), (2, 1));
+        assert_eq!(calls, vec![(0, 50), (1, 50), (2, 50), (2, 1000), (1, 1000)]);
+        let e = pick_tiers(3, &cfg(50, 2), |k, _| {
+            if k == 1 {
+                Err(BehaviourError::BadInput("snapshot 1: cannot load".into()))
+            } else {
+                Ok(g(50, 0.0, 0.0))
+            }
+        })
+        .unwrap_err();
+        assert!(e.to_string().contains("snapshot 1: cannot load"), "{e}");
+        assert!(pick_tiers(0, &cfg(0, 2), |_, _| unreachable!()).is_err());
     }
 }

@@ -153,6 +153,51 @@ fn resumed_run_ends_where_an_uninterrupted_one_does_and_medium_replay_reproduces
     }
 }
 
+/// A run may be resumed with other tier settings (they measure snapshots and
+/// leave the training alone): with a first pass, only the finalists play the
+/// full count. A zero count of finalists is refused by name.
+#[test]
+fn tier_settings_may_change_at_resume_and_a_first_pass_measures_finalists_in_full() {
+    let _one = ONE.lock().unwrap_or_else(|e| e.into_inner());
+    let d = tmpdir("screened");
+    let m = map("smac:3m");
+    assert!(train_smac(m, &tiny(), 1, &d, &mut StopAfter(6)).unwrap().is_none());
+    let bad = QmixConfig {
+        tier_finalists: 0,
+        ..tiny()
+    };
+    let e = train_smac(m, &bad, 1, &d, &mut Silent)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("tier_finalists: expected at least 1, got 0"), "{e}");
+    let screened = QmixConfig {
+        tier_screen: 3,
+        tier_finalists: 1,
+        ..tiny()
+    };
+    let b = train_smac(m, &screened, 1, &d, &mut Silent).unwrap().expect("finished");
+    let r = &b.record;
+    assert_eq!((r.config.tier_screen, r.config.tier_finalists), (3, 1));
+    assert_eq!(r.snapshots.len(), r.curve.len());
+    assert_eq!(r.expert.greedy.episodes, 8);
+    assert_eq!(r.medium.greedy.episodes, 8);
+    let full = r.snapshots.iter().filter(|s| s.greedy.episodes == 8).count();
+    assert!((1..=2).contains(&full), "{:?}", r.snapshots);
+    assert!(r.snapshots.iter().all(|s| [3, 8].contains(&s.greedy.episodes)));
+    let _ = std::fs::remove_dir_all(d);
+}
+
+/// The per-map recipe: PyMARL2's slower ε and shorter λ on 6h_vs_8z only.
+#[test]
+fn six_hydralisks_anneal_longer_with_a_shorter_lambda() {
+    let h = QmixConfig::for_map(map("smac:6h_vs_8z"));
+    assert_eq!((h.eps_anneal, h.td_lambda), (500_000, 0.3));
+    for id in ["smac:3m", "smac:2s3z", "smac:5m_vs_6m", "smac:MMM2"] {
+        assert_eq!(QmixConfig::for_map(map(id)), QmixConfig::default(), "{id}");
+    }
+}
+
 /// Every shipped SMAC policy directory: over 200 battles of a fresh seed, the
 /// Expert tier wins more often than Medium and Medium more than Random, and
 /// Expert is within 0.1 of the win rate its record measured.

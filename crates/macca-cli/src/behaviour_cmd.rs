@@ -89,7 +89,7 @@ fn train_smac(env: &str, seed: u64, out: &Path, options: &config::Options) -> Re
     options.set_threads()?;
     let cfg = options.resolve(macca_behaviour::qmix::QmixConfig {
         seed,
-        ..Default::default()
+        ..macca_behaviour::qmix::QmixConfig::for_map(map)
     })?;
     let pb = bar(cfg.steps as u64, "steps");
     let mut progress = TrainBar { pb, quiet: false };
