@@ -37,6 +37,9 @@ pub enum BehaviourError {
     /// An error inside libtorch.
     #[error("{0}")]
     Internal(String),
+    /// A job stopped at a checkpoint as asked; the message says how to resume.
+    #[error("{0}")]
+    Interrupted(String),
     #[error(transparent)]
     Env(#[from] macca_envs::EnvError),
     #[error(transparent)]
@@ -49,6 +52,7 @@ impl BehaviourError {
             BehaviourError::BadInput(_) => ErrorKind::BadInput,
             BehaviourError::Diverged(_) => ErrorKind::Diverged,
             BehaviourError::Internal(_) => ErrorKind::Internal,
+            BehaviourError::Interrupted(_) => ErrorKind::Stopped,
             BehaviourError::Env(e) => e.kind(),
             BehaviourError::Data(e) => e.kind(),
         }

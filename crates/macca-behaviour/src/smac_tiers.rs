@@ -270,6 +270,68 @@ impl SmacBehaviour {
         })
     }
 
+    /// Medium-Replay: the training buffer when the run reached Medium, by
+    /// re-running the training that far on the record's thread count. With
+    /// `work`, the re-run checkpoints there as the training did (a long re-run
+    /// can be interrupted, then resumed by calling again with the same `work`).
+    pub fn medium_replay(
+        &self,
+        map: SmacMap,
+        work: Option<&Path>,
+        progress: &mut dyn QmixProgress,
+    ) -> Result<Dataset, BehaviourError> {
+        let r = &self.record;
+        macca_nn::set_threads(r.threads);
+        let mut q = match work {
+            Some(w) if w.join(CHECKPOINT).join("state.json").is_file() => Qmix::resume(w, map, &r.config)?,
+            Some(w) if macca_data::store::holds_something(w) => {
+                return Err(BehaviourError::BadInput(format!(
+                    "{}: exists and holds no QMIX checkpoint (expected a new or empty directory for the \
+                     Medium-Replay re-run, or one to resume)",
+                    w.display()
+                )))
+            }
+            _ => Qmix::new(map, &r.config)?,
+        };
+        if !q.train(r.medium.steps, r.threads, work, progress)? {
+            return Err(BehaviourError::Interrupted(match work {
+                Some(w) => format!(
+                    "interrupted at {} of {} steps; the re-run's checkpoint is in {}: resume with the same command",
+                    q.counters.steps,
+                    r.medium.steps,
+                    w.display()
+                ),
+                None => format!("interrupted at {} of {} steps", q.counters.steps, r.medium.steps),
+            }));
+        }
+        let same = q
+            .agent
+            .vs
+            .variables()
+            .iter()
+            .all(|(k, v)| self.medium.vs.variables().get(k).is_some_and(|m| v.equal(m)));
+        let eps: Vec<_> = q.buffer.into_iter().collect();
+        if eps.is_empty() {
+            return Err(BehaviourError::BadInput(format!(
+                "--tier medium-replay: the Medium snapshot of {} is the initial network (0 steps), whose \
+                 training buffer is empty",
+                map.id()
+            )));
+        }
+        let desc = format!(
+            "the QMIX training buffer (the last {} episodes) when the run reached Medium at {} steps{}",
+            eps.len(),
+            r.medium.steps,
+            if same {
+                " (the re-run reproduced the Medium snapshot exactly)"
+            } else {
+                " (re-run on another machine or thread count: its network differs from the shipped Medium \
+                 snapshot)"
+            }
+        );
+        Ok(episodes_dataset(map, Tier::MediumReplay, r.config.seed, &desc, &eps)?)
+    }
+
     /// `episodes` episodes of `tier` (Medium-Replay: the training buffer at
     /// Medium, whatever `episodes` says), collected on `threads` threads.
     pub fn collect(
@@ -302,37 +364,7 @@ impl SmacBehaviour {
             Tier::Random => Ok(collect_random(map, episodes, seed, threads)?),
             Tier::Expert => greedy("Expert", &r.expert, &self.expert),
             Tier::Medium => greedy("Medium", &r.medium, &self.medium),
-            Tier::MediumReplay => {
-                macca_nn::set_threads(r.threads);
-                let mut q = Qmix::new(map, &r.config)?;
-                q.train(r.medium.steps, r.threads, None, progress)?;
-                let same = q
-                    .agent
-                    .vs
-                    .variables()
-                    .iter()
-                    .all(|(k, v)| self.medium.vs.variables().get(k).is_some_and(|m| v.equal(m)));
-                let eps: Vec<_> = q.buffer.into_iter().collect();
-                if eps.is_empty() {
-                    return Err(BehaviourError::BadInput(format!(
-                        "--tier medium-replay: the Medium snapshot of {} is the initial network (0 steps), whose \
-                         training buffer is empty",
-                        map.id()
-                    )));
-                }
-                let desc = format!(
-                    "the QMIX training buffer (the last {} episodes) when the run reached Medium at {} steps{}",
-                    eps.len(),
-                    r.medium.steps,
-                    if same {
-                        " (the re-run reproduced the Medium snapshot exactly)"
-                    } else {
-                        " (re-run on another machine or thread count: its network differs from the shipped Medium \
-                         snapshot)"
-                    }
-                );
-                Ok(episodes_dataset(map, tier, r.config.seed, &desc, &eps)?)
-            }
+            Tier::MediumReplay => self.medium_replay(map, None, progress),
             other => Err(BehaviourError::BadInput(format!(
                 "--tier: {other} is not a behaviour tier"
             ))),

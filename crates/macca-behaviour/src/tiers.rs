@@ -421,8 +421,10 @@ fn behaviour_tier(tier: &str) -> Result<Tier, BehaviourError> {
 }
 
 /// The SMAC maps' tiers (`env` is `smac:MAP`): `episodes` whole episodes
-/// (Medium-Replay: the training buffer at Medium), with the QMIX policies in
-/// `policies` (default: the shipped ones; Random needs none).
+/// (Medium-Replay: the training buffer at Medium, its re-run checkpointed in
+/// `work` where given), with the QMIX policies in `policies` (default: the
+/// shipped ones; Random needs none).
+#[allow(clippy::too_many_arguments)]
 pub fn collect_smac(
     env: &str,
     tier: &str,
@@ -430,6 +432,7 @@ pub fn collect_smac(
     seed: u64,
     threads: usize,
     policies: Option<&Path>,
+    work: Option<&Path>,
     progress: &mut dyn crate::qmix::QmixProgress,
 ) -> Result<Dataset, BehaviourError> {
     let map = macca_envs::smac::SmacMap::parse(env)?;
@@ -440,6 +443,9 @@ pub fn collect_smac(
     }
     let dir = policies.map_or_else(|| crate::smac_tiers::shipped(map), Path::to_path_buf);
     let b = crate::smac_tiers::SmacBehaviour::load(&dir, map)?;
+    if tier == Tier::MediumReplay {
+        return b.medium_replay(map, work, progress);
+    }
     b.collect(map, tier, episodes, seed, threads.max(1), progress)
 }
 

@@ -7,6 +7,7 @@ use std::sync::Mutex;
 
 use macca_behaviour::qmix::{Qmix, QmixConfig, QmixPoint, QmixProgress, Silent};
 use macca_behaviour::smac_tiers::{train_smac, SmacBehaviour};
+use macca_behaviour::BehaviourError;
 use macca_data::Tier;
 use macca_envs::smac::SmacMap;
 
@@ -132,6 +133,25 @@ fn resumed_run_ends_where_an_uninterrupted_one_does_and_medium_replay_reproduces
     );
     assert!(ds.card.episodes <= tiny().buffer && ds.card.episodes > 0);
     ds.validate().unwrap();
+    // A re-run that checkpoints: stopped, then resumed to the same data; a
+    // directory that is not a re-run is refused.
+    let w = tmpdir("rerun");
+    let e = loaded
+        .medium_replay(m, Some(&w), &mut StopAfter(2))
+        .expect_err("stopped");
+    assert!(
+        matches!(e, BehaviourError::Interrupted(_)) && e.to_string().contains("resume with the same command"),
+        "{e}"
+    );
+    let again = loaded.medium_replay(m, Some(&w), &mut Silent).unwrap();
+    assert_eq!(again.card.behaviour_policy, ds.card.behaviour_policy);
+    assert_eq!((&again.actions, &again.team_reward), (&ds.actions, &ds.team_reward));
+    let e = loaded
+        .medium_replay(m, Some(&w.join("checkpoint")), &mut Silent)
+        .expect_err("refused")
+        .to_string();
+    assert!(e.contains("holds no QMIX checkpoint"), "{e}");
+    let _ = std::fs::remove_dir_all(&w);
     // Greedy Expert episodes: the same data on 1 and 2 threads.
     let e1 = loaded.collect(m, Tier::Expert, 12, 5, 1, &mut Silent).unwrap();
     let e2 = loaded.collect(m, Tier::Expert, 12, 5, 2, &mut Silent).unwrap();

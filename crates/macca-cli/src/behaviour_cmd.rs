@@ -244,6 +244,13 @@ pub fn collect(a: CollectArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// Where a SMAC Medium-Replay re-run for `out` checkpoints: `OUT.rerun` beside it.
+fn rerun_dir(out: &Path) -> PathBuf {
+    let mut name = out.file_name().unwrap_or_default().to_os_string();
+    name.push(".rerun");
+    out.with_file_name(name)
+}
+
 /// `macca collect --env smac:MAP`: whole episodes of a SMAC map.
 fn collect_smac(a: &CollectArgs) -> Result<ExitCode> {
     if a.accept_drift {
@@ -262,6 +269,12 @@ fn collect_smac(a: &CollectArgs) -> Result<ExitCode> {
         "collecting"
     });
     let mut progress = TrainBar { pb, quiet: true };
+    // Medium-Replay re-runs the training (hours on the large maps): it
+    // checkpoints beside the output, and Ctrl-C or TERM stops it there.
+    let work = (a.tier == "medium-replay").then(|| rerun_dir(&a.out));
+    if work.is_some() {
+        crate::learn_cmd::stop_on_signals(&[crate::learn_cmd::SIGINT, crate::learn_cmd::SIGTERM]);
+    }
     let ds = macca_behaviour::tiers::collect_smac(
         &a.env,
         &a.tier,
@@ -269,12 +282,18 @@ fn collect_smac(a: &CollectArgs) -> Result<ExitCode> {
         a.seed,
         a.threads,
         a.policies.as_deref(),
+        work.as_deref(),
         &mut progress,
     );
     progress.pb.finish_and_clear();
     let ds = ds?;
     let secs = start.elapsed().as_secs_f64();
     ds.save(&a.out, a.overwrite)?;
+    if let Some(w) = &work {
+        std::fs::remove_dir_all(w)
+            .or_else(|e| if w.exists() { Err(e) } else { Ok(()) })
+            .map_err(|e| anyhow::anyhow!("{}: cannot remove the finished re-run: {e}", w.display()))?;
+    }
     let c = &ds.card;
     say!(
         "collected {} {}: {} episodes, {} transitions, win rate {:.3}, team return {:.2} ± {:.2} in {:.1} s ({:.0} \

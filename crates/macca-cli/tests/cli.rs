@@ -1668,6 +1668,8 @@ fn smac_behaviour_trains_resumes_and_collects_every_tier() {
         assert!(policy.contains("QMIX"), "{tier}: {policy}");
         if tier == "medium-replay" {
             assert!(policy.contains("reproduced the Medium snapshot exactly"), "{policy}");
+            // The re-run's checkpoints are gone once the dataset is written.
+            assert!(!dir.join("3m-medium-replay.rerun").exists());
         } else {
             assert_eq!(card["episodes"], 10, "{tier}");
         }

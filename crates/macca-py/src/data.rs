@@ -275,6 +275,7 @@ pub fn collect<'py>(
                 seed,
                 threads,
                 policies.as_deref(),
+                None,
                 &mut macca_behaviour::qmix::Silent,
             );
         }
