@@ -366,6 +366,30 @@ struct CheckpointRecord {
     buffer_episodes: usize,
 }
 
+/// Reads (and checks the map of) the record of the checkpoint in `dir`.
+fn read_record(dir: &Path, map: SmacMap) -> Result<(CheckpointRecord, PathBuf), BehaviourError> {
+    let p = dir.join(CHECKPOINT).join("state.json");
+    let text = std::fs::read_to_string(&p).map_err(|e| io_err(&p, e))?;
+    let rec: CheckpointRecord = serde_json::from_str(&text)
+        .map_err(|e| BehaviourError::BadInput(format!("{}: invalid checkpoint record: {e}", p.display())))?;
+    if rec.map != map.id() {
+        return Err(BehaviourError::BadInput(format!(
+            "{}: map: the checkpoint is of {}, expected {}",
+            p.display(),
+            rec.map,
+            map.id()
+        )));
+    }
+    Ok((rec, p))
+}
+
+/// The settings and the curve so far of the run checkpointed in `dir` (its
+/// record only, not the buffer: a run in training can be looked at).
+pub fn checkpoint_curve(dir: &Path, map: SmacMap) -> Result<(QmixConfig, Vec<QmixPoint>), BehaviourError> {
+    let (rec, _) = read_record(dir, map)?;
+    Ok((rec.config, rec.curve))
+}
+
 /// Notified as a run goes.
 pub trait QmixProgress {
     fn steps(&mut self, done: usize, total: usize);
@@ -775,18 +799,7 @@ impl Qmix {
     pub fn resume(dir: &Path, map: SmacMap, cfg: &QmixConfig) -> Result<Qmix, BehaviourError> {
         cfg.check()?;
         let ck = dir.join(CHECKPOINT);
-        let p = ck.join("state.json");
-        let text = std::fs::read_to_string(&p).map_err(|e| io_err(&p, e))?;
-        let rec: CheckpointRecord = serde_json::from_str(&text)
-            .map_err(|e| BehaviourError::BadInput(format!("{}: invalid checkpoint record: {e}", p.display())))?;
-        if rec.map != map.id() {
-            return Err(BehaviourError::BadInput(format!(
-                "{}: map: the checkpoint is of {}, expected {}",
-                p.display(),
-                rec.map,
-                map.id()
-            )));
-        }
+        let (rec, p) = read_record(dir, map)?;
         // How long to train and how to measure the snapshots afterwards may
         // change; every setting of the training itself may not.
         const FREE: [&str; 4] = ["steps", "tier_episodes", "tier_screen", "tier_finalists"];

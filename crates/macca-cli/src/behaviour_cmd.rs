@@ -15,9 +15,11 @@ use crate::{bad_input, config};
 
 #[derive(Subcommand)]
 pub enum BehaviourCommand {
-    /// Draws a SMAC policy directory's learning curve (greedy win rate against steps) as a PNG.
+    /// Draws a SMAC policy directory's learning curve (greedy win rate and mean team return
+    /// against steps) as a PNG.
     Plot {
-        /// The policy directory (behaviour.json).
+        /// The policy directory (behaviour.json), or a QMIX run still in
+        /// training (its checkpoint's curve so far).
         policies: PathBuf,
         #[arg(long)]
         env: String,
@@ -44,9 +46,22 @@ pub fn run(cmd: BehaviourCommand) -> Result<ExitCode> {
     match cmd {
         BehaviourCommand::Plot { policies, env, out } => {
             let map = macca_envs::smac::SmacMap::parse(&env)?;
-            let b = macca_behaviour::smac_tiers::SmacBehaviour::load(&policies, map)?;
-            plot_smac(&b.record, &out)?;
-            say!("learning curve of {} written to {}", b.record.env, out.display());
+            // A finished run (or shipped policies), else a run still in training.
+            let record = policies.join(macca_behaviour::smac_tiers::RECORD_FILE);
+            let (cfg, curve, state) = if record.is_file() || !policies.join("checkpoint").is_dir() {
+                let b = macca_behaviour::smac_tiers::SmacBehaviour::load(&policies, map)?;
+                (b.record.config, b.record.curve, "")
+            } else {
+                let (cfg, curve) = macca_behaviour::qmix::checkpoint_curve(&policies, map)?;
+                (cfg, curve, " (in training)")
+            };
+            plot_smac(&map.id(), &cfg, &curve, state, &out)?;
+            say!(
+                "learning curve of {}{state} ({} points) written to {}",
+                map.id(),
+                curve.len(),
+                out.display()
+            );
             Ok(ExitCode::SUCCESS)
         }
         BehaviourCommand::Train {
@@ -102,7 +117,7 @@ fn train_smac(env: &str, seed: u64, out: &Path, options: &config::Options) -> Re
         return Ok(ExitCode::from(130));
     };
     let r = &b.record;
-    plot_smac(r, &out.join("curve.png"))?;
+    plot_smac(&r.env, &r.config, &r.curve, "", &out.join("curve.png"))?;
     say!(
         "behaviour {}: greedy win rate over {} battles: random {:.3}, medium {:.3} (at {} steps, target {:.3}), expert          {:.3} (at {} steps); {:.0} s of training; written to {}",
         r.env,
@@ -119,14 +134,33 @@ fn train_smac(env: &str, seed: u64, out: &Path, options: &config::Options) -> Re
     Ok(ExitCode::SUCCESS)
 }
 
-/// The greedy win rate of a QMIX run's evaluations against its steps.
-fn plot_smac(r: &macca_behaviour::smac_tiers::SmacRecord, out: &Path) -> Result<()> {
-    let pts: Vec<(f64, f64)> = r.curve.iter().map(|p| (p.steps as f64, p.win_rate)).collect();
-    let title = format!(
-        "QMIX on {} (seed {}, {} greedy battles per point)",
-        r.env, r.config.seed, r.config.eval_episodes
+/// A QMIX run's greedy evaluations against its steps: win rate and mean team
+/// return side by side (a hard map's return rises long before its first win).
+fn plot_smac(
+    env: &str,
+    cfg: &macca_behaviour::qmix::QmixConfig,
+    curve: &[macca_behaviour::qmix::QmixPoint],
+    state: &str,
+    out: &Path,
+) -> Result<()> {
+    let win: Vec<(f64, f64)> = curve.iter().map(|p| (p.steps as f64, p.win_rate)).collect();
+    let ret: Vec<(f64, f64)> = curve.iter().map(|p| (p.steps as f64, p.mean_return)).collect();
+    let name = env.strip_prefix("smac:").unwrap_or(env);
+    let (t1, t2) = (
+        format!("QMIX on {name}{state}: greedy win rate"),
+        format!(
+            "mean team return (seed {}, {} battles per point)",
+            cfg.seed, cfg.eval_episodes
+        ),
     );
-    macca_report::plot::xy_curve(out, &title, ("environment steps", "greedy win rate"), &pts)?;
+    macca_report::plot::xy_panels(
+        out,
+        "environment steps",
+        &[
+            (&t1, "greedy win rate", &win, Some((0.0, 1.0))),
+            (&t2, "greedy mean team return", &ret, None),
+        ],
+    )?;
     Ok(())
 }
 

@@ -39,52 +39,98 @@ fn y_desc(methods: &[(&str, &[&[EvalRow]])]) -> &'static str {
 /// Draws `curves` (one per seed) into `path` with `title`.
 pub fn learning_curve(path: &Path, title: &str, curves: &[&[EvalRow]]) -> Result<(), ReportError> {
     let y = y_desc(&[(title, curves)]);
-    panels(path, (800, 500), &[(title, xy(curves))], ("update rounds", y))
+    panels(
+        path,
+        (800, 500),
+        &[Panel {
+            title,
+            curves: xy(curves),
+            y,
+            fixed: None,
+        }],
+        "update rounds",
+        true,
+    )
 }
 
 /// Draws one panel per method, side by side on a common scale: `(title, seeds' curves)`.
 pub fn side_by_side(path: &Path, methods: &[(&str, &[&[EvalRow]])]) -> Result<(), ReportError> {
-    let panels_xy: Vec<(&str, Curves)> = methods.iter().map(|(t, c)| (*t, xy(c))).collect();
-    panels(
-        path,
-        (520 * methods.len() as u32, 420),
-        &panels_xy,
-        ("update rounds", y_desc(methods)),
-    )
+    let y = y_desc(methods);
+    let list: Vec<Panel> = methods
+        .iter()
+        .map(|(title, c)| Panel {
+            title,
+            curves: xy(c),
+            y,
+            fixed: None,
+        })
+        .collect();
+    panels(path, (520 * methods.len() as u32, 420), &list, "update rounds", true)
 }
 
-/// Draws one curve of (x, y) points with its axis names (a behaviour run's
-/// greedy win rate against environment steps, say).
-pub fn xy_curve(path: &Path, title: &str, axes: (&str, &str), points: &[(f64, f64)]) -> Result<(), ReportError> {
-    panels(path, (800, 500), &[(title, vec![points.to_vec()])], axes)
+/// One panel of [`xy_panels`]: its title, y axis name, points and y range
+/// (`None`: the points' own).
+pub type XyPanel<'a> = (&'a str, &'a str, &'a [(f64, f64)], Option<(f64, f64)>);
+
+/// Draws curves of (x, y) points side by side, each panel on its own y scale
+/// (a behaviour run's win rate on [0, 1] and its return, say).
+pub fn xy_panels(path: &Path, x: &str, list: &[XyPanel]) -> Result<(), ReportError> {
+    let list: Vec<Panel> = list
+        .iter()
+        .map(|&(title, y, pts, fixed)| Panel {
+            title,
+            curves: vec![pts.to_vec()],
+            y,
+            fixed,
+        })
+        .collect();
+    panels(path, (680 * list.len() as u32, 460), &list, x, false)
 }
 
-fn panels(path: &Path, size: (u32, u32), methods: &[(&str, Curves)], axes: (&str, &str)) -> Result<(), ReportError> {
+/// One panel: its title, its curves, its y axis's name and a fixed y range.
+struct Panel<'a> {
+    title: &'a str,
+    curves: Curves,
+    y: &'a str,
+    fixed: Option<(f64, f64)>,
+}
+
+/// The y range of `pts` (a flat series gets ±1) and the padding around it.
+fn y_range<'a>(pts: impl Iterator<Item = &'a (f64, f64)>) -> (f64, f64, f64) {
+    let (mut lo, mut hi) = pts.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
+    if hi - lo < 1e-9 {
+        lo -= 1.0;
+        hi += 1.0;
+    }
+    (lo, hi, 0.05 * (hi - lo))
+}
+
+/// Draws `list` side by side against `x_desc`; `shared`: one y scale for all.
+fn panels(path: &Path, size: (u32, u32), list: &[Panel], x_desc: &str, shared: bool) -> Result<(), ReportError> {
     let err = |e: &dyn std::fmt::Display| ReportError::Write(format!("{}: cannot write: {e}", path.display()));
-    let pts: Vec<(f64, f64)> = methods.iter().flat_map(|m| m.1.iter().flatten().copied()).collect();
-    if pts.is_empty() {
+    let all = || list.iter().flat_map(|m| m.curves.iter().flatten());
+    if all().next().is_none() {
         return Err(ReportError::BadInput(format!(
             "{}: no evaluations to plot",
             path.display()
         )));
     }
-    let x_max = pts.iter().map(|p| p.0).fold(1.0, f64::max);
-    let (mut lo, mut hi) = pts
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
-    if hi - lo < 1e-9 {
-        lo -= 1.0;
-        hi += 1.0;
-    }
-    let pad = 0.05 * (hi - lo);
+    let x_max = all().map(|p| p.0).fold(1.0, f64::max);
+    let common = y_range(all());
     // plotters picks the format from the extension, which the temporary keeps.
     let tmp = macca_data::store::temporary_for(path);
     let text = macca_causal::plot::font().is_some();
     let drawn = (|| -> Result<(), ReportError> {
         let root = BitMapBackend::new(&tmp, size).into_drawing_area();
         root.fill(&WHITE).map_err(|e| err(&e))?;
-        let areas = root.split_evenly((1, methods.len()));
-        for ((title, curves), area) in methods.iter().zip(&areas) {
+        let areas = root.split_evenly((1, list.len()));
+        for (panel, area) in list.iter().zip(&areas) {
+            let (title, curves) = (panel.title, &panel.curves);
+            let (lo, hi, pad) = match panel.fixed {
+                Some((lo, hi)) => (lo, hi, 0.05 * (hi - lo)),
+                None if shared || curves.iter().all(Vec::is_empty) => common,
+                None => y_range(curves.iter().flatten()),
+            };
             let mut b = ChartBuilder::on(area);
             b.margin(15);
             if text {
@@ -98,8 +144,8 @@ fn panels(path: &Path, size: (u32, u32), methods: &[(&str, Curves)], axes: (&str
             if text {
                 chart
                     .configure_mesh()
-                    .x_desc(axes.0)
-                    .y_desc(axes.1)
+                    .x_desc(x_desc)
+                    .y_desc(panel.y)
                     .x_label_formatter(&|x| format!("{x:.0}"))
                     .y_label_formatter(&|y| {
                         if hi - lo <= 2.0 {
