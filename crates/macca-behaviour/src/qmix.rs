@@ -398,6 +398,8 @@ pub trait QmixProgress {
     fn interrupted(&mut self) -> bool {
         false
     }
+    /// A snapshot (after `steps` steps) measured for the tiers.
+    fn measured(&mut self, _steps: usize, _greedy: &Greedy) {}
 }
 
 /// Progress that reports nothing.

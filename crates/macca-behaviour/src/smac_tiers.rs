@@ -108,7 +108,7 @@ pub fn train_smac(
     if !q.train(cfg.steps, threads, Some(dir), progress)? {
         return Ok(None);
     }
-    let b = choose_tiers(&q, threads, dir)?;
+    let b = choose_tiers(&q, threads, dir, progress)?;
     b.write(dir)?;
     Ok(Some(b))
 }
@@ -192,12 +192,19 @@ pub fn pick_tiers(
 }
 
 /// Measures the snapshots of the finished run `q` (in `dir`) and picks the tiers.
-fn choose_tiers(q: &Qmix, threads: usize, dir: &Path) -> Result<SmacBehaviour, BehaviourError> {
+fn choose_tiers(
+    q: &Qmix,
+    threads: usize,
+    dir: &Path,
+    progress: &mut dyn QmixProgress,
+) -> Result<SmacBehaviour, BehaviourError> {
     let (map, cfg) = (q.map, &q.cfg);
     let seed = cfg.seed ^ TIER_SALT;
     let agent_at = |k: usize| load_agent(map, cfg, &snapshot_path(dir, q.curve[k].steps));
     let picked = pick_tiers(q.curve.len(), cfg, |k, episodes| {
-        evaluate(map, &agent_at(k)?, episodes, seed, threads)
+        let g = evaluate(map, &agent_at(k)?, episodes, seed, threads)?;
+        progress.measured(q.curve[k].steps, &g);
+        Ok(g)
     })?;
     let random = run_rounds(map, seed, cfg.tier_episodes, &mut RandomPolicy, &pool(threads)?);
     let snaps: Vec<Measured> = q

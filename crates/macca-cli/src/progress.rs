@@ -52,6 +52,20 @@ impl macca_behaviour::qmix::QmixProgress for TrainBar {
         self.pb.set_length(total as u64);
         self.pb.set_position(done as u64);
     }
+    fn measured(&mut self, steps: usize, g: &macca_behaviour::qmix::Greedy) {
+        let line = format!(
+            "tiers: the snapshot at {steps:>9} steps over {:>4} greedy battles: win rate {:.3}, return {:6.2}, length {:5.1}",
+            g.episodes, g.win_rate, g.mean_return, g.mean_length
+        );
+        self.pb.set_message(format!("measuring the snapshot at {steps} steps"));
+        if !self.quiet {
+            if self.pb.is_hidden() {
+                eprintln!("{line}");
+            } else {
+                self.pb.println(line);
+            }
+        }
+    }
     fn eval(&mut self, p: &macca_behaviour::qmix::QmixPoint) {
         self.pb.set_message(format!("win rate {:.2}", p.win_rate));
         if !self.quiet {

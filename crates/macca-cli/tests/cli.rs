@@ -1619,6 +1619,12 @@ fn smac_behaviour_trains_resumes_and_collects_every_tier() {
         "{}",
         stdout(&o)
     );
+    // Each snapshot's measurement for the tiers is logged.
+    assert!(
+        stderr(&o).contains("tiers: the snapshot at         0 steps over    8 greedy battles"),
+        "{}",
+        stderr(&o)
+    );
     for f in [
         "behaviour.json",
         "expert.safetensors",
