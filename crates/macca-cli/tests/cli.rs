@@ -1712,27 +1712,15 @@ fn smac_behaviour_trains_resumes_and_collects_every_tier() {
     assert!(state["counters"]["steps"].as_u64().unwrap() < 1_000_000);
     // A run in training can be plotted from its checkpoint's record.
     let png = dir.join("long.png");
-    let o = macca(&[
-        "behaviour",
-        "plot",
-        long.to_str().unwrap(),
-        "--env",
-        "smac:3m",
-        "--out",
-        png.to_str().unwrap(),
-    ]);
+    let plot = |env: &str| {
+        let (l, p) = (long.to_str().unwrap(), png.to_str().unwrap());
+        macca(&["behaviour", "plot", l, "--env", env, "--out", p])
+    };
+    let o = plot("smac:3m");
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stdout(&o).contains("smac:3m (in training)"), "{}", stdout(&o));
     assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
-    let o = macca(&[
-        "behaviour",
-        "plot",
-        long.to_str().unwrap(),
-        "--env",
-        "smac:2s3z",
-        "--out",
-        png.to_str().unwrap(),
-    ]);
+    let o = plot("smac:2s3z");
     assert_bad_input(&o, "map: the checkpoint is of smac:3m, expected smac:2s3z");
     let _ = std::fs::remove_dir_all(&dir);
 }
