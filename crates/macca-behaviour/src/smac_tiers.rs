@@ -94,23 +94,28 @@ pub fn train_smac(
     progress: &mut dyn QmixProgress,
 ) -> Result<Option<SmacBehaviour>, BehaviourError> {
     macca_nn::set_threads(threads);
-    let mut q = if dir.join(CHECKPOINT).join("state.json").is_file() {
-        Qmix::resume(dir, map, cfg)?
-    } else {
-        if macca_data::store::holds_something(dir) {
-            return Err(BehaviourError::BadInput(format!(
-                "{}: exists and holds no QMIX checkpoint (expected a new or empty directory, or a run to resume)",
-                dir.display()
-            )));
-        }
-        Qmix::new(map, cfg)?
-    };
+    let mut q = resume_or_new(dir, map, cfg, "a new or empty directory, or a run to resume")?;
     if !q.train(cfg.steps, threads, Some(dir), progress)? {
         return Ok(None);
     }
     let b = choose_tiers(&q, threads, dir, progress)?;
     b.write(dir)?;
     Ok(Some(b))
+}
+
+/// The run checkpointed in `dir`, or a new one where `dir` is new or empty;
+/// anything else is refused, saying what was `expected`.
+fn resume_or_new(dir: &Path, map: SmacMap, cfg: &QmixConfig, expected: &str) -> Result<Qmix, BehaviourError> {
+    if dir.join(CHECKPOINT).join("state.json").is_file() {
+        return Qmix::resume(dir, map, cfg);
+    }
+    if macca_data::store::holds_something(dir) {
+        return Err(BehaviourError::BadInput(format!(
+            "{}: exists and holds no QMIX checkpoint (expected {expected})",
+            dir.display()
+        )));
+    }
+    Qmix::new(map, cfg)
 }
 
 fn load_agent(map: SmacMap, cfg: &QmixConfig, path: &Path) -> Result<RnnAgent, BehaviourError> {
@@ -289,16 +294,10 @@ impl SmacBehaviour {
     ) -> Result<Dataset, BehaviourError> {
         let r = &self.record;
         macca_nn::set_threads(r.threads);
+        let expected = "a new or empty directory for the Medium-Replay re-run, or one to resume";
         let mut q = match work {
-            Some(w) if w.join(CHECKPOINT).join("state.json").is_file() => Qmix::resume(w, map, &r.config)?,
-            Some(w) if macca_data::store::holds_something(w) => {
-                return Err(BehaviourError::BadInput(format!(
-                    "{}: exists and holds no QMIX checkpoint (expected a new or empty directory for the \
-                     Medium-Replay re-run, or one to resume)",
-                    w.display()
-                )))
-            }
-            _ => Qmix::new(map, &r.config)?,
+            Some(w) => resume_or_new(w, map, &r.config, expected)?,
+            None => Qmix::new(map, &r.config)?,
         };
         if !q.train(r.medium.steps, r.threads, work, progress)? {
             return Err(BehaviourError::Interrupted(match work {
