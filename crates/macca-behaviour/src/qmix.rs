@@ -35,6 +35,7 @@ use macca_nn::qnets::{QMixer, RnnAgent};
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
+use crate::episode_log::{EpisodeLog, LogState};
 use crate::BehaviourError;
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -76,11 +77,21 @@ pub struct QmixConfig {
     pub tier_screen: usize,
     #[serde(default = "default_finalists")]
     pub tier_finalists: usize,
+    /// Append every episode of a run trained into a directory to its episode
+    /// log ([`crate::episode_log`]), so the tiers take Medium-Replay from it
+    /// (no re-run of the training). Disk: the buffer's size per 5,000
+    /// episodes; the log is removed once the tiers are chosen.
+    #[serde(default = "default_episode_log")]
+    pub episode_log: bool,
     pub seed: u64,
 }
 
 fn default_finalists() -> usize {
     5
+}
+
+fn default_episode_log() -> bool {
+    true
 }
 
 impl Default for QmixConfig {
@@ -107,6 +118,7 @@ impl Default for QmixConfig {
             tier_episodes: 1000,
             tier_screen: 0,
             tier_finalists: default_finalists(),
+            episode_log: default_episode_log(),
             seed: 0,
         }
     }
@@ -338,6 +350,8 @@ pub struct Qmix {
     pub buffer: VecDeque<Episode>,
     pub counters: Counters,
     pub curve: Vec<QmixPoint>,
+    /// How far the run's episode log went (at its last checkpoint, or as trained).
+    pub log: Option<LogState>,
 }
 
 /// Where a run stands (checkpointed with it).
@@ -364,6 +378,8 @@ struct CheckpointRecord {
     counters: Counters,
     curve: Vec<QmixPoint>,
     buffer_episodes: usize,
+    #[serde(default)]
+    log: Option<LogState>,
 }
 
 /// Reads (and checks the map of) the record of the checkpoint in `dir`.
@@ -547,6 +563,7 @@ impl Qmix {
             buffer: VecDeque::with_capacity(cfg.buffer),
             counters: Counters::default(),
             curve: Vec::new(),
+            log: None,
         })
     }
 
@@ -651,6 +668,9 @@ impl Qmix {
         let until = until.min(self.cfg.steps);
         let start = std::time::Instant::now();
         let base_seconds = self.counters.seconds;
+        // Opened at the first episode to log (a finished run asked again logs nothing).
+        let mut log: Option<EpisodeLog> = None;
+        let log_dir = dir.filter(|_| self.cfg.episode_log);
         loop {
             self.counters.seconds = base_seconds + start.elapsed().as_secs_f64();
             let at_end = self.counters.steps >= self.cfg.steps
@@ -666,6 +686,7 @@ impl Qmix {
             }
             if self.counters.steps >= until {
                 if let Some(d) = dir {
+                    self.sync_log(&mut log)?;
                     self.checkpoint(d, threads)?;
                 }
                 return Ok(true);
@@ -681,6 +702,13 @@ impl Qmix {
                 &pool,
             );
             for e in round {
+                if let Some(d) = log_dir {
+                    let l = match &mut log {
+                        Some(l) => l,
+                        None => log.insert(EpisodeLog::open(d, self.log.as_ref(), self.counters.episodes)?),
+                    };
+                    l.append(&e)?;
+                }
                 self.counters.steps += e.len();
                 self.counters.episodes += 1;
                 if self.buffer.len() == self.cfg.buffer {
@@ -709,6 +737,7 @@ impl Qmix {
             if let Some(d) = dir {
                 if self.counters.steps >= self.counters.next_checkpoint {
                     self.counters.seconds = base_seconds + start.elapsed().as_secs_f64();
+                    self.sync_log(&mut log)?;
                     self.checkpoint(d, threads)?;
                     self.counters.next_checkpoint += self.cfg.checkpoint_every;
                 }
@@ -716,11 +745,20 @@ impl Qmix {
             if progress.interrupted() {
                 if let Some(d) = dir {
                     self.counters.seconds = base_seconds + start.elapsed().as_secs_f64();
+                    self.sync_log(&mut log)?;
                     self.checkpoint(d, threads)?;
                 }
                 return Ok(false);
             }
         }
+    }
+
+    /// Flushes the episode log, so that the next checkpoint records what the file holds.
+    fn sync_log(&mut self, log: &mut Option<EpisodeLog>) -> Result<(), BehaviourError> {
+        if let Some(l) = log {
+            self.log = Some(l.flush()?);
+        }
+        Ok(())
     }
 
     fn eval_point(&mut self, threads: usize) -> Result<QmixPoint, BehaviourError> {
@@ -789,6 +827,7 @@ impl Qmix {
                 counters: self.counters.clone(),
                 curve: self.curve.clone(),
                 buffer_episodes: self.buffer.len(),
+                log: self.log.clone(),
             };
             let json = serde_json::to_vec_pretty(&rec).expect("a checkpoint record serialises");
             macca_data::write_atomic(&d.join("state.json"), &json)?;
@@ -804,12 +843,14 @@ impl Qmix {
         let (rec, p) = read_record(dir, map)?;
         // How long to train and how to measure the snapshots afterwards may
         // change; every setting of the training itself may not.
-        const FREE: [&str; 4] = ["steps", "tier_episodes", "tier_screen", "tier_finalists"];
+        // Whether to log the episodes may change too.
+        const FREE: [&str; 5] = ["steps", "tier_episodes", "tier_screen", "tier_finalists", "episode_log"];
         let mut want = cfg.clone();
         want.steps = rec.config.steps;
         want.tier_episodes = rec.config.tier_episodes;
         want.tier_screen = rec.config.tier_screen;
         want.tier_finalists = rec.config.tier_finalists;
+        want.episode_log = rec.config.episode_log;
         if want != rec.config {
             let (a, b) = (serde_json::to_value(&rec.config).ok(), serde_json::to_value(cfg).ok());
             let field = match (a, b) {
@@ -830,6 +871,7 @@ impl Qmix {
         q.cfg.tier_episodes = cfg.tier_episodes;
         q.cfg.tier_screen = cfg.tier_screen;
         q.cfg.tier_finalists = cfg.tier_finalists;
+        q.cfg.episode_log = cfg.episode_log;
         let p = ck.join("nets.safetensors");
         let tensors =
             Tensor::read_safetensors(&p).map_err(|e| BehaviourError::BadInput(format!("{}: {e}", p.display())))?;
@@ -862,6 +904,7 @@ impl Qmix {
         }
         q.counters = rec.counters;
         q.curve = rec.curve;
+        q.log = rec.log;
         Ok(q)
     }
 }

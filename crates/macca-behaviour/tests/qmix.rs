@@ -84,6 +84,19 @@ impl QmixProgress for StopAfter {
     }
 }
 
+/// Stops once the tier choice has measured a snapshot.
+struct StopInTiers(bool);
+impl QmixProgress for StopInTiers {
+    fn steps(&mut self, _: usize, _: usize) {}
+    fn eval(&mut self, _: &QmixPoint) {}
+    fn interrupted(&mut self) -> bool {
+        self.0
+    }
+    fn measured(&mut self, _: usize, _: &macca_behaviour::qmix::Greedy) {
+        self.0 = true;
+    }
+}
+
 fn without_seconds(mut v: Vec<QmixPoint>) -> Vec<QmixPoint> {
     v.iter_mut().for_each(|p| p.seconds = 0.0);
     v
@@ -111,6 +124,16 @@ fn resumed_run_ends_where_an_uninterrupted_one_does_and_medium_replay_reproduces
             assert!(v.equal(&y.vs.variables()[&k]), "{k} differs");
         }
     }
+    // Ctrl-C while the tiers are chosen: stopped (the checkpoint is at the
+    // end), then the same command chooses them again.
+    let t = tmpdir("tiers-stopped");
+    assert!(train_smac(m, &tiny(), 1, &t, &mut StopInTiers(false))
+        .unwrap()
+        .is_none());
+    assert!(!t.join("behaviour.json").exists());
+    let again = train_smac(m, &tiny(), 1, &t, &mut Silent).unwrap().expect("finished");
+    assert_eq!(again.record.snapshots, whole.record.snapshots);
+    let _ = std::fs::remove_dir_all(&t);
     // A different setting is refused by name.
     let other = QmixConfig { lr: 5e-4, ..tiny() };
     let e = train_smac(m, &other, 1, &b, &mut Silent)
@@ -122,8 +145,45 @@ fn resumed_run_ends_where_an_uninterrupted_one_does_and_medium_replay_reproduces
     let loaded = SmacBehaviour::load(&a, m).unwrap();
     assert_eq!(loaded.record, whole.record);
     assert!(loaded.record.medium.steps <= loaded.record.expert.steps);
-    // Medium-Replay re-runs the training to Medium: the same network, and the buffer as data.
+    // Medium-Replay from the run's episode log (kept as `medium-replay.episodes`;
+    // the log itself is gone): the interrupted run's log is the whole one's.
+    assert!(!a.join("episodes.log").exists() && !b.join("episodes.log").exists());
+    let logged = std::fs::read(a.join("medium-replay.episodes")).unwrap();
+    assert_eq!(logged, std::fs::read(b.join("medium-replay.episodes")).unwrap());
+    let from_log = loaded.collect(m, Tier::MediumReplay, 0, 0, 1, &mut Silent).unwrap();
+    assert!(
+        from_log.card.behaviour_policy.contains("from the run's episode log"),
+        "{}",
+        from_log.card.behaviour_policy
+    );
+    // Without it, Medium-Replay re-runs the training to Medium: the same
+    // network, and the same buffer as data.
+    std::fs::remove_file(a.join("medium-replay.episodes")).unwrap();
+    let loaded = SmacBehaviour::load(&a, m).unwrap();
     let ds = loaded.collect(m, Tier::MediumReplay, 0, 0, 1, &mut Silent).unwrap();
+    assert_eq!(
+        (&ds.obs, &ds.state, &ds.actions, &ds.team_reward, &ds.individual_rewards),
+        (
+            &from_log.obs,
+            &from_log.state,
+            &from_log.actions,
+            &from_log.team_reward,
+            &from_log.individual_rewards
+        )
+    );
+    assert_eq!((&ds.terminals, &ds.discrete), (&from_log.terminals, &from_log.discrete));
+    assert_eq!(ds.card.episodes, from_log.card.episodes);
+    // A file of another Medium snapshot is refused by name.
+    let mut stale = logged.clone();
+    stale[8] ^= 1;
+    std::fs::write(a.join("medium-replay.episodes"), &stale).unwrap();
+    let e = SmacBehaviour::load(&a, m)
+        .unwrap()
+        .collect(m, Tier::MediumReplay, 0, 0, 1, &mut Silent)
+        .expect_err("refused")
+        .to_string();
+    assert!(e.contains("medium-replay.episodes: medium steps: expected"), "{e}");
+    std::fs::remove_file(a.join("medium-replay.episodes")).unwrap();
     assert!(
         ds.card
             .behaviour_policy

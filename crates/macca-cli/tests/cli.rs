@@ -1630,9 +1630,12 @@ fn smac_behaviour_trains_resumes_and_collects_every_tier() {
         "expert.safetensors",
         "medium.safetensors",
         "checkpoint/state.json",
+        "medium-replay.episodes",
     ] {
         assert!(run.join(f).is_file(), "{f}");
     }
+    // The episode log has served: Medium-Replay's episodes are kept.
+    assert!(!run.join("episodes.log").exists());
     // A finished run asked again trains nothing more and writes the same record.
     let record = std::fs::read_to_string(run.join("behaviour.json")).unwrap();
     let o = macca(&a);
@@ -1673,12 +1676,40 @@ fn smac_behaviour_trains_resumes_and_collects_every_tier() {
         let policy = card["behaviour_policy"].as_str().unwrap();
         assert!(policy.contains("QMIX"), "{tier}: {policy}");
         if tier == "medium-replay" {
-            assert!(policy.contains("reproduced the Medium snapshot exactly"), "{policy}");
-            // The re-run's checkpoints are gone once the dataset is written.
+            // From the run's episode log: no re-run.
+            assert!(policy.contains("from the run's episode log"), "{policy}");
             assert!(!dir.join("3m-medium-replay.rerun").exists());
         } else {
             assert_eq!(card["episodes"], 10, "{tier}");
         }
+    }
+    // Without the run's Medium-Replay episodes (as with the shipped policies),
+    // collect re-runs the training to Medium, to the same data; the re-run's
+    // checkpoints are gone once the dataset is written.
+    std::fs::remove_file(run.join("medium-replay.episodes")).unwrap();
+    let out = dir.join("3m-medium-replay-rerun");
+    let o = macca(&[
+        "collect",
+        "--env",
+        "smac:3m",
+        "--tier",
+        "medium-replay",
+        "--policies",
+        run.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let card: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("card.json")).unwrap()).unwrap();
+    let policy = card["behaviour_policy"].as_str().unwrap();
+    assert!(policy.contains("reproduced the Medium snapshot exactly"), "{policy}");
+    assert!(!dir.join("3m-medium-replay-rerun.rerun").exists());
+    let logged: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("3m-medium-replay").join("card.json")).unwrap())
+            .unwrap();
+    for k in ["episodes", "transitions", "returns"] {
+        assert_eq!(card[k], logged[k], "{k}");
     }
     // Ctrl-C: a checkpoint, then exit 130 with how to resume.
     let long = dir.join("qmix-3m-long");
