@@ -8,7 +8,9 @@
 //!   then the first);
 //! - Medium is the snapshot whose win rate is nearest half of Expert's (the
 //!   first of equals), no later than Expert (both from the snapshots after
-//!   the initial network, when there are any);
+//!   the initial network, when there are any); where Expert never won, the
+//!   snapshot whose mean return is nearest halfway from the initial
+//!   network's to Expert's;
 //! - Medium-Replay is the run's buffer (its last ≤ `buffer` episodes) when it
 //!   reached Medium: read from the run's episode log ([`crate::episode_log`])
 //!   into `medium-replay.episodes` when the tiers are chosen, or, where that
@@ -56,7 +58,11 @@ pub struct SmacRecord {
     pub random: Greedy,
     pub medium: Measured,
     pub expert: Measured,
+    /// Half of Expert's win rate; where Expert never wins, the mean return
+    /// halfway from the initial network's to Expert's (`medium_by_return`).
     pub medium_target: f64,
+    #[serde(default)]
+    pub medium_by_return: bool,
     /// Training time (seconds, summed over resumed sittings).
     pub train_seconds: f64,
     pub macca_version: String,
@@ -229,14 +235,18 @@ pub struct Picked {
     pub snapshots: Vec<Greedy>,
     pub expert: usize,
     pub medium: usize,
-    /// Half of Expert's win rate.
+    /// Half of Expert's win rate; with `by_return`, the mean return halfway
+    /// from the initial network's to Expert's.
     pub medium_target: f64,
+    /// Whether Medium was chosen by mean return (Expert never won).
+    pub by_return: bool,
 }
 
 /// Chooses Expert and Medium among `n` snapshots (in training order), where
 /// `measure(k, e)` plays `e` greedy battles of snapshot `k`.
 /// - Expert: the best win rate, then the best mean return, then the first;
-///   Medium: the win rate nearest half of Expert's, then the first; both after
+///   Medium: the win rate nearest half of Expert's (where Expert never won: the
+///   mean return nearest halfway from the initial network's to Expert's), then the first; both after
 ///   the initial network (when there is more than one snapshot), Medium no
 ///   later than Expert.
 /// - With a first pass (`0 < tier_screen < tier_episodes`) every snapshot
@@ -281,15 +291,23 @@ pub fn pick_tiers(
             .total_cmp(&a.win_rate)
             .then(b.mean_return.total_cmp(&a.mean_return))
     })?;
-    let target = g[expert].win_rate / 2.0;
+    // A run that never won has no win rate to halve: its Medium is chosen by
+    // the return, halfway from the initial network's to Expert's.
+    let by_return = g[expert].win_rate == 0.0;
+    let (target, metric): (f64, fn(&Greedy) -> f64) = if by_return {
+        ((g[0].mean_return + g[expert].mean_return) / 2.0, |x| x.mean_return)
+    } else {
+        (g[expert].win_rate / 2.0, |x| x.win_rate)
+    };
     let medium = rank(&mut g, first..expert + 1, &|a, b| {
-        (a.win_rate - target).abs().total_cmp(&(b.win_rate - target).abs())
+        (metric(a) - target).abs().total_cmp(&(metric(b) - target).abs())
     })?;
     Ok(Picked {
         snapshots: g,
         expert,
         medium,
         medium_target: target,
+        by_return,
     })
 }
 
@@ -333,6 +351,7 @@ fn choose_tiers(
             medium: snaps[picked.medium].clone(),
             expert: snaps[picked.expert].clone(),
             medium_target: picked.medium_target,
+            medium_by_return: picked.by_return,
             snapshots: snaps,
             train_seconds: q.counters.seconds,
             macca_version: env!("CARGO_PKG_VERSION").to_string(),
@@ -588,5 +607,19 @@ mod tests {
         .unwrap_err();
         assert!(e.to_string().contains("snapshot 1: cannot load"), "{e}");
         assert!(pick_tiers(0, &cfg(0, 2), |_, _| unreachable!()).is_err());
+    }
+
+    #[test]
+    fn a_run_that_never_won_takes_medium_by_return_halfway_to_expert() {
+        let rets = [4.0, 6.0, 8.5, 9.5, 13.0, 12.0];
+        let p = pick_tiers(rets.len(), &cfg(0, 2), |k, e| Ok(g(e, 0.0, rets[k]))).unwrap();
+        // Expert: the best return; Medium: nearest (4 + 13) / 2 = 8.5.
+        assert_eq!((p.expert, p.medium, p.medium_target, p.by_return), (4, 2, 8.5, true));
+        // With a single win the win rate decides, as before.
+        let p = pick_tiers(rets.len(), &cfg(0, 2), |k, e| {
+            Ok(g(e, if k == 5 { 0.001 } else { 0.0 }, rets[k]))
+        })
+        .unwrap();
+        assert_eq!((p.expert, p.by_return), (5, false));
     }
 }

@@ -119,14 +119,18 @@ fn train_smac(env: &str, seed: u64, out: &Path, options: &config::Options) -> Re
     let r = &b.record;
     plot_smac(&r.env, &r.config, &r.curve, "", &out.join("curve.png"))?;
     say!(
-        "behaviour {}: greedy win rate over {} battles: random {:.3}, medium {:.3} (at {} steps, target {:.3}), expert          {:.3} (at {} steps); {:.0} s of training; written to {}",
+        "behaviour {}: greedy win rate (mean return) over {} battles: random {:.3} ({:.2}), medium {:.3} ({:.2}; at {} steps, target {} {:.3}), expert {:.3} ({:.2}; at {} steps); {:.0} s of training; written to {}",
         r.env,
         r.expert.greedy.episodes,
         r.random.win_rate,
+        r.random.mean_return,
         r.medium.greedy.win_rate,
+        r.medium.greedy.mean_return,
         r.medium.steps,
+        if r.medium_by_return { "return (Expert never won)" } else { "win rate" },
         r.medium_target,
         r.expert.greedy.win_rate,
+        r.expert.greedy.mean_return,
         r.expert.steps,
         r.train_seconds,
         out.display()

@@ -1615,7 +1615,7 @@ fn smac_behaviour_trains_resumes_and_collects_every_tier() {
     let o = macca(&a);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
-        stdout(&o).contains("behaviour smac:3m: greedy win rate over 8 battles"),
+        stdout(&o).contains("behaviour smac:3m: greedy win rate (mean return) over 8 battles"),
         "{}",
         stdout(&o)
     );
