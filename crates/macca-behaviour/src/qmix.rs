@@ -80,7 +80,7 @@ pub struct QmixConfig {
     /// Append every episode of a run trained into a directory to its episode
     /// log ([`crate::episode_log`]), so the tiers take Medium-Replay from it
     /// (no re-run of the training). Disk: the buffer's size per 5,000
-    /// episodes; the log is removed once the tiers are chosen.
+    /// episodes (once the tiers are chosen it may be removed).
     #[serde(default = "default_episode_log")]
     pub episode_log: bool,
     pub seed: u64,

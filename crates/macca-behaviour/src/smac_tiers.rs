@@ -8,9 +8,9 @@
 //!   then the first);
 //! - Medium is the snapshot whose win rate is nearest half of Expert's (the
 //!   first of equals), no later than Expert (both from the snapshots after
-//!   the initial network, when there are any); where Expert never won, the
-//!   snapshot whose mean return is nearest halfway from the initial
-//!   network's to Expert's;
+//!   the initial network, when there are any); where Expert wins under 10%
+//!   of its battles, the snapshot whose mean return is nearest halfway from
+//!   the initial network's to Expert's;
 //! - Medium-Replay is the run's buffer (its last ≤ `buffer` episodes) when it
 //!   reached Medium: read from the run's episode log ([`crate::episode_log`])
 //!   into `medium-replay.episodes` when the tiers are chosen, or, where that
@@ -58,7 +58,7 @@ pub struct SmacRecord {
     pub random: Greedy,
     pub medium: Measured,
     pub expert: Measured,
-    /// Half of Expert's win rate; where Expert never wins, the mean return
+    /// Half of Expert's win rate; where Expert wins under 10%, the mean return
     /// halfway from the initial network's to Expert's (`medium_by_return`).
     pub medium_target: f64,
     #[serde(default)]
@@ -119,10 +119,6 @@ pub fn train_smac(
     };
     write_medium_replay(&q, &b, dir)?;
     b.write(dir)?;
-    if q.log.is_some() {
-        let p = dir.join(crate::episode_log::LOG_FILE);
-        std::fs::remove_file(&p).or_else(|e| if p.exists() { Err(io_err(&p, e)) } else { Ok(()) })?;
-    }
     Ok(Some(b))
 }
 
@@ -134,7 +130,7 @@ fn io_err(p: &Path, e: std::io::Error) -> BehaviourError {
 /// snapshot — from the run's episode log to `dir/medium-replay.episodes`
 /// (after the header: the magic, Medium's steps and the episode count). Where
 /// the log does not hold them, keeps a file already there of the same Medium
-/// snapshot (the log is removed once it has served), or removes any other.
+/// snapshot (its log may have been removed to free the disk), or removes any other.
 fn write_medium_replay(q: &Qmix, b: &SmacBehaviour, dir: &Path) -> Result<(), BehaviourError> {
     let path = dir.join(MEDIUM_REPLAY_FILE);
     let medium = b.record.medium.steps;
@@ -238,15 +234,19 @@ pub struct Picked {
     /// Half of Expert's win rate; with `by_return`, the mean return halfway
     /// from the initial network's to Expert's.
     pub medium_target: f64,
-    /// Whether Medium was chosen by mean return (Expert never won).
+    /// Whether Medium was chosen by mean return (Expert wins under [`BY_RETURN_BELOW`]).
     pub by_return: bool,
 }
+
+/// Below this Expert win rate, Medium is chosen by mean return.
+pub const BY_RETURN_BELOW: f64 = 0.1;
 
 /// Chooses Expert and Medium among `n` snapshots (in training order), where
 /// `measure(k, e)` plays `e` greedy battles of snapshot `k`.
 /// - Expert: the best win rate, then the best mean return, then the first;
-///   Medium: the win rate nearest half of Expert's (where Expert never won: the
-///   mean return nearest halfway from the initial network's to Expert's), then the first; both after
+///   Medium: the win rate nearest half of Expert's (where Expert wins under
+///   [`BY_RETURN_BELOW`]: the mean return nearest halfway from the initial
+///   network's to Expert's), then the first; both after
 ///   the initial network (when there is more than one snapshot), Medium no
 ///   later than Expert.
 /// - With a first pass (`0 < tier_screen < tier_episodes`) every snapshot
@@ -291,9 +291,10 @@ pub fn pick_tiers(
             .total_cmp(&a.win_rate)
             .then(b.mean_return.total_cmp(&a.mean_return))
     })?;
-    // A run that never won has no win rate to halve: its Medium is chosen by
-    // the return, halfway from the initial network's to Expert's.
-    let by_return = g[expert].win_rate == 0.0;
+    // A run that hardly wins has no win rate to halve (half of 0.009 is noise
+    // over 1,000 battles, and such snapshots fight alike): its Medium is
+    // chosen by the return, halfway from the initial network's to Expert's.
+    let by_return = g[expert].win_rate < BY_RETURN_BELOW;
     let (target, metric): (f64, fn(&Greedy) -> f64) = if by_return {
         ((g[0].mean_return + g[expert].mean_return) / 2.0, |x| x.mean_return)
     } else {
@@ -610,16 +611,17 @@ mod tests {
     }
 
     #[test]
-    fn a_run_that_never_won_takes_medium_by_return_halfway_to_expert() {
+    fn a_run_that_hardly_wins_takes_medium_by_return_halfway_to_expert() {
         let rets = [4.0, 6.0, 8.5, 9.5, 13.0, 12.0];
         let p = pick_tiers(rets.len(), &cfg(0, 2), |k, e| Ok(g(e, 0.0, rets[k]))).unwrap();
         // Expert: the best return; Medium: nearest (4 + 13) / 2 = 8.5.
         assert_eq!((p.expert, p.medium, p.medium_target, p.by_return), (4, 2, 8.5, true));
-        // With a single win the win rate decides, as before.
-        let p = pick_tiers(rets.len(), &cfg(0, 2), |k, e| {
-            Ok(g(e, if k == 5 { 0.001 } else { 0.0 }, rets[k]))
-        })
-        .unwrap();
-        assert_eq!((p.expert, p.by_return), (5, false));
+        // Expert at 0.09 still hardly wins; at 0.1 the win rate decides, as before.
+        let wins = |w: f64| move |k: usize, e: usize| Ok(g(e, if k == 5 { w } else { w / 3.0 }, rets[k]));
+        let p = pick_tiers(rets.len(), &cfg(0, 2), wins(0.09)).unwrap();
+        assert_eq!((p.expert, p.medium, p.by_return), (5, 2, true));
+        assert_eq!(p.medium_target, 8.0);
+        let p = pick_tiers(rets.len(), &cfg(0, 2), wins(0.1)).unwrap();
+        assert_eq!((p.expert, p.medium, p.by_return), (5, 1, false));
     }
 }

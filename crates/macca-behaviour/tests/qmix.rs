@@ -145,9 +145,11 @@ fn resumed_run_ends_where_an_uninterrupted_one_does_and_medium_replay_reproduces
     let loaded = SmacBehaviour::load(&a, m).unwrap();
     assert_eq!(loaded.record, whole.record);
     assert!(loaded.record.medium.steps <= loaded.record.expert.steps);
-    // Medium-Replay from the run's episode log (kept as `medium-replay.episodes`;
-    // the log itself is gone): the interrupted run's log is the whole one's.
-    assert!(!a.join("episodes.log").exists() && !b.join("episodes.log").exists());
+    // Medium-Replay from the run's episode log (its window kept as
+    // `medium-replay.episodes`): the interrupted run's log is the whole one's.
+    let log = std::fs::read(a.join("episodes.log")).unwrap();
+    assert!(!log.is_empty());
+    assert_eq!(log, std::fs::read(b.join("episodes.log")).unwrap());
     let logged = std::fs::read(a.join("medium-replay.episodes")).unwrap();
     assert_eq!(logged, std::fs::read(b.join("medium-replay.episodes")).unwrap());
     let from_log = loaded.collect(m, Tier::MediumReplay, 0, 0, 1, &mut Silent).unwrap();
@@ -279,10 +281,12 @@ fn six_hydralisks_anneal_longer_with_a_shorter_lambda() {
 }
 
 /// Every shipped SMAC policy directory: over 200 battles of a fresh seed, the
-/// Expert tier wins more often than Medium and Medium more than Random, and
-/// Expert is within 0.1 of the win rate its record measured.
+/// Expert tier wins more often than Medium and Medium more than Random (where
+/// Expert hardly wins and Medium was chosen by return: Expert's mean return is
+/// above Medium's and Medium's above Random's), and Expert is within 0.1 of
+/// the win rate its record measured.
 #[test]
-fn shipped_smac_tiers_are_ordered_in_win_rate() {
+fn shipped_smac_tiers_are_ordered_in_win_rate_or_return() {
     let _one = ONE.lock().unwrap_or_else(|e| e.into_inner());
     let mut maps = Vec::new();
     for id in ["smac:3m", "smac:2s3z", "smac:5m_vs_6m", "smac:6h_vs_8z", "smac:MMM2"] {
@@ -292,14 +296,25 @@ fn shipped_smac_tiers_are_ordered_in_win_rate() {
             continue;
         }
         let b = SmacBehaviour::load(&dir, m).unwrap();
-        let win = |tier: Tier| {
+        // The win rate and the mean team return of 200 battles.
+        let play = |tier: Tier| {
             let ds = b.collect(m, tier, 200, 77, 2, &mut Silent).unwrap();
             let won = ds.discrete.as_ref().unwrap().battle_won.as_ref().unwrap();
-            won.iter().map(|&w| w as f64).sum::<f64>() / won.len() as f64
+            let w = won.iter().map(|&w| w as f64).sum::<f64>() / won.len() as f64;
+            (w, ds.card.returns.team.mean)
         };
-        let (r, md, e) = (win(Tier::Random), win(Tier::Medium), win(Tier::Expert));
-        eprintln!("{id}: random {r:.3}, medium {md:.3}, expert {e:.3}");
-        assert!(e > md && md > r, "{id}: random {r}, medium {md}, expert {e}");
+        let ((r, rr), (md, mr), (e, er)) = (play(Tier::Random), play(Tier::Medium), play(Tier::Expert));
+        eprintln!("{id}: random {r:.3} ({rr:.2}), medium {md:.3} ({mr:.2}), expert {e:.3} ({er:.2})");
+        if b.record.medium_by_return {
+            // A map whose Expert hardly wins: its tiers are ordered in return.
+            assert!(
+                er > mr && mr > rr,
+                "{id}: returns: random {rr}, medium {mr}, expert {er}"
+            );
+            assert!(e >= md && md >= r, "{id}: random {r}, medium {md}, expert {e}");
+        } else {
+            assert!(e > md && md > r, "{id}: random {r}, medium {md}, expert {e}");
+        }
         assert!(
             (e - b.record.expert.greedy.win_rate).abs() <= 0.1,
             "{id}: expert {e} vs {:?}",

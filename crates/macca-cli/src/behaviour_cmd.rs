@@ -127,7 +127,7 @@ fn train_smac(env: &str, seed: u64, out: &Path, options: &config::Options) -> Re
         r.medium.greedy.win_rate,
         r.medium.greedy.mean_return,
         r.medium.steps,
-        if r.medium_by_return { "return (Expert never won)" } else { "win rate" },
+        if r.medium_by_return { "return (Expert wins under 10%)" } else { "win rate" },
         r.medium_target,
         r.expert.greedy.win_rate,
         r.expert.greedy.mean_return,

@@ -1634,9 +1634,11 @@ fn smac_behaviour_trains_resumes_and_collects_every_tier() {
     ] {
         assert!(run.join(f).is_file(), "{f}");
     }
-    // The episode log has served: Medium-Replay's episodes are kept.
-    assert!(!run.join("episodes.log").exists());
-    // A finished run asked again trains nothing more and writes the same record.
+    // Once the tiers are chosen the episode log may go: a finished run asked
+    // again trains nothing more, writes the same record and keeps its
+    // Medium-Replay episodes.
+    let episodes = std::fs::read(run.join("medium-replay.episodes")).unwrap();
+    std::fs::remove_file(run.join("episodes.log")).unwrap();
     let record = std::fs::read_to_string(run.join("behaviour.json")).unwrap();
     let o = macca(&a);
     assert!(o.status.success(), "{}", stderr(&o));
@@ -1644,6 +1646,7 @@ fn smac_behaviour_trains_resumes_and_collects_every_tier() {
         serde_json::from_str(&std::fs::read_to_string(run.join("behaviour.json")).unwrap()).unwrap();
     let first: serde_json::Value = serde_json::from_str(&record).unwrap();
     assert_eq!(first["snapshots"], again["snapshots"]);
+    assert_eq!(std::fs::read(run.join("medium-replay.episodes")).unwrap(), episodes);
     assert_eq!(
         first["curve"].as_array().unwrap().len(),
         again["curve"].as_array().unwrap().len()
