@@ -11,13 +11,13 @@
 //! resumed episode: it then covers only the snapshots after that.
 
 use std::fs::{File, OpenOptions};
-use std::io::{BufReader, BufWriter, Read, Seek, SeekFrom, Write};
+use std::io::{BufReader, BufWriter, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
 use macca_data::smac::Episode;
 use serde::{Deserialize, Serialize};
 
-use crate::BehaviourError;
+use crate::{io_err, BehaviourError};
 
 /// The log's file in a run directory.
 pub const LOG_FILE: &str = "episodes.log";
@@ -46,10 +46,6 @@ pub struct EpisodeLog {
     path: PathBuf,
     pub state: LogState,
     record: Vec<u8>,
-}
-
-fn io_err(p: &Path, e: std::io::Error) -> BehaviourError {
-    BehaviourError::BadInput(format!("{}: {e}", p.display()))
 }
 
 impl EpisodeLog {
@@ -102,13 +98,6 @@ impl EpisodeLog {
     }
 }
 
-/// The bytes of one record after its header of an outcome code and six array
-/// lengths ([`Episode::write_to`]'s layout).
-fn payload_len(header: &[u8; 49]) -> u64 {
-    let len = |k: usize| u64::from_le_bytes(header[1 + 8 * k..9 + 8 * k].try_into().expect("8 bytes"));
-    4 * len(0) + 4 * len(1) + len(2) + 2 * len(3) + 4 * len(4) + 4 * len(5)
-}
-
 /// The run's episodes `from..to` from the log in `dir` that `state` describes.
 pub fn read_range(dir: &Path, state: &LogState, from: usize, to: usize) -> Result<Vec<Episode>, BehaviourError> {
     let path = dir.join(LOG_FILE);
@@ -129,10 +118,7 @@ pub fn read_range(dir: &Path, state: &LogState, from: usize, to: usize) -> Resul
         ))
     };
     for k in state.first_episode..from {
-        let mut header = [0u8; 49];
-        r.read_exact(&mut header).map_err(|e| corrupt(k, e))?;
-        r.seek_relative(payload_len(&header) as i64)
-            .map_err(|e| corrupt(k, e))?;
+        Episode::skip_from(&mut r).map_err(|e| corrupt(k, e))?;
     }
     (from..to)
         .map(|k| Episode::read_from(&mut r).map_err(|e| corrupt(k, e)))

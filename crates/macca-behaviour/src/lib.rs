@@ -47,6 +47,11 @@ pub enum BehaviourError {
     Data(#[from] macca_data::DataError),
 }
 
+/// An I/O failure on `p`, as bad input naming the file.
+pub(crate) fn io_err(p: &std::path::Path, e: std::io::Error) -> BehaviourError {
+    BehaviourError::BadInput(format!("{}: {e}", p.display()))
+}
+
 impl BehaviourError {
     pub fn kind(&self) -> ErrorKind {
         match self {

@@ -36,7 +36,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use crate::episode_log::{EpisodeLog, LogState};
-use crate::BehaviourError;
+use crate::{io_err, BehaviourError};
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -907,10 +907,6 @@ impl Qmix {
         q.log = rec.log;
         Ok(q)
     }
-}
-
-fn io_err(p: &Path, e: std::io::Error) -> BehaviourError {
-    BehaviourError::BadInput(format!("{}: {e}", p.display()))
 }
 
 /// A run directory's resumable state.

@@ -34,7 +34,7 @@ use serde::{Deserialize, Serialize};
 use crate::qmix::{
     evaluate, input_size, snapshot_path, Greedy, QPolicy, Qmix, QmixConfig, QmixPoint, QmixProgress, CHECKPOINT,
 };
-use crate::BehaviourError;
+use crate::{io_err, BehaviourError};
 
 /// A snapshot measured for the tiers.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -120,10 +120,6 @@ pub fn train_smac(
     write_medium_replay(&q, &b, dir)?;
     b.write(dir)?;
     Ok(Some(b))
-}
-
-fn io_err(p: &Path, e: std::io::Error) -> BehaviourError {
-    BehaviourError::BadInput(format!("{}: {e}", p.display()))
 }
 
 /// Writes the buffer at Medium — the last ≤ `buffer` episodes before its

@@ -120,8 +120,18 @@ impl Episode {
         f32s(w, &self.credit)
     }
 
-    /// Reads what [`Episode::write_to`] wrote.
-    pub fn read_from(r: &mut impl Read) -> std::io::Result<Episode> {
+    /// Skips one record of what [`Episode::write_to`] wrote (its header read,
+    /// its arrays passed over).
+    pub fn skip_from<R: Read + std::io::Seek>(r: &mut std::io::BufReader<R>) -> std::io::Result<()> {
+        let (_, lens) = Self::read_header(r)?;
+        // Bytes per element of obs, state, avail, actions, team and credit.
+        let widths = [4, 4, 1, 2, 4, 4];
+        let payload: usize = lens.iter().zip(widths).map(|(n, w)| n * w).sum();
+        r.seek_relative(payload as i64)
+    }
+
+    /// A record's outcome and the lengths of its six arrays.
+    fn read_header(r: &mut impl Read) -> std::io::Result<(Outcome, [usize; 6])> {
         let mut code = [0u8; 1];
         r.read_exact(&mut code)?;
         let outcome = match code[0] {
@@ -146,6 +156,12 @@ impl Episode {
                 return Err(std::io::Error::new(std::io::ErrorKind::InvalidData, "array length"));
             }
         }
+        Ok((outcome, lens))
+    }
+
+    /// Reads what [`Episode::write_to`] wrote.
+    pub fn read_from(r: &mut impl Read) -> std::io::Result<Episode> {
+        let (outcome, lens) = Self::read_header(r)?;
         let bytes = |r: &mut dyn Read, n: usize| -> std::io::Result<Vec<u8>> {
             let mut v = vec![0u8; n];
             r.read_exact(&mut v)?;
