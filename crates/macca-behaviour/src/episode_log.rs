@@ -98,8 +98,15 @@ impl EpisodeLog {
     }
 }
 
-/// The run's episodes `from..to` from the log in `dir` that `state` describes.
-pub fn read_range(dir: &Path, state: &LogState, from: usize, to: usize) -> Result<Vec<Episode>, BehaviourError> {
+/// Hands the run's episodes `from..to` from the log in `dir` that `state`
+/// describes to `each`, one at a time, in order (memory: one episode).
+pub fn for_each_in_range(
+    dir: &Path,
+    state: &LogState,
+    from: usize,
+    to: usize,
+    each: &mut dyn FnMut(Episode) -> Result<(), BehaviourError>,
+) -> Result<(), BehaviourError> {
     let path = dir.join(LOG_FILE);
     if !state.holds(from, to) {
         return Err(BehaviourError::BadInput(format!(
@@ -120,15 +127,26 @@ pub fn read_range(dir: &Path, state: &LogState, from: usize, to: usize) -> Resul
     for k in state.first_episode..from {
         Episode::skip_from(&mut r).map_err(|e| corrupt(k, e))?;
     }
-    (from..to)
-        .map(|k| Episode::read_from(&mut r).map_err(|e| corrupt(k, e)))
-        .collect()
+    for k in from..to {
+        each(Episode::read_from(&mut r).map_err(|e| corrupt(k, e))?)?;
+    }
+    Ok(())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use macca_envs::smac::Outcome;
+
+    /// The run's episodes `from..to` from the log in `dir` that `state` describes.
+    fn read_range(dir: &Path, state: &LogState, from: usize, to: usize) -> Result<Vec<Episode>, BehaviourError> {
+        let mut eps = Vec::with_capacity(to.saturating_sub(from));
+        for_each_in_range(dir, state, from, to, &mut |e| {
+            eps.push(e);
+            Ok(())
+        })?;
+        Ok(eps)
+    }
 
     fn episode(k: usize) -> Episode {
         let n = 1 + k % 3;

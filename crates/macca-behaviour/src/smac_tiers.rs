@@ -135,18 +135,20 @@ fn write_medium_replay(q: &Qmix, b: &SmacBehaviour, dir: &Path) -> Result<(), Be
     let logged = dir.join(crate::episode_log::LOG_FILE).is_file();
     match (&q.log, window) {
         (Some(log), Some((from, to))) if logged && to > 0 && log.holds(from, to) => {
-            let eps = crate::episode_log::read_range(dir, log, from, to)?;
-            macca_data::store::write_atomic_with(&path, |t| -> std::io::Result<()> {
-                let mut w = std::io::BufWriter::new(std::fs::File::create(t)?);
-                std::io::Write::write_all(&mut w, MEDIUM_REPLAY_MAGIC)?;
-                for n in [medium as u64, eps.len() as u64] {
-                    std::io::Write::write_all(&mut w, &n.to_le_bytes())?;
-                }
-                for e in &eps {
-                    e.write_to(&mut w)?;
-                }
-                std::io::Write::flush(&mut w)
-            })?;
+            // Streamed: one episode in memory, not the window (beside the
+            // run's own buffer of as many). A bad log keeps its error's kind.
+            let mut failed = None;
+            let written = macca_data::store::write_atomic_with(&path, |t| {
+                copy_window(t, medium, dir, log, from, to).map_err(|e| {
+                    let text = e.to_string();
+                    failed = Some(e);
+                    text
+                })
+            });
+            if let Some(e) = failed {
+                return Err(e);
+            }
+            written?;
         }
         _ if medium_replay_header(&path).is_ok_and(|h| h.is_some_and(|(s, _, _)| s == medium)) => {}
         _ => {
@@ -154,6 +156,27 @@ fn write_medium_replay(q: &Qmix, b: &SmacBehaviour, dir: &Path) -> Result<(), Be
         }
     }
     Ok(())
+}
+
+/// Writes the Medium-Replay file to `t`: the header, then the log's episodes `from..to`.
+fn copy_window(
+    t: &Path,
+    medium: usize,
+    dir: &Path,
+    log: &crate::episode_log::LogState,
+    from: usize,
+    to: usize,
+) -> Result<(), BehaviourError> {
+    use std::io::Write;
+    let mut w = std::io::BufWriter::new(std::fs::File::create(t).map_err(|e| io_err(t, e))?);
+    w.write_all(MEDIUM_REPLAY_MAGIC).map_err(|e| io_err(t, e))?;
+    for n in [medium as u64, (to - from) as u64] {
+        w.write_all(&n.to_le_bytes()).map_err(|e| io_err(t, e))?;
+    }
+    crate::episode_log::for_each_in_range(dir, log, from, to, &mut |e| {
+        e.write_to(&mut w).map_err(|e| io_err(t, e))
+    })?;
+    w.flush().map_err(|e| io_err(t, e))
 }
 
 /// The episodes of `dir/medium-replay.episodes`, or `None` where there is no
