@@ -445,7 +445,7 @@ impl SmacBehaviour {
                 eps.len(),
                 r.medium.steps
             );
-            return Ok(episodes_dataset(map, Tier::MediumReplay, r.config.seed, &desc, &eps)?);
+            return Ok(episodes_dataset(map, Tier::MediumReplay, r.config.seed, &desc, eps)?);
         }
         macca_nn::set_threads(r.threads);
         let expected = "a new or empty directory for the Medium-Replay re-run, or one to resume";
@@ -494,7 +494,7 @@ impl SmacBehaviour {
                  snapshot)"
             }
         );
-        Ok(episodes_dataset(map, Tier::MediumReplay, r.config.seed, &desc, &eps)?)
+        Ok(episodes_dataset(map, Tier::MediumReplay, r.config.seed, &desc, eps)?)
     }
 
     /// `episodes` episodes of `tier` (Medium-Replay: the training buffer at

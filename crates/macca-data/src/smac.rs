@@ -302,7 +302,9 @@ pub fn check_episodes(episodes: usize) -> Result<(), DataError> {
 }
 
 /// `episodes` episodes of `map` under `policy` on `threads` threads, in rounds
-/// of 256 battles, as a dataset of `tier`.
+/// of 256 battles, as a dataset of `tier`. Each round goes into the arrays
+/// before the next is played, so at most a round of episodes is held beside
+/// them (the peak is about the arrays' size, not theirs plus the episodes').
 pub fn collect_episodes(
     map: SmacMap,
     tier: Tier,
@@ -313,8 +315,14 @@ pub fn collect_episodes(
     policy: &mut dyn BatchPolicy,
 ) -> Result<Dataset, DataError> {
     check_episodes(episodes)?;
-    let eps = run_rounds(map, seed, episodes, policy, &pool(threads)?);
-    episodes_dataset(map, tier, seed, behaviour, &eps)
+    let pool = pool(threads)?;
+    let mut b = ArraysBuilder::new(map, 0, episodes);
+    for first in (0..episodes).step_by(ROUND) {
+        for e in run_round(map, seed, first, ROUND.min(episodes - first), policy, &pool) {
+            b.push(&e);
+        }
+    }
+    b.finish(card(map, tier, seed, behaviour))
 }
 
 /// The dataset of `eps` (episodes of `map`), as `tier`.
@@ -323,22 +331,50 @@ pub fn episodes_dataset(
     tier: Tier,
     seed: u64,
     behaviour: &str,
-    eps: &[Episode],
+    eps: Vec<Episode>,
 ) -> Result<Dataset, DataError> {
-    let info = map.info();
-    let (n, o, s, na) = (info.n_agents, info.obs_size, info.state_size, info.n_actions);
     let rows: usize = eps.iter().map(Episode::len).sum();
-    let mut a = Arrays {
-        individual_rewards: Some(Vec::with_capacity(rows * n)),
-        state: Some(Vec::with_capacity(rows * s)),
-        next_state: Some(Vec::with_capacity(rows * s)),
-        ..Arrays::default()
-    };
-    a.obs.reserve(rows * n * o);
-    a.next_obs.reserve(rows * n * o);
-    let mut d = Discrete::default();
-    let mut won = Vec::with_capacity(eps.len());
+    let mut b = ArraysBuilder::new(map, rows, eps.len());
     for e in eps {
+        b.push(&e);
+    }
+    b.finish(card(map, tier, seed, behaviour))
+}
+
+/// A dataset's arrays, built episode by episode (format v2's discrete layout).
+struct ArraysBuilder {
+    /// Agents, observation size, state size, actions.
+    dims: (usize, usize, usize, usize),
+    a: Arrays,
+    d: Discrete,
+    won: Vec<u8>,
+}
+
+impl ArraysBuilder {
+    /// Room for `rows` transitions and `episodes` episodes (0: grown as pushed).
+    fn new(map: SmacMap, rows: usize, episodes: usize) -> ArraysBuilder {
+        let info = map.info();
+        let (n, o, s, na) = (info.n_agents, info.obs_size, info.state_size, info.n_actions);
+        let mut a = Arrays {
+            individual_rewards: Some(Vec::with_capacity(rows * n)),
+            state: Some(Vec::with_capacity(rows * s)),
+            next_state: Some(Vec::with_capacity(rows * s)),
+            ..Arrays::default()
+        };
+        a.obs.reserve(rows * n * o);
+        a.next_obs.reserve(rows * n * o);
+        ArraysBuilder {
+            dims: (n, o, s, na),
+            a,
+            d: Discrete::default(),
+            won: Vec::with_capacity(episodes),
+        }
+    }
+
+    /// Appends episode `e`'s transitions.
+    fn push(&mut self, e: &Episode) {
+        let (n, o, s, na) = self.dims;
+        let (a, d) = (&mut self.a, &mut self.d);
         let l = e.len();
         a.obs.extend_from_slice(&e.obs[..l * n * o]);
         a.next_obs.extend_from_slice(&e.obs[n * o..]);
@@ -352,13 +388,18 @@ pub fn episodes_dataset(
         a.next_state.as_mut().expect("set").extend_from_slice(&e.state[s..]);
         d.avail_actions.extend_from_slice(&e.avail[..l * n * na]);
         d.next_avail_actions.extend_from_slice(&e.avail[n * na..]);
-        won.push(u8::from(e.won()));
+        self.won.push(u8::from(e.won()));
     }
-    d.battle_won = Some(won);
-    a.discrete = Some(d);
-    let ds = Dataset::from_arrays(card(map, tier, seed, behaviour), a);
-    ds.validate()?;
-    Ok(ds)
+
+    /// The validated dataset of `card` and the episodes pushed.
+    fn finish(self, card: Card) -> Result<Dataset, DataError> {
+        let ArraysBuilder { mut a, mut d, won, .. } = self;
+        d.battle_won = Some(won);
+        a.discrete = Some(d);
+        let ds = Dataset::from_arrays(card, a);
+        ds.validate()?;
+        Ok(ds)
+    }
 }
 
 /// The Random tier: uniform over each agent's available actions.
