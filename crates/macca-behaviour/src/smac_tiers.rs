@@ -25,7 +25,9 @@
 
 use std::path::{Path, PathBuf};
 
-use macca_data::smac::{collect_episodes, collect_random, episodes_dataset, pool, run_rounds, RandomPolicy};
+use macca_data::smac::{
+    collect_episodes, collect_random, episodes_dataset, pool, run_rounds, ArraysBuilder, RandomPolicy,
+};
 use macca_data::{write_atomic, Dataset, Tier};
 use macca_envs::smac::SmacMap;
 use macca_nn::qnets::RnnAgent;
@@ -179,9 +181,10 @@ fn copy_window(
     w.flush().map_err(|e| io_err(t, e))
 }
 
-/// The episodes of `dir/medium-replay.episodes`, or `None` where there is no
-/// such file; a file of another Medium snapshot (`medium` steps) is refused.
-fn read_medium_replay(dir: &Path, medium: usize) -> Result<Option<Vec<macca_data::smac::Episode>>, BehaviourError> {
+/// The Medium-Replay dataset of `dir/medium-replay.episodes` (read an episode
+/// at a time into the arrays), or `None` where there is no such file; a file
+/// of another Medium snapshot (`medium` steps) is refused.
+fn read_medium_replay(dir: &Path, map: SmacMap, seed: u64, medium: usize) -> Result<Option<Dataset>, BehaviourError> {
     let path = dir.join(MEDIUM_REPLAY_FILE);
     let bad = |what: String| BehaviourError::BadInput(format!("{}: {what}", path.display()));
     let Some((steps, count, mut r)) = medium_replay_header(&path)? else {
@@ -192,10 +195,20 @@ fn read_medium_replay(dir: &Path, medium: usize) -> Result<Option<Vec<macca_data
             "medium steps: expected {medium} (behaviour.json's Medium snapshot), got {steps}"
         )));
     }
-    (0..count)
-        .map(|k| macca_data::smac::Episode::read_from(&mut r).map_err(|e| bad(format!("episode {k}: {e}"))))
-        .collect::<Result<Vec<_>, _>>()
-        .map(Some)
+    let mut b = ArraysBuilder::new(map, 0, count);
+    for k in 0..count {
+        b.push(&macca_data::smac::Episode::read_from(&mut r).map_err(|e| bad(format!("episode {k}: {e}")))?);
+    }
+    let desc = format!(
+        "the QMIX training buffer (the last {count} episodes) when the run reached Medium at {medium} steps (from \
+         the run's episode log)"
+    );
+    Ok(Some(b.finish(macca_data::smac::card(
+        map,
+        Tier::MediumReplay,
+        seed,
+        &desc,
+    ))?))
 }
 
 /// The Medium steps and episode count in the header of the Medium-Replay file
@@ -438,14 +451,8 @@ impl SmacBehaviour {
         progress: &mut dyn QmixProgress,
     ) -> Result<Dataset, BehaviourError> {
         let r = &self.record;
-        if let Some(eps) = read_medium_replay(&self.dir, r.medium.steps)? {
-            let desc = format!(
-                "the QMIX training buffer (the last {} episodes) when the run reached Medium at {} steps (from the \
-                 run's episode log)",
-                eps.len(),
-                r.medium.steps
-            );
-            return Ok(episodes_dataset(map, Tier::MediumReplay, r.config.seed, &desc, eps)?);
+        if let Some(ds) = read_medium_replay(&self.dir, map, r.config.seed, r.medium.steps)? {
+            return Ok(ds);
         }
         macca_nn::set_threads(r.threads);
         let expected = "a new or empty directory for the Medium-Replay re-run, or one to resume";

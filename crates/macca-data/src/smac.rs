@@ -341,8 +341,9 @@ pub fn episodes_dataset(
     b.finish(card(map, tier, seed, behaviour))
 }
 
-/// A dataset's arrays, built episode by episode (format v2's discrete layout).
-struct ArraysBuilder {
+/// A dataset's arrays, built episode by episode (format v2's discrete layout),
+/// so that a caller reading or playing episodes one at a time holds one.
+pub struct ArraysBuilder {
     /// Agents, observation size, state size, actions.
     dims: (usize, usize, usize, usize),
     a: Arrays,
@@ -352,7 +353,7 @@ struct ArraysBuilder {
 
 impl ArraysBuilder {
     /// Room for `rows` transitions and `episodes` episodes (0: grown as pushed).
-    fn new(map: SmacMap, rows: usize, episodes: usize) -> ArraysBuilder {
+    pub fn new(map: SmacMap, rows: usize, episodes: usize) -> ArraysBuilder {
         let info = map.info();
         let (n, o, s, na) = (info.n_agents, info.obs_size, info.state_size, info.n_actions);
         let mut a = Arrays {
@@ -372,7 +373,7 @@ impl ArraysBuilder {
     }
 
     /// Appends episode `e`'s transitions.
-    fn push(&mut self, e: &Episode) {
+    pub fn push(&mut self, e: &Episode) {
         let (n, o, s, na) = self.dims;
         let (a, d) = (&mut self.a, &mut self.d);
         let l = e.len();
@@ -392,7 +393,7 @@ impl ArraysBuilder {
     }
 
     /// The validated dataset of `card` and the episodes pushed.
-    fn finish(self, card: Card) -> Result<Dataset, DataError> {
+    pub fn finish(self, card: Card) -> Result<Dataset, DataError> {
         let ArraysBuilder { mut a, mut d, won, .. } = self;
         d.battle_won = Some(won);
         a.discrete = Some(d);
