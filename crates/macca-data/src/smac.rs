@@ -87,6 +87,28 @@ impl Episode {
         self.observe(env);
     }
 
+    /// Gives back the spare capacity of its rows: grown a step at a time, an
+    /// episode's arrays hold up to twice its length, and a QMIX buffer keeps
+    /// 5,000 episodes.
+    pub fn shrink_to_fit(&mut self) {
+        self.obs.shrink_to_fit();
+        self.state.shrink_to_fit();
+        self.avail.shrink_to_fit();
+        self.actions.shrink_to_fit();
+        self.team.shrink_to_fit();
+        self.credit.shrink_to_fit();
+    }
+
+    /// Whether its rows hold no spare capacity ([`Episode::shrink_to_fit`]).
+    pub fn is_compact(&self) -> bool {
+        self.obs.capacity() == self.obs.len()
+            && self.state.capacity() == self.state.len()
+            && self.avail.capacity() == self.avail.len()
+            && self.actions.capacity() == self.actions.len()
+            && self.team.capacity() == self.team.len()
+            && self.credit.capacity() == self.credit.len()
+    }
+
     /// Writes the episode (little-endian, lengths first) for a checkpoint.
     pub fn write_to(&self, w: &mut impl Write) -> std::io::Result<()> {
         let code: u8 = match self.outcome {
@@ -270,6 +292,9 @@ pub fn run_round(
         for (l, env) in live.iter_mut().zip(&envs) {
             *l = !env.done();
         }
+    }
+    for e in &mut eps {
+        e.shrink_to_fit();
     }
     eps
 }

@@ -6,7 +6,7 @@ mod common;
 
 use common::*;
 use macca_data::npy::{Elem, NpzReader};
-use macca_data::smac::collect_random;
+use macca_data::smac::{collect_random, pool, run_round, RandomPolicy};
 use macca_data::{Dataset, Metric};
 use macca_envs::smac::SmacMap;
 
@@ -56,6 +56,17 @@ fn random_tier_collects_valid_episodes_whatever_the_threads() {
     assert!(a.individual_rewards.is_some() && a.state.is_some());
     let other = collect_random(map("smac:3m"), 30, 5, 1).unwrap();
     assert_ne!(other.actions, a.actions, "another seed, other battles");
+}
+
+#[test]
+fn played_episodes_hold_no_spare_capacity() {
+    // A QMIX buffer keeps thousands of them: grown a step at a time, each
+    // would hold up to twice its rows.
+    let eps = run_round(map("smac:3m"), 7, 0, 12, &mut RandomPolicy, &pool(1).unwrap());
+    assert_eq!(eps.len(), 12);
+    for e in &eps {
+        assert!(e.len() > 1 && e.is_compact(), "{} steps: spare capacity left", e.len());
+    }
 }
 
 #[test]
