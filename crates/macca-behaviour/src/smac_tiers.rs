@@ -199,16 +199,19 @@ fn read_medium_replay(dir: &Path, map: SmacMap, seed: u64, medium: usize) -> Res
     for k in 0..count {
         b.push(&macca_data::smac::Episode::read_from(&mut r).map_err(|e| bad(format!("episode {k}: {e}")))?);
     }
-    let desc = format!(
-        "the QMIX training buffer (the last {count} episodes) when the run reached Medium at {medium} steps (from \
-         the run's episode log)"
-    );
+    let desc = medium_replay_desc(count, medium, "from the run's episode log");
     Ok(Some(b.finish(macca_data::smac::card(
         map,
         Tier::MediumReplay,
         seed,
         &desc,
     ))?))
+}
+
+/// The card's account of a Medium-Replay dataset: the `count` buffer episodes
+/// at Medium (`steps`), and `how` they were obtained.
+fn medium_replay_desc(count: usize, steps: usize, how: &str) -> String {
+    format!("the QMIX training buffer (the last {count} episodes) when the run reached Medium at {steps} steps ({how})")
 }
 
 /// The Medium steps and episode count in the header of the Medium-Replay file
@@ -490,18 +493,16 @@ impl SmacBehaviour {
                 map.id()
             )));
         }
-        let desc = format!(
-            "the QMIX training buffer (the last {} episodes) when the run reached Medium at {} steps{}",
+        let desc = medium_replay_desc(
             eps.len(),
             r.medium.steps,
             if same {
-                " (the re-run reproduced the Medium snapshot exactly)"
+                "the re-run reproduced the Medium snapshot exactly"
             } else {
-                " (re-run on another machine or thread count: its network differs from the shipped Medium \
-                 snapshot)"
-            }
+                "re-run on another machine or thread count: its network differs from the shipped Medium snapshot"
+            },
         );
-        Ok(episodes_dataset(map, Tier::MediumReplay, r.config.seed, &desc, eps)?)
+        Ok(episodes_dataset(map, Tier::MediumReplay, r.config.seed, &desc, &eps)?)
     }
 
     /// `episodes` episodes of `tier` (Medium-Replay: the training buffer at

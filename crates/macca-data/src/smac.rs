@@ -312,10 +312,23 @@ pub fn run_rounds(
     pool: &rayon::ThreadPool,
 ) -> Vec<Episode> {
     let mut eps = Vec::with_capacity(episodes);
-    for first in (0..episodes).step_by(ROUND) {
-        eps.extend(run_round(map, seed, first, ROUND.min(episodes - first), policy, pool));
-    }
+    for_each_round(map, seed, episodes, policy, pool, &mut |round| eps.extend(round));
     eps
+}
+
+/// Plays episodes `0 .. episodes` as [`run_rounds`] does, handing each round
+/// to `each` before the next is played.
+fn for_each_round(
+    map: SmacMap,
+    seed: u64,
+    episodes: usize,
+    policy: &mut dyn BatchPolicy,
+    pool: &rayon::ThreadPool,
+    each: &mut dyn FnMut(Vec<Episode>),
+) {
+    for first in (0..episodes).step_by(ROUND) {
+        each(run_round(map, seed, first, ROUND.min(episodes - first), policy, pool));
+    }
 }
 
 /// The refusal of an empty collection or rollout (`--episodes 0`), before any work.
@@ -342,11 +355,11 @@ pub fn collect_episodes(
     check_episodes(episodes)?;
     let pool = pool(threads)?;
     let mut b = ArraysBuilder::new(map, 0, episodes);
-    for first in (0..episodes).step_by(ROUND) {
-        for e in run_round(map, seed, first, ROUND.min(episodes - first), policy, &pool) {
-            b.push(&e);
+    for_each_round(map, seed, episodes, policy, &pool, &mut |round| {
+        for e in &round {
+            b.push(e);
         }
-    }
+    });
     b.finish(card(map, tier, seed, behaviour))
 }
 
@@ -356,12 +369,12 @@ pub fn episodes_dataset(
     tier: Tier,
     seed: u64,
     behaviour: &str,
-    eps: Vec<Episode>,
+    eps: &[Episode],
 ) -> Result<Dataset, DataError> {
     let rows: usize = eps.iter().map(Episode::len).sum();
     let mut b = ArraysBuilder::new(map, rows, eps.len());
     for e in eps {
-        b.push(&e);
+        b.push(e);
     }
     b.finish(card(map, tier, seed, behaviour))
 }
