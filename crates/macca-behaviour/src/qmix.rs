@@ -637,6 +637,8 @@ impl Qmix {
     /// episodes, after one untimed warm-up update.
     pub fn bench_updates(&mut self, updates: usize, threads: usize) -> Result<Phases, BehaviourError> {
         let pool = pool(threads)?;
+        // As in training (see `train`).
+        let _kept = macca_nn::TunedAllocator::new();
         while self.buffer.len() < self.cfg.batch {
             let mut policy = QPolicy::new(&self.agent, 1.0);
             let n = self.cfg.n_envs.min(self.cfg.batch - self.buffer.len());
@@ -665,6 +667,10 @@ impl Qmix {
         progress: &mut dyn QmixProgress,
     ) -> Result<bool, BehaviourError> {
         let pool = pool(threads)?;
+        // The updates' batches and activations (hundreds of MB on the large
+        // maps) reuse the heap's memory instead of fresh pages each update; the
+        // memory goes back when training stops.
+        let _kept = macca_nn::TunedAllocator::new();
         let until = until.min(self.cfg.steps);
         let start = std::time::Instant::now();
         let base_seconds = self.counters.seconds;

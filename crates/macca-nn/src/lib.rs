@@ -37,6 +37,23 @@ pub fn seed_step(seed: u64, k: usize) {
 
 extern "C" {
     fn mallopt(param: i32, value: i32) -> i32;
+    fn malloc_trim(pad: usize) -> i32;
+}
+
+const M_TRIM_THRESHOLD: i32 = -1;
+const M_MMAP_THRESHOLD: i32 = -3;
+
+/// Whether [`tune_allocator`] has run (a [`TunedAllocator`] then leaves the
+/// setting in place when dropped), and how many [`TunedAllocator`]s are alive.
+static TUNED_FOREVER: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+static SCOPES: std::sync::Mutex<usize> = std::sync::Mutex::new(0);
+
+fn set_kept_memory() {
+    // SAFETY: mallopt only changes allocator parameters (under glibc's arena lock).
+    unsafe {
+        mallopt(M_MMAP_THRESHOLD, 1 << 30);
+        mallopt(M_TRIM_THRESHOLD, i32::MAX);
+    }
 }
 
 /// Keeps freed memory in the process (glibc: no `mmap` for blocks under 1 GiB,
@@ -48,13 +65,53 @@ extern "C" {
 /// this setting their freed blocks, one alignment short of the next tensor's,
 /// would stay in the heap beside the tensors (a 1M-transition CN run peaked at
 /// 2.1 GB of resident memory that way, 1.0 GB on the settings of this
-/// function alone).
+/// function alone). It lasts for the rest of the process; [`TunedAllocator`]
+/// is the same for a stretch of a job.
 pub fn tune_allocator() {
-    const M_TRIM_THRESHOLD: i32 = -1;
-    const M_MMAP_THRESHOLD: i32 = -3;
-    // SAFETY: mallopt only changes allocator parameters (under glibc's arena lock).
-    unsafe {
-        mallopt(M_MMAP_THRESHOLD, 1 << 30);
-        mallopt(M_TRIM_THRESHOLD, i32::MAX);
+    TUNED_FOREVER.store(true, std::sync::atomic::Ordering::SeqCst);
+    set_kept_memory();
+}
+
+/// [`tune_allocator`]'s setting while the guard lives: for a stretch of a job
+/// that allocates the same large tensors again and again (QMIX's updates:
+/// each padded batch and its activations, hundreds of MB on the large maps,
+/// were mapped and unmapped every update, a fifth of the CPU time in page
+/// faults; docs/speed.md)
+/// and is followed by work that must get its memory back (a Medium-Replay
+/// dataset built from the training buffer). When the last guard is dropped,
+/// glibc's default thresholds (128 KiB) come back and the freed memory the heap
+/// kept is returned to the system (`malloc_trim`), unless [`tune_allocator`]
+/// made the setting permanent. The setting changes where memory comes from,
+/// never a number.
+#[must_use = "the setting lasts only while the guard lives"]
+pub struct TunedAllocator(());
+
+impl TunedAllocator {
+    pub fn new() -> TunedAllocator {
+        let mut n = SCOPES.lock().unwrap_or_else(|e| e.into_inner());
+        *n += 1;
+        set_kept_memory();
+        TunedAllocator(())
+    }
+}
+
+impl Default for TunedAllocator {
+    fn default() -> Self {
+        TunedAllocator::new()
+    }
+}
+
+impl Drop for TunedAllocator {
+    fn drop(&mut self) {
+        let mut n = SCOPES.lock().unwrap_or_else(|e| e.into_inner());
+        *n -= 1;
+        if *n == 0 && !TUNED_FOREVER.load(std::sync::atomic::Ordering::SeqCst) {
+            // SAFETY: as in `set_kept_memory`; malloc_trim only returns free memory.
+            unsafe {
+                mallopt(M_MMAP_THRESHOLD, 128 * 1024);
+                mallopt(M_TRIM_THRESHOLD, 128 * 1024);
+                malloc_trim(0);
+            }
+        }
     }
 }
