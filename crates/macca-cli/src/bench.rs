@@ -429,7 +429,8 @@ fn bench_train(threads: &[usize], rounds: usize, transitions: usize, repeat: usi
                 .any(|(p, x)| *p == macca_learn::phases::Phase::Overlap && *x != 0.0)
             {
                 say!(
-                    "  (the causal step ran beside TD target, critic forward and CQL sampled actions; overlap is minus the time that saved)"
+                    "  (overlap is minus the time counted twice: the TD targets and the actors' forward pass run as a task of CQL's \
+                     fused head, inside its time; under TCPA the causal step runs beside TD target, critic forward and CQL sampled actions)"
                 );
             }
             projected.push((s.column.clone(), t, full));

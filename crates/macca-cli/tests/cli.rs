@@ -1809,3 +1809,62 @@ fn credit_variants_collect_from_the_shipped_policies() {
     assert!(!smac.exists(), "no partial output");
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+/// The learners' numbers on two threads are the same run after run, and those
+/// of one thread: the fused kernels' split, the tasks run beside CQL's fused
+/// head, and MACCA's causal step beside the critics (TCPA) all compute what one
+/// thread computes. (The second holds where libtorch's own ops give the same
+/// numbers on one and two threads at these sizes, as on this project's machines;
+/// only the first is promised everywhere.)
+#[test]
+fn learners_give_one_threads_numbers_on_two() {
+    let d = tmpdir("threads");
+    let data = d.join("cn-random");
+    let o = collect_tiny("cn", "random", 2500, &data);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let fit = d.join("fit");
+    let sets = [
+        "steps=30",
+        "batch_size=128",
+        "hidden=32",
+        "mask_hidden=32",
+        "snapshot_rows=256",
+    ];
+    assert!(causal_fit(&data, &fit, &sets, &[]).status.success());
+    for (algo, reward) in [("omar", "team"), ("icql", "team"), ("omar", "macca")] {
+        let actors = |threads: &str, tag: &str| {
+            let run = d.join(format!("{algo}-{reward}-{threads}{tag}"));
+            let mut args = vec![
+                "train",
+                "--algo",
+                algo,
+                "--reward",
+                reward,
+                "--dataset",
+                data.to_str().unwrap(),
+                "--out",
+                run.to_str().unwrap(),
+                "--threads",
+                threads,
+            ];
+            if reward == "macca" {
+                args.extend(["--causal", fit.to_str().unwrap(), "--set", "schedule=tcpa"]);
+            }
+            for s in ["rounds=12", "eval_every=6", "batch=256", "eval_episodes=2"] {
+                args.extend(["--set", s]);
+            }
+            let o = macca(&args);
+            assert!(o.status.success(), "{algo} {reward} on {threads}: {}", stderr(&o));
+            std::fs::read(run.join("actors.safetensors")).unwrap()
+        };
+        let two = actors("2", "");
+        assert!(
+            two == actors("2", "-again"),
+            "{algo} on {reward} rewards: 2 threads, two runs, two results"
+        );
+        assert!(
+            two == actors("1", ""),
+            "{algo} on {reward} rewards: 2 threads changed the actors"
+        );
+    }
+}

@@ -14,49 +14,98 @@
 
 use tch::{Kind, Tensor};
 
-use crate::config::TrainConfig;
+use crate::config::{Algo, TrainConfig};
 use crate::data::Batch;
-use crate::phases::{timed, Phase};
+use crate::phases::{self, timed, Phase};
 use crate::plumbing::{agent_mean_sum, scalar, ActorCritic, Terms};
 
 /// The parts of the critics' loss that do not depend on the rewards: the
 /// targets' values `q2` `[N, B]` (no gradient), the critics' values `q`
-/// `[2, N, B]` and CQL's term ([`critic_before_reward`]).
+/// `[2, N, B]` and CQL's term ([`critic_before_reward`]); and the actors'
+/// actions `π_i(o_i)` for the actors' loss (with their graph: the actors do
+/// not change before their own step).
 pub struct CriticPart {
     q2: Tensor,
     q: Tensor,
     /// `α · cql + lse_grad` (see [`critic_before_reward`]) and the CQL term's value.
     cql: Option<(Tensor, f64)>,
+    pub pi: Tensor,
+    /// OMAR: the standard normal noise of its search's iterations
+    /// ([`crate::omar::zeroth_order_target`]), drawn here, after CQL's sampled
+    /// actions, in the order the search would draw it (nothing draws between).
+    pub search_noise: Vec<Tensor>,
 }
 
 /// The critics' loss without its TD term: what [`critic_after_reward`]
-/// needs besides the rewards. It draws CQL's sampled actions.
-pub fn critic_before_reward(ac: &ActorCritic, cfg: &TrainConfig, b: &Batch) -> CriticPart {
-    let q2 = timed(Phase::Target, || {
-        tch::no_grad(|| {
-            let a2 = ac.target_actors.forward(&b.next_obs);
-            ac.target_critic.both(&b.next_obs, &a2).min_dim(0, false).0 // [N, B]
+/// needs besides the rewards, and the actors' actions. It draws CQL's sampled
+/// actions. The targets' values, the actors' forward pass and OMAR's search
+/// noise (serial runs of small libtorch ops, on networks CQL's fused head does
+/// not touch) run beside
+/// that head as one of its tasks, so that on two threads they take the place
+/// of the second thread's wait; the numbers are those of one thread.
+pub fn critic_before_reward(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch) -> CriticPart {
+    let ActorCritic {
+        critic,
+        target_critic,
+        target_actors,
+        actors,
+        n,
+        ..
+    } = ac;
+    let n = *n;
+    let (obs, next_obs) = (b.obs.shallow_clone(), b.next_obs.shallow_clone());
+    let noise_shape = [n, b.obs.size()[1], cfg.omar_samples as i64, b.act.size()[2]];
+    let noise_draws = if cfg.algo == Algo::Omar { cfg.omar_iters } else { 0 };
+    let (target_critic, target_actors, actors) = (&mut *target_critic, &mut *target_actors, &mut *actors);
+    // The targets' values and the actors' actions, timed on whichever thread runs them.
+    let beside = move || {
+        phases::carried(|| {
+            let q2 = timed(Phase::Target, || {
+                tch::no_grad(|| {
+                    let a2 = target_actors.forward(&next_obs);
+                    target_critic.both(&next_obs, &a2).min_dim(0, false).0 // [N, B]
+                })
+            });
+            let pi = timed(Phase::Actor, || tch::with_grad(|| actors.forward(&obs)));
+            let noise = timed(Phase::Search, || {
+                let opts = (Kind::Float, tch::Device::Cpu);
+                (0..noise_draws).map(|_| Tensor::randn(noise_shape, opts)).collect()
+            });
+            (q2, pi, noise)
         })
+    };
+    let q = timed(Phase::CriticForward, || critic.both(&b.obs, &b.act)); // [2, N, B]
+    let (cql, ((q2, pi, search_noise), split)) = timed(Phase::CqlSampled, || {
+        if cfg.cql_alpha <= 0.0 {
+            return (None, beside());
+        }
+        let bsz = b.obs.size()[1];
+        let a_dim = b.act.size()[2];
+        let m = cfg.cql_samples as i64;
+        let rand_a = Tensor::empty([n, bsz, m, a_dim], (Kind::Float, tch::Device::Cpu)).uniform_(-1.0, 1.0);
+        let log_pi = (0.5f64).powi(a_dim as i32).ln();
+        let ho = critic.obs_part(&b.obs, true);
+        // The loss's gradient with respect to each logsumexp is α / B (the mean
+        // over the B observations and the 2 heads, times 2); `lse_grad` carries it.
+        let (lse, lse_grad, side) = critic.rep_logsumexp_beside(&ho, &rand_a, cfg.cql_alpha / bsz as f64, beside);
+        let lse = lse.view([2, n, bsz]) - log_pi;
+        let cql = agent_mean_sum(&(lse - &q).transpose(0, 1).contiguous()) * 2.0;
+        let cql_v = scalar(&cql) / (2.0 * n as f64);
+        (Some((cql * cfg.cql_alpha + lse_grad, cql_v)), side)
     });
-    let q = timed(Phase::CriticForward, || ac.critic.both(&b.obs, &b.act)); // [2, N, B]
-    let cql = timed(Phase::CqlSampled, || {
-        (cfg.cql_alpha > 0.0).then(|| {
-            let (n, bsz) = (ac.n, b.obs.size()[1]);
-            let a_dim = b.act.size()[2];
-            let m = cfg.cql_samples as i64;
-            let rand_a = Tensor::empty([n, bsz, m, a_dim], (Kind::Float, tch::Device::Cpu)).uniform_(-1.0, 1.0);
-            let log_pi = (0.5f64).powi(a_dim as i32).ln();
-            let ho = ac.critic.obs_part(&b.obs, true);
-            // The loss's gradient with respect to each logsumexp is α / B (the mean
-            // over the B observations and the 2 heads, times 2); `lse_grad` carries it.
-            let (lse, lse_grad) = ac.critic.rep_logsumexp(&ho, &rand_a, cfg.cql_alpha / bsz as f64);
-            let lse = lse.view([2, n, bsz]) - log_pi;
-            let cql = agent_mean_sum(&(lse - &q).transpose(0, 1).contiguous()) * 2.0;
-            let cql_v = scalar(&cql) / (2.0 * n as f64);
-            (cql * cfg.cql_alpha + lse_grad, cql_v)
-        })
-    });
-    CriticPart { q2, q, cql }
+    // The side's seconds count in its own phases, and come off the wall time
+    // of the CQL phase they ran inside (so that the phases add up to the wall time).
+    phases::add(&split);
+    let mut inside = [0.0; Phase::ALL.len()];
+    inside[Phase::Overlap as usize] = -split.iter().sum::<f64>();
+    phases::add(&inside);
+    CriticPart {
+        q2,
+        q,
+        cql,
+        pi,
+        search_noise,
+    }
 }
 
 /// The critics' step of I-CQL and OMAR on rewards `r` `[N, B]`, from the part
@@ -68,7 +117,7 @@ pub fn critic_after_reward(
     part: CriticPart,
     r: &Tensor,
 ) -> (f64, f64, f64) {
-    let CriticPart { q2, q, cql } = part;
+    let CriticPart { q2, q, cql, .. } = part;
     let y = timed(Phase::Target, || {
         tch::no_grad(|| r + q2 * b.not_done.unsqueeze(0) * cfg.gamma)
     });
@@ -88,9 +137,9 @@ pub fn critic_after_reward(
 /// One I-CQL update round of every agent on rewards `r` `[N, B]`, from the
 /// critics' part ([`critic_before_reward`]).
 pub fn update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, part: CriticPart, r: &Tensor) -> Terms {
+    let pi = part.pi.shallow_clone();
     let (critic, cql, q_mean) = critic_after_reward(ac, cfg, b, part, r);
     let loss = timed(Phase::Actor, || {
-        let pi = ac.actors.forward(&b.obs);
         let q1 = ac.critic.q1_for_actor(&b.obs, &pi);
         let loss = -agent_mean_sum(&q1) + agent_mean_sum(&pi.square()) * 1e-3;
         ac.actor_step(&loss);

@@ -43,7 +43,7 @@ impl Learner {
     /// none); it changes no parameter, so the rewards may be computed beside it.
     pub fn before_reward(&mut self, b: &Batch) -> BeforeReward {
         BeforeReward(match self.cfg.algo {
-            Algo::Icql | Algo::Omar => Some(icql::critic_before_reward(&self.ac, &self.cfg, b)),
+            Algo::Icql | Algo::Omar => Some(icql::critic_before_reward(&mut self.ac, &self.cfg, b)),
             Algo::Maicq => None,
         })
     }

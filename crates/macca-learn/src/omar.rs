@@ -18,20 +18,32 @@ use crate::icql::{critic_after_reward, CriticPart};
 use crate::phases::{timed, Phase};
 use crate::plumbing::{agent_mean_sum, scalar, ActorCritic, Terms};
 
-/// The rectification target `a*` `[N, B, A]` for policy actions `pi` with values `pi_q` `[N, B]`.
-pub fn zeroth_order_target(ac: &ActorCritic, cfg: &TrainConfig, obs: &Tensor, pi: &Tensor, pi_q: &Tensor) -> Tensor {
+/// The rectification target `a*` `[N, B, A]` for policy actions `pi` with values
+/// `pi_q` `[N, B]`; `noise` holds each iteration's standard normal draws `[N, B, K, A]`.
+pub fn zeroth_order_target(
+    ac: &ActorCritic,
+    cfg: &TrainConfig,
+    obs: &Tensor,
+    pi: &Tensor,
+    pi_q: &Tensor,
+    noise: &[Tensor],
+) -> Tensor {
     tch::no_grad(|| {
         let s = pi.size();
         let (n, bsz, a) = (s[0], s[1], s[2]);
-        let k = cfg.omar_samples as i64;
+        assert_eq!(
+            noise.len(),
+            cfg.omar_iters,
+            "the search's noise: one draw per iteration"
+        );
         // The observations' half of the critic's first layer, once for every iteration.
         let ho = ac.critic.obs_part(obs, false);
         let opts = (Kind::Float, tch::Device::Cpu);
         let mut mu = Tensor::full([n, bsz, 1, a], cfg.omar_mu, opts);
         let mut sigma = Tensor::full([n, bsz, 1, a], cfg.omar_sigma, opts);
         let mut last = None;
-        for _ in 0..cfg.omar_iters {
-            let samples = (Tensor::randn([n, bsz, k, a], opts) * &sigma + &mu).clamp(-1.0, 1.0);
+        for eps in noise {
+            let samples = (eps * &sigma + &mu).clamp(-1.0, 1.0);
             let q = ac.critic.rep_values(&ho, &samples);
             let w = q.softmax(2, Kind::Float).unsqueeze(3);
             mu = (&w * &samples).sum_dim_intlist(2, true, Kind::Float);
@@ -50,15 +62,13 @@ pub fn zeroth_order_target(ac: &ActorCritic, cfg: &TrainConfig, obs: &Tensor, pi
 
 /// One OMAR update round of every agent on rewards `r` `[N, B]`, from the
 /// critics' part ([`crate::icql::critic_before_reward`]).
-pub fn update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, part: CriticPart, r: &Tensor) -> Terms {
+pub fn update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, mut part: CriticPart, r: &Tensor) -> Terms {
+    let pi = part.pi.shallow_clone();
+    let noise = std::mem::take(&mut part.search_noise);
     let (critic, cql, q_mean) = critic_after_reward(ac, cfg, b, part, r);
-    let (pi, pi_q) = timed(Phase::Actor, || {
-        let pi = ac.actors.forward(&b.obs);
-        let pi_q = ac.critic.q1_for_actor(&b.obs, &pi);
-        (pi, pi_q)
-    });
+    let pi_q = timed(Phase::Actor, || ac.critic.q1_for_actor(&b.obs, &pi));
     let target = timed(Phase::Search, || {
-        zeroth_order_target(ac, cfg, &b.obs, &pi, &pi_q.detach())
+        zeroth_order_target(ac, cfg, &b.obs, &pi, &pi_q.detach(), &noise)
     });
     let (loss, mimic) = timed(Phase::Actor, || {
         let mimic = agent_mean_sum(&(&pi - target).square());

@@ -32,9 +32,11 @@ pub enum Phase {
     TargetUpdate,
     /// The periodic evaluations in the simulator.
     Eval,
-    /// Minus the time saved by running phases at once (MACCA's TCPA causal
-    /// step beside the critics' phases that do not need the rewards), so that
-    /// the phases still add up to the wall time.
+    /// Minus the time counted in two phases at once, so that the phases still
+    /// add up to the wall time: the TD targets' values and the actors' forward
+    /// pass run as a task of CQL's fused head (on two threads beside it, on one
+    /// before it), inside that phase's time; MACCA's TCPA causal step runs
+    /// beside the critics' phases that do not need the rewards.
     Overlap,
 }
 

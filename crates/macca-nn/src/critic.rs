@@ -182,28 +182,45 @@ impl TwinCritic {
     /// count of threads ([`crate::fused_grad::head_logsumexp_on`]);
     /// other critics go through [`TwinCritic::rep_forward`] and autograd.
     pub fn rep_logsumexp(&self, ho: &Tensor, act: &Tensor, w: f64) -> (Tensor, Tensor) {
+        let (l, term, ()) = self.rep_logsumexp_beside(ho, act, w, || ());
+        (l, term)
+    }
+
+    /// [`TwinCritic::rep_logsumexp`] with `side` run beside the fused head as
+    /// one more of its tasks ([`crate::fused_grad::head_logsumexp_beside`]; on
+    /// one thread, or for critics without the fused head, before it); returns
+    /// its result too. `side` must not touch this critic, and must set the
+    /// gradient mode it needs (it may run on another thread).
+    pub fn rep_logsumexp_beside<S: Send>(
+        &self,
+        ho: &Tensor,
+        act: &Tensor,
+        w: f64,
+        side: impl FnOnce() -> S + Send,
+    ) -> (Tensor, Tensor, S) {
         let hid = ho.size()[2] as usize;
         let zero_valued = |t: Tensor| &t - t.detach();
         let sz = &self.mlp.sizes;
         if sz.len() != 4 || sz[3] != 1 || sz[2] != sz[1] || !crate::fused_grad::supports(hid) {
+            let s = side();
             let l = self.rep_forward(ho, act).logsumexp([2], false);
             let term = zero_valued((&l * w).sum(Kind::Float));
-            return (l.detach(), term);
+            return (l.detach(), term, s);
         }
         let (d, xa, inputs) = self.head_inputs(ho, act);
         let v = inputs.each_ref().map(Flat::new);
         let up = vec![w as f32; d.groups * d.obs];
         let threads = tch::get_num_threads().max(1) as usize;
-        let (l, gr) = tch::no_grad(|| {
-            crate::fused_grad::head_logsumexp_on(
-                d,
-                v[0].values(),
-                Flat::new(&xa).values(),
-                &head_params(&v),
-                &up,
-                threads,
-            )
-        });
+        // No libtorch op in the kernel; `side` sets its own gradient mode.
+        let (l, gr, s) = crate::fused_grad::head_logsumexp_beside(
+            d,
+            v[0].values(),
+            Flat::new(&xa).values(),
+            &head_params(&v),
+            &up,
+            threads,
+            side,
+        );
         // Σ_t <t, ∂t>: its gradient with respect to each input t is ∂t.
         let grads = [gr.ho, gr.wa, gr.w2, gr.b2, gr.w3, gr.b3];
         let mut term: Option<Tensor> = None;
@@ -215,7 +232,7 @@ impl TwinCritic {
             });
         }
         let term = zero_valued(term.expect("six inputs"));
-        (Tensor::from_slice(&l).view([d.groups as i64, d.obs as i64]), term)
+        (Tensor::from_slice(&l).view([d.groups as i64, d.obs as i64]), term, s)
     }
 
     /// The fused head's inputs for `K` actions per observation: its shapes, the

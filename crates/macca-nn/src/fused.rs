@@ -168,17 +168,25 @@ pub fn head_values_on(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mu
     if threads <= 1 || d.groups * b < 2 {
         return head_values(d, ho, x, p, q);
     }
-    // A few chunks per thread, none across groups.
-    let per = b.div_ceil((4 * threads).div_ceil(d.groups)).max(1);
+    // Many chunks per thread (a thread that is late to start, or slowed,
+    // takes fewer), none across groups; each writes its own rows of `q`.
+    let per = b.div_ceil((16 * threads).div_ceil(d.groups)).max(1);
     let chunks: Vec<(usize, usize, usize)> = (0..d.groups)
         .flat_map(|gi| (0..b).step_by(per).map(move |b0| (gi, b0, per.min(b - b0))))
         .collect();
-    let parts = crate::pool::parallel_map(chunks.len(), threads, |c| {
+    let mut rest = q;
+    let mut outs = Vec::with_capacity(chunks.len());
+    for &(_, _, n) in &chunks {
+        let (mine, tail) = std::mem::take(&mut rest).split_at_mut(n * k);
+        outs.push(std::sync::Mutex::new(mine));
+        rest = tail;
+    }
+    crate::pool::parallel_map(chunks.len(), threads, |c| {
         let (gi, b0, n) = chunks[c];
         let o = gi * b + b0;
         let pp = p.groups(gi, 1, a, h);
-        let mut qc = vec![0f32; n * k];
         let dd = HeadDims { groups: 1, obs: n, ..d };
+        let mut qc = outs[c].lock().unwrap_or_else(|e| e.into_inner());
         head_values(
             dd,
             &ho[o * h..(o + n) * h],
@@ -186,13 +194,7 @@ pub fn head_values_on(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mu
             &pp,
             &mut qc,
         );
-        qc
     });
-    let mut at = 0;
-    for qc in parts {
-        q[at..at + qc.len()].copy_from_slice(&qc);
-        at += qc.len();
-    }
 }
 
 /// [`head_values`] on the given path (panics if the processor cannot run it).

@@ -70,27 +70,38 @@ pub fn head_logsumexp_on(
     w: &[f32],
     threads: usize,
 ) -> (Vec<f32>, HeadGrads) {
-    let t = threads.clamp(1, d.groups.max(1));
+    let (l, gr, ()) = head_logsumexp_beside(d, ho, x, p, w, threads, || ());
+    (l, gr)
+}
+
+/// [`head_logsumexp_on`] with `side` run beside the groups as one more task
+/// ([`crate::pool::parallel_map_beside`]); returns its result too.
+pub fn head_logsumexp_beside<S: Send>(
+    d: HeadDims,
+    ho: &[f32],
+    x: &[f32],
+    p: &HeadParams,
+    w: &[f32],
+    threads: usize,
+    side: impl FnOnce() -> S + Send,
+) -> (Vec<f32>, HeadGrads, S) {
+    let t = threads.clamp(1, d.groups.max(1) + 1);
     if t == 1 {
-        return head_logsumexp_one(d, ho, x, p, w);
+        let s = side();
+        let (l, gr) = head_logsumexp_one(d, ho, x, p, w);
+        return (l, gr, s);
     }
     let (b, k, a, h) = (d.obs, d.rows_per_obs, d.act, d.hidden);
     // One group per chunk: a thread that is late to start takes fewer.
-    let per = 1;
-    let spans: Vec<(usize, usize)> = (0..d.groups)
-        .step_by(per)
-        .map(|g0| (g0, per.min(d.groups - g0)))
-        .collect();
-    let parts = crate::pool::parallel_map(spans.len(), t, |c| {
-        let (g0, n) = spans[c];
-        let dd = HeadDims { groups: n, ..d };
-        let pp = p.groups(g0, n, a, h);
+    let (s, parts) = crate::pool::parallel_map_beside(d.groups, t, side, |g0| {
+        let dd = HeadDims { groups: 1, ..d };
+        let pp = p.groups(g0, 1, a, h);
         head_logsumexp_one(
             dd,
-            &ho[g0 * b * h..(g0 + n) * b * h],
-            &x[g0 * b * k * a..(g0 + n) * b * k * a],
+            &ho[g0 * b * h..(g0 + 1) * b * h],
+            &x[g0 * b * k * a..(g0 + 1) * b * k * a],
             &pp,
-            &w[g0 * b..(g0 + n) * b],
+            &w[g0 * b..(g0 + 1) * b],
         )
     });
     let mut l = Vec::with_capacity(d.groups * b);
@@ -104,7 +115,7 @@ pub fn head_logsumexp_on(
         gr.w3.extend(pg.w3);
         gr.b3.extend(pg.b3);
     }
-    (l, gr)
+    (l, gr, s)
 }
 
 fn head_logsumexp_one(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]) -> (Vec<f32>, HeadGrads) {
@@ -740,6 +751,10 @@ mod tests {
             let one = head_logsumexp(d, ho, x, p, w);
             for t in [2, 3, 8] {
                 assert_eq!(head_logsumexp_on(d, ho, x, p, w, t), one, "{t} threads");
+            }
+            for t in [1, 2, 3] {
+                let (l, gr, s) = head_logsumexp_beside(d, ho, x, p, w, t, || t * 10);
+                assert_eq!(((l, gr), s), (one.clone(), t * 10), "{t} threads, a task beside");
             }
             one
         });

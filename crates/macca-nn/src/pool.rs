@@ -123,6 +123,52 @@ pub fn parallel_map<T: Send>(n: usize, threads: usize, f: impl Fn(usize) -> T + 
         .collect()
 }
 
+/// `(side(), [f(0), ..., f(n - 1)])`: [`parallel_map`] with one more task,
+/// `side`, taken like a chunk (first in order) by whichever thread of the team
+/// comes first, so that work which would leave the second thread idle (a serial
+/// run of small libtorch ops) runs while the other thread takes chunks. On one
+/// thread, `side` runs first, then the chunks. `side` may run on either thread:
+/// it must be `Send` and must not rely on the calling thread's thread-local
+/// state (libtorch's ops inside it run serially).
+pub fn parallel_map_beside<S: Send, T: Send>(
+    n: usize,
+    threads: usize,
+    side: impl FnOnce() -> S + Send,
+    f: impl Fn(usize) -> T + Sync,
+) -> (S, Vec<T>) {
+    enum Task<S, T> {
+        Side(S),
+        Chunk(T),
+    }
+    let side = Mutex::new(Some(side));
+    let mut out = parallel_map(n + 1, threads, |i| {
+        if i == 0 {
+            Task::Side(once(&side)())
+        } else {
+            Task::Chunk(f(i - 1))
+        }
+    })
+    .into_iter();
+    let Some(Task::Side(s)) = out.next() else {
+        unreachable!("parallel_map returns its chunks in order")
+    };
+    let chunks = out
+        .map(|t| match t {
+            Task::Chunk(v) => v,
+            Task::Side(_) => unreachable!("one side task"),
+        })
+        .collect();
+    (s, chunks)
+}
+
+/// The closure in `m`, taken out (each chunk runs once).
+fn once<F>(m: &Mutex<Option<F>>) -> F {
+    m.lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .take()
+        .expect("each chunk runs once")
+}
+
 /// `(a(), b())` with the two run at once on two threads of the team (see the
 /// module docs) when `threads` is at least 2, else one after the other on
 /// this thread. Either may run on either thread: both must be `Send`, and
@@ -131,13 +177,6 @@ pub fn join<A: Send, B: Send>(threads: usize, a: impl FnOnce() -> A + Send, b: i
     enum Either<A, B> {
         A(A),
         B(B),
-    }
-    /// The closure in `m`, taken out (each chunk runs once).
-    fn once<F>(m: &Mutex<Option<F>>) -> F {
-        m.lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .take()
-            .expect("each chunk runs once")
     }
     let fa = Mutex::new(Some(a));
     let fb = Mutex::new(Some(b));
@@ -192,6 +231,36 @@ mod tests {
             i
         };
         assert_eq!(join(2, || meet(0), || meet(1)), (0, 1));
+    }
+
+    #[test]
+    fn the_side_task_runs_once_beside_the_chunks() {
+        for t in [1, 2, 3] {
+            let (s, v) = parallel_map_beside(9, t, || "side", |i| i + 1);
+            assert_eq!((s, v), ("side", (1..10).collect::<Vec<_>>()), "{t} threads");
+        }
+        let (s, v) = parallel_map_beside(0, 2, || 7, |i| i);
+        assert_eq!((s, v.len()), (7, 0));
+        // On two threads the side task and the chunks run at once: the side
+        // waits for a chunk to start (one thread alone would deadlock).
+        let chunk_started = AtomicBool::new(false);
+        let (s, v) = parallel_map_beside(
+            4,
+            2,
+            || {
+                let t0 = std::time::Instant::now();
+                while !chunk_started.load(Ordering::SeqCst) {
+                    assert!(t0.elapsed().as_secs() < 20, "no chunk started beside the side task");
+                    std::hint::spin_loop();
+                }
+                1
+            },
+            |i| {
+                chunk_started.store(true, Ordering::SeqCst);
+                i
+            },
+        );
+        assert_eq!((s, v), (1, vec![0, 1, 2, 3]));
     }
 
     #[test]
