@@ -609,10 +609,7 @@ fn behaviour_train_collect_every_tier_and_dataset_info() {
 /// sweep` skipping finished runs, and the learners' bad inputs.
 #[test]
 fn train_resume_sweep_table_and_bad_inputs() {
-    let d = tmpdir("train");
-    let data = d.join("cn-random");
-    let o = collect_tiny("cn", "random", 2500, &data);
-    assert!(o.status.success(), "{}", stderr(&o));
+    let (d, data) = tiny_cn_random("train");
     let run = d.join("omar-team");
     let train = |extra: &[&str]| {
         let mut args = vec![
@@ -912,10 +909,7 @@ fn train_resume_sweep_table_and_bad_inputs() {
 /// A grid of ablation variants, then the ablation layouts of its runs.
 #[test]
 fn ablation_variants_and_layouts() {
-    let d = tmpdir("ablation");
-    let data = d.join("cn-random");
-    let o = collect_tiny("cn", "random", 2500, &data);
-    assert!(o.status.success(), "{}", stderr(&o));
+    let (d, data) = tiny_cn_random("ablation");
     let grid = d.join("grid.toml");
     let out = d.join("runs");
     std::fs::write(
@@ -997,6 +991,28 @@ fn collect_tiny(env: &str, tier: &str, transitions: usize, out: &std::path::Path
         "--out",
         out.to_str().unwrap(),
     ])
+}
+
+/// A fresh `DIR` for `tag` and `DIR/cn-random`, 2,500 Random-tier CN transitions.
+fn tiny_cn_random(tag: &str) -> (PathBuf, PathBuf) {
+    let d = tmpdir(tag);
+    let data = d.join("cn-random");
+    let o = collect_tiny("cn", "random", 2500, &data);
+    assert!(o.status.success(), "{}", stderr(&o));
+    (d, data)
+}
+
+/// A 30-step causal fit of a small model on `data` into `out` (`seed`: `seed=N`).
+fn tiny_fit(data: &std::path::Path, out: &std::path::Path, seed: &str) -> Output {
+    let sets = [
+        "steps=30",
+        "batch_size=128",
+        "hidden=32",
+        "mask_hidden=32",
+        "snapshot_rows=256",
+        seed,
+    ];
+    causal_fit(data, out, &sets, &[])
 }
 
 /// `DIR/synth`: 2,000 transitions of the synthetic linear task.
@@ -1163,21 +1179,8 @@ fn causal_fit_resumes_and_overwrites_atomically() {
 /// digest, and another model is another run.
 #[test]
 fn train_starts_from_a_fitted_causal_model() {
-    let d = tmpdir("causal-init");
-    let data = d.join("cn-random");
-    let o = collect_tiny("cn", "random", 2500, &data);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let fit = |out: &std::path::Path, seed: &str| {
-        let sets = [
-            "steps=30",
-            "batch_size=128",
-            "hidden=32",
-            "mask_hidden=32",
-            "snapshot_rows=256",
-            seed,
-        ];
-        causal_fit(&data, out, &sets, &[])
-    };
+    let (d, data) = tiny_cn_random("causal-init");
+    let fit = |out: &std::path::Path, seed: &str| tiny_fit(&data, out, seed);
     let (fit_a, fit_b) = (d.join("fit-a"), d.join("fit-b"));
     assert!(fit(&fit_a, "seed=0").status.success());
     assert!(fit(&fit_b, "seed=1").status.success());
@@ -1818,19 +1821,9 @@ fn credit_variants_collect_from_the_shipped_policies() {
 /// only the first is promised everywhere.)
 #[test]
 fn learners_give_one_threads_numbers_on_two() {
-    let d = tmpdir("threads");
-    let data = d.join("cn-random");
-    let o = collect_tiny("cn", "random", 2500, &data);
-    assert!(o.status.success(), "{}", stderr(&o));
+    let (d, data) = tiny_cn_random("threads");
     let fit = d.join("fit");
-    let sets = [
-        "steps=30",
-        "batch_size=128",
-        "hidden=32",
-        "mask_hidden=32",
-        "snapshot_rows=256",
-    ];
-    assert!(causal_fit(&data, &fit, &sets, &[]).status.success());
+    assert!(tiny_fit(&data, &fit, "seed=0").status.success());
     for (algo, reward) in [("omar", "team"), ("icql", "team"), ("omar", "macca")] {
         let actors = |threads: &str, tag: &str| {
             let run = d.join(format!("{algo}-{reward}-{threads}{tag}"));
