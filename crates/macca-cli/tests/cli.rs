@@ -289,12 +289,11 @@ fn bench_train_times_both_runs_by_phase_and_thread_count() {
         causal(phases[0]) < 1.0 && causal(phases[1]) > causal(phases[0]),
         "{out}"
     );
-    // Only MACCA-OMAR on two threads runs phases at once (its causal step beside
-    // the critics), and on two cores that saves time.
-    assert!(phases[..3].iter().all(|p| !p.contains("overlap")), "{out}");
-    if std::thread::available_parallelism().map_or(1, |n| n.get()) >= 2 {
-        assert!(phases[3].contains(", overlap -"), "{out}");
-    }
+    // Every run counts the tasks run beside CQL's fused head (the TD targets, the
+    // actors' forward pass, the search noise) inside that phase, and takes them
+    // off again as overlap; MACCA-OMAR on two threads also runs its causal step
+    // beside the critics.
+    assert!(phases.iter().all(|p| p.contains(", overlap -")), "{out}");
     assert!(
         lines[5].starts_with("bench train: OMAR: 2 threads ") && lines[5].ends_with("x faster than 1"),
         "{out}"
