@@ -73,12 +73,11 @@ pub fn tune_allocator() {
 }
 
 /// [`tune_allocator`]'s setting while the guard lives: for a stretch of a job
-/// that allocates the same large tensors again and again (QMIX's updates:
-/// each padded batch and its activations, hundreds of MB on the large maps,
-/// were mapped and unmapped every update, a fifth of the CPU time in page
-/// faults; docs/speed.md)
-/// and is followed by work that must get its memory back (a Medium-Replay
-/// dataset built from the training buffer). When the last guard is dropped,
+/// that allocates the same large tensors again and again and is followed by
+/// work that must get its memory back (QMIX's training: each update's padded
+/// batch and activations, hundreds of MB on the large maps, were mapped and
+/// unmapped every update, a fifth to a quarter of the CPU time in page faults,
+/// docs/speed.md; a Medium-Replay dataset is then built from its buffer). When the last guard is dropped,
 /// glibc's default thresholds (128 KiB) come back and the freed memory the heap
 /// kept is returned to the system (`malloc_trim`), unless [`tune_allocator`]
 /// made the setting permanent. The setting changes where memory comes from,
