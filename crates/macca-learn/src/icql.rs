@@ -44,6 +44,8 @@ pub struct CriticPart {
 /// that head as one of its tasks, so that on two threads they take the place
 /// of the second thread's wait; the numbers are those of one thread.
 pub fn critic_before_reward(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch) -> CriticPart {
+    // The task beside must be `Send` and a tensor is not `Sync`: it takes the
+    // networks as mutable borrows and the batch's tensors as shallow clones.
     let ActorCritic {
         critic,
         target_critic,
@@ -56,7 +58,6 @@ pub fn critic_before_reward(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch) 
     let (obs, next_obs) = (b.obs.shallow_clone(), b.next_obs.shallow_clone());
     let noise_shape = [n, b.obs.size()[1], cfg.omar_samples as i64, b.act.size()[2]];
     let noise_draws = if cfg.algo == Algo::Omar { cfg.omar_iters } else { 0 };
-    let (target_critic, target_actors, actors) = (&mut *target_critic, &mut *target_actors, &mut *actors);
     // The targets' values and the actors' actions, timed on whichever thread runs them.
     let beside = move || {
         phases::carried(|| {
@@ -96,9 +97,7 @@ pub fn critic_before_reward(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch) 
     // The side's seconds count in its own phases, and come off the wall time
     // of the CQL phase they ran inside (so that the phases add up to the wall time).
     phases::add(&split);
-    let mut inside = [0.0; Phase::ALL.len()];
-    inside[Phase::Overlap as usize] = -split.iter().sum::<f64>();
-    phases::add(&inside);
+    phases::add_seconds(Phase::Overlap, -split.iter().sum::<f64>());
     CriticPart {
         q2,
         q,

@@ -80,9 +80,13 @@ thread_local! {
 pub fn timed<T>(p: Phase, f: impl FnOnce() -> T) -> T {
     let start = Instant::now();
     let out = f();
-    let secs = start.elapsed().as_secs_f64();
-    SECONDS.with(|s| s.borrow_mut()[p as usize] += secs);
+    add_seconds(p, start.elapsed().as_secs_f64());
     out
+}
+
+/// Adds `secs` to phase `p` of this thread.
+pub fn add_seconds(p: Phase, secs: f64) {
+    SECONDS.with(|s| s.borrow_mut()[p as usize] += secs);
 }
 
 /// Seconds per phase, in [`Phase::ALL`]'s order.

@@ -359,9 +359,7 @@ pub fn round(learner: &mut Learner, src: &mut RewardSource, b: &Batch) -> Result
     phases::add(&inner_a);
     phases::add(&inner_b);
     let busy: f64 = inner_a.iter().chain(&inner_b).sum();
-    let mut saved = [0.0; Phase::ALL.len()];
-    saved[Phase::Overlap as usize] = (wall - busy).min(0.0);
-    phases::add(&saved);
+    phases::add_seconds(Phase::Overlap, (wall - busy).min(0.0));
     Ok(learner.after_reward(part, b, &r?))
 }
 

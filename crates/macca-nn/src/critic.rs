@@ -179,7 +179,7 @@ impl TwinCritic {
     /// add it to the loss. For the two-hidden-layer critics of 64 units the
     /// learners build, the head's forward and backward passes run fused,
     /// observation by observation, the groups split between libtorch's thread
-    /// count of threads ([`crate::fused_grad::head_logsumexp_on`]);
+    /// count of threads ([`crate::fused_grad::head_logsumexp_beside`]);
     /// other critics go through [`TwinCritic::rep_forward`] and autograd.
     pub fn rep_logsumexp(&self, ho: &Tensor, act: &Tensor, w: f64) -> (Tensor, Tensor) {
         let (l, term, ()) = self.rep_logsumexp_beside(ho, act, w, || ());

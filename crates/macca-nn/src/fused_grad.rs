@@ -49,33 +49,20 @@ pub fn supports(hidden: usize) -> bool {
 
 /// `l` `[G, B]` and the gradients of `Σ w l` for upstream gradients `w` `[G, B]`,
 /// from `ho` `[G, B, H]` and `x` `[G, B K, A]` (see the module docs), on the
-/// calling thread ([`head_logsumexp_on`] splits it between threads). Only for
+/// calling thread ([`head_logsumexp_beside`] splits it between threads). Only for
 /// the widths of [`supports`]. Takes [`KernelPath::current`]. The AVX-512 path
 /// sums its products in two interleaved chains, the others in one; the AVX2 and
 /// AVX-512 paths use fused multiply-adds, the portable one does not: the paths
 /// agree to rounding, not bit for bit (a run resumed on another processor or
 /// path is not bit-identical).
 pub fn head_logsumexp(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]) -> (Vec<f32>, HeadGrads) {
-    head_logsumexp_on(d, ho, x, p, w, 1)
+    head_logsumexp_with(KernelPath::current(), d, ho, x, p, w)
 }
 
-/// [`head_logsumexp`] with the groups split between `threads` threads
-/// ([`crate::pool`]); the numbers do not depend on the split, as every group is
-/// computed alone.
-pub fn head_logsumexp_on(
-    d: HeadDims,
-    ho: &[f32],
-    x: &[f32],
-    p: &HeadParams,
-    w: &[f32],
-    threads: usize,
-) -> (Vec<f32>, HeadGrads) {
-    let (l, gr, ()) = head_logsumexp_beside(d, ho, x, p, w, threads, || ());
-    (l, gr)
-}
-
-/// [`head_logsumexp_on`] with `side` run beside the groups as one more task
-/// ([`crate::pool::parallel_map_beside`]); returns its result too.
+/// [`head_logsumexp`] with the groups split between `threads` threads and
+/// `side` run beside them as one more task ([`crate::pool::parallel_map_beside`]);
+/// returns its result too. The numbers do not depend on the split, as every
+/// group is computed alone.
 pub fn head_logsumexp_beside<S: Send>(
     d: HeadDims,
     ho: &[f32],
@@ -88,7 +75,7 @@ pub fn head_logsumexp_beside<S: Send>(
     let t = threads.clamp(1, d.groups.max(1) + 1);
     if t == 1 {
         let s = side();
-        let (l, gr) = head_logsumexp_one(d, ho, x, p, w);
+        let (l, gr) = head_logsumexp(d, ho, x, p, w);
         return (l, gr, s);
     }
     let (b, k, a, h) = (d.obs, d.rows_per_obs, d.act, d.hidden);
@@ -96,7 +83,7 @@ pub fn head_logsumexp_beside<S: Send>(
     let (s, parts) = crate::pool::parallel_map_beside(d.groups, t, side, |g0| {
         let dd = HeadDims { groups: 1, ..d };
         let pp = p.groups(g0, 1, a, h);
-        head_logsumexp_one(
+        head_logsumexp(
             dd,
             &ho[g0 * b * h..(g0 + 1) * b * h],
             &x[g0 * b * k * a..(g0 + 1) * b * k * a],
@@ -116,10 +103,6 @@ pub fn head_logsumexp_beside<S: Send>(
         gr.b3.extend(pg.b3);
     }
     (l, gr, s)
-}
-
-fn head_logsumexp_one(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]) -> (Vec<f32>, HeadGrads) {
-    head_logsumexp_with(KernelPath::current(), d, ho, x, p, w)
 }
 
 /// [`head_logsumexp`] on the given path (panics if the processor cannot run it).
@@ -750,7 +733,8 @@ mod tests {
         check_with(|d, ho, x, p, w| {
             let one = head_logsumexp(d, ho, x, p, w);
             for t in [2, 3, 8] {
-                assert_eq!(head_logsumexp_on(d, ho, x, p, w, t), one, "{t} threads");
+                let (l, gr, ()) = head_logsumexp_beside(d, ho, x, p, w, t, || ());
+                assert_eq!((l, gr), one, "{t} threads");
             }
             for t in [1, 2, 3] {
                 let (l, gr, s) = head_logsumexp_beside(d, ho, x, p, w, t, || t * 10);

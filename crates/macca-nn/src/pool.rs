@@ -174,23 +174,9 @@ fn once<F>(m: &Mutex<Option<F>>) -> F {
 /// this thread. Either may run on either thread: both must be `Send`, and
 /// neither may rely on the calling thread's thread-local state.
 pub fn join<A: Send, B: Send>(threads: usize, a: impl FnOnce() -> A + Send, b: impl FnOnce() -> B + Send) -> (A, B) {
-    enum Either<A, B> {
-        A(A),
-        B(B),
-    }
-    let fa = Mutex::new(Some(a));
     let fb = Mutex::new(Some(b));
-    let mut out = parallel_map(2, threads, |i| {
-        if i == 0 {
-            Either::A(once(&fa)())
-        } else {
-            Either::B(once(&fb)())
-        }
-    });
-    match (out.pop(), out.pop()) {
-        (Some(Either::B(y)), Some(Either::A(x))) => (x, y),
-        _ => unreachable!("parallel_map returns its chunks in order"),
-    }
+    let (x, mut y) = parallel_map_beside(1, threads, a, |_| once(&fb)());
+    (x, y.pop().expect("one chunk"))
 }
 
 #[cfg(test)]
