@@ -429,8 +429,9 @@ fn bench_train(threads: &[usize], rounds: usize, transitions: usize, repeat: usi
                 .any(|(p, x)| *p == macca_learn::phases::Phase::Overlap && *x != 0.0)
             {
                 say!(
-                    "  (overlap is minus the time counted twice: the TD targets and the actors' forward pass run as a task of CQL's \
-                     fused head, inside its time; under TCPA the causal step runs beside TD target, critic forward and CQL sampled actions)"
+                    "  (overlap is minus the time counted twice: the critics' and the TD targets' forward passes and the actors' run as a task \
+                     of CQL's fused head, and the actors' value term as a task of OMAR's search, inside their time; under TCPA the causal \
+                     step runs beside TD target, critic forward and CQL sampled actions)"
                 );
             }
             projected.push((s.column.clone(), t, full));

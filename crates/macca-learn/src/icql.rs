@@ -31,18 +31,20 @@ pub struct CriticPart {
     cql: Option<(Tensor, f64)>,
     pub pi: Tensor,
     /// OMAR: the standard normal noise of its search's iterations
-    /// ([`crate::omar::zeroth_order_target`]), drawn here, after CQL's sampled
+    /// ([`crate::omar::search`]), drawn here, after CQL's sampled
     /// actions, in the order the search would draw it (nothing draws between).
     pub search_noise: Vec<Tensor>,
 }
 
 /// The critics' loss without its TD term: what [`critic_after_reward`]
 /// needs besides the rewards, and the actors' actions. It draws CQL's sampled
-/// actions. The targets' values, the actors' forward pass and OMAR's search
-/// noise (serial runs of small libtorch ops, on networks CQL's fused head does
-/// not touch) run beside
-/// that head as one of its tasks, so that on two threads they take the place
-/// of the second thread's wait; the numbers are those of one thread.
+/// actions. The critics' forward pass on the batch's actions, the targets'
+/// values, the actors' forward pass and OMAR's search noise (serial runs of
+/// small libtorch ops that read, and do not write, what CQL's fused head
+/// reads) run beside that head as one of its tasks, so that on two threads
+/// they take the place of the second thread's wait; the numbers are those of
+/// one thread, bit for bit (the critic's BatchNorm moves its running
+/// statistics for the forward pass first, as in a serial round).
 pub fn critic_before_reward(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch) -> CriticPart {
     // The task beside must be `Send` and a tensor is not `Sync`: it takes the
     // networks as mutable borrows and the batch's tensors as shallow clones.
@@ -55,12 +57,18 @@ pub fn critic_before_reward(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch) 
         ..
     } = ac;
     let n = *n;
-    let (obs, next_obs) = (b.obs.shallow_clone(), b.next_obs.shallow_clone());
+    let (obs, next_obs, act) = (b.obs.shallow_clone(), b.next_obs.shallow_clone(), b.act.shallow_clone());
     let noise_shape = [n, b.obs.size()[1], cfg.omar_samples as i64, b.act.size()[2]];
     let noise_draws = if cfg.algo == Algo::Omar { cfg.omar_iters } else { 0 };
-    // The targets' values and the actors' actions, timed on whichever thread runs them.
+    // The critic's own forward pass runs on a copy of it (the same variables),
+    // and moves its BatchNorm's running statistics first: the head's moves wait
+    // (deferred) until the side is done.
+    let nets = critic.copy_of(false);
+    // The critics' values, the targets' values and the actors' actions, timed
+    // on whichever thread runs them.
     let beside = move || {
         phases::carried(|| {
+            let q = timed(Phase::CriticForward, || tch::with_grad(|| nets.both(&obs, &act))); // [2, N, B]
             let q2 = timed(Phase::Target, || {
                 tch::no_grad(|| {
                     let a2 = target_actors.forward(&next_obs);
@@ -72,11 +80,10 @@ pub fn critic_before_reward(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch) 
                 let opts = (Kind::Float, tch::Device::Cpu);
                 (0..noise_draws).map(|_| Tensor::randn(noise_shape, opts)).collect()
             });
-            (q2, pi, noise)
+            (q, q2, pi, noise)
         })
     };
-    let q = timed(Phase::CriticForward, || critic.both(&b.obs, &b.act)); // [2, N, B]
-    let (cql, ((q2, pi, search_noise), split)) = timed(Phase::CqlSampled, || {
+    let (cql, ((q, q2, pi, search_noise), split)) = timed(Phase::CqlSampled, || {
         if cfg.cql_alpha <= 0.0 {
             return (None, beside());
         }
@@ -85,12 +92,15 @@ pub fn critic_before_reward(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch) 
         let m = cfg.cql_samples as i64;
         let rand_a = Tensor::empty([n, bsz, m, a_dim], (Kind::Float, tch::Device::Cpu)).uniform_(-1.0, 1.0);
         let log_pi = (0.5f64).powi(a_dim as i32).ln();
+        critic.defer_running_stats();
         let ho = critic.obs_part(&b.obs, true);
         // The loss's gradient with respect to each logsumexp is α / B (the mean
         // over the B observations and the 2 heads, times 2); `lse_grad` carries it.
         let (lse, lse_grad, side) = critic.rep_logsumexp_beside(&ho, &rand_a, cfg.cql_alpha / bsz as f64, beside);
+        critic.apply_deferred_running_stats();
+        let q = &side.0 .0;
         let lse = lse.view([2, n, bsz]) - log_pi;
-        let cql = agent_mean_sum(&(lse - &q).transpose(0, 1).contiguous()) * 2.0;
+        let cql = agent_mean_sum(&(lse - q).transpose(0, 1).contiguous()) * 2.0;
         let cql_v = scalar(&cql) / (2.0 * n as f64);
         (Some((cql * cfg.cql_alpha + lse_grad, cql_v)), side)
     });

@@ -23,7 +23,7 @@ pub enum Phase {
     /// The critics' backward pass, clip and Adam step.
     CriticStep,
     /// OMAR's zeroth-order search on the critic (no gradient): the fused
-    /// forward passes and the sampling and softmax ops around them.
+    /// passes (values, softmax, the next samples) and the ops around them.
     Search,
     /// The actors' forward pass, loss, backward pass, clip and Adam step
     /// (I-CQL and OMAR; MA-ICQ's update is not split and counts as "other").
@@ -33,9 +33,10 @@ pub enum Phase {
     /// The periodic evaluations in the simulator.
     Eval,
     /// Minus the time counted in two phases at once, so that the phases still
-    /// add up to the wall time: the TD targets' values and the actors' forward
-    /// pass run as a task of CQL's fused head (on two threads beside it, on one
-    /// before it), inside that phase's time; MACCA's TCPA causal step runs
+    /// add up to the wall time: the critics' and the TD targets' forward passes
+    /// and the actors' run as a task of CQL's fused head, and the actors' value
+    /// term as a task of OMAR's search (on two threads beside them, on one
+    /// before them), inside those phases' time; MACCA's TCPA causal step runs
     /// beside the critics' phases that do not need the rewards.
     Overlap,
 }

@@ -771,3 +771,50 @@ fn run_causal_defaults_follow_the_preset() {
     assert_eq!(paper.rounds, robust.rounds);
     let _ = std::fs::remove_dir_all(&tmp);
 }
+
+/// OMAR's fused search (the learners' path) gives the numbers of the search
+/// in libtorch ops to rounding: the last samples, their values, the target
+/// it picks and the running statistics it leaves, after a critic step so
+/// that the statistics and weights are not the initial ones.
+#[test]
+fn the_fused_search_equals_the_search_in_tensors() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let cfg = TrainConfig::for_task(Algo::Omar, RewardMode::Team, Some(EnvId::Cn), Tier::Expert);
+    let (n, b, o, a) = (3i64, 200i64, 18i64, 5i64);
+    let opts = (Kind::Float, tch::Device::Cpu);
+    let make = || {
+        tch::manual_seed(21);
+        let ac = macca_learn::plumbing::ActorCritic::new(&cfg, n, o, a);
+        let obs = Tensor::randn([n, b, o], opts) * 1.5 + 0.3;
+        let act = Tensor::rand([n, b, a], opts) * 2.0 - 1.0;
+        (ac, obs, act)
+    };
+    let (mut fused_ac, obs, act) = make();
+    let (mut tensor_ac, _, _) = make();
+    for ac in [&mut fused_ac, &mut tensor_ac] {
+        let loss = ac.critic.both(&obs, &act).square().mean(Kind::Float);
+        ac.critic_step(&loss);
+    }
+    let k = cfg.omar_samples as i64;
+    let noise: Vec<Tensor> = (0..cfg.omar_iters).map(|_| Tensor::randn([n, b, k, a], opts)).collect();
+    assert!(fused_ac.critic.has_fused_head());
+    let (xs, qs, side) = macca_learn::omar::search(&fused_ac, &cfg, &obs, &noise, || 3);
+    let (xt, qt, _) = macca_learn::omar::search_in_tensors(&tensor_ac, &cfg, &obs, &noise, || 3);
+    assert_eq!(side, 3);
+    assert_eq!(xs.size(), vec![n, b, k, a]);
+    let (dx, dq) = (max_abs(&xs, &xt), max_abs(&qs, &qt));
+    assert!(dx < 1e-5 && dq < 1e-6, "samples differ by {dx}, values by {dq}");
+    // The search moved the samples away from the first iteration's.
+    let first = (&noise[0] * cfg.omar_sigma + cfg.omar_mu).clamp(-1.0, 1.0);
+    assert!(max_abs(&xs, &first) > 0.1);
+    for (i, (s, t)) in fused_ac.critic.state().iter().zip(tensor_ac.critic.state()).enumerate() {
+        let d = max_abs(s, t);
+        assert!(d < 1e-5, "critic state {i} differs by {d}");
+    }
+    let pi = Tensor::rand([n, b, a], opts) * 2.0 - 1.0;
+    let pi_q = fused_ac.critic.q1(&obs, &pi).detach();
+    let ts = macca_learn::omar::best_action(&pi, &pi_q, &xs, &qs);
+    let tt = macca_learn::omar::best_action(&pi, &pi_q, &xt, &qt);
+    let same = f64::try_from((ts - tt).abs().le(1e-4).all()).unwrap();
+    assert_eq!(same, 1.0, "the targets the two searches pick");
+}

@@ -10,13 +10,28 @@ use tch::{nn, Device, Kind, Tensor};
 use crate::nets::{hard_update, soft_update, GroupBatchNorm, GroupMlp};
 
 /// `N` twin critics `Q_{i,k}(x_i)`, `k = 1, 2`, on per-agent inputs `x_i`
-/// (OMAR: `(o_i, a_i)`).
+/// (OMAR: `(o_i, a_i)`): their variables, and the networks
+/// ([`CriticNets`], which the critic derefs to).
 pub struct TwinCritic {
     pub vs: nn::VarStore,
+    nets: CriticNets,
+}
+
+/// A [`TwinCritic`]'s networks, without the variable store: the critic's own,
+/// or a copy on the same tensors ([`CriticNets::copy_of`]) for work on
+/// another thread.
+pub struct CriticNets {
     bn: Option<GroupBatchNorm>,
     /// Twin-major groups: `i` is `Q_{i,1}`, `N + i` is `Q_{i,2}`.
     mlp: GroupMlp,
     n: i64,
+}
+
+impl std::ops::Deref for TwinCritic {
+    type Target = CriticNets;
+    fn deref(&self) -> &CriticNets {
+        &self.nets
+    }
 }
 
 impl TwinCritic {
@@ -25,7 +40,43 @@ impl TwinCritic {
         let p = vs.root().sub("critic");
         let bn = input_norm.then(|| GroupBatchNorm::new(&p, n, input));
         let mlp = GroupMlp::new(&p, 2 * n, &[input, hidden, hidden, 1]);
-        TwinCritic { vs, bn, mlp, n }
+        TwinCritic {
+            vs,
+            nets: CriticNets { bn, mlp, n },
+        }
+    }
+}
+
+impl CriticNets {
+    /// The networks on shallow copies of the tensors (the same variables:
+    /// gradients reach them, and BatchNorm's running statistics move in place),
+    /// or with `detach`, on tensors detached from them (the same storage: a
+    /// graph through the copy reaches its inputs and forms no gradient for the
+    /// critic's weights). The copy is `Send`, so work on it may run on another
+    /// thread while the critic is read (not written) on this one.
+    pub fn copy_of(&self, detach: bool) -> CriticNets {
+        CriticNets {
+            bn: self.bn.as_ref().map(|bn| bn.copy_of(detach)),
+            mlp: self.mlp.copy_of(detach),
+            n: self.n,
+        }
+    }
+
+    /// Until [`CriticNets::apply_deferred_running_stats`], the input
+    /// BatchNorm records its running-statistics moves instead of making them
+    /// (see [`GroupBatchNorm::defer_running_stats`]): work on a copy that moves
+    /// them may run beside this critic's and still come first.
+    pub fn defer_running_stats(&self) {
+        if let Some(bn) = &self.bn {
+            bn.defer_running_stats();
+        }
+    }
+
+    /// Makes the moves recorded since [`CriticNets::defer_running_stats`].
+    pub fn apply_deferred_running_stats(&self) {
+        if let Some(bn) = &self.bn {
+            bn.apply_deferred();
+        }
     }
 
     fn input(&self, obs: &Tensor, act: &Tensor) -> Tensor {
@@ -54,26 +105,13 @@ impl TwinCritic {
         self.mlp.forward_range(&x, 0, self.n).squeeze_dim(2)
     }
 
-    /// [`TwinCritic::q1`] for an actor's loss: the critic's parameters are held
-    /// constant while the graph is recorded, so a backward pass reaches `act` (and
-    /// through it the actor) and forms no gradient for the critic's weights, which
-    /// the actor's step would discard. The values and the gradient reaching `act`
-    /// are those of [`TwinCritic::q1`], bit for bit (the same ops run).
+    /// [`CriticNets::q1`] for an actor's loss, on the critic's tensors detached
+    /// ([`CriticNets::copy_of`]): a backward pass reaches `act` (and through it
+    /// the actor) and forms no gradient for the critic's weights, which the
+    /// actor's step would discard. The values and the gradient reaching `act`
+    /// are those of [`CriticNets::q1`], bit for bit (the same ops run).
     pub fn q1_for_actor(&self, obs: &Tensor, act: &Tensor) -> Tensor {
-        /// Makes the variables trainable again when dropped, even by a panic.
-        struct Held(Vec<Tensor>);
-        impl Drop for Held {
-            fn drop(&mut self) {
-                for v in &self.0 {
-                    let _ = v.set_requires_grad(true);
-                }
-            }
-        }
-        let held = Held(self.vs.trainable_variables());
-        for v in &held.0 {
-            let _ = v.set_requires_grad(false);
-        }
-        self.q1(obs, act)
+        self.copy_of(true).q1(obs, act)
     }
 
     /// The observation half of the first layer (input BatchNorm on the `B`
@@ -127,7 +165,7 @@ impl TwinCritic {
         }
     }
 
-    /// Values of `K` actions per observation: `ho` from [`TwinCritic::obs_part`]
+    /// Values of `K` actions per observation: `ho` from [`CriticNets::obs_part`]
     /// (`[G, B, H]`), `act` `[N, B, K, A]` → `[G, B, K]`; the first layer as in
     /// `fold_actions` (the actions' BatchNorm folded into the weights), the
     /// observation part added in place.
@@ -145,48 +183,143 @@ impl TwinCritic {
         self.mlp.forward_from(h, 1, 0, g).view([g, b, k])
     }
 
-    /// [`TwinCritic::rep_forward`] without gradient, for the two-hidden-layer
+    /// [`CriticNets::rep_forward`] without gradient, for the two-hidden-layer
     /// critics the learners build: the hidden layers run fused, observation by
     /// observation ([`crate::fused::head_values_on`], on libtorch's thread
     /// count), instead of as whole-batch tensors. The input BatchNorm's statistics and running averages move as in
-    /// [`TwinCritic::rep_forward`].
+    /// [`CriticNets::rep_forward`].
     pub fn rep_values(&self, ho: &Tensor, act: &Tensor) -> Tensor {
-        let sz = &self.mlp.sizes;
-        if sz.len() != 4 || sz[3] != 1 || sz[2] != sz[1] {
-            return tch::no_grad(|| self.rep_forward(ho, act));
+        self.rep_values_beside(ho, act, || ()).0
+    }
+
+    /// [`CriticNets::rep_values`] with `side` run beside the fused hidden
+    /// layers as one more of their tasks ([`crate::fused::head_values_beside`];
+    /// on one thread, or for critics without the fused head, before them);
+    /// returns its result too. `side` must not write what this call reads (this
+    /// critic's parameters; its running statistics may move if this critic's
+    /// moves are deferred, [`CriticNets::defer_running_stats`]) and must set
+    /// the gradient mode it needs (it may run on another thread).
+    pub fn rep_values_beside<S: Send>(
+        &self,
+        ho: &Tensor,
+        act: &Tensor,
+        side: impl FnOnce() -> S + Send,
+    ) -> (Tensor, S) {
+        if !self.has_fused_head() {
+            let s = side();
+            return (tch::no_grad(|| self.rep_forward(ho, act)), s);
         }
         tch::no_grad(|| {
             let (d, xa, inputs) = self.head_inputs(ho, act);
             let v = inputs.each_ref().map(Flat::new);
             let mut q = vec![0f32; d.groups * d.obs * d.rows_per_obs];
             let threads = tch::get_num_threads().max(1) as usize;
-            crate::fused::head_values_on(
+            let s = crate::fused::head_values_beside(
                 d,
                 v[0].values(),
                 Flat::new(&xa).values(),
                 &head_params(&v),
                 &mut q,
                 threads,
+                side,
             );
-            Tensor::from_slice(&q).view([d.groups as i64, d.obs as i64, d.rows_per_obs as i64])
+            let q = Tensor::from_slice(&q).view([d.groups as i64, d.obs as i64, d.rows_per_obs as i64]);
+            (q, s)
+        })
+    }
+
+    /// Whether the first heads take the fused kernels' path: two hidden layers
+    /// of one width and a single output ([`crate::fused`], [`crate::fused_search`]).
+    pub fn has_fused_head(&self) -> bool {
+        let sz = &self.mlp.sizes;
+        sz.len() == 4 && sz[3] == 1 && sz[2] == sz[1]
+    }
+
+    /// OMAR's zeroth-order search on the first heads, fused
+    /// ([`crate::fused_search::search`], on libtorch's thread count): `obs`
+    /// `[N, B, O]`, `noise` one `[N, B, K, A]` standard normal draw per
+    /// iteration, the search starting from `mu0`, `sigma0`. Returns the last
+    /// samples `[N, B, K, A]`, their values `[N, B, K]` and `side`'s result
+    /// (`side` runs beside the first iteration; it must not write this
+    /// critic's parameters). The input BatchNorm's running statistics move as
+    /// in [`CriticNets::obs_part`] and one [`CriticNets::rep_forward`] per
+    /// iteration. Panics unless [`CriticNets::has_fused_head`].
+    pub fn search_first_heads<S: Send>(
+        &self,
+        obs: &Tensor,
+        noise: &[Tensor],
+        mu0: f64,
+        sigma0: f64,
+        side: impl FnOnce() -> S + Send,
+    ) -> (Tensor, Tensor, S) {
+        assert!(
+            self.has_fused_head(),
+            "search_first_heads: the critic has no fused head"
+        );
+        let s = noise.first().expect("one noise draw per iteration").size();
+        let (n, b, k, a) = (s[0], s[1], s[2], s[3]);
+        let o = self.mlp.sizes[0] - a;
+        tch::no_grad(|| {
+            let ho = Flat::new(&self.obs_part(obs, false));
+            let (w1, _) = self.mlp.layer(0, 0, n);
+            let (w2, b2) = self.mlp.layer(1, 0, n);
+            let (w3, b3) = self.mlp.layer(2, 0, n);
+            let lin = [w1.narrow(1, o, a), w2, b2, w3, b3].map(|t| Flat::new(&t));
+            let norm = self
+                .bn
+                .as_ref()
+                .map(|bn| [&bn.weight, &bn.bias].map(|t| Flat::new(&t.narrow(0, 0, n).narrow(2, o, a))));
+            let eps: Vec<Flat> = noise.iter().map(Flat::new).collect();
+            let eps: Vec<&[f32]> = eps.iter().map(Flat::values).collect();
+            let d = crate::fused_search::SearchDims {
+                agents: n as usize,
+                obs: b as usize,
+                samples: k as usize,
+                act: a as usize,
+                hidden: self.mlp.sizes[1] as usize,
+                iters: noise.len(),
+            };
+            let p = crate::fused_search::SearchParams {
+                ho: ho.values(),
+                wa: lin[0].values(),
+                norm: match (&norm, &self.bn) {
+                    (Some([g, bt]), Some(bn)) => Some((g.values(), bt.values(), bn.eps)),
+                    _ => None,
+                },
+                w2: lin[1].values(),
+                b2: lin[2].values(),
+                w3: lin[3].values(),
+                b3: lin[4].values(),
+            };
+            let threads = tch::get_num_threads().max(1) as usize;
+            let (out, side) = crate::fused_search::search(d, &p, &eps, mu0 as f32, sigma0 as f32, threads, side);
+            if let Some(bn) = &self.bn {
+                for (mean, var) in &out.stats {
+                    let t = |v: &[f32]| Tensor::from_slice(v).view([n, 1, a]);
+                    bn.move_running(0, n, o, a, &t(mean), &t(var), b * k);
+                }
+            }
+            let samples = Tensor::from_slice(&out.samples).view([n, b, k, a]);
+            let values = Tensor::from_slice(&out.values).view([n, b, k]);
+            (samples, values, side)
         })
     }
 
     /// CQL's `l[g, b] = log Σ_k exp Q_g(o_b, a_{b,k})` over `K` actions per
-    /// observation (`ho` and `act` as in [`TwinCritic::rep_forward`]), for a loss
+    /// observation (`ho` and `act` as in [`CriticNets::rep_forward`]), for a loss
     /// whose gradient with respect to every `l[g, b]` is `w`. Returns `l` `[G, B]`
     /// without gradient and a term of value 0 whose gradient is that of `w Σ l`:
     /// add it to the loss. For the two-hidden-layer critics of 64 units the
     /// learners build, the head's forward and backward passes run fused,
     /// observation by observation, the groups split between libtorch's thread
     /// count of threads ([`crate::fused_grad::head_logsumexp_beside`]);
-    /// other critics go through [`TwinCritic::rep_forward`] and autograd.
+    /// other critics go through [`CriticNets::rep_forward`] and autograd.
     pub fn rep_logsumexp(&self, ho: &Tensor, act: &Tensor, w: f64) -> (Tensor, Tensor) {
         let (l, term, ()) = self.rep_logsumexp_beside(ho, act, w, || ());
         (l, term)
     }
 
-    /// [`TwinCritic::rep_logsumexp`] with `side` run beside the fused head as
+    /// [`CriticNets::rep_logsumexp`] with `side` run beside the fused head as
     /// one more of its tasks ([`crate::fused_grad::head_logsumexp_beside`]; on
     /// one thread, or for critics without the fused head, before it); returns
     /// its result too. `side` must not touch this critic, and must set the
@@ -200,8 +333,7 @@ impl TwinCritic {
     ) -> (Tensor, Tensor, S) {
         let hid = ho.size()[2] as usize;
         let zero_valued = |t: Tensor| &t - t.detach();
-        let sz = &self.mlp.sizes;
-        if sz.len() != 4 || sz[3] != 1 || sz[2] != sz[1] || !crate::fused_grad::supports(hid) {
+        if !self.has_fused_head() || !crate::fused_grad::supports(hid) {
             let s = side();
             let l = self.rep_forward(ho, act).logsumexp([2], false);
             let term = zero_valued((&l * w).sum(Kind::Float));
@@ -237,7 +369,7 @@ impl TwinCritic {
 
     /// The fused head's inputs for `K` actions per observation: its shapes, the
     /// standardised actions and `[ho', W_a, W2, b2, w3, b3]` (with their
-    /// gradients; the first layer as in [`TwinCritic::fold_actions`]).
+    /// gradients; the first layer as in [`CriticNets::fold_actions`]).
     fn head_inputs(&self, ho: &Tensor, act: &Tensor) -> (crate::fused::HeadDims, Tensor, [Tensor; 6]) {
         let s = act.size();
         let (g, hid) = (ho.size()[0], ho.size()[2]);
@@ -273,7 +405,7 @@ impl TwinCritic {
         v
     }
 
-    pub fn soft_update_from(&self, src: &TwinCritic, tau: f64) {
+    pub fn soft_update_from(&self, src: &CriticNets, tau: f64) {
         soft_update(&self.mlp, &src.mlp, tau);
         if let (Some(t), Some(s)) = (&self.bn, &src.bn) {
             tch::no_grad(|| {
@@ -283,7 +415,7 @@ impl TwinCritic {
         }
     }
 
-    pub fn copy_from(&self, src: &TwinCritic) {
+    pub fn copy_from(&self, src: &CriticNets) {
         hard_update(&self.mlp, &src.mlp);
         tch::no_grad(|| {
             for (t, s) in self.state().into_iter().zip(src.state()) {
@@ -317,7 +449,7 @@ impl Flat {
     }
 }
 
-/// The parameters of [`TwinCritic::head_inputs`]' values `[ho', W_a, W2, b2, w3, b3]`.
+/// The parameters of [`CriticNets::head_inputs`]' values `[ho', W_a, W2, b2, w3, b3]`.
 fn head_params(v: &[Flat; 6]) -> crate::fused::HeadParams<'_> {
     crate::fused::HeadParams {
         wa: v[1].values(),

@@ -162,11 +162,27 @@ pub fn head_values(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [
 /// ([`crate::pool`]); every row is computed alone, so the numbers do not depend
 /// on the split.
 pub fn head_values_on(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32], threads: usize) {
+    head_values_beside(d, ho, x, p, q, threads, || ())
+}
+
+/// [`head_values_on`] with `side` run beside the chunks as one more task
+/// ([`crate::pool::parallel_map_beside`]; on one thread, first); returns its result.
+pub fn head_values_beside<S: Send>(
+    d: HeadDims,
+    ho: &[f32],
+    x: &[f32],
+    p: &HeadParams,
+    q: &mut [f32],
+    threads: usize,
+    side: impl FnOnce() -> S + Send,
+) -> S {
     let (b, k, a, h) = (d.obs, d.rows_per_obs, d.act, d.hidden);
     d.check(ho, x, p, "head_values");
     assert_eq!(q.len(), d.groups * b * k, "head_values: q");
     if threads <= 1 || d.groups * b < 2 {
-        return head_values(d, ho, x, p, q);
+        let s = side();
+        head_values(d, ho, x, p, q);
+        return s;
     }
     // Many chunks per thread (a thread that is late to start, or slowed,
     // takes fewer), none across groups; each writes its own rows of `q`.
@@ -181,7 +197,7 @@ pub fn head_values_on(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mu
         outs.push(std::sync::Mutex::new(mine));
         rest = tail;
     }
-    crate::pool::parallel_map(chunks.len(), threads, |c| {
+    let (s, _) = crate::pool::parallel_map_beside(chunks.len(), threads, side, |c| {
         let (gi, b0, n) = chunks[c];
         let o = gi * b + b0;
         let pp = p.groups(gi, 1, a, h);
@@ -195,6 +211,7 @@ pub fn head_values_on(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mu
             &mut qc,
         );
     });
+    s
 }
 
 /// [`head_values`] on the given path (panics if the processor cannot run it).

@@ -4,6 +4,8 @@
 //! nothing in the optimisation; gradient-norm clipping is done per group, as if
 //! every network had its own optimiser.
 
+use std::cell::RefCell;
+
 use tch::{nn, Kind, Tensor};
 
 /// Hidden-layer activation.
@@ -36,6 +38,19 @@ pub struct GroupBatchNorm {
     pub running_var: Tensor,
     pub momentum: f64,
     pub eps: f64,
+    /// While `Some`, training mode records its running-statistics moves here
+    /// instead of making them ([`GroupBatchNorm::defer_running_stats`]).
+    deferred: RefCell<Option<Vec<RunningMove>>>,
+}
+
+/// One training-mode move of the running statistics, made later: the
+/// statistics' views and the batch's mean and unbiased variance.
+#[derive(Debug)]
+struct RunningMove {
+    mean: Tensor,
+    var: Tensor,
+    batch_mean: Tensor,
+    batch_var: Tensor,
 }
 
 impl GroupBatchNorm {
@@ -47,7 +62,49 @@ impl GroupBatchNorm {
             running_var: p.ones_no_train("bn_running_var", &[groups, 1, dim]),
             momentum: 0.1,
             eps: 1e-5,
+            deferred: RefCell::new(None),
         }
+    }
+
+    /// The same normalisation on shallow copies of the tensors (the same
+    /// variables: gradients reach them, and the running statistics move in
+    /// place), or with `detach`, on tensors detached from them (the same
+    /// storage; no gradient forms for them). A copy is `Send`: work on it may
+    /// run on another thread while this one is read.
+    pub fn copy_of(&self, detach: bool) -> GroupBatchNorm {
+        let c = |t: &Tensor| if detach { t.detach() } else { t.shallow_clone() };
+        GroupBatchNorm {
+            weight: c(&self.weight),
+            bias: c(&self.bias),
+            running_mean: c(&self.running_mean),
+            running_var: c(&self.running_var),
+            momentum: self.momentum,
+            eps: self.eps,
+            deferred: RefCell::new(None),
+        }
+    }
+
+    /// From now on training mode records its running-statistics moves rather
+    /// than making them, until [`GroupBatchNorm::apply_deferred`] makes them in
+    /// the order recorded. Work on a [`GroupBatchNorm::copy_of`] this one may
+    /// then run at once and move the statistics itself first: the statistics
+    /// end as if that work had run before this one's.
+    pub fn defer_running_stats(&self) {
+        let mut d = self.deferred.borrow_mut();
+        assert!(d.is_none(), "running-statistics moves are deferred already");
+        *d = Some(Vec::new());
+    }
+
+    /// Makes the moves recorded since [`GroupBatchNorm::defer_running_stats`],
+    /// in order, and moves the statistics directly again.
+    pub fn apply_deferred(&self) {
+        let moves = self.deferred.borrow_mut().take().unwrap_or_default();
+        tch::no_grad(|| {
+            for m in moves {
+                let _ = m.mean.shallow_clone().lerp_(&m.batch_mean, self.momentum);
+                let _ = m.var.shallow_clone().lerp_(&m.batch_var, self.momentum);
+            }
+        });
     }
 
     /// `x`: `[G, B, D]`; groups `start..start + len` of the parameters.
@@ -77,21 +134,41 @@ impl GroupBatchNorm {
     /// of `x` `[G, B, nf]` (features `f0..f0 + nf` of groups `start..start + len`),
     /// moving the running statistics as [`GroupBatchNorm::forward_features_t`] does.
     fn centre_t(&self, x: &Tensor, start: i64, len: i64, f0: i64, nf: i64) -> (Tensor, Tensor) {
-        let sel = |t: &Tensor| t.narrow(0, start, len).narrow(2, f0, nf);
         // Two passes over the centred input: libtorch's `var_dim` over a
         // non-innermost dimension is several times slower.
         let mean = x.mean_dim(1, true, Kind::Float);
         let xc = x - &mean;
         let var = xc.square().mean_dim(1, true, Kind::Float);
+        self.move_running(start, len, f0, nf, &mean, &var, x.size()[1]);
+        (xc, var)
+    }
+
+    /// Training mode's move of the running statistics of features `f0..f0 + nf`
+    /// of groups `start..start + len` towards a batch of `count` rows with mean
+    /// `mean` and biased variance `var` (`[len, 1, nf]`): towards the mean and
+    /// the unbiased variance, by `momentum` (recorded instead while deferred,
+    /// [`GroupBatchNorm::defer_running_stats`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn move_running(&self, start: i64, len: i64, f0: i64, nf: i64, mean: &Tensor, var: &Tensor, count: i64) {
+        let sel = |t: &Tensor| t.narrow(0, start, len).narrow(2, f0, nf);
         tch::no_grad(|| {
-            let n = x.size()[1] as f64;
-            let unbiased = &var * (n / (n - 1.0).max(1.0));
+            let n = count as f64;
+            let unbiased = var * (n / (n - 1.0).max(1.0));
             let mut rm = sel(&self.running_mean);
             let mut rv = sel(&self.running_var);
-            let _ = rm.lerp_(&mean, self.momentum);
-            let _ = rv.lerp_(&unbiased, self.momentum);
+            match self.deferred.borrow_mut().as_mut() {
+                Some(moves) => moves.push(RunningMove {
+                    mean: rm,
+                    var: rv,
+                    batch_mean: mean.detach(),
+                    batch_var: unbiased,
+                }),
+                None => {
+                    let _ = rm.lerp_(mean, self.momentum);
+                    let _ = rv.lerp_(&unbiased, self.momentum);
+                }
+            }
         });
-        (xc, var)
     }
 
     /// Training mode split in two for an input `x` that carries no gradient:
@@ -135,6 +212,19 @@ impl GroupMlp {
             ws,
             bs,
             norm: None,
+        }
+    }
+
+    /// The same networks on shallow copies of the tensors, or detached ones
+    /// (see [`GroupBatchNorm::copy_of`]).
+    pub fn copy_of(&self, detach: bool) -> GroupMlp {
+        let c = |t: &Tensor| if detach { t.detach() } else { t.shallow_clone() };
+        GroupMlp {
+            groups: self.groups,
+            sizes: self.sizes.clone(),
+            ws: self.ws.iter().map(c).collect(),
+            bs: self.bs.iter().map(c).collect(),
+            norm: self.norm.as_ref().map(|bn| bn.copy_of(detach)),
         }
     }
 
