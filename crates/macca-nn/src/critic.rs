@@ -322,7 +322,9 @@ impl CriticNets {
     /// [`CriticNets::rep_logsumexp`] with `side` run beside the fused head as
     /// one more of its tasks ([`crate::fused_grad::head_logsumexp_beside`]; on
     /// one thread, or for critics without the fused head, before it); returns
-    /// its result too. `side` must not touch this critic, and must set the
+    /// its result too. `side` must not write what the head reads (this
+    /// critic's parameters; its running statistics may move if this critic's
+    /// moves are deferred, [`CriticNets::defer_running_stats`]), and must set the
     /// gradient mode it needs (it may run on another thread).
     pub fn rep_logsumexp_beside<S: Send>(
         &self,
@@ -443,8 +445,8 @@ impl Flat {
             return &[];
         }
         // SAFETY: the tensor is contiguous f32 on the CPU with `n` elements, and
-        // its storage lives (and is not written: nothing runs beside the fused
-        // kernel that reads it) as long as `self`.
+        // its storage lives as long as `self` and is not written meanwhile (the
+        // tasks that run beside a fused kernel write none of its inputs).
         unsafe { std::slice::from_raw_parts(self.0.data_ptr() as *const f32, n) }
     }
 }
