@@ -108,10 +108,6 @@ pub fn search<S: Send>(
     let mut sigma = vec![sigma0; n * b * a];
     let mut ho = vec![0f32; n * b * h];
     let chunks = split(d, &mut x, &mut q, &mut mu, &mut sigma, &mut ho);
-    let agent_of: Vec<usize> = chunks
-        .iter()
-        .map(|c| c.lock().unwrap_or_else(|e| e.into_inner()).agent)
-        .collect();
     let threads = threads.max(1);
     // The first samples and their sums.
     let mut sums = crate::pool::parallel_map(chunks.len(), threads, |c| {
@@ -122,7 +118,7 @@ pub fn search<S: Send>(
     let mut side = Some(side);
     let mut side_out = None;
     for t in 0..d.iters {
-        let (mean, var) = combine(d, &agent_of, &sums);
+        let (mean, var) = combine(d, &sums);
         let (wa, shift) = fold(d, p, &mean, &var);
         if p.norm.is_some() {
             stats.push((mean, var));
@@ -208,14 +204,14 @@ fn next_samples(ch: &mut Chunk, d: SearchDims, eps: &[f32]) -> [Vec<f64>; 2] {
 }
 
 /// The mean and biased variance `[N, A]` of every agent's `B K` samples, from
-/// the chunks' sums added in chunk order.
-fn combine(d: SearchDims, agent_of: &[usize], parts: &[[Vec<f64>; 2]]) -> (Vec<f32>, Vec<f32>) {
+/// the chunks' sums (agent by agent, as [`split`] cuts them) added in chunk order.
+fn combine(d: SearchDims, parts: &[[Vec<f64>; 2]]) -> (Vec<f32>, Vec<f32>) {
     let (n, a) = (d.agents, d.act);
     let m = (d.obs * d.samples) as f64;
     let mut s1 = vec![0f64; n * a];
     let mut s2 = vec![0f64; n * a];
     for (c, part) in parts.iter().enumerate() {
-        let g = agent_of[c];
+        let g = c / d.obs.div_ceil(CHUNK);
         for f in 0..a {
             s1[g * a + f] += part[0][f];
             s2[g * a + f] += part[1][f];

@@ -53,6 +53,26 @@ struct RunningMove {
     batch_var: Tensor,
 }
 
+impl RunningMove {
+    /// Moves the statistics by `momentum` towards the batch's.
+    fn make(self, momentum: f64) {
+        tch::no_grad(|| {
+            let _ = self.mean.shallow_clone().lerp_(&self.batch_mean, momentum);
+            let _ = self.var.shallow_clone().lerp_(&self.batch_var, momentum);
+        });
+    }
+}
+
+/// `t` on the same variable (a shallow clone) or, with `detach`, detached
+/// from it (the same storage): what the `copy_of`s below hold.
+fn alias(t: &Tensor, detach: bool) -> Tensor {
+    if detach {
+        t.detach()
+    } else {
+        t.shallow_clone()
+    }
+}
+
 impl GroupBatchNorm {
     pub fn new(p: &nn::Path, groups: i64, dim: i64) -> Self {
         GroupBatchNorm {
@@ -72,7 +92,7 @@ impl GroupBatchNorm {
     /// storage; no gradient forms for them). A copy is `Send`: work on it may
     /// run on another thread while this one is read.
     pub fn copy_of(&self, detach: bool) -> GroupBatchNorm {
-        let c = |t: &Tensor| if detach { t.detach() } else { t.shallow_clone() };
+        let c = |t: &Tensor| alias(t, detach);
         GroupBatchNorm {
             weight: c(&self.weight),
             bias: c(&self.bias),
@@ -98,13 +118,9 @@ impl GroupBatchNorm {
     /// Makes the moves recorded since [`GroupBatchNorm::defer_running_stats`],
     /// in order, and moves the statistics directly again.
     pub fn apply_deferred(&self) {
-        let moves = self.deferred.borrow_mut().take().unwrap_or_default();
-        tch::no_grad(|| {
-            for m in moves {
-                let _ = m.mean.shallow_clone().lerp_(&m.batch_mean, self.momentum);
-                let _ = m.var.shallow_clone().lerp_(&m.batch_var, self.momentum);
-            }
-        });
+        for m in self.deferred.borrow_mut().take().unwrap_or_default() {
+            m.make(self.momentum);
+        }
     }
 
     /// `x`: `[G, B, D]`; groups `start..start + len` of the parameters.
@@ -151,24 +167,17 @@ impl GroupBatchNorm {
     #[allow(clippy::too_many_arguments)]
     pub fn move_running(&self, start: i64, len: i64, f0: i64, nf: i64, mean: &Tensor, var: &Tensor, count: i64) {
         let sel = |t: &Tensor| t.narrow(0, start, len).narrow(2, f0, nf);
-        tch::no_grad(|| {
-            let n = count as f64;
-            let unbiased = var * (n / (n - 1.0).max(1.0));
-            let mut rm = sel(&self.running_mean);
-            let mut rv = sel(&self.running_var);
-            match self.deferred.borrow_mut().as_mut() {
-                Some(moves) => moves.push(RunningMove {
-                    mean: rm,
-                    var: rv,
-                    batch_mean: mean.detach(),
-                    batch_var: unbiased,
-                }),
-                None => {
-                    let _ = rm.lerp_(mean, self.momentum);
-                    let _ = rv.lerp_(&unbiased, self.momentum);
-                }
-            }
-        });
+        let n = count as f64;
+        let m = RunningMove {
+            mean: sel(&self.running_mean),
+            var: sel(&self.running_var),
+            batch_mean: mean.detach(),
+            batch_var: tch::no_grad(|| var * (n / (n - 1.0).max(1.0))),
+        };
+        match self.deferred.borrow_mut().as_mut() {
+            Some(moves) => moves.push(m),
+            None => m.make(self.momentum),
+        }
     }
 
     /// Training mode split in two for an input `x` that carries no gradient:
@@ -218,7 +227,7 @@ impl GroupMlp {
     /// The same networks on shallow copies of the tensors, or detached ones
     /// (see [`GroupBatchNorm::copy_of`]).
     pub fn copy_of(&self, detach: bool) -> GroupMlp {
-        let c = |t: &Tensor| if detach { t.detach() } else { t.shallow_clone() };
+        let c = |t: &Tensor| alias(t, detach);
         GroupMlp {
             groups: self.groups,
             sizes: self.sizes.clone(),
