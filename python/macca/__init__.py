@@ -46,6 +46,22 @@ __all__ = [
 ]
 
 
+def _count(x: Any, name: str) -> Any:
+    """``x`` as a non-negative int (None stays None): a seed, a thread or
+    environment count, a budget. Anything else is a ValueError naming ``name``
+    (instead of an OverflowError from the native module)."""
+    if x is None:
+        return None
+    if isinstance(x, bool) or not isinstance(x, (int, np.integer)):
+        raise ValueError(f"{name}: expected a whole number >= 0, got {x!r}")
+    x = int(x)
+    if x < 0:
+        raise ValueError(f"{name}: expected a whole number >= 0, got {x}")
+    if x >= 2**64:
+        raise ValueError(f"{name}: expected a number below 2**64, got {x}")
+    return x
+
+
 def env_names() -> List[str]:
     """The names ``make`` accepts."""
     return list(_macca.env_names())
@@ -53,7 +69,17 @@ def env_names() -> List[str]:
 
 def set_threads(threads: int) -> None:
     """Sets libtorch's thread count (results are reproducible for one count)."""
-    _macca.set_threads(int(threads))
+    _macca.set_threads(_count(threads, "threads"))
+
+
+def __getattr__(name: str) -> Any:
+    # ``macca.pettingzoo`` without importing it first (it needs the optional
+    # pettingzoo and gymnasium packages, so ``import macca`` does not load it).
+    if name == "pettingzoo":
+        import importlib
+
+        return importlib.import_module(".pettingzoo", __name__)
+    raise AttributeError(f"module 'macca' has no attribute {name!r}")
 
 
 # --------------------------------------------------------------------------
@@ -135,7 +161,14 @@ class Env:
         prey: str = "frozen",
         auto_reset: bool = True,
     ) -> None:
-        self._env = _macca.VecEnv(str(name), int(num_envs), int(seed), int(threads), str(prey), bool(auto_reset))
+        self._env = _macca.VecEnv(
+            str(name),
+            _count(num_envs, "num_envs"),
+            _count(seed, "seed"),
+            _count(threads, "threads"),
+            str(prey),
+            bool(auto_reset),
+        )
         self.spec: EnvSpec = EnvSpec._from_json(self._env.spec_json)
 
     # Properties -------------------------------------------------------------
@@ -172,9 +205,14 @@ class Env:
     # Stepping ---------------------------------------------------------------
     def reset(self, seed: Optional[int] = None) -> Tuple[np.ndarray, Dict[str, Any]]:
         """Restarts every environment; environment ``b`` draws from stream ``b``
-        of ``seed`` (default: the construction seed, plus one per earlier
-        reset without a seed). Returns ``(obs [E, N, O], info)``."""
-        obs = self._env.reset(None if seed is None else int(seed))
+        of ``seed``. Without one, the seed after the last one used: the
+        construction seed for the first reset without one, so that
+        ``make(seed=s)`` then ``reset()``, ``reset()``, ... plays seeds ``s``,
+        ``s + 1``, ..., and ``reset(seed=t)`` then ``reset()`` plays ``t``,
+        ``t + 1``. A battle or episode depends on its seed alone (and the
+        actions): ``reset(seed=s)`` on a used environment replays a fresh
+        ``make(seed=s)``. Returns ``(obs [E, N, O], info)``."""
+        obs = self._env.reset(_count(seed, "seed"))
         info: Dict[str, Any] = {}
         if self.discrete:
             info["avail_actions"] = self._env.avail_actions()
@@ -186,12 +224,21 @@ class Env:
         """One step of every environment.
 
         ``actions``: ``[E, N, A]`` numbers (particle scenarios) or ``[E, N]``
-        action indices (SMAC maps). Returns ``obs [E, N, O]``, ``rewards [E, N]``
-        (individual rewards; NaN where the scenario has none), ``team_reward [E]``,
-        ``terminals [E]``, ``truncations [E]`` (bool) and ``info`` (``final_obs``
-        where an episode ended; on SMAC maps ``battle_won`` and ``avail_actions``).
+        integer action indices (SMAC maps; a float array there is a TypeError).
+        Returns ``obs [E, N, O]``, ``rewards [E, N]`` (individual rewards; NaN
+        where the scenario has none), ``team_reward [E]``, ``terminals [E]``,
+        ``truncations [E]`` (bool) and ``info`` (``final_obs`` where an episode
+        ended; on SMAC maps ``battle_won`` and ``avail_actions``). Without
+        auto-reset, stepping an environment whose episode ended is a
+        ValueError until ``reset``.
         """
-        a = _float_array(actions, "actions")
+        if self.discrete:
+            a = np.asarray(actions)
+            if a.dtype.kind not in "iu":
+                raise TypeError(f"actions: expected integer action indices for {self.name}, got dtype {a.dtype}")
+            a = np.ascontiguousarray(a, dtype=np.int64)
+        else:
+            a = _float_array(actions, "actions")
         obs, rew, team, term, trunc, info = self._env.step(a)
         if self.discrete:
             info["avail_actions"] = self._env.avail_actions()
@@ -220,7 +267,7 @@ class Env:
         if self.discrete:
             avail = self.avail_actions()
             u = rng.random(avail.shape) * avail
-            return np.argmax(u, axis=-1).astype(np.float32)
+            return np.argmax(u, axis=-1).astype(np.int64)
         return rng.uniform(s.action_low, s.action_high, size=(s.num_envs, s.n_agents, s.action_dim)).astype(
             np.float32
         )
@@ -347,8 +394,9 @@ class Dataset:
         """A dataset of your own arrays (``obs [T, N, O]``, ``actions [T, N, A]``,
         ``team_reward [T]``), validated. Episodes end where ``terminals`` or
         ``truncations`` is 1 (default: every ``episode_length`` transitions);
-        ``next_obs`` defaults to the next row's ``obs`` within an episode (the
-        last row of an episode repeats its own)."""
+        ``next_obs`` (and ``next_state``, where ``state`` is given) default to
+        the next row's within an episode (the last row of an episode repeats
+        its own)."""
         obs = _float_array(obs, "obs")
         actions = _float_array(actions, "actions")
         team_reward = _float_array(team_reward, "team_reward")
@@ -357,6 +405,8 @@ class Dataset:
         if actions.ndim != 3:
             raise ValueError(f"actions: expected shape [T, N, A], got {list(actions.shape)}")
         t, n, o = obs.shape
+        if t == 0:
+            raise ValueError("obs: expected at least one transition, got shape [0, ...]")
         if team_reward.shape != (t,):
             raise ValueError(f"team_reward: expected shape [{t}], got {list(team_reward.shape)}")
         if episode_length is None:
@@ -369,6 +419,16 @@ class Dataset:
         if next_obs is None:
             next_obs = np.concatenate([obs[1:], obs[-1:]], axis=0)
             next_obs[ends] = obs[ends]
+        if next_state is not None and state is None:
+            raise ValueError("next_state: given without state")
+        if state is not None:
+            state = _float_array(state, "state")
+            if state.ndim != 2 or state.shape[0] != t:
+                raise ValueError(f"state: expected shape [{t}, S], got {list(state.shape)}")
+            if next_state is None:
+                # As next_obs: the next row's within an episode.
+                next_state = np.concatenate([state[1:], state[-1:]], axis=0)
+                next_state[ends] = state[ends]
         dims = list(obs_dims) if obs_dims is not None else [o] * n
         card: Dict[str, Any] = {
             "format": "macca-dataset",
@@ -433,23 +493,25 @@ def save_dataset(dataset: Dataset, dir: PathLike, overwrite: bool = False) -> Da
 def collect(
     env: str,
     tier: str,
-    transitions: int = 1_000_000,
-    seed: int = 0,
+    transitions: Optional[int] = None,
+    seed: Optional[int] = None,
     out: Optional[PathLike] = None,
     overwrite: bool = False,
-    noise: float = 0.1,
+    noise: Optional[float] = None,
     threads: int = 2,
     policies: Optional[PathLike] = None,
     progress: Union[bool, Callable[[int, int], None]] = False,
     episodes: Optional[int] = None,
     accept_drift: bool = False,
 ) -> Dataset:
-    """``macca collect``: ``transitions`` (rounded up to whole episodes) of a
-    dataset tier (random, medium-replay, medium, expert) collected in ``env``
-    with the shipped behaviour policies; written to ``out`` when given. On the
+    """``macca collect``: ``transitions`` (default 1,000,000, rounded up to
+    whole episodes) of a dataset tier (random, medium-replay, medium, expert)
+    collected in ``env`` with the shipped behaviour policies and Gaussian
+    exploration ``noise`` (default 0.1); written to ``out`` when given. On the
     SMAC maps (``smac:MAP``): ``episodes`` whole episodes (default 5,000;
     Medium-Replay: the QMIX training buffer at Medium), a discrete dataset
-    (format version 2), with the shipped QMIX policies or those in ``policies``.
+    (format version 2), with the shipped QMIX policies or those in ``policies``;
+    ``transitions`` and ``noise`` do not apply there and are refused.
     ``accept_drift`` (particle Medium-Replay): keep this processor's re-run of
     the behaviour training where it drifts from the shipped record (the card's
     ``extra.medium_replay_rerun`` says where) instead of raising."""
@@ -459,15 +521,15 @@ def collect(
     d = _macca.collect(
         env,
         tier,
-        int(transitions),
-        int(seed),
-        float(noise),
-        int(threads),
+        _count(transitions, "transitions"),
+        _count(seed, "seed"),
+        None if noise is None else float(noise),
+        _count(threads, "threads"),
         None if policies is None else os.fspath(policies),
         None if out is None else os.fspath(out),
         bool(overwrite),
         cb,
-        None if episodes is None else int(episodes),
+        _count(episodes, "episodes"),
         bool(accept_drift),
     )
     return _dataset(d)
@@ -492,8 +554,8 @@ def train(
     algo: str,
     dataset: PathLike,
     out: PathLike,
-    reward: str = "team",
-    seed: int = 0,
+    reward: Optional[str] = None,
+    seed: Optional[int] = None,
     causal: Optional[PathLike] = None,
     config: Optional[PathLike] = None,
     threads: int = 1,
@@ -503,11 +565,14 @@ def train(
     **options: Any,
 ) -> Dict[str, Any]:
     """``macca train``: one offline learner (``icql``, ``omar``, ``maicq``) on
-    the dataset in ``dataset`` with rewards ``team``, ``individual`` (the oracle)
-    or ``macca`` (assigned by the causal model), in run directory ``out`` (a
-    checkpoint there of the same run resumes). Keyword options are the CLI's
-    ``--set key=value`` (e.g. ``rounds=200``; dotted keys as
-    ``**{"causal.steps": 500}``). Returns the run's summary (summary.json)."""
+    the dataset in ``dataset`` with rewards ``team`` (the default),
+    ``individual`` (the oracle) or ``macca`` (assigned by the causal model),
+    with ``seed`` (default 0), in run directory ``out`` (a checkpoint there of
+    the same run resumes). Keyword options are the CLI's ``--set key=value``
+    (e.g. ``rounds=200``; dotted keys as ``**{"causal.steps": 500}``); the
+    configuration file or an option may also give ``reward`` or ``seed``,
+    which must then agree with the argument. Returns the run's summary
+    (summary.json)."""
     from ._progress import train_lines
 
     cb = train_lines() if progress is True else (progress or None)
@@ -516,13 +581,13 @@ def train(
         os.fspath(dataset),
         os.fspath(out),
         reward,
-        int(seed),
+        _count(seed, "seed"),
         None if causal is None else os.fspath(causal),
         None if config is None else os.fspath(config),
         _sets(options),
-        int(threads),
+        _count(threads, "threads"),
         bool(fresh),
-        stop_after,
+        _count(stop_after, "stop_after"),
         cb,
     )
     return json.loads(text)

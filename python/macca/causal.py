@@ -127,6 +127,12 @@ def _sets(options: Dict[str, Any]) -> list:
     return sets(options)
 
 
+def _count(x: Any, name: str) -> Any:
+    from . import _count as count
+
+    return count(x, name)
+
+
 def fit(
     dataset: Any,
     out: Union[str, "os.PathLike[str]"],
@@ -155,7 +161,7 @@ def fit(
         config=None if config is None else os.fspath(config),
         sets=_sets(options),
         overwrite=bool(overwrite),
-        threads=int(threads),
+        threads=_count(threads, "threads"),
         progress=cb,
     )
     if isinstance(dataset, Dataset):

@@ -90,7 +90,7 @@ class MaccaParallelEnv(ParallelEnv):
             raise ValueError("step: the episode has ended; call reset()")
         s = self.spec_
         if s.action_kind == "discrete":
-            a = np.zeros((1, s.n_agents), np.float32)
+            a = np.zeros((1, s.n_agents), np.int64)
         else:
             a = np.zeros((1, s.n_agents, s.action_dim), np.float32)
         for agent, act in actions.items():

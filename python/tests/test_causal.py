@@ -105,7 +105,8 @@ def test_bad_inputs_raise(fitted, synth_small, tmp_path):
         model.assign(s, np.zeros((4, model.action_dim)))
     with pytest.raises(ValueError, match="masks.json|missing|model"):
         macca.causal.load(tmp_path / "nothing")
-    with pytest.raises(ValueError, match="exists"):
+    # A finished fit of other options is not taken for this one (nor replaced without overwrite=True).
+    with pytest.raises(ValueError, match="a finished fit of another configuration.*overwrite=True"):
         macca.causal.fit(synth_small, run, progress=False)
     with pytest.raises(ValueError, match="invalid type"):
         macca.causal.fit(synth_small, tmp_path / "x", progress=False, steps="many")

@@ -36,7 +36,8 @@ def test_step_equals_the_cli_rollout(name, tmp_path):
     steps, envs = 60, 5
     env = macca.make(name, num_envs=envs, seed=7, threads=2)
     acts = random_actions(env, steps, seed=11)
-    np.save(tmp_path / "actions.npy", acts)
+    # The CLI reads float32 actions (SMAC: indices as whole numbers).
+    np.save(tmp_path / "actions.npy", acts.astype(np.float32))
     cli(
         "env", "rollout", "--scenario", name, "--seed", "7", "--envs", str(envs), "--threads", "1",
         "--actions", str(tmp_path / "actions.npy"), "--out", str(tmp_path / "out.npz"),
@@ -108,10 +109,15 @@ def test_bad_actions_raise_clear_errors():
     s = macca.make("smac:3m", num_envs=2)
     with pytest.raises(ValueError, match="not available"):
         s.step(np.full((2, 3), 8))  # attack enemy 2: out of range at the start
-    with pytest.raises(ValueError, match="NaN"):
+    # Action indices are integers: a float array is refused, not read as indices.
+    with pytest.raises(TypeError, match="integer action indices"):
         s.step(np.full((2, 3), np.nan))
-    with pytest.raises(ValueError, match="unknown environment 'mpe'"):
+    with pytest.raises(TypeError, match="integer action indices"):
+        s.step(np.full((2, 3), 1.0))
+    with pytest.raises(ValueError, match="unknown scenario 'mpe'"):
         macca.make("mpe")
+    with pytest.raises(ValueError, match="did you mean smac:MMM2"):
+        macca.make("smac:mmm2")
     with pytest.raises(ValueError, match="num_envs"):
         macca.make("cn", num_envs=0)
     with pytest.raises(ValueError, match="prey"):

@@ -18,7 +18,7 @@ pub mod smac_tiers;
 pub mod tiers;
 pub mod vec_env;
 
-pub use defaults::{default_config, shipped_policies};
+pub use defaults::{default_config, matd3_unused, resolve_matd3, resolve_qmix, shipped_policies};
 pub use matd3::{Matd3Config, Progress};
 pub use policy::{evaluate, ActorPolicy};
 pub use tiers::{eval_env, train_behaviour, Behaviour};

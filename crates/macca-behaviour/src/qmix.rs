@@ -139,6 +139,12 @@ impl QmixConfig {
         }
     }
 
+    /// Why option `key` would change nothing in a run of this configuration.
+    pub fn unused(&self, key: &str) -> Option<String> {
+        (key == "tier_finalists" && self.tier_screen == 0)
+            .then(|| "only with a first pass over the snapshots (tier_screen above 0)".to_string())
+    }
+
     /// Every field that must be positive is.
     pub fn check(&self) -> Result<(), BehaviourError> {
         let positive = [

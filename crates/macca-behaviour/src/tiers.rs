@@ -437,7 +437,8 @@ pub fn collect_smac(
 ) -> Result<Dataset, BehaviourError> {
     let map = macca_envs::smac::SmacMap::parse(env)?;
     let tier = behaviour_tier(tier)?;
-    macca_data::smac::check_episodes(episodes)?;
+    macca_envs::limits::check_threads("--threads", threads)?;
+    macca_data::smac::check_episodes(map, episodes)?;
     if tier == Tier::Random {
         return Ok(macca_data::smac::collect_random(map, episodes, seed, threads)?);
     }
@@ -446,7 +447,76 @@ pub fn collect_smac(
     if tier == Tier::MediumReplay {
         return b.medium_replay(map, work, progress);
     }
-    b.collect(map, tier, episodes, seed, threads.max(1), progress)
+    b.collect(map, tier, episodes, seed, threads, progress)
+}
+
+/// Which of `macca collect`'s options were given, to refuse those that would
+/// change nothing for the environment and tier asked for.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct CollectGiven {
+    pub transitions: bool,
+    pub noise: bool,
+    pub seed: bool,
+    pub episodes: bool,
+    pub policies: bool,
+    pub accept_drift: bool,
+}
+
+/// Refuses an option of `macca collect` given for `env` and `tier` where it
+/// would change nothing: the particle scenarios' `--transitions` and `--noise`
+/// on a SMAC map and the SMAC maps' `--episodes` elsewhere; the size, noise and
+/// seed of a Medium-Replay tier (the behaviour training's buffer, as it was
+/// recorded); the policies of SMAC's Random tier (uniform over the available
+/// actions); `--accept-drift` beyond the particle scenarios' Medium-Replay.
+pub fn check_collect_options(env: &str, tier: &str, given: CollectGiven) -> Result<(), BehaviourError> {
+    let smac = env.starts_with("smac:");
+    let t = behaviour_tier(tier)?;
+    let refuse = |flag: &str, why: String| Err(BehaviourError::BadInput(format!("--{flag}: {why}")));
+    if smac {
+        for (flag, on) in [("transitions", given.transitions), ("noise", given.noise)] {
+            if on {
+                return refuse(
+                    flag,
+                    format!("only for the particle scenarios; {env} collects whole episodes (--episodes)"),
+                );
+            }
+        }
+    } else if given.episodes {
+        return refuse(
+            "episodes",
+            format!("only for the SMAC maps (smac:MAP); {env} takes --transitions"),
+        );
+    }
+    if t == Tier::MediumReplay {
+        let what = if smac { "episodes" } else { "transitions" };
+        for (flag, on) in [
+            (what, given.transitions || given.episodes),
+            ("noise", given.noise),
+            ("seed", given.seed),
+        ] {
+            if on {
+                return refuse(
+                    flag,
+                    "not for medium-replay, which is the behaviour training's buffer up to Medium as it was trained \
+                     (its size, exploration and seed are the training's)"
+                        .to_string(),
+                );
+            }
+        }
+    }
+    if smac && t == Tier::Random && given.policies {
+        return refuse(
+            "policies",
+            format!("not for {env}'s random tier, which plays uniformly over the available actions"),
+        );
+    }
+    if given.accept_drift && (smac || t != Tier::MediumReplay) {
+        return refuse(
+            "accept-drift",
+            "only for the particle scenarios' medium-replay (a re-run of the behaviour training)".into(),
+        );
+    }
+    Ok(())
 }
 
 /// What `macca collect` and the Python package's `macca.collect` make:
@@ -478,6 +548,19 @@ pub fn collect_dataset(
     if transitions == 0 {
         return Err(BehaviourError::BadInput("--transitions: expected at least 1".into()));
     }
+    macca_envs::limits::check_threads("--threads", threads)?;
+    let info = macca_envs::Scenario::new(env).info();
+    let (n, o, a) = (
+        info.n_controlled,
+        info.obs_dims.iter().copied().max().unwrap_or(0),
+        info.action_dim,
+    );
+    macca_envs::limits::check_memory(
+        "--transitions",
+        transitions,
+        &format!("transitions of {env}"),
+        (2 * n * o * 4 + n * a * 4 + n * 4 + 8) as u64,
+    )?;
     if !(noise.is_finite() && noise >= 0.0) {
         return Err(BehaviourError::BadInput(format!(
             "--noise: expected a non-negative number, got {noise}"
@@ -493,7 +576,7 @@ pub fn collect_dataset(
         transitions.div_ceil(EPISODE_LENGTH),
         seed,
         noise,
-        threads.max(1),
+        threads,
         progress,
     )
 }

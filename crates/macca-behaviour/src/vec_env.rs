@@ -122,9 +122,7 @@ impl VecEnv {
         if n_envs == 0 {
             return Err(BehaviourError::BadInput("num_envs: expected at least 1".into()));
         }
-        if threads == 0 {
-            return Err(BehaviourError::BadInput("threads: expected at least 1".into()));
-        }
+        macca_envs::limits::check_threads("threads", threads)?;
         if name.starts_with("smac:") {
             let map = SmacMap::parse(name)?;
             let info = map.info();
@@ -151,12 +149,7 @@ impl VecEnv {
                 stale: false,
             });
         }
-        let id = EnvId::parse(name).map_err(|_| {
-            BehaviourError::BadInput(format!(
-                "unknown environment '{name}' (expected one of: {})",
-                env_names().join(", ")
-            ))
-        })?;
+        let id = EnvId::parse(name).map_err(|_| macca_envs::EnvError::UnknownScenario(name.to_string()))?;
         let scn = Scenario::new(id);
         let env = match prey {
             Prey::Frozen => crate::eval_env(id, n_envs, seed)?,

@@ -237,6 +237,40 @@ impl CausalConfig {
         Preset::resolve(|p| layers(CausalConfig::preset_for(p, tier)), |c| c.preset)
     }
 
+    /// The options of a fit (`macca causal fit`, Python's `causal.fit`) on a
+    /// dataset of `tier`: the defaults, the TOML `file`, then the `sets`;
+    /// refused where an option would change nothing ([`CausalConfig::unused`])
+    /// or is out of range.
+    pub fn resolve_options(
+        tier: Tier,
+        file: Option<&std::path::Path>,
+        sets: &[String],
+    ) -> Result<CausalConfig, CausalError> {
+        let cfg = CausalConfig::resolve_preset(tier, |d| macca_data::settings::resolve(d, file, sets))?;
+        for (key, origin) in macca_data::settings::override_keys(file, sets)? {
+            if let Some(why) = cfg.unused(&key) {
+                return Err(CausalError::BadInput(format!("{origin}: {key}: {why}")));
+            }
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Why option `key` would change nothing in a fit of this configuration,
+    /// if it would not (an option of a mask training it does not use).
+    pub fn unused(&self, key: &str) -> Option<String> {
+        let leaf = key.rsplit('.').next().unwrap_or(key);
+        (leaf == "gumbel_tau" && self.mask_train != MaskTrain::Gumbel).then(|| {
+            format!(
+                "only for mask_train = \"gumbel\" (this fit's is \"{}\")",
+                serde_json::to_value(self.mask_train)
+                    .ok()
+                    .and_then(|v| v.as_str().map(String::from))
+                    .unwrap_or_default()
+            )
+        })
+    }
+
     /// The paper's settings for a dataset tier (`preset = "paper"`, Table 1's
     /// MACCA cells): lambda1 and lambda2 from the paper's hyper-parameter
     /// table (expert 7e-3/7e-3, medium 5e-3/5e-3, medium-replay 5e-3/7e-3,

@@ -454,7 +454,7 @@ pub fn evaluate_run(
     ds_label: &str,
     progress: &mut dyn FitProgress,
 ) -> Result<EvalReport, CausalError> {
-    let model = CausalModel::load(run)?;
+    let model = crate::fit_run::load_fitted(run)?;
     let masks = MaskReport::load(run)?;
     let cfg = model.cfg.clone();
     evaluate(

@@ -304,6 +304,75 @@ pub fn resumable(dir: &Path) -> bool {
     FIT_LAYOUT.has_checkpoint(dir)
 }
 
+/// The model of a finished fit in `dir` (or of a model directory that
+/// [`CausalModel::save`] wrote). A fit stopped at a checkpoint is refused: its
+/// model files are a copy of the checkpoint, not the fitted model.
+pub fn load_fitted(dir: &Path) -> Result<CausalModel, CausalError> {
+    if resumable(dir) && !dir.join(MASKS_FILE).is_file() {
+        let at = std::fs::read_to_string(dir.join(FIT_STATE_FILE))
+            .ok()
+            .and_then(|t| serde_json::from_str::<FitState>(&t).ok())
+            .map(|s| format!(" (stopped at step {})", s.step))
+            .unwrap_or_default();
+        return Err(CausalError::BadInput(format!(
+            "{}: the causal fit there is unfinished{at}; finish it first (rerun 'macca causal fit' with this --out)",
+            dir.display()
+        )));
+    }
+    CausalModel::load(dir)
+}
+
+/// What [`fit_run_dir`] did.
+pub enum FitOutcome {
+    /// It trained (a fresh fit, or one resumed from its checkpoint).
+    Trained(FitResult),
+    /// The fit asked for was finished there already: its model and masks.
+    Finished { model: CausalModel, masks: MaskReport },
+}
+
+impl FitOutcome {
+    pub fn model(&self) -> &CausalModel {
+        match self {
+            FitOutcome::Trained(r) => &r.model,
+            FitOutcome::Finished { model, .. } => model,
+        }
+    }
+    pub fn masks(&self) -> &MaskReport {
+        match self {
+            FitOutcome::Trained(r) => &r.masks,
+            FitOutcome::Finished { masks, .. } => masks,
+        }
+    }
+    pub fn into_model(self) -> CausalModel {
+        match self {
+            FitOutcome::Trained(r) => r.model,
+            FitOutcome::Finished { model, .. } => model,
+        }
+    }
+}
+
+/// The finished fit in `out` when it is the fit of `cfg` on `data` asked for;
+/// `None` where `out` holds no finished fit; a mismatch where it holds another.
+fn finished_fit(data: &DatasetTensors, cfg: &CausalConfig, out: &Path) -> Result<Option<FitOutcome>, CausalError> {
+    if resumable(out) || !out.join(MASKS_FILE).is_file() {
+        return Ok(None);
+    }
+    let saved = std::fs::read_to_string(out.join(CONFIG_FILE)).unwrap_or_default();
+    let model = CausalModel::load(out)?;
+    let same = saved == macca_data::settings::to_toml(cfg)
+        && model.origin() == (data.card.env.as_str(), data.card.tier.as_str())
+        && model.check_dataset(&data.card, "").is_ok();
+    if !same {
+        return Err(CausalError::Mismatch(format!(
+            "{}: holds a finished fit of another configuration or dataset than this one; use another --out, or \
+             --overwrite to replace it",
+            out.display()
+        )));
+    }
+    let masks = MaskReport::load(out)?;
+    Ok(Some(FitOutcome::Finished { model, masks }))
+}
+
 /// Continues the fit in run directory `out` from its last checkpoint, to the
 /// numbers the uninterrupted fit gives. The checkpoint must be of configuration
 /// `cfg` and of a dataset shaped like `ds` (a copy of which becomes tensors).
@@ -374,11 +443,28 @@ fn sibling(out: &Path) -> Result<PathBuf, CausalError> {
     Ok(out.with_file_name(format!(".{}.new", name.to_string_lossy())))
 }
 
-/// `macca causal fit`: a fit of `data` in run directory `out`. An unfinished fit
-/// there resumes; a finished one or any other non-empty directory is refused
-/// unless `overwrite`, in which case the new fit is built beside it (in a sibling
-/// that a rerun of the same command resumes) and replaces it once complete.
+/// `macca causal fit`: a fit of `data` in run directory `out`, by the rule of
+/// every run directory: an unfinished fit there resumes; the same fit finished
+/// there is found finished (nothing is trained); another fit or any other
+/// non-empty directory is refused unless `overwrite`, in which case the new
+/// fit is built beside it (in a sibling that a rerun of the same command
+/// resumes) and replaces it once complete.
 pub fn fit_run_dir(
+    data: &DatasetTensors,
+    cfg: &CausalConfig,
+    out: &Path,
+    overwrite: bool,
+    progress: &mut dyn FitProgress,
+) -> Result<FitOutcome, CausalError> {
+    if !overwrite {
+        if let Some(done) = finished_fit(data, cfg, out)? {
+            return Ok(done);
+        }
+    }
+    fit_or_resume(data, cfg, out, overwrite, progress).map(FitOutcome::Trained)
+}
+
+fn fit_or_resume(
     data: &DatasetTensors,
     cfg: &CausalConfig,
     out: &Path,
@@ -402,7 +488,7 @@ pub fn fit_run_dir(
     let non_empty = macca_data::store::holds_something(out);
     if !resumable(out) && non_empty && !overwrite {
         return Err(CausalError::BadInput(format!(
-            "{}: exists (pass --overwrite to replace it)",
+            "{}: exists and holds no fit (pass --overwrite to replace it)",
             out.display()
         )));
     }

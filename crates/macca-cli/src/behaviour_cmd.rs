@@ -6,12 +6,12 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use clap::{Args, Subcommand};
-use macca_behaviour::{default_config, train_behaviour, Behaviour};
+use macca_behaviour::{train_behaviour, Behaviour};
 use macca_data::{EnvId, Tier};
 use macca_envs::EPISODE_LENGTH;
 
+use crate::config;
 use crate::progress::{bar, TrainBar};
-use crate::{bad_input, config};
 
 #[derive(Subcommand)]
 pub enum BehaviourCommand {
@@ -32,8 +32,9 @@ pub enum BehaviourCommand {
     Train {
         #[arg(long)]
         env: String,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
+        /// The run's seed (default 0; or `seed` in --config or --set, which must then agree).
+        #[arg(long)]
+        seed: Option<u64>,
         /// Directory for behaviour.json and the actors (safetensors).
         #[arg(long)]
         out: PathBuf,
@@ -74,7 +75,7 @@ pub fn run(cmd: BehaviourCommand) -> Result<ExitCode> {
                 return train_smac(&env, seed, &out, &options);
             }
             let env = EnvId::parse(&env)?;
-            let cfg = options.resolve(default_config(env, seed))?;
+            let cfg = macca_behaviour::resolve_matd3(env, seed, options.config.as_deref(), &options.sets)?;
             Behaviour::check_output(&out)?;
             let pb = bar(cfg.transitions as u64, "transitions");
             let mut progress = TrainBar { pb, quiet: false };
@@ -99,13 +100,10 @@ pub fn run(cmd: BehaviourCommand) -> Result<ExitCode> {
 }
 
 /// `macca behaviour train --env smac:MAP`: QMIX, resumable, then the tiers.
-fn train_smac(env: &str, seed: u64, out: &Path, options: &config::Options) -> Result<ExitCode> {
+fn train_smac(env: &str, seed: Option<u64>, out: &Path, options: &config::Options) -> Result<ExitCode> {
     let map = macca_envs::smac::SmacMap::parse(env)?;
     options.set_threads()?;
-    let cfg = options.resolve(macca_behaviour::qmix::QmixConfig {
-        seed,
-        ..macca_behaviour::qmix::QmixConfig::for_map(map)
-    })?;
+    let cfg = macca_behaviour::resolve_qmix(map, seed, options.config.as_deref(), &options.sets)?;
     let pb = bar(cfg.steps as u64, "steps");
     let mut progress = TrainBar { pb, quiet: false };
     // Ctrl-C and TERM: a checkpoint after the current round, then exit 130.
@@ -175,12 +173,14 @@ pub struct CollectArgs {
     /// random, medium-replay, medium or expert.
     #[arg(long)]
     tier: String,
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Transitions to collect (rounded up to whole 25-step episodes); ignored for
-    /// medium-replay, whose size is the training buffer's up to Medium.
-    #[arg(long, default_value_t = 1_000_000)]
-    transitions: usize,
+    /// The seed of the collection (default 0).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Particle scenarios: transitions to collect (default 1,000,000, rounded up
+    /// to whole 25-step episodes; medium-replay's size is the training buffer's
+    /// up to Medium).
+    #[arg(long)]
+    transitions: Option<usize>,
     /// SMAC maps (`--env smac:MAP`): whole episodes to collect (CFCQL's 5,000
     /// by default; --transitions does not apply).
     #[arg(long)]
@@ -191,14 +191,14 @@ pub struct CollectArgs {
     /// Behaviour policies (default: the shipped ones, assets/behaviour/<env>).
     #[arg(long)]
     policies: Option<PathBuf>,
-    /// Gaussian exploration noise added to the behaviour actions.
-    #[arg(long, default_value_t = 0.1)]
-    noise: f32,
+    /// Particle scenarios: Gaussian exploration noise added to the behaviour actions (default 0.1).
+    #[arg(long)]
+    noise: Option<f32>,
     /// Replace `out` if it exists.
     #[arg(long)]
     overwrite: bool,
     /// Threads stepping the environments.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 2, value_parser = crate::config::threads_arg)]
     threads: usize,
     /// Medium-Replay (particle environments): keep this processor's re-run of the behaviour
     /// training where its rounding drifts from the shipped record (the card says where and by how
@@ -212,11 +212,11 @@ pub fn collect_into(env: EnvId, tier: Tier, transitions: usize, seed: u64, out: 
     collect(CollectArgs {
         env: env.to_string(),
         tier: tier.to_string(),
-        seed,
-        transitions,
+        seed: Some(seed),
+        transitions: Some(transitions),
         out: out.to_path_buf(),
         policies: None,
-        noise: 0.1,
+        noise: None,
         overwrite: true,
         threads: 2,
         episodes: None,
@@ -226,19 +226,23 @@ pub fn collect_into(env: EnvId, tier: Tier, transitions: usize, seed: u64, out: 
 }
 
 pub fn collect(a: CollectArgs) -> Result<ExitCode> {
+    let given = macca_behaviour::tiers::CollectGiven {
+        transitions: a.transitions.is_some(),
+        noise: a.noise.is_some(),
+        seed: a.seed.is_some(),
+        episodes: a.episodes.is_some(),
+        policies: a.policies.is_some(),
+        accept_drift: a.accept_drift,
+    };
+    macca_behaviour::tiers::check_collect_options(&a.env, &a.tier, given)?;
     crate::causal_cmd::refuse_existing(&a.out, a.overwrite)?;
     if a.env.starts_with("smac:") {
         return collect_smac(&a);
     }
-    if a.episodes.is_some() {
-        return Err(bad_input(format!(
-            "--episodes: only for the SMAC maps (smac:MAP); {} takes --transitions",
-            a.env
-        )));
-    }
     let tier = Tier::parse(&a.tier).ok();
     let env = a.env.as_str();
-    let episodes = a.transitions.div_ceil(EPISODE_LENGTH);
+    let (transitions, noise) = (a.transitions.unwrap_or(1_000_000), a.noise.unwrap_or(0.1));
+    let episodes = transitions.div_ceil(EPISODE_LENGTH);
     let start = std::time::Instant::now();
     let pb = bar(episodes as u64 * EPISODE_LENGTH as u64, "transitions");
     let mut progress = TrainBar { pb, quiet: true };
@@ -250,9 +254,9 @@ pub fn collect(a: CollectArgs) -> Result<ExitCode> {
     let ds = macca_behaviour::tiers::collect_dataset(
         env,
         &a.tier,
-        a.transitions,
-        a.seed,
-        a.noise,
+        transitions,
+        a.seed.unwrap_or(0),
+        noise,
         a.threads,
         a.policies.as_deref(),
         a.accept_drift,
@@ -291,13 +295,6 @@ fn rerun_dir(out: &Path) -> PathBuf {
 
 /// `macca collect --env smac:MAP`: whole episodes of a SMAC map.
 fn collect_smac(a: &CollectArgs) -> Result<ExitCode> {
-    if a.accept_drift {
-        return Err(bad_input(format!(
-            "--accept-drift: only for the particle environments' medium-replay ({} keeps its QMIX re-run, \
-             and its card says whether it reproduced the Medium snapshot)",
-            a.env
-        )));
-    }
     let episodes = a.episodes.unwrap_or(5000);
     let start = std::time::Instant::now();
     let pb = bar(0, "steps");
@@ -317,7 +314,7 @@ fn collect_smac(a: &CollectArgs) -> Result<ExitCode> {
         &a.env,
         &a.tier,
         episodes,
-        a.seed,
+        a.seed.unwrap_or(0),
         a.threads,
         a.policies.as_deref(),
         work.as_deref(),

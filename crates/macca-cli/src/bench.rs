@@ -20,12 +20,12 @@ pub enum BenchCommand {
         env: String,
         #[arg(long, default_value_t = 1_000_000)]
         transitions: usize,
-        #[arg(long, default_value_t = 2)]
+        #[arg(long, default_value_t = 2, value_parser = crate::config::threads_arg)]
         threads: usize,
     },
     /// Milliseconds per causal-model training step and per `assign` call (CN shapes).
     Causal {
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, value_parser = crate::config::threads_arg)]
         threads: usize,
         #[arg(long, default_value_t = 20)]
         iterations: usize,
@@ -38,7 +38,7 @@ pub enum BenchCommand {
     /// (`MACCA_KERNEL=avx512|avx2|portable` forces one).
     Train {
         /// Thread counts to time, comma-separated.
-        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        #[arg(long, value_delimiter = ',', default_value = "1,2", value_parser = crate::config::threads_arg)]
         threads: Vec<usize>,
         /// Update rounds to time (OMAR's full run is 2,001; fewer are projected to 2,001).
         #[arg(long, default_value_t = 2001)]
@@ -57,7 +57,7 @@ pub enum BenchCommand {
     /// kernel's speed-up; `bench train` prints it too).
     Cores {
         /// Thread counts to time together, comma-separated.
-        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        #[arg(long, value_delimiter = ',', default_value = "1,2", value_parser = crate::config::threads_arg)]
         threads: Vec<usize>,
         /// Seconds of each measurement.
         #[arg(long, default_value_t = 1.0)]
@@ -65,14 +65,14 @@ pub enum BenchCommand {
     },
     /// Milliseconds per MATD3 behaviour update round.
     Update {
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, value_parser = crate::config::threads_arg)]
         threads: usize,
     },
     /// Milliseconds per QMIX update (batch 128 episodes) on a SMAC map, by phase.
     Qmix {
         #[arg(long, default_value = "smac:2s3z")]
         env: String,
-        #[arg(long, default_value_t = 2)]
+        #[arg(long, default_value_t = 2, value_parser = crate::config::threads_arg)]
         threads: usize,
         #[arg(long, default_value_t = 10)]
         updates: usize,
@@ -84,7 +84,7 @@ pub enum BenchCommand {
         /// Environments stepped together.
         #[arg(long, default_value_t = 4096)]
         envs: usize,
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, value_parser = crate::config::threads_arg)]
         threads: usize,
         /// Seconds to measure for.
         #[arg(long, default_value_t = 3.0)]

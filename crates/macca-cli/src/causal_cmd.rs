@@ -7,7 +7,7 @@ use std::time::Instant;
 use anyhow::Result;
 use clap::Subcommand;
 use macca_causal::families::{family_dataset, Family};
-use macca_causal::fit_run::fit_run_dir;
+use macca_causal::fit_run::{fit_run_dir, FitOutcome};
 use macca_causal::{evaluate_run, plot::plot_run, CausalConfig, DatasetTensors, FitProgress, StepMetrics, SYNTH_NOISE};
 use macca_data::{Dataset, Tier};
 
@@ -30,7 +30,7 @@ pub enum CausalCommand {
         #[arg(long)]
         overwrite: bool,
         /// Stop at the first checkpoint at or after this step (rerun the same command to resume).
-        #[arg(long)]
+        #[arg(long, value_parser = config::at_least_one)]
         stop_after: Option<usize>,
     },
     /// Draws a run's masks: s->r and a->r heatmaps and their evolution (PNG).
@@ -91,7 +91,7 @@ pub enum CausalCommand {
         #[arg(long)]
         out: PathBuf,
         /// libtorch threads.
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, value_parser = crate::config::threads_arg)]
         threads: usize,
     },
     /// Scores a fitted model against a dataset whose card has true_parents.
@@ -105,7 +105,7 @@ pub enum CausalCommand {
         #[arg(long)]
         out: Option<PathBuf>,
         /// libtorch threads.
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, value_parser = crate::config::threads_arg)]
         threads: usize,
     },
 }
@@ -166,8 +166,7 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
         } => {
             options.set_threads()?;
             let ds = Dataset::load(&dataset)?;
-            let cfg = CausalConfig::resolve_preset(ds.card.tier, |d| options.resolve(d))?;
-            cfg.validate()?;
+            let cfg = CausalConfig::resolve_options(ds.card.tier, options.config.as_deref(), &options.sets)?;
             let data = DatasetTensors::new(ds);
             let mut progress = FitBar {
                 pb: bar(cfg.steps as u64, "steps"),
@@ -176,7 +175,22 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
             let start = Instant::now();
             let r = fit_run_dir(&data, &cfg, &out, overwrite, &mut progress);
             progress.pb.finish_and_clear();
-            let r = r?;
+            let r = match r? {
+                FitOutcome::Trained(r) => r,
+                FitOutcome::Finished { masks: m, .. } => {
+                    say!(
+                        "{}: already finished (causal fit of {} {}, team mse {:.5}, rho_sr {:.3}, rho_ar {:.3}); \
+                         --overwrite to fit again",
+                        out.display(),
+                        data.card.env,
+                        data.card.tier,
+                        m.team_mse,
+                        m.rho_sr,
+                        m.rho_ar
+                    );
+                    return Ok(ExitCode::SUCCESS);
+                }
+            };
             let m = &r.masks;
             let ind = match &m.individual_mse {
                 Some(v) => format!(", individual mse {}", fmt_list(v)),
@@ -348,7 +362,7 @@ pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
             threads,
         } => {
             check_threads(threads)?;
-            let model = macca_causal::CausalModel::load(&run)?;
+            let model = macca_causal::fit_run::load_fitted(&run)?;
             let data = DatasetTensors::new(Dataset::load(&dataset)?);
             model.check_dataset(&data.card, &dataset.display().to_string())?;
             let r = model.assign_dataset(&data)?;

@@ -11,11 +11,13 @@ pub struct Options {
     /// TOML file of options (defaults: the command's own; every run saves the resolved configuration).
     #[arg(long)]
     pub config: Option<std::path::PathBuf>,
-    /// Override one option, e.g. `--set seed=1` or `--set causal.steps=5000`.
+    /// Override one option by its key in the saved configuration, e.g. `--set seed=1`
+    /// (train: `--set rounds=500`, `--set causal.lambda1=0.01`; causal fit: `--set steps=5000`).
+    /// An option the run would not use is refused.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
     /// libtorch threads (results are reproducible for a fixed count).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = threads_arg)]
     pub threads: usize,
 }
 
@@ -29,12 +31,34 @@ impl Options {
         )?)
     }
 
-    /// Sets libtorch's thread count to `--threads`, refusing 0.
+    /// Sets libtorch's thread count to `--threads`, refusing 0 and more than
+    /// the machine can run.
     pub fn set_threads(&self) -> Result<()> {
-        if self.threads == 0 {
-            return Err(crate::bad_input("--threads: expected at least 1"));
-        }
+        macca_envs::limits::check_threads("--threads", self.threads).map_err(crate::bad_input)?;
         macca_nn::set_threads(self.threads);
         Ok(())
     }
+}
+
+/// clap's parser of a count that must be at least 1 (`--stop-after`: 0 would
+/// stop before the first step).
+pub fn at_least_one(s: &str) -> std::result::Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(0) => Err("expected at least 1 (0 would stop before the first step)".into()),
+        Ok(n) => Ok(n),
+        Err(_) => Err(format!("expected a whole number, got '{s}'")),
+    }
+}
+
+/// clap's parser of every `--threads`: a count from 1 to what the machine can
+/// run ([`macca_envs::limits::max_threads`]).
+pub fn threads_arg(s: &str) -> std::result::Result<usize, String> {
+    let n: usize = s
+        .parse()
+        .map_err(|_| format!("expected a whole number of threads, got '{s}'"))?;
+    macca_envs::limits::check_threads("--threads", n).map_err(|e| {
+        let m = e.to_string();
+        m.strip_prefix("--threads: ").unwrap_or(&m).to_string()
+    })?;
+    Ok(n)
 }

@@ -70,9 +70,9 @@ pub fn run(cmd: DatasetCommand) -> Result<ExitCode> {
             overwrite,
         } => {
             check_format(&format)?;
-            let ds = Dataset::load(&dir).map_err(bad_input)?;
+            let ds = Dataset::load(&dir)?;
             if format == "cfcql" {
-                macca_data::cfcql::export_cfcql(&ds, &out, overwrite).map_err(bad_input)?;
+                macca_data::cfcql::export_cfcql(&ds, &out, overwrite)?;
                 say!(
                     "exported {} episodes ({} transitions, {} agents) to {} (CFCQL layout: [episodes, {}, ...]; \
                      timeouts as terminated, probs 0)",
@@ -84,7 +84,7 @@ pub fn run(cmd: DatasetCommand) -> Result<ExitCode> {
                 );
                 return Ok(ExitCode::SUCCESS);
             }
-            export_omar(&ds, &out, overwrite).map_err(bad_input)?;
+            export_omar(&ds, &out, overwrite)?;
             let rews = if ds.individual_rewards.is_some() {
                 "agent i's individual reward"
             } else {
@@ -114,14 +114,14 @@ pub fn run(cmd: DatasetCommand) -> Result<ExitCode> {
                     return Err(bad_input("--env: not for --format cfcql (use --map)"));
                 }
                 let opts = macca_data::cfcql::CfcqlImport { map, tier, seed };
-                macca_data::cfcql::import_cfcql(&dir, &opts).map_err(bad_input)?
+                macca_data::cfcql::import_cfcql(&dir, &opts)?
             } else {
                 if map.is_some() {
                     return Err(bad_input("--map: only for --format cfcql"));
                 }
-                import_omar(&dir, &ImportOptions { env, tier, seed }).map_err(bad_input)?
+                import_omar(&dir, &ImportOptions { env, tier, seed })?
             };
-            ds.save(&out, overwrite).map_err(bad_input)?;
+            ds.save(&out, overwrite)?;
             let c = &ds.card;
             say!(
                 "imported {} transitions ({} episodes, {} agents) as env '{}', tier '{}' into {}",
@@ -152,7 +152,7 @@ fn stats_line(s: &ReturnStats) -> String {
 }
 
 fn info(dir: &Path) -> Result<ExitCode> {
-    let ds = Dataset::load(dir).map_err(bad_input)?;
+    let ds = Dataset::load(dir)?;
     let c = &ds.card;
     let returns = ds.episode_returns();
     let computed = returns.stats();

@@ -75,7 +75,7 @@ pub enum EnvCommand {
         seed: u64,
         #[arg(long, default_value_t = 1)]
         envs: usize,
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, value_parser = crate::config::threads_arg)]
         threads: usize,
         /// The prey of pp and world: frozen (the shipped policy, its network on one
         /// libtorch thread) or random.
@@ -203,7 +203,9 @@ pub fn run(cmd: EnvCommand) -> Result<ExitCode> {
             seed,
         } => {
             let map = SmacMap::parse(&scenario)?;
-            macca_data::smac::check_episodes(episodes)?;
+            if episodes == 0 {
+                return Err(bad_input("--episodes: expected at least 1"));
+            }
             let r = macca_envs::smac::rollouts(map, smac_policy(&policy)?, episodes, seed);
             say!(
                 "{} {} policy, {} episodes (seed {seed}): win rate {:.3}, loss {:.3}, draw {:.3}, timeout {:.3}; \

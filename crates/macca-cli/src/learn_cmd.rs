@@ -19,18 +19,19 @@ use crate::{bad_input, config};
 
 #[derive(Args, Clone)]
 pub struct TrainArgs {
-    /// icql, omar or maicq.
+    /// icql, omar or maicq (or `algo` in --config or --set).
     #[arg(long)]
-    pub algo: String,
-    /// team (every agent gets the team reward), individual (oracle: the true
-    /// individual rewards) or macca (rewards assigned by the causal model).
-    #[arg(long, default_value = "team")]
-    pub reward: String,
+    pub algo: Option<String>,
+    /// team (every agent gets the team reward; the default), individual (oracle:
+    /// the true individual rewards) or macca (rewards assigned by the causal model).
+    #[arg(long)]
+    pub reward: Option<String>,
     /// Dataset directory (card.json and data.npz).
     #[arg(long)]
     pub dataset: PathBuf,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    /// The run's seed (default 0; or `seed` in --config or --set, which must then agree).
+    #[arg(long)]
+    pub seed: Option<u64>,
     /// Run directory: config.json, metrics.jsonl, checkpoints, summary.json, curve.png.
     /// A run directory holding a checkpoint of the same configuration is resumed.
     #[arg(long)]
@@ -39,7 +40,7 @@ pub struct TrainArgs {
     /// this run directory (TCB assigns with it as it is; TCPA trains on from it).
     #[arg(long, value_name = "RUN")]
     pub causal: Option<PathBuf>,
-    /// `--config`, `--set` (e.g. `--set rounds=500` or `--set schedule=tcb`; defaults: OMAR's,
+    /// `--config`, `--set` (e.g. `--set rounds=500`, or with --reward macca `--set schedule=tcb`; defaults: OMAR's,
     /// for the dataset's task), `--threads`.
     #[command(flatten)]
     pub options: config::Options,
@@ -50,15 +51,15 @@ pub struct TrainArgs {
     #[arg(long)]
     pub quiet: bool,
     /// Stop after this many rounds, leaving a checkpoint (rerun the same command to resume).
-    #[arg(long)]
+    #[arg(long, value_parser = config::at_least_one)]
     pub stop_after: Option<usize>,
 }
 
 impl TrainArgs {
     fn request(&self) -> TrainRequest<'_> {
         TrainRequest {
-            algo: &self.algo,
-            reward: &self.reward,
+            algo: self.algo.as_deref(),
+            reward: self.reward.as_deref(),
             dataset: &self.dataset,
             seed: self.seed,
             out: &self.out,
@@ -253,45 +254,28 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
     }
     let grid = Grid::load(&args.grid)?;
     let jobs = grid.jobs(&args.grid)?;
+    // Every run's dataset and settings are checked before anything starts or
+    // is written.
+    for j in &jobs {
+        j.check().map_err(|e| {
+            bad_input(format!(
+                "{}: run {}: {}",
+                args.grid.display(),
+                j.out.display(),
+                e.to_string().replace("--set ", "[set] ")
+            ))
+        })?;
+    }
     if let Some(k) = args.task {
         return sweep_task(&grid, jobs, k);
     }
     let total = jobs.len();
+    if args.status {
+        return sweep_status(&grid, &jobs);
+    }
     let mut statuses = Vec::with_capacity(total);
     for j in &jobs {
-        statuses.push(j.status()?);
-    }
-    let slurm_job = macca_sweep::slurm::read_job(&grid.out)?;
-    let slurm_states = slurm_job
-        .as_ref()
-        .map(|j| macca_sweep::slurm::task_states(&j.job_id))
-        .unwrap_or_default();
-    if args.status {
-        let (mut done, mut partial) = (0, 0);
-        for (k, (j, st)) in jobs.iter().zip(&statuses).enumerate() {
-            let out = j.out.display();
-            let slurm = match (&slurm_job, slurm_states.get(&k)) {
-                (Some(job), Some(state)) => format!(" (Slurm task {}_{k}: {state})", job.job_id),
-                (Some(job), None) => format!(" (Slurm task {}_{k}: no longer queued)", job.job_id),
-                (None, _) => String::new(),
-            };
-            match st {
-                RunStatus::Finished(s) => {
-                    done += 1;
-                    say!("{out}: finished, final score {}{slurm}", fmt_score(s.final_score));
-                }
-                RunStatus::AtCheckpoint(r) => {
-                    partial += 1;
-                    say!("{out}: at its checkpoint of round {r}{slurm}");
-                }
-                RunStatus::NotStarted => say!("{out}: not started{slurm}"),
-            }
-        }
-        say!(
-            "sweep status: {total} runs, {done} finished, {partial} at a checkpoint, {} not started",
-            total - done - partial
-        );
-        return Ok(ExitCode::SUCCESS);
+        statuses.push(j.status().map_err(|e| in_sweep(&args.grid, e))?);
     }
     if args.backend == "slurm" {
         return sweep_slurm(&args, &grid, &jobs, &statuses);
@@ -321,15 +305,76 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
         &pb,
     );
     pb.0.finish_and_clear();
-    say!(
-        "sweep: done in {:.0} s; results in {}",
-        start.elapsed().as_secs_f64(),
-        results.display()
-    );
+    if results.is_file() {
+        say!(
+            "sweep: done in {:.0} s; results in {}",
+            start.elapsed().as_secs_f64(),
+            results.display()
+        );
+    } else {
+        say!("sweep: done in {:.0} s; no run finished", start.elapsed().as_secs_f64());
+    }
     match failures.first() {
         None => Ok(ExitCode::SUCCESS),
         Some(first) => Err(anyhow::anyhow!("{} runs failed; first: {first}", failures.len())),
     }
+}
+
+/// A run directory's error, as a sweep's user can act on it (a sweep has no
+/// `--out` or `--fresh`: the grid names the directories).
+fn in_sweep(grid: &std::path::Path, e: macca_sweep::SweepError) -> anyhow::Error {
+    let msg = e
+        .to_string()
+        .replace(
+            "or use another --out or --fresh",
+            "or remove that run directory to train it afresh",
+        )
+        .replace(
+            "use another --out or --fresh",
+            "change the grid's out, or remove that run directory to train it afresh",
+        );
+    crate::kinded(e.kind(), format!("{}: {msg}", grid.display()))
+}
+
+/// `macca sweep --status`: where each run of the grid stands (a run directory
+/// that holds another run, e.g. after the grid changed, is reported as such).
+fn sweep_status(grid: &Grid, jobs: &[Job]) -> Result<ExitCode> {
+    let slurm_job = macca_sweep::slurm::read_job(&grid.out)?;
+    let slurm_states = slurm_job
+        .as_ref()
+        .map(|j| macca_sweep::slurm::task_states(&j.job_id))
+        .unwrap_or_default();
+    let (mut done, mut partial, mut other) = (0, 0, 0);
+    for (k, j) in jobs.iter().enumerate() {
+        let out = j.out.display();
+        let slurm = match (&slurm_job, slurm_states.get(&k)) {
+            (Some(job), Some(state)) => format!(" (Slurm task {}_{k}: {state})", job.job_id),
+            (Some(job), None) => format!(" (Slurm task {}_{k}: no longer queued)", job.job_id),
+            (None, _) => String::new(),
+        };
+        match j.status() {
+            Ok(RunStatus::Finished(s)) => {
+                done += 1;
+                say!("{out}: finished, final score {}{slurm}", fmt_score(s.final_score));
+            }
+            Ok(RunStatus::AtCheckpoint(r)) => {
+                partial += 1;
+                say!("{out}: at its checkpoint of round {r}{slurm}");
+            }
+            Ok(RunStatus::NotStarted) => say!("{out}: not started{slurm}"),
+            Err(e) => {
+                other += 1;
+                say!("{out}: holds another run than the grid's: {e}{slurm}");
+            }
+        }
+    }
+    let total = jobs.len();
+    say!(
+        "sweep status: {total} runs, {done} finished, {partial} at a checkpoint, {other} holding another run, {} \
+         not started",
+        total - done - partial - other
+    );
+    Ok(ExitCode::SUCCESS)
 }
 
 /// `macca sweep --backend slurm`: writes the job-array script under the sweep
@@ -444,10 +489,10 @@ fn sweep_task(grid: &Grid, jobs: Vec<Job>, k: usize) -> Result<ExitCode> {
     std::fs::create_dir_all(&grid.out).map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", grid.out.display()))?;
     let results = macca_sweep::pool::results_file(&grid.out);
     let args = TrainArgs {
-        algo: job.algo.name().into(),
-        reward: job.reward.name().into(),
+        algo: Some(job.algo.name().into()),
+        reward: Some(job.reward.name().into()),
         dataset: job.dataset.clone(),
-        seed: job.seed,
+        seed: Some(job.seed),
         out: job.out.clone(),
         causal: None,
         options: config::Options {

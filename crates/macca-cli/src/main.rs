@@ -82,6 +82,38 @@ pub fn bad_input(e: impl std::fmt::Display) -> anyhow::Error {
     anyhow::Error::new(BadInput(e.to_string()))
 }
 
+/// A message of the given kind (a library error reworded for the command).
+#[derive(Debug)]
+pub struct Kinded(ErrorKind, String);
+impl std::fmt::Display for Kinded {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.1)
+    }
+}
+impl std::error::Error for Kinded {}
+
+/// `msg` as an error of `kind`.
+pub fn kinded(kind: ErrorKind, msg: impl std::fmt::Display) -> anyhow::Error {
+    anyhow::Error::new(Kinded(kind, msg.to_string()))
+}
+
+/// An error's one line: its message, then each cause in its chain that the
+/// message does not already say.
+fn one_line(e: &anyhow::Error) -> String {
+    let mut msg = String::new();
+    for c in e.chain() {
+        let part = c.to_string().replace('\n', " ");
+        if msg.contains(part.trim()) {
+            continue;
+        }
+        if !msg.is_empty() {
+            msg.push_str(": ");
+        }
+        msg.push_str(&part);
+    }
+    msg
+}
+
 /// The kind of an error: the first error in its chain that knows its kind (every
 /// macca library error does); anything else is a failure of the machine.
 fn kind_of(e: &anyhow::Error) -> ErrorKind {
@@ -89,6 +121,9 @@ fn kind_of(e: &anyhow::Error) -> ErrorKind {
         .find_map(|c| {
             if c.is::<BadInput>() {
                 return Some(ErrorKind::BadInput);
+            }
+            if let Some(k) = c.downcast_ref::<Kinded>() {
+                return Some(k.0);
             }
             macro_rules! kinds {
                 ($($t:ty),*) => {$(
@@ -149,7 +184,7 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            let msg = format!("{e:#}").replace('\n', " ");
+            let msg = one_line(&e);
             let kind = kind_of(&e);
             if kind == ErrorKind::Stopped {
                 // Stopped at a checkpoint as asked: the message says how to resume.

@@ -48,7 +48,7 @@ pub struct QuickstartArgs {
     #[arg(long)]
     no_oracle: bool,
     /// libtorch threads.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 2, value_parser = crate::config::threads_arg)]
     threads: usize,
 }
 
@@ -106,17 +106,18 @@ pub fn quickstart(a: QuickstartArgs) -> Result<ExitCode> {
     let fit_start = Instant::now();
     let fit = fit_run_dir(&data, &cfg, &causal, true, &mut NoProgress)?;
     drop(data);
+    let masks = fit.masks();
     say!(
         "fitted in {:.0} s: team-reward MSE {:.3}, per-agent MSE against the true rewards {}, rho_sr {:.2}, rho_ar {:.2}",
         fit_start.elapsed().as_secs_f64(),
-        fit.masks.team_mse,
-        fit.masks
+        masks.team_mse,
+        masks
             .individual_mse
             .as_ref()
             .map(|v| v.iter().map(|x| format!("{x:.3}")).collect::<Vec<_>>().join("/"))
             .unwrap_or_else(|| "n/a".into()),
-        fit.masks.rho_sr,
-        fit.masks.rho_ar
+        masks.rho_sr,
+        masks.rho_ar
     );
     let plots = macca_causal::plot::plot_run(&causal, &causal.join("plots"))?;
     for f in &plots.files {
@@ -148,10 +149,10 @@ pub fn quickstart(a: QuickstartArgs) -> Result<ExitCode> {
         let mut sets = vec![format!("rounds={}", a.rounds), "eval_every=20".into()];
         sets.extend(extra);
         let args = TrainArgs {
-            algo: "omar".into(),
-            reward: reward.into(),
+            algo: Some("omar".into()),
+            reward: Some(reward.into()),
             dataset: ds_dir.clone(),
-            seed: a.seed,
+            seed: Some(a.seed),
             out: a.out.join(dir),
             causal: init,
             options: options(sets),

@@ -417,19 +417,20 @@ fn behaviour_train_collect_every_tier_and_dataset_info() {
     tiny_behaviour(&pol);
     for tier in ["random", "medium", "expert", "medium-replay"] {
         let out = d.join(tier);
-        let o = macca(&[
-            "collect",
-            "--env",
-            "cn",
-            "--tier",
-            tier,
-            "--transitions",
-            "2000",
-            "--policies",
-            pol.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ]);
+        // Medium-Replay is the training's buffer: its size is not asked for.
+        let size: &[&str] = if tier == "medium-replay" {
+            &[]
+        } else {
+            &["--transitions", "2000"]
+        };
+        let o = macca(
+            &[
+                &["collect", "--env", "cn", "--tier", tier][..],
+                size,
+                &["--policies", pol.to_str().unwrap(), "--out", out.to_str().unwrap()],
+            ]
+            .concat(),
+        );
         assert!(o.status.success(), "{tier}: {}", stderr(&o));
         assert!(
             stdout(&o).starts_with(&format!("collected cn {tier}")),
@@ -633,6 +634,22 @@ fn train_resume_sweep_table_and_bad_inputs() {
         args.extend_from_slice(extra);
         macca(&args)
     };
+    // Options that would change nothing, and --stop-after 0, are refused before anything is written.
+    assert_bad_input(
+        &train(&["--set", "icq_beta=0.2"]),
+        "icq_beta: only for --algo maicq (this run's is omar)",
+    );
+    assert_bad_input(
+        &train(&["--set", "causal.lambda1=0.2"]),
+        "causal.lambda1: only for --reward macca",
+    );
+    assert_bad_input(&train(&["--stop-after", "0"]), "--stop-after");
+    assert_bad_input(&train(&["--threads", "1000"]), "expected at most");
+    assert_bad_input(
+        &train(&["--set", "seed=3", "--seed", "1"]),
+        "seed = 3 disagrees with --seed 1",
+    );
+    assert!(!run.exists());
     let o = train(&["--stop-after", "10"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stdout(&o).contains("stopped after round 10"), "{}", stdout(&o));
@@ -684,7 +701,7 @@ fn train_resume_sweep_table_and_bad_inputs() {
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
         stdout(&o).contains("not started")
-            && stdout(&o).contains("1 runs, 0 finished, 0 at a checkpoint, 1 not started"),
+            && stdout(&o).contains("1 runs, 0 finished, 0 at a checkpoint, 0 holding another run, 1 not started"),
         "{}",
         stdout(&o)
     );
@@ -736,9 +753,21 @@ fn train_resume_sweep_table_and_bad_inputs() {
     let changed = d.join("grid-changed.toml");
     let text = std::fs::read_to_string(&grid).unwrap();
     std::fs::write(&changed, text.replace("batch = 64", "batch = 32")).unwrap();
-    assert_bad_input(
-        &macca(&["sweep", changed.to_str().unwrap()]),
-        "finished with another configuration",
+    let o = macca(&["sweep", changed.to_str().unwrap()]);
+    assert_bad_input(&o, "finished with another configuration");
+    // A sweep has no --out or --fresh: its message says what to do instead.
+    assert!(
+        !stderr(&o).contains("--fresh") && stderr(&o).contains("remove that run directory"),
+        "{}",
+        stderr(&o)
+    );
+    // --status reports the changed grid's runs instead of failing.
+    let o = macca(&["sweep", changed.to_str().unwrap(), "--status"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stdout(&o).contains("holds another run than the grid's") && stdout(&o).contains("1 holding another run"),
+        "{}",
+        stdout(&o)
     );
     // Two datasets of one env and tier would share run folders.
     let twice = d.join("grid-twice.toml");
@@ -777,6 +806,11 @@ fn train_resume_sweep_table_and_bad_inputs() {
     assert_eq!(row[2], format!("{score:.1} ± 0.0"));
     assert!(row[3].ends_with(" ± 0.0") && row[1].is_empty() && row[4].is_empty());
     assert!(d.join("table.md").is_file() && d.join("table.marl-eval.json").is_file());
+    // A task no run has (a typo) is an error, not an empty table.
+    assert_bad_input(
+        &macca(&["table", run.to_str().unwrap(), "--tasks", "cn-expret"]),
+        "--tasks: no run of task 'cn-expret' (the runs have: cn-random)",
+    );
     assert!(d.join("table-curves").join("Rand_CN__OMAR.png").is_file());
     // The runs packed into a compact record read back as the same table.
     let rec = d.join("curves.json.gz");
@@ -1119,6 +1153,24 @@ fn causal_fit_resumes_and_overwrites_atomically() {
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stdout(&o).contains("stopped after step 40 of 60"), "{}", stdout(&o));
     assert!(split.join("fit-state.json").is_file() && !split.join("masks.json").exists());
+    // An unfinished fit is not a fitted model: assign, eval and train refuse it.
+    let r = d.join("r.npy");
+    assert_bad_input(
+        &macca(&[
+            "causal",
+            "assign",
+            split.to_str().unwrap(),
+            "--dataset",
+            data.to_str().unwrap(),
+            "--out",
+            r.to_str().unwrap(),
+        ]),
+        "the causal fit there is unfinished (stopped at step 40)",
+    );
+    assert!(!r.exists());
+    // --stop-after 0 would stop before the first step.
+    assert_bad_input(&fit(&d.join("zero"), &["--stop-after", "0"]), "--stop-after");
+    assert!(!d.join("zero").exists());
     let o = fit(&split, &[]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(
@@ -1127,8 +1179,13 @@ fn causal_fit_resumes_and_overwrites_atomically() {
         "the resumed fit differs from the uninterrupted one"
     );
     assert!(!split.join("fit-state.json").exists());
-    // A finished run is not replaced without --overwrite.
-    assert_bad_input(&fit(&split, &[]), "pass --overwrite");
+    // A finished run is found finished (nothing trained, exit 0), as train's are.
+    let o = fit(&split, &[]);
+    assert!(
+        o.status.success() && stdout(&o).contains("already finished"),
+        "{}",
+        stderr(&o)
+    );
     // An unfinished fit of another configuration is refused.
     let third = d.join("third");
     assert!(fit(&third, &["--stop-after", "1"]).status.success());
@@ -1660,19 +1717,20 @@ fn smac_behaviour_trains_resumes_and_collects_every_tier() {
     assert_bad_input(&macca(&b), "lr: the checkpoint has 0.001");
     for tier in ["expert", "medium", "medium-replay"] {
         let out = dir.join(format!("3m-{tier}"));
-        let o = macca(&[
-            "collect",
-            "--env",
-            "smac:3m",
-            "--tier",
-            tier,
-            "--episodes",
-            "10",
-            "--policies",
-            run.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ]);
+        // Medium-Replay is the training's buffer: its size is not asked for.
+        let episodes: &[&str] = if tier == "medium-replay" {
+            &[]
+        } else {
+            &["--episodes", "10"]
+        };
+        let o = macca(
+            &[
+                &["collect", "--env", "smac:3m", "--tier", tier][..],
+                episodes,
+                &["--policies", run.to_str().unwrap(), "--out", out.to_str().unwrap()],
+            ]
+            .concat(),
+        );
         assert!(o.status.success(), "{tier}: {}", stderr(&o));
         let info = macca(&["dataset", "info", out.to_str().unwrap()]);
         assert!(stdout(&info).contains("validation: ok"), "{tier}: {}", stdout(&info));
@@ -1807,7 +1865,7 @@ fn credit_variants_collect_from_the_shipped_policies() {
         "--out",
         smac.to_str().unwrap(),
     ]);
-    assert_bad_input(&o, "--accept-drift: only for the particle environments");
+    assert_bad_input(&o, "--accept-drift: only for the particle scenarios' medium-replay");
     assert!(!smac.exists(), "no partial output");
     std::fs::remove_dir_all(&d).unwrap();
 }
@@ -1859,4 +1917,112 @@ fn learners_give_one_threads_numbers_on_two() {
             "{algo} on {reward} rewards: 2 threads changed the actors"
         );
     }
+}
+
+#[test]
+fn write_errors_exit_1_in_one_line_naming_the_output() {
+    let (d, data) = tiny_cn_random("write-errors");
+    // /proc takes no new entries, whoever runs the test (root included).
+    for (args, out) in [
+        (
+            vec![
+                "dataset",
+                "export",
+                "--format",
+                "omar",
+                data.to_str().unwrap(),
+                "/proc/macca-x/y",
+            ],
+            "/proc/macca-x",
+        ),
+        (
+            vec![
+                "collect",
+                "--env",
+                "cn",
+                "--tier",
+                "random",
+                "--transitions",
+                "50",
+                "--out",
+                "/proc/self/ds",
+            ],
+            "/proc/self/ds",
+        ),
+    ] {
+        let o = macca(&args);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+        assert!(err.starts_with(&format!("error: {out}: cannot write: ")), "{err}");
+        assert_eq!(err.matches("os error").count(), 1, "the cause is said once: {err}");
+        assert!(!err.contains(".tmp-"), "the output is named, not its temporary: {err}");
+    }
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn the_help_examples_of_set_are_accepted() {
+    let (d, data) = tiny_cn_random("help-examples");
+    let card = macca_data::Dataset::load_card(&data).unwrap();
+    let help = stdout(&macca(&["train", "--help"])) + &stdout(&macca(&["causal", "fit", "--help"]));
+    // "... e.g. `--set seed=1` (train: `--set rounds=500`, ...; causal fit: `--set steps=5000`)."
+    let text = help.split_whitespace().collect::<Vec<_>>().join(" ");
+    let ex = |s: &str| -> Vec<String> {
+        s.split("`--set ")
+            .skip(1)
+            .map(|e| e.split('`').next().unwrap().to_string())
+            .collect()
+    };
+    let line = text.split("Override one option").nth(1).expect("the --set help");
+    let (both, rest) = line.split_once("(train: ").expect("train's examples");
+    let (t, f) = rest.split_once("; causal fit: ").expect("causal fit's examples");
+    let (mut train, mut fit) = (ex(both), ex(f.split(')').next().unwrap()));
+    fit.extend(train.clone());
+    train.extend(ex(t));
+    assert!(
+        train.iter().any(|k| k.starts_with("rounds=")) && fit.iter().any(|k| k.starts_with("steps=")),
+        "{train:?} {fit:?}"
+    );
+    for kv in &train {
+        // As `macca train --algo omar --reward macca --set KV` (no --seed).
+        let flags = macca_learn::Flags {
+            seed: None,
+            ..macca_learn::Flags::all(macca_learn::Algo::Omar, macca_learn::RewardMode::Macca, 0)
+        };
+        macca_learn::TrainConfig::resolve(flags, &card, None, std::slice::from_ref(kv))
+            .unwrap_or_else(|e| panic!("train's help example --set {kv}: {e}"));
+    }
+    for kv in &fit {
+        macca_causal::CausalConfig::resolve_options(card.tier, None, std::slice::from_ref(kv))
+            .unwrap_or_else(|e| panic!("causal fit's help example --set {kv}: {e}"));
+    }
+    // train on a SMAC dataset says why it cannot.
+    let smac = d.join("3m");
+    assert!(macca(&[
+        "collect",
+        "--env",
+        "smac:3m",
+        "--tier",
+        "random",
+        "--episodes",
+        "3",
+        "--out",
+        smac.to_str().unwrap()
+    ])
+    .status
+    .success());
+    assert_bad_input(
+        &macca(&[
+            "train",
+            "--algo",
+            "omar",
+            "--dataset",
+            smac.to_str().unwrap(),
+            "--out",
+            d.join("r").to_str().unwrap(),
+        ]),
+        "action_space is discrete (smac:3m random); the offline learners take continuous actions",
+    );
+    std::fs::remove_dir_all(&d).unwrap();
 }

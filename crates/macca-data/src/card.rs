@@ -411,6 +411,19 @@ impl Card {
                 ),
             ));
         }
+        let mut obj = obj;
+        // A discrete space may be given by its kind and n alone (the short
+        // form): dim 1, low 0 and high n - 1 are implied.
+        if let Some(Value::Object(a)) = obj.get_mut("action_space") {
+            if let (Some("discrete"), Some(n)) = (
+                a.get("kind").and_then(Value::as_str),
+                a.get("n").and_then(Value::as_u64),
+            ) {
+                a.entry("dim").or_insert(1.into());
+                a.entry("low").or_insert(0.0.into());
+                a.entry("high").or_insert((n.saturating_sub(1) as f64).into());
+            }
+        }
         let extra: Option<Map<String, Value>> = get(&obj, "extra", label)?;
         let reference_scores: Option<ReferenceScores> = get(&obj, "reference_scores", label)?;
         Ok(Card {
@@ -744,6 +757,28 @@ impl Card {
                     self.metric.name()
                 ),
             );
+        }
+        // The names say what each column is: swapped or foreign names would
+        // mislabel every mask and heatmap drawn from them.
+        for (i, (got, want)) in self.obs_features.iter().zip(&info.obs_features).enumerate() {
+            if let Some(k) = (0..want.len()).find(|&k| got.get(k) != Some(&want[k])) {
+                return f(
+                    "obs_features",
+                    format!(
+                        "agent {i}'s feature {k} must be \"{}\" ({id}'s observation layout), got {}",
+                        want[k],
+                        got.get(k).map_or("nothing".to_string(), |g| format!("\"{g}\""))
+                    ),
+                );
+            }
+        }
+        if let Some(m) = self.extra.get("map") {
+            if m.as_str() != Some(info.map.as_str()) {
+                return f(
+                    "extra.map",
+                    format!("expected \"{}\" (the map of env {id}), got {m}", info.map),
+                );
+            }
         }
         Ok(())
     }

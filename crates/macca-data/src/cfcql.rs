@@ -112,9 +112,11 @@ pub fn import_cfcql(file: &Path, opts: &CfcqlImport) -> Result<Dataset, DataErro
             what: "expected a CFCQL/MACCA .h5 file".into(),
         });
     }
-    let f = hdf5::File::open(file).map_err(|e| DataError::Archive {
-        path: path.clone(),
-        msg: format!("not an HDF5 file: {}", e.to_string().replace('\n', " ")),
+    let f = hdf5::File::open(file).map_err(|e| {
+        DataError::Invalid(format!(
+            "{path}: not an HDF5 file, truncated or corrupt (expected a CFCQL/MACCA .h5 file): {}",
+            e.to_string().replace('\n', " ")
+        ))
     })?;
     let (so, obs) = read::<f32>(&f, &path, "obs")?;
     if so.len() != 4 || so[1] < 2 {

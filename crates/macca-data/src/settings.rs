@@ -109,6 +109,85 @@ pub fn resolve<T: Serialize + DeserializeOwned>(
     })
 }
 
+/// The value the TOML `file` or the `sets` give the top-level `key` (the last
+/// one given wins, as in [`resolve`]), with where it came from; `None` where
+/// neither names it.
+pub fn peek(file: Option<&Path>, sets: &[String], key: &str) -> Result<Option<(Value, String)>, DataError> {
+    let mut found = None;
+    if let Some(f) = file {
+        let text = std::fs::read_to_string(f).map_err(|e| DataError::io(f.display(), e))?;
+        let t: toml::Table =
+            toml::from_str(&text).map_err(|e| bad(format!("{}: {}", f.display(), e.to_string().replace('\n', " "))))?;
+        if let Some(v) = t.get(key) {
+            let j = serde_json::to_value(v).map_err(|e| bad(format!("{}: {key}: {e}", f.display())))?;
+            found = Some((j, f.display().to_string()));
+        }
+    }
+    for s in sets {
+        if let Some((k, val)) = s.split_once('=') {
+            if k.trim() == key {
+                found = Some((parse_value(val.trim()), format!("--set {s}")));
+            }
+        }
+    }
+    Ok(found)
+}
+
+/// Every key the TOML `file` and the `sets` override (dotted), with where each
+/// came from, in order.
+pub fn override_keys(file: Option<&Path>, sets: &[String]) -> Result<Vec<(String, String)>, DataError> {
+    let mut out = Vec::new();
+    if let Some(f) = file {
+        let text = std::fs::read_to_string(f).map_err(|e| DataError::io(f.display(), e))?;
+        let t: toml::Table =
+            toml::from_str(&text).map_err(|e| bad(format!("{}: {}", f.display(), e.to_string().replace('\n', " "))))?;
+        let mut flat = Vec::new();
+        flatten(&t, "", &mut flat);
+        for kv in flat {
+            if let Some((k, _)) = kv.split_once('=') {
+                out.push((k.to_string(), f.display().to_string()));
+            }
+        }
+    }
+    for s in sets {
+        if let Some((k, _)) = s.split_once('=') {
+            out.push((k.trim().to_string(), format!("--set {s}")));
+        }
+    }
+    Ok(out)
+}
+
+/// The value of the top-level option `key` that a command also takes as flag
+/// `flag`: the flag's `value` where given, else the TOML `file`'s or a `--set`'s
+/// (the last); `None` where none gives it. Given by the flag and by the file or
+/// a `--set` with two values, it is refused, so that what runs is what the
+/// saved configuration says.
+pub fn flag_or_setting<T>(
+    value: Option<T>,
+    flag: &str,
+    key: &str,
+    file: Option<&Path>,
+    sets: &[String],
+) -> Result<Option<T>, DataError>
+where
+    T: Serialize + DeserializeOwned + PartialEq,
+{
+    let Some((v, origin)) = peek(file, sets, key)? else {
+        return Ok(value);
+    };
+    let other: T = serde_json::from_value(v.clone()).map_err(|e| bad(format!("{origin}: {key}: {e}")))?;
+    match value {
+        Some(f) if f != other => {
+            let shown = serde_json::to_value(&f).map(|j| j.to_string()).unwrap_or_default();
+            Err(bad(format!(
+                "{origin}: {key} = {v} disagrees with {flag} {}; give it once",
+                shown.trim_matches('"')
+            )))
+        }
+        _ => Ok(Some(other)),
+    }
+}
+
 /// The resolved configuration as TOML text (saved beside a run's outputs).
 pub fn to_toml<T: Serialize>(cfg: &T) -> String {
     toml::to_string_pretty(cfg).expect("a configuration serialises to TOML")

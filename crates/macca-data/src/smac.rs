@@ -332,11 +332,21 @@ fn for_each_round(
 }
 
 /// The refusal of an empty collection or rollout (`--episodes 0`), before any work.
-pub fn check_episodes(episodes: usize) -> Result<(), DataError> {
+pub fn check_episodes(map: SmacMap, episodes: usize) -> Result<(), DataError> {
     if episodes == 0 {
         return Err(DataError::Invalid("--episodes: expected at least 1".into()));
     }
-    Ok(())
+    // The arrays of episodes that each run to the limit.
+    let info = map.info();
+    let (n, o, s, a) = (info.n_agents, info.obs_size, info.state_size, info.n_actions);
+    let per_step = 2 * n * o * 4 + 2 * s * 4 + 2 * n * a + 2 * n * 4 + 16;
+    macca_envs::limits::check_memory(
+        "--episodes",
+        episodes,
+        &format!("episodes of {} (up to {} steps each)", info.id, info.episode_limit),
+        (per_step * info.episode_limit) as u64,
+    )
+    .map_err(|e| DataError::Invalid(e.to_string()))
 }
 
 /// `episodes` episodes of `map` under `policy` on `threads` threads, in rounds
@@ -352,7 +362,7 @@ pub fn collect_episodes(
     behaviour: &str,
     policy: &mut dyn BatchPolicy,
 ) -> Result<Dataset, DataError> {
-    check_episodes(episodes)?;
+    check_episodes(map, episodes)?;
     let pool = pool(threads)?;
     let mut b = ArraysBuilder::new(map, 0, episodes);
     for_each_round(map, seed, episodes, policy, &pool, &mut |round| {

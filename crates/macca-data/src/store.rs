@@ -60,6 +60,11 @@ pub fn write_dir_atomically<E: From<DataError>>(
             .into())
         }
     };
+    let parent = match dir.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    remove_stale_siblings(&parent, &name, dir);
     let exists = match std::fs::symlink_metadata(dir) {
         Ok(m) if m.is_dir() => true,
         Ok(_) => {
@@ -74,13 +79,9 @@ pub fn write_dir_atomically<E: From<DataError>>(
     if exists && !overwrite && non_empty(dir)? {
         return Err(DataError::Exists { path: shown }.into());
     }
-    let parent = match dir.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
     std::fs::create_dir_all(&parent).map_err(|e| DataError::write(parent.display(), e))?;
     let tmp = sibling(&parent, &name, "tmp");
-    std::fs::create_dir(&tmp).map_err(|e| DataError::write(tmp.display(), e))?;
+    std::fs::create_dir(&tmp).map_err(|e| DataError::write(&shown, e))?;
     let result = fill(&tmp).and_then(|_| {
         if let Ok(f) = std::fs::File::open(&tmp) {
             let _ = f.sync_all();
@@ -91,6 +92,38 @@ pub fn write_dir_atomically<E: From<DataError>>(
         let _ = std::fs::remove_dir_all(&tmp);
     }
     result
+}
+
+/// Whether `pid` names a process that is still running (as `/proc` shows it;
+/// where `/proc` cannot tell, every process counts as running).
+fn running(pid: &str) -> bool {
+    !Path::new("/proc/self").exists() || pid.is_empty() || Path::new("/proc").join(pid).exists()
+}
+
+/// Cleans up after writers of directory `dir` (named `name` in `parent`) that
+/// were killed: their half-built `.NAME.tmp-PID-N` siblings are removed, and
+/// a `.NAME.old-PID-N` (the previous directory, moved aside just before the new
+/// one was renamed in) is put back where `dir` is missing, else removed.
+fn remove_stale_siblings(parent: &Path, name: &str, dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(parent) else { return };
+    let mut stale: Vec<(bool, PathBuf)> = Vec::new();
+    for e in entries.flatten() {
+        let file = e.file_name().to_string_lossy().into_owned();
+        for (old, what) in [(false, "tmp"), (true, "old")] {
+            if let Some(rest) = file.strip_prefix(&format!(".{name}.{what}-")) {
+                let pid: String = rest.chars().take_while(|c| c.is_ascii_digit()).collect();
+                if rest[pid.len()..].starts_with('-') && !running(&pid) && e.file_type().is_ok_and(|t| t.is_dir()) {
+                    stale.push((old, e.path()));
+                }
+            }
+        }
+    }
+    for (old, p) in stale {
+        if old && !dir.exists() && std::fs::rename(&p, dir).is_ok() {
+            continue;
+        }
+        let _ = std::fs::remove_dir_all(&p);
+    }
 }
 
 /// Renames the complete directory `new` to `dir`, replacing an existing `dir`
@@ -199,8 +232,7 @@ pub fn remove_stale_temporaries(dir: &Path, names: &[&str]) -> usize {
             continue;
         };
         let pid: String = rest.chars().take_while(|c| c.is_ascii_digit()).collect();
-        let alive = pid.is_empty() || Path::new("/proc").join(&pid).exists();
-        if !alive && e.file_type().is_ok_and(|t| t.is_file()) && std::fs::remove_file(e.path()).is_ok() {
+        if !running(&pid) && e.file_type().is_ok_and(|t| t.is_file()) && std::fs::remove_file(e.path()).is_ok() {
             removed += 1;
         }
     }
@@ -346,5 +378,37 @@ mod tests {
             assert_eq!((removed, left.len()), (0, 7));
         }
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_killed_directory_writers_leftovers_go_and_a_moved_aside_old_one_comes_back() {
+        let root = scratch("stale-dirs");
+        let out = root.join("ds");
+        // A writer killed while filling (dead pid), one alive (ours), and an
+        // unrelated directory.
+        let dead_tmp = root.join(".ds.tmp-9999999999-0");
+        let live_tmp = root.join(format!(".ds.tmp-{}-77", std::process::id()));
+        let other = root.join(".other.tmp-9999999999-0");
+        for d in [&dead_tmp, &live_tmp, &other] {
+            std::fs::create_dir_all(d).unwrap();
+            std::fs::write(d.join("data.npz"), vec![0u8; 1000]).unwrap();
+        }
+        write_dir_atomically::<DataError>(&out, false, |d| write_file(&d.join("f"), "f", b"new")).unwrap();
+        if Path::new("/proc/self").exists() {
+            assert!(!dead_tmp.exists(), "the dead writer's half-built directory is removed");
+        }
+        assert!(live_tmp.exists() && other.exists());
+        std::fs::remove_dir_all(&live_tmp).unwrap();
+        // Killed between the two renames of a replacement: `ds` is gone and the
+        // old one sits aside; the next write puts it back before replacing it.
+        let aside = root.join(".ds.old-9999999999-3");
+        std::fs::rename(&out, &aside).unwrap();
+        let e = write_dir_atomically::<DataError>(&out, false, |d| write_file(&d.join("f"), "f", b"x")).unwrap_err();
+        if Path::new("/proc/self").exists() {
+            assert!(matches!(e, DataError::Exists { .. }), "{e}");
+            assert_eq!(std::fs::read(out.join("f")).unwrap(), b"new");
+            assert!(!aside.exists());
+        }
+        std::fs::remove_dir_all(&root).unwrap();
     }
 }

@@ -155,6 +155,40 @@ fn the_rules_of_version_2_name_the_array_and_the_value() {
     let mut cont = cn(2, 2, 0);
     cont.discrete = ds.discrete.clone();
     assert!(err_of(&cont).contains("unexpected: avail_actions"));
+    // Feature names that do not say what the columns are: two swapped, or
+    // another map's; an extra.map naming another map.
+    let mut bad = ds.clone();
+    bad.card.obs_features[1].swap(4, 5);
+    let msg = err_of(&bad);
+    assert!(
+        msg.contains("field 'obs_features': agent 1's feature 4 must be") && msg.contains("3m's observation layout"),
+        "{msg}"
+    );
+    let mut bad = ds.clone();
+    bad.card.obs_features[0].pop();
+    assert!(err_of(&bad).contains("obs_features"));
+    let mut bad = ds.clone();
+    bad.card.extra.insert("map".into(), "8m".into());
+    let msg = err_of(&bad);
+    assert!(
+        msg.contains("field 'extra.map': expected \"3m\" (the map of env smac:3m), got \"8m\""),
+        "{msg}"
+    );
+}
+
+#[test]
+fn a_discrete_action_space_may_be_given_by_kind_and_n() {
+    let ds = collect_random(map("smac:3m"), 2, 0, 1).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&ds.card.to_json()).unwrap();
+    v["action_space"] = serde_json::json!({"kind": "discrete", "n": 9});
+    let card = macca_data::Card::from_json(&v.to_string(), "card.json").unwrap();
+    assert_eq!(card.action_space, ds.card.action_space);
+    // A continuous space still names all of its fields.
+    v["action_space"] = serde_json::json!({"kind": "continuous", "dim": 2});
+    let e = macca_data::Card::from_json(&v.to_string(), "card.json")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("action_space") && e.contains("low"), "{e}");
 }
 
 #[test]

@@ -18,6 +18,10 @@ pub trait AgentPolicy: Send {
     fn act(&mut self, obs: &[f32], n_envs: usize, n_agents: usize, obs_dim: usize, out: &mut [f32]);
     /// One line saying what the policy is (for dataset cards).
     fn describe(&self) -> String;
+    /// Restarts the policy's random stream from `seed` (with the environment's
+    /// reset, so that an episode depends only on its seed); deterministic
+    /// policies keep the default, which does nothing.
+    fn reseed(&mut self, _seed: u64) {}
 }
 
 /// Uniform random actions in [-1, 1], from its own seeded stream.
@@ -41,6 +45,9 @@ impl AgentPolicy for RandomPolicy {
     }
     fn describe(&self) -> String {
         "uniform random actions in [-1, 1]".into()
+    }
+    fn reseed(&mut self, seed: u64) {
+        *self = RandomPolicy::new(seed);
     }
 }
 
@@ -280,9 +287,26 @@ impl BatchEnv {
             grain: 256,
             scenario,
         };
+        env.check_memory()?;
         env.allocate();
         env.reset(seed);
         Ok(env)
+    }
+
+    /// Refuses a number of environments whose buffers this machine cannot hold.
+    fn check_memory(&self) -> Result<(), EnvError> {
+        let dims = self.scenario.obs_dims();
+        let n_all = self.scenario.n_agents();
+        let n_ent = self.scenario.layout().n_entities();
+        let obs_dim = dims.iter().copied().max().unwrap_or(0);
+        let floats = 4 * 2 * n_ent + 3 * n_all * obs_dim + 2 * n_all + 1 + 6 * n_all;
+        let each = (floats * 8 + std::mem::size_of::<Rng>() + 8) as u64;
+        crate::limits::check_memory(
+            "num_envs",
+            self.n_envs,
+            &format!("environments of {}", self.scenario.id()),
+            each,
+        )
     }
 
     fn allocate(&mut self) {
@@ -356,6 +380,9 @@ impl BatchEnv {
             (self.d.n_all - self.d.n_ctrl) * self.d.env_obs_dim,
         );
         self.rngs = (0..self.n_envs as u64).map(|b| Rng::new(seed, b)).collect();
+        if let Some(p) = self.policy.as_mut() {
+            p.reseed(seed);
+        }
         self.obs.fill(0.0);
         self.next_obs.fill(0.0);
         self.env_obs.fill(0.0);
@@ -397,6 +424,7 @@ impl BatchEnv {
             self.vy[b * n_ent + k] = if movable[k] { vel[k][1] } else { 0.0 };
         }
         self.t[b] = 0;
+        self.done[b] = 0;
         let (oc, oe) = (
             self.d.n_ctrl * self.d.obs_dim,
             (self.d.n_all - self.d.n_ctrl) * self.d.env_obs_dim,
@@ -427,6 +455,15 @@ impl BatchEnv {
         }
         if let Some(k) = actions.iter().position(|a| !a.is_finite()) {
             return Err(EnvError::NonFiniteAction(k, actions[k]));
+        }
+        if !self.d.auto_reset {
+            if let Some(e) = self.done.iter().position(|&d| d != 0) {
+                return Err(EnvError::Invalid(format!(
+                    "environment {e} ({}): the episode has ended ({EPISODE_LENGTH} steps); reset before stepping \
+                     (or turn auto-reset on)",
+                    self.scenario.id()
+                )));
+            }
         }
         if nc == na {
             self.full_actions.copy_from_slice(actions);
@@ -628,6 +665,7 @@ impl SingleEnv {
 /// The pool a batch steps its environments on: none for one thread (the
 /// caller's), else `threads` rayon workers.
 pub(crate) fn thread_pool(threads: usize) -> Result<Option<rayon::ThreadPool>, EnvError> {
+    crate::limits::check_threads("threads", threads)?;
     if threads <= 1 {
         return Ok(None);
     }

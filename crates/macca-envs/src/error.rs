@@ -32,8 +32,12 @@ impl ErrorKind {
 /// Errors of the environments; every one is a user-facing, one-line message.
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
-    #[error("unknown scenario '{0}' (expected one of: {ids})", ids = crate::EnvId::names().join(", "))]
+    /// A name that is neither a particle scenario nor a SMAC map.
+    #[error("{}", crate::catalog::unknown_scenario(.0))]
     UnknownScenario(String),
+    /// A particle scenario where a SMAC map is wanted, or the other way round.
+    #[error("'{name}': expected {want}")]
+    WrongKind { name: String, want: String },
     #[error("actions: expected {expected} values ([{envs} envs, {agents} agents, 2]), got {got}")]
     ActionShape {
         expected: usize,
@@ -56,6 +60,19 @@ pub enum EnvError {
 }
 
 impl EnvError {
+    /// `name` is a known scenario of the other kind than `want` describes
+    /// ([`crate::catalog::particle_list`], [`crate::catalog::smac_list`]); else unknown.
+    pub fn not_of_kind(name: &str, want: String) -> EnvError {
+        if crate::catalog::all_scenario_names().iter().any(|n| n == name) {
+            EnvError::WrongKind {
+                name: name.to_string(),
+                want,
+            }
+        } else {
+            EnvError::UnknownScenario(name.to_string())
+        }
+    }
+
     /// Every error of a simulator is the caller's input.
     pub fn kind(&self) -> ErrorKind {
         ErrorKind::BadInput

@@ -61,7 +61,7 @@ impl EnvId {
         EnvId::ALL
             .into_iter()
             .find(|e| e.as_str() == s)
-            .ok_or_else(|| EnvError::UnknownScenario(s.to_string()))
+            .ok_or_else(|| EnvError::not_of_kind(s, crate::catalog::particle_list()))
     }
 
     /// The environment whose behaviour policies and simulator this one shares:
@@ -136,8 +136,28 @@ mod tests {
         let err = EnvId::parse("mpe").unwrap_err().to_string();
         assert_eq!(
             err,
-            "unknown scenario 'mpe' (expected one of: cn, cn-sparse, pp, pp-credit, world, world-credit)"
+            "unknown scenario 'mpe' (expected one of: cn, cn-sparse, pp, pp-credit, world, world-credit, smac:2s3z, \
+             smac:5m_vs_6m, smac:6h_vs_8z, smac:MMM2, smac:3m, smac:8m)"
         );
+        let err = EnvId::parse("smac:2s3z").unwrap_err().to_string();
+        assert!(
+            err.starts_with("'smac:2s3z': expected a particle scenario (cn, "),
+            "{err}"
+        );
+        let err = crate::smac::SmacMap::parse("cn").unwrap_err().to_string();
+        assert!(err.starts_with("'cn': expected a SMAC map (smac:2s3z, "), "{err}");
+        for (got, want) in [
+            ("smac:mmm2", "smac:MMM2"),
+            ("smac:5m_vs6m", "smac:5m_vs_6m"),
+            ("cnn", "cn"),
+        ] {
+            let err = crate::smac::SmacMap::parse(got).unwrap_err().to_string();
+            let err2 = EnvId::parse(got).unwrap_err().to_string();
+            let hint = format!("did you mean {want}?");
+            assert!(err.contains(&hint) || err2.contains(&hint), "{err} / {err2}");
+        }
+        let err = crate::smac::SmacMap::parse("smac:nope").unwrap_err().to_string();
+        assert!(err.starts_with("unknown scenario 'smac:nope' (expected one of: cn, ") && err.contains("smac:MMM2"));
         assert_eq!(EnvId::CnSparse.base(), EnvId::Cn);
         assert_eq!(EnvId::PpCredit.base(), EnvId::Pp);
         assert_eq!(EnvId::WorldCredit.base(), EnvId::World);

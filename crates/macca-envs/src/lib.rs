@@ -10,9 +10,11 @@
 //! This crate has no neural-network dependency and writes no files.
 
 pub mod batch;
+pub mod catalog;
 pub mod core;
 pub mod error;
 pub mod id;
+pub mod limits;
 pub mod reference;
 pub mod rng;
 pub mod scenarios;

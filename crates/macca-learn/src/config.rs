@@ -142,6 +142,30 @@ pub struct TrainConfig {
     pub causal: CausalConfig,
 }
 
+/// The options a command fixes by flags (`--algo`, `--reward`, `--seed`);
+/// `None` where the flag was not given.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Flags {
+    pub algo: Option<Algo>,
+    pub reward: Option<RewardMode>,
+    pub seed: Option<u64>,
+    /// `--causal`: the run starts from a fitted causal model, whose own
+    /// settings then replace `causal.*`.
+    pub causal_init: bool,
+}
+
+impl Flags {
+    /// All three given (a sweep's run, a test).
+    pub fn all(algo: Algo, reward: RewardMode, seed: u64) -> Flags {
+        Flags {
+            algo: Some(algo),
+            reward: Some(reward),
+            seed: Some(seed),
+            causal_init: false,
+        }
+    }
+}
+
 /// OMAR's per-task table (`main.py`, `env_config_map`): (OMAR coefficient, CQL
 /// alpha), for a built-in environment (`None`: foreign data) and a tier.
 pub fn omar_table(env: Option<EnvId>, tier: Tier) -> (f64, f64) {
@@ -232,31 +256,122 @@ impl TrainConfig {
         }
     }
 
-    /// The configuration of a run of `algo` with `reward` and `seed` on a dataset
-    /// with `card`: the task's defaults, then the TOML `file`, then the `sets`
-    /// (`key=value`), checked.
-    pub fn resolve(
-        algo: Algo,
-        reward: RewardMode,
-        seed: u64,
-        card: &Card,
-        file: Option<&Path>,
-        sets: &[String],
-    ) -> Result<TrainConfig, LearnError> {
+    /// The configuration of a run on a dataset with `card`: the task's defaults
+    /// (for the algorithm, reward mode and seed of `flags`), then the TOML
+    /// `file`, then the `sets` (`key=value`), checked.
+    ///
+    /// `algo`, `reward` and `seed` may come from their flag or from the file or
+    /// a `--set`; given twice with two values they are refused, so the saved
+    /// configuration is always the one that runs. The causal model's seed
+    /// (`causal.seed`) defaults to the run's.
+    pub fn resolve(flags: Flags, card: &Card, file: Option<&Path>, sets: &[String]) -> Result<TrainConfig, LearnError> {
+        use macca_data::settings::flag_or_setting as fixed;
+        let algo = fixed(flags.algo, "--algo", "algo", file, sets)?.ok_or_else(|| {
+            LearnError::BadInput("--algo: required (icql, omar or maicq), or 'algo' in --config or --set".to_string())
+        })?;
+        let reward = fixed(flags.reward, "--reward", "reward", file, sets)?.unwrap_or(RewardMode::Team);
+        let seed = fixed(flags.seed, "--seed", "seed", file, sets)?.unwrap_or(0);
         // A file or `--set` naming `causal.preset = "paper"` gets the paper's
         // causal defaults under the same overrides.
-        let mut cfg: TrainConfig = Preset::resolve(
+        let cfg: TrainConfig = Preset::resolve(
             |preset| {
-                let defaults = TrainConfig::for_task_preset(algo, reward, card.env_id(), card.tier, preset);
+                let mut defaults = TrainConfig::for_task_preset(algo, reward, card.env_id(), card.tier, preset);
+                defaults.seed = seed;
+                defaults.causal.seed = seed;
                 macca_data::settings::resolve(defaults, file, sets)
             },
             |c: &TrainConfig| c.causal.preset,
         )?;
-        cfg.algo = algo;
-        cfg.reward = reward;
-        cfg.seed = seed;
+        for (key, origin) in macca_data::settings::override_keys(file, sets)? {
+            if let Some(why) = cfg.unused(&key, flags.causal_init) {
+                return Err(LearnError::BadInput(format!("{origin}: {key}: {why}")));
+            }
+        }
         cfg.validate()?;
         Ok(cfg)
+    }
+
+    /// The configuration where it is used: every option that
+    /// [`TrainConfig::unused`] says changes nothing is left out (what decides
+    /// whether a run directory holds the run asked for).
+    pub fn identity(&self, causal_init: bool) -> serde_json::Value {
+        fn prune(v: &mut serde_json::Value, prefix: &str, drop: &dyn Fn(&str) -> bool) {
+            if let serde_json::Value::Object(m) = v {
+                m.retain(|k, _| !drop(&join(prefix, k)));
+                for (k, x) in m.iter_mut() {
+                    prune(x, &join(prefix, k), drop);
+                }
+            }
+        }
+        fn join(prefix: &str, k: &str) -> String {
+            if prefix.is_empty() {
+                k.to_string()
+            } else {
+                format!("{prefix}.{k}")
+            }
+        }
+        let mut v = serde_json::to_value(self).expect("a configuration serialises");
+        prune(&mut v, "", &|k| self.unused(k, causal_init).is_some());
+        v
+    }
+
+    /// Why option `key` (dotted, as `--set` names it) would change nothing in
+    /// this run, if it would not: the option of another algorithm, of the
+    /// causal model in a run without one (or whose model comes fitted, with
+    /// `causal_init`), or of a standalone fit in a run whose causal model
+    /// trains one step per round (TCPA). `None`: the option is used.
+    pub fn unused(&self, key: &str, causal_init: bool) -> Option<String> {
+        let algo = self.algo.name();
+        let only = |algos: &[Algo]| {
+            (!algos.contains(&self.algo)).then(|| {
+                let names: Vec<&str> = algos.iter().map(|a| a.name()).collect();
+                format!("only for --algo {} (this run's is {algo})", names.join(" or "))
+            })
+        };
+        if key.starts_with("cql_") {
+            return only(&[Algo::Icql, Algo::Omar]);
+        }
+        if key.starts_with("omar_") {
+            return only(&[Algo::Omar]);
+        }
+        if key.starts_with("icq_") {
+            return only(&[Algo::Maicq]);
+        }
+        let causal = key == "schedule" || key.starts_with("causal.") || key == "causal";
+        if causal && self.reward != RewardMode::Macca {
+            return Some(format!(
+                "only for --reward macca (this run's is {}), which has a causal model",
+                self.reward.name()
+            ));
+        }
+        if key.starts_with("causal.") && causal_init {
+            return Some(
+                "the causal model comes fitted (--causal): its own settings are used (the run's config.json records \
+                 them)"
+                    .into(),
+            );
+        }
+        let fit_only = [
+            "steps",
+            "batch_size",
+            "log_every",
+            "checkpoint_every",
+            "snapshots",
+            "snapshot_rows",
+        ];
+        if let Some(k) = key.strip_prefix("causal.") {
+            if let Some(why) = self.causal.unused(k) {
+                return Some(why);
+            }
+            if self.schedule == Schedule::Tcpa && fit_only.contains(&k) {
+                return Some(format!(
+                    "only for schedule = \"tcb\" (a fit before training); under tcpa the causal model takes one \
+                     step per round on the learner's batch{}",
+                    if k == "steps" { " (set rounds)" } else { "" }
+                ));
+            }
+        }
+        None
     }
 
     /// Checks every option; the error names it and the expected value.

@@ -26,7 +26,7 @@ pub mod records;
 pub mod rewards;
 pub mod run;
 
-pub use config::{Algo, RewardMode, Schedule, TrainConfig};
+pub use config::{Algo, Flags, RewardMode, Schedule, TrainConfig};
 pub use data::OfflineData;
 pub use records::{EvalRow, RunConfig, RunSummary};
 pub use run::{train, RunOptions, TrainProgress};

@@ -94,9 +94,17 @@ pub struct CausalInit {
     pub steps: usize,
 }
 
+/// The version of `config.json` this build writes. Version 2 (2026-12-24):
+/// `config.causal.seed` is the seed the causal model used (before, it was
+/// written as 0 or as set, while the model used the run's seed).
+pub const CONFIG_VERSION: u32 = 2;
+
 /// What `config.json` holds: the run's identity.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct RunConfig {
+    /// [`CONFIG_VERSION`] (absent, read as 1, in runs written before it).
+    #[serde(default = "version_1")]
+    pub version: u32,
     pub dataset: String,
     pub env: String,
     pub tier: Tier,
@@ -111,11 +119,18 @@ pub struct RunConfig {
     pub config: TrainConfig,
 }
 
+fn version_1() -> u32 {
+    1
+}
+
 impl RunConfig {
     /// Whether `self` (the run on disk) is the run `want` asks for: the same
-    /// configuration, dataset and causal model (the dataset's path may differ).
+    /// configuration where it is used ([`TrainConfig::identity`]: a team run's
+    /// causal settings, say, do not count), dataset and causal model (the
+    /// dataset's path may differ).
     pub fn same_run_as(&self, want: &RunConfig) -> bool {
-        self.config == want.config
+        let init = self.causal_init.is_some();
+        self.config.identity(init) == want.config.identity(want.causal_init.is_some())
             && self.env == want.env
             && self.tier == want.tier
             && self.transitions == want.transitions
@@ -127,8 +142,14 @@ impl RunConfig {
 pub fn read_config(dir: &Path) -> Result<RunConfig, LearnError> {
     let p = dir.join(CONFIG_FILE);
     let text = std::fs::read_to_string(&p).map_err(|e| LearnError::BadInput(format!("{}: {e}", p.display())))?;
-    serde_json::from_str(&text)
-        .map_err(|e| LearnError::Mismatch(format!("{}: not a macca run configuration: {e}", p.display())))
+    let mut c: RunConfig = serde_json::from_str(&text)
+        .map_err(|e| LearnError::Mismatch(format!("{}: not a macca run configuration: {e}", p.display())))?;
+    if c.version < 2 && c.causal_init.is_none() {
+        // What version 1 recorded as causal.seed was not used: the run's seed was.
+        c.config.causal.seed = c.config.seed;
+        c.version = CONFIG_VERSION;
+    }
+    Ok(c)
 }
 
 /// What a finished run reports (`summary.json`).

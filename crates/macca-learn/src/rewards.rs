@@ -63,8 +63,7 @@ impl RewardSource {
                 RewardSource::Individual
             }
             RewardMode::Macca => {
-                let mut ccfg = cfg.causal.clone();
-                ccfg.seed = cfg.seed;
+                let ccfg = cfg.causal.clone();
                 let label = format!("{} {}", card.env, card.tier);
                 if let Some(m) = &init {
                     m.check_dataset(card, &label)?;

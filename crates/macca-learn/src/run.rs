@@ -60,6 +60,10 @@ impl FitProgress for FitNotes<'_> {
     fn note(&mut self, msg: &str) {
         self.0.note(msg);
     }
+    fn stop_after_checkpoint(&mut self, step: usize) -> bool {
+        self.0.note(&format!("causal model checkpoint at step {step}"));
+        false
+    }
 }
 
 /// Options of [`train`] beyond the configuration.
@@ -81,6 +85,7 @@ pub struct RunOptions<'a> {
 /// The identity a run of `cfg` on the dataset with `card` records in `config.json`.
 pub fn run_config(cfg: &TrainConfig, card: &Card, dataset_label: &str, causal_init: Option<CausalInit>) -> RunConfig {
     RunConfig {
+        version: crate::records::CONFIG_VERSION,
         dataset: dataset_label.to_string(),
         env: card.env.clone(),
         tier: card.tier,
@@ -160,7 +165,7 @@ pub enum RunStatus {
 
 /// The fitted causal model at `dir` and its record in `config.json`.
 pub fn load_causal_init(dir: &Path) -> Result<(CausalModel, CausalInit), LearnError> {
-    let model = CausalModel::load(dir)?;
+    let model = macca_causal::fit_run::load_fitted(dir)?;
     let digest = macca_causal::store::model_digest(dir)?;
     let init = CausalInit {
         run: dir.display().to_string(),
@@ -173,12 +178,13 @@ pub fn load_causal_init(dir: &Path) -> Result<(CausalModel, CausalInit), LearnEr
 /// A run of one learner on a dataset directory, as `macca train` and the
 /// Python package's `macca.train` start it.
 pub struct TrainRequest<'a> {
-    /// icql, omar or maicq.
-    pub algo: &'a str,
-    /// team, individual or macca.
-    pub reward: &'a str,
+    /// icql, omar or maicq (`None`: from the configuration file or a `--set`).
+    pub algo: Option<&'a str>,
+    /// team, individual or macca (`None`: from the file or a `--set`, else team).
+    pub reward: Option<&'a str>,
     pub dataset: &'a Path,
-    pub seed: u64,
+    /// `None`: from the file or a `--set`, else 0.
+    pub seed: Option<u64>,
     pub out: &'a Path,
     /// Reward mode macca: start from the causal model fitted in this run directory.
     pub causal: Option<&'a Path>,
@@ -191,9 +197,40 @@ pub struct TrainRequest<'a> {
 
 /// The resolved configuration of `req` for a dataset with `card`.
 pub fn request_config(req: &TrainRequest, card: &Card) -> Result<TrainConfig, LearnError> {
-    let algo = crate::Algo::parse(req.algo)?;
-    let reward = RewardMode::parse(req.reward)?;
-    TrainConfig::resolve(algo, reward, req.seed, card, req.config, req.sets)
+    let flags = crate::Flags {
+        algo: req.algo.map(crate::Algo::parse).transpose()?,
+        reward: req.reward.map(RewardMode::parse).transpose()?,
+        seed: req.seed,
+        causal_init: req.causal.is_some(),
+    };
+    let mut cfg = TrainConfig::resolve(flags, card, req.config, req.sets)?;
+    // A fitted model brings its own settings: the run records those.
+    if let (Some(dir), RewardMode::Macca) = (req.causal, cfg.reward) {
+        cfg.causal = macca_causal::fit_run::load_fitted(dir)?.cfg.clone();
+    }
+    Ok(cfg)
+}
+
+/// The simulator a learner on the dataset with `card` (at `dataset`) is
+/// evaluated in; refused for a dataset the learners cannot take.
+pub fn trainable(card: &Card, dataset: &Path) -> Result<macca_data::EnvId, LearnError> {
+    if card.action_space.n_discrete().is_some() {
+        return Err(LearnError::BadInput(format!(
+            "{}: dataset card: action_space is discrete ({} {}); the offline learners take continuous actions \
+             (the particle scenarios) until the discrete learners are built",
+            dataset.display(),
+            card.env,
+            card.tier
+        )));
+    }
+    card.env_id().ok_or_else(|| {
+        LearnError::BadInput(format!(
+            "{}: dataset card: env '{}' has no simulator to evaluate in (expected one of: {})",
+            dataset.display(),
+            card.env,
+            macca_data::EnvId::names().join(", ")
+        ))
+    })
 }
 
 /// Trains (or resumes, or finds finished) the run of `req`: its summary, and
@@ -212,14 +249,7 @@ pub fn train_request(req: &TrainRequest, progress: &mut dyn TrainProgress) -> Re
             return Ok((*s, true));
         }
     }
-    let env = card.env_id().ok_or_else(|| {
-        LearnError::BadInput(format!(
-            "{}: dataset card: env '{}' has no simulator to evaluate in (expected one of: {})",
-            req.dataset.display(),
-            card.env,
-            macca_data::EnvId::names().join(", ")
-        ))
-    })?;
+    let env = trainable(&card, req.dataset)?;
     let data = OfflineData::new(macca_causal::DatasetTensors::new(macca_data::Dataset::load(
         req.dataset,
     )?))?;
@@ -246,6 +276,11 @@ pub fn train(
     progress: &mut dyn TrainProgress,
 ) -> Result<RunSummary, LearnError> {
     cfg.validate()?;
+    if opts.stop_after == Some(0) {
+        return Err(LearnError::BadInput(
+            "--stop-after: expected at least 1 round (0 would stop before the first)".into(),
+        ));
+    }
     let card = &data.tensors.card;
     if cfg.reward == RewardMode::Individual && data.individual().is_none() {
         return Err(LearnError::BadInput(format!(
@@ -411,6 +446,7 @@ impl Rounds<'_> {
                 ((k + 1) % cfg.checkpoint_every == 0 || stop) && k + 1 < cfg.rounds,
             ) {
                 self.checkpoint(dir, k + 1, learner, src)?;
+                progress.note(&format!("checkpoint after round {}", k + 1));
                 if stop {
                     return Err(LearnError::Interrupted(format!(
                         "stopped after round {} as asked (--stop-after or a signal); the run resumes from {}",

@@ -751,7 +751,13 @@ fn run_causal_defaults_follow_the_preset() {
     let ds = tiny_cn(&tmp);
     let resolve = |sets: &[&str]| {
         let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
-        TrainConfig::resolve(Algo::Omar, RewardMode::Macca, 0, &ds.card, None, &sets).unwrap()
+        TrainConfig::resolve(
+            macca_learn::Flags::all(Algo::Omar, RewardMode::Macca, 0),
+            &ds.card,
+            None,
+            &sets,
+        )
+        .unwrap()
     };
     let robust = resolve(&[]);
     assert_eq!(robust.rounds, 6001, "CN-Random");

@@ -12,7 +12,7 @@ use pyo3::types::PyDict;
 use std::sync::{Mutex, MutexGuard};
 
 use crate::env::array;
-use crate::errors::{bad, OrPy};
+use crate::errors::{bad, guard, OrPy};
 
 /// A fitted causal model (psi_g's masks and psi_r's individual rewards).
 #[pyclass(module = "macca._macca")]
@@ -33,35 +33,42 @@ impl CausalModel {
     fn model(&self) -> MutexGuard<'_, macca_causal::CausalModel> {
         self.inner.lock().unwrap_or_else(|p| p.into_inner())
     }
+    fn dims_of(&self) -> (usize, usize, usize) {
+        let d = self.model().dims;
+        (d.n_agents, d.state_dim, d.action_dim)
+    }
 }
 
 #[pymethods]
 impl CausalModel {
     /// The run directory the model was fitted in or loaded from.
     #[getter]
-    fn run_dir(&self) -> PathBuf {
-        self.run.clone()
+    fn run_dir(&self) -> PyResult<PathBuf> {
+        guard("CausalModel.run_dir", || Ok(self.run.clone()))
     }
 
     /// (N, D_s, D_a): agents, joint state size, joint action size.
     #[getter]
-    fn dims(&self) -> (usize, usize, usize) {
-        let d = self.model().dims;
-        (d.n_agents, d.state_dim, d.action_dim)
+    fn dims(&self) -> PyResult<(usize, usize, usize)> {
+        guard("CausalModel.dims", || Ok(self.dims_of()))
     }
 
     /// The environment and tier of the dataset the model was fitted on.
     #[getter]
-    fn origin(&self) -> (String, String) {
-        let m = self.model();
-        let (e, t) = m.origin();
-        (e.to_string(), t.to_string())
+    fn origin(&self) -> PyResult<(String, String)> {
+        guard("CausalModel.origin", || {
+            let m = self.model();
+            let (e, t) = m.origin();
+            Ok((e.to_string(), t.to_string()))
+        })
     }
 
     /// The resolved configuration, as JSON.
     #[getter]
-    fn config_json(&self) -> String {
-        serde_json::to_string(&self.model().cfg).expect("a configuration serialises")
+    fn config_json(&self) -> PyResult<String> {
+        guard("CausalModel.config_json", || {
+            Ok(serde_json::to_string(&self.model().cfg).expect("a configuration serialises"))
+        })
     }
 
     /// Individual rewards `[T, N]` of joint states `[T, D_s]` and joint
@@ -72,41 +79,43 @@ impl CausalModel {
         state: PyReadonlyArrayDyn<'py, f32>,
         actions: PyReadonlyArrayDyn<'py, f32>,
     ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-        let (n, ds, da) = self.dims();
-        if state.ndim() != 2 || state.shape()[1] != ds {
-            return Err(bad(format!("state: expected shape [T, {ds}], got {:?}", state.shape())));
-        }
-        if actions.ndim() != 2 || actions.shape() != [state.shape()[0], da] {
-            return Err(bad(format!(
-                "actions: expected shape [{}, {da}] (the joint action of each row of state), got {:?}",
-                state.shape()[0],
-                actions.shape()
-            )));
-        }
-        let s = state
-            .as_slice()
-            .map_err(|_| bad("state: expected a C-contiguous array"))?;
-        let a = actions
-            .as_slice()
-            .map_err(|_| bad("actions: expected a C-contiguous array"))?;
-        for (name, v, w) in [("state", s, ds), ("actions", a, da)] {
-            if let Some(k) = v.iter().position(|x| !x.is_finite()) {
+        guard("CausalModel.assign", || {
+            let (n, ds, da) = self.dims_of();
+            if state.ndim() != 2 || state.shape()[1] != ds {
+                return Err(bad(format!("state: expected shape [T, {ds}], got {:?}", state.shape())));
+            }
+            if actions.ndim() != 2 || actions.shape() != [state.shape()[0], da] {
                 return Err(bad(format!(
-                    "{name}[{}][{}] is {} (expected finite numbers)",
-                    k / w,
-                    k % w,
-                    v[k]
+                    "actions: expected shape [{}, {da}] (the joint action of each row of state), got {:?}",
+                    state.shape()[0],
+                    actions.shape()
                 )));
             }
-        }
-        let t = state.shape()[0];
-        if t == 0 {
-            return array(py, &[], &[0, n]);
-        }
-        let mut guard = self.model();
-        let model: &mut macca_causal::CausalModel = &mut guard;
-        let r = py.allow_threads(move || model.assign_slices(s, a)).py()?;
-        array(py, &r, &[t, n])
+            let s = state
+                .as_slice()
+                .map_err(|_| bad("state: expected a C-contiguous array"))?;
+            let a = actions
+                .as_slice()
+                .map_err(|_| bad("actions: expected a C-contiguous array"))?;
+            for (name, v, w) in [("state", s, ds), ("actions", a, da)] {
+                if let Some(k) = v.iter().position(|x| !x.is_finite()) {
+                    return Err(bad(format!(
+                        "{name}[{}][{}] is {} (expected finite numbers)",
+                        k / w,
+                        k % w,
+                        v[k]
+                    )));
+                }
+            }
+            let t = state.shape()[0];
+            if t == 0 {
+                return array(py, &[], &[0, n]);
+            }
+            let mut guard = self.model();
+            let model: &mut macca_causal::CausalModel = &mut guard;
+            let r = py.allow_threads(move || model.assign_slices(s, a)).py()?;
+            array(py, &r, &[t, n])
+        })
     }
 
     /// Individual rewards `[T, N]` of every transition of a dataset (arrays and
@@ -117,31 +126,37 @@ impl CausalModel {
         arrays: &Bound<'py, PyDict>,
         card: &str,
     ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-        let ds = crate::data::from_dict(arrays, card)?;
-        let mut guard = self.model();
-        guard.check_dataset(&ds.card, "dataset").py()?;
-        let (t, n) = (ds.len(), ds.n_agents());
-        let model: &mut macca_causal::CausalModel = &mut guard;
-        let r = py
-            .allow_threads(move || model.assign_dataset(&DatasetTensors::new(ds)))
-            .py()?;
-        array(py, &r, &[t, n])
+        guard("CausalModel.assign_dataset", || {
+            let ds = crate::data::from_dict(arrays, card)?;
+            let mut guard = self.model();
+            guard.check_dataset(&ds.card, "dataset").py()?;
+            let (t, n) = (ds.len(), ds.n_agents());
+            let model: &mut macca_causal::CausalModel = &mut guard;
+            let r = py
+                .allow_threads(move || model.assign_dataset(&DatasetTensors::new(ds)))
+                .py()?;
+            array(py, &r, &[t, n])
+        })
     }
 
     /// The run's masks.json (soft and binary masks with their feature names), as JSON.
     fn masks_json(&self) -> PyResult<String> {
-        let m = MaskReport::load(&self.run).py()?;
-        Ok(serde_json::to_string(&m).expect("a mask report serialises"))
+        guard("CausalModel.masks_json", || {
+            let m = MaskReport::load(&self.run).py()?;
+            Ok(serde_json::to_string(&m).expect("a mask report serialises"))
+        })
     }
 
-    fn __repr__(&self) -> String {
-        let (n, ds, da) = self.dims();
-        let m = self.model();
-        let (e, t) = m.origin();
-        format!(
-            "CausalModel({e} {t}: {n} agents, joint state {ds}, joint action {da}; {})",
-            self.run.display()
-        )
+    fn __repr__(&self) -> PyResult<String> {
+        guard("CausalModel.__repr__", || {
+            let (n, ds, da) = self.dims_of();
+            let m = self.model();
+            let (e, t) = m.origin();
+            Ok(format!(
+                "CausalModel({e} {t}: {n} agents, joint state {ds}, joint action {da}; {})",
+                self.run.display()
+            ))
+        })
     }
 }
 
@@ -195,63 +210,71 @@ pub fn fit(
     threads: usize,
     progress: Option<PyObject>,
 ) -> PyResult<(CausalModel, String)> {
-    if threads == 0 {
-        return Err(bad("threads: expected at least 1"));
-    }
-    let ds = match (dataset, arrays, card) {
-        (Some(dir), None, None) => py.allow_threads(|| Dataset::load(&dir)).py()?,
-        (None, Some(a), Some(c)) => crate::data::from_dict(a, c)?,
-        _ => return Err(bad("fit: expected a dataset directory, or arrays and a card")),
-    };
-    let cfg = CausalConfig::resolve_preset(ds.card.tier, |d| {
-        macca_data::settings::resolve(d, config.as_deref(), &sets)
-    })
-    .py()?;
-    cfg.validate().py()?;
-    macca_nn::set_threads(threads);
-    let data = DatasetTensors::new(ds);
-    let mut p = Progress {
-        callback: progress,
-        error: None,
-    };
-    let (pr, outr) = (&mut p, &out);
-    let r = py.allow_threads(move || fit_run_dir(&data, &cfg, outr, overwrite, pr));
-    match (r, p.error) {
-        (Err(macca_causal::CausalError::Interrupted(m)), Some(e)) => {
-            let note = format!(
-                "{m}; the checkpoint in {} resumes: call fit again with the same out",
-                out.display()
-            );
-            // A KeyboardInterrupt keeps its type; another exception of the
-            // progress callback too, with the note beside it.
-            if e.is_instance_of::<pyo3::exceptions::PyKeyboardInterrupt>(py) {
-                Err(pyo3::exceptions::PyKeyboardInterrupt::new_err(note))
-            } else {
-                eprintln!("macca: {note}");
+    guard("fit", || {
+        macca_envs::limits::check_threads("threads", threads).py()?;
+        let ds = match (dataset, arrays, card) {
+            (Some(dir), None, None) => py.allow_threads(|| Dataset::load(&dir)).py()?,
+            (None, Some(a), Some(c)) => crate::data::from_dict(a, c)?,
+            _ => return Err(bad("fit: expected a dataset directory, or arrays and a card")),
+        };
+        let cfg = CausalConfig::resolve_options(ds.card.tier, config.as_deref(), &sets).py()?;
+        macca_nn::set_threads(threads);
+        let data = DatasetTensors::new(ds);
+        let mut p = Progress {
+            callback: progress,
+            error: None,
+        };
+        let (pr, outr) = (&mut p, &out);
+        let r = py.allow_threads(move || fit_run_dir(&data, &cfg, outr, overwrite, pr));
+        match (r, p.error) {
+            (Err(macca_causal::CausalError::Interrupted(m)), Some(e)) => {
+                let note = format!(
+                    "{m}; the checkpoint in {} resumes: call fit again with the same out",
+                    out.display()
+                );
+                // A KeyboardInterrupt keeps its type; another exception of the
+                // progress callback too, with the note beside it.
+                if e.is_instance_of::<pyo3::exceptions::PyKeyboardInterrupt>(py) {
+                    Err(pyo3::exceptions::PyKeyboardInterrupt::new_err(note))
+                } else {
+                    eprintln!("macca: {note}");
+                    Err(e)
+                }
+            }
+            (Ok(_), Some(e)) => {
+                // The callback raised at the last step: the fit is complete and saved.
+                eprintln!(
+                    "macca: the fit in {} finished; the progress callback raised",
+                    out.display()
+                );
                 Err(e)
             }
+            (r, _) => {
+                let r = r.py()?;
+                let masks = serde_json::to_string(r.masks()).expect("a mask report serialises");
+                Ok((CausalModel::new(r.into_model(), out), masks))
+            }
         }
-        (r, _) => {
-            let r = r.py()?;
-            let masks = serde_json::to_string(&r.masks).expect("a mask report serialises");
-            Ok((CausalModel::new(r.model, out), masks))
-        }
-    }
+    })
 }
 
 /// The model fitted in run directory `run` (by `macca causal fit` or `fit`).
 #[pyfunction]
 pub fn load(run: PathBuf) -> PyResult<CausalModel> {
-    let model = macca_causal::CausalModel::load(&run).py()?;
-    Ok(CausalModel::new(model, run))
+    guard("load", || {
+        let model = macca_causal::fit_run::load_fitted(&run).py()?;
+        Ok(CausalModel::new(model, run))
+    })
 }
 
 /// The feature names of a dataset card's joint state and joint action.
 #[pyfunction]
 pub fn feature_names(card: &str) -> PyResult<(Vec<String>, Vec<String>)> {
-    let c = Card::from_json(card, "card").py()?;
-    Ok((
-        macca_causal::state_feature_names(&c),
-        macca_causal::action_feature_names(&c),
-    ))
+    guard("feature_names", || {
+        let c = Card::from_json(card, "card").py()?;
+        Ok((
+            macca_causal::state_feature_names(&c),
+            macca_causal::action_feature_names(&c),
+        ))
+    })
 }

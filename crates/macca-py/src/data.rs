@@ -11,7 +11,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::env::array;
-use crate::errors::{bad, OrPy};
+use crate::errors::{bad, guard, OrPy};
 
 /// A dataset's arrays (numpy, by name) and its card (JSON text under "card").
 pub fn to_dict<'py>(py: Python<'py>, ds: &Dataset) -> PyResult<Bound<'py, PyDict>> {
@@ -183,8 +183,10 @@ pub fn from_dict(arrays: &Bound<'_, PyDict>, card: &str) -> PyResult<Dataset> {
 /// Reads and validates the dataset in `dir`.
 #[pyfunction]
 pub fn load_dataset(py: Python<'_>, dir: PathBuf) -> PyResult<Bound<'_, PyDict>> {
-    let ds = py.allow_threads(|| Dataset::load(&dir)).py()?;
-    to_dict(py, &ds)
+    guard("load_dataset", || {
+        let ds = py.allow_threads(|| Dataset::load(&dir)).py()?;
+        to_dict(py, &ds)
+    })
 }
 
 /// Validates `arrays` and `card`, and writes them to `dir` atomically (the old
@@ -193,16 +195,18 @@ pub fn load_dataset(py: Python<'_>, dir: PathBuf) -> PyResult<Bound<'_, PyDict>>
 #[pyfunction]
 #[pyo3(signature = (dir, arrays, card, overwrite = false))]
 pub fn save_dataset(dir: PathBuf, arrays: &Bound<'_, PyDict>, card: &str, overwrite: bool) -> PyResult<String> {
-    let ds = from_dict(arrays, card)?;
-    let py = arrays.py();
-    py.allow_threads(|| ds.save(&dir, overwrite)).py()?;
-    Ok(ds.card.to_json())
+    guard("save_dataset", || {
+        let ds = from_dict(arrays, card)?;
+        let py = arrays.py();
+        py.allow_threads(|| ds.save(&dir, overwrite)).py()?;
+        Ok(ds.card.to_json())
+    })
 }
 
 /// The card with its statistics computed from the arrays, after validation (JSON).
 #[pyfunction]
 pub fn validate_dataset(arrays: &Bound<'_, PyDict>, card: &str) -> PyResult<String> {
-    Ok(from_dict(arrays, card)?.card.to_json())
+    guard("validate_dataset", || Ok(from_dict(arrays, card)?.card.to_json()))
 }
 
 /// Reports collection progress to a Python callable `(done, total)`.
@@ -232,14 +236,14 @@ impl macca_behaviour::Progress for Collecting {
 /// `macca collect`: a dataset tier collected with the shipped behaviour
 /// policies (or those in `policies`); written to `out` when given.
 #[pyfunction]
-#[pyo3(signature = (env, tier, transitions, seed = 0, noise = 0.1, threads = 2, policies = None, out = None, overwrite = false, progress = None, episodes = None, accept_drift = false))]
+#[pyo3(signature = (env, tier, transitions = None, seed = None, noise = None, threads = 2, policies = None, out = None, overwrite = false, progress = None, episodes = None, accept_drift = false))]
 pub fn collect<'py>(
     py: Python<'py>,
     env: &str,
     tier: &str,
-    transitions: usize,
-    seed: u64,
-    noise: f32,
+    transitions: Option<usize>,
+    seed: Option<u64>,
+    noise: Option<f32>,
     threads: usize,
     policies: Option<PathBuf>,
     out: Option<PathBuf>,
@@ -248,55 +252,66 @@ pub fn collect<'py>(
     episodes: Option<usize>,
     accept_drift: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
-    if let Some(o) = &out {
-        if !overwrite && macca_data::store::holds_something(o) {
-            return Err(bad(format!(
-                "{}: exists (pass overwrite=True to replace it)",
-                o.display()
-            )));
+    guard("collect", || {
+        if let Some(o) = &out {
+            if !overwrite && macca_data::store::holds_something(o) {
+                return Err(bad(format!(
+                    "{}: exists (pass overwrite=True to replace it)",
+                    o.display()
+                )));
+            }
         }
-    }
-    let mut p = Collecting {
-        callback: progress,
-        error: None,
-    };
-    let smac = env.starts_with("smac:");
-    if episodes.is_some() && !smac {
-        return Err(bad(format!(
-            "episodes: only for the SMAC maps (smac:MAP); {env} takes transitions"
-        )));
-    }
-    let ds = py.allow_threads(|| {
-        if smac {
-            return macca_behaviour::tiers::collect_smac(
+        let mut p = Collecting {
+            callback: progress,
+            error: None,
+        };
+        let smac = env.starts_with("smac:");
+        let given = macca_behaviour::tiers::CollectGiven {
+            transitions: transitions.is_some(),
+            noise: noise.is_some(),
+            seed: seed.is_some(),
+            episodes: episodes.is_some(),
+            policies: policies.is_some(),
+            accept_drift,
+        };
+        macca_behaviour::tiers::check_collect_options(env, tier, given).py()?;
+        let (transitions, noise, seed) = (
+            transitions.unwrap_or(1_000_000),
+            noise.unwrap_or(0.1),
+            seed.unwrap_or(0),
+        );
+        let ds = py.allow_threads(|| {
+            if smac {
+                return macca_behaviour::tiers::collect_smac(
+                    env,
+                    tier,
+                    episodes.unwrap_or(5000),
+                    seed,
+                    threads,
+                    policies.as_deref(),
+                    None,
+                    &mut macca_behaviour::qmix::Silent,
+                );
+            }
+            macca_behaviour::tiers::collect_dataset(
                 env,
                 tier,
-                episodes.unwrap_or(5000),
+                transitions,
                 seed,
+                noise,
                 threads,
                 policies.as_deref(),
-                None,
-                &mut macca_behaviour::qmix::Silent,
-            );
+                accept_drift,
+                &mut p,
+            )
+        });
+        if let Some(e) = p.error {
+            return Err(e);
         }
-        macca_behaviour::tiers::collect_dataset(
-            env,
-            tier,
-            transitions,
-            seed,
-            noise,
-            threads,
-            policies.as_deref(),
-            accept_drift,
-            &mut p,
-        )
-    });
-    if let Some(e) = p.error {
-        return Err(e);
-    }
-    let ds = ds.py()?;
-    if let Some(o) = &out {
-        py.allow_threads(|| ds.save(o, overwrite)).py()?;
-    }
-    to_dict(py, &ds)
+        let ds = ds.py()?;
+        if let Some(o) = &out {
+            py.allow_threads(|| ds.save(o, overwrite)).py()?;
+        }
+        to_dict(py, &ds)
+    })
 }

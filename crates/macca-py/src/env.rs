@@ -6,12 +6,12 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use std::sync::{Mutex, MutexGuard};
 
-use crate::errors::{bad, OrPy};
+use crate::errors::{bad, guard, OrPy};
 
 /// The names `VecEnv` accepts.
 #[pyfunction]
-pub fn env_names() -> Vec<String> {
-    macca_behaviour::vec_env::env_names()
+pub fn env_names() -> PyResult<Vec<String>> {
+    guard("env_names", || Ok(macca_behaviour::vec_env::env_names()))
 }
 
 /// `num_envs` environments of one scenario, stepped together in Rust.
@@ -58,45 +58,55 @@ impl VecEnv {
     #[new]
     #[pyo3(signature = (name, num_envs = 1, seed = 0, threads = 1, prey = "frozen", auto_reset = true))]
     fn new(name: &str, num_envs: usize, seed: u64, threads: usize, prey: &str, auto_reset: bool) -> PyResult<Self> {
-        let prey = Prey::parse(prey).py()?;
-        let env = macca_behaviour::VecEnv::make(name, num_envs, seed, threads, prey, auto_reset).py()?;
-        Ok(VecEnv {
-            inner: Mutex::new(env),
-            next_seed: seed.wrapping_add(1),
+        guard("VecEnv", || {
+            let prey = Prey::parse(prey).py()?;
+            let env = macca_behaviour::VecEnv::make(name, num_envs, seed, threads, prey, auto_reset).py()?;
+            Ok(VecEnv {
+                inner: Mutex::new(env),
+                next_seed: seed,
+            })
         })
     }
 
     /// The sizes and names, as JSON.
     #[getter]
-    fn spec_json(&self) -> String {
-        serde_json::to_string(self.env().spec()).expect("a spec serialises")
+    fn spec_json(&self) -> PyResult<String> {
+        guard("VecEnv.spec_json", || {
+            Ok(serde_json::to_string(self.env().spec()).expect("a spec serialises"))
+        })
     }
 
     /// The policy of the prey of pp and world (None elsewhere).
     #[getter]
-    fn prey_policy(&self) -> Option<String> {
-        self.env().prey_policy()
+    fn prey_policy(&self) -> PyResult<Option<String>> {
+        guard("VecEnv.prey_policy", || Ok(self.env().prey_policy()))
     }
 
-    /// Restarts every environment (with `seed`, else the construction seed
-    /// plus the number of earlier resets); returns the observations.
+    /// Restarts every environment with `seed`; without one, with the seed
+    /// after the last one used (the construction seed for the first reset
+    /// without one): `make(seed=s)` then `reset()`, `reset()`, ... plays seeds
+    /// s, s + 1, ...; `reset(seed=t)` then `reset()` plays t, t + 1. Returns
+    /// the observations.
     #[pyo3(signature = (seed = None))]
     fn reset<'py>(&mut self, py: Python<'py>, seed: Option<u64>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-        let seed = seed.unwrap_or(self.next_seed.wrapping_sub(1));
-        self.next_seed = seed.wrapping_add(1);
-        let mut guard = self.env();
-        let env: &mut macca_behaviour::VecEnv = &mut guard;
-        py.allow_threads(move || env.reset(seed));
-        obs(py, &guard)
+        guard("VecEnv.reset", || {
+            let seed = seed.unwrap_or(self.next_seed);
+            self.next_seed = seed.wrapping_add(1);
+            let mut guard = self.env();
+            let env: &mut macca_behaviour::VecEnv = &mut guard;
+            py.allow_threads(move || env.reset(seed));
+            obs(py, &guard)
+        })
     }
 
-    /// One step: `actions` float32 `[E, N, A]` (SMAC: `[E, N]` action indices as
-    /// float32). Returns obs, rewards, team_reward, terminals, truncations, info.
+    /// One step: `actions` `[E, N, A]` float32 (particle scenarios) or `[E, N]`
+    /// int64 action indices (SMAC maps). Returns obs, rewards, team_reward,
+    /// terminals, truncations, info.
     #[allow(clippy::type_complexity)]
     fn step<'py>(
         &mut self,
         py: Python<'py>,
-        actions: PyReadonlyArrayDyn<'py, f32>,
+        actions: &Bound<'py, PyAny>,
     ) -> PyResult<(
         Bound<'py, PyArrayDyn<f32>>,
         Bound<'py, PyArrayDyn<f32>>,
@@ -105,65 +115,110 @@ impl VecEnv {
         Bound<'py, PyArrayDyn<bool>>,
         Bound<'py, PyDict>,
     )> {
-        let mut guard = self.env();
-        let s = guard.spec().clone();
-        let want: Vec<usize> = match s.action {
-            ActionSpec::Continuous { dim, .. } => vec![s.n_envs, s.n_agents, dim],
-            ActionSpec::Discrete { .. } => vec![s.n_envs, s.n_agents],
-        };
-        if actions.shape() != want.as_slice() {
-            return Err(bad(format!(
-                "actions: expected shape {want:?}, got {:?}",
-                actions.shape()
-            )));
-        }
-        let a = actions
-            .as_slice()
-            .map_err(|_| bad("actions: expected a C-contiguous array"))?;
-        let env: &mut macca_behaviour::VecEnv = &mut guard;
-        py.allow_threads(move || env.step(a)).py()?;
-        let env = &*guard;
-        let (e, n) = (s.n_envs, s.n_agents);
-        let info = PyDict::new(py);
-        // The last observations of the episodes that ended (as gymnasium's
-        // vector environments give them): only on steps where one did.
-        let ended = env.truncations().iter().zip(env.terminals()).any(|(a, b)| a | b != 0);
-        if let (Some(f), true) = (env.final_obs(), ended) {
-            info.set_item("final_obs", array(py, f, &shape_obs(env))?)?;
-        }
-        if let Some(w) = env.battle_won() {
-            info.set_item("battle_won", bools(py, w, &[e])?)?;
-        }
-        Ok((
-            obs(py, env)?,
-            array(py, env.rewards(), &[e, n])?,
-            array(py, env.team_rewards(), &[e])?,
-            bools(py, env.terminals(), &[e])?,
-            bools(py, env.truncations(), &[e])?,
-            info,
-        ))
+        guard("VecEnv.step", || {
+            let mut guard = self.env();
+            let s = guard.spec().clone();
+            let a = step_actions(actions, &s)?;
+            let env: &mut macca_behaviour::VecEnv = &mut guard;
+            py.allow_threads(move || env.step(&a)).py()?;
+            let env = &*guard;
+            let (e, n) = (s.n_envs, s.n_agents);
+            let info = PyDict::new(py);
+            // The last observations of the episodes that ended (as gymnasium's
+            // vector environments give them): only on steps where one did.
+            let ended = env.truncations().iter().zip(env.terminals()).any(|(a, b)| a | b != 0);
+            if let (Some(f), true) = (env.final_obs(), ended) {
+                info.set_item("final_obs", array(py, f, &shape_obs(env))?)?;
+            }
+            if let Some(w) = env.battle_won() {
+                info.set_item("battle_won", bools(py, w, &[e])?)?;
+            }
+            Ok((
+                obs(py, env)?,
+                array(py, env.rewards(), &[e, n])?,
+                array(py, env.team_rewards(), &[e])?,
+                bools(py, env.terminals(), &[e])?,
+                bools(py, env.truncations(), &[e])?,
+                info,
+            ))
+        })
     }
 
     /// The observations to act on, `[E, N, obs_width]` (zero-padded).
     fn obs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-        obs(py, &self.env())
+        guard("VecEnv.obs", || obs(py, &self.env()))
     }
 
     /// The joint state of the observations to act on, `[E, state_dim]`.
     fn state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-        let mut env = self.env();
-        let shape = [env.spec().n_envs, env.spec().state_dim];
-        array(py, env.state(), &shape)
+        guard("VecEnv.state", || {
+            let mut env = self.env();
+            let shape = [env.spec().n_envs, env.spec().state_dim];
+            array(py, env.state(), &shape)
+        })
     }
 
     /// `[E, N, n_actions]` bool (SMAC maps; None in the particle scenarios,
     /// whose actions are continuous).
     fn avail_actions<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyArrayDyn<bool>>>> {
-        let env = self.env();
-        let s = env.spec();
-        match (env.avail_actions(), &s.action) {
-            (Some(a), ActionSpec::Discrete { n }) => Ok(Some(bools(py, a, &[s.n_envs, s.n_agents, *n])?)),
-            _ => Ok(None),
-        }
+        guard("VecEnv.avail_actions", || {
+            let env = self.env();
+            let s = env.spec();
+            match (env.avail_actions(), &s.action) {
+                (Some(a), ActionSpec::Discrete { n }) => Ok(Some(bools(py, a, &[s.n_envs, s.n_agents, *n])?)),
+                _ => Ok(None),
+            }
+        })
     }
+}
+
+/// The actions of one step as the simulator takes them, checked: `[E, N, A]`
+/// float32 numbers, or `[E, N]` integer action indices on SMAC maps (a float
+/// array there is refused, not read as indices).
+fn step_actions(actions: &Bound<'_, PyAny>, s: &macca_behaviour::EnvSpec) -> PyResult<Vec<f32>> {
+    let (want, discrete): (Vec<usize>, bool) = match s.action {
+        ActionSpec::Continuous { dim, .. } => (vec![s.n_envs, s.n_agents, dim], false),
+        ActionSpec::Discrete { .. } => (vec![s.n_envs, s.n_agents], true),
+    };
+    let check = |shape: &[usize]| {
+        if shape != want.as_slice() {
+            return Err(bad(format!("actions: expected shape {want:?}, got {shape:?}")));
+        }
+        Ok(())
+    };
+    if discrete {
+        let a: PyReadonlyArrayDyn<'_, i64> = actions.extract().map_err(|_| {
+            bad(format!(
+                "actions: expected an int64 array of action indices {want:?} for {} (got {})",
+                s.name,
+                dtype_of(actions)
+            ))
+        })?;
+        check(a.shape())?;
+        let v = a
+            .as_slice()
+            .map_err(|_| bad("actions: expected a C-contiguous array"))?;
+        if let Some(k) = v.iter().position(|&x| x < 0) {
+            return Err(bad(format!("actions: index {k} is negative ({})", v[k])));
+        }
+        return Ok(v.iter().map(|&x| x as f32).collect());
+    }
+    let a: PyReadonlyArrayDyn<'_, f32> = actions.extract().map_err(|_| {
+        bad(format!(
+            "actions: expected a float32 array {want:?} (got {})",
+            dtype_of(actions)
+        ))
+    })?;
+    check(a.shape())?;
+    Ok(a.as_slice()
+        .map_err(|_| bad("actions: expected a C-contiguous array"))?
+        .to_vec())
+}
+
+/// An object's numpy dtype for a message, else its type.
+fn dtype_of(x: &Bound<'_, PyAny>) -> String {
+    x.getattr("dtype")
+        .map(|d| format!("dtype {d}"))
+        .or_else(|_| x.get_type().name().map(|n| n.to_string()))
+        .unwrap_or_else(|_| "an unknown object".into())
 }

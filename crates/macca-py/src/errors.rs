@@ -7,7 +7,7 @@ use pyo3::PyErr;
 /// `ValueError` for bad input and mismatches, `KeyboardInterrupt` for a job
 /// stopped at a checkpoint, `RuntimeError` for the rest; one line.
 pub fn to_py(kind: ErrorKind, msg: impl std::fmt::Display) -> PyErr {
-    let msg = msg.to_string().replace('\n', " ");
+    let msg = for_python(&msg.to_string().replace('\n', " "));
     match kind {
         ErrorKind::BadInput | ErrorKind::Mismatch => PyValueError::new_err(msg),
         ErrorKind::Stopped => PyKeyboardInterrupt::new_err(msg),
@@ -52,4 +52,111 @@ impl<T, E: Kinded> OrPy<T> for Result<T, E> {
     fn py(self) -> Result<T, PyErr> {
         self.map_err(|e| to_py(e.error_kind(), &e))
     }
+}
+
+/// Every entry point of the native module, as [`guard`] names it.
+pub const ENTRY_POINTS: &[&str] = &[
+    "env_names",
+    "VecEnv",
+    "VecEnv.spec_json",
+    "VecEnv.prey_policy",
+    "VecEnv.reset",
+    "VecEnv.step",
+    "VecEnv.obs",
+    "VecEnv.state",
+    "VecEnv.avail_actions",
+    "load_dataset",
+    "save_dataset",
+    "validate_dataset",
+    "collect",
+    "feature_names",
+    "CausalModel.run_dir",
+    "CausalModel.dims",
+    "CausalModel.origin",
+    "CausalModel.config_json",
+    "CausalModel.assign",
+    "CausalModel.assign_dataset",
+    "CausalModel.masks_json",
+    "CausalModel.__repr__",
+    "fit",
+    "load",
+    "train",
+    "set_threads",
+];
+
+/// The entry point where calls panic on purpose (tests), or "*" for all.
+static FORCED_PANIC: std::sync::Mutex<Option<String>> = std::sync::Mutex::new(None);
+/// Whether [`FORCED_PANIC`] is set (so that an ordinary call reads one atomic).
+static ARMED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Makes entry point `entry` (one of [`ENTRY_POINTS`], or "*") panic on purpose
+/// from now on, or none with `None` (to test that no panic crosses into Python).
+#[pyo3::pyfunction]
+#[pyo3(signature = (entry = None))]
+pub fn _force_panic(entry: Option<String>) -> pyo3::PyResult<()> {
+    if let Some(e) = &entry {
+        if e != "*" && !ENTRY_POINTS.contains(&e.as_str()) {
+            return Err(bad(format!(
+                "entry: expected one of {}, got {e:?}",
+                ENTRY_POINTS.join(", ")
+            )));
+        }
+    }
+    ARMED.store(entry.is_some(), std::sync::atomic::Ordering::SeqCst);
+    *FORCED_PANIC.lock().unwrap_or_else(|p| p.into_inner()) = entry;
+    Ok(())
+}
+
+/// The names [`_force_panic`] takes.
+#[pyo3::pyfunction]
+pub fn _entry_points() -> Vec<&'static str> {
+    ENTRY_POINTS.to_vec()
+}
+
+/// Runs the body of entry point `entry`, turning a Rust panic into a
+/// `RuntimeError` with its message (pyo3 would raise `PanicException`, a
+/// `BaseException` that `except Exception` does not catch).
+pub fn guard<T>(entry: &'static str, body: impl FnOnce() -> pyo3::PyResult<T>) -> pyo3::PyResult<T> {
+    debug_assert!(ENTRY_POINTS.contains(&entry), "{entry} is not in ENTRY_POINTS");
+    let run = std::panic::AssertUnwindSafe(move || {
+        if ARMED.load(std::sync::atomic::Ordering::Relaxed) {
+            let forced = FORCED_PANIC.lock().unwrap_or_else(|p| p.into_inner()).clone();
+            if forced.is_some_and(|f| f == entry || f == "*") {
+                panic!("a panic forced at {entry} (macca._macca._force_panic)");
+            }
+        }
+        body()
+    });
+    std::panic::catch_unwind(run).unwrap_or_else(|p| {
+        let msg = p
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| p.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "(no message)".into());
+        Err(PyRuntimeError::new_err(format!(
+            "{entry}: internal error (a bug in macca; please report it): {}",
+            msg.replace('\n', " ")
+        )))
+    })
+}
+
+/// A message of the library as a Python user reads it: the command's flags
+/// become the function's keyword arguments.
+pub fn for_python(msg: &str) -> String {
+    msg.replace("pass --overwrite", "pass overwrite=True")
+        .replace("use --overwrite", "use overwrite=True")
+        .replace("or --overwrite", "or overwrite=True")
+        .replace("--overwrite to", "overwrite=True to")
+        .replace("rerun with --fresh", "rerun with fresh=True")
+        .replace("or --fresh", "or fresh=True")
+        .replace("resume with --threads ", "resume with threads=")
+        .replace("--stop-after", "stop_after")
+        .replace("--accept-drift", "accept_drift")
+        .replace("--transitions", "transitions")
+        .replace("--episodes", "episodes")
+        .replace("--noise", "noise")
+        .replace("--policies", "policies")
+        .replace("--seed", "seed")
+        .replace("another --out", "another out")
+        .replace("with this --out", "with this out")
 }

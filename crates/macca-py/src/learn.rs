@@ -7,7 +7,7 @@ use macca_learn::run::{TrainProgress, TrainRequest};
 use macca_learn::EvalRow;
 use pyo3::prelude::*;
 
-use crate::errors::{bad, OrPy};
+use crate::errors::{guard, OrPy};
 
 /// Run progress to a Python callable `(round, total, return, score)` at every
 /// evaluation; a KeyboardInterrupt is kept and raised once the run stops.
@@ -39,14 +39,14 @@ impl TrainProgress for Progress {
 /// `macca train`: trains (or resumes, or finds finished) one run in `out`;
 /// returns its summary (JSON) and whether it was finished already.
 #[pyfunction]
-#[pyo3(signature = (algo, dataset, out, reward = "team", seed = 0, causal = None, config = None, sets = Vec::new(), threads = 1, fresh = false, stop_after = None, progress = None))]
+#[pyo3(signature = (algo, dataset, out, reward = None, seed = None, causal = None, config = None, sets = Vec::new(), threads = 1, fresh = false, stop_after = None, progress = None))]
 pub fn train(
     py: Python<'_>,
-    algo: &str,
+    algo: Option<&str>,
     dataset: PathBuf,
     out: PathBuf,
-    reward: &str,
-    seed: u64,
+    reward: Option<&str>,
+    seed: Option<u64>,
     causal: Option<PathBuf>,
     config: Option<PathBuf>,
     sets: Vec<String>,
@@ -55,35 +55,35 @@ pub fn train(
     stop_after: Option<usize>,
     progress: Option<PyObject>,
 ) -> PyResult<(String, bool)> {
-    if threads == 0 {
-        return Err(bad("threads: expected at least 1"));
-    }
-    macca_nn::set_threads(threads);
-    let req = TrainRequest {
-        algo,
-        reward,
-        dataset: &dataset,
-        seed,
-        out: &out,
-        causal: causal.as_deref(),
-        config: config.as_deref(),
-        sets: &sets,
-        fresh,
-        stop_after,
-    };
-    let mut p = Progress {
-        callback: progress,
-        total: 0,
-        error: None,
-    };
-    let r = py.allow_threads(|| macca_learn::run::train_request(&req, &mut p));
-    if let Some(e) = p.error {
-        return Err(e);
-    }
-    let (s, finished) = r.py()?;
-    if !finished {
-        let curve = macca_learn::records::read_curve(&out).py()?;
-        macca_report::plot::learning_curve(&out.join(CURVE_FILE), &s.column, &[&curve]).py()?;
-    }
-    Ok((serde_json::to_string(&s).expect("a summary serialises"), finished))
+    guard("train", || {
+        macca_envs::limits::check_threads("threads", threads).py()?;
+        macca_nn::set_threads(threads);
+        let req = TrainRequest {
+            algo,
+            reward,
+            dataset: &dataset,
+            seed,
+            out: &out,
+            causal: causal.as_deref(),
+            config: config.as_deref(),
+            sets: &sets,
+            fresh,
+            stop_after,
+        };
+        let mut p = Progress {
+            callback: progress,
+            total: 0,
+            error: None,
+        };
+        let r = py.allow_threads(|| macca_learn::run::train_request(&req, &mut p));
+        if let Some(e) = p.error {
+            return Err(e);
+        }
+        let (s, finished) = r.py()?;
+        if !finished {
+            let curve = macca_learn::records::read_curve(&out).py()?;
+            macca_report::plot::learning_curve(&out.join(CURVE_FILE), &s.column, &[&curve]).py()?;
+        }
+        Ok((serde_json::to_string(&s).expect("a summary serialises"), finished))
+    })
 }

@@ -33,15 +33,18 @@ fn _macca(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(causal::load, m)?)?;
     m.add_function(wrap_pyfunction!(learn::train, m)?)?;
     m.add_function(wrap_pyfunction!(set_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(errors::_force_panic, m)?)?;
+    m.add_function(wrap_pyfunction!(errors::_entry_points, m)?)?;
     Ok(())
 }
 
 /// Sets libtorch's thread count (the numbers are reproducible for one count).
 #[pyfunction]
 fn set_threads(threads: usize) -> PyResult<()> {
-    if threads == 0 {
-        return Err(pyo3::exceptions::PyValueError::new_err("threads: expected at least 1"));
-    }
-    macca_nn::set_threads(threads);
-    Ok(())
+    use errors::OrPy;
+    errors::guard("set_threads", || {
+        macca_envs::limits::check_threads("threads", threads).py()?;
+        macca_nn::set_threads(threads);
+        Ok(())
+    })
 }

@@ -267,6 +267,7 @@ mod tests {
         config.causal.h_clip = h_clip;
         config.causal.own_actions = own_actions;
         let c = RunConfig {
+            version: macca_learn::records::CONFIG_VERSION,
             dataset: "d".into(),
             env: "cn".into(),
             tier: Tier::Expert,
@@ -292,6 +293,7 @@ mod tests {
         team.reward = "team".into();
         let cfg = TrainConfig::for_task(Algo::Omar, RewardMode::Team, Some(EnvId::Cn), Tier::Expert);
         let c = RunConfig {
+            version: macca_learn::records::CONFIG_VERSION,
             dataset: "d".into(),
             env: "cn".into(),
             tier: Tier::Expert,

@@ -33,8 +33,27 @@ const REWARD_COLUMNS: [&str; 12] = [
 
 /// Builds layout `mpe` or `rewards` of `runs` on the normalised score `pick`
 /// chooses. With `tasks` (`env-tier` names, e.g. `cn-expert`), only those rows.
-/// A seed given twice for one cell is an error.
+/// A seed given twice for one cell is an error, and so is a task that no run
+/// has (a misspelt one would leave its row out without a word).
 pub fn build(runs: &[Run], layout: &str, pick: Pick, tasks: Option<&[String]>) -> Result<Table, ReportError> {
+    if let Some(tasks) = tasks {
+        let mut have: Vec<String> = runs
+            .iter()
+            .map(|r| format!("{}-{}", r.summary.env, r.summary.tier))
+            .collect();
+        have.sort();
+        have.dedup();
+        if let Some(t) = tasks.iter().find(|t| !have.contains(t)) {
+            return Err(ReportError::BadInput(format!(
+                "--tasks: no run of task '{t}' (the runs have: {})",
+                if have.is_empty() {
+                    "none".to_string()
+                } else {
+                    have.join(", ")
+                }
+            )));
+        }
+    }
     let runs: Vec<&Run> = runs
         .iter()
         .filter(|r| tasks.is_none_or(|t| t.contains(&format!("{}-{}", r.summary.env, r.summary.tier))))

@@ -120,9 +120,14 @@ fn records_and_marl_eval_json_read_back_the_same_tables() {
         "{}",
         t.csv
     );
-    // A task filter keeps only its rows.
-    let e = build(&runs, "mpe", Pick::Final, Some(&["cn-expert".to_string()])).unwrap();
-    assert_eq!(e.rows.len(), 0);
+    // A task filter keeps only its rows; a task no run has is an error, not an empty table.
+    let all = build(&runs, "mpe", Pick::Final, None).unwrap();
+    let e = build(&runs, "mpe", Pick::Final, Some(&["pp-random".to_string()])).unwrap();
+    assert_eq!(e.rows, all.rows);
+    let err = build(&runs, "mpe", Pick::Final, Some(&["cn-expert".to_string()]))
+        .unwrap_err()
+        .to_string();
+    assert_eq!(err, "--tasks: no run of task 'cn-expert' (the runs have: pp-random)");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

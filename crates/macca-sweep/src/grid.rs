@@ -94,18 +94,25 @@ impl Job {
     /// The run's resolved configuration.
     pub fn config(&self) -> Result<TrainConfig, SweepError> {
         Ok(TrainConfig::resolve(
-            self.algo,
-            self.reward,
-            self.seed,
+            macca_learn::Flags::all(self.algo, self.reward, self.seed),
             &self.card,
             None,
             &self.sets,
         )?)
     }
 
+    /// Checks the run before anything starts: its dataset is one the learners
+    /// take, and its settings resolve.
+    pub fn check(&self) -> Result<(), SweepError> {
+        macca_learn::run::trainable(&self.card, &self.dataset)?;
+        self.config()?;
+        Ok(())
+    }
+
     /// The identity the run records in its `config.json`.
     pub fn run_config(&self) -> Result<RunConfig, SweepError> {
         Ok(RunConfig {
+            version: macca_learn::records::CONFIG_VERSION,
             dataset: self.dataset.display().to_string(),
             env: self.card.env.clone(),
             tier: self.card.tier,
@@ -126,6 +133,38 @@ impl Job {
     }
 }
 
+/// The options of `sets` that a run of `algo` with `reward` on the dataset of
+/// `card` uses; `used` records, per key, `None` once some run used it, else why
+/// none did.
+fn used_sets(
+    algo: Algo,
+    reward: RewardMode,
+    card: &Card,
+    sets: &[String],
+    used: &mut std::collections::BTreeMap<String, Option<String>>,
+) -> Vec<String> {
+    let mut probe = TrainConfig::for_task(algo, reward, card.env_id(), card.tier);
+    if let Ok(Some((v, _))) = macca_data::settings::peek(None, sets, "schedule") {
+        if let Ok(s) = serde_json::from_value(v) {
+            probe.schedule = s;
+        }
+    }
+    let mut kept = Vec::new();
+    for kv in sets {
+        let key = kv.split_once('=').map_or(kv.as_str(), |(k, _)| k).trim().to_string();
+        match probe.unused(&key, false) {
+            None => {
+                used.insert(key, None);
+                kept.push(kv.clone());
+            }
+            Some(why) => {
+                used.entry(key).or_insert(Some(why));
+            }
+        }
+    }
+    kept
+}
+
 impl Grid {
     /// Reads grid file `path`; errors name the file and the field.
     pub fn load(path: &Path) -> Result<Grid, SweepError> {
@@ -139,11 +178,9 @@ impl Grid {
         for r in &grid.rewards {
             RewardMode::parse(r).map_err(|e| SweepError::BadInput(format!("{}: rewards: {e}", path.display())))?;
         }
-        if grid.threads == Some(0) {
-            return Err(SweepError::BadInput(format!(
-                "{}: threads: expected at least 1",
-                path.display()
-            )));
+        if let Some(t) = grid.threads {
+            macca_envs::limits::check_threads("threads", t)
+                .map_err(|e| SweepError::BadInput(format!("{}: {e}", path.display())))?;
         }
         Ok(grid)
     }
@@ -171,8 +208,13 @@ impl Grid {
 
     /// Every run of the grid (`origin` names the grid file in errors): each
     /// dataset's card is read, and two runs that would share a folder are refused.
+    ///
+    /// The `set` options go to the runs they apply to (a grid of team and
+    /// macca runs may set `causal.*` for the macca ones); one that applies to
+    /// none of the runs is refused.
     pub fn jobs(&self, origin: &Path) -> Result<Vec<Job>, SweepError> {
         let mut jobs = Vec::new();
+        let mut used: std::collections::BTreeMap<String, Option<String>> = std::collections::BTreeMap::new();
         for d in &self.datasets {
             let card = Dataset::load_card(d)?;
             let task = format!("{}-{}", card.env, card.tier);
@@ -183,6 +225,7 @@ impl Grid {
                             let suffix = tag.as_ref().map(|t| format!("-{t}")).unwrap_or_default();
                             let algo = Algo::parse(a)?;
                             let reward = RewardMode::parse(r)?;
+                            let sets = used_sets(algo, reward, &card, &sets, &mut used);
                             jobs.push(Job {
                                 algo,
                                 reward,
@@ -190,7 +233,7 @@ impl Grid {
                                 card: card.clone(),
                                 seed,
                                 threads: self.threads.unwrap_or(1),
-                                sets: sets.clone(),
+                                sets,
                                 out: self
                                     .out
                                     .join(&task)
@@ -201,6 +244,12 @@ impl Grid {
                     }
                 }
             }
+        }
+        if let Some((key, why)) = used.iter().find_map(|(k, w)| w.as_ref().map(|w| (k, w))) {
+            return Err(SweepError::BadInput(format!(
+                "{}: set {key}: applies to none of the grid's runs ({why})",
+                origin.display()
+            )));
         }
         let mut seen: std::collections::HashMap<&PathBuf, &Job> = std::collections::HashMap::new();
         for j in &jobs {

@@ -39,6 +39,14 @@ impl SmacBatch {
         if n_envs == 0 {
             return Err(EnvError::Invalid("--envs: expected at least 1 environment".into()));
         }
+        // One battle's memory: the simulator and its rows of the output arrays.
+        let one = SmacEnv::new(map, 0);
+        let each = std::mem::size_of::<SmacEnv>()
+            + one.units().len() * (std::mem::size_of::<super::env::Unit>() + 2 * std::mem::size_of::<usize>() + 4)
+            + one.n_agents() * (one.obs_size() + one.n_actions() + 2) * 4
+            + one.state_size() * 4
+            + 64;
+        crate::limits::check_memory("num_envs", n_envs, &format!("battles of {}", map.id()), each as u64)?;
         let envs: Vec<SmacEnv> = (0..n_envs)
             .map(|b| SmacEnv::new(map, episode_seed(seed, b, 0)))
             .collect();
@@ -187,6 +195,13 @@ impl SmacBatch {
             )));
         }
         for (b, e) in self.envs.iter().enumerate() {
+            if e.done() {
+                // Only without auto-reset: a finished battle waits for `reset`.
+                return Err(EnvError::Invalid(format!(
+                    "environment {b} ({}): the battle has ended; reset before stepping (or turn auto-reset on)",
+                    self.map.id()
+                )));
+            }
             for i in 0..n {
                 let a = actions[b * n + i];
                 if !e.available(i, a) {
@@ -285,10 +300,6 @@ impl Ctx<'_> {
         let (n, o, s, a) = (self.n, self.o, self.s, self.a);
         for (k, (env, ep)) in envs.iter_mut().zip(eps.iter_mut()).enumerate() {
             let b = first + k;
-            if env.done() {
-                *ep += 1;
-                env.reset(episode_seed(self.seed, b, *ep));
-            }
             env.step(&self.actions[b * n..(b + 1) * n])
                 .expect("checked before stepping");
             out.reward[k] = env.reward() as f32;

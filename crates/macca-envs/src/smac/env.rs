@@ -204,6 +204,9 @@ impl SmacEnv {
         }
         self.steps = 0;
         self.loops = 0;
+        // Each step shuffles the unit order in place, starting from the last
+        // step's; a battle must not inherit it from the one before.
+        self.order_buf.iter_mut().enumerate().for_each(|(k, v)| *v = k);
         self.last_actions.iter_mut().for_each(|a| *a = 0);
         self.outcome = Outcome::Running;
         self.reward = 0.0;

@@ -79,7 +79,7 @@ impl SmacMap {
         SmacMap::ALL
             .into_iter()
             .find(|m| m.name() == name)
-            .ok_or_else(|| EnvError::UnknownScenario(id.to_string()))
+            .ok_or_else(|| EnvError::not_of_kind(id, crate::catalog::smac_list()))
     }
 
     /// The allied units in agent order (SMAC sorts them by unit type).
