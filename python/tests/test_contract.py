@@ -157,7 +157,7 @@ def test_train_refuses_what_would_change_nothing(cn_small, tmp_path):
     out = tmp_path / "run"
     with pytest.raises(ValueError, match="^stop_after: expected at least 1"):
         macca.train("omar", cn_small, out, stop_after=0, rounds=4)
-    with pytest.raises(ValueError, match="icq_beta: only for --algo maicq"):
+    with pytest.raises(ValueError, match="^icq_beta=0.2: icq_beta: only for algo maicq"):
         macca.train("omar", cn_small, out, rounds=4, icq_beta=0.2)
     with pytest.raises(ValueError, match="seed = 3 disagrees with seed 1"):
         macca.train("icql", cn_small, out, seed=1, config=_toml(tmp_path, "seed = 3\n"))
@@ -262,6 +262,15 @@ def test_no_panic_crosses_into_python(everything, synth_small, cn_small):
         "set_threads": lambda: _macca.set_threads(1),
     }
     assert set(calls) == set(_macca._entry_points()), "a test call for every entry point"
+    # ... and the entry points are every function and method of the module.
+    public = {n for n in dir(_macca) if not n.startswith("_") and callable(getattr(_macca, n))}
+    for cls in ("VecEnv", "CausalModel"):
+        public.discard(cls)
+        own = vars(getattr(_macca, cls))
+        members = {m for m in own if not m.startswith("_")} | ({"__repr__"} & set(own))
+        public |= {f"{cls}.{m}" for m in members}
+    public.add("VecEnv")  # the constructor
+    assert public == set(_macca._entry_points()), sorted(public ^ set(_macca._entry_points()))
     for name, call in calls.items():
         call()  # works without a forced panic
         _macca._force_panic(name)
@@ -272,3 +281,14 @@ def test_no_panic_crosses_into_python(everything, synth_small, cn_small):
             _macca._force_panic(None)
     with pytest.raises(ValueError, match="entry: expected one of"):
         _macca._force_panic("nope")
+    # A panic while an object's lock is held leaves it broken: later calls say so.
+    e = macca.make("cn", num_envs=2, seed=0)
+    _macca._force_panic("VecEnv.locked")
+    try:
+        with pytest.raises(RuntimeError, match="internal error"):
+            e.obs()
+    finally:
+        _macca._force_panic(None)
+    with pytest.raises(RuntimeError, match="VecEnv: an earlier internal error .* make a new one"):
+        e.obs()
+    macca.make("cn", num_envs=2, seed=0).obs()  # a new one works

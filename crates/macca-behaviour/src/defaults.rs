@@ -39,21 +39,6 @@ pub fn shipped_policies(env: EnvId) -> PathBuf {
         .join(env.base().as_str())
 }
 
-/// Refuses every option the TOML `file` or the `sets` override that `unused`
-/// says would change nothing, naming it and where it came from.
-fn refuse_unused(
-    file: Option<&Path>,
-    sets: &[String],
-    unused: impl Fn(&str) -> Option<String>,
-) -> Result<(), BehaviourError> {
-    for (key, origin) in macca_data::settings::override_keys(file, sets)? {
-        if let Some(why) = unused(&key) {
-            return Err(BehaviourError::BadInput(format!("{origin}: {key}: {why}")));
-        }
-    }
-    Ok(())
-}
-
 /// Why MATD3 option `key` would change nothing in a training of `env`.
 pub fn matd3_unused(env: EnvId, key: &str) -> Option<String> {
     (key == "prey_freeze_at" && !env.has_prey()).then(|| format!("only for the scenarios with prey ({env} has none)"))
@@ -62,7 +47,7 @@ pub fn matd3_unused(env: EnvId, key: &str) -> Option<String> {
 /// The options of a behaviour training: `defaults` of the seed of `--seed`
 /// (`seed`, else the file's or a `--set`'s, else 0), then the TOML `file`,
 /// then the `sets`; an option `unused` says would change nothing is refused.
-fn resolve_seeded<T: serde::Serialize + serde::de::DeserializeOwned>(
+fn resolve_seeded<T: serde::Serialize + serde::de::DeserializeOwned + Clone>(
     seed: Option<u64>,
     file: Option<&Path>,
     sets: &[String],
@@ -70,8 +55,9 @@ fn resolve_seeded<T: serde::Serialize + serde::de::DeserializeOwned>(
     unused: impl Fn(&T, &str) -> Option<String>,
 ) -> Result<T, BehaviourError> {
     let seed = macca_data::settings::flag_or_setting(seed, "--seed", "seed", file, sets)?.unwrap_or(0);
-    let cfg = macca_data::settings::resolve(defaults(seed), file, sets)?;
-    refuse_unused(file, sets, |k| unused(&cfg, k))?;
+    let base = defaults(seed);
+    let cfg = macca_data::settings::resolve(base.clone(), file, sets)?;
+    macca_data::settings::refuse_unused(&base, file, sets, |k| unused(&cfg, k))?;
     Ok(cfg)
 }
 

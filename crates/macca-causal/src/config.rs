@@ -247,19 +247,44 @@ impl CausalConfig {
         sets: &[String],
     ) -> Result<CausalConfig, CausalError> {
         let cfg = CausalConfig::resolve_preset(tier, |d| macca_data::settings::resolve(d, file, sets))?;
-        for (key, origin) in macca_data::settings::override_keys(file, sets)? {
-            if let Some(why) = cfg.unused(&key) {
-                return Err(CausalError::BadInput(format!("{origin}: {key}: {why}")));
-            }
-        }
+        // The other options' defaults are the preset's; the preset's own is the default preset.
+        let defaults = CausalConfig {
+            preset: Preset::default(),
+            ..CausalConfig::preset_for(cfg.preset, tier)
+        };
+        macca_data::settings::refuse_unused(&defaults, file, sets, |k| cfg.unused(k))?;
         cfg.validate()?;
         Ok(cfg)
     }
 
     /// Why option `key` would change nothing in a fit of this configuration,
-    /// if it would not (an option of a mask training it does not use).
+    /// if it would not: an option of the masks' training where the graph
+    /// learns no masks (`full`, `true-parents`), of state-dependent masks where
+    /// they are fixed, or of a mask training not chosen.
     pub fn unused(&self, key: &str) -> Option<String> {
         let leaf = key.rsplit('.').next().unwrap_or(key);
+        let graph = self.graph.name();
+        const MASK_TRAINING: [&str; 9] = [
+            "mask_train",
+            "gumbel_tau",
+            "lr_mask",
+            "mask_init",
+            "mask_hidden",
+            "max_logit",
+            "l1_warmup",
+            "l1_ramp",
+            "warmup_open",
+        ];
+        if !self.graph.learned() && MASK_TRAINING.contains(&leaf) {
+            return Some(format!(
+                "only for a graph whose masks are learned (dynamic or fixed; this fit's is \"{graph}\")"
+            ));
+        }
+        if self.graph != Graph::Dynamic && ["mask_hidden", "snapshot_rows"].contains(&leaf) {
+            return Some(format!(
+                "only for graph = \"dynamic\", whose masks depend on the state (this fit's is \"{graph}\")"
+            ));
+        }
         (leaf == "gumbel_tau" && self.mask_train != MaskTrain::Gumbel).then(|| {
             format!(
                 "only for mask_train = \"gumbel\" (this fit's is \"{}\")",

@@ -357,7 +357,7 @@ impl macca_learn::TrainProgress for RoundClock {
 /// `repeat` runs, the thread counts taking turns).
 fn bench_train(threads: &[usize], rounds: usize, transitions: usize, repeat: usize) -> Result<()> {
     use macca_learn::{Algo, OfflineData, RewardMode, TrainConfig};
-    let path = macca_nn::fused::KernelPath::current();
+    let path = macca_kernels::fused::KernelPath::current();
     let dir = std::env::temp_dir().join(format!("macca-bench-train-{}", std::process::id()));
     crate::behaviour_cmd::collect_into(EnvId::Cn, Tier::Expert, transitions, 0, &dir)?;
     let ds = macca_data::Dataset::load(&dir)?;
@@ -491,17 +491,21 @@ fn distinct_threads(threads: &[usize]) -> Result<()> {
 /// Prints the combined fused multiply-add rate of each thread count and its
 /// ratio to one thread's.
 fn bench_cores(threads: &[usize], seconds: f64) {
-    let iters = macca_nn::probe::iters_for(seconds);
-    let lp = if macca_nn::probe::vector_loop() {
+    let iters = macca_kernels::probe::iters_for(seconds);
+    let lp = if macca_kernels::probe::vector_loop() {
         "AVX2 + FMA"
     } else {
         "portable"
     };
-    let one = macca_nn::probe::gflops(1, iters);
+    let one = macca_kernels::probe::gflops(1, iters);
     let parts: Vec<String> = threads
         .iter()
         .map(|&t| {
-            let r = if t == 1 { one } else { macca_nn::probe::gflops(t, iters) };
+            let r = if t == 1 {
+                one
+            } else {
+                macca_kernels::probe::gflops(t, iters)
+            };
             format!("{t} thread(s) {r:.1} GFLOP/s ({:.2}x)", r / one)
         })
         .collect();

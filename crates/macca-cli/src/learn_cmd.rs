@@ -332,7 +332,8 @@ fn in_sweep(grid: &std::path::Path, e: macca_sweep::SweepError) -> anyhow::Error
         .replace(
             "use another --out or --fresh",
             "change the grid's out, or remove that run directory to train it afresh",
-        );
+        )
+        .replace("resume with --threads ", "set the grid's threads to ");
     crate::kinded(e.kind(), format!("{}: {msg}", grid.display()))
 }
 
@@ -344,7 +345,7 @@ fn sweep_status(grid: &Grid, jobs: &[Job]) -> Result<ExitCode> {
         .as_ref()
         .map(|j| macca_sweep::slurm::task_states(&j.job_id))
         .unwrap_or_default();
-    let (mut done, mut partial, mut other) = (0, 0, 0);
+    let (mut done, mut partial, mut other, mut unreadable) = (0, 0, 0, 0);
     for (k, j) in jobs.iter().enumerate() {
         let out = j.out.display();
         let slurm = match (&slurm_job, slurm_states.get(&k)) {
@@ -362,17 +363,26 @@ fn sweep_status(grid: &Grid, jobs: &[Job]) -> Result<ExitCode> {
                 say!("{out}: at its checkpoint of round {r}{slurm}");
             }
             Ok(RunStatus::NotStarted) => say!("{out}: not started{slurm}"),
-            Err(e) => {
+            Err(e) if e.kind() == macca_envs::ErrorKind::Mismatch => {
                 other += 1;
                 say!("{out}: holds another run than the grid's: {e}{slurm}");
+            }
+            Err(e) => {
+                unreadable += 1;
+                say!("{out}: cannot tell: {e}{slurm}");
             }
         }
     }
     let total = jobs.len();
     say!(
-        "sweep status: {total} runs, {done} finished, {partial} at a checkpoint, {other} holding another run, {} \
+        "sweep status: {total} runs, {done} finished, {partial} at a checkpoint, {other} holding another run, {}{} \
          not started",
-        total - done - partial - other
+        if unreadable > 0 {
+            format!("{unreadable} unreadable, ")
+        } else {
+            String::new()
+        },
+        total - done - partial - other - unreadable
     );
     Ok(ExitCode::SUCCESS)
 }

@@ -163,7 +163,7 @@ fn main() -> ExitCode {
         }
     };
     // The fused kernels' path: a bad MACCA_KERNEL stops every command here.
-    if let Err(e) = macca_nn::fused::KernelPath::from_env() {
+    if let Err(e) = macca_kernels::fused::KernelPath::from_env() {
         eprintln!("error: {e}");
         return ExitCode::from(ErrorKind::BadInput.exit_code());
     }

@@ -188,8 +188,22 @@ trait Context {
     fn resolve(&self, file: Option<&Path>, sets: &[String]) -> Result<Value, String>;
     /// Why `key` would change nothing in this context (`None`: it is used).
     fn unused(&self, key: &str) -> Option<String>;
-    /// Runs with the base options and `extra`: the saved configuration and what it did.
-    fn run(&self, extra: &[String]) -> Result<(Value, Behaviour), String>;
+    /// Runs with the base options and `extra`: the saved configuration and
+    /// what it did. `checked`: resolved as the command resolves them; else
+    /// every option applied and none refused (to see what a refused one would do).
+    fn run(&self, extra: &[String], checked: bool) -> Result<(Value, Behaviour), String>;
+}
+
+/// The files (and `(progress)`) in which two jobs differ.
+fn differing(a: &Behaviour, b: &Behaviour) -> Vec<String> {
+    let mut d: Vec<String> = a
+        .keys()
+        .chain(b.keys())
+        .filter(|k| a.get(*k) != b.get(*k))
+        .cloned()
+        .collect();
+    d.dedup();
+    d
 }
 
 /// Walks every key of `all` (but `skip`) through every context: refused where
@@ -198,7 +212,7 @@ trait Context {
 fn walk(all: &[(String, Value)], skip: &[&str], contexts: &[&dyn Context], root: &Path) -> (Vec<String>, usize) {
     let bases: Vec<(Value, Behaviour)> = contexts
         .iter()
-        .map(|c| c.run(&[]).unwrap_or_else(|e| panic!("{}: {e}", c.name())))
+        .map(|c| c.run(&[], true).unwrap_or_else(|e| panic!("{}: {e}", c.name())))
         .collect();
     let mut failures = Vec::new();
     let mut exercised = 0;
@@ -230,6 +244,16 @@ fn walk(all: &[(String, Value)], skip: &[&str], contexts: &[&dyn Context], root:
                     Err(e) if e.contains(&format!("{key}: ")) => {}
                     other => failures.push(format!("{name} {key}: not refused in a file: {other:?}")),
                 }
+                // And rightly: applied all the same, it changes nothing here.
+                let set = format!("{key}={}", cands[0]);
+                match ctx.run(std::slice::from_ref(&set), false) {
+                    Ok((_, beh)) if beh == *base_beh => {}
+                    Ok((_, beh)) => failures.push(format!(
+                        "{name} {key}: refused, but {set} changes the job ({})",
+                        differing(&beh, base_beh).join(", ")
+                    )),
+                    Err(e) => failures.push(format!("{name} {set}, applied unchecked: {e}")),
+                }
                 continue;
             }
             let mut changed = None;
@@ -244,7 +268,7 @@ fn walk(all: &[(String, Value)], skip: &[&str], contexts: &[&dyn Context], root:
                     }
                     continue;
                 }
-                let (cfg, beh) = match ctx.run(std::slice::from_ref(&set)) {
+                let (cfg, beh) = match ctx.run(std::slice::from_ref(&set), true) {
                     Ok(r) => r,
                     Err(e) => {
                         failures.push(format!("{name} {set}: {e}"));
@@ -265,12 +289,6 @@ fn walk(all: &[(String, Value)], skip: &[&str], contexts: &[&dyn Context], root:
                     changed = Some(true);
                     break;
                 }
-                let diff: Vec<&String> = beh
-                    .keys()
-                    .chain(base_beh.keys())
-                    .filter(|k| beh.get(*k) != base_beh.get(*k))
-                    .collect();
-                assert!(diff.is_empty());
                 changed = Some(false);
             }
             match changed {
@@ -357,10 +375,33 @@ impl Context for Train<'_> {
         let cfg = TrainConfig::resolve(Flags::all(self.algo, self.reward, 0), self.card, None, &self.base()).unwrap();
         cfg.unused(key, false)
     }
-    fn run(&self, extra: &[String]) -> Result<(Value, Behaviour), String> {
+    fn run(&self, extra: &[String], checked: bool) -> Result<(Value, Behaviour), String> {
         let _ = std::fs::remove_dir_all(&self.out);
         let mut sets = self.base();
         sets.extend(extra.iter().cloned());
+        if !checked {
+            let (cfg, _) = TrainConfig::resolve_all(Flags::all(self.algo, self.reward, 0), self.card, None, &sets)
+                .map_err(|e| e.to_string())?;
+            cfg.validate().map_err(|e| e.to_string())?;
+            let data = macca_learn::OfflineData::new(macca_causal::DatasetTensors::new(
+                macca_data::Dataset::load(self.ds).unwrap(),
+            ))
+            .unwrap();
+            let mut env = macca_behaviour::eval_env(self.card.env_id().unwrap(), cfg.eval_episodes, cfg.seed).unwrap();
+            let opts = macca_learn::RunOptions {
+                out: Some(&self.out),
+                dataset_label: self.ds.display().to_string(),
+                fresh: true,
+                stop_after: None,
+                causal_init: None,
+            };
+            let mut rec = Recorder::default();
+            macca_learn::train(&data, &cfg, &mut env, &opts, &mut rec).map_err(|e| e.to_string())?;
+            return Ok((
+                serde_json::to_value(cfg).unwrap(),
+                behaviour(&self.out, "config.json", &rec.0),
+            ));
+        }
         let req = TrainRequest {
             algo: Some(self.algo.name()),
             reward: Some(self.reward.name()),
@@ -550,6 +591,10 @@ impl Context for Fit<'_> {
         .map(|s| s.to_string())
         .collect();
         v.extend(self.extra.iter().cloned());
+        // Without the options this context's graph does not use.
+        let cfg = macca_causal::CausalConfig::resolve_preset(self.tier, |d| macca_data::settings::resolve(d, None, &v))
+            .unwrap();
+        v.retain(|kv| cfg.unused(kv.split('=').next().unwrap()).is_none());
         v
     }
     fn resolve(&self, file: Option<&Path>, sets: &[String]) -> Result<Value, String> {
@@ -562,11 +607,20 @@ impl Context for Fit<'_> {
             .unwrap()
             .unused(key)
     }
-    fn run(&self, extra: &[String]) -> Result<(Value, Behaviour), String> {
+    fn run(&self, extra: &[String], checked: bool) -> Result<(Value, Behaviour), String> {
         let _ = std::fs::remove_dir_all(&self.out);
         let mut sets = self.base();
         sets.extend(extra.iter().cloned());
-        let cfg = macca_causal::CausalConfig::resolve_options(self.tier, None, &sets).map_err(|e| e.to_string())?;
+        let cfg = if checked {
+            macca_causal::CausalConfig::resolve_options(self.tier, None, &sets).map_err(|e| e.to_string())?
+        } else {
+            let c = macca_causal::CausalConfig::resolve_preset(self.tier, |d| {
+                macca_data::settings::resolve(d, None, &sets)
+            })
+            .map_err(|e| e.to_string())?;
+            c.validate().map_err(|e| e.to_string())?;
+            c
+        };
         let mut rec = FitRecorder::default();
         macca_causal::fit_run::fit_run_dir(self.data, &cfg, &self.out, false, &mut rec).map_err(|e| e.to_string())?;
         let text = std::fs::read_to_string(self.out.join("config.toml")).unwrap();
@@ -599,6 +653,9 @@ fn every_causal_fit_key_changes_the_saved_config_and_the_fit_or_is_refused() {
         ctx(&["mask_train=\"gumbel\""]),
         ctx(&["mask_train=\"soft\""]),
         ctx(&["mask_train=\"straight-through\""]),
+        ctx(&["graph=\"fixed\""]),
+        ctx(&["graph=\"full\""]),
+        ctx(&["graph=\"true-parents\""]),
     ];
     let mut all = Vec::new();
     keys(
@@ -614,7 +671,15 @@ fn every_causal_fit_key_changes_the_saved_config_and_the_fit_or_is_refused() {
         failures.len(),
         failures.join("\n")
     );
-    assert!(exercised >= 110, "only {exercised} (key, context) pairs exercised");
+    assert!(exercised >= 150, "only {exercised} (key, context) pairs exercised");
+    // A fit's saved configuration, given back as --config, is the same fit
+    // (its options at their defaults pass, used or not).
+    for ctx in &contexts {
+        let (cfg, _) = ctx.run(&[], true).unwrap();
+        let saved = ctx.out.join("config.toml");
+        let again = macca_causal::CausalConfig::resolve_options(tier, Some(&saved), &[]).unwrap();
+        assert_eq!(serde_json::to_value(again).unwrap(), cfg, "{}", ctx.name());
+    }
     std::fs::remove_dir_all(&root).unwrap();
 }
 
@@ -684,16 +749,21 @@ impl Context for Matd3<'_> {
     fn unused(&self, key: &str) -> Option<String> {
         macca_behaviour::matd3_unused(macca_data::EnvId::parse(self.env).unwrap(), key)
     }
-    fn run(&self, extra: &[String]) -> Result<(Value, Behaviour), String> {
+    fn run(&self, extra: &[String], checked: bool) -> Result<(Value, Behaviour), String> {
         let _ = std::fs::remove_dir_all(&self.out);
         let mut sets = self.base();
         sets.extend(extra.iter().cloned());
         let env = macca_data::EnvId::parse(self.env).unwrap();
-        let cfg = macca_behaviour::resolve_matd3(env, None, None, &sets).map_err(|e| e.to_string())?;
+        let cfg = if checked {
+            macca_behaviour::resolve_matd3(env, None, None, &sets).map_err(|e| e.to_string())?
+        } else {
+            macca_data::settings::resolve(macca_behaviour::default_config(env, 0), None, &sets)
+                .map_err(|e| e.to_string())?
+        };
         let mut rec = BehaviourRecorder::default();
         let b = macca_behaviour::train_behaviour(env, &cfg, 1, &mut rec).map_err(|e| e.to_string())?;
         b.write(&self.out).map_err(|e| e.to_string())?;
-        Ok((record_config(&self.out), behaviour(&self.out, "", &rec.0)))
+        Ok((record_config(&self.out), behaviour(&self.out, "config.toml", &rec.0)))
     }
 }
 
@@ -739,15 +809,20 @@ impl Context for Qmix {
             .unwrap()
             .unused(key)
     }
-    fn run(&self, extra: &[String]) -> Result<(Value, Behaviour), String> {
+    fn run(&self, extra: &[String], checked: bool) -> Result<(Value, Behaviour), String> {
         let _ = std::fs::remove_dir_all(&self.out);
         let mut sets = self.base();
         sets.extend(extra.iter().cloned());
         let map = macca_envs::smac::SmacMap::M3;
-        let cfg = macca_behaviour::resolve_qmix(map, None, None, &sets).map_err(|e| e.to_string())?;
+        let cfg = if checked {
+            macca_behaviour::resolve_qmix(map, None, None, &sets).map_err(|e| e.to_string())?
+        } else {
+            let d = macca_behaviour::qmix::QmixConfig::for_map(map);
+            macca_data::settings::resolve(d, None, &sets).map_err(|e| e.to_string())?
+        };
         let mut rec = BehaviourRecorder::default();
         macca_behaviour::smac_tiers::train_smac(map, &cfg, 1, &self.out, &mut rec).map_err(|e| e.to_string())?;
-        Ok((record_config(&self.out), behaviour(&self.out, "", &rec.0)))
+        Ok((record_config(&self.out), behaviour(&self.out, "config.toml", &rec.0)))
     }
 }
 
@@ -1016,6 +1091,10 @@ fn every_grid_key_changes_the_runs_or_is_refused_before_anything_starts() {
             "set icq_beta: applies to none of the grid's runs (only for --algo maicq",
         ),
         (format!("{base}[set]\nlrr = 0.2\n"), "unknown key 'lrr'"),
+        (
+            format!("{base}[set]\nseed = 3\n"),
+            "set seed: the grid's seeds give every run its seed",
+        ),
         (format!("{base}[set]\nlr = \"fast\"\n"), "lr"),
         (format!("{base}worker = 3\n"), "unknown field `worker`"),
         (format!("{base}threads = 0\n"), "threads: expected at least 1"),

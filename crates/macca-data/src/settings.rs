@@ -133,10 +133,19 @@ pub fn peek(file: Option<&Path>, sets: &[String], key: &str) -> Result<Option<(V
     Ok(found)
 }
 
-/// Every key the TOML `file` and the `sets` override (dotted), with where each
-/// came from, in order.
-pub fn override_keys(file: Option<&Path>, sets: &[String]) -> Result<Vec<(String, String)>, DataError> {
-    let mut out = Vec::new();
+/// Refuses every option the TOML `file` or the `sets` give that `unused` says
+/// would change nothing (naming where it came from, the key and why). A key
+/// of the file whose value is the one in `defaults` is let through: a saved
+/// configuration given back as `--config` lists every option, used or not,
+/// and those at their defaults change nothing either way.
+pub fn refuse_unused<T: Serialize>(
+    defaults: &T,
+    file: Option<&Path>,
+    sets: &[String],
+    unused: impl Fn(&str) -> Option<String>,
+) -> Result<(), DataError> {
+    let base = serde_json::to_value(defaults).map_err(|e| bad(format!("configuration: {e}")))?;
+    let at = |key: &str| key.split('.').try_fold(&base, |v, k| v.get(k));
     if let Some(f) = file {
         let text = std::fs::read_to_string(f).map_err(|e| DataError::io(f.display(), e))?;
         let t: toml::Table =
@@ -144,17 +153,24 @@ pub fn override_keys(file: Option<&Path>, sets: &[String]) -> Result<Vec<(String
         let mut flat = Vec::new();
         flatten(&t, "", &mut flat);
         for kv in flat {
-            if let Some((k, _)) = kv.split_once('=') {
-                out.push((k.to_string(), f.display().to_string()));
+            let Some((key, v)) = kv.split_once('=') else { continue };
+            let value: Value = serde_json::from_str(v).unwrap_or(Value::Null);
+            if at(key) == Some(&value) {
+                continue;
+            }
+            if let Some(why) = unused(key) {
+                return Err(bad(format!("{}: {key}: {why}", f.display())));
             }
         }
     }
     for s in sets {
         if let Some((k, _)) = s.split_once('=') {
-            out.push((k.trim().to_string(), format!("--set {s}")));
+            if let Some(why) = unused(k.trim()) {
+                return Err(bad(format!("--set {s}: {}: {why}", k.trim())));
+            }
         }
     }
-    Ok(out)
+    Ok(())
 }
 
 /// The value of the top-level option `key` that a command also takes as flag

@@ -13,9 +13,59 @@ use crate::error::DataError;
 
 static COUNTER: AtomicU64 = AtomicU64::new(0);
 
+/// This host's name as temporary names carry it (`@HOST`: letters, digits
+/// and `-`, anything else `_`), so that a writer's liveness is judged only on
+/// the host that can see its process.
+fn host_tag() -> &'static str {
+    static TAG: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    TAG.get_or_init(|| {
+        let name = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+        let tag: String = name
+            .trim()
+            .chars()
+            .map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' })
+            .collect();
+        if tag.is_empty() {
+            "host".into()
+        } else {
+            tag
+        }
+    })
+}
+
 fn sibling(parent: &Path, name: &str, what: &str) -> PathBuf {
     let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    parent.join(format!(".{name}.{what}-{}-{n}", std::process::id()))
+    parent.join(format!(".{name}.{what}-{}-{n}@{}", std::process::id(), host_tag()))
+}
+
+/// Whether the temporary whose name continues with `rest` after its
+/// `.NAME.tmp-` (or `.NAME.old-`) prefix was left by a writer that is gone:
+/// its process id, then (`dir`) `-N`, then `@HOST` (absent in names written
+/// before hosts were recorded, which count as this host's). A writer of
+/// another host is never judged gone.
+fn left_by_a_dead_writer(rest: &str, dir: bool) -> bool {
+    let pid: String = rest.chars().take_while(|c| c.is_ascii_digit()).collect();
+    let mut tail = &rest[pid.len()..];
+    if pid.is_empty() {
+        return false;
+    }
+    if dir {
+        let Some(t) = tail.strip_prefix('-') else { return false };
+        let n = t.chars().take_while(|c| c.is_ascii_digit()).count();
+        if n == 0 {
+            return false;
+        }
+        tail = &t[n..];
+    }
+    if let Some(h) = tail.strip_prefix('@') {
+        let host = if dir { h } else { h.split('.').next().unwrap_or(h) };
+        if host != host_tag() {
+            return false;
+        }
+    } else if dir && !tail.is_empty() {
+        return false;
+    }
+    !running(&pid)
 }
 
 /// Whether `path` exists and is not an empty directory (a file, an unreadable
@@ -100,28 +150,57 @@ fn running(pid: &str) -> bool {
     !Path::new("/proc/self").exists() || pid.is_empty() || Path::new("/proc").join(pid).exists()
 }
 
+/// When `path` was last renamed (its inode's change time, in nanoseconds;
+/// where that is not known, its modification time).
+fn moved_at(path: &Path) -> i128 {
+    let Ok(m) = std::fs::symlink_metadata(path) else {
+        return 0;
+    };
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        m.ctime() as i128 * 1_000_000_000 + m.ctime_nsec() as i128
+    }
+    #[cfg(not(unix))]
+    {
+        m.modified()
+            .ok()
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .map_or(0, |d| d.as_nanos() as i128)
+    }
+}
+
 /// Cleans up after writers of directory `dir` (named `name` in `parent`) that
-/// were killed: their half-built `.NAME.tmp-PID-N` siblings are removed, and
-/// a `.NAME.old-PID-N` (the previous directory, moved aside just before the new
-/// one was renamed in) is put back where `dir` is missing, else removed.
+/// were killed on this host: their half-built `.NAME.tmp-PID-N@HOST` siblings
+/// are removed, and where `dir` is missing, the newest `.NAME.old-PID-N@HOST`
+/// (the previous directory, moved aside just before the new one was renamed
+/// in; the newest by when it was moved) is put back; other such leftovers are
+/// removed.
 fn remove_stale_siblings(parent: &Path, name: &str, dir: &Path) {
     let Ok(entries) = std::fs::read_dir(parent) else { return };
-    let mut stale: Vec<(bool, PathBuf)> = Vec::new();
+    let (mut tmps, mut olds): (Vec<PathBuf>, Vec<(i128, PathBuf)>) = (Vec::new(), Vec::new());
     for e in entries.flatten() {
         let file = e.file_name().to_string_lossy().into_owned();
-        for (old, what) in [(false, "tmp"), (true, "old")] {
-            if let Some(rest) = file.strip_prefix(&format!(".{name}.{what}-")) {
-                let pid: String = rest.chars().take_while(|c| c.is_ascii_digit()).collect();
-                if rest[pid.len()..].starts_with('-') && !running(&pid) && e.file_type().is_ok_and(|t| t.is_dir()) {
-                    stale.push((old, e.path()));
-                }
+        if !e.file_type().is_ok_and(|t| t.is_dir()) {
+            continue;
+        }
+        if let Some(rest) = file.strip_prefix(&format!(".{name}.tmp-")) {
+            if left_by_a_dead_writer(rest, true) {
+                tmps.push(e.path());
+            }
+        } else if let Some(rest) = file.strip_prefix(&format!(".{name}.old-")) {
+            if left_by_a_dead_writer(rest, true) {
+                olds.push((moved_at(&e.path()), e.path()));
             }
         }
     }
-    for (old, p) in stale {
-        if old && !dir.exists() && std::fs::rename(&p, dir).is_ok() {
-            continue;
+    olds.sort();
+    if !dir.exists() {
+        if let Some((_, newest)) = olds.pop() {
+            let _ = std::fs::rename(&newest, dir);
         }
+    }
+    for p in tmps.into_iter().chain(olds.into_iter().map(|(_, p)| p)) {
         let _ = std::fs::remove_dir_all(&p);
     }
 }
@@ -165,7 +244,7 @@ pub fn temporary_for(path: &Path) -> PathBuf {
         .extension()
         .map(|e| format!(".{}", e.to_string_lossy()))
         .unwrap_or_default();
-    path.with_file_name(format!(".{name}.tmp-{}{ext}", std::process::id()))
+    path.with_file_name(format!(".{name}.tmp-{}@{}{ext}", std::process::id(), host_tag()))
 }
 
 /// Writes `bytes` to `path` atomically: a temporary file beside it, flushed to
@@ -231,8 +310,10 @@ pub fn remove_stale_temporaries(dir: &Path, names: &[&str]) -> usize {
         let Some(rest) = names.iter().find_map(|n| name.strip_prefix(&format!(".{n}.tmp-"))) else {
             continue;
         };
-        let pid: String = rest.chars().take_while(|c| c.is_ascii_digit()).collect();
-        if !running(&pid) && e.file_type().is_ok_and(|t| t.is_file()) && std::fs::remove_file(e.path()).is_ok() {
+        if left_by_a_dead_writer(rest, false)
+            && e.file_type().is_ok_and(|t| t.is_file())
+            && std::fs::remove_file(e.path()).is_ok()
+        {
             removed += 1;
         }
     }
@@ -333,7 +414,10 @@ mod tests {
         assert_eq!(leftovers.len(), 1);
         let t = temporary_for(&dir.join("m.safetensors"));
         let name = t.file_name().unwrap().to_string_lossy().into_owned();
-        assert_eq!(name, format!(".m.safetensors.tmp-{}.safetensors", std::process::id()));
+        assert_eq!(
+            name,
+            format!(".m.safetensors.tmp-{}@{}.safetensors", std::process::id(), host_tag())
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
@@ -346,6 +430,10 @@ mod tests {
         let dead_model = ".model.tmp-9999999999.safetensors";
         // Not among the names given: kept whatever its pid.
         let other = ".notes.txt.tmp-9999999999";
+        // A dead pid of this host (named with it), and one of another host:
+        // only the first is judged (the other host's process is not seen here).
+        let dead_here = format!(".h.json.tmp-9999999999@{}.json", host_tag());
+        let other_host = ".h.json.tmp-9999999999@some-other-node.json";
         for f in [
             own.as_str(),
             dead,
@@ -354,28 +442,32 @@ mod tests {
             "c.tmp-9999999999",
             "d.json",
             other,
+            dead_here.as_str(),
+            other_host,
         ] {
             std::fs::write(dir.join(f), b"x").unwrap();
         }
-        let removed = remove_stale_temporaries(&dir, &["a.json", "checkpoint.safetensors", "model", "b", "c"]);
+        let removed =
+            remove_stale_temporaries(&dir, &["a.json", "checkpoint.safetensors", "model", "b", "c", "h.json"]);
         let mut left: Vec<String> = std::fs::read_dir(&dir)
             .unwrap()
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
             .collect();
         left.sort();
         if Path::new("/proc/self").exists() {
-            assert_eq!(removed, 2);
+            assert_eq!(removed, 3);
             let mut want = vec![
                 own.clone(),
                 ".b.tmp-".into(),
                 "c.tmp-9999999999".into(),
                 "d.json".into(),
                 other.into(),
+                other_host.into(),
             ];
             want.sort();
             assert_eq!(left, want);
         } else {
-            assert_eq!((removed, left.len()), (0, 7));
+            assert_eq!((removed, left.len()), (0, 9));
         }
         std::fs::remove_dir_all(&dir).unwrap();
     }
@@ -386,10 +478,13 @@ mod tests {
         let out = root.join("ds");
         // A writer killed while filling (dead pid), one alive (ours), and an
         // unrelated directory.
-        let dead_tmp = root.join(".ds.tmp-9999999999-0");
-        let live_tmp = root.join(format!(".ds.tmp-{}-77", std::process::id()));
+        let dead_tmp = root.join(format!(".ds.tmp-9999999999-0@{}", host_tag()));
+        let live_tmp = root.join(format!(".ds.tmp-{}-77@{}", std::process::id(), host_tag()));
         let other = root.join(".other.tmp-9999999999-0");
-        for d in [&dead_tmp, &live_tmp, &other] {
+        // Another host's writer on a shared file system: its process is not
+        // seen here, so its directory is left alone.
+        let other_host = root.join(".ds.tmp-9999999999-0@some-other-node");
+        for d in [&dead_tmp, &live_tmp, &other, &other_host] {
             std::fs::create_dir_all(d).unwrap();
             std::fs::write(d.join("data.npz"), vec![0u8; 1000]).unwrap();
         }
@@ -397,17 +492,23 @@ mod tests {
         if Path::new("/proc/self").exists() {
             assert!(!dead_tmp.exists(), "the dead writer's half-built directory is removed");
         }
-        assert!(live_tmp.exists() && other.exists());
+        assert!(live_tmp.exists() && other.exists() && other_host.exists());
         std::fs::remove_dir_all(&live_tmp).unwrap();
         // Killed between the two renames of a replacement: `ds` is gone and the
-        // old one sits aside; the next write puts it back before replacing it.
-        let aside = root.join(".ds.old-9999999999-3");
+        // old one sits aside; the next write puts the newest such one back
+        // before replacing it (an older leftover goes).
+        let older = root.join(format!(".ds.old-9999999998-1@{}", host_tag()));
+        std::fs::create_dir_all(&older).unwrap();
+        std::fs::write(older.join("f"), b"older").unwrap();
+        // (Moved aside later than `older`: the rename below is the newer move.)
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        let aside = root.join(format!(".ds.old-9999999999-3@{}", host_tag()));
         std::fs::rename(&out, &aside).unwrap();
         let e = write_dir_atomically::<DataError>(&out, false, |d| write_file(&d.join("f"), "f", b"x")).unwrap_err();
         if Path::new("/proc/self").exists() {
             assert!(matches!(e, DataError::Exists { .. }), "{e}");
             assert_eq!(std::fs::read(out.join("f")).unwrap(), b"new");
-            assert!(!aside.exists());
+            assert!(!aside.exists() && !older.exists());
         }
         std::fs::remove_dir_all(&root).unwrap();
     }

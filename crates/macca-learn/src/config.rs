@@ -13,8 +13,10 @@ use crate::LearnError;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Algo {
+    #[serde(alias = "i-cql", alias = "cql")]
     Icql,
     Omar,
+    #[serde(alias = "ma-icq", alias = "icq")]
     Maicq,
 }
 
@@ -62,6 +64,7 @@ pub enum RewardMode {
     /// Every agent receives the team reward `R_t` (the baseline).
     Team,
     /// The dataset's true individual rewards (oracle).
+    #[serde(alias = "oracle", alias = "gt")]
     Individual,
     /// `r_hat^i_t` from the MACCA causal model.
     Macca,
@@ -265,6 +268,21 @@ impl TrainConfig {
     /// configuration is always the one that runs. The causal model's seed
     /// (`causal.seed`) defaults to the run's.
     pub fn resolve(flags: Flags, card: &Card, file: Option<&Path>, sets: &[String]) -> Result<TrainConfig, LearnError> {
+        let (cfg, defaults) = TrainConfig::resolve_all(flags, card, file, sets)?;
+        macca_data::settings::refuse_unused(&defaults, file, sets, |k| cfg.unused(k, flags.causal_init))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// [`TrainConfig::resolve`] without its checks: every option applied,
+    /// none refused (what a sweep judges its options against), with the
+    /// defaults they were applied to.
+    pub fn resolve_all(
+        flags: Flags,
+        card: &Card,
+        file: Option<&Path>,
+        sets: &[String],
+    ) -> Result<(TrainConfig, TrainConfig), LearnError> {
         use macca_data::settings::flag_or_setting as fixed;
         let algo = fixed(flags.algo, "--algo", "algo", file, sets)?.ok_or_else(|| {
             LearnError::BadInput("--algo: required (icql, omar or maicq), or 'algo' in --config or --set".to_string())
@@ -273,22 +291,20 @@ impl TrainConfig {
         let seed = fixed(flags.seed, "--seed", "seed", file, sets)?.unwrap_or(0);
         // A file or `--set` naming `causal.preset = "paper"` gets the paper's
         // causal defaults under the same overrides.
+        let defaults = |preset| {
+            let mut d = TrainConfig::for_task_preset(algo, reward, card.env_id(), card.tier, preset);
+            d.seed = seed;
+            d.causal.seed = seed;
+            d
+        };
         let cfg: TrainConfig = Preset::resolve(
-            |preset| {
-                let mut defaults = TrainConfig::for_task_preset(algo, reward, card.env_id(), card.tier, preset);
-                defaults.seed = seed;
-                defaults.causal.seed = seed;
-                macca_data::settings::resolve(defaults, file, sets)
-            },
+            |preset| macca_data::settings::resolve(defaults(preset), file, sets),
             |c: &TrainConfig| c.causal.preset,
         )?;
-        for (key, origin) in macca_data::settings::override_keys(file, sets)? {
-            if let Some(why) = cfg.unused(&key, flags.causal_init) {
-                return Err(LearnError::BadInput(format!("{origin}: {key}: {why}")));
-            }
-        }
-        cfg.validate()?;
-        Ok(cfg)
+        // The other options' defaults are the preset's; the preset's own is the default preset.
+        let mut base = defaults(cfg.causal.preset);
+        base.causal.preset = Preset::default();
+        Ok((cfg, base))
     }
 
     /// The configuration where it is used: every option that

@@ -11,7 +11,7 @@
 //! (τ: `omar_coe`, OMAR's per-task table; the critics' step is I-CQL's).
 //!
 //! The search of critics with the fused head runs in one parallel pass per
-//! iteration ([`macca_nn::fused_search`]); the actors' value term and its
+//! iteration ([`macca_kernels::fused_search`]); the actors' value term and its
 //! gradient run beside it.
 
 use tch::{Kind, Tensor};

@@ -385,7 +385,7 @@ pub fn round(learner: &mut Learner, src: &mut RewardSource, b: &Batch) -> Result
     let own = b.shallow();
     let (l, s) = (&mut *learner, &mut *src);
     let start = Instant::now();
-    let ((part, inner_a), (r, inner_b)) = macca_nn::pool::join(
+    let ((part, inner_a), (r, inner_b)) = macca_kernels::pool::join(
         threads,
         move || phases::carried(|| l.before_reward(&own)),
         move || phases::carried(|| timed(Phase::Causal, || s.step(inputs))),
@@ -713,9 +713,10 @@ fn summarise(
         algo: cfg.algo.name().into(),
         reward: cfg.reward.name().into(),
         column: cfg.algo.column(cfg.reward),
-        schedule: match cfg.schedule {
-            Schedule::Tcpa => "tcpa".into(),
-            Schedule::Tcb => "tcb".into(),
+        // (Without a causal model the schedule means nothing: the default is recorded.)
+        schedule: match (cfg.reward, cfg.schedule) {
+            (RewardMode::Macca, Schedule::Tcb) => "tcb".into(),
+            _ => "tcpa".into(),
         },
         env: run_cfg.env.clone(),
         tier: run_cfg.tier,

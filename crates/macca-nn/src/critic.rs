@@ -2,8 +2,8 @@
 //! one input BatchNorm per agent shared by its two heads, and the first layer
 //! split into an observation part and an action part, so that calls on many
 //! sampled actions per observation (CQL's, OMAR's search) compute the
-//! observation part once and run their hidden layers fused ([`crate::fused`],
-//! [`crate::fused_grad`]).
+//! observation part once and run their hidden layers fused ([`macca_kernels::fused`],
+//! [`macca_kernels::fused_grad`]).
 
 use tch::{nn, Device, Kind, Tensor};
 
@@ -185,7 +185,7 @@ impl CriticNets {
 
     /// [`CriticNets::rep_forward`] without gradient, for the two-hidden-layer
     /// critics the learners build: the hidden layers run fused, observation by
-    /// observation ([`crate::fused::head_values_on`], on libtorch's thread
+    /// observation ([`macca_kernels::fused::head_values_on`], on libtorch's thread
     /// count), instead of as whole-batch tensors. The input BatchNorm's statistics and running averages move as in
     /// [`CriticNets::rep_forward`].
     pub fn rep_values(&self, ho: &Tensor, act: &Tensor) -> Tensor {
@@ -193,7 +193,7 @@ impl CriticNets {
     }
 
     /// [`CriticNets::rep_values`] with `side` run beside the fused hidden
-    /// layers as one more of their tasks ([`crate::fused::head_values_beside`];
+    /// layers as one more of their tasks ([`macca_kernels::fused::head_values_beside`];
     /// on one thread, or for critics without the fused head, before them);
     /// returns its result too. `side` must not write what this call reads (this
     /// critic's parameters; its running statistics may move if this critic's
@@ -214,7 +214,7 @@ impl CriticNets {
             let v = inputs.each_ref().map(Flat::new);
             let mut q = vec![0f32; d.groups * d.obs * d.rows_per_obs];
             let threads = tch::get_num_threads().max(1) as usize;
-            let s = crate::fused::head_values_beside(
+            let s = macca_kernels::fused::head_values_beside(
                 d,
                 v[0].values(),
                 Flat::new(&xa).values(),
@@ -229,14 +229,14 @@ impl CriticNets {
     }
 
     /// Whether the first heads take the fused kernels' path: two hidden layers
-    /// of one width and a single output ([`crate::fused`], [`crate::fused_search`]).
+    /// of one width and a single output ([`macca_kernels::fused`], [`macca_kernels::fused_search`]).
     pub fn has_fused_head(&self) -> bool {
         let sz = &self.mlp.sizes;
         sz.len() == 4 && sz[3] == 1 && sz[2] == sz[1]
     }
 
     /// OMAR's zeroth-order search on the first heads, fused
-    /// ([`crate::fused_search::search`], on libtorch's thread count): `obs`
+    /// ([`macca_kernels::fused_search::search`], on libtorch's thread count): `obs`
     /// `[N, B, O]`, `noise` one `[N, B, K, A]` standard normal draw per
     /// iteration, the search starting from `mu0`, `sigma0`. Returns the last
     /// samples `[N, B, K, A]`, their values `[N, B, K]` and `side`'s result
@@ -271,7 +271,7 @@ impl CriticNets {
                 .map(|bn| [&bn.weight, &bn.bias].map(|t| Flat::new(&t.narrow(0, 0, n).narrow(2, o, a))));
             let eps: Vec<Flat> = noise.iter().map(Flat::new).collect();
             let eps: Vec<&[f32]> = eps.iter().map(Flat::values).collect();
-            let d = crate::fused_search::SearchDims {
+            let d = macca_kernels::fused_search::SearchDims {
                 agents: n as usize,
                 obs: b as usize,
                 samples: k as usize,
@@ -279,7 +279,7 @@ impl CriticNets {
                 hidden: self.mlp.sizes[1] as usize,
                 iters: noise.len(),
             };
-            let p = crate::fused_search::SearchParams {
+            let p = macca_kernels::fused_search::SearchParams {
                 ho: ho.values(),
                 wa: lin[0].values(),
                 norm: match (&norm, &self.bn) {
@@ -292,7 +292,8 @@ impl CriticNets {
                 b3: lin[4].values(),
             };
             let threads = tch::get_num_threads().max(1) as usize;
-            let (out, side) = crate::fused_search::search(d, &p, &eps, mu0 as f32, sigma0 as f32, threads, side);
+            let (out, side) =
+                macca_kernels::fused_search::search(d, &p, &eps, mu0 as f32, sigma0 as f32, threads, side);
             if let Some(bn) = &self.bn {
                 for (mean, var) in &out.stats {
                     let t = |v: &[f32]| Tensor::from_slice(v).view([n, 1, a]);
@@ -312,7 +313,7 @@ impl CriticNets {
     /// add it to the loss. For the two-hidden-layer critics of 64 units the
     /// learners build, the head's forward and backward passes run fused,
     /// observation by observation, the groups split between libtorch's thread
-    /// count of threads ([`crate::fused_grad::head_logsumexp_beside`]);
+    /// count of threads ([`macca_kernels::fused_grad::head_logsumexp_beside`]);
     /// other critics go through [`CriticNets::rep_forward`] and autograd.
     pub fn rep_logsumexp(&self, ho: &Tensor, act: &Tensor, w: f64) -> (Tensor, Tensor) {
         let (l, term, ()) = self.rep_logsumexp_beside(ho, act, w, || ());
@@ -320,7 +321,7 @@ impl CriticNets {
     }
 
     /// [`CriticNets::rep_logsumexp`] with `side` run beside the fused head as
-    /// one more of its tasks ([`crate::fused_grad::head_logsumexp_beside`]; on
+    /// one more of its tasks ([`macca_kernels::fused_grad::head_logsumexp_beside`]; on
     /// one thread, or for critics without the fused head, before it); returns
     /// its result too. `side` must not write what the head reads (this
     /// critic's parameters; its running statistics may move if this critic's
@@ -335,7 +336,7 @@ impl CriticNets {
     ) -> (Tensor, Tensor, S) {
         let hid = ho.size()[2] as usize;
         let zero_valued = |t: Tensor| &t - t.detach();
-        if !self.has_fused_head() || !crate::fused_grad::supports(hid) {
+        if !self.has_fused_head() || !macca_kernels::fused_grad::supports(hid) {
             let s = side();
             let l = self.rep_forward(ho, act).logsumexp([2], false);
             let term = zero_valued((&l * w).sum(Kind::Float));
@@ -346,7 +347,7 @@ impl CriticNets {
         let up = vec![w as f32; d.groups * d.obs];
         let threads = tch::get_num_threads().max(1) as usize;
         // No libtorch op in the kernel; `side` sets its own gradient mode.
-        let (l, gr, s) = crate::fused_grad::head_logsumexp_beside(
+        let (l, gr, s) = macca_kernels::fused_grad::head_logsumexp_beside(
             d,
             v[0].values(),
             Flat::new(&xa).values(),
@@ -372,13 +373,13 @@ impl CriticNets {
     /// The fused head's inputs for `K` actions per observation: its shapes, the
     /// standardised actions and `[ho', W_a, W2, b2, w3, b3]` (with their
     /// gradients; the first layer as in [`CriticNets::fold_actions`]).
-    fn head_inputs(&self, ho: &Tensor, act: &Tensor) -> (crate::fused::HeadDims, Tensor, [Tensor; 6]) {
+    fn head_inputs(&self, ho: &Tensor, act: &Tensor) -> (macca_kernels::head::HeadDims, Tensor, [Tensor; 6]) {
         let s = act.size();
         let (g, hid) = (ho.size()[0], ho.size()[2]);
         let (xa, wa, ho) = self.fold_actions(ho, act);
         let (w2, b2) = self.mlp.layer(1, 0, g);
         let (w3, b3) = self.mlp.layer(2, 0, g);
-        let d = crate::fused::HeadDims {
+        let d = macca_kernels::head::HeadDims {
             groups: g as usize,
             obs: s[1] as usize,
             rows_per_obs: s[2] as usize,
@@ -452,8 +453,8 @@ impl Flat {
 }
 
 /// The parameters of [`CriticNets::head_inputs`]' values `[ho', W_a, W2, b2, w3, b3]`.
-fn head_params(v: &[Flat; 6]) -> crate::fused::HeadParams<'_> {
-    crate::fused::HeadParams {
+fn head_params(v: &[Flat; 6]) -> macca_kernels::head::HeadParams<'_> {
+    macca_kernels::head::HeadParams {
         wa: v[1].values(),
         w2: v[2].values(),
         b2: v[3].values(),

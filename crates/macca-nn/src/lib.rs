@@ -2,24 +2,16 @@
 //!
 //! macca's networks on tch (libtorch 2.11), and nothing else: groups of MLPs
 //! batched over agents with their BatchNorm ([`nets`]), per-agent actors
-//! ([`actors`]) and twin critics ([`critic`]), Adam ([`optim`]), and the fused
-//! CPU kernels of the critics' many-action passes ([`fused`], [`fused_grad`],
-//! [`fused_search`]),
-//! and the discrete learners' recurrent agent and QMIX mixer ([`qnets`]).
+//! ([`actors`]) and twin critics ([`critic`]), whose many-action passes run in
+//! `macca-kernels`' fused kernels, Adam ([`optim`]), and the discrete
+//! learners' recurrent agent and QMIX mixer ([`qnets`]).
 //! It knows nothing of environments or datasets; saving and loading report
 //! libtorch's errors, which the callers put in context.
 
 pub mod actors;
-#[cfg(target_arch = "x86_64")]
-mod avx2;
 pub mod critic;
-pub mod fused;
-pub mod fused_grad;
-pub mod fused_search;
 pub mod nets;
 pub mod optim;
-pub mod pool;
-pub mod probe;
 pub mod qnets;
 
 /// Sets libtorch's intra-op thread count (call once, early).

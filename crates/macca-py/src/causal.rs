@@ -30,12 +30,16 @@ impl CausalModel {
             run,
         }
     }
-    fn model(&self) -> MutexGuard<'_, macca_causal::CausalModel> {
-        self.inner.lock().unwrap_or_else(|p| p.into_inner())
+    /// The model; an error where an internal failure interrupted a call
+    /// half-way (its state is then unknown).
+    fn model(&self) -> PyResult<MutexGuard<'_, macca_causal::CausalModel>> {
+        let g = self.inner.lock().map_err(|_| crate::errors::broken("CausalModel"))?;
+        crate::errors::forced_inside("CausalModel.locked");
+        Ok(g)
     }
-    fn dims_of(&self) -> (usize, usize, usize) {
-        let d = self.model().dims;
-        (d.n_agents, d.state_dim, d.action_dim)
+    fn dims_of(&self) -> PyResult<(usize, usize, usize)> {
+        let d = self.model()?.dims;
+        Ok((d.n_agents, d.state_dim, d.action_dim))
     }
 }
 
@@ -50,14 +54,14 @@ impl CausalModel {
     /// (N, D_s, D_a): agents, joint state size, joint action size.
     #[getter]
     fn dims(&self) -> PyResult<(usize, usize, usize)> {
-        guard("CausalModel.dims", || Ok(self.dims_of()))
+        guard("CausalModel.dims", || self.dims_of())
     }
 
     /// The environment and tier of the dataset the model was fitted on.
     #[getter]
     fn origin(&self) -> PyResult<(String, String)> {
         guard("CausalModel.origin", || {
-            let m = self.model();
+            let m = self.model()?;
             let (e, t) = m.origin();
             Ok((e.to_string(), t.to_string()))
         })
@@ -67,7 +71,7 @@ impl CausalModel {
     #[getter]
     fn config_json(&self) -> PyResult<String> {
         guard("CausalModel.config_json", || {
-            Ok(serde_json::to_string(&self.model().cfg).expect("a configuration serialises"))
+            Ok(serde_json::to_string(&self.model()?.cfg).expect("a configuration serialises"))
         })
     }
 
@@ -80,7 +84,7 @@ impl CausalModel {
         actions: PyReadonlyArrayDyn<'py, f32>,
     ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
         guard("CausalModel.assign", || {
-            let (n, ds, da) = self.dims_of();
+            let (n, ds, da) = self.dims_of()?;
             if state.ndim() != 2 || state.shape()[1] != ds {
                 return Err(bad(format!("state: expected shape [T, {ds}], got {:?}", state.shape())));
             }
@@ -111,7 +115,7 @@ impl CausalModel {
             if t == 0 {
                 return array(py, &[], &[0, n]);
             }
-            let mut guard = self.model();
+            let mut guard = self.model()?;
             let model: &mut macca_causal::CausalModel = &mut guard;
             let r = py.allow_threads(move || model.assign_slices(s, a)).py()?;
             array(py, &r, &[t, n])
@@ -128,7 +132,7 @@ impl CausalModel {
     ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
         guard("CausalModel.assign_dataset", || {
             let ds = crate::data::from_dict(arrays, card)?;
-            let mut guard = self.model();
+            let mut guard = self.model()?;
             guard.check_dataset(&ds.card, "dataset").py()?;
             let (t, n) = (ds.len(), ds.n_agents());
             let model: &mut macca_causal::CausalModel = &mut guard;
@@ -149,8 +153,8 @@ impl CausalModel {
 
     fn __repr__(&self) -> PyResult<String> {
         guard("CausalModel.__repr__", || {
-            let (n, ds, da) = self.dims_of();
-            let m = self.model();
+            let (n, ds, da) = self.dims_of()?;
+            let m = self.model()?;
             let (e, t) = m.origin();
             Ok(format!(
                 "CausalModel({e} {t}: {n} agents, joint state {ds}, joint action {da}; {})",

@@ -39,8 +39,12 @@ fn bools<'py>(py: Python<'py>, data: &[u8], shape: &[usize]) -> PyResult<Bound<'
 }
 
 impl VecEnv {
-    fn env(&self) -> MutexGuard<'_, macca_behaviour::VecEnv> {
-        self.inner.lock().unwrap_or_else(|p| p.into_inner())
+    /// The simulator; an error where an internal failure interrupted a call
+    /// half-way (its state is then unknown).
+    fn env(&self) -> PyResult<MutexGuard<'_, macca_behaviour::VecEnv>> {
+        let g = self.inner.lock().map_err(|_| crate::errors::broken("VecEnv"))?;
+        crate::errors::forced_inside("VecEnv.locked");
+        Ok(g)
     }
 }
 
@@ -72,14 +76,14 @@ impl VecEnv {
     #[getter]
     fn spec_json(&self) -> PyResult<String> {
         guard("VecEnv.spec_json", || {
-            Ok(serde_json::to_string(self.env().spec()).expect("a spec serialises"))
+            Ok(serde_json::to_string(self.env()?.spec()).expect("a spec serialises"))
         })
     }
 
     /// The policy of the prey of pp and world (None elsewhere).
     #[getter]
     fn prey_policy(&self) -> PyResult<Option<String>> {
-        guard("VecEnv.prey_policy", || Ok(self.env().prey_policy()))
+        guard("VecEnv.prey_policy", || Ok(self.env()?.prey_policy()))
     }
 
     /// Restarts every environment with `seed`; without one, with the seed
@@ -92,7 +96,7 @@ impl VecEnv {
         guard("VecEnv.reset", || {
             let seed = seed.unwrap_or(self.next_seed);
             self.next_seed = seed.wrapping_add(1);
-            let mut guard = self.env();
+            let mut guard = self.env()?;
             let env: &mut macca_behaviour::VecEnv = &mut guard;
             py.allow_threads(move || env.reset(seed));
             obs(py, &guard)
@@ -116,7 +120,7 @@ impl VecEnv {
         Bound<'py, PyDict>,
     )> {
         guard("VecEnv.step", || {
-            let mut guard = self.env();
+            let mut guard = self.env()?;
             let s = guard.spec().clone();
             let a = step_actions(actions, &s)?;
             let env: &mut macca_behaviour::VecEnv = &mut guard;
@@ -146,13 +150,13 @@ impl VecEnv {
 
     /// The observations to act on, `[E, N, obs_width]` (zero-padded).
     fn obs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-        guard("VecEnv.obs", || obs(py, &self.env()))
+        guard("VecEnv.obs", || obs(py, &*self.env()?))
     }
 
     /// The joint state of the observations to act on, `[E, state_dim]`.
     fn state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
         guard("VecEnv.state", || {
-            let mut env = self.env();
+            let mut env = self.env()?;
             let shape = [env.spec().n_envs, env.spec().state_dim];
             array(py, env.state(), &shape)
         })
@@ -162,7 +166,7 @@ impl VecEnv {
     /// whose actions are continuous).
     fn avail_actions<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyArrayDyn<bool>>>> {
         guard("VecEnv.avail_actions", || {
-            let env = self.env();
+            let env = self.env()?;
             let s = env.spec();
             match (env.avail_actions(), &s.action) {
                 (Some(a), ActionSpec::Discrete { n }) => Ok(Some(bools(py, a, &[s.n_envs, s.n_agents, *n])?)),

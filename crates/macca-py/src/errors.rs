@@ -95,10 +95,11 @@ static ARMED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new
 #[pyo3(signature = (entry = None))]
 pub fn _force_panic(entry: Option<String>) -> pyo3::PyResult<()> {
     if let Some(e) = &entry {
-        if e != "*" && !ENTRY_POINTS.contains(&e.as_str()) {
+        if e != "*" && !ENTRY_POINTS.contains(&e.as_str()) && !LOCKED.contains(&e.as_str()) {
             return Err(bad(format!(
-                "entry: expected one of {}, got {e:?}",
-                ENTRY_POINTS.join(", ")
+                "entry: expected one of {}, {}, got {e:?}",
+                ENTRY_POINTS.join(", "),
+                LOCKED.join(", ")
             )));
         }
     }
@@ -107,7 +108,20 @@ pub fn _force_panic(entry: Option<String>) -> pyo3::PyResult<()> {
     Ok(())
 }
 
-/// The names [`_force_panic`] takes.
+/// Where [`_force_panic`] can also make a call panic while it holds an
+/// object's lock (the object is then broken: see [`broken`]).
+pub const LOCKED: &[&str] = &["VecEnv.locked", "CausalModel.locked"];
+
+/// Panics on purpose where [`_force_panic`] asked for `place` (one of [`LOCKED`]).
+pub fn forced_inside(place: &'static str) {
+    if ARMED.load(std::sync::atomic::Ordering::Relaxed)
+        && FORCED_PANIC.lock().unwrap_or_else(|p| p.into_inner()).as_deref() == Some(place)
+    {
+        panic!("a panic forced at {place} (macca._macca._force_panic)");
+    }
+}
+
+/// The entry points' names (see [`ENTRY_POINTS`]).
 #[pyo3::pyfunction]
 pub fn _entry_points() -> Vec<&'static str> {
     ENTRY_POINTS.to_vec()
@@ -140,23 +154,42 @@ pub fn guard<T>(entry: &'static str, body: impl FnOnce() -> pyo3::PyResult<T>) -
     })
 }
 
+/// The error of an object whose state an interrupted call left unknown (a
+/// caught panic poisoned its lock).
+pub fn broken(what: &str) -> PyErr {
+    PyRuntimeError::new_err(format!(
+        "{what}: an earlier internal error interrupted a call on this object, so its state is unknown; make a new one"
+    ))
+}
+
 /// A message of the library as a Python user reads it: the command's flags
 /// become the function's keyword arguments.
 pub fn for_python(msg: &str) -> String {
-    msg.replace("pass --overwrite", "pass overwrite=True")
-        .replace("use --overwrite", "use overwrite=True")
-        .replace("or --overwrite", "or overwrite=True")
-        .replace("--overwrite to", "overwrite=True to")
-        .replace("rerun with --fresh", "rerun with fresh=True")
-        .replace("or --fresh", "or fresh=True")
-        .replace("resume with --threads ", "resume with threads=")
-        .replace("--stop-after", "stop_after")
-        .replace("--accept-drift", "accept_drift")
-        .replace("--transitions", "transitions")
-        .replace("--episodes", "episodes")
-        .replace("--noise", "noise")
-        .replace("--policies", "policies")
-        .replace("--seed", "seed")
-        .replace("another --out", "another out")
-        .replace("with this --out", "with this out")
+    msg.replace(
+        "(rerun 'macca causal fit' with this --out)",
+        "(call macca.causal.fit again with this out)",
+    )
+    .replace("--set ", "")
+    .replace("--algo ", "algo ")
+    .replace("--reward ", "reward ")
+    .replace("--algo:", "algo:")
+    .replace("in --config or --set", "in config or the options")
+    .replace("(--causal)", "(causal)")
+    .replace("--causal ", "causal ")
+    .replace("pass --overwrite", "pass overwrite=True")
+    .replace("use --overwrite", "use overwrite=True")
+    .replace("or --overwrite", "or overwrite=True")
+    .replace("--overwrite to", "overwrite=True to")
+    .replace("rerun with --fresh", "rerun with fresh=True")
+    .replace("or --fresh", "or fresh=True")
+    .replace("resume with --threads ", "resume with threads=")
+    .replace("--stop-after", "stop_after")
+    .replace("--accept-drift", "accept_drift")
+    .replace("--transitions", "transitions")
+    .replace("--episodes", "episodes")
+    .replace("--noise", "noise")
+    .replace("--policies", "policies")
+    .replace("--seed", "seed")
+    .replace("another --out", "another out")
+    .replace("with this --out", "with this out")
 }

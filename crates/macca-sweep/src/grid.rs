@@ -143,12 +143,11 @@ fn used_sets(
     sets: &[String],
     used: &mut std::collections::BTreeMap<String, Option<String>>,
 ) -> Vec<String> {
-    let mut probe = TrainConfig::for_task(algo, reward, card.env_id(), card.tier);
-    if let Ok(Some((v, _))) = macca_data::settings::peek(None, sets, "schedule") {
-        if let Ok(s) = serde_json::from_value(v) {
-            probe.schedule = s;
-        }
-    }
+    // The run's own options decide what it uses (its schedule, mask training,
+    // graph); where they do not resolve, all are kept for the check to name.
+    let Ok((probe, _)) = TrainConfig::resolve_all(macca_learn::Flags::all(algo, reward, 0), card, None, sets) else {
+        return sets.to_vec();
+    };
     let mut kept = Vec::new();
     for kv in sets {
         let key = kv.split_once('=').map_or(kv.as_str(), |(k, _)| k).trim().to_string();
@@ -215,6 +214,20 @@ impl Grid {
     pub fn jobs(&self, origin: &Path) -> Result<Vec<Job>, SweepError> {
         let mut jobs = Vec::new();
         let mut used: std::collections::BTreeMap<String, Option<String>> = std::collections::BTreeMap::new();
+        for (_, sets) in self.variants() {
+            for kv in &sets {
+                let key = kv.split_once('=').map_or(kv.as_str(), |(k, _)| k).trim();
+                if let Some(list) = [("algo", "algos"), ("reward", "rewards"), ("seed", "seeds")]
+                    .iter()
+                    .find_map(|(k, l)| (*k == key).then_some(l))
+                {
+                    return Err(SweepError::BadInput(format!(
+                        "{}: set {key}: the grid's {list} give every run its {key}",
+                        origin.display()
+                    )));
+                }
+            }
+        }
         for d in &self.datasets {
             let card = Dataset::load_card(d)?;
             let task = format!("{}-{}", card.env, card.tier);

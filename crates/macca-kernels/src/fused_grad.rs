@@ -13,7 +13,8 @@
 //! (sums over the rows of every observation of the group; ReLU's gradient is 0
 //! at 0, as in libtorch).
 
-use crate::fused::{HeadDims, HeadParams, KernelPath};
+use crate::fused::KernelPath;
+use crate::head::{HeadDims, HeadParams};
 
 /// Gradients of `Σ w l` with respect to each input of [`head_logsumexp`], laid
 /// out as the inputs are.

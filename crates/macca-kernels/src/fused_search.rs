@@ -19,7 +19,8 @@
 
 use std::sync::Mutex;
 
-use crate::fused::{head_values, HeadDims, HeadParams};
+use crate::fused::head_values;
+use crate::head::{HeadDims, HeadParams};
 
 /// Observations per chunk: fixed, so that the chunks (and the order in which
 /// their statistics are added) are the same on any thread count.
