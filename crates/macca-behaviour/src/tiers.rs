@@ -394,17 +394,9 @@ pub fn replay_dataset(
         (true, Some(f)) => format!("{behaviour}; the prey: the run's own, frozen after {f} transitions"),
         (true, None) => format!("{behaviour}; the prey: trained alongside the predators"),
     };
-    Ok(Dataset::from_arrays(
-        card,
-        Arrays {
-            obs,
-            next_obs,
-            actions,
-            team_reward: team,
-            individual_rewards: scn.has_individual_rewards().then_some(ind),
-            ..Arrays::default()
-        },
-    ))
+    let mut arrays = Arrays::new(obs, next_obs, actions, team);
+    arrays.individual_rewards = scn.has_individual_rewards().then_some(ind);
+    Ok(Dataset::from_arrays(card, arrays))
 }
 
 /// One of the behaviour tiers (random, medium-replay, medium, expert).

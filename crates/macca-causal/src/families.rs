@@ -38,10 +38,7 @@
 //! (it is identified in every class). Without individual rewards (class
 //! *team*) the team reward's fit is scored.
 
-use macca_data::{
-    ActionSpace, Arrays, Card, Dataset, Metric, ReturnStats, Returns, Tier, TrueParents, FORMAT_NAME, FORMAT_VERSION,
-    MACCA_VERSION,
-};
+use macca_data::{Arrays, Dataset, TrueParents};
 use macca_envs::Rng;
 use serde_json::{json, Map, Value};
 
@@ -303,50 +300,20 @@ fn generate(family: Family, transitions: usize, seed: u64, noise: f64) -> Result
         "distribution".into(),
         Value::from("observations and actions i.i.d. uniform in [-1, 1] at every step"),
     );
-    let zero = ReturnStats::of(&[]);
-    let card = Card {
-        format: FORMAT_NAME.into(),
-        version: FORMAT_VERSION,
-        env: format!("synth-{}", family.name()),
-        tier: Tier::Synthetic,
-        seed: Some(seed),
-        n_agents: n,
-        obs_dims: vec![o; n],
-        obs_features: vec![(0..o).map(|k| format!("x{k}")).collect(); n],
-        action_space: ActionSpace {
-            kind: "continuous".into(),
-            dim: 2,
-            low: -1.0,
-            high: 1.0,
-            n: None,
-        },
-        state_dim: None,
-        episode_length: SYNTH_EPISODE,
-        transitions: t,
-        episodes,
-        team_reward: "sum of the agents' individual rewards".into(),
-        metric: Metric::MeanIndividual,
-        returns: Returns {
-            metric: zero,
-            team: zero,
-        },
-        reference_scores: Default::default(),
-        behaviour_policy: "uniform random actions (synthetic, i.i.d. steps)".into(),
-        macca_version: MACCA_VERSION.into(),
-        true_parents: Some(family.true_parents()),
+    let card = crate::synth::synthetic_card(
+        &format!("synth-{}", family.name()),
+        seed,
+        (n, o, 2),
+        (t, episodes),
+        ("sum of the agents' individual rewards", true),
+        family.true_parents(),
         extra,
-    };
-    let ds = Dataset::from_arrays(
-        card,
-        Arrays {
-            obs,
-            next_obs,
-            actions,
-            team_reward: team,
-            individual_rewards: Some(ind),
-            ..Arrays::default()
-        },
     );
+    let arrays = Arrays {
+        individual_rewards: Some(ind),
+        ..Arrays::new(obs, next_obs, actions, team)
+    };
+    let ds = Dataset::from_arrays(card, arrays);
     ds.validate()?;
     Ok(ds)
 }

@@ -252,11 +252,53 @@ pub fn synth(task: SynthTask, transitions: usize, seed: u64, noise: f64) -> Resu
         "distribution".into(),
         Value::from("observations and actions i.i.d. uniform in [-1, 1] at every step"),
     );
+    let card = synthetic_card(
+        &format!("synth-{}", task.name()),
+        seed,
+        (n, o, d),
+        (t, episodes),
+        if task.additive() {
+            ("sum of the agents' individual rewards", true)
+        } else {
+            (
+                "max over agents of f_i, plus noise (non-additive; no individual rewards)",
+                false,
+            )
+        },
+        task.true_parents(),
+        extra,
+    );
+    let arrays = Arrays {
+        individual_rewards,
+        truncations,
+        ..Arrays::new(obs, next_obs, actions, team_reward)
+    };
+    let dataset = Dataset::from_arrays(card, arrays);
+    dataset.validate()?;
+    Ok(dataset)
+}
+
+/// The card of a synthetic dataset `env` of `n` agents with `o` observation
+/// features and `d` action dimensions each (uniform in [-1, 1]), `t`
+/// transitions in `episodes` episodes of [`SYNTH_EPISODE`] i.i.d. steps, whose
+/// team reward `team_reward` says how it is made (`additive`: the sum of the
+/// individual rewards, which the dataset then holds) and whose rewards depend
+/// on `true_parents`.
+#[allow(clippy::too_many_arguments)]
+pub fn synthetic_card(
+    env: &str,
+    seed: u64,
+    (n, o, d): (usize, usize, usize),
+    (t, episodes): (usize, usize),
+    (team_reward, additive): (&str, bool),
+    true_parents: macca_data::TrueParents,
+    extra: Map<String, Value>,
+) -> Card {
     let zero = macca_data::ReturnStats::of(&[]);
-    let card = Card {
+    Card {
         format: FORMAT_NAME.into(),
         version: FORMAT_VERSION,
-        env: format!("synth-{}", task.name()),
+        env: env.into(),
         tier: Tier::Synthetic,
         seed: Some(seed),
         n_agents: n,
@@ -273,16 +315,8 @@ pub fn synth(task: SynthTask, transitions: usize, seed: u64, noise: f64) -> Resu
         episode_length: SYNTH_EPISODE,
         transitions: t,
         episodes,
-        team_reward: if task.additive() {
-            "sum of the agents' individual rewards".into()
-        } else {
-            "max over agents of f_i, plus noise (non-additive; no individual rewards)".into()
-        },
-        metric: if task.additive() {
-            Metric::MeanIndividual
-        } else {
-            Metric::Team
-        },
+        team_reward: team_reward.into(),
+        metric: if additive { Metric::MeanIndividual } else { Metric::Team },
         returns: macca_data::Returns {
             metric: zero,
             team: zero,
@@ -290,23 +324,9 @@ pub fn synth(task: SynthTask, transitions: usize, seed: u64, noise: f64) -> Resu
         reference_scores: Default::default(),
         behaviour_policy: "uniform random actions (synthetic, i.i.d. steps)".into(),
         macca_version: MACCA_VERSION.into(),
-        true_parents: Some(task.true_parents()),
+        true_parents: Some(true_parents),
         extra,
-    };
-    let dataset = Dataset::from_arrays(
-        card,
-        Arrays {
-            obs,
-            next_obs,
-            actions,
-            team_reward,
-            individual_rewards,
-            truncations,
-            ..Arrays::default()
-        },
-    );
-    dataset.validate()?;
-    Ok(dataset)
+    }
 }
 
 #[cfg(test)]

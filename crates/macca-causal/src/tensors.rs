@@ -47,19 +47,10 @@ impl DatasetTensors {
         if let Some(last) = end.last_mut() {
             *last = 1.0;
         }
-        let Dataset {
-            card,
-            obs,
-            next_obs,
-            actions,
-            team_reward,
-            individual_rewards,
-            terminals,
-            truncations: _,
-            state,
-            next_state,
-            discrete: _,
-        } = ds;
+        let Dataset { card, arrays: x } = ds;
+        let (obs, next_obs, actions, team_reward) = (x.obs, x.next_obs, x.actions, x.team_reward);
+        let (individual_rewards, terminals, state, next_state) =
+            (x.individual_rewards, x.terminals, x.state, x.next_state);
         let (ti, ni, oi, ai) = (t as i64, n as i64, o as i64, a as i64);
         // The joint state: the state array, a view of the observations, or (padded
         // observations) their true-size concatenation.

@@ -121,18 +121,9 @@ pub fn collect(
 
     let behaviour = meta.behaviour.clone().unwrap_or_else(|| policy.describe());
     let card = card_for(env, meta, behaviour, episodes);
-    Ok(Dataset::from_arrays(
-        card,
-        Arrays {
-            obs,
-            next_obs,
-            actions,
-            team_reward: team,
-            individual_rewards: has_ind.then_some(ind),
-            truncations,
-            ..Arrays::default()
-        },
-    ))
+    let mut arrays = Arrays::new(obs, next_obs, actions, team);
+    (arrays.individual_rewards, arrays.truncations) = (has_ind.then_some(ind), truncations);
+    Ok(Dataset::from_arrays(card, arrays))
 }
 
 /// The card of `episodes` whole episodes collected from `env` under `meta` by

@@ -43,28 +43,25 @@ const CARD_FILE: &str = "card.json";
 const DATA_FILE: &str = "data.npz";
 const LAYOUT: &str = "a dataset directory holds card.json and data.npz";
 
-/// A dataset in memory: its card and its arrays, flat and row-major.
-///
-/// With `T` transitions, `N` agents, `O` the largest observation size, `A`
-/// the action size and `S` the state size: `obs` and `next_obs` are
-/// `[T, N, O]` (zero-padded beyond each agent's size), `actions` `[T, N, A]`,
-/// `team_reward`, `terminals` and `truncations` `[T]`, `individual_rewards`
-/// `[T, N]`, `state` and `next_state` `[T, S]`.
+/// A dataset in memory: its card and its arrays ([`Arrays`], which it derefs
+/// to, so that `ds.obs` reads the arrays' field).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Dataset {
     pub card: Card,
-    pub obs: Vec<f32>,
-    pub next_obs: Vec<f32>,
-    pub actions: Vec<f32>,
-    pub team_reward: Vec<f32>,
-    /// Ground truth for evaluation only; absent when the environment has none.
-    pub individual_rewards: Option<Vec<f32>>,
-    pub terminals: Vec<u8>,
-    pub truncations: Vec<u8>,
-    pub state: Option<Vec<f32>>,
-    pub next_state: Option<Vec<f32>>,
-    /// Discrete datasets (format version 2): available actions and outcomes.
-    pub discrete: Option<Discrete>,
+    pub arrays: Arrays,
+}
+
+impl std::ops::Deref for Dataset {
+    type Target = Arrays;
+    fn deref(&self) -> &Arrays {
+        &self.arrays
+    }
+}
+
+impl std::ops::DerefMut for Dataset {
+    fn deref_mut(&mut self) -> &mut Arrays {
+        &mut self.arrays
+    }
 }
 
 /// What a discrete, episodic dataset (format version 2, the SMAC maps) holds
@@ -81,15 +78,20 @@ pub struct Discrete {
     pub battle_won: Option<Vec<u8>>,
 }
 
-/// A dataset's arrays, as [`Dataset`] holds them; `Arrays::default()` fills the
-/// optional ones with none and the episode flags with nothing (see
-/// [`Dataset::from_arrays`]).
+/// A dataset's arrays, flat and row-major. With `T` transitions, `N` agents,
+/// `O` the largest observation size, `A` the action size and `S` the state
+/// size: `obs` and `next_obs` are `[T, N, O]` (zero-padded beyond each agent's
+/// size), `actions` `[T, N, A]`, `team_reward`, `terminals` and `truncations`
+/// `[T]`, `individual_rewards` `[T, N]`, `state` and `next_state` `[T, S]`.
+/// `Arrays::default()` fills the optional ones with none and the episode
+/// flags with nothing (see [`Dataset::from_arrays`]).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Arrays {
     pub obs: Vec<f32>,
     pub next_obs: Vec<f32>,
     pub actions: Vec<f32>,
     pub team_reward: Vec<f32>,
+    /// Ground truth for evaluation only; absent when the environment has none.
     pub individual_rewards: Option<Vec<f32>>,
     /// Empty: no terminal anywhere.
     pub terminals: Vec<u8>,
@@ -98,6 +100,19 @@ pub struct Arrays {
     pub state: Option<Vec<f32>>,
     pub next_state: Option<Vec<f32>>,
     pub discrete: Option<Discrete>,
+}
+
+impl Arrays {
+    /// The four arrays every dataset has; the others empty (see [`Arrays`]).
+    pub fn new(obs: Vec<f32>, next_obs: Vec<f32>, actions: Vec<f32>, team_reward: Vec<f32>) -> Arrays {
+        Arrays {
+            obs,
+            next_obs,
+            actions,
+            team_reward,
+            ..Arrays::default()
+        }
+    }
 }
 
 /// The joint state `[T, sum(dims)]`: each transition's agents' true-size
@@ -144,40 +159,16 @@ impl Dataset {
     /// Empty `terminals` mean none; empty `truncations` mean one at the end of
     /// every `card.episode_length` transitions. Nothing else is checked here:
     /// [`Dataset::validate`] checks the whole.
-    pub fn from_arrays(card: Card, arrays: Arrays) -> Dataset {
+    pub fn from_arrays(card: Card, mut arrays: Arrays) -> Dataset {
         let t = arrays.team_reward.len();
         let len = card.episode_length.max(1);
-        let Arrays {
-            obs,
-            next_obs,
-            actions,
-            team_reward,
-            individual_rewards,
-            terminals,
-            truncations,
-            state,
-            next_state,
-            discrete,
-        } = arrays;
-        let terminals = if terminals.is_empty() { vec![0; t] } else { terminals };
-        let truncations = if truncations.is_empty() {
-            (0..t).map(|k| ((k + 1) % len == 0) as u8).collect()
-        } else {
-            truncations
-        };
-        let mut ds = Dataset {
-            card,
-            obs,
-            next_obs,
-            actions,
-            team_reward,
-            individual_rewards,
-            terminals,
-            truncations,
-            state,
-            next_state,
-            discrete,
-        };
+        if arrays.terminals.is_empty() {
+            arrays.terminals = vec![0; t];
+        }
+        if arrays.truncations.is_empty() {
+            arrays.truncations = (0..t).map(|k| ((k + 1) % len == 0) as u8).collect();
+        }
+        let mut ds = Dataset { card, arrays };
         ds.refresh_card();
         ds
     }
@@ -704,39 +695,28 @@ impl Dataset {
             }
         }
         let mut f32s = |name: &str| -> Result<Option<Vec<f32>>, DataError> { Ok(z.read_f32(name)?.map(|(_, v)| v)) };
-        let obs = f32s("obs")?.unwrap_or_default();
-        let next_obs = f32s("next_obs")?.unwrap_or_default();
-        let actions = f32s("actions")?.unwrap_or_default();
-        let team_reward = f32s("team_reward")?.unwrap_or_default();
-        let individual_rewards = f32s("individual_rewards")?;
-        let state = f32s("state")?;
-        let next_state = f32s("next_state")?;
-        let terminals = z.read_u8("terminals")?.map(|(_, v)| v).unwrap_or_default();
-        let truncations = z.read_u8("truncations")?.map(|(_, v)| v).unwrap_or_default();
-        let discrete = if discrete {
+        let mut arrays = Arrays {
+            obs: f32s("obs")?.unwrap_or_default(),
+            next_obs: f32s("next_obs")?.unwrap_or_default(),
+            actions: f32s("actions")?.unwrap_or_default(),
+            team_reward: f32s("team_reward")?.unwrap_or_default(),
+            individual_rewards: f32s("individual_rewards")?,
+            state: f32s("state")?,
+            next_state: f32s("next_state")?,
+            ..Arrays::default()
+        };
+        arrays.terminals = z.read_u8("terminals")?.map(|(_, v)| v).unwrap_or_default();
+        arrays.truncations = z.read_u8("truncations")?.map(|(_, v)| v).unwrap_or_default();
+        if discrete {
             let mut u8s =
                 |name: &str| -> Result<Vec<u8>, DataError> { Ok(z.read_u8(name)?.map(|(_, v)| v).unwrap_or_default()) };
-            Some(Discrete {
+            arrays.discrete = Some(Discrete {
                 avail_actions: u8s("avail_actions")?,
                 next_avail_actions: u8s("next_avail_actions")?,
                 battle_won: z.read_u8("battle_won")?.map(|(_, v)| v),
-            })
-        } else {
-            None
-        };
-        let ds = Dataset {
-            card,
-            obs,
-            next_obs,
-            actions,
-            team_reward,
-            individual_rewards,
-            terminals,
-            truncations,
-            state,
-            next_state,
-            discrete,
-        };
+            });
+        }
+        let ds = Dataset { card, arrays };
         ds.validate_in(dir)?;
         Ok(ds)
     }

@@ -589,21 +589,10 @@ pub fn import_omar(dir: &Path, opts: &ImportOptions) -> Result<Dataset, DataErro
         true_parents: src.as_ref().and_then(|c| c.true_parents.clone()),
         extra,
     };
-    let ds = Dataset::from_arrays(
-        card,
-        Arrays {
-            obs,
-            next_obs,
-            actions,
-            team_reward,
-            individual_rewards,
-            terminals,
-            truncations,
-            state,
-            next_state,
-            discrete: None,
-        },
-    );
+    let mut arrays = Arrays::new(obs, next_obs, actions, team_reward);
+    (arrays.terminals, arrays.truncations) = (terminals, truncations);
+    (arrays.individual_rewards, arrays.state, arrays.next_state) = (individual_rewards, state, next_state);
+    let ds = Dataset::from_arrays(card, arrays);
     ds.validate()?;
     Ok(ds)
 }

@@ -161,21 +161,10 @@ pub fn from_dict(arrays: &Bound<'_, PyDict>, card: &str) -> PyResult<Dataset> {
             )));
         }
     }
-    let ds = Dataset::from_arrays(
-        card,
-        Arrays {
-            obs,
-            next_obs,
-            actions,
-            team_reward,
-            individual_rewards,
-            terminals,
-            truncations,
-            state,
-            next_state,
-            discrete,
-        },
-    );
+    let mut a = Arrays::new(obs, next_obs, actions, team_reward);
+    (a.individual_rewards, a.terminals, a.truncations) = (individual_rewards, terminals, truncations);
+    (a.state, a.next_state, a.discrete) = (state, next_state, discrete);
+    let ds = Dataset::from_arrays(card, a);
     ds.validate().py()?;
     Ok(ds)
 }
