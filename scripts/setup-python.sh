@@ -9,7 +9,7 @@
 #
 # The native module links the libtorch of scripts/setup-libtorch.sh (run first
 # here): its run path is <repo>/.libtorch/lib, then the cache it points at, so
-# `import macca` needs no environment variable. See README, "Python".
+# `import macca` needs no environment variable. See docs/python.md.
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd -P)"
 cd "$REPO"
