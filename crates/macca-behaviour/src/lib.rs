@@ -10,6 +10,7 @@
 //! every simulator ([`vec_env`]).
 
 pub mod defaults;
+pub mod discrete;
 pub mod episode_log;
 pub mod matd3;
 pub mod policy;

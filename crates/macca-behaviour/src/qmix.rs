@@ -26,15 +26,17 @@ use std::collections::VecDeque;
 use std::io::{BufReader, BufWriter};
 use std::path::{Path, PathBuf};
 
-use macca_data::smac::{pool, run_round, run_rounds, BatchPolicy, Episode};
-use macca_envs::smac::{SmacEnv, SmacMap};
+use macca_data::smac::{pool, run_round, Episode};
+use macca_envs::smac::SmacMap;
 use macca_envs::Rng;
 use macca_nn::nets::clip_grad_norm_per_group;
 use macca_nn::optim::Adam;
 use macca_nn::qnets::{QMixer, RnnAgent};
 use serde::{Deserialize, Serialize};
-use tch::{Device, Kind, Tensor};
+use tch::{Kind, Tensor};
 
+pub use crate::discrete::{evaluate, input_size, Greedy, QPolicy};
+use crate::discrete::{masked, sample_without_replacement, td_lambda_targets, EpisodeBatch};
 use crate::episode_log::{EpisodeLog, LogState};
 use crate::{io_err, BehaviourError};
 
@@ -211,138 +213,8 @@ pub struct QmixPoint {
     pub seconds: f64,
 }
 
-/// The agent network's input size on a map: observation, last action, agent id.
-pub fn input_size(map: SmacMap) -> usize {
-    let info = map.info();
-    info.obs_size + info.n_actions + info.n_agents
-}
-
-/// Writes agent `i`'s input row: its observation `obs`, its last action one-hot
-/// (zeros at the first step) and its id one-hot.
-fn input_row(obs: &[f32], last: Option<u16>, i: usize, n_actions: usize, out: &mut [f32]) {
-    let o = obs.len();
-    out[..o].copy_from_slice(obs);
-    out[o..].iter_mut().for_each(|v| *v = 0.0);
-    if let Some(a) = last {
-        out[o + a as usize] = 1.0;
-    }
-    out[o + n_actions + i] = 1.0;
-}
-
-/// Masks unavailable actions of `q` `[R, A]` with −∞ (`avail` 0/1 `[R, A]`).
-fn masked(q: &Tensor, avail: &Tensor) -> Tensor {
-    q.masked_fill(&avail.eq(0), f64::NEG_INFINITY)
-}
-
-/// ε-greedy (ε = 0: greedy) play of a recurrent agent network over battles.
-pub struct QPolicy<'a> {
-    pub agent: &'a RnnAgent,
-    pub epsilon: f64,
-    h: Tensor,
-    x: Vec<f32>,
-    avail: Vec<u8>,
-}
-
-impl<'a> QPolicy<'a> {
-    pub fn new(agent: &'a RnnAgent, epsilon: f64) -> QPolicy<'a> {
-        QPolicy {
-            agent,
-            epsilon,
-            h: Tensor::zeros([0], (Kind::Float, Device::Cpu)),
-            x: Vec::new(),
-            avail: Vec::new(),
-        }
-    }
-}
-
-impl BatchPolicy for QPolicy<'_> {
-    /// Clears the memory; the first step of the round sizes it.
-    fn begin(&mut self, _n: usize) {
-        self.h = self.agent.initial(0);
-    }
-
-    fn act(&mut self, envs: &[SmacEnv], live: &[bool], rngs: &mut [Rng], out: &mut [usize]) {
-        let (n, o, na) = (envs[0].n_agents(), envs[0].obs_size(), envs[0].n_actions());
-        let inp = o + na + n;
-        let rows = envs.len() * n;
-        self.x.resize(rows * inp, 0.0);
-        self.avail.resize(rows * na, 0);
-        let mut obs = vec![0.0f32; o];
-        for (b, env) in envs.iter().enumerate() {
-            for i in 0..n {
-                let r = b * n + i;
-                env.obs_into(i, &mut obs);
-                let last = (env.steps() > 0).then(|| env.last_actions()[i] as u16);
-                input_row(&obs, last, i, na, &mut self.x[r * inp..(r + 1) * inp]);
-                env.avail_into(i, &mut self.avail[r * na..(r + 1) * na]);
-            }
-        }
-        let greedy: Vec<i64> = tch::no_grad(|| {
-            if self.h.size()[0] != rows as i64 {
-                self.h = self.agent.initial(rows as i64);
-            }
-            let x = Tensor::from_slice(&self.x).view([rows as i64, inp as i64]);
-            let (q, h) = self.agent.step(&x, &self.h);
-            self.h = h;
-            let avail = Tensor::from_slice(&self.avail).view([rows as i64, na as i64]);
-            Vec::<i64>::try_from(masked(&q, &avail).argmax(1, false)).expect("argmax is int64")
-        });
-        for (b, rng) in rngs.iter_mut().enumerate() {
-            if !live[b] {
-                continue;
-            }
-            for i in 0..n {
-                let r = b * n + i;
-                let av = &self.avail[r * na..(r + 1) * na];
-                out[r] = if self.epsilon > 0.0 && rng.next_f64() < self.epsilon {
-                    let choices: Vec<usize> = (0..na).filter(|&k| av[k] == 1).collect();
-                    choices[(rng.next_u64() % choices.len() as u64) as usize]
-                } else {
-                    greedy[r] as usize
-                };
-            }
-        }
-    }
-}
-
-/// The outcome of greedy episodes.
-#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
-pub struct Greedy {
-    pub episodes: usize,
-    pub win_rate: f64,
-    pub mean_return: f64,
-    pub mean_length: f64,
-}
-
-impl Greedy {
-    pub fn of(eps: &[Episode]) -> Greedy {
-        let e = eps.len().max(1) as f64;
-        Greedy {
-            episodes: eps.len(),
-            win_rate: eps.iter().filter(|x| x.won()).count() as f64 / e,
-            mean_return: eps.iter().map(Episode::team_return).sum::<f64>() / e,
-            mean_length: eps.iter().map(Episode::len).sum::<usize>() as f64 / e,
-        }
-    }
-}
-
-/// Stream salts: evaluation battles, update batches.
-const EVAL_SALT: u64 = 0xE7A1_0000;
+/// The stream salt of the update batches.
 const BATCH_SALT: u64 = 0xBA7C_0000;
-
-/// Plays `episodes` greedy battles of `map` (the evaluation battles of `seed`)
-/// in rounds of at most 256, stepping on `threads` threads.
-pub fn evaluate(
-    map: SmacMap,
-    agent: &RnnAgent,
-    episodes: usize,
-    seed: u64,
-    threads: usize,
-) -> Result<Greedy, BehaviourError> {
-    let mut policy = QPolicy::new(agent, 0.0);
-    let eps = run_rounds(map, seed ^ EVAL_SALT, episodes, &mut policy, &pool(threads)?);
-    Ok(Greedy::of(&eps))
-}
 
 /// A training run: the networks, the optimiser, the buffer and the counters.
 pub struct Qmix {
@@ -450,99 +322,6 @@ pub struct Phases {
     pub rows: usize,
 }
 
-/// A padded, time-major batch of episodes.
-struct Batch {
-    /// `[T + 1, B·N, input]`.
-    x: Tensor,
-    /// `[T + 1, B·N, A]` 0/1.
-    avail: Tensor,
-    /// `[T, B·N, 1]`.
-    actions: Tensor,
-    /// `[T + 1, B, S]`.
-    state: Tensor,
-    /// `[T, B]` (row-major `t * B + b`).
-    reward: Vec<f32>,
-    mask: Vec<f32>,
-    terminal: Vec<f32>,
-    t: usize,
-}
-
-fn batch_of(eps: &[&Episode], n: usize, o: usize, na: usize, s: usize) -> Batch {
-    let b = eps.len();
-    let t = eps.iter().map(|e| e.len()).max().unwrap_or(0);
-    let inp = o + na + n;
-    let mut x = vec![0.0f32; (t + 1) * b * n * inp];
-    let mut avail = vec![0u8; (t + 1) * b * n * na];
-    let mut actions = vec![0i64; t * b * n];
-    let mut state = vec![0.0f32; (t + 1) * b * s];
-    let (mut reward, mut mask, mut terminal) = (vec![0.0; t * b], vec![0.0; t * b], vec![0.0; t * b]);
-    for (j, e) in eps.iter().enumerate() {
-        let l = e.len();
-        for k in 0..=l {
-            for i in 0..n {
-                let r = (k * b + j) * n + i;
-                let last = (k > 0).then(|| e.actions[(k - 1) * n + i]);
-                input_row(
-                    &e.obs[(k * n + i) * o..(k * n + i + 1) * o],
-                    last,
-                    i,
-                    na,
-                    &mut x[r * inp..(r + 1) * inp],
-                );
-                avail[r * na..(r + 1) * na].copy_from_slice(&e.avail[(k * n + i) * na..(k * n + i + 1) * na]);
-                if k < l {
-                    actions[r] = e.actions[k * n + i] as i64;
-                }
-            }
-            state[(k * b + j) * s..(k * b + j + 1) * s].copy_from_slice(&e.state[k * s..(k + 1) * s]);
-            if k < l {
-                reward[k * b + j] = e.team[k];
-                mask[k * b + j] = 1.0;
-                terminal[k * b + j] = f32::from(k + 1 == l && e.terminal());
-            }
-        }
-        // Padding rows after the end: any available action (no-op) keeps the argmax finite.
-        for k in l + 1..=t {
-            for i in 0..n {
-                avail[((k * b + j) * n + i) * na] = 1;
-            }
-        }
-    }
-    let (t1, bn) = ((t + 1) as i64, (b * n) as i64);
-    Batch {
-        x: Tensor::from_slice(&x).view([t1, bn, inp as i64]),
-        avail: Tensor::from_slice(&avail).view([t1, bn, na as i64]),
-        actions: Tensor::from_slice(&actions).view([t as i64, bn, 1]),
-        state: Tensor::from_slice(&state).view([t1, b as i64, s as i64]),
-        reward,
-        mask,
-        terminal,
-        t,
-    }
-}
-
-/// TD(λ) returns `[T, B]` from the target Q_tot `[T + 1, B]` (PyMARL's
-/// `build_td_lambda_targets`; terminals cut the bootstrap).
-fn td_lambda_targets(batch: &Batch, target_tot: &[f32], b: usize, gamma: f64, lambda: f64) -> Vec<f32> {
-    let t = batch.t;
-    let mut g = vec![0.0f64; b];
-    for j in 0..b {
-        // After the longest episode: bootstrap unless the episode ended terminally.
-        let ended = (0..t).any(|k| batch.terminal[k * b + j] > 0.0);
-        g[j] = if ended { 0.0 } else { target_tot[t * b + j] as f64 };
-    }
-    let mut out = vec![0.0f32; t * b];
-    for k in (0..t).rev() {
-        for j in 0..b {
-            let i = k * b + j;
-            let boot = (1.0 - lambda) * gamma * target_tot[(k + 1) * b + j] as f64 * (1.0 - batch.terminal[i] as f64);
-            g[j] = lambda * gamma * g[j] + batch.mask[i] as f64 * (batch.reward[i] as f64 + boot);
-            out[i] = g[j] as f32;
-        }
-    }
-    out
-}
-
 impl Qmix {
     /// A fresh run on `map`.
     pub fn new(map: SmacMap, cfg: &QmixConfig) -> Result<Qmix, BehaviourError> {
@@ -590,15 +369,9 @@ impl Qmix {
         let (n, o, na, s) = (info.n_agents, info.obs_size, info.n_actions, info.state_size);
         let bsz = self.cfg.batch;
         let mut rng = Rng::new(self.cfg.seed, BATCH_SALT ^ self.counters.updates as u64);
-        let len = self.buffer.len();
-        // A partial Fisher–Yates shuffle: the first `bsz` of a random permutation.
-        let mut idx: Vec<usize> = (0..len).collect();
-        for k in 0..bsz {
-            let j = k + (rng.next_u64() % (len - k) as u64) as usize;
-            idx.swap(k, j);
-        }
-        let eps: Vec<&Episode> = idx[..bsz].iter().map(|&k| &self.buffer[k]).collect();
-        let batch = batch_of(&eps, n, o, na, s);
+        let idx = sample_without_replacement(self.buffer.len(), bsz, &mut rng);
+        let eps: Vec<&Episode> = idx.iter().map(|&k| &self.buffer[k]).collect();
+        let batch = EpisodeBatch::of(&eps, n, o, na, s);
         lap(&mut ph.batch);
         let (t, t1, b) = (batch.t as i64, batch.t as i64 + 1, bsz as i64);
         let q = self.agent.unroll(&batch.x); // [T+1, B·N, A]
@@ -929,52 +702,4 @@ pub const SNAPSHOTS: &str = "snapshots";
 /// The agent snapshot after `steps` steps.
 pub fn snapshot_path(dir: &Path, steps: usize) -> PathBuf {
     dir.join(SNAPSHOTS).join(format!("agent-{steps:09}.safetensors"))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn episode(len: usize, terminal: bool, rewards: &[f32]) -> Episode {
-        let (n, o, na, s) = (1, 1, 2, 1);
-        Episode {
-            obs: vec![0.0; (len + 1) * n * o],
-            state: vec![0.0; (len + 1) * s],
-            avail: vec![1; (len + 1) * n * na],
-            actions: vec![0; len * n],
-            team: rewards.to_vec(),
-            credit: rewards.to_vec(),
-            outcome: if terminal {
-                macca_envs::smac::Outcome::Won
-            } else {
-                macca_envs::smac::Outcome::Timeout
-            },
-        }
-    }
-
-    /// TD(λ) targets equal the λ-return written out by hand: a terminal
-    /// episode of 2 steps padded to 3, and a truncated one of 3 steps.
-    #[test]
-    fn td_lambda_targets_by_hand() {
-        let a = episode(2, true, &[1.0, 2.0]);
-        let b = episode(3, false, &[0.5, 0.0, 1.0]);
-        let batch = batch_of(&[&a, &b], 1, 1, 2, 1);
-        assert_eq!(batch.t, 3);
-        // target Q_tot [T+1, B]: rows t, columns (a, b)
-        let tq = [10.0, 20.0, 11.0, 21.0, 12.0, 22.0, 13.0, 23.0];
-        let (g, l) = (0.9f64, 0.5f64);
-        let out = td_lambda_targets(&batch, &tq, 2, g, l);
-        // a: G1 = 2 (terminal); G0 = r0 + γ((1−λ) Q'(1) + λ G1)
-        let a1 = 2.0;
-        let a0 = 1.0 + g * ((1.0 - l) * 11.0 + l * a1);
-        // b: G3 = Q'(3) = 23; G2 = 1 + γ 23; G1 = 0 + γ((1−λ) 22 + λ G2); G0 = 0.5 + γ((1−λ) 21 + λ G1)
-        let b2 = 1.0 + g * 23.0;
-        let b1 = g * ((1.0 - l) * 22.0 + l * b2);
-        let b0 = 0.5 + g * ((1.0 - l) * 21.0 + l * b1);
-        let want = [a0, b0, a1, b1, 0.0, b2];
-        for (k, (&got, w)) in out.iter().zip(want).enumerate() {
-            assert!((got as f64 - w).abs() < 1e-4, "target {k}: {got} vs {w}");
-        }
-        assert_eq!(batch.mask, vec![1.0, 1.0, 1.0, 1.0, 0.0, 1.0]);
-    }
 }
