@@ -157,8 +157,8 @@ def test_train_refuses_what_would_change_nothing(cn_small, tmp_path):
     out = tmp_path / "run"
     with pytest.raises(ValueError, match="^stop_after: expected at least 1"):
         macca.train("omar", cn_small, out, stop_after=0, rounds=4)
-    with pytest.raises(ValueError, match="^icq_beta=0.2: icq_beta: only for algo maicq"):
-        macca.train("omar", cn_small, out, rounds=4, icq_beta=0.2)
+    with pytest.raises(ValueError, match="^icq.beta=0.2: icq.beta: only for algo maicq"):
+        macca.train("omar", cn_small, out, rounds=4, **{"icq.beta": 0.2})
     with pytest.raises(ValueError, match="seed = 3 disagrees with seed 1"):
         macca.train("icql", cn_small, out, seed=1, config=_toml(tmp_path, "seed = 3\n"))
     assert not out.exists()

@@ -636,8 +636,8 @@ fn train_resume_sweep_table_and_bad_inputs() {
     };
     // Options that would change nothing, and --stop-after 0, are refused before anything is written.
     assert_bad_input(
-        &train(&["--set", "icq_beta=0.2"]),
-        "icq_beta: only for --algo maicq (this run's is omar)",
+        &train(&["--set", "icq.beta=0.2"]),
+        "icq.beta: only for --algo maicq (this run's is omar)",
     );
     assert_bad_input(
         &train(&["--set", "causal.lambda1=0.2"]),

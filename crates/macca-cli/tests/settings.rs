@@ -1087,8 +1087,8 @@ fn every_grid_key_changes_the_runs_or_is_refused_before_anything_starts() {
     );
     for (text, what) in [
         (
-            format!("{base}[set]\nicq_beta = 0.2\n"),
-            "set icq_beta: applies to none of the grid's runs (only for --algo maicq",
+            format!("{base}[set]\nicq = {{ beta = 0.2 }}\n"),
+            "set icq.beta: applies to none of the grid's runs (only for --algo maicq",
         ),
         (format!("{base}[set]\nlrr = 0.2\n"), "unknown key 'lrr'"),
         (

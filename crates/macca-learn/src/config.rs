@@ -120,29 +120,85 @@ pub struct TrainConfig {
     pub grad_clip: f64,
     /// Input BatchNorm on actors and critics, train-mode statistics in updates.
     pub input_norm: bool,
-    /// CQL weight (I-CQL, OMAR).
-    pub cql_alpha: f64,
-    pub cql_samples: usize,
-    /// OMAR's tau: weight of the imitation of the zeroth-order action.
-    pub omar_coe: f64,
-    pub omar_iters: usize,
-    pub omar_samples: usize,
-    pub omar_mu: f64,
-    pub omar_sigma: f64,
-    /// MA-ICQ: the expectile of the in-sample TD regression.
-    pub icq_expectile: f64,
-    /// MA-ICQ: temperature of the advantage weights of policy extraction.
-    pub icq_beta: f64,
-    /// MA-ICQ: cap on one sample's advantage weight.
-    pub icq_max_weight: f64,
     /// Evaluate every this many rounds (and at the end).
     pub eval_every: usize,
     pub eval_episodes: usize,
     /// Write a resumable checkpoint every this many rounds.
     pub checkpoint_every: usize,
     pub schedule: Schedule,
+    /// The conservative critic of I-CQL and OMAR.
+    pub cql: CqlConfig,
+    /// OMAR's actor: the zeroth-order search it imitates.
+    pub omar: OmarConfig,
+    /// MA-ICQ's in-sample learning.
+    pub icq: IcqConfig,
     /// The causal model (reward mode `macca`); `causal.steps` is used by `tcb` only.
     pub causal: CausalConfig,
+}
+
+/// The conservative critic of I-CQL and OMAR (`[cql]`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CqlConfig {
+    /// The CQL weight (OMAR's per-task table).
+    pub alpha: f64,
+    /// Uniform actions per observation in the log-sum-exp.
+    pub samples: usize,
+}
+
+/// OMAR's actor (`[omar]`): the imitation of the action its zeroth-order
+/// search finds in the critic.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OmarConfig {
+    /// OMAR's τ: the weight of the imitation (the per-task table).
+    pub coe: f64,
+    /// The search's iterations, samples per iteration, and initial mean and spread.
+    pub iters: usize,
+    pub samples: usize,
+    pub mu: f64,
+    pub sigma: f64,
+}
+
+/// MA-ICQ (`[icq]`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IcqConfig {
+    /// The expectile of the in-sample TD regression.
+    pub expectile: f64,
+    /// The temperature of the advantage weights of policy extraction.
+    pub beta: f64,
+    /// The cap on one sample's advantage weight.
+    pub max_weight: f64,
+}
+
+/// The options of `config.json` version 1 (before the sections) and their
+/// section keys.
+const FLAT_KEYS: [(&str, &str, &str); 10] = [
+    ("cql_alpha", "cql", "alpha"),
+    ("cql_samples", "cql", "samples"),
+    ("omar_coe", "omar", "coe"),
+    ("omar_iters", "omar", "iters"),
+    ("omar_samples", "omar", "samples"),
+    ("omar_mu", "omar", "mu"),
+    ("omar_sigma", "omar", "sigma"),
+    ("icq_expectile", "icq", "expectile"),
+    ("icq_beta", "icq", "beta"),
+    ("icq_max_weight", "icq", "max_weight"),
+];
+
+/// Rewrites a configuration saved before the sections (`cql_alpha`, ...) into
+/// them (`cql.alpha`, ...); leaves a sectioned one as it is.
+pub fn migrate_flat_keys(v: &mut serde_json::Value) {
+    let Some(m) = v.as_object_mut() else { return };
+    for (flat, section, key) in FLAT_KEYS {
+        if let Some(x) = m.remove(flat) {
+            let s = m.entry(section).or_insert_with(|| serde_json::json!({}));
+            if let Some(s) = s.as_object_mut() {
+                s.insert(key.to_string(), x);
+            }
+        }
+    }
 }
 
 /// The options a command fixes by flags (`--algo`, `--reward`, `--seed`);
@@ -241,20 +297,26 @@ impl TrainConfig {
             target_tau: 0.01,
             grad_clip: 0.5,
             input_norm: true,
-            cql_alpha,
-            cql_samples: 10,
-            omar_coe,
-            omar_iters: 3,
-            omar_samples: 10,
-            omar_mu: 0.0,
-            omar_sigma: 2.0,
-            icq_expectile: 0.7,
-            icq_beta: 0.1,
-            icq_max_weight: 20.0,
             eval_every: 10,
             eval_episodes: 10,
             checkpoint_every: 200,
             schedule: Schedule::Tcpa,
+            cql: CqlConfig {
+                alpha: cql_alpha,
+                samples: 10,
+            },
+            omar: OmarConfig {
+                coe: omar_coe,
+                iters: 3,
+                samples: 10,
+                mu: 0.0,
+                sigma: 2.0,
+            },
+            icq: IcqConfig {
+                expectile: 0.7,
+                beta: 0.1,
+                max_weight: 20.0,
+            },
             causal,
         }
     }
@@ -344,14 +406,12 @@ impl TrainConfig {
                 format!("only for --algo {} (this run's is {algo})", names.join(" or "))
             })
         };
-        if key.starts_with("cql_") {
-            return only(&[Algo::Icql, Algo::Omar]);
-        }
-        if key.starts_with("omar_") {
-            return only(&[Algo::Omar]);
-        }
-        if key.starts_with("icq_") {
-            return only(&[Algo::Maicq]);
+        let section = key.split('.').next().unwrap_or(key);
+        match section {
+            "cql" => return only(&[Algo::Icql, Algo::Omar]),
+            "omar" => return only(&[Algo::Omar]),
+            "icq" => return only(&[Algo::Maicq]),
+            _ => {}
         }
         let causal = key == "schedule" || key.starts_with("causal.") || key == "causal";
         if causal && self.reward != RewardMode::Macca {
@@ -407,9 +467,9 @@ impl TrainConfig {
         for (k, v) in [
             ("lr", self.lr),
             ("grad_clip", self.grad_clip),
-            ("omar_sigma", self.omar_sigma),
-            ("icq_beta", self.icq_beta),
-            ("icq_max_weight", self.icq_max_weight),
+            ("omar.sigma", self.omar.sigma),
+            ("icq.beta", self.icq.beta),
+            ("icq.max_weight", self.icq.max_weight),
         ] {
             if !(v > 0.0 && v.is_finite()) {
                 return bad(k, "a positive number", v.to_string());
@@ -418,22 +478,22 @@ impl TrainConfig {
         for (k, v) in [
             ("gamma", self.gamma),
             ("target_tau", self.target_tau),
-            ("omar_coe", self.omar_coe),
+            ("omar.coe", self.omar.coe),
         ] {
             if !(0.0..=1.0).contains(&v) {
                 return bad(k, "in [0, 1]", v.to_string());
             }
         }
-        if !(self.icq_expectile > 0.0 && self.icq_expectile < 1.0) {
-            return bad("icq_expectile", "in (0, 1)", self.icq_expectile.to_string());
+        if !(self.icq.expectile > 0.0 && self.icq.expectile < 1.0) {
+            return bad("icq.expectile", "in (0, 1)", self.icq.expectile.to_string());
         }
-        if !(self.cql_alpha >= 0.0 && self.cql_alpha.is_finite()) {
-            return bad("cql_alpha", ">= 0", self.cql_alpha.to_string());
+        if !(self.cql.alpha >= 0.0 && self.cql.alpha.is_finite()) {
+            return bad("cql.alpha", ">= 0", self.cql.alpha.to_string());
         }
         for (k, v) in [
-            ("cql_samples", self.cql_samples),
-            ("omar_iters", self.omar_iters),
-            ("omar_samples", self.omar_samples),
+            ("cql.samples", self.cql.samples),
+            ("omar.iters", self.omar.iters),
+            ("omar.samples", self.omar.samples),
             ("eval_every", self.eval_every),
             ("eval_episodes", self.eval_episodes),
             ("checkpoint_every", self.checkpoint_every),

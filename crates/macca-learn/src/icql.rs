@@ -58,8 +58,8 @@ pub fn critic_before_reward(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch) 
     } = ac;
     let n = *n;
     let (obs, next_obs, act) = (b.obs.shallow_clone(), b.next_obs.shallow_clone(), b.act.shallow_clone());
-    let noise_shape = [n, b.obs.size()[1], cfg.omar_samples as i64, b.act.size()[2]];
-    let noise_draws = if cfg.algo == Algo::Omar { cfg.omar_iters } else { 0 };
+    let noise_shape = [n, b.obs.size()[1], cfg.omar.samples as i64, b.act.size()[2]];
+    let noise_draws = if cfg.algo == Algo::Omar { cfg.omar.iters } else { 0 };
     // The critic's own forward pass runs on a copy of it (the same variables),
     // and moves its BatchNorm's running statistics first: the head's moves wait
     // (deferred) until the side is done.
@@ -84,25 +84,25 @@ pub fn critic_before_reward(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch) 
         })
     };
     let (cql, ((q, q2, pi, search_noise), split)) = timed(Phase::CqlSampled, || {
-        if cfg.cql_alpha <= 0.0 {
+        if cfg.cql.alpha <= 0.0 {
             return (None, beside());
         }
         let bsz = b.obs.size()[1];
         let a_dim = b.act.size()[2];
-        let m = cfg.cql_samples as i64;
+        let m = cfg.cql.samples as i64;
         let rand_a = Tensor::empty([n, bsz, m, a_dim], (Kind::Float, tch::Device::Cpu)).uniform_(-1.0, 1.0);
         let log_pi = (0.5f64).powi(a_dim as i32).ln();
         critic.defer_running_stats();
         let ho = critic.obs_part(&b.obs, true);
         // The loss's gradient with respect to each logsumexp is α / B (the mean
         // over the B observations and the 2 heads, times 2); `lse_grad` carries it.
-        let (lse, lse_grad, side) = critic.rep_logsumexp_beside(&ho, &rand_a, cfg.cql_alpha / bsz as f64, beside);
+        let (lse, lse_grad, side) = critic.rep_logsumexp_beside(&ho, &rand_a, cfg.cql.alpha / bsz as f64, beside);
         critic.apply_deferred_running_stats();
         let q = &side.0 .0;
         let lse = lse.view([2, n, bsz]) - log_pi;
         let cql = agent_mean_sum(&(lse - q).transpose(0, 1).contiguous()) * 2.0;
         let cql_v = scalar(&cql) / (2.0 * n as f64);
-        (Some((cql * cfg.cql_alpha + lse_grad, cql_v)), side)
+        (Some((cql * cfg.cql.alpha + lse_grad, cql_v)), side)
     });
     // The side's seconds count in its own phases, and come off the wall time
     // of the CQL phase they ran inside (so that the phases add up to the wall time).

@@ -116,7 +116,7 @@ pub fn update(ac: &mut ActorCritic, mixer: Option<&mut Mixer>, cfg: &TrainConfig
                 r + q2 * b.not_done.unsqueeze(0) * cfg.gamma
             });
             let loss = agent_mean_sum(
-                &expectile(&(y.unsqueeze(0) - &q), cfg.icq_expectile)
+                &expectile(&(y.unsqueeze(0) - &q), cfg.icq.expectile)
                     .transpose(0, 1)
                     .contiguous(),
             ) * 2.0;
@@ -130,7 +130,7 @@ pub fn update(ac: &mut ActorCritic, mixer: Option<&mut Mixer>, cfg: &TrainConfig
                 &b.team + tot2 * &b.not_done * cfg.gamma
             });
             let (tot, w) = mx.mix(&q, &b.state);
-            let loss = expectile(&(y.unsqueeze(0) - tot), cfg.icq_expectile)
+            let loss = expectile(&(y.unsqueeze(0) - tot), cfg.icq.expectile)
                 .mean_dim(1, false, Kind::Float)
                 .sum(Kind::Float);
             ac.critic_opt.zero_grad();
@@ -163,7 +163,7 @@ pub fn update(ac: &mut ActorCritic, mixer: Option<&mut Mixer>, cfg: &TrainConfig
             adv *= c;
         }
         let bsz = adv.size()[1] as f64;
-        ((adv / cfg.icq_beta).softmax(1, Kind::Float) * bsz).clamp_max(cfg.icq_max_weight)
+        ((adv / cfg.icq.beta).softmax(1, Kind::Float) * bsz).clamp_max(cfg.icq.max_weight)
     });
     let bc = (&pi - &b.act).square().sum_dim_intlist(2, false, Kind::Float); // [N, B]
     let loss = agent_mean_sum(&(bc * weights)) + agent_mean_sum(&pi.square()) * 1e-3;

@@ -8,7 +8,7 @@
 //!   μ ← Σ_j w_j â_j,   σ ← sqrt(mean_j (â_j − μ)²)
 //! then a* = the best of the last samples, or π_i(o_i) if its Q is higher, and
 //!   J_π = τ E[‖π_i(o_i) − a*‖²] − (1 − τ) E[Q_{i,1}(o_i, π_i(o_i))] + 1e-3 E[π_i(o_i)²]
-//! (τ: `omar_coe`, OMAR's per-task table; the critics' step is I-CQL's).
+//! (τ: `omar.coe`, OMAR's per-task table; the critics' step is I-CQL's).
 //!
 //! The search of critics with the fused head runs in one parallel pass per
 //! iteration ([`macca_kernels::fused_search`]); the actors' value term and its
@@ -37,13 +37,13 @@ pub fn search<S: Send>(
     side: impl FnOnce() -> S + Send,
 ) -> (Tensor, Tensor, S) {
     assert!(
-        !noise.is_empty() && noise.len() == cfg.omar_iters,
+        !noise.is_empty() && noise.len() == cfg.omar.iters,
         "the search's noise: one draw per iteration"
     );
     let critic = &ac.critic;
     critic.defer_running_stats();
     let out = if critic.has_fused_head() {
-        critic.search_first_heads(obs, noise, cfg.omar_mu, cfg.omar_sigma, side)
+        critic.search_first_heads(obs, noise, cfg.omar.mu, cfg.omar.sigma, side)
     } else {
         search_in_tensors(ac, cfg, obs, noise, side)
     };
@@ -68,8 +68,8 @@ pub fn search_in_tensors<S: Send>(
         // The observations' half of the critic's first layer, once for every iteration.
         let ho = critic.obs_part(obs, false);
         let opts = (Kind::Float, tch::Device::Cpu);
-        let mut mu = Tensor::full([n, bsz, 1, a], cfg.omar_mu, opts);
-        let mut sigma = Tensor::full([n, bsz, 1, a], cfg.omar_sigma, opts);
+        let mut mu = Tensor::full([n, bsz, 1, a], cfg.omar.mu, opts);
+        let mut sigma = Tensor::full([n, bsz, 1, a], cfg.omar.sigma, opts);
         let mut side = Some(side);
         let mut side_out = None;
         let mut last = None;
@@ -119,7 +119,7 @@ pub fn update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, mut part: Crit
     let pi = part.pi.shallow_clone();
     let noise = std::mem::take(&mut part.search_noise);
     let (critic, cql, q_mean) = critic_after_reward(ac, cfg, b, part, r);
-    let coe = cfg.omar_coe;
+    let coe = cfg.omar.coe;
     let held = ac.critic.copy_of(true);
     let (obs, act) = (b.obs.shallow_clone(), pi.detach().set_requires_grad(true));
     let value_term = move || {

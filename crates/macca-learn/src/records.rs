@@ -95,8 +95,10 @@ pub struct CausalInit {
 }
 
 /// The version of `config.json` this build writes. Version 2 (2026-12-24):
-/// `config.causal.seed` is the seed the causal model used (before, it was
-/// written as 0 or as set, while the model used the run's seed).
+/// each algorithm's options in its section (`cql.alpha`, `omar.coe`,
+/// `icq.beta`; version 1 had them flat, `cql_alpha`, and reads as the
+/// sections), and `config.causal.seed` the seed the causal model used (version
+/// 1 wrote 0 or the value set, while the model used the run's seed).
 pub const CONFIG_VERSION: u32 = 2;
 
 /// What `config.json` holds: the run's identity.
@@ -142,8 +144,13 @@ impl RunConfig {
 pub fn read_config(dir: &Path) -> Result<RunConfig, LearnError> {
     let p = dir.join(CONFIG_FILE);
     let text = std::fs::read_to_string(&p).map_err(|e| LearnError::BadInput(format!("{}: {e}", p.display())))?;
-    let mut c: RunConfig = serde_json::from_str(&text)
-        .map_err(|e| LearnError::Mismatch(format!("{}: not a macca run configuration: {e}", p.display())))?;
+    let bad =
+        |e: serde_json::Error| LearnError::Mismatch(format!("{}: not a macca run configuration: {e}", p.display()));
+    let mut v: serde_json::Value = serde_json::from_str(&text).map_err(bad)?;
+    if let Some(cfg) = v.get_mut("config") {
+        crate::config::migrate_flat_keys(cfg);
+    }
+    let mut c: RunConfig = serde_json::from_value(v).map_err(bad)?;
     if c.version < 2 && c.causal_init.is_none() {
         // What version 1 recorded as causal.seed was not used: the run's seed was.
         c.config.causal.seed = c.config.seed;
@@ -207,4 +214,56 @@ pub fn read_curve(dir: &Path) -> Result<Vec<EvalRow>, LearnError> {
             serde_json::from_str(l).map_err(|e| LearnError::BadInput(format!("{}: line {}: {e}", p.display(), k + 1)))
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Algo, RewardMode, TrainConfig};
+
+    /// A `config.json` of version 1 (flat options, no version, and the
+    /// causal seed as it was written then: 0 while the model used the run's)
+    /// reads as the run that ran, so its run directory still resumes.
+    #[test]
+    fn a_version_1_config_reads_as_the_run_that_ran() {
+        let dir = std::env::temp_dir().join(format!("macca-records-v1-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for (algo, reward) in [(Algo::Omar, RewardMode::Macca), (Algo::Maicq, RewardMode::Team)] {
+            let mut cfg = TrainConfig::for_task(algo, reward, Some(macca_data::EnvId::Cn), Tier::Expert);
+            (cfg.seed, cfg.causal.seed) = (3, 3);
+            let now = RunConfig {
+                version: CONFIG_VERSION,
+                dataset: "d".into(),
+                env: "cn".into(),
+                tier: Tier::Expert,
+                transitions: 10,
+                threads: Some(1),
+                causal_init: None,
+                config: cfg.clone(),
+            };
+            let mut v = serde_json::to_value(&now).unwrap();
+            let m = v.as_object_mut().unwrap();
+            m.remove("version");
+            let c = m.get_mut("config").unwrap().as_object_mut().unwrap();
+            for (section, keys) in [
+                ("cql", &["alpha", "samples"][..]),
+                ("omar", &["coe", "iters", "samples", "mu", "sigma"][..]),
+                ("icq", &["expectile", "beta", "max_weight"][..]),
+            ] {
+                let s = c.remove(section).unwrap();
+                for k in keys {
+                    c.insert(format!("{section}_{k}"), s[k].clone());
+                }
+            }
+            c.get_mut("causal").unwrap()["seed"] = 0.into();
+            std::fs::write(dir.join(CONFIG_FILE), serde_json::to_string(&v).unwrap()).unwrap();
+            let old = read_config(&dir).unwrap();
+            assert_eq!(old.config, cfg, "{algo:?} {reward:?}");
+            assert!(old.same_run_as(&now));
+            // A version-2 file is read as it is (its causal seed is the one used).
+            std::fs::write(dir.join(CONFIG_FILE), serde_json::to_string(&now).unwrap()).unwrap();
+            assert_eq!(read_config(&dir).unwrap(), now);
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -462,7 +462,7 @@ fn the_reported_critic_term_is_the_td_error() {
     for algo in [Algo::Icql, Algo::Omar] {
         let mut cfg = TrainConfig::for_task(algo, RewardMode::Individual, None, Tier::Medium);
         cfg.batch = 128;
-        cfg.cql_alpha = 5.0;
+        cfg.cql.alpha = 5.0;
         tch::manual_seed(0);
         let mut src = RewardSource::new(&cfg, &data, None, None, &mut macca_causal::NoProgress).unwrap();
         let mut l = Learner::new(&cfg, &data);
@@ -801,8 +801,8 @@ fn the_fused_search_equals_the_search_in_tensors() {
         let loss = ac.critic.both(&obs, &act).square().mean(Kind::Float);
         ac.critic_step(&loss);
     }
-    let k = cfg.omar_samples as i64;
-    let noise: Vec<Tensor> = (0..cfg.omar_iters).map(|_| Tensor::randn([n, b, k, a], opts)).collect();
+    let k = cfg.omar.samples as i64;
+    let noise: Vec<Tensor> = (0..cfg.omar.iters).map(|_| Tensor::randn([n, b, k, a], opts)).collect();
     assert!(fused_ac.critic.has_fused_head());
     let (xs, qs, side) = macca_learn::omar::search(&fused_ac, &cfg, &obs, &noise, || 3);
     let (xt, qt, _) = macca_learn::omar::search_in_tensors(&tensor_ac, &cfg, &obs, &noise, || 3);
@@ -811,7 +811,7 @@ fn the_fused_search_equals_the_search_in_tensors() {
     let (dx, dq) = (max_abs(&xs, &xt), max_abs(&qs, &qt));
     assert!(dx < 1e-5 && dq < 1e-6, "samples differ by {dx}, values by {dq}");
     // The search moved the samples away from the first iteration's.
-    let first = (&noise[0] * cfg.omar_sigma + cfg.omar_mu).clamp(-1.0, 1.0);
+    let first = (&noise[0] * cfg.omar.sigma + cfg.omar.mu).clamp(-1.0, 1.0);
     assert!(max_abs(&xs, &first) > 0.1);
     for (i, (s, t)) in fused_ac.critic.state().iter().zip(tensor_ac.critic.state()).enumerate() {
         let d = max_abs(s, t);
