@@ -174,7 +174,13 @@ pub struct EpisodeBatch {
     pub mask: Vec<f32>,
     /// `[T, B]`: 1 on an episode's last step where it ended terminally.
     pub terminal: Vec<f32>,
+    /// `[T, B, N]` (row-major `(t * B + b) * N + i`): each agent's own reward
+    /// where the episodes hold it (the simulator's credit; the oracle's
+    /// reward), else 0.
+    pub credit: Vec<f32>,
     pub t: usize,
+    /// `B`, the episodes.
+    pub b: usize,
 }
 
 impl EpisodeBatch {
@@ -189,6 +195,7 @@ impl EpisodeBatch {
         let mut actions = vec![0i64; t * b * n];
         let mut state = vec![0.0f32; (t + 1) * b * s];
         let (mut reward, mut mask, mut terminal) = (vec![0.0; t * b], vec![0.0; t * b], vec![0.0; t * b]);
+        let mut credit = vec![0.0f32; t * b * n];
         for (j, e) in eps.iter().enumerate() {
             let l = e.len();
             for k in 0..=l {
@@ -212,6 +219,9 @@ impl EpisodeBatch {
                     reward[k * b + j] = e.team[k];
                     mask[k * b + j] = 1.0;
                     terminal[k * b + j] = f32::from(k + 1 == l && e.terminal());
+                    if !e.credit.is_empty() {
+                        credit[(k * b + j) * n..(k * b + j + 1) * n].copy_from_slice(&e.credit[k * n..(k + 1) * n]);
+                    }
                 }
             }
             // Padding rows after the end: any available action (no-op) keeps the argmax finite.
@@ -230,7 +240,9 @@ impl EpisodeBatch {
             reward,
             mask,
             terminal,
+            credit,
             t,
+            b,
         }
     }
 }

@@ -389,6 +389,58 @@ pub fn episodes_dataset(
     b.finish(card(map, tier, seed, behaviour))
 }
 
+/// The episodes of a discrete dataset (format version 2), as they were played:
+/// the inverse of [`episodes_dataset`]. Each holds its observations, states
+/// and available actions once (the dataset holds each observation twice, as
+/// `obs` and as the step before's `next_obs`), so a learner that samples whole
+/// episodes keeps about half the dataset's memory. An episode won is
+/// [`Outcome::Won`], another that ended in a terminal [`Outcome::Lost`] (a
+/// dataset does not tell a loss from a draw), one cut at the limit
+/// [`Outcome::Timeout`]; without individual rewards, `credit` is empty.
+pub fn dataset_episodes(ds: &Dataset) -> Result<Vec<Episode>, DataError> {
+    let bad = |what: &str| DataError::Invalid(format!("{} {}: {what}", ds.card.env, ds.card.tier));
+    let (Some(d), Some(state), Some(next_state)) = (&ds.discrete, &ds.state, &ds.next_state) else {
+        return Err(bad("not a discrete dataset with states (format version 2)"));
+    };
+    let k = ds
+        .card
+        .action_space
+        .n_discrete()
+        .ok_or_else(|| bad("its action space is not discrete"))?;
+    let (n, o) = (ds.n_agents(), ds.obs_width());
+    let s = ds.card.state_dim.unwrap_or(0);
+    let won = d.battle_won.as_deref();
+    let mut out = Vec::new();
+    for (e, r) in ds.episodes().into_iter().enumerate() {
+        let (a, b) = (r.start, r.end);
+        let rows = |v: &[f32], w: usize, next: &[f32]| -> Vec<f32> {
+            let mut x = v[a * w..b * w].to_vec();
+            x.extend_from_slice(&next[(b - 1) * w..b * w]);
+            x
+        };
+        let mut avail = d.avail_actions[a * n * k..b * n * k].to_vec();
+        avail.extend_from_slice(&d.next_avail_actions[(b - 1) * n * k..b * n * k]);
+        let terminal = ds.terminals[b - 1] != 0;
+        out.push(Episode {
+            obs: rows(&ds.obs, n * o, &ds.next_obs),
+            state: rows(state, s, next_state),
+            avail,
+            actions: ds.actions[a * n..b * n].iter().map(|&x| x as u16).collect(),
+            team: ds.team_reward[a..b].to_vec(),
+            credit: ds
+                .individual_rewards
+                .as_ref()
+                .map_or_else(Vec::new, |v| v[a * n..b * n].to_vec()),
+            outcome: match (won.and_then(|w| w.get(e)), terminal) {
+                (Some(1), _) => Outcome::Won,
+                (_, true) => Outcome::Lost,
+                (_, false) => Outcome::Timeout,
+            },
+        });
+    }
+    Ok(out)
+}
+
 /// A dataset's arrays, built episode by episode (format v2's discrete layout),
 /// so that a caller reading or playing episodes one at a time holds one.
 pub struct ArraysBuilder {

@@ -177,6 +177,23 @@ fn the_rules_of_version_2_name_the_array_and_the_value() {
 }
 
 #[test]
+fn a_datasets_episodes_are_the_episodes_it_was_made_of() {
+    let ds = collect_random(map("smac:3m"), 12, 4, 1).unwrap();
+    let eps = macca_data::smac::dataset_episodes(&ds).unwrap();
+    assert_eq!(eps.len(), 12);
+    assert_eq!(eps.iter().map(|e| e.len()).sum::<usize>(), ds.len());
+    let back =
+        macca_data::smac::episodes_dataset(map("smac:3m"), ds.card.tier, 4, &ds.card.behaviour_policy, &eps).unwrap();
+    assert_eq!(back.arrays, ds.arrays, "the episodes give back the dataset's arrays");
+    // Each observation is held once: the episodes' rows are the dataset's
+    // transitions plus one last observation per episode.
+    let (n, o) = (3, ds.obs_width());
+    assert_eq!(eps.iter().map(|e| e.obs.len()).sum::<usize>(), (ds.len() + 12) * n * o);
+    let cont = cn(2, 2, 0);
+    assert!(macca_data::smac::dataset_episodes(&cont).is_err());
+}
+
+#[test]
 fn a_discrete_action_space_may_be_given_by_kind_and_n() {
     let ds = collect_random(map("smac:3m"), 2, 0, 1).unwrap();
     let mut v: serde_json::Value = serde_json::from_str(&ds.card.to_json()).unwrap();

@@ -9,6 +9,41 @@ use crate::maicq::Mixer;
 use crate::plumbing::{ActorCritic, Terms};
 use crate::{icql, maicq, omar};
 
+/// What the training driver asks of an offline learner, whatever its action
+/// space: an update round on a batch of its kind with the batch's rewards
+/// (split in two, so that the reward source's work may run beside the part
+/// that does not need it), the deterministic actions it is evaluated with, and
+/// its tensors for a checkpoint.
+///
+/// The continuous learners ([`Learner`]: I-CQL, OMAR, MA-ICQ on the particle
+/// scenarios) learn from transitions `[N, B, ...]` ([`Batch`]) with rewards
+/// `[N, B]`; the discrete ones of the SMAC maps learn from padded episodes
+/// `[T, B, N, ...]` with a fill mask ([`macca_behaviour::discrete::EpisodeBatch`])
+/// with rewards `[T, B, N]` ([`crate::rewards::RewardSource::episode_rewards`]).
+pub trait OfflineLearner {
+    /// The batch it learns from.
+    type Batch;
+    /// What the first part of an update round computed.
+    type Part;
+    /// The part of an update round on `b` that does not need its rewards; it
+    /// changes no parameter.
+    fn before_reward(&mut self, b: &Self::Batch) -> Self::Part;
+    /// The rest of the round, on `b` and its rewards.
+    fn after_reward(&mut self, part: Self::Part, b: &Self::Batch, rewards: &Tensor) -> Terms;
+    /// One whole update round.
+    fn update(&mut self, b: &Self::Batch, rewards: &Tensor) -> Terms {
+        let part = self.before_reward(b);
+        self.after_reward(part, b, rewards)
+    }
+    /// The deterministic actions of every agent for observations `obs`
+    /// `[N, E, O]`: `[N, E, A]` numbers (continuous), or `[N, E]` indices
+    /// chosen among `avail` `[N, E, n_actions]` (discrete; never an
+    /// unavailable one).
+    fn act(&self, obs: &Tensor, avail: Option<&Tensor>) -> Tensor;
+    /// Every tensor a checkpoint keeps, by name.
+    fn state(&self) -> Vec<(String, Tensor)>;
+}
+
 /// What [`Learner::before_reward`] computed.
 pub struct BeforeReward(Option<icql::CriticPart>);
 
@@ -18,6 +53,23 @@ pub struct Learner {
     pub ac: ActorCritic,
     /// MA-ICQ on the team reward.
     pub mixer: Option<Mixer>,
+}
+
+impl OfflineLearner for Learner {
+    type Batch = Batch;
+    type Part = BeforeReward;
+    fn before_reward(&mut self, b: &Batch) -> BeforeReward {
+        Learner::before_reward(self, b)
+    }
+    fn after_reward(&mut self, part: BeforeReward, b: &Batch, r: &Tensor) -> Terms {
+        Learner::after_reward(self, part, b, r)
+    }
+    fn act(&self, obs: &Tensor, _avail: Option<&Tensor>) -> Tensor {
+        tch::no_grad(|| self.ac.actors.forward_eval(obs))
+    }
+    fn state(&self) -> Vec<(String, Tensor)> {
+        Learner::state(self)
+    }
 }
 
 impl Learner {

@@ -117,6 +117,24 @@ impl RewardSource {
         })
     }
 
+    /// The rewards `[T, B, N]` of a padded episode batch (the discrete learners'
+    /// batch kind): the team reward for every agent, or each agent's own (the
+    /// oracle; the episodes hold the simulator's credit). Zero on padding.
+    pub fn episode_rewards(&self, b: &macca_behaviour::discrete::EpisodeBatch, n: i64) -> Result<Tensor, LearnError> {
+        let (t, bsz) = (b.t as i64, b.b as i64);
+        match self {
+            RewardSource::Team => Ok(Tensor::from_slice(&b.reward)
+                .view([t, bsz, 1])
+                .expand([t, bsz, n], false)),
+            RewardSource::Individual => Ok(Tensor::from_slice(&b.credit).view([t, bsz, n])),
+            RewardSource::Macca { .. } => Err(LearnError::BadInput(
+                "reward mode macca on episode batches needs the causal model on discrete actions, which is not \
+                 built yet"
+                    .into(),
+            )),
+        }
+    }
+
     /// TCPA: the inputs of the causal-model step on batch `b`, with the random
     /// numbers it needs drawn now (in the order [`RewardSource::rewards`]
     /// draws them); `None` for every other source.

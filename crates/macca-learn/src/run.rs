@@ -24,7 +24,7 @@ use crate::checkpoint::{
 };
 use crate::config::{RewardMode, Schedule, TrainConfig};
 use crate::data::{Batch, OfflineData};
-use crate::learner::Learner;
+use crate::learner::{Learner, OfflineLearner};
 use crate::phases::{self, timed, Phase};
 use crate::plumbing::Terms;
 use crate::records::{
@@ -375,7 +375,11 @@ pub fn train(
 /// beside the part of the update that does not need the rewards, on two of
 /// libtorch's threads where there are two: the numbers do not depend on
 /// which thread runs which, as neither draws nor shares what the other writes.
-pub fn round(learner: &mut Learner, src: &mut RewardSource, b: &Batch) -> Result<Terms, LearnError> {
+pub fn round<L>(learner: &mut L, src: &mut RewardSource, b: &Batch) -> Result<Terms, LearnError>
+where
+    L: OfflineLearner<Batch = Batch> + Send,
+    L::Part: Send,
+{
     let n = b.obs.size()[0];
     let Some(inputs) = src.step_inputs(b)? else {
         let r = timed(Phase::Causal, || src.rewards(b, n))?;

@@ -824,3 +824,39 @@ fn the_fused_search_equals_the_search_in_tensors() {
     let same = f64::try_from((ts - tt).abs().le(1e-4).all()).unwrap();
     assert_eq!(same, 1.0, "the targets the two searches pick");
 }
+
+/// The discrete learners' batch kind: padded episodes of a SMAC dataset with
+/// their fill mask, and the team and oracle reward sources on them.
+#[test]
+fn episode_batches_of_a_smac_dataset_carry_the_team_and_each_agents_reward() {
+    let map = macca_envs::smac::SmacMap::M3;
+    let ds = macca_data::smac::collect_random(map, 6, 2, 1).unwrap();
+    let eps = macca_data::smac::dataset_episodes(&ds).unwrap();
+    let info = map.info();
+    let (n, o, na, s) = (info.n_agents, info.obs_size, info.n_actions, info.state_size);
+    let refs: Vec<&macca_data::smac::Episode> = eps.iter().collect();
+    let b = macca_behaviour::discrete::EpisodeBatch::of(&refs, n, o, na, s);
+    let longest = eps.iter().map(|e| e.len()).max().unwrap();
+    assert_eq!((b.t, b.b), (longest, 6));
+    // The fill mask counts the dataset's transitions.
+    assert_eq!(b.mask.iter().sum::<f32>() as usize, ds.len());
+    let team = RewardSource::Team.episode_rewards(&b, n as i64).unwrap();
+    let own = RewardSource::Individual.episode_rewards(&b, n as i64).unwrap();
+    assert_eq!(team.size(), vec![b.t as i64, 6, n as i64]);
+    assert_eq!(own.size(), team.size());
+    // Every agent gets the team reward; the agents' own rewards are the
+    // dataset's individual rewards, in its order, and zero on padding.
+    let sum_team = f64::try_from(team.sum(tch::Kind::Double)).unwrap();
+    let want_team: f64 = ds.team_reward.iter().map(|&r| r as f64).sum::<f64>() * n as f64;
+    assert!((sum_team - want_team).abs() < 1e-3, "{sum_team} vs {want_team}");
+    let sum_own = f64::try_from(own.sum(tch::Kind::Double)).unwrap();
+    let want_own: f64 = ds.individual_rewards.as_ref().unwrap().iter().map(|&r| r as f64).sum();
+    assert!((sum_own - want_own).abs() < 1e-3, "{sum_own} vs {want_own}");
+    let first = &eps[0];
+    for k in 0..first.len() {
+        for i in 0..n {
+            let got = f64::try_from(own.get(k as i64).get(0).get(i as i64)).unwrap();
+            assert_eq!(got as f32, first.credit[k * n + i]);
+        }
+    }
+}
