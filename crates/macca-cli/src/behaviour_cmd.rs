@@ -107,7 +107,7 @@ fn train_smac(env: &str, seed: Option<u64>, out: &Path, options: &config::Option
     let pb = bar(cfg.steps as u64, "steps");
     let mut progress = TrainBar { pb, quiet: false };
     // Ctrl-C and TERM: a checkpoint after the current round, then exit 130.
-    crate::learn_cmd::stop_on_signals(&[crate::learn_cmd::SIGINT, crate::learn_cmd::SIGTERM]);
+    crate::signals::stop_on_signals(&[crate::signals::SIGINT, crate::signals::SIGTERM]);
     let b = macca_behaviour::smac_tiers::train_smac(map, &cfg, options.threads, out, &mut progress)?;
     progress.pb.finish_and_clear();
     let Some(b) = b else {
@@ -308,7 +308,7 @@ fn collect_smac(a: &CollectArgs) -> Result<ExitCode> {
     // checkpoints beside the output, and Ctrl-C or TERM stops it there.
     let work = (a.tier == "medium-replay").then(|| rerun_dir(&a.out));
     if work.is_some() {
-        crate::learn_cmd::stop_on_signals(&[crate::learn_cmd::SIGINT, crate::learn_cmd::SIGTERM]);
+        crate::signals::stop_on_signals(&[crate::signals::SIGINT, crate::signals::SIGTERM]);
     }
     let ds = macca_behaviour::tiers::collect_smac(
         &a.env,

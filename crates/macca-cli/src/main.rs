@@ -16,9 +16,12 @@ mod causal_cmd;
 mod config;
 mod dataset_cmd;
 mod env_cmd;
-mod learn_cmd;
 mod progress;
 mod quickstart;
+mod report_cmd;
+mod signals;
+mod sweep_cmd;
+mod train_cmd;
 
 use std::process::ExitCode;
 
@@ -52,15 +55,15 @@ enum Command {
     #[command(subcommand)]
     Causal(causal_cmd::CausalCommand),
     /// Trains an offline learner (I-CQL, OMAR, MA-ICQ) on team, true or MACCA rewards.
-    Train(learn_cmd::TrainArgs),
+    Train(train_cmd::TrainArgs),
     /// Trains a grid of runs (algorithms x reward modes x datasets x seeds), resumably.
-    Sweep(learn_cmd::SweepArgs),
+    Sweep(sweep_cmd::SweepArgs),
     /// Tables of finished runs (the paper's Table 1 layout, and others).
-    Table(learn_cmd::TableArgs),
+    Table(report_cmd::TableArgs),
     /// Packs the curves of finished runs into one compact record (gzip'd JSON).
-    Record(learn_cmd::RecordArgs),
+    Record(report_cmd::RecordArgs),
     /// Draws the learning curves of some cells of one table row side by side (PNG).
-    Figure(learn_cmd::FigureArgs),
+    Figure(report_cmd::FigureArgs),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -174,11 +177,11 @@ fn main() -> ExitCode {
         Command::Collect(a) => behaviour_cmd::collect(a),
         Command::Dataset(c) => dataset_cmd::run(c),
         Command::Causal(c) => causal_cmd::run(c),
-        Command::Train(a) => learn_cmd::train(a),
-        Command::Sweep(a) => learn_cmd::sweep(a),
-        Command::Table(a) => learn_cmd::table(a),
-        Command::Record(a) => learn_cmd::record(a),
-        Command::Figure(a) => learn_cmd::figure(a),
+        Command::Train(a) => train_cmd::train(a),
+        Command::Sweep(a) => sweep_cmd::sweep(a),
+        Command::Table(a) => report_cmd::table(a),
+        Command::Record(a) => report_cmd::record(a),
+        Command::Figure(a) => report_cmd::figure(a),
         Command::Bench(c) => bench::run(c),
     };
     match result {

@@ -22,7 +22,7 @@ use macca_learn::RunSummary;
 
 use crate::config::Options;
 use crate::env_cmd::{check_report, default_reference, random_returns};
-use crate::learn_cmd::{train_run, TrainArgs};
+use crate::train_cmd::{train_run, TrainArgs};
 
 #[derive(Args)]
 pub struct QuickstartArgs {
