@@ -255,22 +255,33 @@ fn tier_from_parent(dir: &Path) -> Option<Tier> {
     Tier::BEHAVIOUR.into_iter().find(|t| t.as_str() == p)
 }
 
-/// Reads the OMAR-layout directory `dir` as a dataset (see the module
-/// documentation for how each field is formed).
-pub fn import_omar(dir: &Path, opts: &ImportOptions) -> Result<Dataset, DataError> {
-    let shown = dir.display().to_string();
-    if !dir.is_dir() {
-        return Err(DataError::MissingFile {
-            path: shown,
-            what: format!("not a directory; {LAYOUT}"),
-        });
-    }
-    let n = agent_count(dir)?;
-    let note = read_note(dir)?;
-    let file = |kind: &str, i: usize| dir.join(format!("{kind}_{i}.npy"));
-    let label = |kind: &str, i: usize| file(kind, i).display().to_string();
+/// Where an OMAR-layout directory's files are, and how errors name them.
+struct Layout<'a> {
+    dir: &'a Path,
+}
 
-    // Headers first: every file present, readable dtypes, consistent shapes.
+impl Layout<'_> {
+    fn file(&self, kind: &str, i: usize) -> std::path::PathBuf {
+        self.dir.join(format!("{kind}_{i}.npy"))
+    }
+    fn label(&self, kind: &str, i: usize) -> String {
+        self.file(kind, i).display().to_string()
+    }
+}
+
+/// What the headers of an OMAR layout say: transitions `t`, action size `a`,
+/// each agent's observation size, and the first agent's action shape.
+struct Headers {
+    t: usize,
+    a: usize,
+    dims: Vec<usize>,
+    acs_shape: Vec<u64>,
+}
+
+/// Step 1 of [`import_omar`]: every file present, readable dtypes,
+/// consistent shapes (nothing read but the headers).
+fn read_headers(l: &Layout, n: usize) -> Result<Headers, DataError> {
+    let (file, label) = (|k: &str, i| l.file(k, i), |k: &str, i| l.label(k, i));
     let mut infos: Vec<Vec<ArrayInfo>> = Vec::with_capacity(n);
     for i in 0..n {
         let mut row = Vec::with_capacity(5);
@@ -337,21 +348,48 @@ pub fn import_omar(dir: &Path, opts: &ImportOptions) -> Result<Dataset, DataErro
             origin: "at least 1 transition".into(),
         });
     }
-    let (t, a) = (t as usize, a as usize);
+    Ok(Headers {
+        t: t as usize,
+        a: a as usize,
+        dims,
+        acs_shape: infos[0][1].shape.clone(),
+    })
+}
 
-    // The description: options, then the export note's card, then inference.
+/// What an imported dataset is: its environment, the export note's card
+/// where it is of this data, the simulator where the environment is built in,
+/// its tier and seed.
+struct Described {
+    env: String,
+    src: Option<Card>,
+    scenario: Option<Scenario>,
+    tier: Tier,
+    seed: Option<u64>,
+}
+
+/// Step 2 of [`import_omar`]: the description, from the options, then the
+/// export note's card, then inference from the sizes and the path.
+fn describe(
+    l: &Layout,
+    opts: &ImportOptions,
+    note: &Option<Note>,
+    n: usize,
+    h: &Headers,
+) -> Result<Described, DataError> {
+    let (dir, shown, label) = (l.dir, l.dir.display().to_string(), |k: &str, i| l.label(k, i));
+    let (t, a, dims) = (h.t, h.a, &h.dims);
     let note_card = note.as_ref().and_then(|nt| nt.card.clone());
     let env = match (&opts.env, &note_card) {
         (Some(e), _) => e.clone(),
         (None, Some(c)) => c.env.clone(),
-        (None, None) => infer_env(&dims).map(str::to_string).ok_or_else(|| {
+        (None, None) => infer_env(dims).map(str::to_string).ok_or_else(|| {
             DataError::Invalid(format!(
                 "{shown}: cannot infer the environment from observation sizes {dims:?} (cn: [18, 18, 18], \
                  pp: [16, 16, 16], world: [24, 24, 24]); give the environment id (--env)"
             ))
         })?,
     };
-    let src = note_card.filter(|c| c.env == env && c.n_agents == n && c.obs_dims == dims);
+    let src = note_card.filter(|c| c.env == env && c.n_agents == n && &c.obs_dims == dims);
     let scenario = Scenario::from_id(&env).ok();
     if let Some(s) = &scenario {
         let all = s.obs_dims();
@@ -366,7 +404,7 @@ pub fn import_omar(dir: &Path, opts: &ImportOptions) -> Result<Dataset, DataErro
                 path: label("acs", 0),
                 array: "acs_0".into(),
                 expected: vec![t as u64, 2],
-                got: infos[0][1].shape.clone(),
+                got: h.acs_shape.clone(),
                 origin: format!("the actions of '{env}'"),
             });
         }
@@ -387,7 +425,21 @@ pub fn import_omar(dir: &Path, opts: &ImportOptions) -> Result<Dataset, DataErro
         .or(src.as_ref().and_then(|c| c.seed))
         .or_else(|| seed_from_name(dir));
 
-    // The data.
+    Ok(Described {
+        env,
+        src,
+        scenario,
+        tier,
+        seed,
+    })
+}
+
+/// Step 3 of [`import_omar`]: every agent's arrays into the dataset's layout
+/// (each finite, `dones` 0/1 and one episode end for all agents), and the
+/// states where the layout has them.
+fn read_agents(l: &Layout, n: usize, h: &Headers) -> Result<(Arrays, Vec<f32>), DataError> {
+    let (file, label) = (|k: &str, i| l.file(k, i), |k: &str, i| l.label(k, i));
+    let (t, a, dims) = (h.t, h.a, &h.dims);
     let read = |kind: &str, i: usize| -> Result<Vec<f32>, DataError> {
         let (info, v) = read_npy_f32(&file(kind, i), &label(kind, i), &format!("{kind}_{i}"))?;
         if let Some(k) = v.iter().position(|x| !x.is_finite()) {
@@ -456,7 +508,6 @@ pub fn import_omar(dir: &Path, opts: &ImportOptions) -> Result<Dataset, DataErro
     }
     let mut state = None;
     let mut next_state = None;
-    let mut state_dim = None;
     if file("states", 0).is_file() || file("next_states", 0).is_file() {
         let s = read_npy_f32(&file("states", 0), &label("states", 0), "states_0")?;
         let ns = read_npy_f32(&file("next_states", 0), &label("next_states", 0), "next_states_0")?;
@@ -475,11 +526,136 @@ pub fn import_omar(dir: &Path, opts: &ImportOptions) -> Result<Dataset, DataErro
                 });
             }
         }
-        state_dim = Some(w as usize);
         state = Some(s.1);
         next_state = Some(ns.1);
     }
 
+    let mut arrays = Arrays::new(obs, next_obs, actions, Vec::new());
+    (arrays.terminals, arrays.state, arrays.next_state) = (terminals, state, next_state);
+    Ok((arrays, ind))
+}
+
+/// Reads the OMAR-layout directory `dir` as a dataset (see the module
+/// documentation for how each field is formed): the headers, the
+/// description, the arrays, then the card.
+/// Step 4 of [`import_omar`]: the card of the imported arrays (`n` agents,
+/// actions of `a`, observations of `dims`; `t` transitions, states of
+/// `state_dim`, episodes of `episode_length`), from the simulator's
+/// description where the environment is built in, else from the export
+/// note's card, else from the sizes.
+fn card_of(
+    l: &Layout,
+    d: Described,
+    (n, a, dims): (usize, usize, Vec<usize>),
+    (t, state_dim, episode_length): (usize, Option<usize>, usize),
+    team_desc: String,
+    has_individual: bool,
+) -> Card {
+    let shown = l.dir.display().to_string();
+    let Described {
+        env,
+        src,
+        scenario,
+        tier,
+        seed,
+    } = d;
+    let metric = match (EnvId::parse(&env).ok().map(Metric::for_env), &src) {
+        (Some(m), _) => m,
+        (None, Some(c)) => c.metric,
+        (None, None) if has_individual => Metric::MeanIndividual,
+        (None, None) => Metric::Team,
+    };
+    let (obs_features, action_space) = match (&scenario, &src) {
+        (Some(s), _) => {
+            let info = s.info();
+            (
+                info.feature_names[..n].to_vec(),
+                ActionSpace {
+                    kind: "continuous".into(),
+                    dim: info.action_dim,
+                    low: info.action_low as f64,
+                    high: info.action_high as f64,
+                    n: None,
+                },
+            )
+        }
+        (None, Some(c)) => (c.obs_features.clone(), c.action_space.clone()),
+        (None, None) => (
+            dims.iter()
+                .map(|&d| (0..d).map(|k| format!("obs{k}")).collect())
+                .collect(),
+            ActionSpace {
+                kind: "continuous".into(),
+                dim: a,
+                low: -1.0,
+                high: 1.0,
+                n: None,
+            },
+        ),
+    };
+    let mut extra = src.as_ref().map(|c| c.extra.clone()).unwrap_or_default();
+    let mut imported = Map::new();
+    imported.insert("format".into(), "omar".into());
+    imported.insert("source".into(), shown.clone().into());
+    extra.insert("imported_from".into(), Value::Object(imported));
+    let zero = ReturnStats::of(&[]);
+    Card {
+        format: FORMAT_NAME.into(),
+        version: FORMAT_VERSION,
+        env,
+        tier,
+        seed,
+        n_agents: n,
+        obs_dims: dims,
+        obs_features,
+        action_space,
+        state_dim,
+        episode_length,
+        transitions: t,
+        episodes: 0,
+        team_reward: team_desc,
+        metric,
+        returns: Returns {
+            metric: zero,
+            team: zero,
+        },
+        reference_scores: src
+            .as_ref()
+            .map(|c| c.reference_scores)
+            .unwrap_or(ReferenceScores::default()),
+        behaviour_policy: src
+            .as_ref()
+            .map(|c| c.behaviour_policy.clone())
+            .unwrap_or_else(|| format!("unknown (imported from the OMAR layout at {shown})")),
+        macca_version: crate::MACCA_VERSION.into(),
+        true_parents: src.as_ref().and_then(|c| c.true_parents.clone()),
+        extra,
+    }
+}
+
+pub fn import_omar(dir: &Path, opts: &ImportOptions) -> Result<Dataset, DataError> {
+    let shown = dir.display().to_string();
+    if !dir.is_dir() {
+        return Err(DataError::MissingFile {
+            path: shown,
+            what: format!("not a directory; {LAYOUT}"),
+        });
+    }
+    let n = agent_count(dir)?;
+    let note = read_note(dir)?;
+    let l = Layout { dir };
+    let h = read_headers(&l, n)?;
+    let Described {
+        env,
+        src,
+        scenario,
+        tier,
+        seed,
+    } = describe(&l, opts, &note, n, &h)?;
+    let (mut arrays, ind) = read_agents(&l, n, &h)?;
+    let (t, a, dims) = (h.t, h.a, h.dims);
+    let state_dim = arrays.state.as_ref().map(|s| s.len() / t);
+    let terminals = std::mem::take(&mut arrays.terminals);
     let team_rews = note.as_ref().is_some_and(|nt| nt.team_rews);
     let (team_reward, individual_rewards, team_desc) = if team_rews {
         let team: Vec<f32> = (0..t).map(|row| ind[row * n]).collect();
@@ -517,81 +693,23 @@ pub fn import_omar(dir: &Path, opts: &ImportOptions) -> Result<Dataset, DataErro
         }
         None => rebuilt_truncations(&terminals, episode_length),
     };
-    let metric = match (EnvId::parse(&env).ok().map(Metric::for_env), &src) {
-        (Some(m), _) => m,
-        (None, Some(c)) => c.metric,
-        (None, None) if individual_rewards.is_some() => Metric::MeanIndividual,
-        (None, None) => Metric::Team,
-    };
-    let (obs_features, action_space) = match (&scenario, &src) {
-        (Some(s), _) => {
-            let info = s.info();
-            (
-                info.feature_names[..n].to_vec(),
-                ActionSpace {
-                    kind: "continuous".into(),
-                    dim: info.action_dim,
-                    low: info.action_low as f64,
-                    high: info.action_high as f64,
-                    n: None,
-                },
-            )
-        }
-        (None, Some(c)) => (c.obs_features.clone(), c.action_space.clone()),
-        (None, None) => (
-            dims.iter()
-                .map(|&d| (0..d).map(|k| format!("obs{k}")).collect())
-                .collect(),
-            ActionSpace {
-                kind: "continuous".into(),
-                dim: a,
-                low: -1.0,
-                high: 1.0,
-                n: None,
-            },
-        ),
-    };
-    let mut extra = src.as_ref().map(|c| c.extra.clone()).unwrap_or_default();
-    let mut imported = Map::new();
-    imported.insert("format".into(), "omar".into());
-    imported.insert("source".into(), shown.clone().into());
-    extra.insert("imported_from".into(), Value::Object(imported));
-    let zero = ReturnStats::of(&[]);
-    let card = Card {
-        format: FORMAT_NAME.into(),
-        version: FORMAT_VERSION,
+    let d = Described {
         env,
+        src,
+        scenario,
         tier,
         seed,
-        n_agents: n,
-        obs_dims: dims,
-        obs_features,
-        action_space,
-        state_dim,
-        episode_length,
-        transitions: t,
-        episodes: 0,
-        team_reward: team_desc,
-        metric,
-        returns: Returns {
-            metric: zero,
-            team: zero,
-        },
-        reference_scores: src
-            .as_ref()
-            .map(|c| c.reference_scores)
-            .unwrap_or(ReferenceScores::default()),
-        behaviour_policy: src
-            .as_ref()
-            .map(|c| c.behaviour_policy.clone())
-            .unwrap_or_else(|| format!("unknown (imported from the OMAR layout at {shown})")),
-        macca_version: crate::MACCA_VERSION.into(),
-        true_parents: src.as_ref().and_then(|c| c.true_parents.clone()),
-        extra,
     };
-    let mut arrays = Arrays::new(obs, next_obs, actions, team_reward);
-    (arrays.terminals, arrays.truncations) = (terminals, truncations);
-    (arrays.individual_rewards, arrays.state, arrays.next_state) = (individual_rewards, state, next_state);
+    let card = card_of(
+        &l,
+        d,
+        (n, a, dims),
+        (t, state_dim, episode_length),
+        team_desc,
+        individual_rewards.is_some(),
+    );
+    arrays.team_reward = team_reward;
+    (arrays.terminals, arrays.truncations, arrays.individual_rewards) = (terminals, truncations, individual_rewards);
     let ds = Dataset::from_arrays(card, arrays);
     ds.validate()?;
     Ok(ds)
