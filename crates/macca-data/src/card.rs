@@ -496,6 +496,15 @@ impl Card {
     /// Checks the card on its own (everything that does not need the arrays);
     /// errors name the file as `label`.
     pub fn check(&self, label: &str) -> Result<(), DataError> {
+        self.check_identity(label)?;
+        self.check_sizes(label)?;
+        self.check_action_space(label)?;
+        self.check_lengths_and_returns(label)?;
+        self.check_rest(label)
+    }
+
+    /// The format, version and environment.
+    fn check_identity(&self, label: &str) -> Result<(), DataError> {
         let f = |field: &str, msg: String| Err(DataError::field(label, field, msg));
         if self.format != FORMAT_NAME {
             return f("format", format!("expected \"{FORMAT_NAME}\", got \"{}\"", self.format));
@@ -523,6 +532,12 @@ impl Card {
         if self.n_agents == 0 {
             return f("n_agents", "expected at least 1 agent, got 0".into());
         }
+        Ok(())
+    }
+
+    /// The agents and their observations: counts, bounds, feature names.
+    fn check_sizes(&self, label: &str) -> Result<(), DataError> {
+        let f = |field: &str, msg: String| Err(DataError::field(label, field, msg));
         // Bounds far above any task, so that no product of sizes can overflow.
         for (field, v, max) in [
             ("n_agents", self.n_agents, MAX_AGENTS),
@@ -572,6 +587,13 @@ impl Card {
                 );
             }
         }
+        Ok(())
+    }
+
+    /// The action space (continuous boxes or discrete indices) and the metric it allows.
+    fn check_action_space(&self, label: &str) -> Result<(), DataError> {
+        let f = |field: &str, msg: String| Err(DataError::field(label, field, msg));
+        let discrete = self.action_space.kind == "discrete";
         let a = &self.action_space;
         if a.kind != "continuous" && a.kind != "discrete" {
             return f(
@@ -625,6 +647,12 @@ impl Card {
                 "expected win_rate only for a discrete action space (format version 2, with battle_won)".into(),
             );
         }
+        Ok(())
+    }
+
+    /// The state, episode and transition counts, the team reward's description and the return statistics.
+    fn check_lengths_and_returns(&self, label: &str) -> Result<(), DataError> {
+        let f = |field: &str, msg: String| Err(DataError::field(label, field, msg));
         if self.state_dim == Some(0) {
             return f("state_dim", "expected at least 1 (or null), got 0".into());
         }
@@ -665,6 +693,12 @@ impl Card {
                 );
             }
         }
+        Ok(())
+    }
+
+    /// The reference scores, true parents, identifiability, and what a built-in environment or a SMAC map requires.
+    fn check_rest(&self, label: &str) -> Result<(), DataError> {
+        let f = |field: &str, msg: String| Err(DataError::field(label, field, msg));
         let r = &self.reference_scores;
         for (k, v) in [("random", r.random), ("expert", r.expert)] {
             if let Some(v) = v.filter(|v| !v.is_finite()) {
