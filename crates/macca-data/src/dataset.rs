@@ -590,7 +590,8 @@ impl Dataset {
         Ok(card)
     }
 
-    /// Reads and validates the dataset in directory `dir`.
+    /// Reads and validates the dataset in directory `dir`: its card, then
+    /// the arrays' headers against it, then the arrays.
     pub fn load(dir: &Path) -> Result<Dataset, DataError> {
         let card = Dataset::load_card(dir)?;
         let card_l = dir.join(CARD_FILE).display().to_string();
@@ -611,6 +612,16 @@ impl Dataset {
                 expected: ARRAYS.join(", "),
             });
         }
+        Dataset::check_headers(&card, &mut z, &card_l, &npz_l)?;
+        let arrays = Dataset::read_arrays(&mut z, card.action_space.n_discrete().is_some())?;
+        let ds = Dataset { card, arrays };
+        ds.validate_in(dir)?;
+        Ok(ds)
+    }
+
+    /// Every array's dtype and shape against `card` (`card_l` and `npz_l`
+    /// name the files), from the headers alone.
+    fn check_headers(card: &Card, z: &mut NpzReader, card_l: &str, npz_l: &str) -> Result<(), DataError> {
         let mut infos: Vec<(&str, ArrayInfo)> = Vec::new();
         let discrete = card.action_space.n_discrete().is_some();
         for name in ARRAYS {
@@ -628,7 +639,7 @@ impl Dataset {
                 };
                 if info.elem != want {
                     return Err(DataError::Dtype {
-                        path: npz_l,
+                        path: npz_l.to_string(),
                         array: name.to_string(),
                         expected: label.to_string(),
                         got: info.dtype_name(),
@@ -641,16 +652,16 @@ impl Dataset {
         for name in ["obs", "next_obs", "actions", "team_reward", "terminals", "truncations"] {
             if !has(name) {
                 return Err(DataError::MissingArray {
-                    path: npz_l,
+                    path: npz_l.to_string(),
                     array: name.to_string(),
                     why: "required".into(),
                 });
             }
         }
         presence_rules(
-            &card,
-            &npz_l,
-            &card_l,
+            card,
+            npz_l,
+            card_l,
             has("individual_rewards"),
             has("state"),
             has("next_state"),
@@ -660,7 +671,7 @@ impl Dataset {
         if discrete {
             if let Some(m) = DISCRETE_ARRAYS[..2].iter().find(|n| !has(n)) {
                 return Err(DataError::MissingArray {
-                    path: npz_l,
+                    path: npz_l.to_string(),
                     array: m.to_string(),
                     why: format!("required by {card_l}'s discrete action space"),
                 });
@@ -674,7 +685,7 @@ impl Dataset {
             .collect();
         if !firsts.is_empty() && firsts.windows(2).all(|w| w[0] == w[1]) && firsts[0] != u(card.transitions) {
             return Err(DataError::field(
-                &card_l,
+                card_l,
                 "transitions",
                 format!(
                     "expected {} (the length of every array in {npz_l}), got {}",
@@ -683,10 +694,10 @@ impl Dataset {
             ));
         }
         for (name, info) in &infos {
-            let want = expected_shape(&card, name);
+            let want = expected_shape(card, name);
             if info.shape != want {
                 return Err(DataError::Shape {
-                    path: npz_l,
+                    path: npz_l.to_string(),
                     array: name.to_string(),
                     expected: want,
                     got: info.shape.clone(),
@@ -694,6 +705,11 @@ impl Dataset {
                 });
             }
         }
+        Ok(())
+    }
+
+    /// The arrays of `z` (its headers checked), the discrete ones where `discrete`.
+    fn read_arrays(z: &mut NpzReader, discrete: bool) -> Result<Arrays, DataError> {
         let mut f32s = |name: &str| -> Result<Option<Vec<f32>>, DataError> { Ok(z.read_f32(name)?.map(|(_, v)| v)) };
         let mut arrays = Arrays {
             obs: f32s("obs")?.unwrap_or_default(),
@@ -716,9 +732,7 @@ impl Dataset {
                 battle_won: z.read_u8("battle_won")?.map(|(_, v)| v),
             });
         }
-        let ds = Dataset { card, arrays };
-        ds.validate_in(dir)?;
-        Ok(ds)
+        Ok(arrays)
     }
 }
 
