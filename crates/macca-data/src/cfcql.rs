@@ -104,21 +104,25 @@ fn from_name(file: &Path) -> (Option<String>, Option<String>) {
 }
 
 /// Reads a CFCQL/MACCA h5 file (see the module documentation).
-pub fn import_cfcql(file: &Path, opts: &CfcqlImport) -> Result<Dataset, DataError> {
-    let path = file.display().to_string();
-    if !file.is_file() {
-        return Err(DataError::MissingFile {
-            path,
-            what: "expected a CFCQL/MACCA .h5 file".into(),
-        });
-    }
-    let f = hdf5::File::open(file).map_err(|e| {
-        DataError::Invalid(format!(
-            "{path}: not an HDF5 file, truncated or corrupt (expected a CFCQL/MACCA .h5 file): {}",
-            e.to_string().replace('\n', " ")
-        ))
-    })?;
-    let (so, obs) = read::<f32>(&f, &path, "obs")?;
+/// The arrays of a CFCQL/MACCA `.h5` file, as it holds them (`[episodes,
+/// episode_limit + 1, ...]`), checked for shape.
+struct H5Arrays {
+    /// Episodes, steps per episode (the limit + 1), agents, observation size,
+    /// actions, state size.
+    dims: (usize, usize, usize, usize, usize, usize),
+    obs: Vec<f32>,
+    avail: Vec<i32>,
+    state: Vec<f32>,
+    actions: Vec<i64>,
+    reward: Vec<f64>,
+    terminated: Vec<f64>,
+    filled: Vec<f64>,
+}
+
+/// Step 1 of [`import_cfcql`]: every array of the file `f` (named `path`).
+fn read_h5(f: &hdf5::File, path: &str) -> Result<H5Arrays, DataError> {
+    let path = path.to_string();
+    let (so, obs) = read::<f32>(f, &path, "obs")?;
     if so.len() != 4 || so[1] < 2 {
         return Err(DataError::Shape {
             path,
@@ -129,7 +133,7 @@ pub fn import_cfcql(file: &Path, opts: &CfcqlImport) -> Result<Dataset, DataErro
         });
     }
     let (e, l1, n, o) = (so[0], so[1], so[2], so[3]);
-    let (sa, avail) = read::<i32>(&f, &path, "avail_actions")?;
+    let (sa, avail) = read::<i32>(f, &path, "avail_actions")?;
     if sa.len() != 4 || sa[..3] != so[..3] {
         return Err(shape_err(
             &path,
@@ -139,7 +143,7 @@ pub fn import_cfcql(file: &Path, opts: &CfcqlImport) -> Result<Dataset, DataErro
         ));
     }
     let k = sa[3];
-    let (ss, state) = read::<f32>(&f, &path, "state")?;
+    let (ss, state) = read::<f32>(f, &path, "state")?;
     if ss.len() != 3 || ss[..2] != so[..2] {
         return Err(shape_err(
             &path,
@@ -149,7 +153,7 @@ pub fn import_cfcql(file: &Path, opts: &CfcqlImport) -> Result<Dataset, DataErro
         ));
     }
     let sd = ss[2];
-    let (sh, actions) = read::<i64>(&f, &path, "actions")?;
+    let (sh, actions) = read::<i64>(f, &path, "actions")?;
     if sh != [e, l1, n, 1] {
         return Err(shape_err(&path, "actions", &[e, l1, n, 1], &sh));
     }
@@ -159,40 +163,37 @@ pub fn import_cfcql(file: &Path, opts: &CfcqlImport) -> Result<Dataset, DataErro
         ("terminated", [e, l1, 1]),
         ("filled", [e, l1, 1]),
     ] {
-        let (sh, v) = read::<f64>(&f, &path, key)?;
+        let (sh, v) = read::<f64>(f, &path, key)?;
         if sh != want {
             return Err(shape_err(&path, key, &want, &sh));
         }
         steps.push(v);
     }
-    let (reward, terminated, filled) = (&steps[0], &steps[1], &steps[2]);
+    let filled = steps.pop().expect("three");
+    let terminated = steps.pop().expect("three");
+    let reward = steps.pop().expect("three");
+    Ok(H5Arrays {
+        dims: (e, l1, n, o, k, sd),
+        obs,
+        avail,
+        state,
+        actions,
+        reward,
+        terminated,
+        filled,
+    })
+}
+
+/// Step 2 of [`import_cfcql`]: the file's episodes as a dataset's rows
+/// (format version 2): transitions up to each episode's end, its last step
+/// a terminal, or a truncation at the limit or where the file's episode
+/// stops without one.
+fn episodes_of(h: &H5Arrays, path: &str) -> Result<Arrays, DataError> {
+    let path = path.to_string();
+    let (e, l1, n, o, k, sd) = h.dims;
     let limit = l1 - 1;
-    let (map_name, name_tier) = from_name(file);
-    let map = opts.map.clone().or(map_name).ok_or_else(|| {
-        DataError::Invalid(format!(
-            "{path}: the map is not in the file name (<map>_<quality>.h5); pass --map"
-        ))
-    })?;
-    let tier_s = opts.tier.clone().or(name_tier).ok_or_else(|| {
-        DataError::Invalid(format!(
-            "{path}: the tier is not in the file name (<map>_<quality>.h5); pass --tier"
-        ))
-    })?;
-    let tier = Tier::parse(&tier_s).map_err(|e| DataError::Invalid(format!("--tier: {e}")))?;
-    // Our map of that name, if its sizes are the file's.
-    let ours = macca_envs::smac::SmacMap::parse(&format!("smac:{}", map.trim_start_matches("smac:")))
-        .ok()
-        .map(|m| m.info());
-    if let Some(i) = &ours {
-        let got = (n, o, sd, k, limit);
-        let want = (i.n_agents, i.obs_size, i.state_size, i.n_actions, i.episode_limit);
-        if got != want {
-            return Err(DataError::Invalid(format!(
-                "{path}: map {}: the file's (agents, obs, state, actions, episode limit) {got:?} differ from macca's {want:?}",
-                i.id
-            )));
-        }
-    }
+    let (obs, avail, state, actions) = (&h.obs, &h.avail, &h.state, &h.actions);
+    let (reward, terminated, filled) = (&h.reward, &h.terminated, &h.filled);
     let mut a = Arrays {
         state: Some(Vec::new()),
         next_state: Some(Vec::new()),
@@ -241,6 +242,53 @@ pub fn import_cfcql(file: &Path, opts: &CfcqlImport) -> Result<Dataset, DataErro
         }
     }
     a.discrete = Some(d);
+    Ok(a)
+}
+
+pub fn import_cfcql(file: &Path, opts: &CfcqlImport) -> Result<Dataset, DataError> {
+    let path = file.display().to_string();
+    if !file.is_file() {
+        return Err(DataError::MissingFile {
+            path,
+            what: "expected a CFCQL/MACCA .h5 file".into(),
+        });
+    }
+    let f = hdf5::File::open(file).map_err(|e| {
+        DataError::Invalid(format!(
+            "{path}: not an HDF5 file, truncated or corrupt (expected a CFCQL/MACCA .h5 file): {}",
+            e.to_string().replace('\n', " ")
+        ))
+    })?;
+    let h = read_h5(&f, &path)?;
+    let (_, l1, n, o, k, sd) = h.dims;
+    let limit = l1 - 1;
+    let (map_name, name_tier) = from_name(file);
+    let map = opts.map.clone().or(map_name).ok_or_else(|| {
+        DataError::Invalid(format!(
+            "{path}: the map is not in the file name (<map>_<quality>.h5); pass --map"
+        ))
+    })?;
+    let tier_s = opts.tier.clone().or(name_tier).ok_or_else(|| {
+        DataError::Invalid(format!(
+            "{path}: the tier is not in the file name (<map>_<quality>.h5); pass --tier"
+        ))
+    })?;
+    let tier = Tier::parse(&tier_s).map_err(|e| DataError::Invalid(format!("--tier: {e}")))?;
+    // Our map of that name, if its sizes are the file's.
+    let ours = macca_envs::smac::SmacMap::parse(&format!("smac:{}", map.trim_start_matches("smac:")))
+        .ok()
+        .map(|m| m.info());
+    if let Some(i) = &ours {
+        let got = (n, o, sd, k, limit);
+        let want = (i.n_agents, i.obs_size, i.state_size, i.n_actions, i.episode_limit);
+        if got != want {
+            return Err(DataError::Invalid(format!(
+                "{path}: map {}: the file's (agents, obs, state, actions, episode limit) {got:?} differ from macca's {want:?}",
+                i.id
+            )));
+        }
+    }
+    let a = episodes_of(&h, &path)?;
     let obs_features = match &ours {
         Some(i) => i.obs_features.clone(),
         None => vec![(0..o).map(|j| format!("obs{j}")).collect(); n],
