@@ -16,7 +16,7 @@ use tch::{Device, Kind, Tensor};
 use crate::BehaviourError;
 
 /// The stream salt of the evaluation battles.
-pub const EVAL_SALT: u64 = 0xE7A1_0000;
+pub(crate) const EVAL_SALT: u64 = 0xE7A1_0000;
 
 /// The agent network's input size on a map: observation, last action, agent id.
 pub fn input_size(map: SmacMap) -> usize {
@@ -26,7 +26,7 @@ pub fn input_size(map: SmacMap) -> usize {
 
 /// Writes agent `i`'s input row: its observation `obs`, its last action one-hot
 /// (zeros at the first step) and its id one-hot.
-pub fn input_row(obs: &[f32], last: Option<u16>, i: usize, n_actions: usize, out: &mut [f32]) {
+pub(crate) fn input_row(obs: &[f32], last: Option<u16>, i: usize, n_actions: usize, out: &mut [f32]) {
     let o = obs.len();
     out[..o].copy_from_slice(obs);
     out[o..].iter_mut().for_each(|v| *v = 0.0);
@@ -38,12 +38,12 @@ pub fn input_row(obs: &[f32], last: Option<u16>, i: usize, n_actions: usize, out
 
 /// Masks unavailable actions of `q` `[..., A]` with −∞ (`avail` 0/1, the same
 /// shape): an arg-max, a max or a softmax over the result never picks one.
-pub fn masked(q: &Tensor, avail: &Tensor) -> Tensor {
+pub(crate) fn masked(q: &Tensor, avail: &Tensor) -> Tensor {
     q.masked_fill(&avail.eq(0), f64::NEG_INFINITY)
 }
 
 /// One action drawn uniformly among the available ones of `avail` (0/1 per action).
-pub fn uniform_available(avail: &[u8], rng: &mut Rng) -> usize {
+pub(crate) fn uniform_available(avail: &[u8], rng: &mut Rng) -> usize {
     let choices: Vec<usize> = (0..avail.len()).filter(|&k| avail[k] == 1).collect();
     choices[(rng.next_u64() % choices.len() as u64) as usize]
 }
@@ -58,7 +58,7 @@ pub struct QPolicy<'a> {
 }
 
 impl<'a> QPolicy<'a> {
-    pub fn new(agent: &'a RnnAgent, epsilon: f64) -> QPolicy<'a> {
+    pub(crate) fn new(agent: &'a RnnAgent, epsilon: f64) -> QPolicy<'a> {
         QPolicy {
             agent,
             epsilon,
@@ -128,7 +128,7 @@ pub struct Greedy {
 }
 
 impl Greedy {
-    pub fn of(eps: &[Episode]) -> Greedy {
+    pub(crate) fn of(eps: &[Episode]) -> Greedy {
         let e = eps.len().max(1) as f64;
         Greedy {
             episodes: eps.len(),
@@ -251,7 +251,13 @@ impl EpisodeBatch {
 /// (PyMARL's `build_td_lambda_targets`; terminals cut the bootstrap):
 ///   G_T = Q'(T) (0 after a terminal step),
 ///   G_t = λγ G_{t+1} + m_t (r_t + (1 − λ) γ (1 − d_t) Q'(t + 1)).
-pub fn td_lambda_targets(batch: &EpisodeBatch, target_tot: &[f32], b: usize, gamma: f64, lambda: f64) -> Vec<f32> {
+pub(crate) fn td_lambda_targets(
+    batch: &EpisodeBatch,
+    target_tot: &[f32],
+    b: usize,
+    gamma: f64,
+    lambda: f64,
+) -> Vec<f32> {
     let t = batch.t;
     let mut g = vec![0.0f64; b];
     for j in 0..b {
@@ -273,7 +279,7 @@ pub fn td_lambda_targets(batch: &EpisodeBatch, target_tot: &[f32], b: usize, gam
 
 /// `bsz` of the `len` episodes of a buffer, without replacement, from `rng`
 /// (the first `bsz` of a random permutation: a partial Fisher–Yates shuffle).
-pub fn sample_without_replacement(len: usize, bsz: usize, rng: &mut Rng) -> Vec<usize> {
+pub(crate) fn sample_without_replacement(len: usize, bsz: usize, rng: &mut Rng) -> Vec<usize> {
     let mut idx: Vec<usize> = (0..len).collect();
     for k in 0..bsz {
         let j = k + (rng.next_u64() % (len - k) as u64) as usize;

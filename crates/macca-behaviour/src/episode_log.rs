@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 use crate::{io_err, BehaviourError};
 
 /// The log's file in a run directory.
-pub const LOG_FILE: &str = "episodes.log";
+pub(crate) const LOG_FILE: &str = "episodes.log";
 
 /// How far a run's log went (checkpointed with the run).
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
@@ -35,13 +35,13 @@ pub struct LogState {
 
 impl LogState {
     /// Whether the log holds the run's episodes `from..to`.
-    pub fn holds(&self, from: usize, to: usize) -> bool {
+    pub(crate) fn holds(&self, from: usize, to: usize) -> bool {
         self.first_episode <= from && from <= to && to <= self.first_episode + self.episodes
     }
 }
 
 /// The log, open for appending.
-pub struct EpisodeLog {
+pub(crate) struct EpisodeLog {
     w: BufWriter<File>,
     path: PathBuf,
     pub state: LogState,
@@ -52,7 +52,7 @@ impl EpisodeLog {
     /// Opens `dir`'s log to continue where `state` (the checkpoint's) says it
     /// was, cutting off anything after that; starts a new log at the run's
     /// episode `at` where there is no state, or no file as long as it says.
-    pub fn open(dir: &Path, state: Option<&LogState>, at: usize) -> Result<EpisodeLog, BehaviourError> {
+    pub(crate) fn open(dir: &Path, state: Option<&LogState>, at: usize) -> Result<EpisodeLog, BehaviourError> {
         let path = dir.join(LOG_FILE);
         std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
         let have = std::fs::metadata(&path).map(|m| m.len()).ok();
@@ -82,7 +82,7 @@ impl EpisodeLog {
     }
 
     /// Appends the run's next episode.
-    pub fn append(&mut self, e: &Episode) -> Result<(), BehaviourError> {
+    pub(crate) fn append(&mut self, e: &Episode) -> Result<(), BehaviourError> {
         self.record.clear();
         e.write_to(&mut self.record).map_err(|e| io_err(&self.path, e))?;
         self.w.write_all(&self.record).map_err(|e| io_err(&self.path, e))?;
@@ -92,7 +92,7 @@ impl EpisodeLog {
     }
 
     /// Writes what is buffered through to the file (before a checkpoint records the state).
-    pub fn flush(&mut self) -> Result<LogState, BehaviourError> {
+    pub(crate) fn flush(&mut self) -> Result<LogState, BehaviourError> {
         self.w.flush().map_err(|e| io_err(&self.path, e))?;
         Ok(self.state.clone())
     }
@@ -100,7 +100,7 @@ impl EpisodeLog {
 
 /// Hands the run's episodes `from..to` from the log in `dir` that `state`
 /// describes to `each`, one at a time, in order (memory: one episode).
-pub fn for_each_in_range(
+pub(crate) fn for_each_in_range(
     dir: &Path,
     state: &LogState,
     from: usize,

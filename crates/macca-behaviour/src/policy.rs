@@ -17,7 +17,7 @@ pub struct ActorPolicy {
 }
 
 impl ActorPolicy {
-    pub fn new(actors: Actors, noise_std: f32, seed: u64, label: impl Into<String>) -> Self {
+    pub(crate) fn new(actors: Actors, noise_std: f32, seed: u64, label: impl Into<String>) -> Self {
         ActorPolicy {
             actors,
             noise_std,

@@ -148,7 +148,7 @@ impl QmixConfig {
     }
 
     /// Every field that must be positive is.
-    pub fn check(&self) -> Result<(), BehaviourError> {
+    pub(crate) fn check(&self) -> Result<(), BehaviourError> {
         let positive = [
             ("hidden", self.hidden),
             ("mixer_embed", self.mixer_embed),
@@ -192,7 +192,7 @@ impl QmixConfig {
     }
 
     /// ε after `t_env` steps.
-    pub fn epsilon(&self, t_env: usize) -> f64 {
+    pub(crate) fn epsilon(&self, t_env: usize) -> f64 {
         let frac = (t_env as f64 / self.eps_anneal.max(1) as f64).min(1.0);
         self.eps_start + (self.eps_end - self.eps_start) * frac
     }
@@ -591,7 +591,7 @@ impl Qmix {
     }
 
     /// Writes the resumable state as `dir/checkpoint` (whole, or not at all).
-    pub fn checkpoint(&self, dir: &Path, threads: usize) -> Result<(), BehaviourError> {
+    pub(crate) fn checkpoint(&self, dir: &Path, threads: usize) -> Result<(), BehaviourError> {
         std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
         macca_data::write_dir_atomically(&dir.join(CHECKPOINT), true, |d| -> Result<(), BehaviourError> {
             let named = self.state_tensors();
@@ -622,7 +622,7 @@ impl Qmix {
 
     /// Resumes the run checkpointed in `dir`, which must have been started with
     /// `cfg` on `map` (a different configuration is an error naming the field).
-    pub fn resume(dir: &Path, map: SmacMap, cfg: &QmixConfig) -> Result<Qmix, BehaviourError> {
+    pub(crate) fn resume(dir: &Path, map: SmacMap, cfg: &QmixConfig) -> Result<Qmix, BehaviourError> {
         cfg.check()?;
         let ck = dir.join(CHECKPOINT);
         let (rec, p) = read_record(dir, map)?;
@@ -695,11 +695,11 @@ impl Qmix {
 }
 
 /// A run directory's resumable state.
-pub const CHECKPOINT: &str = "checkpoint";
+pub(crate) const CHECKPOINT: &str = "checkpoint";
 /// A run directory's agent snapshots, one per evaluation point.
-pub const SNAPSHOTS: &str = "snapshots";
+pub(crate) const SNAPSHOTS: &str = "snapshots";
 
 /// The agent snapshot after `steps` steps.
-pub fn snapshot_path(dir: &Path, steps: usize) -> PathBuf {
+pub(crate) fn snapshot_path(dir: &Path, steps: usize) -> PathBuf {
     dir.join(SNAPSHOTS).join(format!("agent-{steps:09}.safetensors"))
 }

@@ -82,7 +82,7 @@ pub struct SmacBehaviour {
 }
 
 /// The training buffer at Medium, where the run's episode log held it.
-pub const MEDIUM_REPLAY_FILE: &str = "medium-replay.episodes";
+pub(crate) const MEDIUM_REPLAY_FILE: &str = "medium-replay.episodes";
 const MEDIUM_REPLAY_MAGIC: &[u8; 8] = b"MACCAMR1";
 
 /// The greedy battles that measure snapshots for the tiers (their own streams).
@@ -260,7 +260,7 @@ fn load_agent(map: SmacMap, cfg: &QmixConfig, path: &Path) -> Result<RnnAgent, B
 
 /// Where the tiers fall among a run's snapshots.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Picked {
+pub(crate) struct Picked {
     /// Every snapshot's measurement: `tier_episodes` battles for the
     /// finalists (all of them without a first pass), `tier_screen` for the rest.
     pub snapshots: Vec<Greedy>,
@@ -274,7 +274,7 @@ pub struct Picked {
 }
 
 /// Below this Expert win rate, Medium is chosen by mean return.
-pub const BY_RETURN_BELOW: f64 = 0.1;
+pub(crate) const BY_RETURN_BELOW: f64 = 0.1;
 
 /// Chooses Expert and Medium among `n` snapshots (in training order), where
 /// `measure(k, e)` plays `e` greedy battles of snapshot `k`.
@@ -288,7 +288,7 @@ pub const BY_RETURN_BELOW: f64 = 0.1;
 ///   plays `tier_screen` battles; the `tier_finalists` best for Expert by that
 ///   measure play `tier_episodes` and Expert is the best of them; then so do
 ///   the `tier_finalists` nearest Medium's target, and Medium is the nearest of them.
-pub fn pick_tiers(
+pub(crate) fn pick_tiers(
     n: usize,
     cfg: &QmixConfig,
     mut measure: impl FnMut(usize, usize) -> Result<Greedy, BehaviourError>,
@@ -398,7 +398,7 @@ fn choose_tiers(
 impl SmacBehaviour {
     /// Writes `behaviour.json`, `expert.safetensors` and `medium.safetensors`
     /// into `dir` (each atomically; the record last).
-    pub fn write(&self, dir: &Path) -> Result<(), BehaviourError> {
+    pub(crate) fn write(&self, dir: &Path) -> Result<(), BehaviourError> {
         std::fs::create_dir_all(dir).map_err(|e| BehaviourError::BadInput(format!("{}: {e}", dir.display())))?;
         for (name, a) in [
             ("medium.safetensors", &self.medium),

@@ -30,7 +30,7 @@ impl Graph {
     }
 
     /// Whether the masks are learned (and the sparsity term applies).
-    pub fn learned(self) -> bool {
+    pub(crate) fn learned(self) -> bool {
         matches!(self, Graph::Dynamic | Graph::Fixed)
     }
 }
@@ -220,7 +220,7 @@ impl CausalConfig {
     }
 
     /// The defaults of `preset` for `tier`.
-    pub fn preset_for(preset: Preset, tier: Tier) -> Self {
+    pub(crate) fn preset_for(preset: Preset, tier: Tier) -> Self {
         match preset {
             Preset::Robust => CausalConfig::paper(tier).robust(),
             Preset::Paper => CausalConfig::paper(tier),
@@ -353,7 +353,7 @@ impl CausalConfig {
     /// `sqrt(50,000 / T)` on a dataset of `T`; 1,000 warm-up steps with open
     /// masks, then the L1 term ramped in over 2,000 steps; 8,000 steps of 512
     /// with psi_r and psi_g 128 wide.
-    pub fn robust(self) -> Self {
+    pub(crate) fn robust(self) -> Self {
         CausalConfig {
             reward_loss: RewardLoss::Log,
             lambda1: 0.01,
@@ -385,7 +385,7 @@ impl CausalConfig {
 
     /// The factor on `lambda1` and `lambda2` for a dataset of `rows`
     /// transitions: `sqrt(lambda_rows / rows)`, or 1 when `lambda_rows` is 0.
-    pub fn lambda_factor(&self, rows: usize) -> f64 {
+    pub(crate) fn lambda_factor(&self, rows: usize) -> f64 {
         if self.lambda_rows == 0 || rows == 0 {
             1.0
         } else {
@@ -395,7 +395,7 @@ impl CausalConfig {
 
     /// The weight of the sparsity term at training step `step` (1-based): 0 in
     /// the warm-up, then a linear ramp to 1.
-    pub fn l1_weight_at(&self, step: usize) -> f64 {
+    pub(crate) fn l1_weight_at(&self, step: usize) -> f64 {
         if step <= self.l1_warmup {
             0.0
         } else if self.l1_ramp == 0 {

@@ -26,7 +26,7 @@ pub struct ModelDims {
 
 impl ModelDims {
     /// The dimensions of a dataset with this card.
-    pub fn of(card: &Card) -> ModelDims {
+    pub(crate) fn of(card: &Card) -> ModelDims {
         ModelDims {
             n_agents: card.n_agents,
             state_dim: card.joint_state_dim(),
@@ -36,7 +36,7 @@ impl ModelDims {
     }
 
     /// `D_s + D_a`, the width of one agent's masks.
-    pub fn mask_dim(&self) -> usize {
+    pub(crate) fn mask_dim(&self) -> usize {
         self.state_dim + self.action_dim
     }
 
@@ -126,7 +126,7 @@ impl Prepared {
     }
 
     /// The target of `supervision`: `[T]` team rewards or `[T, N]` individual ones.
-    pub fn target(&self, supervision: Supervision) -> Result<&Tensor, CausalError> {
+    pub(crate) fn target(&self, supervision: Supervision) -> Result<&Tensor, CausalError> {
         match supervision {
             Supervision::Team => Ok(&self.team),
             Supervision::Individual => self.individual.as_ref().ok_or_else(|| {
@@ -140,7 +140,7 @@ impl Prepared {
     }
 
     /// Evenly spaced rows (at most `n`), as an index tensor.
-    pub fn spaced_rows(&self, n: usize) -> Tensor {
+    pub(crate) fn spaced_rows(&self, n: usize) -> Tensor {
         let t = self.len();
         let n = n.min(t).max(1);
         let idx: Vec<i64> = (0..n).map(|k| (k * t / n) as i64).collect();

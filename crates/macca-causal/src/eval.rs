@@ -53,7 +53,7 @@ pub struct Prf {
 impl Prf {
     /// Scores `pred` against `truth` (same length). An empty prediction of an
     /// empty truth is perfect.
-    pub fn of(pred: &[bool], truth: &[bool]) -> Prf {
+    pub(crate) fn of(pred: &[bool], truth: &[bool]) -> Prf {
         let hits = pred.iter().zip(truth).filter(|(p, t)| **p && **t).count();
         let predicted = pred.iter().filter(|p| **p).count();
         let actual = truth.iter().filter(|t| **t).count();
@@ -178,7 +178,7 @@ fn binary_flags(rows: &[Vec<u8>], dim: usize) -> Vec<bool> {
 }
 
 /// Union-over-agents scores of `masks` against `tp`: (all, state, action).
-pub fn union_scores(masks: &MaskReport, tp: &TrueParents) -> (Prf, Prf, Prf) {
+pub(crate) fn union_scores(masks: &MaskReport, tp: &TrueParents) -> (Prf, Prf, Prf) {
     let ds = masks.state_features.len();
     let da = masks.action_features.len();
     let ps = binary_flags(&masks.state_to_reward.binary, ds);
@@ -214,7 +214,7 @@ fn permutations(n: usize) -> Vec<Vec<usize>> {
 
 /// Best-permutation per-agent MSE of predictions `pred` against `truth` (both
 /// `[T, N]` row-major): `(centred mean, raw mean, per-agent centred, permutation)`.
-pub fn matched_mse(pred: &[f64], truth: &[f64], n: usize) -> (f64, f64, Vec<f64>, Vec<usize>) {
+pub(crate) fn matched_mse(pred: &[f64], truth: &[f64], n: usize) -> (f64, f64, Vec<f64>, Vec<usize>) {
     let t = truth.len() / n.max(1);
     // Centred and raw squared error of predicted agent p against true agent i.
     let mut cen = vec![0f64; n * n];
@@ -256,7 +256,7 @@ fn to_f64(t: &tch::Tensor) -> Vec<f64> {
 
 /// Centred mean absolute error of predicted agent `perm[i]` against true agent
 /// `i` (both `[T, N]`), averaged over agents.
-pub fn matched_mae(pred: &[f64], truth: &[f64], n: usize, perm: &[usize]) -> f64 {
+pub(crate) fn matched_mae(pred: &[f64], truth: &[f64], n: usize, perm: &[usize]) -> f64 {
     let t = truth.len() / n.max(1);
     let mut total = 0.0;
     for i in 0..n {
@@ -269,7 +269,7 @@ pub fn matched_mae(pred: &[f64], truth: &[f64], n: usize, perm: &[usize]) -> f64
 
 /// Per-agent MSE of predicted agent `i` against true agent `i` (both `[T, N]`):
 /// `(centred mean, raw mean, per-agent centred)`.
-pub fn own_order_mse(pred: &[f64], truth: &[f64], n: usize) -> (f64, f64, Vec<f64>) {
+pub(crate) fn own_order_mse(pred: &[f64], truth: &[f64], n: usize) -> (f64, f64, Vec<f64>) {
     let t = (truth.len() / n.max(1)).max(1) as f64;
     let (mut per, mut raw) = (vec![0f64; n], 0f64);
     for (i, c) in per.iter_mut().enumerate() {
@@ -287,7 +287,7 @@ pub fn own_order_mse(pred: &[f64], truth: &[f64], n: usize) -> (f64, f64, Vec<f6
 
 /// The equal split's errors: every agent of `team` (`[T]`) given `R / n`,
 /// against `truth` (`[T, N]`), as [`own_order_mse`]: `(centred mean, per agent)`.
-pub fn equal_split_mse(team: &[f64], truth: &[f64], n: usize) -> (f64, Vec<f64>) {
+pub(crate) fn equal_split_mse(team: &[f64], truth: &[f64], n: usize) -> (f64, Vec<f64>) {
     let share = 1.0 / n.max(1) as f64;
     let pred: Vec<f64> = team.iter().flat_map(|r| std::iter::repeat_n(r * share, n)).collect();
     let (mse, _, per) = own_order_mse(&pred, truth, n);

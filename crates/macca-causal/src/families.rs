@@ -169,7 +169,7 @@ impl Family {
     }
 
     /// The formula, in words (recorded in the card's `extra`).
-    pub fn formula(self, noise: f64) -> String {
+    pub(crate) fn formula(self, noise: f64) -> String {
         let base = "b_i = (p_i - 0.8 q_i + 1) u_i with p_i = x[2i mod O], q_i = x[2i+1 mod O], w_i = x[2i+2 mod O] \
                     of agent i's own observation and u_i = act.x, v_i = act.y its own action";
         match self {
@@ -188,7 +188,7 @@ impl Family {
     }
 
     /// The parents of each agent's reward (joint-state and joint-action indices).
-    pub fn true_parents(self) -> TrueParents {
+    pub(crate) fn true_parents(self) -> TrueParents {
         if let Family::Task(t) = self {
             return t.true_parents();
         }

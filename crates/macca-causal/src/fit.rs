@@ -130,7 +130,10 @@ fn snapshot(model: &CausalModel, s: &Tensor, a: &Tensor) -> Result<Snapshot, Cau
 
 /// Reward errors of `model` on `data`: team MSE, and per-agent MSE and MAE
 /// against the true individual rewards when present.
-pub fn reward_errors(model: &CausalModel, data: &Prepared) -> Result<(f64, Option<(Vec<f64>, Vec<f64>)>), CausalError> {
+pub(crate) fn reward_errors(
+    model: &CausalModel,
+    data: &Prepared,
+) -> Result<(f64, Option<(Vec<f64>, Vec<f64>)>), CausalError> {
     let r = model.assign_all(&data.state, &data.action)?.to_kind(Kind::Double);
     let team = data.team.to_kind(Kind::Double);
     let team_mse = f64::try_from(
@@ -183,7 +186,7 @@ pub const REPORT_ROWS: usize = 100_000;
 
 /// Where a fit stands: what a checkpoint records beside the model.
 #[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct FitState {
+pub(crate) struct FitState {
     pub step: usize,
     pub seconds: f64,
     pub snapshots: Vec<Snapshot>,
@@ -191,7 +194,7 @@ pub struct FitState {
 }
 
 /// Where a fit's metrics and checkpoints go.
-pub trait FitSink {
+pub(crate) trait FitSink {
     /// The figures of a logged step (every `log_every` steps and the last).
     fn log(&mut self, _m: &StepMetrics, _seconds: f64) -> Result<(), CausalError> {
         Ok(())
@@ -215,7 +218,7 @@ pub trait FitSink {
 }
 
 /// A fit that keeps nothing.
-pub struct NoSink;
+pub(crate) struct NoSink;
 impl FitSink for NoSink {}
 
 /// What step `k` of a fit with seed `seed` draws from: its own stream, apart from
@@ -228,7 +231,7 @@ fn seed_fit_step(seed: u64, k: usize) {
 /// checkpoints (every `checkpoint_every` steps and the last, when `sink` keeps
 /// them), and the final report. A non-finite loss stops training with
 /// [`CausalError::Diverged`]; the last good checkpoint stays where `sink` keeps it.
-pub fn run_steps(
+pub(crate) fn run_steps(
     data: &Prepared,
     cfg: &CausalConfig,
     mut model: CausalModel,

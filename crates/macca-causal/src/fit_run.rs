@@ -47,7 +47,7 @@ pub const RUN_FILES: [&str; 8] = [
 ];
 /// A fit's run directory, for the run-directory rule ([`macca_data::RunLayout`]):
 /// finished once `masks.json` is written, resumable while its checkpoint is there.
-pub const FIT_LAYOUT: RunLayout<'static> = RunLayout {
+pub(crate) const FIT_LAYOUT: RunLayout<'static> = RunLayout {
     finished: MASKS_FILE,
     checkpoints: &[FIT_CHECKPOINT_FILE],
     files: &RUN_FILES,
@@ -280,7 +280,7 @@ pub fn fit_on(
 /// `checkpoint_every` steps and at the end, `metrics.jsonl`, `config.toml` and
 /// `masks.json`. A non-finite loss stops training with [`CausalError::Diverged`];
 /// the last good checkpoint stays in `dir`.
-pub fn fit_in(
+pub(crate) fn fit_in(
     data: &DatasetTensors,
     cfg: &CausalConfig,
     dir: &Path,

@@ -138,7 +138,7 @@ fn scalar(t: &Tensor) -> f64 {
 impl CausalModel {
     /// A fresh model (identity input standardisation, output affine `0 + 1 * net`).
     /// Seeds libtorch's generator with `cfg.seed`.
-    pub fn new(
+    pub(crate) fn new(
         dims: ModelDims,
         cfg: &CausalConfig,
         state_features: Vec<String>,

@@ -18,7 +18,7 @@ use crate::CausalError;
 /// The weights file of a run.
 pub const WEIGHTS_FILE: &str = "model.safetensors";
 /// The optimiser's state (Adam moments and step count), beside the weights.
-pub const OPTIM_FILE: &str = "optim.safetensors";
+pub(crate) const OPTIM_FILE: &str = "optim.safetensors";
 /// The JSON sidecar of the weights (dimensions, configuration, names).
 pub const SIDECAR_FILE: &str = "model.json";
 const SIDECAR_FORMAT: &str = "macca-causal-model";

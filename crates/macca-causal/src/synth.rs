@@ -45,13 +45,13 @@ use serde_json::{json, Map, Value};
 use crate::CausalError;
 
 /// Agents of every synthetic task.
-pub const SYNTH_AGENTS: usize = 3;
+pub(crate) const SYNTH_AGENTS: usize = 3;
 /// Observation dimensions per agent.
-pub const SYNTH_OBS: usize = 6;
+pub(crate) const SYNTH_OBS: usize = 6;
 /// Action dimensions per agent.
-pub const SYNTH_ACT: usize = 2;
+pub(crate) const SYNTH_ACT: usize = 2;
 /// Steps per episode.
-pub const SYNTH_EPISODE: usize = 25;
+pub(crate) const SYNTH_EPISODE: usize = 25;
 /// Default standard deviation of each individual reward's noise (of the team
 /// reward's noise for `nonadditive`).
 pub const SYNTH_NOISE: f64 = 0.1;
@@ -119,12 +119,12 @@ impl SynthTask {
     }
 
     /// Whether the team reward is the sum of written individual rewards.
-    pub fn additive(self) -> bool {
+    pub(crate) fn additive(self) -> bool {
         self != SynthTask::Nonadditive
     }
 
     /// The reward formulas, in words (recorded in the card's `extra`).
-    pub fn formula(self) -> String {
+    pub(crate) fn formula(self) -> String {
         const PARENTS: &str =
             "(x_p, x_q, u) = agent0 (x0, x1, act.x), agent1 (x2, x3, act.y), agent2 (x4, x0, act.x) of the agent's own \
              observation and action";
@@ -149,7 +149,7 @@ impl SynthTask {
     }
 
     /// The parents of each agent's reward (of `f_i` for `nonadditive`).
-    pub fn true_parents(self) -> TrueParents {
+    pub(crate) fn true_parents(self) -> TrueParents {
         match self {
             SynthTask::Linear | SynthTask::Nonlinear | SynthTask::Nonadditive => TrueParents {
                 state: OWN.iter().map(|&(p, q, _)| vec![p, q]).collect(),
@@ -285,7 +285,7 @@ pub fn synth(task: SynthTask, transitions: usize, seed: u64, noise: f64) -> Resu
 /// individual rewards, which the dataset then holds) and whose rewards depend
 /// on `true_parents`.
 #[allow(clippy::too_many_arguments)]
-pub fn synthetic_card(
+pub(crate) fn synthetic_card(
     env: &str,
     seed: u64,
     (n, o, d): (usize, usize, usize),

@@ -96,11 +96,11 @@ impl DatasetTensors {
     }
 
     /// `T`.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.len as usize
     }
 
-    pub fn is_empty(&self) -> bool {
+    pub(crate) fn is_empty(&self) -> bool {
         self.len == 0
     }
 
@@ -110,7 +110,8 @@ impl DatasetTensors {
     }
 
     /// Bytes the tensors hold (a view counts once).
-    pub fn bytes(&self) -> usize {
+    #[cfg(test)]
+    pub(crate) fn bytes(&self) -> usize {
         let mut v = vec![
             &self.obs,
             &self.next_obs,
@@ -140,7 +141,7 @@ impl DatasetTensors {
     }
 
     /// Whether the team reward is the same in every transition.
-    pub fn team_is_constant(&self) -> bool {
+    pub(crate) fn team_is_constant(&self) -> bool {
         self.len > 0 && self.team.max().double_value(&[]) == self.team.min().double_value(&[])
     }
 

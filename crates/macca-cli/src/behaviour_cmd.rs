@@ -14,7 +14,7 @@ use crate::config;
 use crate::progress::{bar, TrainBar};
 
 #[derive(Subcommand)]
-pub enum BehaviourCommand {
+pub(crate) enum BehaviourCommand {
     /// Draws a SMAC policy directory's learning curve (greedy win rate and mean team return
     /// against steps) as a PNG.
     Plot {
@@ -43,7 +43,7 @@ pub enum BehaviourCommand {
     },
 }
 
-pub fn run(cmd: BehaviourCommand) -> Result<ExitCode> {
+pub(crate) fn run(cmd: BehaviourCommand) -> Result<ExitCode> {
     match cmd {
         BehaviourCommand::Plot { policies, env, out } => {
             let map = macca_envs::smac::SmacMap::parse(&env)?;
@@ -167,7 +167,7 @@ fn plot_smac(
 }
 
 #[derive(Args)]
-pub struct CollectArgs {
+pub(crate) struct CollectArgs {
     #[arg(long)]
     env: String,
     /// random, medium-replay, medium or expert.
@@ -208,7 +208,7 @@ pub struct CollectArgs {
 }
 
 /// Collects `transitions` of `tier` with the shipped policies into `out` (replacing it).
-pub fn collect_into(env: EnvId, tier: Tier, transitions: usize, seed: u64, out: &Path) -> Result<()> {
+pub(crate) fn collect_into(env: EnvId, tier: Tier, transitions: usize, seed: u64, out: &Path) -> Result<()> {
     collect(CollectArgs {
         env: env.to_string(),
         tier: tier.to_string(),
@@ -225,7 +225,7 @@ pub fn collect_into(env: EnvId, tier: Tier, transitions: usize, seed: u64, out: 
     .map(|_| ())
 }
 
-pub fn collect(a: CollectArgs) -> Result<ExitCode> {
+pub(crate) fn collect(a: CollectArgs) -> Result<ExitCode> {
     let given = macca_behaviour::tiers::CollectGiven {
         transitions: a.transitions.is_some(),
         noise: a.noise.is_some(),

@@ -12,7 +12,7 @@ use macca_envs::{AgentPolicy, BatchEnv, RandomPolicy, Scenario};
 use crate::bad_input;
 
 #[derive(Subcommand)]
-pub enum BenchCommand {
+pub(crate) enum BenchCommand {
     /// Transitions per second collecting the Expert tier with the shipped
     /// policies (`--env smac:MAP`: 5,000 greedy episodes; --transitions does not apply).
     Collect {
@@ -135,7 +135,7 @@ fn bench_collect_smac(env: &str, threads: usize) -> Result<f64> {
     Ok(rate)
 }
 
-pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
+pub(crate) fn run(cmd: BenchCommand) -> Result<ExitCode> {
     match cmd {
         BenchCommand::Collect {
             env,
@@ -232,7 +232,7 @@ pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
 
 /// Steps `envs` environments with pre-drawn random actions (the prey, where
 /// there is one, runs its random policy inside the timing) and prints the rate.
-pub fn bench_env(scenario: &str, envs: usize, threads: usize, seconds: f64) -> Result<f64> {
+pub(crate) fn bench_env(scenario: &str, envs: usize, threads: usize, seconds: f64) -> Result<f64> {
     if envs == 0 || threads == 0 {
         return Err(bad_input("--envs and --threads must be at least 1"));
     }

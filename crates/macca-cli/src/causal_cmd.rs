@@ -15,7 +15,7 @@ use crate::progress::bar;
 use crate::{bad_input, config};
 
 #[derive(Subcommand)]
-pub enum CausalCommand {
+pub(crate) enum CausalCommand {
     /// Trains the causal model (psi_g masks, psi_r individual rewards) on a dataset.
     Fit {
         /// Dataset directory (card.json and data.npz).
@@ -132,7 +132,7 @@ impl FitProgress for FitBar {
     }
 }
 
-pub fn check_threads(threads: usize) -> Result<()> {
+pub(crate) fn check_threads(threads: usize) -> Result<()> {
     if threads == 0 {
         return Err(bad_input("--threads: expected at least 1"));
     }
@@ -140,7 +140,7 @@ pub fn check_threads(threads: usize) -> Result<()> {
     Ok(())
 }
 
-pub fn refuse_existing(out: &Path, overwrite: bool) -> Result<()> {
+pub(crate) fn refuse_existing(out: &Path, overwrite: bool) -> Result<()> {
     if !overwrite && macca_data::store::holds_something(out) {
         return Err(bad_input(format!(
             "{}: exists (pass --overwrite to replace it)",
@@ -155,7 +155,7 @@ fn fmt_list(v: &[f64]) -> String {
     format!("[{}]", parts.join(", "))
 }
 
-pub fn run(cmd: CausalCommand) -> Result<ExitCode> {
+pub(crate) fn run(cmd: CausalCommand) -> Result<ExitCode> {
     match cmd {
         CausalCommand::Fit {
             dataset,
@@ -504,7 +504,7 @@ fn eval(run: PathBuf, dataset: PathBuf, out: Option<PathBuf>, threads: usize) ->
 
 /// `macca bench causal`: milliseconds per training step and per `assign` call
 /// on CN-shaped batches of 1024 (3 agents, D_s 54, D_a 6), default options.
-pub fn bench(threads: usize, iterations: usize, sets: &[String]) -> Result<()> {
+pub(crate) fn bench(threads: usize, iterations: usize, sets: &[String]) -> Result<()> {
     if threads == 0 || iterations == 0 {
         return Err(bad_input("--threads and --iterations must be at least 1"));
     }

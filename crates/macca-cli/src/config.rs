@@ -7,7 +7,7 @@ use serde::{de::DeserializeOwned, Serialize};
 
 /// `--config`, `--set`, `--threads`.
 #[derive(clap::Args, Clone, Debug)]
-pub struct Options {
+pub(crate) struct Options {
     /// TOML file of options (defaults: the command's own; every run saves the resolved configuration).
     #[arg(long)]
     pub config: Option<std::path::PathBuf>,
@@ -23,7 +23,7 @@ pub struct Options {
 
 impl Options {
     /// `defaults`, then `--config`, then each `--set`.
-    pub fn resolve<T: Serialize + DeserializeOwned>(&self, defaults: T) -> Result<T> {
+    pub(crate) fn resolve<T: Serialize + DeserializeOwned>(&self, defaults: T) -> Result<T> {
         Ok(macca_data::settings::resolve(
             defaults,
             self.config.as_deref(),
@@ -33,7 +33,7 @@ impl Options {
 
     /// Sets libtorch's thread count to `--threads`, refusing 0 and more than
     /// the machine can run.
-    pub fn set_threads(&self) -> Result<()> {
+    pub(crate) fn set_threads(&self) -> Result<()> {
         macca_envs::limits::check_threads("--threads", self.threads).map_err(crate::bad_input)?;
         macca_nn::set_threads(self.threads);
         Ok(())
@@ -42,7 +42,7 @@ impl Options {
 
 /// clap's parser of a count that must be at least 1 (`--stop-after`: 0 would
 /// stop before the first step).
-pub fn at_least_one(s: &str) -> std::result::Result<usize, String> {
+pub(crate) fn at_least_one(s: &str) -> std::result::Result<usize, String> {
     match s.parse::<usize>() {
         Ok(0) => Err("expected at least 1 (0 would stop before the first step)".into()),
         Ok(n) => Ok(n),
@@ -52,7 +52,7 @@ pub fn at_least_one(s: &str) -> std::result::Result<usize, String> {
 
 /// clap's parser of every `--threads`: a count from 1 to what the machine can
 /// run ([`macca_envs::limits::max_threads`]).
-pub fn threads_arg(s: &str) -> std::result::Result<usize, String> {
+pub(crate) fn threads_arg(s: &str) -> std::result::Result<usize, String> {
     let n: usize = s
         .parse()
         .map_err(|_| format!("expected a whole number of threads, got '{s}'"))?;

@@ -10,7 +10,7 @@ use macca_data::{export_omar, import_omar, Dataset, ImportOptions, ReturnStats};
 use crate::bad_input;
 
 #[derive(Subcommand)]
-pub enum DatasetCommand {
+pub(crate) enum DatasetCommand {
     /// Validates a dataset and prints its card with statistics computed from the arrays.
     Info {
         /// Dataset directory (card.json and data.npz).
@@ -60,7 +60,7 @@ pub enum DatasetCommand {
     },
 }
 
-pub fn run(cmd: DatasetCommand) -> Result<ExitCode> {
+pub(crate) fn run(cmd: DatasetCommand) -> Result<ExitCode> {
     match cmd {
         DatasetCommand::Info { dir } => info(&dir),
         DatasetCommand::Export {

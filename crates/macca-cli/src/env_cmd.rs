@@ -16,7 +16,7 @@ use crate::bad_input;
 
 /// The reference trajectories committed in the repository: under the working
 /// directory when it is a checkout, else in the checkout this binary was built from.
-pub fn default_reference() -> PathBuf {
+pub(crate) fn default_reference() -> PathBuf {
     let rel = Path::new("assets/reference/mpe/omar_fork_trajectories.json");
     if rel.exists() {
         return rel.to_path_buf();
@@ -25,7 +25,7 @@ pub fn default_reference() -> PathBuf {
 }
 
 #[derive(Subcommand)]
-pub enum EnvCommand {
+pub(crate) enum EnvCommand {
     /// Replays a reference file's episodes and compares every number.
     Check {
         /// Trajectories recorded from the Python fork (JSON).
@@ -108,7 +108,7 @@ fn smac_policy(p: &str) -> Result<SmacPolicy> {
     SmacPolicy::parse(p).ok_or_else(|| bad_input(format!("--policy: expected random, scripted or spread, got '{p}'")))
 }
 
-pub fn run(cmd: EnvCommand) -> Result<ExitCode> {
+pub(crate) fn run(cmd: EnvCommand) -> Result<ExitCode> {
     match cmd {
         EnvCommand::Check {
             reference,
@@ -226,7 +226,7 @@ pub fn run(cmd: EnvCommand) -> Result<ExitCode> {
 }
 
 /// Prints one line per scenario and the conformance line; true if all passed.
-pub fn check_report(reference: &Path, tolerance: f64, json: Option<&Path>) -> Result<bool> {
+pub(crate) fn check_report(reference: &Path, tolerance: f64, json: Option<&Path>) -> Result<bool> {
     if !(tolerance.is_finite() && tolerance >= 0.0) {
         return Err(bad_input(format!(
             "--tolerance: expected a non-negative number, got {tolerance}"
@@ -287,7 +287,7 @@ fn check(reference: &Path, tolerance: f64, json: Option<&Path>) -> Result<ExitCo
 }
 
 /// Mean and std of the evaluation-metric return of uniform random actions.
-pub fn random_returns(scn: Scenario, episodes: usize, seed: u64) -> Result<(f64, f64)> {
+pub(crate) fn random_returns(scn: Scenario, episodes: usize, seed: u64) -> Result<(f64, f64)> {
     let mut env = BatchEnv::new(scn.clone(), episodes, seed)?.with_policy(Box::new(RandomPolicy::new(seed ^ 1)));
     let mut actor = RandomPolicy::new(seed ^ 2);
     let n = env.n_controlled();

@@ -71,7 +71,7 @@ enum Command {
 
 /// An error caused by the user's input (exit code 2) that no library raised.
 #[derive(Debug)]
-pub struct BadInput(pub String);
+pub(crate) struct BadInput(pub String);
 
 impl std::fmt::Display for BadInput {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -81,13 +81,13 @@ impl std::fmt::Display for BadInput {
 impl std::error::Error for BadInput {}
 
 /// Marks an error as bad input.
-pub fn bad_input(e: impl std::fmt::Display) -> anyhow::Error {
+pub(crate) fn bad_input(e: impl std::fmt::Display) -> anyhow::Error {
     anyhow::Error::new(BadInput(e.to_string()))
 }
 
 /// A message of the given kind (a library error reworded for the command).
 #[derive(Debug)]
-pub struct Kinded(ErrorKind, String);
+pub(crate) struct Kinded(ErrorKind, String);
 impl std::fmt::Display for Kinded {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(&self.1)
@@ -96,7 +96,7 @@ impl std::fmt::Display for Kinded {
 impl std::error::Error for Kinded {}
 
 /// `msg` as an error of `kind`.
-pub fn kinded(kind: ErrorKind, msg: impl std::fmt::Display) -> anyhow::Error {
+pub(crate) fn kinded(kind: ErrorKind, msg: impl std::fmt::Display) -> anyhow::Error {
     anyhow::Error::new(Kinded(kind, msg.to_string()))
 }
 

@@ -4,7 +4,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use macca_behaviour::matd3::{EvalPoint, Progress};
 
 /// A bar counting items, hidden when stderr is not a terminal.
-pub fn bar(total: u64, what: &str) -> ProgressBar {
+pub(crate) fn bar(total: u64, what: &str) -> ProgressBar {
     let pb = ProgressBar::new(total);
     pb.set_style(
         ProgressStyle::with_template(&format!(
@@ -17,7 +17,7 @@ pub fn bar(total: u64, what: &str) -> ProgressBar {
 }
 
 /// Behaviour-training progress: a bar over transitions, a line per evaluation.
-pub struct TrainBar {
+pub(crate) struct TrainBar {
     pub pb: ProgressBar,
     pub quiet: bool,
 }

@@ -25,7 +25,7 @@ use crate::env_cmd::{check_report, default_reference, random_returns};
 use crate::train_cmd::{train_run, TrainArgs};
 
 #[derive(Args)]
-pub struct QuickstartArgs {
+pub(crate) struct QuickstartArgs {
     /// Reference trajectories to check against (default: the repository's copy).
     #[arg(long, default_value_os_t = default_reference())]
     reference: PathBuf,
@@ -74,7 +74,7 @@ fn full_cell(runs: &[macca_report::Run], column: &str) -> Option<String> {
     (!v.is_empty()).then(|| format!("{} ({} seeds)", macca_report::cells::mean_pm_std(&v, 1), v.len()))
 }
 
-pub fn quickstart(a: QuickstartArgs) -> Result<ExitCode> {
+pub(crate) fn quickstart(a: QuickstartArgs) -> Result<ExitCode> {
     let start = Instant::now();
     say!("== conformance against the Python fork ({})", a.reference.display());
     let conforms = check_report(&a.reference, 1e-6, None)?;

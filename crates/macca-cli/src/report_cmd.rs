@@ -12,7 +12,7 @@ use macca_report::Pick;
 use crate::bad_input;
 
 #[derive(Args)]
-pub struct TableArgs {
+pub(crate) struct TableArgs {
     /// Run directories or folders holding them (searched recursively for
     /// summary.json), marl-eval JSON files written by `macca table --marl-eval`
     /// and curve records (`.json.gz`, from `macca record`); the last two for the
@@ -44,7 +44,7 @@ pub struct TableArgs {
     pub last: Option<usize>,
 }
 
-pub fn table(args: TableArgs) -> Result<ExitCode> {
+pub(crate) fn table(args: TableArgs) -> Result<ExitCode> {
     let runs = macca_report::read_inputs(&args.runs)?;
     let pick = Pick::new(args.best, args.last)?;
     let t = macca_report::build(&runs, &args.layout, pick, args.tasks.as_deref())?;
@@ -79,7 +79,7 @@ pub fn table(args: TableArgs) -> Result<ExitCode> {
 }
 
 #[derive(Args)]
-pub struct RecordArgs {
+pub(crate) struct RecordArgs {
     /// Run directories, marl-eval JSON files and earlier records to pack.
     #[arg(required = true)]
     pub inputs: Vec<PathBuf>,
@@ -88,7 +88,7 @@ pub struct RecordArgs {
     pub out: PathBuf,
 }
 
-pub fn record(args: RecordArgs) -> Result<ExitCode> {
+pub(crate) fn record(args: RecordArgs) -> Result<ExitCode> {
     let runs = macca_report::read_inputs(&args.inputs)?;
     let n = macca_report::record::write(&args.out, &runs)?;
     let bytes = std::fs::metadata(&args.out).map(|m| m.len()).unwrap_or(0);
@@ -102,7 +102,7 @@ pub fn record(args: RecordArgs) -> Result<ExitCode> {
 }
 
 #[derive(Args)]
-pub struct FigureArgs {
+pub(crate) struct FigureArgs {
     /// Run directories, marl-eval JSON files or curve records, as `macca table` takes them.
     #[arg(required = true)]
     pub runs: Vec<PathBuf>,
@@ -118,7 +118,7 @@ pub struct FigureArgs {
 }
 
 /// `macca figure`: the learning curves of some cells of one row, side by side.
-pub fn figure(args: FigureArgs) -> Result<ExitCode> {
+pub(crate) fn figure(args: FigureArgs) -> Result<ExitCode> {
     let runs = macca_report::read_inputs(&args.runs)?;
     let mut panels: Vec<(String, Vec<&[EvalRow]>)> = Vec::new();
     for col in &args.columns {

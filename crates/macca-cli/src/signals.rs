@@ -10,7 +10,7 @@ extern "C" {
 
 /// From now on the given signals ask the running job to checkpoint and stop
 /// (`macca_learn::run::request_stop`) instead of killing the process.
-pub fn stop_on_signals(signals: &[i32]) {
+pub(crate) fn stop_on_signals(signals: &[i32]) {
     for &s in signals {
         // SAFETY: the handler only stores an atomic (async-signal-safe).
         unsafe {
@@ -19,6 +19,6 @@ pub fn stop_on_signals(signals: &[i32]) {
     }
 }
 
-pub const SIGINT: i32 = 2;
-pub const SIGUSR1: i32 = 10;
-pub const SIGTERM: i32 = 15;
+pub(crate) const SIGINT: i32 = 2;
+pub(crate) const SIGUSR1: i32 = 10;
+pub(crate) const SIGTERM: i32 = 15;

@@ -17,7 +17,7 @@ use crate::train_cmd::{fmt_score, train_run, TrainArgs};
 use crate::{bad_input, config};
 
 #[derive(Args)]
-pub struct SweepArgs {
+pub(crate) struct SweepArgs {
     /// TOML grid: algos, rewards, datasets, seeds, out, optional threads and [set].
     pub grid: PathBuf,
     /// Runs trained at once (each its own process, one libtorch thread each by default).
@@ -79,7 +79,7 @@ impl PoolProgress for SweepBar {
 
 /// `macca sweep`: expands the grid, skips finished runs, resumes interrupted
 /// ones, runs `workers` at a time, and appends each result to `OUT/results.jsonl`.
-pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
+pub(crate) fn sweep(args: SweepArgs) -> Result<ExitCode> {
     if args.workers == 0 {
         return Err(bad_input("--workers must be at least 1"));
     }

@@ -14,7 +14,7 @@ use crate::config;
 use crate::progress::bar;
 
 #[derive(Args, Clone)]
-pub struct TrainArgs {
+pub(crate) struct TrainArgs {
     /// icql, omar or maicq (or `algo` in --config or --set).
     #[arg(long)]
     pub algo: Option<String>,
@@ -101,7 +101,7 @@ impl TrainProgress for Bar {
 
 /// Trains (or resumes, or finds finished) one run and draws its learning curve;
 /// returns its summary and whether it was finished already.
-pub fn train_run(args: &TrainArgs) -> Result<(RunSummary, bool)> {
+pub(crate) fn train_run(args: &TrainArgs) -> Result<(RunSummary, bool)> {
     args.options.set_threads()?;
     // The bar's length is set by the first round's report.
     let mut progress = Bar {
@@ -118,11 +118,11 @@ pub fn train_run(args: &TrainArgs) -> Result<(RunSummary, bool)> {
     Ok((s, finished))
 }
 
-pub fn fmt_score(s: Option<f64>) -> String {
+pub(crate) fn fmt_score(s: Option<f64>) -> String {
     s.map(|v| format!("{v:.1}")).unwrap_or_else(|| "n/a".into())
 }
 
-pub fn train(args: TrainArgs) -> Result<ExitCode> {
+pub(crate) fn train(args: TrainArgs) -> Result<ExitCode> {
     let (s, finished) = train_run(&args)?;
     if finished {
         say!(

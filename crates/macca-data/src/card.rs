@@ -36,9 +36,9 @@ use crate::error::DataError;
 
 /// The card's `format` value.
 /// The largest `n_agents` a card may declare.
-pub const MAX_AGENTS: usize = 1 << 10;
+pub(crate) const MAX_AGENTS: usize = 1 << 10;
 /// The largest observation, state or action size, or episode length, a card may declare.
-pub const MAX_DIM: usize = 1 << 20;
+pub(crate) const MAX_DIM: usize = 1 << 20;
 
 pub const FORMAT_NAME: &str = "macca-dataset";
 /// The format version of continuous-action datasets (the particle environments).
@@ -153,12 +153,12 @@ impl Metric {
     }
 
     /// Whether scoring needs the `individual_rewards` array.
-    pub fn needs_individual(self) -> bool {
+    pub(crate) fn needs_individual(self) -> bool {
         !matches!(self, Metric::Team | Metric::WinRate)
     }
 
     /// The metric of a built-in environment (`None` for other ids).
-    pub fn for_env(id: EnvId) -> Metric {
+    pub(crate) fn for_env(id: EnvId) -> Metric {
         match id {
             EnvId::Cn => Metric::MeanIndividual,
             EnvId::CnSparse | EnvId::PpCredit | EnvId::WorldCredit => Metric::Team,
@@ -227,7 +227,7 @@ pub struct ActionSpace {
 
 impl ActionSpace {
     /// `n` actions per agent, as format version 2 writes it.
-    pub fn discrete(n: usize) -> ActionSpace {
+    pub(crate) fn discrete(n: usize) -> ActionSpace {
         ActionSpace {
             kind: "discrete".into(),
             dim: 1,
@@ -495,7 +495,7 @@ impl Card {
 
     /// Checks the card on its own (everything that does not need the arrays);
     /// errors name the file as `label`.
-    pub fn check(&self, label: &str) -> Result<(), DataError> {
+    pub(crate) fn check(&self, label: &str) -> Result<(), DataError> {
         self.check_identity(label)?;
         self.check_sizes(label)?;
         self.check_action_space(label)?;

@@ -39,7 +39,7 @@ use crate::store::write_atomic_with;
 use crate::{FORMAT_NAME, FORMAT_VERSION_DISCRETE, MACCA_VERSION};
 
 /// The keys of the layout, in the order they are written.
-pub const KEYS: [&str; 8] = [
+pub(crate) const KEYS: [&str; 8] = [
     "state",
     "obs",
     "actions",

@@ -290,7 +290,7 @@ impl Dataset {
     }
 
     /// The joint next state `[T, sum(obs_dims)]` built from `next_obs`.
-    pub fn joint_next_state_from_obs(&self) -> Vec<f32> {
+    pub(crate) fn joint_next_state_from_obs(&self) -> Vec<f32> {
         joint_state(&self.next_obs, self.n_agents(), self.obs_width(), &self.card.obs_dims)
     }
 
@@ -304,7 +304,7 @@ impl Dataset {
     }
 
     /// The joint next state, like [`Dataset::joint_state`].
-    pub fn joint_next_state(&self) -> Cow<'_, [f32]> {
+    pub(crate) fn joint_next_state(&self) -> Cow<'_, [f32]> {
         match &self.next_state {
             Some(s) => Cow::Borrowed(s),
             None => Cow::Owned(self.joint_next_state_from_obs()),
@@ -323,7 +323,7 @@ impl Dataset {
     }
 
     /// [`Dataset::validate`], with errors naming the files inside `dir`.
-    pub fn validate_in(&self, dir: &Path) -> Result<(), DataError> {
+    pub(crate) fn validate_in(&self, dir: &Path) -> Result<(), DataError> {
         let card_l = dir.join(CARD_FILE).display().to_string();
         let npz_l = dir.join(DATA_FILE).display().to_string();
         let c = &self.card;

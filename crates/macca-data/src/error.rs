@@ -128,7 +128,7 @@ pub enum DataError {
 }
 
 impl DataError {
-    pub fn io(path: impl std::fmt::Display, source: std::io::Error) -> Self {
+    pub(crate) fn io(path: impl std::fmt::Display, source: std::io::Error) -> Self {
         DataError::Io {
             path: path.to_string(),
             source,

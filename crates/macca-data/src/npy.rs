@@ -49,7 +49,7 @@ pub struct ArrayInfo {
 impl ArrayInfo {
     /// Number of elements (`u64::MAX` for a shape whose product overflows, which
     /// no stored entry can match).
-    pub fn len(&self) -> u64 {
+    pub(crate) fn len(&self) -> u64 {
         self.shape
             .iter()
             .try_fold(1u64, |acc, &d| acc.checked_mul(d))
@@ -61,7 +61,7 @@ impl ArrayInfo {
     }
 
     /// numpy's name for the dtype (`float32`, `uint8`, ...) with its dtype string.
-    pub fn dtype_name(&self) -> String {
+    pub(crate) fn dtype_name(&self) -> String {
         let name = match self.elem {
             Elem::F32 => "float32",
             Elem::F64 => "float64",
@@ -100,7 +100,7 @@ impl<R: Read> Read for Counting<'_, R> {
 }
 
 /// Reads a `.npy` header; the reader is left at the first data byte.
-pub fn read_info<R: Read>(r: &mut R) -> io::Result<ArrayInfo> {
+pub(crate) fn read_info<R: Read>(r: &mut R) -> io::Result<ArrayInfo> {
     let mut c = Counting { inner: r, n: 0 };
     let h = NpyHeader::from_reader(&mut c)?;
     let header_len = c.n;
@@ -308,7 +308,7 @@ impl NpzReader {
     }
 
     /// The file names in the archive, as stored (directory entries left out).
-    pub fn entry_names(&self) -> Vec<String> {
+    pub(crate) fn entry_names(&self) -> Vec<String> {
         self.zip
             .file_names()
             .filter(|n| !n.ends_with('/'))
@@ -415,7 +415,7 @@ impl NpzWriter {
 
     /// Adds an int64 array (little-endian `'<i8'`) of whole numbers held as
     /// float32 (action indices).
-    pub fn add_i64_from_f32(&mut self, name: &str, shape: &[u64], data: &[f32]) -> Result<(), DataError> {
+    pub(crate) fn add_i64_from_f32(&mut self, name: &str, shape: &[u64], data: &[f32]) -> Result<(), DataError> {
         check_len(&self.label, name, shape, data.len())?;
         self.start(name, data.len() as u64 * 8)?;
         let label = self.label.clone();
@@ -470,7 +470,7 @@ fn open_npy(path: &Path, label: &str, array: &str) -> Result<(ArrayInfo, BufRead
 }
 
 /// The header of a `.npy` file (named `array` in errors).
-pub fn npy_info(path: &Path, label: &str, array: &str) -> Result<ArrayInfo, DataError> {
+pub(crate) fn npy_info(path: &Path, label: &str, array: &str) -> Result<ArrayInfo, DataError> {
     open_npy(path, label, array).map(|(i, _)| i)
 }
 

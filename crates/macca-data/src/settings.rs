@@ -112,7 +112,7 @@ pub fn resolve<T: Serialize + DeserializeOwned>(
 /// The value the TOML `file` or the `sets` give the top-level `key` (the last
 /// one given wins, as in [`resolve`]), with where it came from; `None` where
 /// neither names it.
-pub fn peek(file: Option<&Path>, sets: &[String], key: &str) -> Result<Option<(Value, String)>, DataError> {
+pub(crate) fn peek(file: Option<&Path>, sets: &[String], key: &str) -> Result<Option<(Value, String)>, DataError> {
     let mut found = None;
     if let Some(f) = file {
         let text = std::fs::read_to_string(f).map_err(|e| DataError::io(f.display(), e))?;

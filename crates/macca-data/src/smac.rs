@@ -64,7 +64,7 @@ impl Episode {
     }
 
     /// Appends what the agents see in `env` now.
-    pub fn observe(&mut self, env: &SmacEnv) {
+    pub(crate) fn observe(&mut self, env: &SmacEnv) {
         let (n, o, s, a) = (env.n_agents(), env.obs_size(), env.state_size(), env.n_actions());
         let (lo, ls, la) = (self.obs.len(), self.state.len(), self.avail.len());
         self.obs.resize(lo + n * o, 0.0);
@@ -78,7 +78,7 @@ impl Episode {
     }
 
     /// Steps `env` with `actions` (each available) and records the step and what follows it.
-    pub fn step(&mut self, env: &mut SmacEnv, actions: &[usize]) {
+    pub(crate) fn step(&mut self, env: &mut SmacEnv, actions: &[usize]) {
         env.step(actions).expect("the policy chooses available actions");
         self.actions.extend(actions.iter().map(|&a| a as u16));
         self.team.push(env.reward() as f32);
@@ -90,7 +90,7 @@ impl Episode {
     /// Gives back the spare capacity of its rows: grown a step at a time, an
     /// episode's arrays hold up to twice its length, and a QMIX buffer keeps
     /// 5,000 episodes.
-    pub fn shrink_to_fit(&mut self) {
+    pub(crate) fn shrink_to_fit(&mut self) {
         self.obs.shrink_to_fit();
         self.state.shrink_to_fit();
         self.avail.shrink_to_fit();
@@ -236,13 +236,13 @@ impl BatchPolicy for RandomPolicy {
 }
 
 /// The simulator seed of episode `k` of a job seeded `seed`.
-pub fn episode_seed(seed: u64, k: usize) -> u64 {
+pub(crate) fn episode_seed(seed: u64, k: usize) -> u64 {
     let mut z = seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x5A4C_DA7A;
     macca_envs::rng::splitmix64(&mut z)
 }
 
 /// The policy stream of episode `k` of a job seeded `seed`.
-pub fn episode_rng(seed: u64, k: usize) -> Rng {
+pub(crate) fn episode_rng(seed: u64, k: usize) -> Rng {
     Rng::new(seed, 0x5A4C_0000 ^ k as u64)
 }
 

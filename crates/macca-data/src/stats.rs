@@ -34,7 +34,7 @@ pub struct EpisodeReturns {
 impl EpisodeReturns {
     /// Computes the returns of each of `episodes` (sums in float64).
     /// `individual` is `[T, n_agents]`; it may be `None` only for [`Metric::Team`].
-    pub fn compute(
+    pub(crate) fn compute(
         episodes: &[Range<usize>],
         metric: Metric,
         team: &[f32],

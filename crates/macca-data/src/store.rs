@@ -299,7 +299,7 @@ pub fn sync_and_rename(tmp: &Path, path: &Path) -> std::io::Result<()> {
 /// [`temporary_for`] names them) for the `names` given. Only where `/proc` can
 /// tell (Linux; one host: a writer on another host sharing the directory is not
 /// seen); elsewhere it removes nothing.
-pub fn remove_stale_temporaries(dir: &Path, names: &[&str]) -> usize {
+pub(crate) fn remove_stale_temporaries(dir: &Path, names: &[&str]) -> usize {
     if !Path::new("/proc/self").exists() {
         return 0;
     }
@@ -322,7 +322,7 @@ pub fn remove_stale_temporaries(dir: &Path, names: &[&str]) -> usize {
 
 /// Reads a whole file, naming it `label` in errors; a missing file is
 /// [`DataError::MissingFile`] with `what`.
-pub fn read_file(path: &Path, label: &str, what: &str) -> Result<Vec<u8>, DataError> {
+pub(crate) fn read_file(path: &Path, label: &str, what: &str) -> Result<Vec<u8>, DataError> {
     match std::fs::read(path) {
         Ok(b) => Ok(b),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Err(DataError::MissingFile {
@@ -335,7 +335,7 @@ pub fn read_file(path: &Path, label: &str, what: &str) -> Result<Vec<u8>, DataEr
 
 /// Writes a whole file and flushes it to disk (inside a directory that
 /// [`write_dir_atomically`] is building).
-pub fn write_file(path: &Path, label: &str, bytes: &[u8]) -> Result<(), DataError> {
+pub(crate) fn write_file(path: &Path, label: &str, bytes: &[u8]) -> Result<(), DataError> {
     use std::io::Write;
     let mut f = std::fs::File::create(path).map_err(|e| DataError::write(label, e))?;
     f.write_all(bytes)

@@ -653,7 +653,7 @@ impl SingleEnv {
     }
 
     /// Positions and velocities of the agents.
-    pub fn agent_states(&self) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
+    pub(crate) fn agent_states(&self) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
         let n = self.scenario.n_agents();
         (
             (0..n).map(|i| [self.px[i], self.py[i]]).collect(),

@@ -3,7 +3,7 @@
 //! lists by the tests below, so that the error type depends on no simulator).
 
 /// The particle scenarios' ids, in [`crate::EnvId::ALL`]'s order.
-pub const PARTICLE: [&str; 6] = ["cn", "cn-sparse", "pp", "pp-credit", "world", "world-credit"];
+pub(crate) const PARTICLE: [&str; 6] = ["cn", "cn-sparse", "pp", "pp-credit", "world", "world-credit"];
 /// The SMAC maps' ids, in [`crate::smac::SmacMap::ALL`]'s order.
 pub const SMAC: [&str; 6] = [
     "smac:2s3z",
@@ -15,24 +15,24 @@ pub const SMAC: [&str; 6] = [
 ];
 
 /// Every scenario and map name (particle scenarios, then `smac:MAP`).
-pub fn all_scenario_names() -> Vec<String> {
+pub(crate) fn all_scenario_names() -> Vec<String> {
     PARTICLE.iter().chain(&SMAC).map(|s| s.to_string()).collect()
 }
 
 /// The particle scenarios' names, as an error lists them.
-pub fn particle_list() -> String {
+pub(crate) fn particle_list() -> String {
     format!("a particle scenario ({})", PARTICLE.join(", "))
 }
 
 /// The SMAC maps' names, as an error lists them.
-pub fn smac_list() -> String {
+pub(crate) fn smac_list() -> String {
     format!("a SMAC map ({})", SMAC.join(", "))
 }
 
 /// The name among `names` that `got` most likely means: the same name in
 /// another case, with or without `smac:`, or one a few edits away (one per
 /// four characters, at most two).
-pub fn closest<'a>(got: &str, names: &'a [String]) -> Option<&'a str> {
+pub(crate) fn closest<'a>(got: &str, names: &'a [String]) -> Option<&'a str> {
     let norm = |s: &str| s.trim_start_matches("smac:").to_lowercase();
     if let Some(n) = names.iter().find(|n| norm(n) == norm(got)) {
         return Some(n);

@@ -10,18 +10,18 @@
 //!   `max_speed`, and positions move with the new velocity.
 
 /// Largest number of entities (agents plus landmarks) in one world.
-pub const MAX_ENTITIES: usize = 32;
+pub(crate) const MAX_ENTITIES: usize = 32;
 
 /// Simulation time step.
-pub const DT: f64 = 0.1;
+pub(crate) const DT: f64 = 0.1;
 /// Velocity damping per step.
-pub const DAMPING: f64 = 0.25;
+pub(crate) const DAMPING: f64 = 0.25;
 /// Contact response stiffness.
-pub const CONTACT_FORCE: f64 = 1e2;
+pub(crate) const CONTACT_FORCE: f64 = 1e2;
 /// Contact softening margin.
-pub const CONTACT_MARGIN: f64 = 1e-3;
+pub(crate) const CONTACT_MARGIN: f64 = 1e-3;
 /// Action sensitivity of an agent without `accel`.
-pub const DEFAULT_SENSITIVITY: f32 = 5.0;
+pub(crate) const DEFAULT_SENSITIVITY: f32 = 5.0;
 
 /// Static properties of one entity.
 #[derive(Clone, Debug, PartialEq)]
@@ -36,7 +36,7 @@ pub struct Entity {
 }
 
 impl Entity {
-    pub fn agent(name: impl Into<String>, size: f64) -> Self {
+    pub(crate) fn agent(name: impl Into<String>, size: f64) -> Self {
         Entity {
             name: name.into(),
             size,
@@ -48,7 +48,7 @@ impl Entity {
         }
     }
 
-    pub fn landmark(name: impl Into<String>, size: f64, collide: bool) -> Self {
+    pub(crate) fn landmark(name: impl Into<String>, size: f64, collide: bool) -> Self {
         Entity {
             name: name.into(),
             size,
@@ -98,7 +98,7 @@ impl Layout {
     /// # Panics
     /// Only on a programming error in a scenario definition (more than
     /// [`MAX_ENTITIES`] entities); scenarios are built by this crate.
-    pub fn new(agents: Vec<Entity>, landmarks: Vec<Entity>) -> Self {
+    pub(crate) fn new(agents: Vec<Entity>, landmarks: Vec<Entity>) -> Self {
         let n_agents = agents.len();
         let mut entities = agents;
         entities.extend(landmarks);
@@ -142,16 +142,16 @@ impl Layout {
         }
     }
 
-    pub fn entities(&self) -> &[Entity] {
+    pub(crate) fn entities(&self) -> &[Entity] {
         &self.entities
     }
     pub fn n_entities(&self) -> usize {
         self.entities.len()
     }
-    pub fn n_agents(&self) -> usize {
+    pub(crate) fn n_agents(&self) -> usize {
         self.n_agents
     }
-    pub fn n_landmarks(&self) -> usize {
+    pub(crate) fn n_landmarks(&self) -> usize {
         self.entities.len() - self.n_agents
     }
 }
@@ -177,7 +177,7 @@ pub struct State<'a> {
 impl State<'_> {
     /// Euclidean distance between entities `i` and `j`, as numpy computes it.
     #[inline]
-    pub fn dist(&self, i: usize, j: usize) -> f64 {
+    pub(crate) fn dist(&self, i: usize, j: usize) -> f64 {
         let dx = self.px[i] - self.px[j];
         let dy = self.py[i] - self.py[j];
         (dx * dx + dy * dy).sqrt()
@@ -185,7 +185,7 @@ impl State<'_> {
 }
 
 impl<'a> StateMut<'a> {
-    pub fn view(&self) -> State<'_> {
+    pub(crate) fn view(&self) -> State<'_> {
         State {
             px: self.px,
             py: self.py,
@@ -197,7 +197,7 @@ impl<'a> StateMut<'a> {
 
 /// numpy's `logaddexp(0, v)`.
 #[inline]
-pub fn logaddexp0(v: f64) -> f64 {
+pub(crate) fn logaddexp0(v: f64) -> f64 {
     if v == 0.0 {
         std::f64::consts::LN_2
     } else {
@@ -219,7 +219,7 @@ pub fn logaddexp0(v: f64) -> f64 {
 
 /// Advances one environment by one step. `actions` holds two float32 values per
 /// agent (every agent of the layout, in order).
-pub fn step(layout: &Layout, st: &mut StateMut<'_>, actions: &[f32]) {
+pub(crate) fn step(layout: &Layout, st: &mut StateMut<'_>, actions: &[f32]) {
     let n = layout.n_entities();
     let na = layout.n_agents;
     let mut fx = [0.0f64; MAX_ENTITIES];

@@ -62,7 +62,7 @@ pub enum EnvError {
 impl EnvError {
     /// `name` is a known scenario of the other kind than `want` describes
     /// ([`crate::catalog::particle_list`], [`crate::catalog::smac_list`]); else unknown.
-    pub fn not_of_kind(name: &str, want: String) -> EnvError {
+    pub(crate) fn not_of_kind(name: &str, want: String) -> EnvError {
         if crate::catalog::all_scenario_names().iter().any(|n| n == name) {
             EnvError::WrongKind {
                 name: name.to_string(),

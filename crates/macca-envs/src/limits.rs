@@ -8,17 +8,17 @@ use crate::EnvError;
 /// Threads a job may ask for per core the process may run on: more than one
 /// costs only switching, far more is a mistake (and each OS thread holds a
 /// stack).
-pub const THREADS_PER_CORE: usize = 4;
+pub(crate) const THREADS_PER_CORE: usize = 4;
 
 /// The cores this process may run on (its affinity mask, as the standard
 /// library reads it; 1 when unknown).
-pub fn cores() -> usize {
+pub(crate) fn cores() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 /// The most threads a job may ask for here: [`THREADS_PER_CORE`] per core, and
 /// at least 8 (so that a test of a few threads runs on any machine).
-pub fn max_threads() -> usize {
+pub(crate) fn max_threads() -> usize {
     (THREADS_PER_CORE * cores()).max(8)
 }
 
@@ -41,7 +41,7 @@ pub fn check_threads(what: &str, threads: usize) -> Result<(), EnvError> {
 /// The memory this machine can give a new allocation, in bytes: Linux's
 /// `MemAvailable`, capped by the process's cgroup limit where one is set;
 /// `None` where neither can be read (then nothing is refused).
-pub fn available_memory() -> Option<u64> {
+pub(crate) fn available_memory() -> Option<u64> {
     let meminfo = std::fs::read_to_string("/proc/meminfo").ok().and_then(|t| {
         t.lines()
             .find_map(|l| l.strip_prefix("MemAvailable:"))
@@ -58,7 +58,7 @@ pub fn available_memory() -> Option<u64> {
 }
 
 /// A size in bytes for a message ("3.2 GB").
-pub fn human_bytes(b: u128) -> String {
+pub(crate) fn human_bytes(b: u128) -> String {
     let gb = b as f64 / 1e9;
     if gb >= 0.1 {
         format!("{gb:.1} GB")
@@ -75,7 +75,7 @@ pub fn check_memory(what: &str, count: usize, of: &str, bytes_each: u64) -> Resu
 }
 
 /// [`check_memory`] against `available` bytes.
-pub fn check_memory_with(
+pub(crate) fn check_memory_with(
     what: &str,
     count: usize,
     of: &str,

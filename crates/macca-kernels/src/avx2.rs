@@ -104,7 +104,7 @@ pub(crate) struct Group {
 
 impl Group {
     /// Group `gi` of `p` (64 hidden units, `a` action features).
-    pub fn of(p: &crate::head::HeadParams, gi: usize, a: usize) -> Group {
+    pub(crate) fn of(p: &crate::head::HeadParams, gi: usize, a: usize) -> Group {
         let one = p.groups(gi, 1, a, H);
         Group {
             wa: one.wa.as_ptr(),

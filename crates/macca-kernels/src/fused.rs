@@ -39,7 +39,7 @@ impl KernelPath {
     }
 
     /// Whether this processor can run the path.
-    pub fn available(self) -> bool {
+    pub(crate) fn available(self) -> bool {
         #[cfg(target_arch = "x86_64")]
         {
             match self {
@@ -57,7 +57,7 @@ impl KernelPath {
     }
 
     /// The fastest path this processor can run.
-    pub fn best() -> KernelPath {
+    pub(crate) fn best() -> KernelPath {
         KernelPath::ALL
             .into_iter()
             .find(|p| p.available())
@@ -71,7 +71,7 @@ impl KernelPath {
     }
 
     /// [`KernelPath::from_env`] for the value `v`.
-    pub fn parse(v: &str) -> Result<KernelPath, String> {
+    pub(crate) fn parse(v: &str) -> Result<KernelPath, String> {
         if v.is_empty() {
             return Ok(KernelPath::best());
         }
@@ -106,14 +106,15 @@ impl KernelPath {
 /// docs), on the calling thread ([`head_values_on`] splits it). Takes
 /// [`KernelPath::current`]; the paths agree to rounding (they differ in fused
 /// multiply-adds and in how the output's dot product is split into lanes).
-pub fn head_values(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32]) {
+pub(crate) fn head_values(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32]) {
     head_values_with(KernelPath::current(), d, ho, x, p, q)
 }
 
 /// [`head_values`] with the observations split between `threads` threads
 /// ([`crate::pool`]); every row is computed alone, so the numbers do not depend
 /// on the split.
-pub fn head_values_on(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32], threads: usize) {
+#[cfg(test)]
+pub(crate) fn head_values_on(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32], threads: usize) {
     head_values_beside(d, ho, x, p, q, threads, || ())
 }
 
@@ -167,7 +168,7 @@ pub fn head_values_beside<S: Send>(
 }
 
 /// [`head_values`] on the given path (panics if the processor cannot run it).
-pub fn head_values_with(path: KernelPath, d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32]) {
+pub(crate) fn head_values_with(path: KernelPath, d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, q: &mut [f32]) {
     let (h, k) = (d.hidden, d.rows_per_obs);
     d.check(ho, x, p, "head_values");
     assert_eq!(q.len(), d.groups * d.obs * k, "head_values: q");

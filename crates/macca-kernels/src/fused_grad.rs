@@ -56,7 +56,7 @@ pub fn supports(hidden: usize) -> bool {
 /// AVX-512 paths use fused multiply-adds, the portable one does not: the paths
 /// agree to rounding, not bit for bit (a run resumed on another processor or
 /// path is not bit-identical).
-pub fn head_logsumexp(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]) -> (Vec<f32>, HeadGrads) {
+pub(crate) fn head_logsumexp(d: HeadDims, ho: &[f32], x: &[f32], p: &HeadParams, w: &[f32]) -> (Vec<f32>, HeadGrads) {
     head_logsumexp_with(KernelPath::current(), d, ho, x, p, w)
 }
 
@@ -107,7 +107,7 @@ pub fn head_logsumexp_beside<S: Send>(
 }
 
 /// [`head_logsumexp`] on the given path (panics if the processor cannot run it).
-pub fn head_logsumexp_with(
+pub(crate) fn head_logsumexp_with(
     path: KernelPath,
     d: HeadDims,
     ho: &[f32],

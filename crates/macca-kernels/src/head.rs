@@ -15,7 +15,7 @@ pub struct HeadDims {
 
 impl HeadDims {
     /// Panics, naming `what` and the input, unless the inputs have these shapes.
-    pub fn check(&self, ho: &[f32], x: &[f32], p: &HeadParams, what: &str) {
+    pub(crate) fn check(&self, ho: &[f32], x: &[f32], p: &HeadParams, what: &str) {
         let (g, b, k, a, h) = (self.groups, self.obs, self.rows_per_obs, self.act, self.hidden);
         assert_eq!(ho.len(), g * b * h, "{what}: ho");
         assert_eq!(x.len(), g * b * k * a, "{what}: x");
@@ -41,7 +41,7 @@ pub struct HeadParams<'a> {
 
 impl<'a> HeadParams<'a> {
     /// Groups `g0..g0 + n` of parameters with `a` action features and `h` hidden units.
-    pub fn groups(&self, g0: usize, n: usize, a: usize, h: usize) -> HeadParams<'a> {
+    pub(crate) fn groups(&self, g0: usize, n: usize, a: usize, h: usize) -> HeadParams<'a> {
         HeadParams {
             wa: &self.wa[g0 * a * h..(g0 + n) * a * h],
             w2: &self.w2[g0 * h * h..(g0 + n) * h * h],

@@ -79,7 +79,7 @@ extern "C" fn trampoline<T>(data: *mut c_void) {
 
 /// `[f(0), f(1), ..., f(n - 1)]`, the calls spread over `threads` threads
 /// (libtorch's OpenMP team where there is one; see the module docs).
-pub fn parallel_map<T: Send>(n: usize, threads: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
+pub(crate) fn parallel_map<T: Send>(n: usize, threads: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
     let t = threads.clamp(1, n.max(1));
     if t == 1 {
         return (0..n).map(f).collect();
@@ -130,7 +130,7 @@ pub fn parallel_map<T: Send>(n: usize, threads: usize, f: impl Fn(usize) -> T + 
 /// thread, `side` runs first, then the chunks. `side` may run on either thread:
 /// it must be `Send` and must not rely on the calling thread's thread-local
 /// state (libtorch's ops inside it run serially).
-pub fn parallel_map_beside<S: Send, T: Send>(
+pub(crate) fn parallel_map_beside<S: Send, T: Send>(
     n: usize,
     threads: usize,
     side: impl FnOnce() -> S + Send,

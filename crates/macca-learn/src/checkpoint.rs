@@ -39,13 +39,13 @@ pub struct CheckpointMeta {
 }
 
 /// The prefix of the causal model's tensors in a TCPA run's checkpoint.
-pub const CAUSAL_PREFIX: &str = "causal";
+pub(crate) const CAUSAL_PREFIX: &str = "causal";
 
 /// Writes the checkpoint as one file, renamed into place once complete: the
 /// learner's tensors, its round and `checkpoint.json`'s text as tensors, and (TCPA)
 /// the causal model's. A kill at any moment leaves either the old checkpoint or
 /// the new one. `checkpoint.json` and `causal/` are then written as copies to read.
-pub fn save_checkpoint(
+pub(crate) fn save_checkpoint(
     dir: &Path,
     learner: &Learner,
     src: &RewardSource,
@@ -78,13 +78,13 @@ pub struct SavedCheckpoint {
 impl SavedCheckpoint {
     /// Whether the causal model is in the file (checkpoints before it was kept there
     /// left it in `causal/` only).
-    pub fn has_causal(&self) -> bool {
+    pub(crate) fn has_causal(&self) -> bool {
         self.tensors.contains_key(&format!("{CAUSAL_PREFIX}.steps_done"))
     }
 }
 
 /// Reads the checkpoint of `dir`; `None` when there is none to resume from.
-pub fn read_checkpoint(dir: &Path) -> Result<Option<SavedCheckpoint>, LearnError> {
+pub(crate) fn read_checkpoint(dir: &Path) -> Result<Option<SavedCheckpoint>, LearnError> {
     let path = dir.join(CHECKPOINT_FILE);
     let meta_p = dir.join(CHECKPOINT_META);
     if !path.is_file() {
@@ -136,7 +136,7 @@ pub fn read_checkpoint(dir: &Path) -> Result<Option<SavedCheckpoint>, LearnError
 /// The round of the checkpoint in run directory `dir`, if it has one: read from
 /// the checkpoint file's meta entry alone (through the safetensors header), or,
 /// for checkpoints of the older format, from `checkpoint.json`.
-pub fn checkpoint_round(dir: &Path) -> Option<usize> {
+pub(crate) fn checkpoint_round(dir: &Path) -> Option<usize> {
     use std::io::{Read, Seek, SeekFrom};
     let from_file = || -> Option<usize> {
         let mut f = std::fs::File::open(dir.join(CHECKPOINT_FILE)).ok()?;
@@ -163,7 +163,7 @@ pub fn checkpoint_round(dir: &Path) -> Option<usize> {
 }
 
 /// Loads the learner's tensors of `saved` into `learner`.
-pub fn load_learner(saved: &SavedCheckpoint, learner: &Learner) -> Result<(), LearnError> {
+pub(crate) fn load_learner(saved: &SavedCheckpoint, learner: &Learner) -> Result<(), LearnError> {
     let path = &saved.path;
     let prefix = format!("{CAUSAL_PREFIX}.");
     let own = saved.tensors.keys().filter(|k| !k.starts_with(&prefix)).count();

@@ -189,7 +189,7 @@ const FLAT_KEYS: [(&str, &str, &str); 10] = [
 
 /// Rewrites a configuration saved before the sections (`cql_alpha`, ...) into
 /// them (`cql.alpha`, ...); leaves a sectioned one as it is.
-pub fn migrate_flat_keys(v: &mut serde_json::Value) {
+pub(crate) fn migrate_flat_keys(v: &mut serde_json::Value) {
     let Some(m) = v.as_object_mut() else { return };
     for (flat, section, key) in FLAT_KEYS {
         if let Some(x) = m.remove(flat) {
@@ -227,7 +227,7 @@ impl Flags {
 
 /// OMAR's per-task table (`main.py`, `env_config_map`): (OMAR coefficient, CQL
 /// alpha), for a built-in environment (`None`: foreign data) and a tier.
-pub fn omar_table(env: Option<EnvId>, tier: Tier) -> (f64, f64) {
+pub(crate) fn omar_table(env: Option<EnvId>, tier: Tier) -> (f64, f64) {
     use EnvId::*;
     use Tier::*;
     match (env.map(EnvId::base), tier) {
@@ -261,7 +261,7 @@ impl TrainConfig {
     /// per round under TCPA, all before the first under TCB), on batches of the
     /// learner's size, with the warm-up and ramp at the standalone fit's
     /// fractions of them. Paper: the paper's tier settings, 2,000 steps for TCB.
-    pub fn for_task_preset(
+    pub(crate) fn for_task_preset(
         algo: Algo,
         reward: RewardMode,
         env: Option<EnvId>,
@@ -372,7 +372,7 @@ impl TrainConfig {
     /// The configuration where it is used: every option that
     /// [`TrainConfig::unused`] says changes nothing is left out (what decides
     /// whether a run directory holds the run asked for).
-    pub fn identity(&self, causal_init: bool) -> serde_json::Value {
+    pub(crate) fn identity(&self, causal_init: bool) -> serde_json::Value {
         fn prune(v: &mut serde_json::Value, prefix: &str, drop: &dyn Fn(&str) -> bool) {
             if let serde_json::Value::Object(m) = v {
                 m.retain(|k, _| !drop(&join(prefix, k)));

@@ -64,7 +64,7 @@ impl OfflineData {
     }
 
     /// The dataset's true individual rewards `[T, N]`, when it has finite ones.
-    pub fn individual(&self) -> Option<&Tensor> {
+    pub(crate) fn individual(&self) -> Option<&Tensor> {
         self.tensors.individual.as_ref()
     }
 }
@@ -119,7 +119,7 @@ impl Batch {
     }
 
     /// The same batch, in new handles to the same tensors (to hand to another thread).
-    pub fn shallow(&self) -> Batch {
+    pub(crate) fn shallow(&self) -> Batch {
         Batch {
             rows: self.rows.shallow_clone(),
             staging: self.staging.each_ref().map(Tensor::shallow_clone),
@@ -147,7 +147,7 @@ impl Batch {
     }
 
     /// Gathers the rows in `self.rows`.
-    pub fn gather(&mut self, data: &OfflineData) {
+    pub(crate) fn gather(&mut self, data: &OfflineData) {
         tch::no_grad(|| {
             let r = &self.rows;
             let d = &data.tensors;

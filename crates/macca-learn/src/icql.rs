@@ -45,7 +45,7 @@ pub struct CriticPart {
 /// they take the place of the second thread's wait; the numbers are those of
 /// one thread, bit for bit (the critic's BatchNorm moves its running
 /// statistics for the forward pass first, as in a serial round).
-pub fn critic_before_reward(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch) -> CriticPart {
+pub(crate) fn critic_before_reward(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch) -> CriticPart {
     // The task beside must be `Send` and a tensor is not `Sync`: it takes the
     // networks as mutable borrows and the batch's tensors as shallow clones.
     let ActorCritic {
@@ -119,7 +119,7 @@ pub fn critic_before_reward(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch) 
 
 /// The critics' step of I-CQL and OMAR on rewards `r` `[N, B]`, from the part
 /// of their loss computed before: returns (TD loss, CQL term, mean Q) per agent.
-pub fn critic_after_reward(
+pub(crate) fn critic_after_reward(
     ac: &mut ActorCritic,
     cfg: &TrainConfig,
     b: &Batch,
@@ -145,7 +145,7 @@ pub fn critic_after_reward(
 
 /// One I-CQL update round of every agent on rewards `r` `[N, B]`, from the
 /// critics' part ([`critic_before_reward`]).
-pub fn update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, part: CriticPart, r: &Tensor) -> Terms {
+pub(crate) fn update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, part: CriticPart, r: &Tensor) -> Terms {
     let pi = part.pi.shallow_clone();
     let (critic, cql, q_mean) = critic_after_reward(ac, cfg, b, part, r);
     let loss = timed(Phase::Actor, || {

@@ -93,7 +93,7 @@ impl Learner {
     /// The part of an update round on batch `b` that does not need its
     /// rewards (I-CQL and OMAR: the critics' loss without its TD term; MA-ICQ:
     /// none); it changes no parameter, so the rewards may be computed beside it.
-    pub fn before_reward(&mut self, b: &Batch) -> BeforeReward {
+    pub(crate) fn before_reward(&mut self, b: &Batch) -> BeforeReward {
         BeforeReward(match self.cfg.algo {
             Algo::Icql | Algo::Omar => Some(icql::critic_before_reward(&mut self.ac, &self.cfg, b)),
             Algo::Maicq => None,
@@ -101,7 +101,7 @@ impl Learner {
     }
 
     /// The rest of the update round on batch `b` and its rewards `r` `[N, B]`.
-    pub fn after_reward(&mut self, part: BeforeReward, b: &Batch, r: &Tensor) -> Terms {
+    pub(crate) fn after_reward(&mut self, part: BeforeReward, b: &Batch, r: &Tensor) -> Terms {
         match (self.cfg.algo, part.0) {
             (Algo::Icql, Some(p)) => icql::update(&mut self.ac, &self.cfg, b, p, r),
             (Algo::Omar, Some(p)) => omar::update(&mut self.ac, &self.cfg, b, p, r),

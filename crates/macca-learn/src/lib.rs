@@ -61,7 +61,7 @@ pub enum LearnError {
 }
 
 impl LearnError {
-    pub fn io(path: &std::path::Path, e: impl std::fmt::Display) -> LearnError {
+    pub(crate) fn io(path: &std::path::Path, e: impl std::fmt::Display) -> LearnError {
         LearnError::Io(format!("{}: {e}", path.display()))
     }
 

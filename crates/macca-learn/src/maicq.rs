@@ -38,7 +38,7 @@ pub struct Mixer {
 }
 
 impl Mixer {
-    pub fn new(cfg: &TrainConfig, n: i64, state_dim: i64) -> Mixer {
+    pub(crate) fn new(cfg: &TrainConfig, n: i64, state_dim: i64) -> Mixer {
         let vs = nn::VarStore::new(Device::Cpu);
         let hyper_w = GroupMlp::new(&vs.root().sub("w"), 2, &[state_dim, n]);
         let hyper_b = GroupMlp::new(&vs.root().sub("b"), 2, &[state_dim, 64, 1]);
@@ -66,17 +66,17 @@ impl Mixer {
     }
 
     /// `Q_tot` `[2, B]` for per-agent twin values `q` `[2, N, B]`.
-    pub fn mix(&self, q: &Tensor, s: &Tensor) -> (Tensor, Tensor) {
+    pub(crate) fn mix(&self, q: &Tensor, s: &Tensor) -> (Tensor, Tensor) {
         let (w, b) = Self::weights(&self.hyper_w, &self.hyper_b, s);
         ((q * &w).sum_dim_intlist(1, false, Kind::Float) + b, w)
     }
 
-    pub fn mix_target(&self, q: &Tensor, s: &Tensor) -> Tensor {
+    pub(crate) fn mix_target(&self, q: &Tensor, s: &Tensor) -> Tensor {
         let (w, b) = Self::weights(&self.target_w, &self.target_b, s);
         (q * w).sum_dim_intlist(1, false, Kind::Float) + b
     }
 
-    pub fn state(&self) -> Vec<(String, Tensor)> {
+    pub(crate) fn state(&self) -> Vec<(String, Tensor)> {
         let mut v = Vec::new();
         for (k, t) in self
             .hyper_w
@@ -101,7 +101,13 @@ fn expectile(u: &Tensor, tau: f64) -> Tensor {
 
 /// One MA-ICQ update round on per-agent rewards `r` `[N, B]` (`mixer` None) or
 /// on the team reward through `mixer`.
-pub fn update(ac: &mut ActorCritic, mixer: Option<&mut Mixer>, cfg: &TrainConfig, b: &Batch, r: &Tensor) -> Terms {
+pub(crate) fn update(
+    ac: &mut ActorCritic,
+    mixer: Option<&mut Mixer>,
+    cfg: &TrainConfig,
+    b: &Batch,
+    r: &Tensor,
+) -> Terms {
     let n = ac.n;
     let next_a = tch::no_grad(|| {
         let pi2 = ac.target_actors.forward(&b.next_obs);

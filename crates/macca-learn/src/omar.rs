@@ -115,7 +115,7 @@ pub fn best_action(pi: &Tensor, pi_q: &Tensor, samples: &Tensor, q: &Tensor) -> 
 /// the actions (the critic held constant) need only the stepped critic, which
 /// the search reads and does not write: they run beside the search, and the
 /// actors' backward pass takes that gradient through `⟨π, ∂⟩`.
-pub fn update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, mut part: CriticPart, r: &Tensor) -> Terms {
+pub(crate) fn update(ac: &mut ActorCritic, cfg: &TrainConfig, b: &Batch, mut part: CriticPart, r: &Tensor) -> Terms {
     let pi = part.pi.shallow_clone();
     let noise = std::mem::take(&mut part.search_noise);
     let (critic, cql, q_mean) = critic_after_reward(ac, cfg, b, part, r);

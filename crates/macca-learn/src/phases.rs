@@ -78,7 +78,7 @@ thread_local! {
 }
 
 /// Runs `f`, adding its wall time to phase `p` of this thread.
-pub fn timed<T>(p: Phase, f: impl FnOnce() -> T) -> T {
+pub(crate) fn timed<T>(p: Phase, f: impl FnOnce() -> T) -> T {
     let start = Instant::now();
     let out = f();
     add_seconds(p, start.elapsed().as_secs_f64());
@@ -86,7 +86,7 @@ pub fn timed<T>(p: Phase, f: impl FnOnce() -> T) -> T {
 }
 
 /// Adds `secs` to phase `p` of this thread.
-pub fn add_seconds(p: Phase, secs: f64) {
+pub(crate) fn add_seconds(p: Phase, secs: f64) {
     SECONDS.with(|s| s.borrow_mut()[p as usize] += secs);
 }
 
@@ -96,7 +96,7 @@ pub type Split = [f64; Phase::ALL.len()];
 /// Runs `f` and returns, beside its result, the seconds it added to each phase
 /// of the thread that ran it, taken off that thread's totals: work that may run
 /// on another thread is counted on the caller's with [`add`].
-pub fn carried<T>(f: impl FnOnce() -> T) -> (T, Split) {
+pub(crate) fn carried<T>(f: impl FnOnce() -> T) -> (T, Split) {
     let before = SECONDS.with(|s| *s.borrow());
     let out = f();
     let split = SECONDS.with(|s| {
@@ -112,7 +112,7 @@ pub fn carried<T>(f: impl FnOnce() -> T) -> (T, Split) {
 }
 
 /// Adds `split` to this thread's phases.
-pub fn add(split: &Split) {
+pub(crate) fn add(split: &Split) {
     SECONDS.with(|s| {
         for (t, x) in s.borrow_mut().iter_mut().zip(split) {
             *t += x;

@@ -58,7 +58,7 @@ impl ActorCritic {
     }
 
     /// One clipped Adam step of the actors on `loss` (the sum of the agents' losses).
-    pub fn actor_step(&mut self, loss: &Tensor) {
+    pub(crate) fn actor_step(&mut self, loss: &Tensor) {
         self.actor_opt.zero_grad();
         loss.backward();
         clip_grad_norm_per_group(&self.actors.net.params(), self.n, self.grad_clip);
@@ -66,13 +66,13 @@ impl ActorCritic {
     }
 
     /// `θ' ← (1 − τ) θ' + τ θ` for actors and critics (parameters only, as OMAR).
-    pub fn update_targets(&self) {
+    pub(crate) fn update_targets(&self) {
         soft_update(&self.target_actors.net, &self.actors.net, self.tau);
         self.target_critic.soft_update_from(&self.critic, self.tau);
     }
 
     /// Named tensors for a checkpoint (shallow: loading copies into them).
-    pub fn state(&self) -> Vec<(String, Tensor)> {
+    pub(crate) fn state(&self) -> Vec<(String, Tensor)> {
         let mut v = Vec::new();
         let mut add = |prefix: &str, ts: Vec<&Tensor>| {
             for (k, t) in ts.into_iter().enumerate() {
@@ -92,13 +92,13 @@ impl ActorCritic {
 /// Per-agent mean over every dimension but the agent one, summed over agents:
 /// `x` `[N, ...]` → scalar. Each agent's loss is then its own mean, as if it had
 /// its own optimiser (gradients do not mix across agents).
-pub fn agent_mean_sum(x: &Tensor) -> Tensor {
+pub(crate) fn agent_mean_sum(x: &Tensor) -> Tensor {
     let n = x.size()[0];
     x.reshape([n, -1]).mean_dim(1, false, Kind::Float).sum(Kind::Float)
 }
 
 /// `f64` of a scalar tensor (NaN when it has none).
-pub fn scalar(t: &Tensor) -> f64 {
+pub(crate) fn scalar(t: &Tensor) -> f64 {
     f64::try_from(t).unwrap_or(f64::NAN)
 }
 

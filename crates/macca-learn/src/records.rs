@@ -20,7 +20,7 @@ pub const ACTORS_FILE: &str = "actors.safetensors";
 /// The learning-curve figure the CLI draws beside a finished run.
 pub const CURVE_FILE: &str = "curve.png";
 /// Reward mode `macca`: the causal model's directory inside the run.
-pub const CAUSAL_DIR: &str = "causal";
+pub(crate) const CAUSAL_DIR: &str = "causal";
 
 /// A learner run's directory: finished once `summary.json` is there; a checkpoint
 /// is the learner's, or (a TCB run stopped in its causal fit) the fit's.
@@ -130,7 +130,7 @@ impl RunConfig {
     /// configuration where it is used ([`TrainConfig::identity`]: a team run's
     /// causal settings, say, do not count), dataset and causal model (the
     /// dataset's path may differ).
-    pub fn same_run_as(&self, want: &RunConfig) -> bool {
+    pub(crate) fn same_run_as(&self, want: &RunConfig) -> bool {
         let init = self.causal_init.is_some();
         self.config.identity(init) == want.config.identity(want.causal_init.is_some())
             && self.env == want.env

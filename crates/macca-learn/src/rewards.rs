@@ -13,7 +13,7 @@ use crate::data::{Batch, OfflineData};
 use crate::LearnError;
 
 /// Dataset rows behind the density rates logged at every evaluation.
-pub const DENSITY_ROWS: usize = 8192;
+pub(crate) const DENSITY_ROWS: usize = 8192;
 
 pub enum RewardSource {
     Team,
@@ -138,7 +138,7 @@ impl RewardSource {
     /// TCPA: the inputs of the causal-model step on batch `b`, with the random
     /// numbers it needs drawn now (in the order [`RewardSource::rewards`]
     /// draws them); `None` for every other source.
-    pub fn step_inputs(&self, b: &Batch) -> Result<Option<StepInputs>, LearnError> {
+    pub(crate) fn step_inputs(&self, b: &Batch) -> Result<Option<StepInputs>, LearnError> {
         let RewardSource::Macca {
             model, assigned: None, ..
         } = self
@@ -161,7 +161,7 @@ impl RewardSource {
 
     /// TCPA: one causal-model step on `inputs`, then its rewards `[N, B]` for
     /// them. It draws no random numbers, so it may run on another thread.
-    pub fn step(&mut self, inputs: StepInputs) -> Result<Tensor, LearnError> {
+    pub(crate) fn step(&mut self, inputs: StepInputs) -> Result<Tensor, LearnError> {
         let RewardSource::Macca {
             model,
             assigned: None,
@@ -192,7 +192,7 @@ impl RewardSource {
 
     /// The causal-model loss sum and count since the last
     /// [`RewardSource::take_causal_mse`] (TCPA), for a checkpoint.
-    pub fn causal_mse_state(&self) -> Option<(f64, usize)> {
+    pub(crate) fn causal_mse_state(&self) -> Option<(f64, usize)> {
         match self {
             RewardSource::Macca { mse_sum, mse_count, .. } => Some((*mse_sum, *mse_count)),
             _ => None,
@@ -200,14 +200,14 @@ impl RewardSource {
     }
 
     /// Restores what [`RewardSource::causal_mse_state`] returned.
-    pub fn restore_causal_mse(&mut self, (sum, count): (f64, usize)) {
+    pub(crate) fn restore_causal_mse(&mut self, (sum, count): (f64, usize)) {
         if let RewardSource::Macca { mse_sum, mse_count, .. } = self {
             (*mse_sum, *mse_count) = (sum, count);
         }
     }
 
     /// Mean causal-model reward loss since the last call (TCPA), if any.
-    pub fn take_causal_mse(&mut self) -> Option<f64> {
+    pub(crate) fn take_causal_mse(&mut self) -> Option<f64> {
         match self {
             RewardSource::Macca { mse_sum, mse_count, .. } if *mse_count > 0 => {
                 let v = *mse_sum / *mse_count as f64;
@@ -222,7 +222,7 @@ impl RewardSource {
     /// Density rates `(ρ_sr, ρ_ar)` of the masks the model assigns with
     /// ([`macca_causal::model::MaskStats`]) over [`DENSITY_ROWS`] evenly spaced
     /// dataset rows (reward mode `macca`).
-    pub fn densities(&self, data: &OfflineData) -> Result<Option<(f64, f64)>, LearnError> {
+    pub(crate) fn densities(&self, data: &OfflineData) -> Result<Option<(f64, f64)>, LearnError> {
         let Some(model) = self.model() else { return Ok(None) };
         let k = DENSITY_ROWS.min(data.len as usize) as i64;
         let idx = Tensor::from_slice(&(0..k).map(|i| i * data.len / k).collect::<Vec<i64>>());
@@ -240,7 +240,7 @@ impl RewardSource {
 
     /// The causal model when it trains alongside the learner (TCPA), whose state a
     /// checkpoint keeps.
-    pub fn trained_model(&self) -> Option<&CausalModel> {
+    pub(crate) fn trained_model(&self) -> Option<&CausalModel> {
         match self {
             RewardSource::Macca {
                 model, assigned: None, ..
@@ -249,7 +249,7 @@ impl RewardSource {
         }
     }
 
-    pub fn trained_model_mut(&mut self) -> Option<&mut CausalModel> {
+    pub(crate) fn trained_model_mut(&mut self) -> Option<&mut CausalModel> {
         match self {
             RewardSource::Macca {
                 model, assigned: None, ..

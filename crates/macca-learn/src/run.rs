@@ -83,7 +83,12 @@ pub struct RunOptions<'a> {
 }
 
 /// The identity a run of `cfg` on the dataset with `card` records in `config.json`.
-pub fn run_config(cfg: &TrainConfig, card: &Card, dataset_label: &str, causal_init: Option<CausalInit>) -> RunConfig {
+pub(crate) fn run_config(
+    cfg: &TrainConfig,
+    card: &Card,
+    dataset_label: &str,
+    causal_init: Option<CausalInit>,
+) -> RunConfig {
     RunConfig {
         version: crate::records::CONFIG_VERSION,
         dataset: dataset_label.to_string(),
@@ -164,7 +169,7 @@ pub enum RunStatus {
 }
 
 /// The fitted causal model at `dir` and its record in `config.json`.
-pub fn load_causal_init(dir: &Path) -> Result<(CausalModel, CausalInit), LearnError> {
+pub(crate) fn load_causal_init(dir: &Path) -> Result<(CausalModel, CausalInit), LearnError> {
     let model = macca_causal::fit_run::load_fitted(dir)?;
     let digest = macca_causal::store::model_digest(dir)?;
     let init = CausalInit {
@@ -196,7 +201,7 @@ pub struct TrainRequest<'a> {
 }
 
 /// The resolved configuration of `req` for a dataset with `card`.
-pub fn request_config(req: &TrainRequest, card: &Card) -> Result<TrainConfig, LearnError> {
+pub(crate) fn request_config(req: &TrainRequest, card: &Card) -> Result<TrainConfig, LearnError> {
     let flags = crate::Flags {
         algo: req.algo.map(crate::Algo::parse).transpose()?,
         reward: req.reward.map(RewardMode::parse).transpose()?,

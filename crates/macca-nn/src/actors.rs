@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use tch::{nn, Device, Kind, TchError, Tensor};
+use tch::{nn, Device, TchError, Tensor};
 
 use crate::nets::GroupMlp;
 
@@ -75,7 +75,7 @@ impl Actors {
     }
 
     /// Fresh actors of the same shape for `n` agents.
-    pub fn blank(&self, n: usize) -> Actors {
+    pub(crate) fn blank(&self, n: usize) -> Actors {
         Actors::new(
             n,
             self.obs_dim as usize,
@@ -93,7 +93,7 @@ impl Actors {
     }
 
     /// Copies weights from `other` (same shape).
-    pub fn copy_from(&self, other: &Actors) {
+    pub(crate) fn copy_from(&self, other: &Actors) {
         crate::nets::hard_update(&self.net, &other.net);
     }
 
@@ -134,9 +134,4 @@ impl Actors {
             y.copy_data(out, out.len());
         })
     }
-}
-
-/// Mean of `x` as f64.
-pub fn mean_f64(x: &Tensor) -> f64 {
-    f64::try_from(x.mean(Kind::Float)).unwrap_or(f64::NAN)
 }

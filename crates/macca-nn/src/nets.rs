@@ -8,12 +8,6 @@ use std::cell::RefCell;
 
 use tch::{nn, Kind, Tensor};
 
-/// Hidden-layer activation.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Act {
-    Relu,
-}
-
 /// `G` MLPs with layer sizes `sizes` (input first), ReLU between layers and no
 /// activation after the last one.
 #[derive(Debug)]
@@ -74,7 +68,7 @@ fn alias(t: &Tensor, detach: bool) -> Tensor {
 }
 
 impl GroupBatchNorm {
-    pub fn new(p: &nn::Path, groups: i64, dim: i64) -> Self {
+    pub(crate) fn new(p: &nn::Path, groups: i64, dim: i64) -> Self {
         GroupBatchNorm {
             weight: p.ones("bn_weight", &[groups, 1, dim]),
             bias: p.zeros("bn_bias", &[groups, 1, dim]),
@@ -91,7 +85,7 @@ impl GroupBatchNorm {
     /// place), or with `detach`, on tensors detached from them (the same
     /// storage; no gradient forms for them). A copy is `Send`: work on it may
     /// run on another thread while this one is read.
-    pub fn copy_of(&self, detach: bool) -> GroupBatchNorm {
+    pub(crate) fn copy_of(&self, detach: bool) -> GroupBatchNorm {
         let c = |t: &Tensor| alias(t, detach);
         GroupBatchNorm {
             weight: c(&self.weight),
@@ -109,7 +103,7 @@ impl GroupBatchNorm {
     /// the order recorded. Work on a [`GroupBatchNorm::copy_of`] this one may
     /// then run at once and move the statistics itself first: the statistics
     /// end as if that work had run before this one's.
-    pub fn defer_running_stats(&self) {
+    pub(crate) fn defer_running_stats(&self) {
         let mut d = self.deferred.borrow_mut();
         assert!(d.is_none(), "running-statistics moves are deferred already");
         *d = Some(Vec::new());
@@ -117,14 +111,14 @@ impl GroupBatchNorm {
 
     /// Makes the moves recorded since [`GroupBatchNorm::defer_running_stats`],
     /// in order, and moves the statistics directly again.
-    pub fn apply_deferred(&self) {
+    pub(crate) fn apply_deferred(&self) {
         for m in self.deferred.borrow_mut().take().unwrap_or_default() {
             m.make(self.momentum);
         }
     }
 
     /// `x`: `[G, B, D]`; groups `start..start + len` of the parameters.
-    pub fn forward_t(&self, x: &Tensor, train: bool, start: i64, len: i64) -> Tensor {
+    pub(crate) fn forward_t(&self, x: &Tensor, train: bool, start: i64, len: i64) -> Tensor {
         let d = self.weight.size()[2];
         self.forward_features_t(x, train, start, len, 0, d)
     }
@@ -132,7 +126,7 @@ impl GroupBatchNorm {
     /// As [`GroupBatchNorm::forward_t`] for the features `f0..f0 + nf` only
     /// (`x`: `[G, B, nf]`): BatchNorm is per feature, so normalising a block of
     /// features on its own rows is exact.
-    pub fn forward_features_t(&self, x: &Tensor, train: bool, start: i64, len: i64, f0: i64, nf: i64) -> Tensor {
+    pub(crate) fn forward_features_t(&self, x: &Tensor, train: bool, start: i64, len: i64, f0: i64, nf: i64) -> Tensor {
         let sel = |t: &Tensor| t.narrow(0, start, len).narrow(2, f0, nf);
         let w = sel(&self.weight);
         let b = sel(&self.bias);
@@ -165,7 +159,7 @@ impl GroupBatchNorm {
     /// the unbiased variance, by `momentum` (recorded instead while deferred,
     /// [`GroupBatchNorm::defer_running_stats`]).
     #[allow(clippy::too_many_arguments)]
-    pub fn move_running(&self, start: i64, len: i64, f0: i64, nf: i64, mean: &Tensor, var: &Tensor, count: i64) {
+    pub(crate) fn move_running(&self, start: i64, len: i64, f0: i64, nf: i64, mean: &Tensor, var: &Tensor, count: i64) {
         let sel = |t: &Tensor| t.narrow(0, start, len).narrow(2, f0, nf);
         let n = count as f64;
         let m = RunningMove {
@@ -185,7 +179,7 @@ impl GroupBatchNorm {
     /// and the affine parameters `(γ, β)` `[len, 1, nf]`, so that the output is
     /// `x̂ γ + β` (a caller may fold `γ`, `β` into the next layer's weights; the
     /// running statistics move as in [`GroupBatchNorm::forward_features_t`]).
-    pub fn standardise_t(&self, x: &Tensor, start: i64, len: i64, f0: i64, nf: i64) -> (Tensor, Tensor, Tensor) {
+    pub(crate) fn standardise_t(&self, x: &Tensor, start: i64, len: i64, f0: i64, nf: i64) -> (Tensor, Tensor, Tensor) {
         debug_assert!(!x.requires_grad(), "standardise_t: the input must carry no gradient");
         let xh = tch::no_grad(|| {
             let (xc, var) = self.centre_t(x, start, len, f0, nf);
@@ -226,7 +220,7 @@ impl GroupMlp {
 
     /// The same networks on shallow copies of the tensors, or detached ones
     /// (see [`GroupBatchNorm::copy_of`]).
-    pub fn copy_of(&self, detach: bool) -> GroupMlp {
+    pub(crate) fn copy_of(&self, detach: bool) -> GroupMlp {
         let c = |t: &Tensor| alias(t, detach);
         GroupMlp {
             groups: self.groups,
@@ -250,7 +244,7 @@ impl GroupMlp {
     }
 
     /// As [`GroupMlp::forward`], with the BatchNorm in training (`train`) or evaluation mode.
-    pub fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
+    pub(crate) fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
         self.forward_range_t(x, 0, self.groups, train)
     }
 
@@ -259,7 +253,7 @@ impl GroupMlp {
         self.forward_range_t(x, start, len, true)
     }
 
-    pub fn forward_range_t(&self, x: &Tensor, start: i64, len: i64, train: bool) -> Tensor {
+    pub(crate) fn forward_range_t(&self, x: &Tensor, start: i64, len: i64, train: bool) -> Tensor {
         let n = self.ws.len();
         let full = start == 0 && len == self.groups;
         let w = |k: usize| {
@@ -290,7 +284,7 @@ impl GroupMlp {
     }
 
     /// Layer `k`'s weights `[G, in, out]` and bias `[G, 1, out]`, groups `start..start + len`.
-    pub fn layer(&self, k: usize, start: i64, len: i64) -> (Tensor, Tensor) {
+    pub(crate) fn layer(&self, k: usize, start: i64, len: i64) -> (Tensor, Tensor) {
         (self.ws[k].narrow(0, start, len), self.bs[k].narrow(0, start, len))
     }
 
@@ -299,7 +293,7 @@ impl GroupMlp {
     /// For the large inputs it is made for, the bias is added in place after the
     /// product (measured faster than `baddbmm`, which first copies the bias into
     /// every row).
-    pub fn forward_from(&self, mut h: Tensor, k: usize, start: i64, len: i64) -> Tensor {
+    pub(crate) fn forward_from(&self, mut h: Tensor, k: usize, start: i64, len: i64) -> Tensor {
         for j in k..self.ws.len() {
             let _ = h.relu_();
             let (w, b) = self.layer(j, start, len);

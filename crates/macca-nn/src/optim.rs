@@ -52,7 +52,7 @@ impl Adam {
         }
     }
 
-    pub fn steps(&self) -> i64 {
+    pub(crate) fn steps(&self) -> i64 {
         self.step.int64_value(&[0])
     }
 

@@ -16,7 +16,7 @@ use crate::errors::{bad, guard, OrPy};
 
 /// A fitted causal model (psi_g's masks and psi_r's individual rewards).
 #[pyclass(module = "macca._macca")]
-pub struct CausalModel {
+pub(crate) struct CausalModel {
     /// (A Python object must be shareable between threads; libtorch tensors
     /// are used by one at a time.)
     inner: Mutex<macca_causal::CausalModel>,
@@ -202,7 +202,7 @@ impl FitProgress for Progress {
 /// fit there resumes). Returns the model and its mask report (JSON).
 #[pyfunction]
 #[pyo3(signature = (out, dataset = None, arrays = None, card = None, config = None, sets = Vec::new(), overwrite = false, threads = 1, progress = None))]
-pub fn fit(
+pub(crate) fn fit(
     py: Python<'_>,
     out: PathBuf,
     dataset: Option<PathBuf>,
@@ -264,7 +264,7 @@ pub fn fit(
 
 /// The model fitted in run directory `run` (by `macca causal fit` or `fit`).
 #[pyfunction]
-pub fn load(run: PathBuf) -> PyResult<CausalModel> {
+pub(crate) fn load(run: PathBuf) -> PyResult<CausalModel> {
     guard("load", || {
         let model = macca_causal::fit_run::load_fitted(&run).py()?;
         Ok(CausalModel::new(model, run))
@@ -273,7 +273,7 @@ pub fn load(run: PathBuf) -> PyResult<CausalModel> {
 
 /// The feature names of a dataset card's joint state and joint action.
 #[pyfunction]
-pub fn feature_names(card: &str) -> PyResult<(Vec<String>, Vec<String>)> {
+pub(crate) fn feature_names(card: &str) -> PyResult<(Vec<String>, Vec<String>)> {
     guard("feature_names", || {
         let c = Card::from_json(card, "card").py()?;
         Ok((

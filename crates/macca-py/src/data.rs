@@ -14,7 +14,7 @@ use crate::env::array;
 use crate::errors::{bad, guard, OrPy};
 
 /// A dataset's arrays (numpy, by name) and its card (JSON text under "card").
-pub fn to_dict<'py>(py: Python<'py>, ds: &Dataset) -> PyResult<Bound<'py, PyDict>> {
+pub(crate) fn to_dict<'py>(py: Python<'py>, ds: &Dataset) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     let t = ds.len();
     let [_, n, o] = ds.obs_shape();
@@ -98,7 +98,7 @@ fn take_1d<T: numpy::Element + Copy>(
 /// The [`Dataset`] of a card (JSON) and arrays (numpy, by name): the card's
 /// transitions, episodes and returns are computed from the arrays, then the
 /// whole is validated as `macca dataset info` validates it.
-pub fn from_dict(arrays: &Bound<'_, PyDict>, card: &str) -> PyResult<Dataset> {
+pub(crate) fn from_dict(arrays: &Bound<'_, PyDict>, card: &str) -> PyResult<Dataset> {
     let card = Card::from_json(card, "card").py()?;
     let team_reward: Vec<f32> =
         take_1d(arrays, "team_reward", "T", "float32")?.ok_or_else(|| bad("team_reward: missing (required)"))?;
@@ -171,7 +171,7 @@ pub fn from_dict(arrays: &Bound<'_, PyDict>, card: &str) -> PyResult<Dataset> {
 
 /// Reads and validates the dataset in `dir`.
 #[pyfunction]
-pub fn load_dataset(py: Python<'_>, dir: PathBuf) -> PyResult<Bound<'_, PyDict>> {
+pub(crate) fn load_dataset(py: Python<'_>, dir: PathBuf) -> PyResult<Bound<'_, PyDict>> {
     guard("load_dataset", || {
         let ds = py.allow_threads(|| Dataset::load(&dir)).py()?;
         to_dict(py, &ds)
@@ -183,7 +183,7 @@ pub fn load_dataset(py: Python<'_>, dir: PathBuf) -> PyResult<Bound<'_, PyDict>>
 /// the card as written (JSON).
 #[pyfunction]
 #[pyo3(signature = (dir, arrays, card, overwrite = false))]
-pub fn save_dataset(dir: PathBuf, arrays: &Bound<'_, PyDict>, card: &str, overwrite: bool) -> PyResult<String> {
+pub(crate) fn save_dataset(dir: PathBuf, arrays: &Bound<'_, PyDict>, card: &str, overwrite: bool) -> PyResult<String> {
     guard("save_dataset", || {
         let ds = from_dict(arrays, card)?;
         let py = arrays.py();
@@ -194,7 +194,7 @@ pub fn save_dataset(dir: PathBuf, arrays: &Bound<'_, PyDict>, card: &str, overwr
 
 /// The card with its statistics computed from the arrays, after validation (JSON).
 #[pyfunction]
-pub fn validate_dataset(arrays: &Bound<'_, PyDict>, card: &str) -> PyResult<String> {
+pub(crate) fn validate_dataset(arrays: &Bound<'_, PyDict>, card: &str) -> PyResult<String> {
     guard("validate_dataset", || Ok(from_dict(arrays, card)?.card.to_json()))
 }
 
@@ -226,7 +226,7 @@ impl macca_behaviour::Progress for Collecting {
 /// policies (or those in `policies`); written to `out` when given.
 #[pyfunction]
 #[pyo3(signature = (env, tier, transitions = None, seed = None, noise = None, threads = 2, policies = None, out = None, overwrite = false, progress = None, episodes = None, accept_drift = false))]
-pub fn collect<'py>(
+pub(crate) fn collect<'py>(
     py: Python<'py>,
     env: &str,
     tier: &str,

@@ -10,13 +10,13 @@ use crate::errors::{bad, guard, OrPy};
 
 /// The names `VecEnv` accepts.
 #[pyfunction]
-pub fn env_names() -> PyResult<Vec<String>> {
+pub(crate) fn env_names() -> PyResult<Vec<String>> {
     guard("env_names", || Ok(macca_behaviour::vec_env::env_names()))
 }
 
 /// `num_envs` environments of one scenario, stepped together in Rust.
 #[pyclass(module = "macca._macca")]
-pub struct VecEnv {
+pub(crate) struct VecEnv {
     /// (A Python object must be shareable between threads; the simulator is
     /// used by one at a time.)
     inner: Mutex<macca_behaviour::VecEnv>,
@@ -25,7 +25,7 @@ pub struct VecEnv {
 }
 
 /// A new numpy array of `data` with `shape` (one copy, from Rust's buffer).
-pub fn array<'py, T: numpy::Element + Copy>(
+pub(crate) fn array<'py, T: numpy::Element + Copy>(
     py: Python<'py>,
     data: &[T],
     shape: &[usize],

@@ -6,7 +6,7 @@ use pyo3::PyErr;
 
 /// `ValueError` for bad input and mismatches, `KeyboardInterrupt` for a job
 /// stopped at a checkpoint, `RuntimeError` for the rest; one line.
-pub fn to_py(kind: ErrorKind, msg: impl std::fmt::Display) -> PyErr {
+pub(crate) fn to_py(kind: ErrorKind, msg: impl std::fmt::Display) -> PyErr {
     let msg = for_python(&msg.to_string().replace('\n', " "));
     match kind {
         ErrorKind::BadInput | ErrorKind::Mismatch => PyValueError::new_err(msg),
@@ -16,12 +16,12 @@ pub fn to_py(kind: ErrorKind, msg: impl std::fmt::Display) -> PyErr {
 }
 
 /// A bad argument.
-pub fn bad(msg: impl std::fmt::Display) -> PyErr {
+pub(crate) fn bad(msg: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(msg.to_string())
 }
 
 /// Every library error of macca knows its kind.
-pub trait Kinded: std::fmt::Display {
+pub(crate) trait Kinded: std::fmt::Display {
     fn error_kind(&self) -> ErrorKind;
 }
 
@@ -44,7 +44,7 @@ kinded!(
 );
 
 /// `result?` as a Python exception.
-pub trait OrPy<T> {
+pub(crate) trait OrPy<T> {
     fn py(self) -> Result<T, PyErr>;
 }
 
@@ -55,7 +55,7 @@ impl<T, E: Kinded> OrPy<T> for Result<T, E> {
 }
 
 /// Every entry point of the native module, as [`guard`] names it.
-pub const ENTRY_POINTS: &[&str] = &[
+pub(crate) const ENTRY_POINTS: &[&str] = &[
     "env_names",
     "VecEnv",
     "VecEnv.spec_json",
@@ -93,7 +93,7 @@ static ARMED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new
 /// from now on, or none with `None` (to test that no panic crosses into Python).
 #[pyo3::pyfunction]
 #[pyo3(signature = (entry = None))]
-pub fn _force_panic(entry: Option<String>) -> pyo3::PyResult<()> {
+pub(crate) fn _force_panic(entry: Option<String>) -> pyo3::PyResult<()> {
     if let Some(e) = &entry {
         if e != "*" && !ENTRY_POINTS.contains(&e.as_str()) && !LOCKED.contains(&e.as_str()) {
             return Err(bad(format!(
@@ -110,10 +110,10 @@ pub fn _force_panic(entry: Option<String>) -> pyo3::PyResult<()> {
 
 /// Where [`_force_panic`] can also make a call panic while it holds an
 /// object's lock (the object is then broken: see [`broken`]).
-pub const LOCKED: &[&str] = &["VecEnv.locked", "CausalModel.locked"];
+pub(crate) const LOCKED: &[&str] = &["VecEnv.locked", "CausalModel.locked"];
 
 /// Panics on purpose where [`_force_panic`] asked for `place` (one of [`LOCKED`]).
-pub fn forced_inside(place: &'static str) {
+pub(crate) fn forced_inside(place: &'static str) {
     if ARMED.load(std::sync::atomic::Ordering::Relaxed)
         && FORCED_PANIC.lock().unwrap_or_else(|p| p.into_inner()).as_deref() == Some(place)
     {
@@ -123,14 +123,14 @@ pub fn forced_inside(place: &'static str) {
 
 /// The entry points' names (see [`ENTRY_POINTS`]).
 #[pyo3::pyfunction]
-pub fn _entry_points() -> Vec<&'static str> {
+pub(crate) fn _entry_points() -> Vec<&'static str> {
     ENTRY_POINTS.to_vec()
 }
 
 /// Runs the body of entry point `entry`, turning a Rust panic into a
 /// `RuntimeError` with its message (pyo3 would raise `PanicException`, a
 /// `BaseException` that `except Exception` does not catch).
-pub fn guard<T>(entry: &'static str, body: impl FnOnce() -> pyo3::PyResult<T>) -> pyo3::PyResult<T> {
+pub(crate) fn guard<T>(entry: &'static str, body: impl FnOnce() -> pyo3::PyResult<T>) -> pyo3::PyResult<T> {
     debug_assert!(ENTRY_POINTS.contains(&entry), "{entry} is not in ENTRY_POINTS");
     let run = std::panic::AssertUnwindSafe(move || {
         if ARMED.load(std::sync::atomic::Ordering::Relaxed) {
@@ -156,7 +156,7 @@ pub fn guard<T>(entry: &'static str, body: impl FnOnce() -> pyo3::PyResult<T>) -
 
 /// The error of an object whose state an interrupted call left unknown (a
 /// caught panic poisoned its lock).
-pub fn broken(what: &str) -> PyErr {
+pub(crate) fn broken(what: &str) -> PyErr {
     PyRuntimeError::new_err(format!(
         "{what}: an earlier internal error interrupted a call on this object, so its state is unknown; make a new one"
     ))
@@ -164,7 +164,7 @@ pub fn broken(what: &str) -> PyErr {
 
 /// A message of the library as a Python user reads it: the command's flags
 /// become the function's keyword arguments.
-pub fn for_python(msg: &str) -> String {
+pub(crate) fn for_python(msg: &str) -> String {
     msg.replace(
         "(rerun 'macca causal fit' with this --out)",
         "(call macca.causal.fit again with this out)",

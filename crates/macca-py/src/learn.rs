@@ -40,7 +40,7 @@ impl TrainProgress for Progress {
 /// returns its summary (JSON) and whether it was finished already.
 #[pyfunction]
 #[pyo3(signature = (algo, dataset, out, reward = None, seed = None, causal = None, config = None, sets = Vec::new(), threads = 1, fresh = false, stop_after = None, progress = None))]
-pub fn train(
+pub(crate) fn train(
     py: Python<'_>,
     algo: Option<&str>,
     dataset: PathBuf,

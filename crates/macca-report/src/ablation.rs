@@ -14,7 +14,7 @@ use crate::runs::Run;
 use crate::ReportError;
 
 /// The ablation layouts `macca table --layout` accepts.
-pub const LAYOUTS: [&str; 6] = ["lambda1", "lambda2", "h", "graph", "schedule", "sparse"];
+pub(crate) const LAYOUTS: [&str; 6] = ["lambda1", "lambda2", "h", "graph", "schedule", "sparse"];
 
 /// One column of an ablation layout.
 #[derive(Clone, Copy)]
@@ -158,7 +158,7 @@ fn fmt(col: Col, vals: &[f64], rho: Option<f64>) -> String {
 
 /// Builds ablation `layout` (one of [`LAYOUTS`]) of `runs`, which must come
 /// from run directories (their configurations tell the rows apart).
-pub fn build(runs: &[Run], layout: &str, pick: Pick) -> Result<Table, ReportError> {
+pub(crate) fn build(runs: &[Run], layout: &str, pick: Pick) -> Result<Table, ReportError> {
     if !LAYOUTS.contains(&layout) {
         return Err(ReportError::BadInput(format!(
             "unknown ablation layout '{layout}' (expected one of {})",

@@ -41,7 +41,7 @@ impl Pick {
     }
 
     /// The normalised score of a run with evaluation curve `curve`.
-    pub fn score(self, s: &RunSummary, curve: &[EvalRow]) -> Option<f64> {
+    pub(crate) fn score(self, s: &RunSummary, curve: &[EvalRow]) -> Option<f64> {
         match self {
             Pick::Final => s.final_score,
             Pick::Best => s.best_score,
@@ -50,7 +50,7 @@ impl Pick {
     }
 
     /// The evaluation return of a run.
-    pub fn ret(self, s: &RunSummary, curve: &[EvalRow]) -> f64 {
+    pub(crate) fn ret(self, s: &RunSummary, curve: &[EvalRow]) -> f64 {
         match self {
             Pick::Final => s.final_return,
             Pick::Best => s.best_return,
@@ -60,7 +60,7 @@ impl Pick {
 }
 
 /// Mean and population standard deviation.
-pub fn mean_std(v: &[f64]) -> (f64, f64) {
+pub(crate) fn mean_std(v: &[f64]) -> (f64, f64) {
     let n = v.len() as f64;
     let m = v.iter().sum::<f64>() / n;
     (m, (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt())
@@ -81,7 +81,7 @@ pub fn row_name(env: &str, tier: Tier) -> String {
 }
 
 /// `Exp(CN)` → (`cn`, expert).
-pub fn parse_row(row: &str) -> Option<(String, Tier)> {
+pub(crate) fn parse_row(row: &str) -> Option<(String, Tier)> {
     let (abbrev, rest) = row.split_once('(')?;
     let env = rest.strip_suffix(')')?.to_lowercase();
     let tier = Tier::BEHAVIOUR.into_iter().find(|t| t.abbrev() == abbrev)?;
@@ -90,7 +90,7 @@ pub fn parse_row(row: &str) -> Option<(String, Tier)> {
 
 /// The order of environments in a table: the built-in ones as the paper lists
 /// them, then any other.
-pub fn env_order(e: &str) -> usize {
+pub(crate) fn env_order(e: &str) -> usize {
     macca_data::EnvId::ALL.iter().position(|x| x.as_str() == e).unwrap_or(9)
 }
 

@@ -23,7 +23,7 @@ pub use runs::Run;
 use macca_envs::ErrorKind;
 
 /// The layouts [`build`] accepts.
-pub fn layouts() -> Vec<&'static str> {
+pub(crate) fn layouts() -> Vec<&'static str> {
     let mut v = vec!["mpe", "rewards"];
     v.extend(ablation::LAYOUTS);
     v

@@ -14,7 +14,7 @@ use crate::runs::{parse_column, summary_of_curve, Run};
 use crate::ReportError;
 
 /// One seed's entry: every evaluation of `curve` and the table's value `v`.
-pub fn seed_entry(curve: &[EvalRow], v: f64) -> Value {
+pub(crate) fn seed_entry(curve: &[EvalRow], v: f64) -> Value {
     let mut run = Map::new();
     for (k, r) in curve.iter().enumerate() {
         run.insert(

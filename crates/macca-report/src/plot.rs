@@ -70,7 +70,7 @@ pub fn side_by_side(path: &Path, methods: &[(&str, &[&[EvalRow]])]) -> Result<()
 
 /// One panel of [`xy_panels`]: its title, y axis name, points and y range
 /// (`None`: the points' own).
-pub type XyPanel<'a> = (&'a str, &'a str, &'a [(f64, f64)], Option<(f64, f64)>);
+pub(crate) type XyPanel<'a> = (&'a str, &'a str, &'a [(f64, f64)], Option<(f64, f64)>);
 
 /// Draws curves of (x, y) points side by side, each panel on its own y scale
 /// (a behaviour run's win rate on [0, 1] and its return, say).

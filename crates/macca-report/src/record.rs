@@ -23,8 +23,8 @@ use serde::{Deserialize, Serialize};
 use crate::runs::{summary_of_curve, Run};
 use crate::ReportError;
 
-pub const FORMAT: &str = "macca-curves";
-pub const VERSION: u32 = 1;
+pub(crate) const FORMAT: &str = "macca-curves";
+pub(crate) const VERSION: u32 = 1;
 
 #[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -21,7 +21,7 @@ pub struct Run {
 }
 
 /// Every finished run (a directory with `summary.json`) under `roots`, in path order.
-pub fn find_runs(roots: &[PathBuf]) -> Result<Vec<Run>, ReportError> {
+pub(crate) fn find_runs(roots: &[PathBuf]) -> Result<Vec<Run>, ReportError> {
     let mut dirs = Vec::new();
     let mut stack: Vec<PathBuf> = roots.to_vec();
     for r in roots {
@@ -49,7 +49,7 @@ pub fn find_runs(roots: &[PathBuf]) -> Result<Vec<Run>, ReportError> {
 }
 
 /// The finished run in directory `dir`.
-pub fn read_run(dir: &Path) -> Result<Run, ReportError> {
+pub(crate) fn read_run(dir: &Path) -> Result<Run, ReportError> {
     Ok(Run {
         label: dir.display().to_string(),
         summary: read_summary(dir)?,

@@ -13,7 +13,7 @@ use crate::runs::{column_of, Run};
 use crate::ReportError;
 
 /// The paper's Table 1 columns.
-pub const MPE_COLUMNS: [&str; 6] = ["I-CQL", "OMAR", "MA-ICQ", "MACCA-CQL", "MACCA-OMAR", "MACCA-ICQ"];
+pub(crate) const MPE_COLUMNS: [&str; 6] = ["I-CQL", "OMAR", "MA-ICQ", "MACCA-CQL", "MACCA-OMAR", "MACCA-ICQ"];
 
 /// The order of the `rewards` layout's columns.
 const REWARD_COLUMNS: [&str; 12] = [
@@ -35,7 +35,7 @@ const REWARD_COLUMNS: [&str; 12] = [
 /// chooses. With `tasks` (`env-tier` names, e.g. `cn-expert`), only those rows.
 /// A seed given twice for one cell is an error, and so is a task that no run
 /// has (a misspelt one would leave its row out without a word).
-pub fn build(runs: &[Run], layout: &str, pick: Pick, tasks: Option<&[String]>) -> Result<Table, ReportError> {
+pub(crate) fn build(runs: &[Run], layout: &str, pick: Pick, tasks: Option<&[String]>) -> Result<Table, ReportError> {
     if let Some(tasks) = tasks {
         let mut have: Vec<String> = runs
             .iter()

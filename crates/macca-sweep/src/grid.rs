@@ -67,7 +67,7 @@ pub struct Job {
 
 impl Job {
     /// The arguments of `macca train` that run this job.
-    pub fn argv(&self) -> Vec<String> {
+    pub(crate) fn argv(&self) -> Vec<String> {
         let mut argv = vec![
             "train".to_string(),
             "--algo".into(),
@@ -92,7 +92,7 @@ impl Job {
     }
 
     /// The run's resolved configuration.
-    pub fn config(&self) -> Result<TrainConfig, SweepError> {
+    pub(crate) fn config(&self) -> Result<TrainConfig, SweepError> {
         Ok(TrainConfig::resolve(
             macca_learn::Flags::all(self.algo, self.reward, self.seed),
             &self.card,
@@ -110,7 +110,7 @@ impl Job {
     }
 
     /// The identity the run records in its `config.json`.
-    pub fn run_config(&self) -> Result<RunConfig, SweepError> {
+    pub(crate) fn run_config(&self) -> Result<RunConfig, SweepError> {
         Ok(RunConfig {
             version: macca_learn::records::CONFIG_VERSION,
             dataset: self.dataset.display().to_string(),

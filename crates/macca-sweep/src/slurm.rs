@@ -95,7 +95,7 @@ pub fn script(exe: &Path, grid: &Path, tasks: usize, sweep: &Path, o: &SlurmOpti
 }
 
 /// Whether `program` is on the PATH.
-pub fn on_path(program: &str) -> bool {
+pub(crate) fn on_path(program: &str) -> bool {
     std::env::var_os("PATH").is_some_and(|p| std::env::split_paths(&p).any(|d| d.join(program).is_file()))
 }
 

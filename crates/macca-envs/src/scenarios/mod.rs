@@ -13,7 +13,7 @@ use crate::rng::Rng;
 use crate::{EnvError, EnvId};
 
 /// Number type observations are written in (f64 for conformance, f32 for learners).
-pub trait Real: Copy + Default + Send + Sync + 'static {
+pub(crate) trait Real: Copy + Default + Send + Sync + 'static {
     fn from_f64(v: f64) -> Self;
 }
 impl Real for f64 {
@@ -52,7 +52,7 @@ impl<'a, R: Real> ObsWriter<'a, R> {
 }
 
 /// What every scenario provides on top of the shared physics.
-pub trait Rules: Send + Sync {
+pub(crate) trait Rules: Send + Sync {
     fn layout(&self) -> &Layout;
     /// Observation size of every agent (controlled agents first).
     fn obs_dims(&self) -> Vec<usize>;
@@ -127,7 +127,7 @@ impl Scenario {
 
     /// Builds the scenario a reference file names (`simple_spread`, `simple_tag`,
     /// `simple_world`), for `n_agents` agents in total (prey included).
-    pub fn from_reference_name(name: &str, n_agents: usize) -> Result<Self, EnvError> {
+    pub(crate) fn from_reference_name(name: &str, n_agents: usize) -> Result<Self, EnvError> {
         match name {
             "simple_spread" => Ok(Scenario::Spread(Spread::new(n_agents, None)?)),
             "simple_tag" | "simple_world" => {
@@ -159,12 +159,12 @@ impl Scenario {
         }
     }
 
-    pub fn id(&self) -> &'static str {
+    pub(crate) fn id(&self) -> &'static str {
         self.env_id().as_str()
     }
 
     /// The name of the fork's scenario file this one ports.
-    pub fn reference_name(&self) -> &'static str {
+    pub(crate) fn reference_name(&self) -> &'static str {
         match self {
             Scenario::Spread(_) => "simple_spread",
             Scenario::Tag(_) => "simple_tag",
@@ -189,7 +189,7 @@ impl Scenario {
     pub fn obs_dims(&self) -> Vec<usize> {
         dispatch!(self, s => s.obs_dims())
     }
-    pub fn feature_names(&self, agent: usize) -> Vec<String> {
+    pub(crate) fn feature_names(&self, agent: usize) -> Vec<String> {
         dispatch!(self, s => s.feature_names(agent))
     }
     pub fn has_individual_rewards(&self) -> bool {

@@ -50,10 +50,10 @@ impl Spread {
         })
     }
 
-    pub fn n_agents(&self) -> usize {
+    pub(crate) fn n_agents(&self) -> usize {
         self.n
     }
-    pub fn sparse_threshold(&self) -> Option<f64> {
+    pub(crate) fn sparse_threshold(&self) -> Option<f64> {
         self.sparse
     }
 

@@ -123,12 +123,12 @@ pub(crate) fn reset_agents_and_landmarks(layout: &Layout, rng: &mut Rng, st: &mu
 
 impl Tag {
     /// The fork's `simple_tag` (`pp`).
-    pub fn new() -> Self {
+    pub(crate) fn new() -> Self {
         Self::with_credit(false)
     }
 
     /// `pp` (`credit` false) or `pp-credit`.
-    pub fn with_credit(credit: bool) -> Self {
+    pub(crate) fn with_credit(credit: bool) -> Self {
         let landmarks = (0..2)
             .map(|i| Entity::landmark(format!("landmark {i}"), 0.2, true))
             .collect();
@@ -139,7 +139,7 @@ impl Tag {
     }
 
     /// Whether each predator earns its own reward (`pp-credit`).
-    pub fn credit(&self) -> bool {
+    pub(crate) fn credit(&self) -> bool {
         self.credit
     }
 }

@@ -29,17 +29,17 @@ impl Default for WorldScn {
 
 impl WorldScn {
     /// The fork's `simple_world` (`world`).
-    pub fn new() -> Self {
+    pub(crate) fn new() -> Self {
         Self::with_credit(false)
     }
 
     /// Whether each predator earns its own reward (`world-credit`).
-    pub fn credit(&self) -> bool {
+    pub(crate) fn credit(&self) -> bool {
         self.credit
     }
 
     /// `world` (`credit` false) or `world-credit`.
-    pub fn with_credit(credit: bool) -> Self {
+    pub(crate) fn with_credit(credit: bool) -> Self {
         let landmarks = vec![
             Entity::landmark("landmark 0", 0.2, true),
             Entity::landmark("food 0", 0.03, false),

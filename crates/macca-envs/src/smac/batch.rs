@@ -112,9 +112,6 @@ impl SmacBatch {
         }
     }
 
-    pub fn map(&self) -> SmacMap {
-        self.map
-    }
     pub fn n_envs(&self) -> usize {
         self.envs.len()
     }
@@ -124,14 +121,11 @@ impl SmacBatch {
     pub fn n_actions(&self) -> usize {
         self.envs[0].n_actions()
     }
-    pub fn obs_size(&self) -> usize {
+    pub(crate) fn obs_size(&self) -> usize {
         self.envs[0].obs_size()
     }
-    pub fn state_size(&self) -> usize {
+    pub(crate) fn state_size(&self) -> usize {
         self.envs[0].state_size()
-    }
-    pub fn envs(&self) -> &[SmacEnv] {
-        &self.envs
     }
     /// `[E, N, obs_size]`: after a step, the battles' new observations (of the
     /// restarted battle where one ended and auto-reset is on).

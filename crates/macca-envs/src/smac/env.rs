@@ -44,12 +44,12 @@ use crate::rng::Rng;
 use crate::EnvError;
 
 /// SMAC's fixed ranges: attack availability (centre distance) and sight.
-pub const SHOOT_RANGE: f32 = 6.0;
-pub const SIGHT_RANGE: f32 = 9.0;
+pub(crate) const SHOOT_RANGE: f32 = 6.0;
+pub(crate) const SIGHT_RANGE: f32 = 9.0;
 /// Actions before the per-target ones: no-op, stop, move N, S, E, W.
-pub const N_ACTIONS_NO_ATTACK: usize = 6;
+pub(crate) const N_ACTIONS_NO_ATTACK: usize = 6;
 /// How far a move order walks.
-pub const MOVE_AMOUNT: f32 = 2.0;
+pub(crate) const MOVE_AMOUNT: f32 = 2.0;
 /// Enemy AI: the shortest acquisition range, its leash, the retaliation memory
 /// (loops) and an enemy Medivac's heal search radius.
 const SCAN_RANGE: f32 = 5.0;
@@ -159,7 +159,7 @@ impl SmacEnv {
 
     /// Starts a new battle: both groups in a compact grid at their spawn points
     /// (a seeded jitter of at most 0.1), the enemy attack-moving to the allies' spawn.
-    pub fn reset(&mut self, seed: u64) {
+    pub(crate) fn reset(&mut self, seed: u64) {
         self.rng = Rng::new(seed, 0x5AC);
         self.units.clear();
         let (ally_at, enemy_at) = self.map.spawns();
@@ -213,7 +213,7 @@ impl SmacEnv {
         self.credit.iter_mut().for_each(|c| *c = 0.0);
     }
 
-    pub fn map(&self) -> SmacMap {
+    pub(crate) fn map(&self) -> SmacMap {
         self.map
     }
     pub fn n_agents(&self) -> usize {
@@ -251,9 +251,6 @@ impl SmacEnv {
     /// The actions of the last step.
     pub fn last_actions(&self) -> &[usize] {
         &self.last_actions
-    }
-    pub fn dead_allies(&self) -> usize {
-        self.units[..self.n_agents].iter().filter(|u| !u.alive).count()
     }
     pub fn dead_enemies(&self) -> usize {
         self.units[self.n_agents..].iter().filter(|u| !u.alive).count()
@@ -797,7 +794,7 @@ impl SmacEnv {
     }
 
     /// Agent `agent`'s unit.
-    pub fn agent_kind(&self, agent: usize) -> Kind {
+    pub(crate) fn agent_kind(&self, agent: usize) -> Kind {
         self.units[agent].stats.kind
     }
 }

@@ -29,7 +29,7 @@ pub enum Arena {
 impl Arena {
     /// Whether the cell of point `(x, y)` is walkable.
     #[inline]
-    pub fn walkable(self, x: f32, y: f32) -> bool {
+    pub(crate) fn walkable(self, x: f32, y: f32) -> bool {
         if !(0.0..32.0).contains(&x) || !(0.0..32.0).contains(&y) {
             return false;
         }
@@ -101,7 +101,7 @@ impl SmacMap {
     }
 
     /// The enemy units in their (fixed) order.
-    pub fn enemies(self) -> Vec<Kind> {
+    pub(crate) fn enemies(self) -> Vec<Kind> {
         use Kind::*;
         match self {
             SmacMap::S2z3 => vec![Stalker, Stalker, Zealot, Zealot, Zealot],
@@ -118,7 +118,7 @@ impl SmacMap {
     }
 
     /// SMAC's episode limit (steps).
-    pub fn episode_limit(self) -> usize {
+    pub(crate) fn episode_limit(self) -> usize {
         match self {
             SmacMap::S2z3 => 120,
             SmacMap::M5v6 => 70,
@@ -130,7 +130,7 @@ impl SmacMap {
     }
 
     /// Unit-type bits (0: no type features).
-    pub fn unit_type_bits(self) -> usize {
+    pub(crate) fn unit_type_bits(self) -> usize {
         match self {
             SmacMap::S2z3 => 2,
             SmacMap::Mmm2 => 3,
@@ -140,7 +140,7 @@ impl SmacMap {
 
     /// The type id of a unit (its one-hot slot), for allies or enemies; SMAC
     /// orders 2s3z's enemy types the other way round (FACTS.md §1.5).
-    pub fn type_id(self, kind: Kind, ally: bool) -> usize {
+    pub(crate) fn type_id(self, kind: Kind, ally: bool) -> usize {
         match (self, kind) {
             (SmacMap::S2z3, Kind::Stalker) => usize::from(!ally),
             (SmacMap::S2z3, Kind::Zealot) => usize::from(ally),
@@ -152,7 +152,7 @@ impl SmacMap {
     }
 
     /// Whether the allies (or the enemies) are Protoss (shield features).
-    pub fn protoss(self, ally: bool) -> bool {
+    pub(crate) fn protoss(self, ally: bool) -> bool {
         match self {
             SmacMap::S2z3 => true,
             SmacMap::H6v8z => !ally,
@@ -161,11 +161,11 @@ impl SmacMap {
     }
 
     /// Whether MMM's Medivac rules apply (a side with only Medivacs left loses).
-    pub fn medivac_rules(self) -> bool {
+    pub(crate) fn medivac_rules(self) -> bool {
         self == SmacMap::Mmm2
     }
 
-    pub fn arena(self) -> Arena {
+    pub(crate) fn arena(self) -> Arena {
         match self {
             SmacMap::H6v8z => Arena::Octagon,
             _ => Arena::Band,
@@ -173,7 +173,7 @@ impl SmacMap {
     }
 
     /// The allies' and the enemies' spawn points.
-    pub fn spawns(self) -> ([f32; 2], [f32; 2]) {
+    pub(crate) fn spawns(self) -> ([f32; 2], [f32; 2]) {
         match self {
             SmacMap::H6v8z => ([14.60, 9.49], [14.41, 16.76]),
             _ => ([9.0, 16.0], [23.0, 16.0]),

@@ -14,27 +14,27 @@ pub enum Kind {
 }
 
 /// Game loops per game second.
-pub const LOOPS_PER_SECOND: f32 = 16.0;
+pub(crate) const LOOPS_PER_SECOND: f32 = 16.0;
 /// Game loops per environment step (SMAC's `step_mul`).
-pub const LOOPS_PER_STEP: usize = 8;
+pub(crate) const LOOPS_PER_STEP: usize = 8;
 /// Shields regenerate after this many loops without damage (10 s) ...
-pub const SHIELD_DELAY_LOOPS: u32 = 160;
+pub(crate) const SHIELD_DELAY_LOOPS: u32 = 160;
 /// ... at this many points per second.
-pub const SHIELD_REGEN_PER_SECOND: f32 = 2.0;
+pub(crate) const SHIELD_REGEN_PER_SECOND: f32 = 2.0;
 /// A Medivac heals this many HP per second ...
-pub const HEAL_PER_SECOND: f32 = 9.0;
+pub(crate) const HEAL_PER_SECOND: f32 = 9.0;
 /// ... spending one energy per this many HP ...
-pub const HP_PER_ENERGY: f32 = 3.0;
+pub(crate) const HP_PER_ENERGY: f32 = 3.0;
 /// ... and needs at least this much energy to start healing a target.
-pub const HEAL_MIN_ENERGY: f32 = 5.0;
+pub(crate) const HEAL_MIN_ENERGY: f32 = 5.0;
 /// Energy regeneration per second.
-pub const ENERGY_PER_SECOND: f32 = 0.5625;
+pub(crate) const ENERGY_PER_SECOND: f32 = 0.5625;
 /// The Medivac's heal range (edge to edge).
-pub const HEAL_RANGE: f32 = 4.0;
+pub(crate) const HEAL_RANGE: f32 = 4.0;
 /// The largest energy.
-pub const MAX_ENERGY: f32 = 200.0;
+pub(crate) const MAX_ENERGY: f32 = 200.0;
 /// Energy at spawn.
-pub const START_ENERGY: f32 = 50.0;
+pub(crate) const START_ENERGY: f32 = 50.0;
 
 /// What a unit is and does.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -66,7 +66,7 @@ pub struct Stats {
 impl Stats {
     /// The stats of `kind`; `ally` selects the SMAC map's `*_RL` copy where it
     /// differs from the stock unit (Hydralisk 80 HP; Medivac speed 2.75).
-    pub fn of(kind: Kind, ally: bool) -> Stats {
+    pub(crate) fn of(kind: Kind, ally: bool) -> Stats {
         let base = Stats {
             kind,
             hp: 0.0,
@@ -164,12 +164,12 @@ impl Stats {
     }
 
     /// Whether the unit heals instead of attacking.
-    pub fn heals(&self) -> bool {
+    pub(crate) fn heals(&self) -> bool {
         self.kind == Kind::Medivac
     }
 
     /// Its name in feature names.
-    pub fn name(&self) -> &'static str {
+    pub(crate) fn name(&self) -> &'static str {
         match self.kind {
             Kind::Marine => "marine",
             Kind::Marauder => "marauder",
@@ -185,7 +185,7 @@ impl Stats {
     /// armor reduces the part that reaches its HP, to at least 0.5; bonus damage
     /// against armored targets applies to shields too). Returns what the hit
     /// takes from `(shield, hp)`, each capped at what was left.
-    pub fn hit(&self, target: &Stats, shield: f32, hp: f32) -> (f32, f32) {
+    pub(crate) fn hit(&self, target: &Stats, shield: f32, hp: f32) -> (f32, f32) {
         let dmg = self.damage + if target.armored { self.bonus_armored } else { 0.0 };
         let to_shield = dmg.min(shield);
         let rest = dmg - to_shield;
