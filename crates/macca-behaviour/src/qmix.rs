@@ -29,6 +29,7 @@ use std::path::{Path, PathBuf};
 use macca_data::smac::{pool, run_round, Episode};
 use macca_envs::smac::SmacMap;
 use macca_envs::Rng;
+use macca_nn::checkpoint::{self, Checkpoint};
 use macca_nn::nets::clip_grad_norm_per_group;
 use macca_nn::optim::Adam;
 use macca_nn::qnets::{QMixer, RnnAgent};
@@ -247,7 +248,7 @@ pub struct Counters {
     pub seconds: f64,
 }
 
-/// What a run's `checkpoint/state.json` holds.
+/// What a run's checkpoint records beside the tensors.
 #[derive(Serialize, Deserialize)]
 struct CheckpointRecord {
     map: String,
@@ -260,12 +261,14 @@ struct CheckpointRecord {
     log: Option<LogState>,
 }
 
-/// Reads (and checks the map of) the record of the checkpoint in `dir`.
-fn read_record(dir: &Path, map: SmacMap) -> Result<(CheckpointRecord, PathBuf), BehaviourError> {
-    let p = dir.join(CHECKPOINT).join("state.json");
-    let text = std::fs::read_to_string(&p).map_err(|e| io_err(&p, e))?;
-    let rec: CheckpointRecord = serde_json::from_str(&text)
-        .map_err(|e| BehaviourError::BadInput(format!("{}: invalid checkpoint record: {e}", p.display())))?;
+/// Whether `dir` holds a QMIX checkpoint (of this format or the one before).
+pub(crate) fn has_checkpoint(dir: &Path) -> bool {
+    let ck = dir.join(CHECKPOINT);
+    ck.join(CHECKPOINT_FILE).is_file() || ck.join(LEGACY_RECORD).is_file()
+}
+
+/// Checks the map of a checkpoint's record.
+fn check_map(rec: &CheckpointRecord, p: &Path, map: SmacMap) -> Result<(), BehaviourError> {
     if rec.map != map.id() {
         return Err(BehaviourError::BadInput(format!(
             "{}: map: the checkpoint is of {}, expected {}",
@@ -274,7 +277,49 @@ fn read_record(dir: &Path, map: SmacMap) -> Result<(CheckpointRecord, PathBuf), 
             map.id()
         )));
     }
+    Ok(())
+}
+
+/// Reads the record of a checkpoint written before the one format (`state.json`).
+fn read_legacy_record(p: &Path) -> Result<CheckpointRecord, BehaviourError> {
+    let text = std::fs::read_to_string(p).map_err(|e| io_err(p, e))?;
+    serde_json::from_str(&text)
+        .map_err(|e| BehaviourError::BadInput(format!("{}: invalid checkpoint record: {e}", p.display())))
+}
+
+/// Reads (and checks the map of) the record of the checkpoint in `dir`, from the
+/// checkpoint file's header alone.
+fn read_record(dir: &Path, map: SmacMap) -> Result<(CheckpointRecord, PathBuf), BehaviourError> {
+    let ck = dir.join(CHECKPOINT);
+    let p = ck.join(CHECKPOINT_FILE);
+    let rec = if p.is_file() {
+        checkpoint::read_meta(&p).ok_or_else(|| {
+            BehaviourError::BadInput(format!(
+                "{}: not a QMIX run's checkpoint (no record in it)",
+                p.display()
+            ))
+        })?
+    } else {
+        read_legacy_record(&ck.join(LEGACY_RECORD))?
+    };
+    check_map(&rec, &p, map)?;
     Ok((rec, p))
+}
+
+/// Reads the checkpoint in `dir` whole: its record, path and tensors.
+fn read_checkpoint(dir: &Path, map: SmacMap) -> Result<(CheckpointRecord, PathBuf, Checkpoint), BehaviourError> {
+    let ck = dir.join(CHECKPOINT);
+    let bad = |e: checkpoint::CheckpointError| BehaviourError::BadInput(e.to_string());
+    let p = ck.join(CHECKPOINT_FILE);
+    let (rec, nets) = if p.is_file() {
+        let nets = Checkpoint::read(&p, &[]).map_err(bad)?;
+        (nets.meta("a QMIX run's checkpoint").map_err(bad)?, nets)
+    } else {
+        let rec = read_legacy_record(&ck.join(LEGACY_RECORD))?;
+        (rec, Checkpoint::read(&ck.join(LEGACY_NETS), &[]).map_err(bad)?)
+    };
+    check_map(&rec, &p, map)?;
+    Ok((rec, p, nets))
 }
 
 /// The settings and the curve so far of the run checkpointed in `dir` (its
@@ -569,7 +614,10 @@ impl Qmix {
         let snaps = dir.join(SNAPSHOTS);
         std::fs::create_dir_all(&snaps).map_err(|e| io_err(&snaps, e))?;
         let path = snapshot_path(dir, self.counters.steps);
-        macca_data::store::write_atomic_with(&path, |p| self.agent.save(p))
+        let snapshot = format!("snapshot at {} steps", self.counters.steps);
+        let map = self.map.id();
+        let meta = crate::tiers::PolicyMeta::new(&map, &snapshot);
+        macca_data::store::write_atomic_with(&path, |p| self.agent.save(p, &meta))
             .map_err(|e| BehaviourError::Internal(format!("{}: cannot write snapshot: {e}", path.display())))
     }
 
@@ -594,10 +642,6 @@ impl Qmix {
     pub(crate) fn checkpoint(&self, dir: &Path, threads: usize) -> Result<(), BehaviourError> {
         std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
         macca_data::write_dir_atomically(&dir.join(CHECKPOINT), true, |d| -> Result<(), BehaviourError> {
-            let named = self.state_tensors();
-            let p = d.join("nets.safetensors");
-            Tensor::write_safetensors(&named, &p)
-                .map_err(|e| BehaviourError::Internal(format!("{}: {e}", p.display())))?;
             let p = d.join("buffer.bin");
             let f = std::fs::File::create(&p).map_err(|e| io_err(&p, e))?;
             let mut w = BufWriter::new(f);
@@ -614,8 +658,10 @@ impl Qmix {
                 buffer_episodes: self.buffer.len(),
                 log: self.log.clone(),
             };
+            let p = d.join(CHECKPOINT_FILE);
+            checkpoint::write(&p, &self.state_tensors(), &rec).map_err(|e| BehaviourError::Internal(e.to_string()))?;
             let json = serde_json::to_vec_pretty(&rec).expect("a checkpoint record serialises");
-            macca_data::write_atomic(&d.join("state.json"), &json)?;
+            macca_data::write_atomic(&d.join(CHECKPOINT_COPY), &json)?;
             Ok(())
         })
     }
@@ -625,7 +671,7 @@ impl Qmix {
     pub(crate) fn resume(dir: &Path, map: SmacMap, cfg: &QmixConfig) -> Result<Qmix, BehaviourError> {
         cfg.check()?;
         let ck = dir.join(CHECKPOINT);
-        let (rec, p) = read_record(dir, map)?;
+        let (rec, p, nets) = read_checkpoint(dir, map)?;
         // How long to train and how to measure the snapshots afterwards may
         // change; every setting of the training itself may not.
         // Whether to log the episodes may change too.
@@ -657,28 +703,8 @@ impl Qmix {
         q.cfg.tier_screen = cfg.tier_screen;
         q.cfg.tier_finalists = cfg.tier_finalists;
         q.cfg.episode_log = cfg.episode_log;
-        let p = ck.join("nets.safetensors");
-        let tensors =
-            Tensor::read_safetensors(&p).map_err(|e| BehaviourError::BadInput(format!("{}: {e}", p.display())))?;
-        let table: std::collections::HashMap<String, Tensor> = tensors.into_iter().collect();
-        let targets = q.state_tensors();
-        tch::no_grad(|| -> Result<(), BehaviourError> {
-            for (k, mut v) in targets {
-                let src = table
-                    .get(&k)
-                    .ok_or_else(|| BehaviourError::BadInput(format!("{}: missing tensor {k}", p.display())))?;
-                if src.size() != v.size() {
-                    return Err(BehaviourError::BadInput(format!(
-                        "{}: tensor {k}: expected shape {:?}, got {:?}",
-                        p.display(),
-                        v.size(),
-                        src.size()
-                    )));
-                }
-                v.copy_(src);
-            }
-            Ok(())
-        })?;
+        nets.load_into(&q.state_tensors(), "QMIX run")
+            .map_err(|e| BehaviourError::BadInput(e.to_string()))?;
         let p = ck.join("buffer.bin");
         let f = std::fs::File::open(&p).map_err(|e| io_err(&p, e))?;
         let mut r = BufReader::new(f);
@@ -694,8 +720,17 @@ impl Qmix {
     }
 }
 
-/// A run directory's resumable state.
+/// A run directory's resumable state: [`CHECKPOINT_FILE`] (the networks, Adam
+/// and the record), `buffer.bin` (the replay buffer's episodes) and
+/// [`CHECKPOINT_COPY`], renamed into place together.
 pub(crate) const CHECKPOINT: &str = "checkpoint";
+/// The checkpoint proper, in the one format (`macca_nn::checkpoint`).
+const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+/// A copy of its record, to read.
+const CHECKPOINT_COPY: &str = "checkpoint.json";
+/// The networks and the record of checkpoints before the one format; still resumed.
+const LEGACY_NETS: &str = "nets.safetensors";
+const LEGACY_RECORD: &str = "state.json";
 /// A run directory's agent snapshots, one per evaluation point.
 pub(crate) const SNAPSHOTS: &str = "snapshots";
 

@@ -33,9 +33,7 @@ use macca_envs::smac::SmacMap;
 use macca_nn::qnets::RnnAgent;
 use serde::{Deserialize, Serialize};
 
-use crate::qmix::{
-    evaluate, input_size, snapshot_path, Greedy, QPolicy, Qmix, QmixConfig, QmixPoint, QmixProgress, CHECKPOINT,
-};
+use crate::qmix::{evaluate, input_size, snapshot_path, Greedy, QPolicy, Qmix, QmixConfig, QmixPoint, QmixProgress};
 use crate::{io_err, BehaviourError};
 
 /// A snapshot measured for the tiers.
@@ -240,7 +238,7 @@ fn medium_replay_header(
 /// The run checkpointed in `dir`, or a new one where `dir` is new or empty;
 /// anything else is refused, saying what was `expected`.
 fn resume_or_new(dir: &Path, map: SmacMap, cfg: &QmixConfig, expected: &str) -> Result<Qmix, BehaviourError> {
-    if dir.join(CHECKPOINT).join("state.json").is_file() {
+    if crate::qmix::has_checkpoint(dir) {
         return Qmix::resume(dir, map, cfg);
     }
     if macca_data::store::holds_something(dir) {
@@ -400,12 +398,10 @@ impl SmacBehaviour {
     /// into `dir` (each atomically; the record last).
     pub(crate) fn write(&self, dir: &Path) -> Result<(), BehaviourError> {
         std::fs::create_dir_all(dir).map_err(|e| BehaviourError::BadInput(format!("{}: {e}", dir.display())))?;
-        for (name, a) in [
-            ("medium.safetensors", &self.medium),
-            ("expert.safetensors", &self.expert),
-        ] {
-            let p = dir.join(name);
-            macca_data::store::write_atomic_with(&p, |t| a.save(t))
+        for (tier, a) in [("medium", &self.medium), ("expert", &self.expert)] {
+            let p = dir.join(format!("{tier}.safetensors"));
+            let meta = crate::tiers::PolicyMeta::new(&self.record.env, tier);
+            macca_data::store::write_atomic_with(&p, |t| a.save(t, &meta))
                 .map_err(|e| BehaviourError::Internal(format!("{}: cannot write: {e}", p.display())))?;
         }
         let json = serde_json::to_vec_pretty(&self.record).expect("a behaviour record serialises");

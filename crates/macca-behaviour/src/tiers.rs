@@ -151,6 +151,20 @@ pub fn train_behaviour(
     })
 }
 
+/// What a policy file (a tier's actors or agent, a snapshot, a run's final
+/// actors) records as its checkpoint meta: whose policy it is.
+#[derive(serde::Serialize)]
+pub struct PolicyMeta<'a> {
+    pub env: &'a str,
+    pub policy: &'a str,
+}
+
+impl<'a> PolicyMeta<'a> {
+    pub fn new(env: &'a str, policy: &'a str) -> Self {
+        PolicyMeta { env, policy }
+    }
+}
+
 impl Behaviour {
     /// Writes the policies as directory `out`, whole: `behaviour.json`, the
     /// actors' safetensors and `config.toml` (the training configuration) are
@@ -160,14 +174,15 @@ impl Behaviour {
         Behaviour::check_output(out)?;
         macca_data::write_dir_atomically(out, true, |dir| -> Result<(), BehaviourError> {
             let actors = [
-                ("random.safetensors", Some(&self.random)),
-                ("medium.safetensors", Some(&self.medium)),
-                ("expert.safetensors", Some(&self.expert)),
-                ("prey.safetensors", self.prey.as_ref()),
+                ("random", Some(&self.random)),
+                ("medium", Some(&self.medium)),
+                ("expert", Some(&self.expert)),
+                ("prey", self.prey.as_ref()),
             ];
-            for (name, a) in actors {
+            for (tier, a) in actors {
                 if let Some(a) = a {
-                    write_atomic_with(&dir.join(name), |p| a.save(p))?;
+                    let meta = PolicyMeta::new(self.record.env.as_str(), tier);
+                    write_atomic_with(&dir.join(format!("{tier}.safetensors")), |p| a.save(p, &meta))?;
                 }
             }
             let json = serde_json::to_vec_pretty(&self.record).expect("a behaviour record serialises");

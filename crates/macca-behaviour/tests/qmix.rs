@@ -102,6 +102,23 @@ fn without_seconds(mut v: Vec<QmixPoint>) -> Vec<QmixPoint> {
     v
 }
 
+/// Rewrites a QMIX checkpoint directory in the layout of the versions before
+/// the one checkpoint format: the tensors in `nets.safetensors`, the record in
+/// `state.json`.
+fn to_legacy_checkpoint(ck: &std::path::Path) {
+    let file = ck.join("checkpoint.safetensors");
+    let mut tensors = tch::Tensor::read_safetensors(&file).unwrap();
+    let at = tensors
+        .iter()
+        .position(|(k, _)| k == macca_nn::checkpoint::META)
+        .unwrap();
+    let (_, meta) = tensors.remove(at);
+    std::fs::write(ck.join("state.json"), Vec::<u8>::try_from(&meta).unwrap()).unwrap();
+    tch::Tensor::write_safetensors(&tensors, ck.join("nets.safetensors")).unwrap();
+    std::fs::remove_file(&file).unwrap();
+    std::fs::remove_file(ck.join("checkpoint.json")).unwrap();
+}
+
 #[test]
 fn resumed_run_ends_where_an_uninterrupted_one_does_and_medium_replay_reproduces_medium() {
     let _one = ONE.lock().unwrap_or_else(|e| e.into_inner());
@@ -112,7 +129,11 @@ fn resumed_run_ends_where_an_uninterrupted_one_does_and_medium_replay_reproduces
         .expect("not interrupted");
     // Interrupted twice, then resumed to the end.
     assert!(train_smac(m, &tiny(), 1, &b, &mut StopAfter(7)).unwrap().is_none());
+    // The first stop's checkpoint rewritten as the format before the one
+    // checkpoint format (nets.safetensors and state.json) resumes the same.
+    to_legacy_checkpoint(&b.join("checkpoint"));
     assert!(train_smac(m, &tiny(), 1, &b, &mut StopAfter(5)).unwrap().is_none());
+    assert!(b.join("checkpoint/checkpoint.safetensors").is_file() && !b.join("checkpoint/state.json").exists());
     let resumed = train_smac(m, &tiny(), 1, &b, &mut Silent).unwrap().expect("finished");
     assert_eq!(
         without_seconds(whole.record.curve.clone()),

@@ -6,13 +6,13 @@
 //! end, `masks.json` ([`MaskReport`]). A fit stopped at a checkpoint resumes
 //! from the checkpoint file to the numbers the uninterrupted fit gives.
 
+use macca_nn::checkpoint::{self, Checkpoint};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use macca_data::store::write_atomic_with;
 use macca_data::{replace_dir, write_atomic, Dataset, RunLayout};
 use serde::{Deserialize, Serialize};
-use tch::Tensor;
 
 use crate::config::CausalConfig;
 use crate::data::Prepared;
@@ -53,8 +53,9 @@ pub(crate) const FIT_LAYOUT: RunLayout<'static> = RunLayout {
     files: &RUN_FILES,
     dirs: &[],
 };
-/// The entry of the checkpoint file that holds [`FitMeta`] as JSON bytes.
-const FIT_META_TENSOR: &str = "fit.meta";
+/// The entry that held [`FitMeta`] in fit checkpoints written before the one
+/// checkpoint format (now [`checkpoint::META`]); still read.
+const LEGACY_META_TENSOR: &str = "fit.meta";
 /// The prefix of the model's tensors in the checkpoint file.
 const MODEL_PREFIX: &str = "causal";
 
@@ -94,11 +95,9 @@ fn write_checkpoint(dir: &Path, model: &CausalModel, state: &FitState) -> Result
         tier: tier.to_string(),
         threads: tch::get_num_threads().max(1) as usize,
     };
-    let text = serde_json::to_string(&meta).expect("fit meta serialises");
-    let mut tensors = model.state(MODEL_PREFIX);
-    tensors.push((FIT_META_TENSOR.to_string(), Tensor::from_slice(text.as_bytes())));
+    let tensors = model.state(MODEL_PREFIX);
     write_atomic_with(&dir.join(FIT_CHECKPOINT_FILE), |tmp| {
-        Tensor::write_safetensors(&tensors, tmp)
+        checkpoint::write(tmp, &tensors, &meta)
     })?;
     Ok(())
 }
@@ -131,16 +130,9 @@ fn read_checkpoint(
     cfg: &CausalConfig,
 ) -> Result<(CausalModel, FitState), CausalError> {
     let path = out.join(FIT_CHECKPOINT_FILE);
-    let tensors: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&path)
-        .map_err(|e| CausalError::Mismatch(format!("{}: {e}", path.display())))?
-        .into_iter()
-        .collect();
-    let meta_t = tensors
-        .get(FIT_META_TENSOR)
-        .ok_or_else(|| CausalError::Mismatch(format!("{}: tensor '{FIT_META_TENSOR}' missing", path.display())))?;
-    let bytes = Vec::<u8>::try_from(meta_t).map_err(|e| CausalError::Mismatch(format!("{}: {e}", path.display())))?;
-    let meta: FitMeta = serde_json::from_slice(&bytes)
-        .map_err(|e| CausalError::Mismatch(format!("{}: tensor '{FIT_META_TENSOR}': {e}", path.display())))?;
+    let mismatch = |e: checkpoint::CheckpointError| CausalError::Mismatch(e.to_string());
+    let saved = Checkpoint::read(&path, &[LEGACY_META_TENSOR]).map_err(mismatch)?;
+    let meta: FitMeta = saved.meta("a causal fit's checkpoint").map_err(mismatch)?;
     check_origin(out, &meta.config, (&meta.env, &meta.tier), data, cfg)?;
     let now = tch::get_num_threads().max(1) as usize;
     if meta.threads != now {
@@ -153,7 +145,7 @@ fn read_checkpoint(
         )));
     }
     let mut model = CausalModel::for_dataset(&data.card, prepared, cfg)?;
-    model.restore_state(MODEL_PREFIX, &tensors, &path)?;
+    model.restore_state(MODEL_PREFIX, &saved)?;
     if model.steps_done() != meta.state.step || meta.state.step > cfg.steps {
         return Err(CausalError::Mismatch(format!(
             "{}: the model is at step {} and the fit state at step {} (of {}); use --overwrite",

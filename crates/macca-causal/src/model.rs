@@ -1,7 +1,7 @@
 //! The causal model: psi_g (masks), psi_r (individual rewards), one training
 //! step, reward assignment and checkpoints.
 
-use std::path::Path;
+use macca_nn::checkpoint::Checkpoint;
 
 use macca_data::Card;
 use macca_nn::optim::Adam;
@@ -369,40 +369,16 @@ impl CausalModel {
         v
     }
 
-    /// Loads what [`CausalModel::state`] gave under `prefix` from `saved` (read from
-    /// `origin`, which errors name), in place.
-    pub fn restore_state(
-        &mut self,
-        prefix: &str,
-        saved: &std::collections::HashMap<String, Tensor>,
-        origin: &Path,
-    ) -> Result<(), CausalError> {
+    /// Loads what [`CausalModel::state`] gave under `prefix` from the checkpoint
+    /// `saved` (whose path errors name), in place.
+    pub fn restore_state(&mut self, prefix: &str, saved: &Checkpoint) -> Result<(), CausalError> {
         let steps_name = format!("{prefix}.steps_done");
-        let mismatch =
-            |name: &str, what: String| CausalError::Mismatch(format!("{}: tensor '{name}' {what}", origin.display()));
-        tch::no_grad(|| {
-            for (name, t) in self.state(prefix) {
-                let s = saved.get(&name).ok_or_else(|| mismatch(&name, "missing".into()))?;
-                if s.size() != t.size() || s.kind() != t.kind() {
-                    return Err(mismatch(
-                        &name,
-                        format!(
-                            "has shape {:?} ({:?}), the configured causal model needs {:?} ({:?})",
-                            s.size(),
-                            s.kind(),
-                            t.size(),
-                            t.kind()
-                        ),
-                    ));
-                }
-                if name != steps_name {
-                    t.shallow_clone().copy_(s);
-                }
-            }
-            Ok(())
+        let mismatch = |e: macca_nn::checkpoint::CheckpointError| CausalError::Mismatch(e.to_string());
+        saved.load_into(&self.state(prefix), "causal model").map_err(mismatch)?;
+        let steps = i64::try_from(saved.get(&steps_name).map_err(mismatch)?).unwrap_or(-1);
+        self.steps_done = usize::try_from(steps).map_err(|_| {
+            CausalError::Mismatch(format!("{}: tensor '{steps_name}' is {steps}", saved.path.display()))
         })?;
-        let steps = i64::try_from(&saved[&steps_name]).unwrap_or(-1);
-        self.steps_done = usize::try_from(steps).map_err(|_| mismatch(&steps_name, format!("is {steps}")))?;
         Ok(())
     }
 
@@ -864,6 +840,7 @@ impl CausalModel {
 mod tests {
     use super::*;
     use crate::store::{SIDECAR_FILE, WEIGHTS_FILE};
+    use std::path::Path;
 
     fn dims() -> ModelDims {
         ModelDims {
@@ -1129,8 +1106,12 @@ mod tests {
         }
         let saved: std::collections::HashMap<String, Tensor> =
             a.state("causal").into_iter().map(|(k, v)| (k, v.copy())).collect();
+        let ck = |m: &std::collections::HashMap<String, Tensor>| {
+            let m = m.iter().map(|(k, v)| (k.clone(), v.shallow_clone())).collect();
+            Checkpoint::from_tensors(Path::new("ck.safetensors"), m)
+        };
         let mut b = model(&cfg);
-        b.restore_state("causal", &saved, Path::new("ck.safetensors")).unwrap();
+        b.restore_state("causal", &ck(&saved)).unwrap();
         assert_eq!(b.steps_done(), 3);
         // (The same draws for both: the Gumbel masks sample from libtorch's generator.)
         tch::manual_seed(7);
@@ -1142,9 +1123,7 @@ mod tests {
         let mut missing = saved;
         let name = missing.keys().find(|k| k.contains("adam.m")).unwrap().clone();
         missing.remove(&name);
-        let e = b
-            .restore_state("causal", &missing, Path::new("ck.safetensors"))
-            .unwrap_err();
+        let e = b.restore_state("causal", &ck(&missing)).unwrap_err();
         assert!(
             matches!(e, CausalError::Mismatch(_))
                 && e.to_string() == format!("ck.safetensors: tensor '{name}' missing"),
@@ -1152,9 +1131,7 @@ mod tests {
         );
         // (A shape no tensor of the model has: some moments are one-element.)
         missing.insert(name.clone(), Tensor::zeros([3, 1, 7], (Kind::Float, Device::Cpu)));
-        let e = b
-            .restore_state("causal", &missing, Path::new("ck.safetensors"))
-            .unwrap_err();
+        let e = b.restore_state("causal", &ck(&missing)).unwrap_err();
         assert!(e.to_string().contains("has shape [3, 1, 7]"), "{e}");
     }
 

@@ -45,6 +45,25 @@ fn an_interrupted_fit_resumes_to_the_same_numbers() {
         matches!(e, CausalError::Mismatch(_)) && e.to_string().contains("resume with --threads 1"),
         "{e}"
     );
+    // A checkpoint of the format before the one checkpoint format (its meta
+    // under `fit.meta`) resumes the same.
+    let file = split.join(fit_run::FIT_CHECKPOINT_FILE);
+    let renamed: Vec<(String, tch::Tensor)> = tch::Tensor::read_safetensors(&file)
+        .unwrap()
+        .into_iter()
+        .map(|(k, v)| {
+            (
+                if k == macca_nn::checkpoint::META {
+                    "fit.meta".to_string()
+                } else {
+                    k
+                },
+                v,
+            )
+        })
+        .collect();
+    assert!(renamed.iter().any(|(k, _)| k == "fit.meta"));
+    tch::Tensor::write_safetensors(&renamed, &file).unwrap();
     let b = resume_fit(&ds, &cfg, &split, &mut NoProgress).unwrap();
     assert_eq!(a.masks, b.masks, "masks.json differs after resuming");
     assert_eq!(a.last, b.last);

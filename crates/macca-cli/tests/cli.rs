@@ -1688,7 +1688,7 @@ fn smac_behaviour_trains_resumes_and_collects_every_tier() {
         "behaviour.json",
         "expert.safetensors",
         "medium.safetensors",
-        "checkpoint/state.json",
+        "checkpoint/checkpoint.json",
         "medium-replay.episodes",
     ] {
         assert!(run.join(f).is_file(), "{f}");
@@ -1786,7 +1786,7 @@ fn smac_behaviour_trains_resumes_and_collects_every_tier() {
         .spawn()
         .unwrap();
     let start = std::time::Instant::now();
-    while !long.join("checkpoint/state.json").is_file() {
+    while !long.join("checkpoint/checkpoint.json").is_file() {
         assert!(start.elapsed().as_secs() < 120, "no checkpoint");
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
@@ -1802,7 +1802,7 @@ fn smac_behaviour_trains_resumes_and_collects_every_tier() {
         stdout(&o)
     );
     let state: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(long.join("checkpoint/state.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(long.join("checkpoint/checkpoint.json")).unwrap()).unwrap();
     assert!(state["counters"]["steps"].as_u64().unwrap() < 1_000_000);
     // A run in training can be plotted from its checkpoint's record.
     let png = dir.join("long.png");

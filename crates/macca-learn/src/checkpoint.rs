@@ -4,11 +4,11 @@
 //! model with its optimiser. A kill at any moment leaves either the old
 //! checkpoint or the new one.
 
-use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use macca_data::store::write_atomic_with;
 use macca_data::write_atomic;
+use macca_nn::checkpoint::{self, Checkpoint};
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
 
@@ -20,8 +20,6 @@ use crate::LearnError;
 
 /// The entry of the checkpoint tensors that holds their round.
 const ROUND_TENSOR: &str = "checkpoint.round";
-/// The entry that holds `checkpoint.json`'s text (UTF-8 bytes).
-const META_TENSOR: &str = "checkpoint.meta";
 
 /// What a checkpoint records beside the tensors.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -54,11 +52,12 @@ pub(crate) fn save_checkpoint(
     let mut state = learner.state();
     let text = serde_json::to_string(meta).expect("checkpoint meta serialises");
     state.push((ROUND_TENSOR.to_string(), Tensor::from_slice(&[meta.round as i64])));
-    state.push((META_TENSOR.to_string(), Tensor::from_slice(text.as_bytes())));
     if let Some(m) = src.trained_model() {
         state.extend(m.state(CAUSAL_PREFIX));
     }
-    write_atomic_with(&dir.join(CHECKPOINT_FILE), |tmp| Tensor::write_safetensors(&state, tmp))?;
+    write_atomic_with(&dir.join(CHECKPOINT_FILE), |tmp| {
+        checkpoint::write_meta_bytes(tmp, &state, text.as_bytes())
+    })?;
     write_atomic(&dir.join(CHECKPOINT_META), text.as_bytes())?;
     if let Some(m) = src.model() {
         let cd = dir.join(CAUSAL_DIR);
@@ -71,15 +70,14 @@ pub(crate) fn save_checkpoint(
 /// A checkpoint read back: its meta and every tensor but the round and meta entries.
 pub struct SavedCheckpoint {
     pub meta: CheckpointMeta,
-    pub tensors: HashMap<String, Tensor>,
-    pub path: PathBuf,
+    pub file: Checkpoint,
 }
 
 impl SavedCheckpoint {
     /// Whether the causal model is in the file (checkpoints before it was kept there
     /// left it in `causal/` only).
     pub(crate) fn has_causal(&self) -> bool {
-        self.tensors.contains_key(&format!("{CAUSAL_PREFIX}.steps_done"))
+        self.file.tensors.contains_key(&format!("{CAUSAL_PREFIX}.steps_done"))
     }
 }
 
@@ -97,18 +95,15 @@ pub(crate) fn read_checkpoint(dir: &Path) -> Result<Option<SavedCheckpoint>, Lea
         }
         return Ok(None);
     }
-    let saved = Tensor::read_safetensors(&path).map_err(|e| LearnError::io(&path, e))?;
-    let mut tensors: HashMap<String, Tensor> = saved.into_iter().collect();
-    let round = tensors.remove(ROUND_TENSOR);
-    let meta = match tensors.remove(META_TENSOR) {
-        Some(t) => {
-            let bytes = Vec::<u8>::try_from(&t).map_err(|e| LearnError::io(&path, e))?;
-            serde_json::from_slice::<CheckpointMeta>(&bytes)
-                .map_err(|e| LearnError::Mismatch(format!("{}: tensor '{META_TENSOR}': {e}", path.display())))?
-        }
+    let mut file = Checkpoint::read(&path, &[]).map_err(|e| LearnError::Mismatch(e.to_string()))?;
+    let round = file.tensors.remove(ROUND_TENSOR);
+    let meta = match file.has_meta() {
+        true => file
+            .meta::<CheckpointMeta>("a learner run's checkpoint")
+            .map_err(|e| LearnError::Mismatch(e.to_string()))?,
         // Checkpoints written before the meta was kept in the file: checkpoint.json,
         // checked against the round the tensors hold (when they hold it).
-        None => {
+        false => {
             if !meta_p.is_file() {
                 // The first checkpoint, killed between its two renames: start afresh.
                 return Ok(None);
@@ -130,32 +125,14 @@ pub(crate) fn read_checkpoint(dir: &Path) -> Result<Option<SavedCheckpoint>, Lea
             meta
         }
     };
-    Ok(Some(SavedCheckpoint { meta, tensors, path }))
+    Ok(Some(SavedCheckpoint { meta, file }))
 }
 
 /// The round of the checkpoint in run directory `dir`, if it has one: read from
 /// the checkpoint file's meta entry alone (through the safetensors header), or,
 /// for checkpoints of the older format, from `checkpoint.json`.
 pub(crate) fn checkpoint_round(dir: &Path) -> Option<usize> {
-    use std::io::{Read, Seek, SeekFrom};
-    let from_file = || -> Option<usize> {
-        let mut f = std::fs::File::open(dir.join(CHECKPOINT_FILE)).ok()?;
-        let mut n = [0u8; 8];
-        f.read_exact(&mut n).ok()?;
-        let n = u64::from_le_bytes(n);
-        if n > 100_000_000 {
-            return None;
-        }
-        let mut header = vec![0u8; n as usize];
-        f.read_exact(&mut header).ok()?;
-        let header: serde_json::Value = serde_json::from_slice(&header).ok()?;
-        let at = header[META_TENSOR]["data_offsets"].as_array()?;
-        let (a, b) = (at.first()?.as_u64()?, at.get(1)?.as_u64()?);
-        f.seek(SeekFrom::Start(8 + n + a)).ok()?;
-        let mut bytes = vec![0u8; b.checked_sub(a)? as usize];
-        f.read_exact(&mut bytes).ok()?;
-        serde_json::from_slice::<CheckpointMeta>(&bytes).ok().map(|m| m.round)
-    };
+    let from_file = || checkpoint::read_meta::<CheckpointMeta>(&dir.join(CHECKPOINT_FILE)).map(|m| m.round);
     from_file().or_else(|| {
         let text = std::fs::read_to_string(dir.join(CHECKPOINT_META)).ok()?;
         serde_json::from_str::<CheckpointMeta>(&text).ok().map(|m| m.round)
@@ -164,9 +141,9 @@ pub(crate) fn checkpoint_round(dir: &Path) -> Option<usize> {
 
 /// Loads the learner's tensors of `saved` into `learner`.
 pub(crate) fn load_learner(saved: &SavedCheckpoint, learner: &Learner) -> Result<(), LearnError> {
-    let path = &saved.path;
+    let path = &saved.file.path;
     let prefix = format!("{CAUSAL_PREFIX}.");
-    let own = saved.tensors.keys().filter(|k| !k.starts_with(&prefix)).count();
+    let own = saved.file.tensors.keys().filter(|k| !k.starts_with(&prefix)).count();
     let state = learner.state();
     if own != state.len() {
         return Err(LearnError::Mismatch(format!(
@@ -175,24 +152,8 @@ pub(crate) fn load_learner(saved: &SavedCheckpoint, learner: &Learner) -> Result
             state.len()
         )));
     }
-    tch::no_grad(|| {
-        for (name, t) in &state {
-            let Some(s) = saved.tensors.get(name) else {
-                return Err(LearnError::Mismatch(format!(
-                    "{}: tensor '{name}' missing",
-                    path.display()
-                )));
-            };
-            if s.size() != t.size() {
-                return Err(LearnError::Mismatch(format!(
-                    "{}: tensor '{name}' has shape {:?}, the configured learner needs {:?}",
-                    path.display(),
-                    s.size(),
-                    t.size()
-                )));
-            }
-            t.shallow_clone().copy_(s);
-        }
-        Ok(())
-    })
+    saved
+        .file
+        .load_into(&state, "learner")
+        .map_err(|e| LearnError::Mismatch(e.to_string()))
 }

@@ -15,6 +15,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use macca_behaviour::evaluate;
+use macca_behaviour::tiers::PolicyMeta;
 use macca_causal::{CausalModel, FitProgress, Prepared};
 use macca_data::{normalised_score, write_atomic, Card, DataError, RunState};
 use macca_envs::BatchEnv;
@@ -328,7 +329,7 @@ pub fn train(
         Some(dir) => match open_run(dir, &run_cfg, opts.fresh, progress)? {
             Opened::Finished(s) => return Ok(*s),
             Opened::Fresh => None,
-            Opened::Resume(saved) => saved,
+            Opened::Resume(saved) => saved.map(|s| *s),
         },
         None => None,
     };
@@ -541,7 +542,7 @@ enum Opened {
     Fresh,
     /// A checkpoint of the same run (none: a TCB run stopped in its causal fit,
     /// which the reward source resumes).
-    Resume(Option<SavedCheckpoint>),
+    Resume(Option<Box<SavedCheckpoint>>),
     Finished(Box<RunSummary>),
 }
 
@@ -567,7 +568,7 @@ fn open_run(
                 write_config(dir, run_cfg)?;
                 return Ok(Opened::Fresh);
             }
-            Opened::Resume(saved)
+            Opened::Resume(saved.map(Box::new))
         }
         RunState::Fresh => {
             write_config(dir, run_cfg)?;
@@ -602,17 +603,17 @@ fn resume(
 ) -> Result<LoopState, LearnError> {
     load_learner(saved, learner)?;
     match (saved.has_causal(), src.trained_model_mut()) {
-        (true, Some(m)) => m.restore_state(CAUSAL_PREFIX, &saved.tensors, &saved.path)?,
+        (true, Some(m)) => m.restore_state(CAUSAL_PREFIX, &saved.file)?,
         (true, None) => {
             return Err(LearnError::Mismatch(format!(
                 "{}: holds a causal model, which this configuration does not train",
-                saved.path.display()
+                saved.file.path.display()
             )))
         }
         (false, Some(_)) => {
             return Err(LearnError::Mismatch(format!(
                 "{}: a checkpoint without its causal model (an older format); rerun with --fresh",
-                saved.path.display()
+                saved.file.path.display()
             )))
         }
         (false, None) => {}
@@ -627,7 +628,7 @@ fn resume(
             return Err(LearnError::Mismatch(format!(
                 "{}: the causal model is at step {}, the checkpoint at round {} (a checkpoint cut off while being \
                  written); rerun with --fresh",
-                saved.path.display(),
+                saved.file.path.display(),
                 m.steps_done() - init_steps.min(m.steps_done()),
                 meta.round
             )));
@@ -743,7 +744,9 @@ fn summarise(
 
 /// Phase 4's files: the final actors and `summary.json`; the checkpoint goes.
 fn finish(dir: &Path, learner: &Learner, summary: &RunSummary) -> Result<(), LearnError> {
-    macca_data::store::write_atomic_with(&dir.join(ACTORS_FILE), |p| learner.ac.actors.save(p))?;
+    let policy = format!("{} actors after {} rounds", summary.column, summary.rounds);
+    let meta = PolicyMeta::new(&summary.env, &policy);
+    macca_data::store::write_atomic_with(&dir.join(ACTORS_FILE), |p| learner.ac.actors.save(p, &meta))?;
     let mut text = serde_json::to_string_pretty(summary).expect("summary serialises");
     text.push('\n');
     write_atomic(&dir.join(SUMMARY_FILE), text.as_bytes())?;

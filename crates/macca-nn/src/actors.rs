@@ -2,7 +2,9 @@
 
 use std::path::Path;
 
-use tch::{nn, Device, TchError, Tensor};
+use tch::{nn, Device, Tensor};
+
+use crate::checkpoint::{self, Checkpoint, CheckpointError};
 
 use crate::nets::GroupMlp;
 
@@ -97,13 +99,14 @@ impl Actors {
         crate::nets::hard_update(&self.net, &other.net);
     }
 
-    /// Writes the weights (safetensors) to `path` as they are: the caller makes
-    /// the write atomic.
-    pub fn save(&self, path: &Path) -> Result<(), TchError> {
-        self.vs.save(path)
+    /// Writes the weights and `meta` to `path` in the one checkpoint format
+    /// ([`crate::checkpoint`]): the caller makes the write atomic.
+    pub fn save(&self, path: &Path, meta: &impl serde::Serialize) -> Result<(), CheckpointError> {
+        checkpoint::write(path, &crate::checkpoint::variables(&self.vs), meta)
     }
 
-    /// Loads weights saved by [`Actors::save`]; the shapes must match.
+    /// Loads weights saved by [`Actors::save`] (or, without a meta, by the
+    /// versions before it); the shapes must match.
     pub fn load(
         path: &Path,
         n: usize,
@@ -111,9 +114,9 @@ impl Actors {
         act_dim: usize,
         hidden: usize,
         input_norm: bool,
-    ) -> Result<Self, TchError> {
-        let mut a = Actors::new(n, obs_dim, act_dim, hidden, input_norm);
-        a.vs.load(path)?;
+    ) -> Result<Self, CheckpointError> {
+        let a = Actors::new(n, obs_dim, act_dim, hidden, input_norm);
+        Checkpoint::read(path, &[])?.load_into(&crate::checkpoint::variables(&a.vs), "actors")?;
         Ok(a)
     }
 

@@ -4,11 +4,13 @@
 //! batched over agents with their BatchNorm ([`nets`]), per-agent actors
 //! ([`actors`]) and twin critics ([`critic`]), whose many-action passes run in
 //! `macca-kernels`' fused kernels, Adam ([`optim`]), and the discrete
-//! learners' recurrent agent and QMIX mixer ([`qnets`]).
+//! learners' recurrent agent and QMIX mixer ([`qnets`]), and the one
+//! checkpoint format ([`checkpoint`]): named tensors and a JSON meta.
 //! It knows nothing of environments or datasets; saving and loading report
 //! libtorch's errors, which the callers put in context.
 
 pub mod actors;
+pub mod checkpoint;
 pub mod critic;
 pub mod nets;
 pub mod optim;

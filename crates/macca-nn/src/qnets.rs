@@ -12,7 +12,9 @@
 use std::path::Path;
 
 use tch::nn::{self, Module};
-use tch::{Device, Kind, TchError, Tensor};
+use tch::{Device, Kind, Tensor};
+
+use crate::checkpoint::{self, Checkpoint, CheckpointError};
 
 /// A GRU agent network shared across agents.
 pub struct RnnAgent {
@@ -101,14 +103,17 @@ impl RnnAgent {
         self.fc2.forward(&Tensor::stack(&hs, 0))
     }
 
-    pub fn save(&self, path: &Path) -> Result<(), TchError> {
-        self.vs.save(path)
+    /// Writes the weights and `meta` to `path` in the one checkpoint format
+    /// ([`crate::checkpoint`]): the caller makes the write atomic.
+    pub fn save(&self, path: &Path, meta: &impl serde::Serialize) -> Result<(), CheckpointError> {
+        checkpoint::write(path, &checkpoint::variables(&self.vs), meta)
     }
 
-    /// Loads weights saved by [`RnnAgent::save`]; the shapes must match.
-    pub fn load(path: &Path, input: usize, hidden: usize, n_actions: usize) -> Result<RnnAgent, TchError> {
-        let mut a = RnnAgent::new(input, hidden, n_actions);
-        a.vs.load(path)?;
+    /// Loads weights saved by [`RnnAgent::save`] (or, without a meta, by the
+    /// versions before it); the shapes must match.
+    pub fn load(path: &Path, input: usize, hidden: usize, n_actions: usize) -> Result<RnnAgent, CheckpointError> {
+        let a = RnnAgent::new(input, hidden, n_actions);
+        Checkpoint::read(path, &[])?.load_into(&checkpoint::variables(&a.vs), "agent network")?;
         Ok(a)
     }
 
