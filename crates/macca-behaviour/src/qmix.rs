@@ -616,7 +616,7 @@ impl Qmix {
         let path = snapshot_path(dir, self.counters.steps);
         let snapshot = format!("snapshot at {} steps", self.counters.steps);
         let map = self.map.id();
-        let meta = crate::tiers::PolicyMeta::new(&map, &snapshot);
+        let meta = macca_nn::checkpoint::PolicyMeta::new(&map, &snapshot);
         macca_data::store::write_atomic_with(&path, |p| self.agent.save(p, &meta))
             .map_err(|e| BehaviourError::Internal(format!("{}: cannot write snapshot: {e}", path.display())))
     }

@@ -400,7 +400,7 @@ impl SmacBehaviour {
         std::fs::create_dir_all(dir).map_err(|e| BehaviourError::BadInput(format!("{}: {e}", dir.display())))?;
         for (tier, a) in [("medium", &self.medium), ("expert", &self.expert)] {
             let p = dir.join(format!("{tier}.safetensors"));
-            let meta = crate::tiers::PolicyMeta::new(&self.record.env, tier);
+            let meta = macca_nn::checkpoint::PolicyMeta::new(&self.record.env, tier);
             macca_data::store::write_atomic_with(&p, |t| a.save(t, &meta))
                 .map_err(|e| BehaviourError::Internal(format!("{}: cannot write: {e}", p.display())))?;
         }

@@ -151,20 +151,6 @@ pub fn train_behaviour(
     })
 }
 
-/// What a policy file (a tier's actors or agent, a snapshot, a run's final
-/// actors) records as its checkpoint meta: whose policy it is.
-#[derive(serde::Serialize)]
-pub struct PolicyMeta<'a> {
-    pub env: &'a str,
-    pub policy: &'a str,
-}
-
-impl<'a> PolicyMeta<'a> {
-    pub fn new(env: &'a str, policy: &'a str) -> Self {
-        PolicyMeta { env, policy }
-    }
-}
-
 impl Behaviour {
     /// Writes the policies as directory `out`, whole: `behaviour.json`, the
     /// actors' safetensors and `config.toml` (the training configuration) are
@@ -181,7 +167,7 @@ impl Behaviour {
             ];
             for (tier, a) in actors {
                 if let Some(a) = a {
-                    let meta = PolicyMeta::new(self.record.env.as_str(), tier);
+                    let meta = macca_nn::checkpoint::PolicyMeta::new(self.record.env.as_str(), tier);
                     write_atomic_with(&dir.join(format!("{tier}.safetensors")), |p| a.save(p, &meta))?;
                 }
             }

@@ -15,10 +15,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use macca_behaviour::evaluate;
-use macca_behaviour::tiers::PolicyMeta;
 use macca_causal::{CausalModel, FitProgress, Prepared};
 use macca_data::{normalised_score, write_atomic, Card, DataError, RunState};
 use macca_envs::BatchEnv;
+use macca_nn::checkpoint::PolicyMeta;
 
 use crate::checkpoint::{
     load_learner, read_checkpoint, save_checkpoint, CheckpointMeta, SavedCheckpoint, CAUSAL_PREFIX,

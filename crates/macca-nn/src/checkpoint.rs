@@ -47,6 +47,20 @@ pub fn write_meta_bytes(path: &Path, tensors: &[(String, Tensor)], meta: &[u8]) 
     Tensor::write_safetensors(&all, path).map_err(|e| error(path, e))
 }
 
+/// What a policy file (a tier's actors or agent, a snapshot, a run's final
+/// actors) records as its checkpoint meta: whose policy it is.
+#[derive(Serialize)]
+pub struct PolicyMeta<'a> {
+    pub env: &'a str,
+    pub policy: &'a str,
+}
+
+impl<'a> PolicyMeta<'a> {
+    pub fn new(env: &'a str, policy: &'a str) -> Self {
+        PolicyMeta { env, policy }
+    }
+}
+
 /// A variable store's tensors, named as the store names them (shallow handles,
 /// sorted by name): what networks save and load through.
 pub fn variables(vs: &tch::nn::VarStore) -> Vec<(String, Tensor)> {
