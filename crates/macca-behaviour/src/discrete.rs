@@ -16,7 +16,7 @@ use tch::{Device, Kind, Tensor};
 use crate::BehaviourError;
 
 /// The stream salt of the evaluation battles.
-pub(crate) const EVAL_SALT: u64 = 0xE7A1_0000;
+pub const EVAL_SALT: u64 = 0xE7A1_0000;
 
 /// The agent network's input size on a map: observation, last action, agent id.
 pub fn input_size(map: SmacMap) -> usize {
@@ -38,7 +38,7 @@ pub(crate) fn input_row(obs: &[f32], last: Option<u16>, i: usize, n_actions: usi
 
 /// Masks unavailable actions of `q` `[..., A]` with −∞ (`avail` 0/1, the same
 /// shape): an arg-max, a max or a softmax over the result never picks one.
-pub(crate) fn masked(q: &Tensor, avail: &Tensor) -> Tensor {
+pub fn masked(q: &Tensor, avail: &Tensor) -> Tensor {
     q.masked_fill(&avail.eq(0), f64::NEG_INFINITY)
 }
 
@@ -258,20 +258,44 @@ pub(crate) fn td_lambda_targets(
     gamma: f64,
     lambda: f64,
 ) -> Vec<f32> {
-    let t = batch.t;
-    let mut g = vec![0.0f64; b];
+    debug_assert_eq!(b, batch.b);
+    td_lambda_returns(batch, &batch.reward, target_tot, 1, gamma, lambda)
+}
+
+/// [`td_lambda_targets`] for `n` value streams at once (one per agent, for the
+/// independent learners): `rewards` `[T, B, n]` and `target` `[T + 1, B, n]`
+/// (row-major) give the returns `[T, B, n]`; the fill mask and terminals are
+/// the batch's.
+pub fn td_lambda_returns(
+    batch: &EpisodeBatch,
+    rewards: &[f32],
+    target: &[f32],
+    n: usize,
+    gamma: f64,
+    lambda: f64,
+) -> Vec<f32> {
+    let (t, b) = (batch.t, batch.b);
+    assert_eq!(rewards.len(), t * b * n, "rewards are [T, B, n]");
+    assert_eq!(target.len(), (t + 1) * b * n, "target values are [T + 1, B, n]");
+    let mut g = vec![0.0f64; b * n];
     for j in 0..b {
         // After the longest episode: bootstrap unless the episode ended terminally.
         let ended = (0..t).any(|k| batch.terminal[k * b + j] > 0.0);
-        g[j] = if ended { 0.0 } else { target_tot[t * b + j] as f64 };
+        for i in 0..n {
+            g[j * n + i] = if ended { 0.0 } else { target[(t * b + j) * n + i] as f64 };
+        }
     }
-    let mut out = vec![0.0f32; t * b];
+    let mut out = vec![0.0f32; t * b * n];
     for k in (0..t).rev() {
         for j in 0..b {
-            let i = k * b + j;
-            let boot = (1.0 - lambda) * gamma * target_tot[(k + 1) * b + j] as f64 * (1.0 - batch.terminal[i] as f64);
-            g[j] = lambda * gamma * g[j] + batch.mask[i] as f64 * (batch.reward[i] as f64 + boot);
-            out[i] = g[j] as f32;
+            let s = k * b + j;
+            let (m, d) = (batch.mask[s] as f64, batch.terminal[s] as f64);
+            for i in 0..n {
+                let (x, y) = (s * n + i, ((k + 1) * b + j) * n + i);
+                let boot = (1.0 - lambda) * gamma * target[y] as f64 * (1.0 - d);
+                g[j * n + i] = lambda * gamma * g[j * n + i] + m * (rewards[x] as f64 + boot);
+                out[x] = g[j * n + i] as f32;
+            }
         }
     }
     out
@@ -279,7 +303,7 @@ pub(crate) fn td_lambda_targets(
 
 /// `bsz` of the `len` episodes of a buffer, without replacement, from `rng`
 /// (the first `bsz` of a random permutation: a partial Fisher–Yates shuffle).
-pub(crate) fn sample_without_replacement(len: usize, bsz: usize, rng: &mut Rng) -> Vec<usize> {
+pub fn sample_without_replacement(len: usize, bsz: usize, rng: &mut Rng) -> Vec<usize> {
     let mut idx: Vec<usize> = (0..len).collect();
     for k in 0..bsz {
         let j = k + (rng.next_u64() % (len - k) as u64) as usize;
@@ -334,5 +358,14 @@ mod tests {
             assert!((got as f64 - w).abs() < 1e-4, "target {k}: {got} vs {w}");
         }
         assert_eq!(batch.mask, vec![1.0, 1.0, 1.0, 1.0, 0.0, 1.0]);
+        // Two streams at once (the second's rewards and targets doubled):
+        // the first is the one above, the second twice it.
+        let r2: Vec<f32> = batch.reward.iter().flat_map(|&r| [r, 2.0 * r]).collect();
+        let q2: Vec<f32> = tq.iter().flat_map(|&q| [q, 2.0 * q]).collect();
+        let two = td_lambda_returns(&batch, &r2, &q2, 2, g, l);
+        for (k, &w) in out.iter().enumerate() {
+            assert_eq!(two[2 * k], w, "stream 0, target {k}");
+            assert!((two[2 * k + 1] - 2.0 * w).abs() < 1e-4, "stream 1, target {k}");
+        }
     }
 }

@@ -171,6 +171,9 @@ pub(crate) fn train(args: TrainArgs) -> Result<ExitCode> {
         s.best_return,
         fmt_score(s.best_score)
     );
+    if let (Some(f), Some(b)) = (s.final_win_rate, s.best_win_rate) {
+        say!("final win rate {f:.3}, best win rate {b:.3}");
+    }
     say!("wrote {}", args.out.display());
     Ok(ExitCode::SUCCESS)
 }

@@ -2022,7 +2022,7 @@ fn the_help_examples_of_set_are_accepted() {
             "--out",
             d.join("r").to_str().unwrap(),
         ]),
-        "action_space is discrete (smac:3m random); the offline learners take continuous actions",
+        "config: algo must be icql on a discrete dataset (OMAR and MA-ICQ on discrete actions are not built yet), got omar",
     );
     std::fs::remove_dir_all(&d).unwrap();
 }

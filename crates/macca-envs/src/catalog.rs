@@ -15,7 +15,7 @@ pub const SMAC: [&str; 6] = [
 ];
 
 /// Every scenario and map name (particle scenarios, then `smac:MAP`).
-pub(crate) fn all_scenario_names() -> Vec<String> {
+pub fn all_scenario_names() -> Vec<String> {
     PARTICLE.iter().chain(&SMAC).map(|s| s.to_string()).collect()
 }
 

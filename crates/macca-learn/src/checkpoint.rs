@@ -12,7 +12,7 @@ use macca_nn::checkpoint::{self, Checkpoint};
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
 
-use crate::learner::Learner;
+use crate::learner::OfflineLearner;
 use crate::plumbing::Terms;
 use crate::records::{EvalRow, CAUSAL_DIR, CHECKPOINT_FILE, CHECKPOINT_META};
 use crate::rewards::RewardSource;
@@ -45,7 +45,7 @@ pub(crate) const CAUSAL_PREFIX: &str = "causal";
 /// the new one. `checkpoint.json` and `causal/` are then written as copies to read.
 pub(crate) fn save_checkpoint(
     dir: &Path,
-    learner: &Learner,
+    learner: &impl OfflineLearner,
     src: &RewardSource,
     meta: &CheckpointMeta,
 ) -> Result<(), LearnError> {
@@ -140,7 +140,7 @@ pub(crate) fn checkpoint_round(dir: &Path) -> Option<usize> {
 }
 
 /// Loads the learner's tensors of `saved` into `learner`.
-pub(crate) fn load_learner(saved: &SavedCheckpoint, learner: &Learner) -> Result<(), LearnError> {
+pub(crate) fn load_learner(saved: &SavedCheckpoint, learner: &impl OfflineLearner) -> Result<(), LearnError> {
     let path = &saved.file.path;
     let prefix = format!("{CAUSAL_PREFIX}.");
     let own = saved.file.tensors.keys().filter(|k| !k.starts_with(&prefix)).count();

@@ -134,6 +134,34 @@ pub struct TrainConfig {
     pub icq: IcqConfig,
     /// The causal model (reward mode `macca`); `causal.steps` is used by `tcb` only.
     pub causal: CausalConfig,
+    /// The dataset's actions are discrete (a SMAC map's): set from its card,
+    /// not an option (absent, false, in runs made before the discrete learners).
+    #[serde(default)]
+    pub discrete: bool,
+    /// The recurrent learners on episodes (`[episodes]`; discrete datasets).
+    #[serde(default)]
+    pub episodes: EpisodesConfig,
+}
+
+/// The recurrent learners of the discrete datasets (`[episodes]`): their
+/// TD(λ) targets and target network.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EpisodesConfig {
+    /// λ of the TD(λ) returns (PyMARL's `td_lambda`: 0.6 for the CQL learners).
+    pub td_lambda: f64,
+    /// Rounds between copies of the online network into the target (PyMARL's
+    /// 200 episodes at 8 per iteration).
+    pub target_every: usize,
+}
+
+impl Default for EpisodesConfig {
+    fn default() -> Self {
+        EpisodesConfig {
+            td_lambda: 0.6,
+            target_every: 25,
+        }
+    }
 }
 
 /// The conservative critic of I-CQL and OMAR (`[cql]`).
@@ -318,7 +346,30 @@ impl TrainConfig {
                 max_weight: 20.0,
             },
             causal,
+            discrete: false,
+            episodes: EpisodesConfig::default(),
         }
+    }
+
+    /// The defaults on a discrete dataset (a SMAC map's), after MACCA's and
+    /// CFCQL's SMAC code: GRU agents of 64, Adam 1e-3, γ 0.99, gradient clip
+    /// 10, batches of 128 episodes, TD(λ 0.6), the target copied every 25
+    /// rounds, CQL(H) weight 5 (their OMAR critic's: their code has no I-CQL),
+    /// and 32 greedy battles every 100 rounds.
+    fn on_episodes(mut self) -> TrainConfig {
+        self.discrete = true;
+        self.hidden = 64;
+        self.lr = 1e-3;
+        self.gamma = 0.99;
+        self.grad_clip = 10.0;
+        self.batch = 128;
+        self.rounds = 2_001;
+        self.eval_every = 100;
+        self.eval_episodes = 32;
+        self.checkpoint_every = 200;
+        self.cql.alpha = 5.0;
+        self.episodes = EpisodesConfig::default();
+        self
     }
 
     /// The configuration of a run on a dataset with `card`: the task's defaults
@@ -355,6 +406,9 @@ impl TrainConfig {
         // causal defaults under the same overrides.
         let defaults = |preset| {
             let mut d = TrainConfig::for_task_preset(algo, reward, card.env_id(), card.tier, preset);
+            if card.action_space.n_discrete().is_some() {
+                d = d.on_episodes();
+            }
             d.seed = seed;
             d.causal.seed = seed;
             d
@@ -407,6 +461,23 @@ impl TrainConfig {
             })
         };
         let section = key.split('.').next().unwrap_or(key);
+        if key == "discrete" {
+            return Some("set by the dataset's action space, not an option".into());
+        }
+        let space = if self.discrete { "discrete" } else { "continuous" };
+        let continuous_only = ["target_tau", "input_norm", "cql.samples"];
+        if self.discrete && (continuous_only.contains(&key) || section == "omar" || section == "icq") {
+            return Some(format!(
+                "only for the continuous learners (this dataset's actions are {space}: the recurrent learners \
+                 copy their target network every episodes.target_every rounds and take CQL(H) over every \
+                 available action)"
+            ));
+        }
+        if !self.discrete && section == "episodes" {
+            return Some(format!(
+                "only for the recurrent learners of discrete datasets (this dataset's actions are {space})"
+            ));
+        }
         match section {
             "cql" => return only(&[Algo::Icql, Algo::Omar]),
             "omar" => return only(&[Algo::Omar]),
@@ -500,6 +571,29 @@ impl TrainConfig {
         ] {
             if v == 0 {
                 return bad(k, ">= 1", "0".into());
+            }
+        }
+        if self.discrete {
+            if self.algo != Algo::Icql {
+                return bad(
+                    "algo",
+                    "icql on a discrete dataset (OMAR and MA-ICQ on discrete actions are not built yet)",
+                    self.algo.name().into(),
+                );
+            }
+            if self.reward == RewardMode::Macca {
+                return bad(
+                    "reward",
+                    "team or individual on a discrete dataset (the causal model on discrete actions is not built \
+                     yet)",
+                    "macca".into(),
+                );
+            }
+            if !(0.0..=1.0).contains(&self.episodes.td_lambda) {
+                return bad("episodes.td_lambda", "in [0, 1]", self.episodes.td_lambda.to_string());
+            }
+            if self.episodes.target_every == 0 {
+                return bad("episodes.target_every", ">= 1", "0".into());
             }
         }
         if self.reward == RewardMode::Macca {

@@ -1,6 +1,9 @@
 //! The learner a run trains: one algorithm's networks, dispatching an update
 //! round to its file (`icql.rs`, `omar.rs`, `maicq.rs`).
 
+use std::path::Path;
+
+use macca_nn::checkpoint::{CheckpointError, PolicyMeta};
 use tch::Tensor;
 
 use crate::config::{Algo, RewardMode, TrainConfig};
@@ -12,8 +15,10 @@ use crate::{icql, maicq, omar};
 /// What the training driver asks of an offline learner, whatever its action
 /// space: an update round on a batch of its kind with the batch's rewards
 /// (split in two, so that the reward source's work may run beside the part
-/// that does not need it), the deterministic actions it is evaluated with, and
-/// its tensors for a checkpoint.
+/// that does not need it), its tensors for a checkpoint, and its policy to
+/// save. How a learner is played in evaluation belongs to the batch kind
+/// (`run::BatchKind`): the continuous actors, or a recurrent agent network
+/// greedy over the available actions ([`crate::discrete::DiscretePolicy`]).
 ///
 /// The continuous learners ([`Learner`]: I-CQL, OMAR, MA-ICQ on the particle
 /// scenarios) learn from transitions `[N, B, ...]` ([`Batch`]) with rewards
@@ -35,13 +40,10 @@ pub trait OfflineLearner {
         let part = self.before_reward(b);
         self.after_reward(part, b, rewards)
     }
-    /// The deterministic actions of every agent for observations `obs`
-    /// `[N, E, O]`: `[N, E, A]` numbers (continuous), or `[N, E]` indices
-    /// chosen among `avail` `[N, E, n_actions]` (discrete; never an
-    /// unavailable one).
-    fn act(&self, obs: &Tensor, avail: Option<&Tensor>) -> Tensor;
     /// Every tensor a checkpoint keeps, by name.
     fn state(&self) -> Vec<(String, Tensor)>;
+    /// Writes the policy it is evaluated with (the run's final `actors.safetensors`).
+    fn save_policy(&self, path: &Path, meta: &PolicyMeta) -> Result<(), CheckpointError>;
 }
 
 /// What [`Learner::before_reward`] computed.
@@ -64,11 +66,11 @@ impl OfflineLearner for Learner {
     fn after_reward(&mut self, part: BeforeReward, b: &Batch, r: &Tensor) -> Terms {
         Learner::after_reward(self, part, b, r)
     }
-    fn act(&self, obs: &Tensor, _avail: Option<&Tensor>) -> Tensor {
-        tch::no_grad(|| self.ac.actors.forward_eval(obs))
-    }
     fn state(&self) -> Vec<(String, Tensor)> {
         Learner::state(self)
+    }
+    fn save_policy(&self, path: &Path, meta: &PolicyMeta) -> Result<(), CheckpointError> {
+        self.ac.actors.save(path, meta)
     }
 }
 

@@ -16,6 +16,7 @@
 pub mod checkpoint;
 pub mod config;
 pub mod data;
+pub mod discrete;
 pub mod icql;
 pub mod learner;
 pub mod maicq;

@@ -64,6 +64,9 @@ pub struct EvalRow {
     pub rho_sr: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rho_ar: Option<f64>,
+    /// The fraction of evaluation battles won (the SMAC maps).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub win_rate: Option<f64>,
     pub seconds: f64,
 }
 
@@ -78,6 +81,7 @@ impl EvalRow {
             causal_mse: None,
             rho_sr: None,
             rho_ar: None,
+            win_rate: None,
             seconds: 0.0,
         }
     }
@@ -176,6 +180,11 @@ pub struct RunSummary {
     pub best_return: f64,
     pub final_score: Option<f64>,
     pub best_score: Option<f64>,
+    /// The SMAC maps: the last evaluation's win rate and the best one's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_win_rate: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub best_win_rate: Option<f64>,
     pub seconds: f64,
     /// Reward mode `macca`: team-reward MSE of the causal model over the dataset,
     /// its density rates, and per-agent MSE against the true individual rewards.

@@ -104,6 +104,22 @@ impl RewardSource {
         })
     }
 
+    /// The source for `cfg` on the episodes of a discrete dataset: the team
+    /// reward, or each agent's own (the oracle), which the episodes must hold.
+    pub fn for_episodes(cfg: &TrainConfig, data: &crate::discrete::EpisodeData) -> Result<RewardSource, LearnError> {
+        match cfg.reward {
+            RewardMode::Team => Ok(RewardSource::Team),
+            RewardMode::Individual if data.has_individual => Ok(RewardSource::Individual),
+            RewardMode::Individual => Err(LearnError::BadInput(format!(
+                "--reward individual needs the dataset's individual_rewards, which dataset ({} {}) does not have",
+                data.card.env, data.card.tier
+            ))),
+            RewardMode::Macca => Err(LearnError::BadInput(
+                "--reward macca: the causal model on discrete actions is not built yet".into(),
+            )),
+        }
+    }
+
     /// The rewards `[N, B]` of batch `b` (TCPA: after one causal-model step on it).
     pub fn rewards(&mut self, b: &Batch, n: i64) -> Result<Tensor, LearnError> {
         Ok(match self.step_inputs(b)? {

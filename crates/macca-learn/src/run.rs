@@ -14,6 +14,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
+use macca_behaviour::discrete::EpisodeBatch;
 use macca_behaviour::evaluate;
 use macca_causal::{CausalModel, FitProgress, Prepared};
 use macca_data::{normalised_score, write_atomic, Card, DataError, RunState};
@@ -25,6 +26,7 @@ use crate::checkpoint::{
 };
 use crate::config::{RewardMode, Schedule, TrainConfig};
 use crate::data::{Batch, OfflineData};
+use crate::discrete::{DiscretePolicy, EpisodeData};
 use crate::learner::{Learner, OfflineLearner};
 use crate::phases::{self, timed, Phase};
 use crate::plumbing::Terms;
@@ -217,26 +219,23 @@ pub(crate) fn request_config(req: &TrainRequest, card: &Card) -> Result<TrainCon
     Ok(cfg)
 }
 
-/// The simulator a learner on the dataset with `card` (at `dataset`) is
-/// evaluated in; refused for a dataset the learners cannot take.
-pub fn trainable(card: &Card, dataset: &Path) -> Result<macca_data::EnvId, LearnError> {
-    if card.action_space.n_discrete().is_some() {
-        return Err(LearnError::BadInput(format!(
-            "{}: dataset card: action_space is discrete ({} {}); the offline learners take continuous actions \
-             (the particle scenarios) until the discrete learners are built",
-            dataset.display(),
-            card.env,
-            card.tier
-        )));
+/// Refuses a dataset the learners cannot take: one whose environment has no
+/// simulator to evaluate in (a particle scenario for continuous actions, a SMAC
+/// map for discrete ones).
+pub fn trainable(card: &Card, dataset: &Path) -> Result<(), LearnError> {
+    let known = match card.action_space.n_discrete() {
+        Some(_) => macca_envs::smac::SmacMap::parse(&card.env).is_ok(),
+        None => card.env_id().is_some(),
+    };
+    if known {
+        return Ok(());
     }
-    card.env_id().ok_or_else(|| {
-        LearnError::BadInput(format!(
-            "{}: dataset card: env '{}' has no simulator to evaluate in (expected one of: {})",
-            dataset.display(),
-            card.env,
-            macca_data::EnvId::names().join(", ")
-        ))
-    })
+    Err(LearnError::BadInput(format!(
+        "{}: dataset card: env '{}' has no simulator to evaluate in (expected one of: {})",
+        dataset.display(),
+        card.env,
+        macca_envs::catalog::all_scenario_names().join(", ")
+    )))
 }
 
 /// Trains (or resumes, or finds finished) the run of `req`: its summary, and
@@ -255,11 +254,6 @@ pub fn train_request(req: &TrainRequest, progress: &mut dyn TrainProgress) -> Re
             return Ok((*s, true));
         }
     }
-    let env = trainable(&card, req.dataset)?;
-    let data = OfflineData::new(macca_causal::DatasetTensors::new(macca_data::Dataset::load(
-        req.dataset,
-    )?))?;
-    let mut eval_env = macca_behaviour::eval_env(env, cfg.eval_episodes, cfg.seed)?;
     let opts = RunOptions {
         out: Some(req.out),
         dataset_label: label,
@@ -267,6 +261,16 @@ pub fn train_request(req: &TrainRequest, progress: &mut dyn TrainProgress) -> Re
         stop_after: req.stop_after,
         causal_init: req.causal,
     };
+    trainable(&card, req.dataset)?;
+    if cfg.discrete {
+        let data = EpisodeData::new(&macca_data::Dataset::load(req.dataset)?)?;
+        return Ok((train_episodes(&data, &cfg, &opts, progress)?, false));
+    }
+    let env = card.env_id().expect("trainable: a particle scenario");
+    let data = OfflineData::new(macca_causal::DatasetTensors::new(macca_data::Dataset::load(
+        req.dataset,
+    )?))?;
+    let mut eval_env = macca_behaviour::eval_env(env, cfg.eval_episodes, cfg.seed)?;
     Ok((train(&data, &cfg, &mut eval_env, &opts, progress)?, false))
 }
 
@@ -325,32 +329,123 @@ pub fn train(
     };
     let run_cfg = run_config(cfg, card, &opts.dataset_label, init);
     // Phase 1: the run directory.
-    let saved = match opts.out {
-        Some(dir) => match open_run(dir, &run_cfg, opts.fresh, progress)? {
-            Opened::Finished(s) => return Ok(*s),
-            Opened::Fresh => None,
-            Opened::Resume(saved) => saved.map(|s| *s),
-        },
-        None => None,
+    let saved = match open(&run_cfg, opts, progress)? {
+        Opened::Finished(s) => return Ok(*s),
+        Opened::Fresh => None,
+        Opened::Resume(saved) => saved.map(|s| *s),
     };
     // Phase 2: the reward source and the learner.
     tch::manual_seed(cfg.seed as i64);
     let causal_dir: Option<PathBuf> = opts.out.map(|d| d.join(CAUSAL_DIR));
-    let init_steps = run_cfg.causal_init.as_ref().map_or(0, |c| c.steps);
     let mut src = RewardSource::new(cfg, data, causal_dir.as_deref(), init_model, &mut FitNotes(progress))?;
     tch::manual_seed(cfg.seed as i64 ^ 0x5EED);
-    let mut learner = Learner::new(cfg, data);
+    let learner = Learner::new(cfg, data);
+    let kind = Transitions {
+        data,
+        batch: Batch::new(data, cfg.batch),
+        eval_env,
+        seed: cfg.seed,
+    };
+    // Phases 3 and 4.
+    drive(
+        kind,
+        learner,
+        &mut src,
+        saved,
+        &run_cfg,
+        cfg,
+        opts,
+        progress,
+        |src, progress| match src.model() {
+            Some(model) => Ok(Some(causal_report(model, data, causal_dir.as_deref(), progress)?)),
+            None => Ok(None),
+        },
+    )
+}
+
+/// Trains `cfg.algo` (a discrete learner) on the episodes of a SMAC dataset,
+/// evaluating it in greedy battles of the dataset's map; otherwise as [`train`].
+pub fn train_episodes(
+    data: &EpisodeData,
+    cfg: &TrainConfig,
+    opts: &RunOptions,
+    progress: &mut dyn TrainProgress,
+) -> Result<RunSummary, LearnError> {
+    cfg.validate()?;
+    if opts.stop_after == Some(0) {
+        return Err(LearnError::BadInput(
+            "--stop-after: expected at least 1 round (0 would stop before the first)".into(),
+        ));
+    }
+    if opts.causal_init.is_some() {
+        return Err(LearnError::BadInput(
+            "--causal: the causal model on discrete actions is not built yet".into(),
+        ));
+    }
+    let run_cfg = run_config(cfg, &data.card, &opts.dataset_label, None);
+    let saved = match open(&run_cfg, opts, progress)? {
+        Opened::Finished(s) => return Ok(*s),
+        Opened::Fresh => None,
+        Opened::Resume(saved) => saved.map(|s| *s),
+    };
+    let mut src = RewardSource::for_episodes(cfg, data)?;
+    tch::manual_seed(cfg.seed as i64 ^ 0x5EED);
+    let learner = match cfg.algo {
+        crate::Algo::Icql => crate::discrete::icql::DiscreteIcql::new(cfg, data),
+        other => {
+            return Err(LearnError::BadInput(format!(
+                "--algo {}: not built for discrete actions yet",
+                other.name()
+            )))
+        }
+    };
+    let kind = Episodes {
+        data,
+        batch: cfg.batch,
+        seed: cfg.seed,
+        eval_episodes: cfg.eval_episodes,
+        _learner: std::marker::PhantomData,
+    };
+    drive(kind, learner, &mut src, saved, &run_cfg, cfg, opts, progress, |_, _| {
+        Ok(None)
+    })
+}
+
+/// Phase 1: opens the run directory of `run_cfg` (none: a fresh run).
+fn open(run_cfg: &RunConfig, opts: &RunOptions, progress: &mut dyn TrainProgress) -> Result<Opened, LearnError> {
+    match opts.out {
+        Some(dir) => open_run(dir, run_cfg, opts.fresh, progress),
+        None => Ok(Opened::Fresh),
+    }
+}
+
+/// Phases 3 and 4 of a run of either batch kind: resumes `learner` and `src`
+/// from `saved`, runs the rounds, and writes the report (`report` gives the
+/// causal model's part).
+#[allow(clippy::too_many_arguments)]
+fn drive<K: BatchKind>(
+    mut kind: K,
+    mut learner: K::Learner,
+    src: &mut RewardSource,
+    saved: Option<SavedCheckpoint>,
+    run_cfg: &RunConfig,
+    cfg: &TrainConfig,
+    opts: &RunOptions,
+    progress: &mut dyn TrainProgress,
+    report: impl FnOnce(&RewardSource, &mut dyn TrainProgress) -> Result<Option<CausalSummary>, LearnError>,
+) -> Result<RunSummary, LearnError> {
+    let init_steps = run_cfg.causal_init.as_ref().map_or(0, |c| c.steps);
     let mut state = LoopState::default();
     if let Some(saved) = saved {
-        state = resume(&saved, &learner, &mut src, cfg.schedule, init_steps)?;
+        state = resume(&saved, &learner, src, cfg.schedule, init_steps)?;
         progress.note(&format!("resuming from the checkpoint at round {}", state.round));
     }
     // Phase 3: the update rounds (the dataset is in tensors by now: see tune_allocator).
     macca_nn::tune_allocator();
     let mut rounds = Rounds {
-        data,
+        refs: kind.card().reference_scores,
+        kind: &mut kind,
         cfg,
-        eval_env,
         metrics: match opts.out {
             Some(dir) => Some(Metrics::open(dir, &state.curve)?),
             None => None,
@@ -358,22 +453,99 @@ pub fn train(
         started: Instant::now(),
         state,
     };
-    rounds.run(&mut learner, &mut src, opts, progress)?;
+    rounds.run(&mut learner, src, opts, progress)?;
     let Rounds { mut metrics, state, .. } = rounds;
     // Phase 4: the report.
     let seconds = state.seconds;
     if let Some(m) = metrics.as_mut() {
         m.flush()?;
     }
-    let causal = match src.model() {
-        Some(model) => Some(causal_report(model, data, causal_dir.as_deref(), progress)?),
-        None => None,
-    };
-    let summary = summarise(cfg, &run_cfg, &state.curve, seconds, causal);
+    let causal = report(src, progress)?;
+    let summary = summarise(cfg, run_cfg, &state.curve, seconds, causal);
     if let Some(dir) = opts.out {
         finish(dir, &learner, &summary)?;
     }
     Ok(summary)
+}
+
+/// What the driver samples and how it plays a learner: a batch kind. Round
+/// `k` samples its batch and runs the update round on it; an evaluation gives
+/// the mean return (and, where the simulator has battles, the win rate).
+pub trait BatchKind {
+    type Learner: OfflineLearner;
+    fn card(&self) -> &Card;
+    fn round(&mut self, k: usize, learner: &mut Self::Learner, src: &mut RewardSource) -> Result<Terms, LearnError>;
+    fn evaluate(&mut self, learner: &Self::Learner) -> Result<(f64, Option<f64>), LearnError>;
+    /// Reward mode `macca`: the causal model's density rates.
+    fn densities(&self, src: &mut RewardSource) -> Result<Option<(f64, f64)>, LearnError>;
+}
+
+/// Transitions `[N, B, ...]` of a continuous dataset, evaluated with the
+/// deterministic actors in the batched particle simulator.
+struct Transitions<'a> {
+    data: &'a OfflineData,
+    batch: Batch,
+    eval_env: &'a mut BatchEnv,
+    seed: u64,
+}
+
+impl BatchKind for Transitions<'_> {
+    type Learner = Learner;
+    fn card(&self) -> &Card {
+        &self.data.tensors.card
+    }
+    fn round(&mut self, k: usize, learner: &mut Learner, src: &mut RewardSource) -> Result<Terms, LearnError> {
+        macca_nn::seed_step(self.seed, k);
+        timed(Phase::Sample, || self.batch.sample(self.data));
+        round(learner, src, &self.batch)
+    }
+    fn evaluate(&mut self, learner: &Learner) -> Result<(f64, Option<f64>), LearnError> {
+        let (ret, _) = evaluate(self.eval_env, &learner.ac.actors, self.seed ^ 0xE7A1_0000)?;
+        Ok((ret, None))
+    }
+    fn densities(&self, src: &mut RewardSource) -> Result<Option<(f64, f64)>, LearnError> {
+        src.densities(self.data)
+    }
+}
+
+/// Padded episodes `[T, B, N, ...]` of a SMAC dataset, evaluated in greedy
+/// battles of its map (over the available actions of the learner's agent network).
+struct Episodes<'a, L> {
+    data: &'a EpisodeData,
+    batch: usize,
+    seed: u64,
+    eval_episodes: usize,
+    _learner: std::marker::PhantomData<L>,
+}
+
+impl<L> BatchKind for Episodes<'_, L>
+where
+    L: OfflineLearner<Batch = EpisodeBatch> + DiscretePolicy,
+{
+    type Learner = L;
+    fn card(&self) -> &Card {
+        &self.data.card
+    }
+    fn round(&mut self, k: usize, learner: &mut L, src: &mut RewardSource) -> Result<Terms, LearnError> {
+        macca_nn::seed_step(self.seed, k);
+        let b = timed(Phase::Sample, || self.data.sample(self.batch, self.seed, k));
+        let r = timed(Phase::Causal, || src.episode_rewards(&b, self.data.n as i64))?;
+        Ok(learner.update(&b, &r))
+    }
+    fn evaluate(&mut self, learner: &L) -> Result<(f64, Option<f64>), LearnError> {
+        let threads = tch::get_num_threads().max(1) as usize;
+        let g = macca_behaviour::discrete::evaluate(
+            self.data.map,
+            learner.agent(),
+            self.eval_episodes,
+            self.seed,
+            threads,
+        )?;
+        Ok((g.mean_return, Some(g.win_rate)))
+    }
+    fn densities(&self, _src: &mut RewardSource) -> Result<Option<(f64, f64)>, LearnError> {
+        Ok(None)
+    }
 }
 
 /// One update round on batch `b`. Under TCPA the causal-model step (its
@@ -411,16 +583,16 @@ where
 /// Phase 3: the update rounds from `state.round` to `cfg.rounds`, with an
 /// evaluation every `eval_every` rounds (and after the last), a checkpoint every
 /// `checkpoint_every` rounds, and `metrics.jsonl` appended to.
-struct Rounds<'a> {
-    data: &'a OfflineData,
+struct Rounds<'a, K: BatchKind> {
+    kind: &'a mut K,
+    refs: macca_data::ReferenceScores,
     cfg: &'a TrainConfig,
-    eval_env: &'a mut BatchEnv,
     metrics: Option<Metrics>,
     started: Instant,
     state: LoopState,
 }
 
-impl Rounds<'_> {
+impl<K: BatchKind> Rounds<'_, K> {
     /// Seconds of the run so far (before this process and since it started).
     fn seconds(&self) -> f64 {
         self.state.seconds + self.started.elapsed().as_secs_f64()
@@ -428,20 +600,17 @@ impl Rounds<'_> {
 
     fn run(
         &mut self,
-        learner: &mut Learner,
+        learner: &mut K::Learner,
         src: &mut RewardSource,
         opts: &RunOptions,
         progress: &mut dyn TrainProgress,
     ) -> Result<(), LearnError> {
-        let (cfg, data) = (self.cfg, self.data);
-        let mut batch = Batch::new(data, cfg.batch);
+        let cfg = self.cfg;
         for k in self.state.round..cfg.rounds {
             if k % cfg.eval_every == 0 && !self.state.curve.iter().any(|r| r.round == k) {
                 self.evaluate(k, learner, src, progress)?;
             }
-            macca_nn::seed_step(cfg.seed, k);
-            timed(Phase::Sample, || batch.sample(data));
-            let terms = round(learner, src, &batch)?;
+            let terms = self.kind.round(k, learner, src)?;
             if !(terms.critic.is_finite() && terms.actor.is_finite()) {
                 return Err(LearnError::Diverged(format!(
                     "non-finite loss at round {k} (critic {}, actor {}); the last checkpoint is kept",
@@ -479,20 +648,18 @@ impl Rounds<'_> {
     fn evaluate(
         &mut self,
         round: usize,
-        learner: &Learner,
+        learner: &K::Learner,
         src: &mut RewardSource,
         progress: &mut dyn TrainProgress,
     ) -> Result<(), LearnError> {
-        let (ret, _) = timed(Phase::Eval, || {
-            evaluate(self.eval_env, &learner.ac.actors, self.cfg.seed ^ 0xE7A1_0000)
-        })?;
+        let (ret, win_rate) = timed(Phase::Eval, || self.kind.evaluate(learner))?;
         if !ret.is_finite() {
             return Err(LearnError::Diverged(format!(
                 "evaluation return is {ret} at round {round}; training stopped"
             )));
         }
-        let (rho_sr, rho_ar) = src.densities(self.data)?.unzip();
-        let refs = self.data.tensors.card.reference_scores;
+        let (rho_sr, rho_ar) = self.kind.densities(src)?.unzip();
+        let refs = self.refs;
         let row = EvalRow {
             round,
             ret,
@@ -504,6 +671,7 @@ impl Rounds<'_> {
             causal_mse: src.take_causal_mse(),
             rho_sr,
             rho_ar,
+            win_rate,
             seconds: self.seconds(),
         };
         if let Some(m) = self.metrics.as_mut() {
@@ -520,7 +688,7 @@ impl Rounds<'_> {
         &mut self,
         dir: &Path,
         round: usize,
-        learner: &Learner,
+        learner: &K::Learner,
         src: &RewardSource,
     ) -> Result<(), LearnError> {
         if let Some(m) = self.metrics.as_mut() {
@@ -596,7 +764,7 @@ struct LoopState {
 /// Loads checkpoint `saved` into `learner` and `src`.
 fn resume(
     saved: &SavedCheckpoint,
-    learner: &Learner,
+    learner: &impl OfflineLearner,
     src: &mut RewardSource,
     schedule: Schedule,
     init_steps: usize,
@@ -737,16 +905,18 @@ fn summarise(
         best_return: best.ret,
         final_score: last.score,
         best_score: best.score,
+        final_win_rate: last.win_rate,
+        best_win_rate: curve.iter().filter_map(|r| r.win_rate).max_by(f64::total_cmp),
         seconds,
         causal,
     }
 }
 
 /// Phase 4's files: the final actors and `summary.json`; the checkpoint goes.
-fn finish(dir: &Path, learner: &Learner, summary: &RunSummary) -> Result<(), LearnError> {
+fn finish(dir: &Path, learner: &impl OfflineLearner, summary: &RunSummary) -> Result<(), LearnError> {
     let policy = format!("{} actors after {} rounds", summary.column, summary.rounds);
     let meta = PolicyMeta::new(&summary.env, &policy);
-    macca_data::store::write_atomic_with(&dir.join(ACTORS_FILE), |p| learner.ac.actors.save(p, &meta))?;
+    macca_data::store::write_atomic_with(&dir.join(ACTORS_FILE), |p| learner.save_policy(p, &meta))?;
     let mut text = serde_json::to_string_pretty(summary).expect("summary serialises");
     text.push('\n');
     write_atomic(&dir.join(SUMMARY_FILE), text.as_bytes())?;

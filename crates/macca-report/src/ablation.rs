@@ -256,6 +256,8 @@ mod tests {
             best_return: 0.0,
             final_score: Some(0.0),
             best_score: Some(0.0),
+            final_win_rate: None,
+            best_win_rate: None,
             seconds: 0.0,
             causal: None,
         }

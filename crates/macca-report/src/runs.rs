@@ -82,6 +82,8 @@ pub fn summary_of_curve(
         best_return: best.ret,
         final_score: last.score,
         best_score: best.score,
+        final_win_rate: None,
+        best_win_rate: None,
         seconds: 0.0,
         causal: None,
     })

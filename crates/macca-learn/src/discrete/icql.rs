@@ -1,0 +1,132 @@
+//! I-CQL on the SMAC maps: independent recurrent Q-learners. One GRU agent
+//! network, shared by the agents (its input: observation, last action one-hot,
+//! agent id one-hot), gives `Q_i(τ_t, ·)`; each agent learns from its own
+//! reward stream `r_i` (the team reward for every agent, the oracle's credit,
+//! or MACCA's `r̂_i`), with no mixer:
+//!
+//!   L = E_m[(Q_i(τ_t, a_t) − G_{i,t})²] + α · E_m[log Σ_{a available} exp Q_i(τ_t, a) − Q_i(τ_t, a_t)]
+//!
+//! where `E_m` averages over the agents and the steps the episodes have (the
+//! fill mask), and `G_{i,t}` is the TD(λ) return of `r_i` bootstrapped from the
+//! target network at the online network's arg-max over the available actions
+//! (double Q). The target network is copied every `episodes.target_every` rounds.
+
+use macca_behaviour::discrete::{masked, td_lambda_returns, EpisodeBatch};
+use macca_nn::checkpoint::{self, CheckpointError, PolicyMeta};
+use macca_nn::nets::clip_grad_norm_per_group;
+use macca_nn::optim::Adam;
+use macca_nn::qnets::RnnAgent;
+use tch::{Kind, Tensor};
+
+use super::{DiscretePolicy, EpisodeData};
+use crate::config::TrainConfig;
+use crate::learner::OfflineLearner;
+use crate::plumbing::{scalar, Terms};
+
+pub struct DiscreteIcql {
+    cfg: TrainConfig,
+    agent: RnnAgent,
+    target: RnnAgent,
+    adam: Adam,
+    n: usize,
+    /// Updates done (a tensor, so the checkpoint keeps it).
+    updates: Tensor,
+}
+
+impl DiscreteIcql {
+    pub fn new(cfg: &TrainConfig, data: &EpisodeData) -> DiscreteIcql {
+        let input = data.obs + data.actions + data.n;
+        let agent = RnnAgent::new(input, cfg.hidden, data.actions);
+        let mut target = RnnAgent::new(input, cfg.hidden, data.actions);
+        target.copy_from(&agent);
+        let adam = Adam::for_vars(agent.vs.trainable_variables(), cfg.lr);
+        DiscreteIcql {
+            cfg: cfg.clone(),
+            agent,
+            target,
+            adam,
+            n: data.n,
+            updates: Tensor::from_slice(&[0i64]),
+        }
+    }
+
+    fn updates(&self) -> i64 {
+        i64::try_from(&self.updates).expect("an int64 counter")
+    }
+}
+
+impl DiscretePolicy for DiscreteIcql {
+    fn agent(&self) -> &RnnAgent {
+        &self.agent
+    }
+}
+
+impl OfflineLearner for DiscreteIcql {
+    type Batch = EpisodeBatch;
+    type Part = ();
+
+    fn before_reward(&mut self, _b: &EpisodeBatch) {}
+
+    /// One update on `b` with rewards `r` `[T, B, N]`.
+    fn after_reward(&mut self, _part: (), b: &EpisodeBatch, r: &Tensor) -> Terms {
+        let (t, bn, n) = (b.t as i64, (b.b * self.n) as i64, self.n);
+        let q = self.agent.unroll(&b.x); // [T + 1, B·N, A]
+        let returns = tch::no_grad(|| {
+            let tq = self.target.unroll(&b.x);
+            let choice = masked(&q.detach(), &b.avail).argmax(2, true);
+            let next = Vec::<f32>::try_from(tq.gather(2, &choice, false).view([-1])).expect("float values");
+            let rewards = Vec::<f32>::try_from(r.contiguous().view([-1])).expect("float rewards");
+            td_lambda_returns(b, &rewards, &next, n, self.cfg.gamma, self.cfg.episodes.td_lambda)
+        });
+        let qt = q.narrow(0, 0, t);
+        let chosen = qt.gather(2, &b.actions, false).squeeze_dim(2); // [T, B·N]
+        let mask = Tensor::from_slice(&b.mask)
+            .view([t, b.b as i64, 1])
+            .expand([t, b.b as i64, n as i64], false)
+            .reshape([t, bn]);
+        let count = mask.sum(Kind::Float);
+        let td = (&chosen - Tensor::from_slice(&returns).view([t, bn])) * &mask;
+        let td_loss = td.square().sum(Kind::Float) / &count;
+        let lse = masked(&qt, &b.avail.narrow(0, 0, t)).logsumexp([2], false);
+        let cql = ((lse - &chosen) * &mask).sum(Kind::Float) / &count;
+        let loss = &td_loss + self.cfg.cql.alpha * &cql;
+        self.adam.zero_grad();
+        loss.backward();
+        let params = self.agent.vs.trainable_variables();
+        let refs: Vec<&Tensor> = params.iter().collect();
+        clip_grad_norm_per_group(&refs, 1, self.cfg.grad_clip);
+        self.adam.step();
+        let done = self.updates() + 1;
+        let _ = tch::no_grad(|| self.updates.fill_(done));
+        if done % self.cfg.episodes.target_every as i64 == 0 {
+            self.target.copy_from(&self.agent);
+        }
+        let q_mean = tch::no_grad(|| (&chosen * &mask).sum(Kind::Float) / &count);
+        Terms {
+            critic: scalar(&td_loss),
+            actor: 0.0,
+            cql: Some(scalar(&cql)),
+            mimic: None,
+            q_mean: scalar(&q_mean),
+        }
+    }
+
+    fn state(&self) -> Vec<(String, Tensor)> {
+        let mut v = checkpoint::variables(&self.agent.vs)
+            .into_iter()
+            .map(|(k, t)| (format!("agent.{k}"), t))
+            .collect::<Vec<_>>();
+        v.extend(
+            checkpoint::variables(&self.target.vs)
+                .into_iter()
+                .map(|(k, t)| (format!("target.{k}"), t)),
+        );
+        v.extend(self.adam.state("adam"));
+        v.push(("updates".into(), self.updates.shallow_clone()));
+        v
+    }
+
+    fn save_policy(&self, path: &std::path::Path, meta: &PolicyMeta) -> Result<(), CheckpointError> {
+        self.agent.save(path, meta)
+    }
+}

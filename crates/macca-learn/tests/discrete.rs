@@ -1,0 +1,184 @@
+//! The discrete half through the one training driver: I-CQL on a SMAC-style
+//! map's episodes learns to win 3m from expert battles, on the team reward
+//! and on the oracle's per-agent credit; a run stopped at a checkpoint and
+//! resumed ends where an uninterrupted one does; the options of the other
+//! action space are refused by name.
+
+use std::path::PathBuf;
+use std::sync::Mutex;
+
+use macca_data::Dataset;
+use macca_learn::discrete::EpisodeData;
+use macca_learn::records::{read_curve, ACTORS_FILE, CHECKPOINT_FILE};
+use macca_learn::run::{train_episodes, Quiet};
+use macca_learn::{Algo, Flags, LearnError, RewardMode, RunOptions, TrainConfig};
+
+/// libtorch's generator is global to the process: runs go one at a time.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("macca-discrete-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// 200 battles of 3m by the shipped expert (it wins about nine in ten).
+fn expert_3m() -> Dataset {
+    macca_behaviour::tiers::collect_smac(
+        "smac:3m",
+        "expert",
+        200,
+        1,
+        1,
+        None,
+        None,
+        &mut macca_behaviour::qmix::Silent,
+    )
+    .unwrap()
+}
+
+fn config(ds: &Dataset, reward: RewardMode, sets: &[&str]) -> Result<TrainConfig, LearnError> {
+    let mut all: Vec<String> = [
+        "rounds=201",
+        "batch=32",
+        "eval_every=100",
+        "eval_episodes=32",
+        "checkpoint_every=100",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    all.extend(sets.iter().map(|s| s.to_string()));
+    TrainConfig::resolve(Flags::all(Algo::Icql, reward, 0), &ds.card, None, &all)
+}
+
+fn options(out: Option<&std::path::Path>, stop_after: Option<usize>) -> RunOptions<'_> {
+    RunOptions {
+        out,
+        dataset_label: "3m-expert".into(),
+        fresh: false,
+        stop_after,
+        causal_init: None,
+    }
+}
+
+#[test]
+fn icql_learns_to_win_3m_from_expert_battles_on_team_and_oracle_rewards() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    macca_nn::set_threads(1);
+    let ds = expert_3m();
+    let data = EpisodeData::new(&ds).unwrap();
+    assert!(data.has_individual, "the simulator's credit is recorded");
+    for reward in [RewardMode::Team, RewardMode::Individual] {
+        let cfg = config(&ds, reward, &["rounds=301", "eval_every=50"]).unwrap();
+        assert!(cfg.discrete && cfg.gamma == 0.99 && cfg.episodes.td_lambda == 0.6);
+        let dir = tmpdir(&format!("learns-{}", reward.name()));
+        let s = train_episodes(&data, &cfg, &options(Some(&dir), None), &mut Quiet).unwrap();
+        let curve = read_curve(&dir).unwrap();
+        let rates: Vec<f64> = curve.iter().map(|r| r.win_rate.unwrap()).collect();
+        // The untrained network wins no battle; within 300 rounds on expert
+        // battles it wins most of them (offline Q-learning on 200 episodes is
+        // noisy from one evaluation to the next: the best of seven is asserted).
+        assert!(rates[0] <= 0.1, "{reward:?}: {rates:?}");
+        assert!(s.best_win_rate.unwrap() >= 0.6, "{reward:?}: {rates:?}");
+        assert_eq!(s.final_win_rate, rates.last().copied());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
+
+#[test]
+fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    macca_nn::set_threads(1);
+    let ds = expert_3m();
+    let data = EpisodeData::new(&ds).unwrap();
+    let cfg = config(
+        &ds,
+        RewardMode::Team,
+        &["rounds=60", "eval_every=20", "checkpoint_every=20"],
+    )
+    .unwrap();
+    let (a, b) = (tmpdir("whole"), tmpdir("resumed"));
+    let whole = train_episodes(&data, &cfg, &options(Some(&a), None), &mut Quiet).unwrap();
+    let e = train_episodes(&data, &cfg, &options(Some(&b), Some(30)), &mut Quiet).unwrap_err();
+    assert!(matches!(e, LearnError::Interrupted(_)), "{e}");
+    assert!(b.join(CHECKPOINT_FILE).is_file());
+    let resumed = train_episodes(&data, &cfg, &options(Some(&b), None), &mut Quiet).unwrap();
+    assert_eq!(whole.final_return, resumed.final_return);
+    assert_eq!(whole.final_win_rate, resumed.final_win_rate);
+    let strip = |d: &PathBuf| {
+        read_curve(d)
+            .unwrap()
+            .into_iter()
+            .map(|mut r| {
+                r.seconds = 0.0;
+                r
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(strip(&a), strip(&b));
+    assert_eq!(strip(&a).len(), 4, "rounds 0, 20, 40 and 60");
+    let tensors = |d: &PathBuf| {
+        let mut v = tch::Tensor::read_safetensors(d.join(ACTORS_FILE)).unwrap();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    };
+    let (x, y) = (tensors(&a), tensors(&b));
+    assert_eq!(x.len(), y.len());
+    for ((k, u), (l, v)) in x.iter().zip(&y) {
+        assert_eq!(k, l);
+        assert!(u.equal(v), "{k} differs after resuming");
+    }
+    // Asked again, the finished run is returned as it is.
+    let again = train_episodes(&data, &cfg, &options(Some(&a), None), &mut Quiet).unwrap();
+    assert_eq!(again, whole);
+    for d in [a, b] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}
+
+#[test]
+fn options_of_the_other_action_space_and_learners_not_built_are_refused() {
+    let ds = expert_3m();
+    for (set, what) in [
+        ("target_tau=0.1", "target_tau: only for the continuous learners"),
+        ("input_norm=false", "input_norm: only for the continuous learners"),
+        ("cql.samples=20", "cql.samples: only for the continuous learners"),
+        ("omar.coe=0.5", "omar.coe: only for the continuous learners"),
+        ("discrete=false", "discrete: set by the dataset's action space"),
+    ] {
+        let e = config(&ds, RewardMode::Team, &[set]).unwrap_err().to_string();
+        assert!(e.contains(what) && !e.contains('\n'), "{set}: {e}");
+    }
+    for (algo, reward, what) in [
+        (Algo::Omar, RewardMode::Team, "algo must be icql on a discrete dataset"),
+        (
+            Algo::Icql,
+            RewardMode::Macca,
+            "reward must be team or individual on a discrete dataset",
+        ),
+    ] {
+        let e = TrainConfig::resolve(Flags::all(algo, reward, 0), &ds.card, None, &[])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(what), "{e}");
+    }
+    let e = config(&ds, RewardMode::Team, &["episodes.td_lambda=1.5"])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("episodes.td_lambda must be in [0, 1]"), "{e}");
+    // And on a continuous dataset, the recurrent learners' section.
+    let cn = macca_causal::synth(macca_causal::SynthTask::Linear, 100, 1, 0.0).unwrap();
+    let e = TrainConfig::resolve(
+        Flags::all(Algo::Icql, RewardMode::Team, 0),
+        &cn.card,
+        None,
+        &["episodes.target_every=5".to_string()],
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("episodes.target_every: only for the recurrent learners"),
+        "{e}"
+    );
+}
