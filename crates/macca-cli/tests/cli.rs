@@ -2016,13 +2016,13 @@ fn the_help_examples_of_set_are_accepted() {
         &macca(&[
             "train",
             "--algo",
-            "omar",
+            "maicq",
             "--dataset",
             smac.to_str().unwrap(),
             "--out",
             d.join("r").to_str().unwrap(),
         ]),
-        "config: algo must be icql on a discrete dataset (OMAR and MA-ICQ on discrete actions are not built yet), got omar",
+        "config: algo must be icql or omar on a discrete dataset (MA-ICQ on discrete actions is not built yet), got maicq",
     );
     std::fs::remove_dir_all(&d).unwrap();
 }

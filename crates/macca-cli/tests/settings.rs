@@ -1128,6 +1128,10 @@ fn every_grid_key_changes_the_runs_or_is_refused_before_anything_starts() {
     )
     .unwrap();
     let o = macca(&["sweep", grid.to_str().unwrap()]);
-    refused(&o, "algo must be icql on a discrete dataset", &sweep_out);
+    refused(
+        &o,
+        "reward must be team or individual on a discrete dataset",
+        &sweep_out,
+    );
     std::fs::remove_dir_all(&root).unwrap();
 }

@@ -355,7 +355,7 @@ impl TrainConfig {
     /// CFCQL's SMAC code: GRU agents of 64, Adam 1e-3, γ 0.99, gradient clip
     /// 10, batches of 128 episodes, TD(λ 0.6), the target copied every 25
     /// rounds, CQL(H) weight 5 (their OMAR critic's: their code has no I-CQL),
-    /// and 32 greedy battles every 100 rounds.
+    /// OMAR's imitation weight 0.5, and 32 greedy battles every 100 rounds.
     fn on_episodes(mut self) -> TrainConfig {
         self.discrete = true;
         self.hidden = 64;
@@ -368,6 +368,8 @@ impl TrainConfig {
         self.eval_episodes = 32;
         self.checkpoint_every = 200;
         self.cql.alpha = 5.0;
+        // OMAR's imitation weight: their OMAR's 0.5 (MACCA-OMAR's is 0.2).
+        self.omar.coe = 0.5;
         self.episodes = EpisodesConfig::default();
         self
     }
@@ -465,12 +467,20 @@ impl TrainConfig {
             return Some("set by the dataset's action space, not an option".into());
         }
         let space = if self.discrete { "discrete" } else { "continuous" };
-        let continuous_only = ["target_tau", "input_norm", "cql.samples"];
-        if self.discrete && (continuous_only.contains(&key) || section == "omar" || section == "icq") {
+        let continuous_only = [
+            "target_tau",
+            "input_norm",
+            "cql.samples",
+            "omar.iters",
+            "omar.samples",
+            "omar.mu",
+            "omar.sigma",
+        ];
+        if self.discrete && (continuous_only.contains(&key) || section == "icq") {
             return Some(format!(
                 "only for the continuous learners (this dataset's actions are {space}: the recurrent learners \
-                 copy their target network every episodes.target_every rounds and take CQL(H) over every \
-                 available action)"
+                 copy their target network every episodes.target_every rounds, take CQL(H) over every \
+                 available action, and OMAR imitates the critic's best available action without a search)"
             ));
         }
         if !self.discrete && section == "episodes" {
@@ -574,10 +584,10 @@ impl TrainConfig {
             }
         }
         if self.discrete {
-            if self.algo != Algo::Icql {
+            if self.algo == Algo::Maicq {
                 return bad(
                     "algo",
-                    "icql on a discrete dataset (OMAR and MA-ICQ on discrete actions are not built yet)",
+                    "icql or omar on a discrete dataset (MA-ICQ on discrete actions is not built yet)",
                     self.algo.name().into(),
                 );
             }

@@ -390,25 +390,41 @@ pub fn train_episodes(
     };
     let mut src = RewardSource::for_episodes(cfg, data)?;
     tch::manual_seed(cfg.seed as i64 ^ 0x5EED);
-    let learner = match cfg.algo {
-        crate::Algo::Icql => crate::discrete::icql::DiscreteIcql::new(cfg, data),
-        other => {
-            return Err(LearnError::BadInput(format!(
-                "--algo {}: not built for discrete actions yet",
-                other.name()
-            )))
+    let no_causal = |_: &RewardSource, _: &mut dyn TrainProgress| Ok(None);
+    match cfg.algo {
+        crate::Algo::Icql => {
+            let learner = crate::discrete::icql::DiscreteIcql::new(cfg, data);
+            drive(
+                Episodes::new(data, cfg),
+                learner,
+                &mut src,
+                saved,
+                &run_cfg,
+                cfg,
+                opts,
+                progress,
+                no_causal,
+            )
         }
-    };
-    let kind = Episodes {
-        data,
-        batch: cfg.batch,
-        seed: cfg.seed,
-        eval_episodes: cfg.eval_episodes,
-        _learner: std::marker::PhantomData,
-    };
-    drive(kind, learner, &mut src, saved, &run_cfg, cfg, opts, progress, |_, _| {
-        Ok(None)
-    })
+        crate::Algo::Omar => {
+            let learner = crate::discrete::omar::DiscreteOmar::new(cfg, data);
+            drive(
+                Episodes::new(data, cfg),
+                learner,
+                &mut src,
+                saved,
+                &run_cfg,
+                cfg,
+                opts,
+                progress,
+                no_causal,
+            )
+        }
+        other => Err(LearnError::BadInput(format!(
+            "--algo {}: not built for discrete actions yet",
+            other.name()
+        ))),
+    }
 }
 
 /// Phase 1: opens the run directory of `run_cfg` (none: a fresh run).
@@ -516,6 +532,18 @@ struct Episodes<'a, L> {
     seed: u64,
     eval_episodes: usize,
     _learner: std::marker::PhantomData<L>,
+}
+
+impl<'a, L> Episodes<'a, L> {
+    fn new(data: &'a EpisodeData, cfg: &TrainConfig) -> Episodes<'a, L> {
+        Episodes {
+            data,
+            batch: cfg.batch,
+            seed: cfg.seed,
+            eval_episodes: cfg.eval_episodes,
+            _learner: std::marker::PhantomData,
+        }
+    }
 }
 
 impl<L> BatchKind for Episodes<'_, L>

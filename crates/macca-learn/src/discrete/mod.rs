@@ -1,9 +1,10 @@
 //! The discrete half: learners on the SMAC maps' datasets, over padded
 //! episode batches (`macca_behaviour::discrete::EpisodeBatch`) with their
 //! available-action masks. [`EpisodeData`] is the dataset as episodes and the
-//! batch kind the driver samples; each algorithm is one file ([`icql`]).
+//! batch kind the driver samples; each algorithm is one file ([`icql`], [`omar`]).
 
 pub mod icql;
+pub mod omar;
 
 use macca_behaviour::discrete::{sample_without_replacement, EpisodeBatch};
 use macca_data::smac::{dataset_episodes, Episode};

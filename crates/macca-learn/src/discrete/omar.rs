@@ -1,0 +1,238 @@
+//! OMAR on the SMAC maps, as MACCA's and CFCQL's discrete code: a critic per
+//! agent on `(s, o_i, i)` (one network shared by the agents, hidden 256, two
+//! heads of `Q_i(s, o_i, ·)`, the minimum taken) and a recurrent softmax actor
+//! `π_i(· | τ_i)` over the available actions (the GRU agent network's logits,
+//! masked before the softmax).
+//!
+//! Critic, for each head `k`, with `G_{i,t}` the TD(λ) return of `r_i`
+//! bootstrapped from the target critic's minimum at the target actor's arg-max:
+//!
+//!   L_Q = Σ_k E_m[(Q_i^k(a_t) − G_{i,t})²] + α · Σ_k E_m[log Σ_{a available} exp Q_i^k(a) − Q_i^k(a_t)]
+//!
+//! Actor, with `Q_i = min_k Q_i^k` (no gradient) and `c` = `omar.coe`:
+//!
+//!   L_π = (1 − c) · E_m[−log π_i(a_t) (Q_i(a_t) − Σ_a π_i(a) Q_i(a))] + c · E_m[mean_a (π_i(a) − 1[a = arg max_{available} Q_i])²]
+//!
+//! `E_m` averages over the agents and the steps the episodes have. Both target
+//! networks are copied every `episodes.target_every` rounds. Unlike their code,
+//! the critic takes one step on the whole batch (theirs, one per time step).
+
+use macca_behaviour::discrete::{masked, td_lambda_returns, EpisodeBatch};
+use macca_nn::checkpoint::{self, CheckpointError, PolicyMeta};
+use macca_nn::nets::clip_grad_norm_per_group;
+use macca_nn::optim::Adam;
+use macca_nn::qnets::RnnAgent;
+use tch::nn::{self, Module};
+use tch::{Device, Kind, Tensor};
+
+use super::{DiscretePolicy, EpisodeData};
+use crate::config::TrainConfig;
+use crate::learner::OfflineLearner;
+use crate::plumbing::{scalar, Terms};
+
+/// The critic's hidden width (their `DoubleMLPNetwork`).
+const CRITIC_HIDDEN: i64 = 256;
+
+/// Two heads of `Q_i(s, o_i, ·)` on a shared trunk.
+struct Critic {
+    vs: nn::VarStore,
+    trunk: nn::Sequential,
+    heads: [nn::Linear; 2],
+}
+
+impl Critic {
+    fn new(input: i64, n_actions: i64) -> Critic {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let p = vs.root();
+        let trunk = nn::seq()
+            .add(nn::linear(&p / "fc1", input, CRITIC_HIDDEN, Default::default()))
+            .add_fn(|x| x.relu())
+            .add(nn::linear(&p / "fc2", CRITIC_HIDDEN, CRITIC_HIDDEN, Default::default()))
+            .add_fn(|x| x.relu());
+        let heads = [
+            nn::linear(&p / "q1", CRITIC_HIDDEN, n_actions, Default::default()),
+            nn::linear(&p / "q2", CRITIC_HIDDEN, n_actions, Default::default()),
+        ];
+        Critic { vs, trunk, heads }
+    }
+
+    /// Both heads `[2, ..., A]`.
+    fn both(&self, x: &Tensor) -> Tensor {
+        let h = self.trunk.forward(x);
+        Tensor::stack(&[self.heads[0].forward(&h), self.heads[1].forward(&h)], 0)
+    }
+}
+
+pub struct DiscreteOmar {
+    cfg: TrainConfig,
+    actor: RnnAgent,
+    target_actor: RnnAgent,
+    critic: Critic,
+    target_critic: Critic,
+    actor_adam: Adam,
+    critic_adam: Adam,
+    n: usize,
+    obs: usize,
+    actions: usize,
+    updates: Tensor,
+}
+
+impl DiscreteOmar {
+    pub fn new(cfg: &TrainConfig, data: &EpisodeData) -> DiscreteOmar {
+        let input = data.obs + data.actions + data.n;
+        let actor = RnnAgent::new(input, cfg.hidden, data.actions);
+        let mut target_actor = RnnAgent::new(input, cfg.hidden, data.actions);
+        target_actor.copy_from(&actor);
+        let critic_in = (data.state + data.obs + data.n) as i64;
+        let critic = Critic::new(critic_in, data.actions as i64);
+        let mut target_critic = Critic::new(critic_in, data.actions as i64);
+        target_critic.vs.copy(&critic.vs).expect("critics of one shape");
+        let actor_adam = Adam::for_vars(actor.vs.trainable_variables(), cfg.lr);
+        let critic_adam = Adam::for_vars(critic.vs.trainable_variables(), cfg.lr);
+        DiscreteOmar {
+            cfg: cfg.clone(),
+            actor,
+            target_actor,
+            critic,
+            target_critic,
+            actor_adam,
+            critic_adam,
+            n: data.n,
+            obs: data.obs,
+            actions: data.actions,
+            updates: Tensor::from_slice(&[0i64]),
+        }
+    }
+
+    /// The critic's input `[T + 1, B·N, S + O + N]`: the state, each agent's
+    /// observation and its id (from the agent rows of `b`).
+    fn critic_input(&self, b: &EpisodeBatch) -> Tensor {
+        let (t1, s) = (b.t as i64 + 1, b.state.size()[2]);
+        let (o, na, n) = (self.obs as i64, self.actions as i64, self.n as i64);
+        let state = b
+            .state
+            .unsqueeze(2)
+            .expand([t1, b.b as i64, n, s], false)
+            .reshape([t1, b.b as i64 * n, s]);
+        Tensor::cat(&[state, b.x.narrow(2, 0, o), b.x.narrow(2, o + na, n)], 2)
+    }
+}
+
+impl DiscretePolicy for DiscreteOmar {
+    fn agent(&self) -> &RnnAgent {
+        &self.actor
+    }
+}
+
+impl OfflineLearner for DiscreteOmar {
+    type Batch = EpisodeBatch;
+    type Part = ();
+
+    fn before_reward(&mut self, _b: &EpisodeBatch) {}
+
+    /// One update of the critic, then the actor, on `b` with rewards `r` `[T, B, N]`.
+    fn after_reward(&mut self, _part: (), b: &EpisodeBatch, r: &Tensor) -> Terms {
+        let (t, bn, n) = (b.t as i64, (b.b * self.n) as i64, self.n);
+        let cin = self.critic_input(b);
+        let avail_t = b.avail.narrow(0, 0, t);
+        let mask = Tensor::from_slice(&b.mask)
+            .view([t, b.b as i64, 1])
+            .expand([t, b.b as i64, n as i64], false)
+            .reshape([t, bn]);
+        let count = mask.sum(Kind::Float);
+        let mean = |x: &Tensor| (x * &mask).sum(Kind::Float) / &count;
+        // The critic.
+        let returns = tch::no_grad(|| {
+            let logits = self.target_actor.unroll(&b.x);
+            let choice = masked(&logits, &b.avail).argmax(2, true); // [T + 1, B·N, 1]
+            let tq = self.target_critic.both(&cin).min_dim(0, false).0;
+            let next = Vec::<f32>::try_from(tq.gather(2, &choice, false).view([-1])).expect("float values");
+            let rewards = Vec::<f32>::try_from(r.contiguous().view([-1])).expect("float rewards");
+            td_lambda_returns(b, &rewards, &next, n, self.cfg.gamma, self.cfg.episodes.td_lambda)
+        });
+        let g = Tensor::from_slice(&returns).view([1, t, bn]);
+        let q = self.critic.both(&cin.narrow(0, 0, t)); // [2, T, B·N, A]
+        let acts = b.actions.unsqueeze(0).expand([2, t, bn, 1], false);
+        let chosen = q.gather(3, &acts, false).squeeze_dim(3); // [2, T, B·N]
+        let td = mean(
+            &(&chosen - &g)
+                .square()
+                .sum_dim_intlist([0i64].as_slice(), false, Kind::Float),
+        );
+        let avail2 = avail_t.unsqueeze(0).expand([2, t, bn, self.actions as i64], false);
+        let lse = masked(&q, &avail2).logsumexp([3], false);
+        let cql = mean(&(lse - &chosen).sum_dim_intlist([0i64].as_slice(), false, Kind::Float));
+        let critic_loss = &td + self.cfg.cql.alpha * &cql;
+        self.critic_adam.zero_grad();
+        critic_loss.backward();
+        let params = self.critic.vs.trainable_variables();
+        clip_grad_norm_per_group(&params.iter().collect::<Vec<_>>(), 1, self.cfg.grad_clip);
+        self.critic_adam.step();
+        // The actor, on the updated critic's values.
+        let qmin = tch::no_grad(|| self.critic.both(&cin.narrow(0, 0, t)).min_dim(0, false).0); // [T, B·N, A]
+        let logits = self.actor.unroll(&b.x).narrow(0, 0, t);
+        let pi = masked(&logits, &avail_t).softmax(2, Kind::Float);
+        let log_pi = masked(&logits, &avail_t).log_softmax(2, Kind::Float);
+        let q_data = qmin.gather(2, &b.actions, false).squeeze_dim(2);
+        let baseline = (&pi * &qmin).sum_dim_intlist([2i64].as_slice(), false, Kind::Float);
+        let advantage = (q_data - baseline).detach();
+        // (Padding steps hold action 0, which the last observation may not
+        // allow: its log-probability is −∞ there, and the mask would give 0 · ∞.)
+        let log_pi_data = log_pi
+            .gather(2, &b.actions, false)
+            .squeeze_dim(2)
+            .masked_fill(&mask.eq(0.0), 0.0);
+        let pg = mean(&(-log_pi_data * advantage));
+        let best = masked(&qmin, &avail_t).argmax(2, true);
+        let onehot = Tensor::zeros_like(&pi).scatter_value(2, &best, 1.0);
+        let mimic = mean(&(&pi - onehot).square().mean_dim([2i64].as_slice(), false, Kind::Float));
+        let c = self.cfg.omar.coe;
+        let actor_loss = (1.0 - c) * &pg + c * &mimic;
+        self.actor_adam.zero_grad();
+        actor_loss.backward();
+        let params = self.actor.vs.trainable_variables();
+        clip_grad_norm_per_group(&params.iter().collect::<Vec<_>>(), 1, self.cfg.grad_clip);
+        self.actor_adam.step();
+        let done = i64::try_from(&self.updates).expect("an int64 counter") + 1;
+        let _ = tch::no_grad(|| self.updates.fill_(done));
+        if done % self.cfg.episodes.target_every as i64 == 0 {
+            self.target_actor.copy_from(&self.actor);
+            self.target_critic
+                .vs
+                .copy(&self.critic.vs)
+                .expect("critics of one shape");
+        }
+        let q_mean = tch::no_grad(|| mean(&chosen.min_dim(0, false).0));
+        Terms {
+            critic: scalar(&td),
+            actor: scalar(&actor_loss),
+            cql: Some(scalar(&cql)),
+            mimic: Some(scalar(&mimic)),
+            q_mean: scalar(&q_mean),
+        }
+    }
+
+    fn state(&self) -> Vec<(String, Tensor)> {
+        let mut v = Vec::new();
+        for (prefix, vs) in [
+            ("actor", &self.actor.vs),
+            ("target_actor", &self.target_actor.vs),
+            ("critic", &self.critic.vs),
+            ("target_critic", &self.target_critic.vs),
+        ] {
+            v.extend(
+                checkpoint::variables(vs)
+                    .into_iter()
+                    .map(|(k, t)| (format!("{prefix}.{k}"), t)),
+            );
+        }
+        v.extend(self.actor_adam.state("actor_adam"));
+        v.extend(self.critic_adam.state("critic_adam"));
+        v.push(("updates".into(), self.updates.shallow_clone()));
+        v
+    }
+
+    fn save_policy(&self, path: &std::path::Path, meta: &PolicyMeta) -> Result<(), CheckpointError> {
+        self.actor.save(path, meta)
+    }
+}
