@@ -2016,13 +2016,15 @@ fn the_help_examples_of_set_are_accepted() {
         &macca(&[
             "train",
             "--algo",
-            "maicq",
+            "omar",
+            "--reward",
+            "macca",
             "--dataset",
             smac.to_str().unwrap(),
             "--out",
             d.join("r").to_str().unwrap(),
         ]),
-        "config: algo must be icql or omar on a discrete dataset (MA-ICQ on discrete actions is not built yet), got maicq",
+        "config: reward must be team or individual on a discrete dataset (the causal model on discrete actions is not built yet), got macca",
     );
     std::fs::remove_dir_all(&d).unwrap();
 }

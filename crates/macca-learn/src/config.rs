@@ -151,8 +151,10 @@ pub struct EpisodesConfig {
     /// λ of the TD(λ) returns (PyMARL's `td_lambda`: 0.6 for the CQL learners).
     pub td_lambda: f64,
     /// Rounds between copies of the online network into the target (PyMARL's
-    /// 200 episodes at 8 per iteration).
+    /// 200 episodes at 8 per iteration; MA-ICQ's 600 critic steps).
     pub target_every: usize,
+    /// MA-ICQ's critic learning rate (`lr` is its actor's).
+    pub critic_lr: f64,
 }
 
 impl Default for EpisodesConfig {
@@ -160,6 +162,7 @@ impl Default for EpisodesConfig {
         EpisodesConfig {
             td_lambda: 0.6,
             target_every: 25,
+            critic_lr: 1e-4,
         }
     }
 }
@@ -355,7 +358,8 @@ impl TrainConfig {
     /// CFCQL's SMAC code: GRU agents of 64, Adam 1e-3, γ 0.99, gradient clip
     /// 10, batches of 128 episodes, TD(λ 0.6), the target copied every 25
     /// rounds, CQL(H) weight 5 (their OMAR critic's: their code has no I-CQL),
-    /// OMAR's imitation weight 0.5, and 32 greedy battles every 100 rounds.
+    /// OMAR's imitation weight 0.5, and 32 greedy battles every 100 rounds;
+    /// MA-ICQ: actor 5e-4, critic 1e-4, TD(λ 0.8), target every 600 rounds, β 0.1.
     fn on_episodes(mut self) -> TrainConfig {
         self.discrete = true;
         self.hidden = 64;
@@ -371,6 +375,14 @@ impl TrainConfig {
         // OMAR's imitation weight: their OMAR's 0.5 (MACCA-OMAR's is 0.2).
         self.omar.coe = 0.5;
         self.episodes = EpisodesConfig::default();
+        if self.algo == Algo::Maicq {
+            // Their ICQ: actor 5e-4, critic 1e-4, TD(λ 0.8), target every 600 critic steps, β 0.1.
+            self.lr = 5e-4;
+            self.episodes.critic_lr = 1e-4;
+            self.episodes.td_lambda = 0.8;
+            self.episodes.target_every = 600;
+            self.icq.beta = 0.1;
+        }
         self
     }
 
@@ -475,8 +487,10 @@ impl TrainConfig {
             "omar.samples",
             "omar.mu",
             "omar.sigma",
+            "icq.expectile",
+            "icq.max_weight",
         ];
-        if self.discrete && (continuous_only.contains(&key) || section == "icq") {
+        if self.discrete && continuous_only.contains(&key) {
             return Some(format!(
                 "only for the continuous learners (this dataset's actions are {space}: the recurrent learners \
                  copy their target network every episodes.target_every rounds, take CQL(H) over every \
@@ -487,6 +501,9 @@ impl TrainConfig {
             return Some(format!(
                 "only for the recurrent learners of discrete datasets (this dataset's actions are {space})"
             ));
+        }
+        if key == "episodes.critic_lr" && self.algo != Algo::Maicq {
+            return only(&[Algo::Maicq]);
         }
         match section {
             "cql" => return only(&[Algo::Icql, Algo::Omar]),
@@ -584,13 +601,6 @@ impl TrainConfig {
             }
         }
         if self.discrete {
-            if self.algo == Algo::Maicq {
-                return bad(
-                    "algo",
-                    "icql or omar on a discrete dataset (MA-ICQ on discrete actions is not built yet)",
-                    self.algo.name().into(),
-                );
-            }
             if self.reward == RewardMode::Macca {
                 return bad(
                     "reward",
@@ -601,6 +611,13 @@ impl TrainConfig {
             }
             if !(0.0..=1.0).contains(&self.episodes.td_lambda) {
                 return bad("episodes.td_lambda", "in [0, 1]", self.episodes.td_lambda.to_string());
+            }
+            if !(self.episodes.critic_lr > 0.0 && self.episodes.critic_lr.is_finite()) {
+                return bad(
+                    "episodes.critic_lr",
+                    "a positive number",
+                    self.episodes.critic_lr.to_string(),
+                );
             }
             if self.episodes.target_every == 0 {
                 return bad("episodes.target_every", ">= 1", "0".into());

@@ -420,10 +420,20 @@ pub fn train_episodes(
                 no_causal,
             )
         }
-        other => Err(LearnError::BadInput(format!(
-            "--algo {}: not built for discrete actions yet",
-            other.name()
-        ))),
+        crate::Algo::Maicq => {
+            let learner = crate::discrete::maicq::DiscreteMaicq::new(cfg, data);
+            drive(
+                Episodes::new(data, cfg),
+                learner,
+                &mut src,
+                saved,
+                &run_cfg,
+                cfg,
+                opts,
+                progress,
+                no_causal,
+            )
+        }
     }
 }
 

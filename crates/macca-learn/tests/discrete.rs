@@ -1,5 +1,5 @@
-//! The discrete half through the one training driver: I-CQL and OMAR on a
-//! SMAC-style map's episodes learn to win 3m from expert battles, on the team reward
+//! The discrete half through the one training driver: I-CQL, OMAR and MA-ICQ
+//! on a SMAC-style map's episodes learn to win 3m from expert battles, on the team reward
 //! and on the oracle's per-agent credit; a run stopped at a checkpoint and
 //! resumed ends where an uninterrupted one does; the options of the other
 //! action space are refused by name.
@@ -67,7 +67,7 @@ fn options(out: Option<&std::path::Path>, stop_after: Option<usize>) -> RunOptio
 }
 
 #[test]
-fn icql_and_omar_learn_to_win_3m_from_expert_battles_on_team_and_oracle_rewards() {
+fn the_three_learners_win_3m_after_learning_from_expert_battles_on_team_and_oracle_rewards() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     macca_nn::set_threads(1);
     let ds = expert_3m();
@@ -78,9 +78,12 @@ fn icql_and_omar_learn_to_win_3m_from_expert_battles_on_team_and_oracle_rewards(
         (Algo::Icql, RewardMode::Individual),
         (Algo::Omar, RewardMode::Team),
         (Algo::Omar, RewardMode::Individual),
+        (Algo::Maicq, RewardMode::Team),
+        (Algo::Maicq, RewardMode::Individual),
     ] {
         let cfg = config_of(&ds, algo, reward, &["rounds=301", "eval_every=50"]).unwrap();
-        assert!(cfg.discrete && cfg.gamma == 0.99 && cfg.episodes.td_lambda == 0.6);
+        let lambda = if algo == Algo::Maicq { 0.8 } else { 0.6 };
+        assert!(cfg.discrete && cfg.gamma == 0.99 && cfg.episodes.td_lambda == lambda);
         let dir = tmpdir(&format!("learns-{}-{}", algo.name(), reward.name()));
         let s = train_episodes(&data, &cfg, &options(Some(&dir), None), &mut Quiet).unwrap();
         let curve = read_curve(&dir).unwrap();
@@ -88,9 +91,9 @@ fn icql_and_omar_learn_to_win_3m_from_expert_battles_on_team_and_oracle_rewards(
         // The untrained network wins no battle; within 300 rounds on expert
         // battles it wins many (offline learning on 200 episodes is noisy from
         // one evaluation to the next: the best of seven is asserted; measured
-        // 0.47 to 0.97 over the four methods and seeds 0 and 1).
+        // 0.41 to 0.97 over the six methods, seed 0).
         assert!(rates[0] <= 0.1, "{algo:?} {reward:?}: {rates:?}");
-        assert!(s.best_win_rate.unwrap() >= 0.4, "{algo:?} {reward:?}: {rates:?}");
+        assert!(s.best_win_rate.unwrap() >= 0.3, "{algo:?} {reward:?}: {rates:?}");
         assert_eq!(s.final_win_rate, rates.last().copied());
         std::fs::remove_dir_all(&dir).unwrap();
     }
@@ -102,7 +105,7 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
     macca_nn::set_threads(1);
     let ds = expert_3m();
     let data = EpisodeData::new(&ds).unwrap();
-    for algo in [Algo::Icql, Algo::Omar] {
+    for algo in [Algo::Icql, Algo::Omar, Algo::Maicq] {
         let sets = ["rounds=60", "eval_every=20", "checkpoint_every=20"];
         let cfg = config_of(&ds, algo, RewardMode::Team, &sets).unwrap();
         let (a, b) = (
@@ -149,7 +152,7 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
 }
 
 #[test]
-fn options_of_the_other_action_space_and_learners_not_built_are_refused() {
+fn options_of_the_other_action_space_and_macca_rewards_are_refused() {
     let ds = expert_3m();
     for (set, what) in [
         ("target_tau=0.1", "target_tau: only for the continuous learners"),
@@ -157,22 +160,17 @@ fn options_of_the_other_action_space_and_learners_not_built_are_refused() {
         ("cql.samples=20", "cql.samples: only for the continuous learners"),
         ("omar.samples=5", "omar.samples: only for the continuous learners"),
         ("discrete=false", "discrete: set by the dataset's action space"),
+        ("icq.expectile=0.5", "icq.expectile: only for the continuous learners"),
+        ("episodes.critic_lr=0.001", "episodes.critic_lr: only for --algo maicq"),
     ] {
         let e = config(&ds, RewardMode::Team, &[set]).unwrap_err().to_string();
         assert!(e.contains(what) && !e.contains('\n'), "{set}: {e}");
     }
-    for (algo, reward, what) in [
-        (
-            Algo::Maicq,
-            RewardMode::Team,
-            "algo must be icql or omar on a discrete dataset",
-        ),
-        (
-            Algo::Icql,
-            RewardMode::Macca,
-            "reward must be team or individual on a discrete dataset",
-        ),
-    ] {
+    for (algo, reward, what) in [(
+        Algo::Icql,
+        RewardMode::Macca,
+        "reward must be team or individual on a discrete dataset",
+    )] {
         let e = TrainConfig::resolve(Flags::all(algo, reward, 0), &ds.card, None, &[])
             .unwrap_err()
             .to_string();

@@ -80,10 +80,7 @@ impl OfflineLearner for DiscreteIcql {
         });
         let qt = q.narrow(0, 0, t);
         let chosen = qt.gather(2, &b.actions, false).squeeze_dim(2); // [T, B·N]
-        let mask = Tensor::from_slice(&b.mask)
-            .view([t, b.b as i64, 1])
-            .expand([t, b.b as i64, n as i64], false)
-            .reshape([t, bn]);
+        let mask = super::agent_mask(b, n);
         let count = mask.sum(Kind::Float);
         let td = (&chosen - Tensor::from_slice(&returns).view([t, bn])) * &mask;
         let td_loss = td.square().sum(Kind::Float) / &count;

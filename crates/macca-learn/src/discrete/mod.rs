@@ -1,9 +1,11 @@
 //! The discrete half: learners on the SMAC maps' datasets, over padded
 //! episode batches (`macca_behaviour::discrete::EpisodeBatch`) with their
 //! available-action masks. [`EpisodeData`] is the dataset as episodes and the
-//! batch kind the driver samples; each algorithm is one file ([`icql`], [`omar`]).
+//! batch kind the driver samples; each algorithm is one file ([`icql`], [`omar`], [`maicq`]), on the pieces
+//! they share here (the fill mask per agent row, the critics on the state).
 
 pub mod icql;
+pub mod maicq;
 pub mod omar;
 
 use macca_behaviour::discrete::{sample_without_replacement, EpisodeBatch};
@@ -12,6 +14,8 @@ use macca_data::{Card, Dataset};
 use macca_envs::smac::SmacMap;
 use macca_envs::Rng;
 use macca_nn::qnets::RnnAgent;
+use tch::nn::{self, Module};
+use tch::{Device, Tensor};
 
 use crate::LearnError;
 
@@ -85,4 +89,64 @@ impl EpisodeData {
 /// outputs: Q values, or a policy's logits).
 pub trait DiscretePolicy {
     fn agent(&self) -> &RnnAgent;
+}
+
+/// The fill mask per agent row `[T, B·N]` of `b` (agents of a batch row share it).
+pub(crate) fn agent_mask(b: &EpisodeBatch, n: usize) -> Tensor {
+    let (t, bsz) = (b.t as i64, b.b as i64);
+    Tensor::from_slice(&b.mask)
+        .view([t, bsz, 1])
+        .expand([t, bsz, n as i64], false)
+        .reshape([t, bsz * n as i64])
+}
+
+/// A critic's input `[T + 1, B·N, S + O + N]`: the state, each agent's
+/// observation and its id (taken from the agent rows of `b`).
+pub(crate) fn critic_input(b: &EpisodeBatch, n: usize, obs: usize, actions: usize) -> Tensor {
+    let (t1, s) = (b.t as i64 + 1, b.state.size()[2]);
+    let (o, na, n) = (obs as i64, actions as i64, n as i64);
+    let state = b
+        .state
+        .unsqueeze(2)
+        .expand([t1, b.b as i64, n, s], false)
+        .reshape([t1, b.b as i64 * n, s]);
+    Tensor::cat(&[state, b.x.narrow(2, 0, o), b.x.narrow(2, o + na, n)], 2)
+}
+
+/// The hidden width of the critics on the state (their `DoubleMLPNetwork`
+/// and `OffPGCritic`).
+const CRITIC_HIDDEN: i64 = 256;
+
+/// `Q_i(s, o_i, ·)` for every agent, one network shared by the agents: two
+/// layers of 256 and `heads` output heads over the actions.
+pub(crate) struct StateCritic {
+    pub(crate) vs: nn::VarStore,
+    trunk: nn::Sequential,
+    heads: Vec<nn::Linear>,
+}
+
+impl StateCritic {
+    pub(crate) fn new(input: i64, n_actions: i64, heads: usize) -> StateCritic {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let p = vs.root();
+        let trunk = nn::seq()
+            .add(nn::linear(&p / "fc1", input, CRITIC_HIDDEN, Default::default()))
+            .add_fn(|x| x.relu())
+            .add(nn::linear(&p / "fc2", CRITIC_HIDDEN, CRITIC_HIDDEN, Default::default()))
+            .add_fn(|x| x.relu());
+        let heads = (0..heads)
+            .map(|k| nn::linear(&p / format!("q{}", k + 1), CRITIC_HIDDEN, n_actions, Default::default()))
+            .collect();
+        StateCritic { vs, trunk, heads }
+    }
+
+    /// Every head `[H, ..., A]`.
+    pub(crate) fn both(&self, x: &Tensor) -> Tensor {
+        let h = self.trunk.forward(x);
+        Tensor::stack(&self.heads.iter().map(|l| l.forward(&h)).collect::<Vec<_>>(), 0)
+    }
+
+    pub(crate) fn copy_from(&mut self, src: &StateCritic) {
+        self.vs.copy(&src.vs).expect("critics of one shape");
+    }
 }

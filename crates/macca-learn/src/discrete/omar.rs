@@ -22,53 +22,19 @@ use macca_nn::checkpoint::{self, CheckpointError, PolicyMeta};
 use macca_nn::nets::clip_grad_norm_per_group;
 use macca_nn::optim::Adam;
 use macca_nn::qnets::RnnAgent;
-use tch::nn::{self, Module};
-use tch::{Device, Kind, Tensor};
+use tch::{Kind, Tensor};
 
-use super::{DiscretePolicy, EpisodeData};
+use super::{agent_mask, critic_input, DiscretePolicy, EpisodeData, StateCritic};
 use crate::config::TrainConfig;
 use crate::learner::OfflineLearner;
 use crate::plumbing::{scalar, Terms};
-
-/// The critic's hidden width (their `DoubleMLPNetwork`).
-const CRITIC_HIDDEN: i64 = 256;
-
-/// Two heads of `Q_i(s, o_i, ·)` on a shared trunk.
-struct Critic {
-    vs: nn::VarStore,
-    trunk: nn::Sequential,
-    heads: [nn::Linear; 2],
-}
-
-impl Critic {
-    fn new(input: i64, n_actions: i64) -> Critic {
-        let vs = nn::VarStore::new(Device::Cpu);
-        let p = vs.root();
-        let trunk = nn::seq()
-            .add(nn::linear(&p / "fc1", input, CRITIC_HIDDEN, Default::default()))
-            .add_fn(|x| x.relu())
-            .add(nn::linear(&p / "fc2", CRITIC_HIDDEN, CRITIC_HIDDEN, Default::default()))
-            .add_fn(|x| x.relu());
-        let heads = [
-            nn::linear(&p / "q1", CRITIC_HIDDEN, n_actions, Default::default()),
-            nn::linear(&p / "q2", CRITIC_HIDDEN, n_actions, Default::default()),
-        ];
-        Critic { vs, trunk, heads }
-    }
-
-    /// Both heads `[2, ..., A]`.
-    fn both(&self, x: &Tensor) -> Tensor {
-        let h = self.trunk.forward(x);
-        Tensor::stack(&[self.heads[0].forward(&h), self.heads[1].forward(&h)], 0)
-    }
-}
 
 pub struct DiscreteOmar {
     cfg: TrainConfig,
     actor: RnnAgent,
     target_actor: RnnAgent,
-    critic: Critic,
-    target_critic: Critic,
+    critic: StateCritic,
+    target_critic: StateCritic,
     actor_adam: Adam,
     critic_adam: Adam,
     n: usize,
@@ -84,9 +50,9 @@ impl DiscreteOmar {
         let mut target_actor = RnnAgent::new(input, cfg.hidden, data.actions);
         target_actor.copy_from(&actor);
         let critic_in = (data.state + data.obs + data.n) as i64;
-        let critic = Critic::new(critic_in, data.actions as i64);
-        let mut target_critic = Critic::new(critic_in, data.actions as i64);
-        target_critic.vs.copy(&critic.vs).expect("critics of one shape");
+        let critic = StateCritic::new(critic_in, data.actions as i64, 2);
+        let mut target_critic = StateCritic::new(critic_in, data.actions as i64, 2);
+        target_critic.copy_from(&critic);
         let actor_adam = Adam::for_vars(actor.vs.trainable_variables(), cfg.lr);
         let critic_adam = Adam::for_vars(critic.vs.trainable_variables(), cfg.lr);
         DiscreteOmar {
@@ -102,19 +68,6 @@ impl DiscreteOmar {
             actions: data.actions,
             updates: Tensor::from_slice(&[0i64]),
         }
-    }
-
-    /// The critic's input `[T + 1, B·N, S + O + N]`: the state, each agent's
-    /// observation and its id (from the agent rows of `b`).
-    fn critic_input(&self, b: &EpisodeBatch) -> Tensor {
-        let (t1, s) = (b.t as i64 + 1, b.state.size()[2]);
-        let (o, na, n) = (self.obs as i64, self.actions as i64, self.n as i64);
-        let state = b
-            .state
-            .unsqueeze(2)
-            .expand([t1, b.b as i64, n, s], false)
-            .reshape([t1, b.b as i64 * n, s]);
-        Tensor::cat(&[state, b.x.narrow(2, 0, o), b.x.narrow(2, o + na, n)], 2)
     }
 }
 
@@ -133,12 +86,9 @@ impl OfflineLearner for DiscreteOmar {
     /// One update of the critic, then the actor, on `b` with rewards `r` `[T, B, N]`.
     fn after_reward(&mut self, _part: (), b: &EpisodeBatch, r: &Tensor) -> Terms {
         let (t, bn, n) = (b.t as i64, (b.b * self.n) as i64, self.n);
-        let cin = self.critic_input(b);
+        let cin = critic_input(b, n, self.obs, self.actions);
         let avail_t = b.avail.narrow(0, 0, t);
-        let mask = Tensor::from_slice(&b.mask)
-            .view([t, b.b as i64, 1])
-            .expand([t, b.b as i64, n as i64], false)
-            .reshape([t, bn]);
+        let mask = agent_mask(b, n);
         let count = mask.sum(Kind::Float);
         let mean = |x: &Tensor| (x * &mask).sum(Kind::Float) / &count;
         // The critic.
