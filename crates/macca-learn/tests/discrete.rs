@@ -166,15 +166,14 @@ fn options_of_the_other_action_space_and_macca_rewards_are_refused() {
         let e = config(&ds, RewardMode::Team, &[set]).unwrap_err().to_string();
         assert!(e.contains(what) && !e.contains('\n'), "{set}: {e}");
     }
-    for (algo, reward, what) in [(
-        Algo::Icql,
-        RewardMode::Macca,
-        "reward must be team or individual on a discrete dataset",
-    )] {
-        let e = TrainConfig::resolve(Flags::all(algo, reward, 0), &ds.card, None, &[])
+    for algo in [Algo::Icql, Algo::Omar, Algo::Maicq] {
+        let e = TrainConfig::resolve(Flags::all(algo, RewardMode::Macca, 0), &ds.card, None, &[])
             .unwrap_err()
             .to_string();
-        assert!(e.contains(what), "{e}");
+        assert!(
+            e.contains("reward must be team or individual on a discrete dataset"),
+            "{e}"
+        );
     }
     let e = config(&ds, RewardMode::Team, &["episodes.td_lambda=1.5"])
         .unwrap_err()
