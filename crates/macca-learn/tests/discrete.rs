@@ -194,3 +194,117 @@ fn options_of_the_other_action_space_and_macca_rewards_are_refused() {
         "{e}"
     );
 }
+
+/// A one-step game of two agents with three actions each, agent 1's third
+/// never available. Team reward by joint action (rows: agent 0's action):
+///
+/// ```text
+///        0   1   (2: masked)
+///   0    0   2   10
+///   1    1   8   10
+///   2    3   0   10
+/// ```
+///
+/// From uniform play over the available actions, the best available joint
+/// action is (1, 1); the masked column would pay more, were it ever taken.
+fn matrix_game(ds: &Dataset, episodes: usize) -> EpisodeData {
+    const PAY: [[f32; 3]; 3] = [[0.0, 2.0, 10.0], [1.0, 8.0, 10.0], [3.0, 0.0, 10.0]];
+    let mut rng = macca_envs::Rng::new(5, 0x6A3E);
+    let avail = vec![1u8, 1, 1, 1, 1, 0];
+    let eps = (0..episodes)
+        .map(|_| {
+            let (a0, a1) = ((rng.next_u64() % 3) as usize, (rng.next_u64() % 2) as usize);
+            let r = PAY[a0][a1];
+            macca_data::smac::Episode {
+                obs: vec![1.0; 2 * 2],
+                state: vec![1.0; 2],
+                avail: [avail.clone(), avail.clone()].concat(),
+                actions: vec![a0 as u16, a1 as u16],
+                team: vec![r],
+                credit: vec![r / 2.0, r / 2.0],
+                outcome: macca_envs::smac::Outcome::Won,
+            }
+        })
+        .collect();
+    EpisodeData {
+        card: ds.card.clone(),
+        map: macca_envs::smac::SmacMap::parse("smac:3m").unwrap(),
+        episodes: eps,
+        n: 2,
+        obs: 1,
+        actions: 3,
+        state: 1,
+        has_individual: true,
+    }
+}
+
+/// Each learner, updated on the matrix game's episodes, plays the best
+/// available joint action greedily (the untrained networks do not), and no
+/// policy it has gives the masked action any probability.
+#[test]
+fn each_learner_finds_the_best_available_joint_action_of_a_matrix_game() {
+    use macca_learn::discrete::{icql::DiscreteIcql, maicq::DiscreteMaicq, omar::DiscreteOmar, DiscretePolicy};
+    use macca_learn::learner::OfflineLearner;
+    use macca_learn::rewards::RewardSource;
+    use tch::{Kind, Tensor};
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    macca_nn::set_threads(1);
+    let ds = expert_3m();
+    let game = matrix_game(&ds, 600);
+    // The agents' input rows at the one step: observation 1, no last action, the id.
+    let x = Tensor::from_slice(&[1.0f32, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]).view([1, 2, 6]);
+    let avail = Tensor::from_slice(&[1u8, 1, 1, 1, 1, 0]).view([2, 3]);
+    fn train<L: OfflineLearner<Batch = macca_behaviour::discrete::EpisodeBatch> + DiscretePolicy>(
+        mut learner: L,
+        game: &EpisodeData,
+        rounds: usize,
+        src: &RewardSource,
+    ) -> L {
+        for k in 0..rounds {
+            let b = game.sample(64, 0, k);
+            let r = src.episode_rewards(&b, 2).unwrap();
+            let terms = learner.update(&b, &r);
+            assert!(
+                terms.critic.is_finite() && terms.actor.is_finite(),
+                "round {k}: {terms:?}"
+            );
+        }
+        learner
+    }
+    for reward in [RewardMode::Team, RewardMode::Individual] {
+        let src = match reward {
+            RewardMode::Team => RewardSource::Team,
+            _ => RewardSource::Individual,
+        };
+        for algo in [Algo::Icql, Algo::Omar, Algo::Maicq] {
+            let cfg = config_of(&ds, algo, reward, &[]).unwrap();
+            let greedy_of = |rounds_scale: usize| {
+                tch::manual_seed(3);
+                let out_of = |agent: &macca_nn::qnets::RnnAgent| tch::no_grad(|| agent.unroll(&x).view([2, 3]));
+                let out = match algo {
+                    Algo::Icql => {
+                        out_of(train(DiscreteIcql::new(&cfg, &game), &game, 300 * rounds_scale, &src).agent())
+                    }
+                    Algo::Omar => {
+                        out_of(train(DiscreteOmar::new(&cfg, &game), &game, 300 * rounds_scale, &src).agent())
+                    }
+                    Algo::Maicq => {
+                        out_of(train(DiscreteMaicq::new(&cfg, &game), &game, 1500 * rounds_scale, &src).agent())
+                    }
+                };
+                let masked = macca_behaviour::discrete::masked(&out, &avail);
+                let p = Vec::<f32>::try_from(masked.softmax(1, Kind::Float).view([-1])).unwrap();
+                assert_eq!(
+                    p[5], 0.0,
+                    "{algo:?} {reward:?}: the masked action has probability {}",
+                    p[5]
+                );
+                (Vec::<i64>::try_from(masked.argmax(1, false)).unwrap(), out)
+            };
+            let (untrained, _) = greedy_of(0);
+            let (greedy, out) = greedy_of(1);
+            assert_ne!(untrained, vec![1, 1], "{algo:?}: the untrained networks would pass");
+            assert_eq!(greedy, vec![1, 1], "{algo:?} {reward:?}: outputs {out}");
+        }
+    }
+}
