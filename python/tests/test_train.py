@@ -41,12 +41,17 @@ def test_train_refuses_bad_arguments(cn_small, tmp_path):
 
 def test_train_on_a_smac_map_records_win_rates(tmp_path):
     ds = macca.collect("smac:3m", "expert", episodes=20, seed=1, out=tmp_path / "3m")
-    s = macca.train("icql", tmp_path / "3m", tmp_path / "run", rounds=4, batch=8, eval_every=2, eval_episodes=4)
+    sets = {"episodes.transitions": 400, "episodes.eval_transitions": 200, "episodes.final_battles": 4}
+    s = macca.train("icql", tmp_path / "3m", tmp_path / "run", batch=8, eval_episodes=4, **sets)
     assert s["env"] == "smac:3m" and s["column"] == "I-CQL"
     assert 0.0 <= s["final_win_rate"] <= 1.0 and s["best_win_rate"] >= s["final_win_rate"]
+    assert s["final_test"]["battles"] == 4
     rows = [json.loads(l) for l in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
-    assert [r["round"] for r in rows] == [0, 2, 4] and all("win_rate" in r for r in rows)
-    # An option of the continuous learners is refused by name.
+    assert rows[0]["round"] == 0 and rows[-1]["transitions"] >= 400
+    assert all("win_rate" in r and "transitions" in r for r in rows)
+    # Options of the continuous learners are refused by name.
     with pytest.raises(ValueError, match="target_tau: only for the continuous learners"):
         macca.train("icql", tmp_path / "3m", tmp_path / "other", target_tau=0.1)
+    with pytest.raises(ValueError, match="rounds: the recurrent learners' budget"):
+        macca.train("icql", tmp_path / "3m", tmp_path / "other", rounds=10)
     assert ds.card["env"] == "smac:3m"

@@ -34,6 +34,14 @@ pub struct CheckpointMeta {
     pub last_terms: Option<Terms>,
     #[serde(default)]
     pub causal_mse: Option<(f64, usize)>,
+    /// Transitions the batches held so far (the SMAC maps' budget; absent, 0,
+    /// on the particle scenarios and in checkpoints written before it).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub consumed: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 /// The prefix of the causal model's tensors in a TCPA run's checkpoint.

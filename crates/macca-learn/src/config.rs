@@ -155,6 +155,18 @@ pub struct EpisodesConfig {
     pub target_every: usize,
     /// MA-ICQ's critic learning rate (`lr` is its actor's).
     pub critic_lr: f64,
+    /// The budget: transitions consumed (the steps the batches' episodes
+    /// have; the SMAC code's `t_max`).
+    pub transitions: usize,
+    /// A test of `eval_episodes` greedy battles whenever another this many
+    /// transitions were consumed (their `test_interval`).
+    pub eval_transitions: usize,
+    /// The episodes a run learns from: a random subset of this many of the
+    /// dataset's (their `training_episodes`), drawn from the run's seed.
+    pub subset: usize,
+    /// Greedy battles of the test after the last round, on battles no
+    /// evaluation saw (their 32 x 20); 0: none.
+    pub final_battles: usize,
 }
 
 impl Default for EpisodesConfig {
@@ -163,6 +175,10 @@ impl Default for EpisodesConfig {
             td_lambda: 0.6,
             target_every: 25,
             critic_lr: 1e-4,
+            transitions: 2_000_000,
+            eval_transitions: 10_000,
+            subset: 5_000,
+            final_battles: 640,
         }
     }
 }
@@ -356,10 +372,13 @@ impl TrainConfig {
 
     /// The defaults on a discrete dataset (a SMAC map's), after MACCA's and
     /// CFCQL's SMAC code: GRU agents of 64, Adam 1e-3, γ 0.99, gradient clip
-    /// 10, batches of 128 episodes, TD(λ 0.6), the target copied every 25
-    /// rounds, CQL(H) weight 5 (their OMAR critic's: their code has no I-CQL),
-    /// OMAR's imitation weight 0.5, and 32 greedy battles every 100 rounds;
-    /// MA-ICQ: actor 5e-4, critic 1e-4, TD(λ 0.8), target every 600 rounds, β 0.1.
+    /// 10, batches of 128 episodes from a random subset of 5,000, TD(λ 0.6),
+    /// the target copied every 25 rounds, CQL(H) weight 5 (their OMAR
+    /// critic's: their code has no I-CQL), OMAR's imitation weight 0.5; a
+    /// budget of 2,000,000 transitions (their example scripts' `t_max`; the
+    /// paper's 10M with `--set episodes.transitions=10000000`), 32 greedy
+    /// battles every 10,000 and 640 after the last round; MA-ICQ: actor 5e-4,
+    /// critic 1e-4, TD(λ 0.8), target every 600 rounds, β 0.1.
     fn on_episodes(mut self) -> TrainConfig {
         self.discrete = true;
         self.hidden = 64;
@@ -367,8 +386,6 @@ impl TrainConfig {
         self.gamma = 0.99;
         self.grad_clip = 10.0;
         self.batch = 128;
-        self.rounds = 2_001;
-        self.eval_every = 100;
         self.eval_episodes = 32;
         self.checkpoint_every = 200;
         self.cql.alpha = 5.0;
@@ -502,6 +519,13 @@ impl TrainConfig {
                 "only for the recurrent learners of discrete datasets (this dataset's actions are {space})"
             ));
         }
+        if self.discrete && (key == "rounds" || key == "eval_every") {
+            return Some(
+                "the recurrent learners' budget and evaluations are counted in transitions on a discrete dataset \
+                 (set episodes.transitions and episodes.eval_transitions)"
+                    .into(),
+            );
+        }
         if key == "episodes.critic_lr" && self.algo != Algo::Maicq {
             return only(&[Algo::Maicq]);
         }
@@ -618,6 +642,15 @@ impl TrainConfig {
                     "a positive number",
                     self.episodes.critic_lr.to_string(),
                 );
+            }
+            for (k, v) in [
+                ("episodes.transitions", self.episodes.transitions),
+                ("episodes.eval_transitions", self.episodes.eval_transitions),
+                ("episodes.subset", self.episodes.subset),
+            ] {
+                if v == 0 {
+                    return bad(k, ">= 1", "0".into());
+                }
             }
             if self.episodes.target_every == 0 {
                 return bad("episodes.target_every", ">= 1", "0".into());

@@ -67,6 +67,9 @@ pub struct EvalRow {
     /// The fraction of evaluation battles won (the SMAC maps).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub win_rate: Option<f64>,
+    /// Transitions consumed before this evaluation (the SMAC maps' budget).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub transitions: Option<usize>,
     pub seconds: f64,
 }
 
@@ -82,6 +85,7 @@ impl EvalRow {
             rho_sr: None,
             rho_ar: None,
             win_rate: None,
+            transitions: None,
             seconds: 0.0,
         }
     }
@@ -185,10 +189,22 @@ pub struct RunSummary {
     pub final_win_rate: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub best_win_rate: Option<f64>,
+    /// The SMAC maps: the greedy battles after the last round, on battles no
+    /// evaluation saw (the paper's code: 640).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_test: Option<FinalTest>,
     pub seconds: f64,
     /// Reward mode `macca`: team-reward MSE of the causal model over the dataset,
     /// its density rates, and per-agent MSE against the true individual rewards.
     pub causal: Option<CausalSummary>,
+}
+
+/// A run's final test in greedy battles.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct FinalTest {
+    pub battles: usize,
+    pub win_rate: f64,
+    pub mean_return: f64,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]

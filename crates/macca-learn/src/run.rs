@@ -31,8 +31,8 @@ use crate::learner::{Learner, OfflineLearner};
 use crate::phases::{self, timed, Phase};
 use crate::plumbing::Terms;
 use crate::records::{
-    final_and_best, read_config, read_summary, CausalInit, CausalSummary, EvalRow, RunConfig, RunSummary, ACTORS_FILE,
-    CAUSAL_DIR, CHECKPOINT_FILE, CHECKPOINT_META, CONFIG_FILE, METRICS_FILE, RUN_LAYOUT, SUMMARY_FILE,
+    final_and_best, read_config, read_summary, CausalInit, CausalSummary, EvalRow, FinalTest, RunConfig, RunSummary,
+    ACTORS_FILE, CAUSAL_DIR, CHECKPOINT_FILE, CHECKPOINT_META, CONFIG_FILE, METRICS_FILE, RUN_LAYOUT, SUMMARY_FILE,
 };
 use crate::rewards::RewardSource;
 use crate::LearnError;
@@ -263,7 +263,7 @@ pub fn train_request(req: &TrainRequest, progress: &mut dyn TrainProgress) -> Re
     };
     trainable(&card, req.dataset)?;
     if cfg.discrete {
-        let data = EpisodeData::new(&macca_data::Dataset::load(req.dataset)?)?;
+        let data = EpisodeData::new(&macca_data::Dataset::load(req.dataset)?)?.subset(cfg.episodes.subset, cfg.seed);
         return Ok((train_episodes(&data, &cfg, &opts, progress)?, false));
     }
     let env = card.env_id().expect("trainable: a particle scenario");
@@ -487,7 +487,15 @@ fn drive<K: BatchKind>(
         m.flush()?;
     }
     let causal = report(src, progress)?;
-    let summary = summarise(cfg, run_cfg, &state.curve, seconds, causal);
+    let final_test = timed(Phase::Eval, || kind.final_test(&learner))?;
+    if let Some(f) = &final_test {
+        progress.note(&format!(
+            "final test: win rate {:.3}, mean return {:.3} over {} greedy battles",
+            f.win_rate, f.mean_return, f.battles
+        ));
+    }
+    let mut summary = summarise(cfg, run_cfg, &state.curve, seconds, causal);
+    summary.final_test = final_test;
     if let Some(dir) = opts.out {
         finish(dir, &learner, &summary)?;
     }
@@ -500,10 +508,63 @@ fn drive<K: BatchKind>(
 pub trait BatchKind {
     type Learner: OfflineLearner;
     fn card(&self) -> &Card;
-    fn round(&mut self, k: usize, learner: &mut Self::Learner, src: &mut RewardSource) -> Result<Terms, LearnError>;
+    /// How long a run of `cfg` trains, and when it is evaluated.
+    fn budget(&self, cfg: &TrainConfig) -> Budget;
+    /// Round `k`: its loss terms and the transitions its batch held (counted
+    /// by a [`Budget::Transitions`]).
+    fn round(
+        &mut self,
+        k: usize,
+        learner: &mut Self::Learner,
+        src: &mut RewardSource,
+    ) -> Result<(Terms, usize), LearnError>;
     fn evaluate(&mut self, learner: &Self::Learner) -> Result<(f64, Option<f64>), LearnError>;
     /// Reward mode `macca`: the causal model's density rates.
     fn densities(&self, src: &mut RewardSource) -> Result<Option<(f64, f64)>, LearnError>;
+    /// The test after the last round, where the kind has one.
+    fn final_test(&mut self, _learner: &Self::Learner) -> Result<Option<FinalTest>, LearnError> {
+        Ok(None)
+    }
+}
+
+/// How long a run trains, and when it is evaluated.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Budget {
+    /// `rounds` update rounds, an evaluation every `every` rounds and after
+    /// the last (the particle scenarios, as OMAR's code).
+    Rounds { rounds: usize, every: usize },
+    /// Rounds until `total` transitions were consumed (the steps the batches'
+    /// episodes have), an evaluation whenever another `every` were, and after
+    /// the last round (the SMAC code's `t_max` and `test_interval`).
+    Transitions { total: usize, every: usize },
+}
+
+impl Budget {
+    fn finished(self, round: usize, consumed: usize) -> bool {
+        match self {
+            Budget::Rounds { rounds, .. } => round >= rounds,
+            Budget::Transitions { total, .. } => consumed >= total,
+        }
+    }
+
+    /// Whether an evaluation is due before round `round`, with `curve` so far.
+    fn eval_due(self, round: usize, consumed: usize, curve: &[EvalRow]) -> bool {
+        match self {
+            Budget::Rounds { every, .. } => round.is_multiple_of(every) && !curve.iter().any(|r| r.round == round),
+            Budget::Transitions { every, .. } => match curve.last() {
+                None => true,
+                Some(r) => r.round != round && consumed / every > r.transitions.unwrap_or(0) / every,
+            },
+        }
+    }
+
+    /// What a progress report counts: rounds, or transitions.
+    fn progress(self, round: usize, consumed: usize) -> (usize, usize) {
+        match self {
+            Budget::Rounds { rounds, .. } => (round, rounds),
+            Budget::Transitions { total, .. } => (consumed.min(total), total),
+        }
+    }
 }
 
 /// Transitions `[N, B, ...]` of a continuous dataset, evaluated with the
@@ -520,10 +581,16 @@ impl BatchKind for Transitions<'_> {
     fn card(&self) -> &Card {
         &self.data.tensors.card
     }
-    fn round(&mut self, k: usize, learner: &mut Learner, src: &mut RewardSource) -> Result<Terms, LearnError> {
+    fn budget(&self, cfg: &TrainConfig) -> Budget {
+        Budget::Rounds {
+            rounds: cfg.rounds,
+            every: cfg.eval_every,
+        }
+    }
+    fn round(&mut self, k: usize, learner: &mut Learner, src: &mut RewardSource) -> Result<(Terms, usize), LearnError> {
         macca_nn::seed_step(self.seed, k);
         timed(Phase::Sample, || self.batch.sample(self.data));
-        round(learner, src, &self.batch)
+        Ok((round(learner, src, &self.batch)?, 0))
     }
     fn evaluate(&mut self, learner: &Learner) -> Result<(f64, Option<f64>), LearnError> {
         let (ret, _) = evaluate(self.eval_env, &learner.ac.actors, self.seed ^ 0xE7A1_0000)?;
@@ -541,6 +608,7 @@ struct Episodes<'a, L> {
     batch: usize,
     seed: u64,
     eval_episodes: usize,
+    final_battles: usize,
     _learner: std::marker::PhantomData<L>,
 }
 
@@ -551,6 +619,7 @@ impl<'a, L> Episodes<'a, L> {
             batch: cfg.batch,
             seed: cfg.seed,
             eval_episodes: cfg.eval_episodes,
+            final_battles: cfg.episodes.final_battles,
             _learner: std::marker::PhantomData,
         }
     }
@@ -564,11 +633,18 @@ where
     fn card(&self) -> &Card {
         &self.data.card
     }
-    fn round(&mut self, k: usize, learner: &mut L, src: &mut RewardSource) -> Result<Terms, LearnError> {
+    fn budget(&self, cfg: &TrainConfig) -> Budget {
+        Budget::Transitions {
+            total: cfg.episodes.transitions,
+            every: cfg.episodes.eval_transitions,
+        }
+    }
+    fn round(&mut self, k: usize, learner: &mut L, src: &mut RewardSource) -> Result<(Terms, usize), LearnError> {
         macca_nn::seed_step(self.seed, k);
         let b = timed(Phase::Sample, || self.data.sample(self.batch, self.seed, k));
         let r = timed(Phase::Causal, || src.episode_rewards(&b, self.data.n as i64))?;
-        Ok(learner.update(&b, &r))
+        let consumed = b.mask.iter().filter(|&&m| m > 0.0).count();
+        Ok((learner.update(&b, &r), consumed))
     }
     fn evaluate(&mut self, learner: &L) -> Result<(f64, Option<f64>), LearnError> {
         let threads = tch::get_num_threads().max(1) as usize;
@@ -584,7 +660,24 @@ where
     fn densities(&self, _src: &mut RewardSource) -> Result<Option<(f64, f64)>, LearnError> {
         Ok(None)
     }
+    /// `episodes.final_battles` greedy battles on battles no evaluation saw.
+    fn final_test(&mut self, learner: &L) -> Result<Option<FinalTest>, LearnError> {
+        if self.final_battles == 0 {
+            return Ok(None);
+        }
+        let threads = tch::get_num_threads().max(1) as usize;
+        let seed = self.seed ^ FINAL_TEST_SALT;
+        let g = macca_behaviour::discrete::evaluate(self.data.map, learner.agent(), self.final_battles, seed, threads)?;
+        Ok(Some(FinalTest {
+            battles: g.episodes,
+            win_rate: g.win_rate,
+            mean_return: g.mean_return,
+        }))
+    }
 }
+
+/// The stream of the final test's battles (another than the evaluations').
+const FINAL_TEST_SALT: u64 = 0xF1A7_7E57;
 
 /// One update round on batch `b`. Under TCPA the causal-model step (its
 /// random numbers drawn first, here, in the order of a sequential round) runs
@@ -644,11 +737,13 @@ impl<K: BatchKind> Rounds<'_, K> {
         progress: &mut dyn TrainProgress,
     ) -> Result<(), LearnError> {
         let cfg = self.cfg;
-        for k in self.state.round..cfg.rounds {
-            if k % cfg.eval_every == 0 && !self.state.curve.iter().any(|r| r.round == k) {
-                self.evaluate(k, learner, src, progress)?;
+        let budget = self.kind.budget(cfg);
+        let mut k = self.state.round;
+        while !budget.finished(k, self.state.consumed) {
+            if budget.eval_due(k, self.state.consumed, &self.state.curve) {
+                self.evaluate(k, budget, learner, src, progress)?;
             }
-            let terms = self.kind.round(k, learner, src)?;
+            let (terms, consumed) = self.kind.round(k, learner, src)?;
             if !(terms.critic.is_finite() && terms.actor.is_finite()) {
                 return Err(LearnError::Diverged(format!(
                     "non-finite loss at round {k} (critic {}, actor {}); the last checkpoint is kept",
@@ -656,25 +751,28 @@ impl<K: BatchKind> Rounds<'_, K> {
                 )));
             }
             self.state.last_terms = Some(terms);
-            progress.round(k + 1, cfg.rounds);
-            let stop = opts.stop_after == Some(k + 1) || stop_requested();
+            self.state.consumed += consumed;
+            k += 1;
+            self.state.round = k;
+            let (done, total) = budget.progress(k, self.state.consumed);
+            progress.round(done, total);
+            let stop = opts.stop_after == Some(k) || stop_requested();
             if let (Some(dir), true) = (
                 opts.out,
-                ((k + 1) % cfg.checkpoint_every == 0 || stop) && k + 1 < cfg.rounds,
+                (k.is_multiple_of(cfg.checkpoint_every) || stop) && !budget.finished(k, self.state.consumed),
             ) {
-                self.checkpoint(dir, k + 1, learner, src)?;
-                progress.note(&format!("checkpoint after round {}", k + 1));
+                self.checkpoint(dir, k, learner, src)?;
+                progress.note(&format!("checkpoint after round {k}"));
                 if stop {
                     return Err(LearnError::Interrupted(format!(
-                        "stopped after round {} as asked (--stop-after or a signal); the run resumes from {}",
-                        k + 1,
+                        "stopped after round {k} as asked (--stop-after or a signal); the run resumes from {}",
                         dir.display()
                     )));
                 }
             }
         }
-        if !self.state.curve.iter().any(|r| r.round == cfg.rounds) {
-            self.evaluate(cfg.rounds, learner, src, progress)?;
+        if !self.state.curve.iter().any(|r| r.round == k) {
+            self.evaluate(k, budget, learner, src, progress)?;
         }
         self.state.seconds = self.seconds();
         self.started = Instant::now();
@@ -686,6 +784,7 @@ impl<K: BatchKind> Rounds<'_, K> {
     fn evaluate(
         &mut self,
         round: usize,
+        budget: Budget,
         learner: &K::Learner,
         src: &mut RewardSource,
         progress: &mut dyn TrainProgress,
@@ -710,6 +809,7 @@ impl<K: BatchKind> Rounds<'_, K> {
             rho_sr,
             rho_ar,
             win_rate,
+            transitions: matches!(budget, Budget::Transitions { .. }).then_some(self.state.consumed),
             seconds: self.seconds(),
         };
         if let Some(m) = self.metrics.as_mut() {
@@ -738,6 +838,7 @@ impl<K: BatchKind> Rounds<'_, K> {
             seconds: self.seconds(),
             last_terms: self.state.last_terms.clone(),
             causal_mse: src.causal_mse_state(),
+            consumed: self.state.consumed,
         };
         save_checkpoint(dir, learner, src, &meta)
     }
@@ -794,6 +895,8 @@ fn write_config(dir: &Path, run_cfg: &RunConfig) -> Result<(), LearnError> {
 #[derive(Default)]
 struct LoopState {
     round: usize,
+    /// Transitions the batches held so far (the SMAC maps' budget).
+    consumed: usize,
     curve: Vec<EvalRow>,
     seconds: f64,
     last_terms: Option<Terms>,
@@ -842,6 +945,7 @@ fn resume(
     }
     Ok(LoopState {
         round: meta.round,
+        consumed: meta.consumed,
         curve: meta.curve.clone(),
         seconds: meta.seconds,
         last_terms: meta.last_terms.clone(),
@@ -938,13 +1042,14 @@ fn summarise(
         tier: run_cfg.tier,
         dataset: run_cfg.dataset.clone(),
         seed: cfg.seed,
-        rounds: cfg.rounds,
+        rounds: last.round,
         final_return: last.ret,
         best_return: best.ret,
         final_score: last.score,
         best_score: best.score,
         final_win_rate: last.win_rate,
         best_win_rate: curve.iter().filter_map(|r| r.win_rate).max_by(f64::total_cmp),
+        final_test: None,
         seconds,
         causal,
     }

@@ -42,12 +42,14 @@ fn config(ds: &Dataset, reward: RewardMode, sets: &[&str]) -> Result<TrainConfig
 }
 
 fn config_of(ds: &Dataset, algo: Algo, reward: RewardMode, sets: &[&str]) -> Result<TrainConfig, LearnError> {
+    // (3m's expert battles last about 26 steps: a round of 32 consumes about 830 transitions.)
     let mut all: Vec<String> = [
-        "rounds=201",
+        "episodes.transitions=160000",
         "batch=32",
-        "eval_every=100",
+        "episodes.eval_transitions=80000",
         "eval_episodes=32",
         "checkpoint_every=100",
+        "episodes.final_battles=0",
     ]
     .iter()
     .map(|s| s.to_string())
@@ -81,7 +83,12 @@ fn the_three_learners_win_3m_after_learning_from_expert_battles_on_team_and_orac
         (Algo::Maicq, RewardMode::Team),
         (Algo::Maicq, RewardMode::Individual),
     ] {
-        let cfg = config_of(&ds, algo, reward, &["rounds=301", "eval_every=50"]).unwrap();
+        let sets = [
+            "episodes.transitions=250000",
+            "episodes.eval_transitions=40000",
+            "episodes.final_battles=64",
+        ];
+        let cfg = config_of(&ds, algo, reward, &sets).unwrap();
         let lambda = if algo == Algo::Maicq { 0.8 } else { 0.6 };
         assert!(cfg.discrete && cfg.gamma == 0.99 && cfg.episodes.td_lambda == lambda);
         let dir = tmpdir(&format!("learns-{}-{}", algo.name(), reward.name()));
@@ -95,6 +102,12 @@ fn the_three_learners_win_3m_after_learning_from_expert_battles_on_team_and_orac
         assert!(rates[0] <= 0.1, "{algo:?} {reward:?}: {rates:?}");
         assert!(s.best_win_rate.unwrap() >= 0.3, "{algo:?} {reward:?}: {rates:?}");
         assert_eq!(s.final_win_rate, rates.last().copied());
+        assert!(curve
+            .windows(2)
+            .all(|w| w[1].transitions > w[0].transitions && w[1].round > w[0].round));
+        assert!(curve.last().unwrap().transitions.unwrap() >= 250_000 && curve.len() >= 7);
+        let test = s.final_test.as_ref().expect("a final test");
+        assert!(test.battles == 64 && (0.0..=1.0).contains(&test.win_rate));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
@@ -106,7 +119,11 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
     let ds = expert_3m();
     let data = EpisodeData::new(&ds).unwrap();
     for algo in [Algo::Icql, Algo::Omar, Algo::Maicq] {
-        let sets = ["rounds=60", "eval_every=20", "checkpoint_every=20"];
+        let sets = [
+            "episodes.transitions=50000",
+            "episodes.eval_transitions=16000",
+            "checkpoint_every=20",
+        ];
         let cfg = config_of(&ds, algo, RewardMode::Team, &sets).unwrap();
         let (a, b) = (
             tmpdir(&format!("whole-{}", algo.name())),
@@ -130,7 +147,10 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
                 .collect::<Vec<_>>()
         };
         assert_eq!(strip(&a), strip(&b));
-        assert_eq!(strip(&a).len(), 4, "rounds 0, 20, 40 and 60");
+        assert!(
+            strip(&a).len() >= 4,
+            "every 16,000 of 50,000 transitions, and after the last round"
+        );
         let tensors = |d: &PathBuf| {
             let mut v = tch::Tensor::read_safetensors(d.join(ACTORS_FILE)).unwrap();
             v.sort_by(|a, b| a.0.cmp(&b.0));
@@ -162,8 +182,16 @@ fn options_of_the_other_action_space_and_macca_rewards_are_refused() {
         ("discrete=false", "discrete: set by the dataset's action space"),
         ("icq.expectile=0.5", "icq.expectile: only for the continuous learners"),
         ("episodes.critic_lr=0.001", "episodes.critic_lr: only for --algo maicq"),
+        (
+            "rounds=100",
+            "rounds: the recurrent learners' budget and evaluations are counted in transitions",
+        ),
+        ("eval_every=10", "eval_every: the recurrent learners' budget"),
     ] {
-        let e = config(&ds, RewardMode::Team, &[set]).unwrap_err().to_string();
+        let flags = Flags::all(Algo::Icql, RewardMode::Team, 0);
+        let e = TrainConfig::resolve(flags, &ds.card, None, &[set.to_string()])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains(what) && !e.contains('\n'), "{set}: {e}");
     }
     for algo in [Algo::Icql, Algo::Omar, Algo::Maicq] {

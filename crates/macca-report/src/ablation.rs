@@ -258,6 +258,7 @@ mod tests {
             best_score: Some(0.0),
             final_win_rate: None,
             best_win_rate: None,
+            final_test: None,
             seconds: 0.0,
             causal: None,
         }

@@ -84,6 +84,7 @@ pub fn summary_of_curve(
         best_score: best.score,
         final_win_rate: None,
         best_win_rate: None,
+        final_test: None,
         seconds: 0.0,
         causal: None,
     })

@@ -21,6 +21,8 @@ use crate::LearnError;
 
 /// The stream salt of round `k`'s episode draw.
 const BATCH_SALT: u64 = 0xEB47_C400;
+/// The stream salt of the subset of episodes a run learns from.
+const SUBSET_SALT: u64 = 0x5B5E_7000;
 
 /// A SMAC dataset as the episodes a discrete learner samples.
 pub struct EpisodeData {
@@ -71,6 +73,19 @@ impl EpisodeData {
             episodes,
             card,
         })
+    }
+
+    /// A random subset of `n` of the episodes (all where there are no more),
+    /// drawn from the stream of `seed`, in the dataset's order.
+    pub fn subset(mut self, n: usize, seed: u64) -> EpisodeData {
+        if self.episodes.len() > n {
+            let mut rng = Rng::new(seed, SUBSET_SALT);
+            let mut keep = sample_without_replacement(self.episodes.len(), n, &mut rng);
+            keep.sort_unstable();
+            let mut all: Vec<Option<Episode>> = self.episodes.into_iter().map(Some).collect();
+            self.episodes = keep.into_iter().map(|k| all[k].take().expect("drawn once")).collect();
+        }
+        self
     }
 
     /// Round `k`'s batch of `size` episodes, drawn without replacement from
