@@ -35,14 +35,24 @@ pub(crate) enum BenchCommand {
     },
     /// Seconds for OMAR and MACCA-OMAR runs on a CN-Expert dataset (evaluations
     /// included), by phase, at each thread count, and the fused kernels' path
-    /// (`MACCA_KERNEL=avx512|avx2|portable` forces one).
+    /// (`MACCA_KERNEL=avx512|avx2|portable` forces one). With `--env smac:MAP`:
+    /// the discrete I-CQL, OMAR and MA-ICQ on the map's Expert episodes
+    /// (batches of 128), milliseconds per round by phase and the time of a run
+    /// of 2M and 10M transitions.
     Train {
+        /// cn, or a SMAC map.
+        #[arg(long, default_value = "cn")]
+        env: String,
         /// Thread counts to time, comma-separated.
         #[arg(long, value_delimiter = ',', default_value = "1,2", value_parser = crate::config::threads_arg)]
         threads: Vec<usize>,
-        /// Update rounds to time (OMAR's full run is 2,001; fewer are projected to 2,001).
-        #[arg(long, default_value_t = 2001)]
-        rounds: usize,
+        /// Update rounds to time (OMAR's full run is 2,001; fewer are projected
+        /// to 2,001; on a SMAC map, default 20, projected to the transition budgets).
+        #[arg(long)]
+        rounds: Option<usize>,
+        /// Expert episodes collected on a SMAC map.
+        #[arg(long, default_value_t = 1000)]
+        episodes: usize,
         /// Transitions of the CN-Expert dataset collected for it (with the shipped policy).
         #[arg(long, default_value_t = 1_000_000)]
         transitions: usize,
@@ -146,11 +156,30 @@ pub(crate) fn run(cmd: BenchCommand) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         BenchCommand::Train {
+            env,
             threads,
             rounds,
+            episodes,
             transitions,
             repeat,
         } => {
+            if env.starts_with("smac:") {
+                let rounds = rounds.unwrap_or(20);
+                if threads.is_empty() || threads.contains(&0) || rounds < 2 || episodes == 0 {
+                    return Err(bad_input(
+                        "--threads and --episodes: expected at least 1; --rounds: at least 2",
+                    ));
+                }
+                distinct_threads(&threads)?;
+                bench_train_smac(&env, &threads, rounds, episodes)?;
+                return Ok(ExitCode::SUCCESS);
+            }
+            if env != "cn" {
+                return Err(bad_input(format!(
+                    "--env {env}: expected cn or a SMAC map (smac:2s3z, ...)"
+                )));
+            }
+            let rounds = rounds.unwrap_or(2001);
             if threads.is_empty() || threads.contains(&0) || rounds == 0 || transitions == 0 || repeat == 0 {
                 return Err(bad_input(
                     "--threads, --rounds, --transitions and --repeat: expected at least 1",
@@ -338,11 +367,13 @@ fn group(v: u64) -> String {
 struct RoundClock {
     start: Instant,
     first: Option<f64>,
+    rounds: usize,
 }
 
 impl macca_learn::TrainProgress for RoundClock {
-    fn round(&mut self, done: usize, _: usize) {
-        if done == 1 && self.first.is_none() {
+    fn round(&mut self, _: usize, _: usize) {
+        self.rounds += 1;
+        if self.first.is_none() {
             self.first = Some(self.start.elapsed().as_secs_f64());
         }
     }
@@ -394,7 +425,11 @@ fn bench_train(threads: &[usize], rounds: usize, transitions: usize, repeat: usi
             };
             let _ = macca_learn::phases::take();
             let start = Instant::now();
-            let mut clock = RoundClock { start, first: None };
+            let mut clock = RoundClock {
+                start,
+                first: None,
+                rounds: 0,
+            };
             let s = macca_learn::train(&data, &cfg, &mut env, &opts, &mut clock)?;
             let secs = start.elapsed().as_secs_f64();
             let phases = macca_learn::phases::take();
@@ -471,6 +506,99 @@ fn bench_train(threads: &[usize], rounds: usize, transitions: usize, repeat: usi
             if t != t0 {
                 say!("bench train: {col}: {t} threads {:.2}x faster than {t0}", base / full);
             }
+        }
+    }
+    Ok(())
+}
+
+/// Times the discrete learners (team reward) for `rounds` rounds of 128
+/// episodes of `episodes` Expert battles of `env` at each thread count: ms per
+/// round by phase, transitions per round, and the projected time of runs of
+/// 2M and 10M transitions (evaluations every 10,000 at the measured cost).
+fn bench_train_smac(env: &str, threads: &[usize], rounds: usize, episodes: usize) -> Result<()> {
+    use macca_learn::{Algo, Flags, RewardMode, TrainConfig};
+    let ds = macca_behaviour::tiers::collect_smac(
+        env,
+        "expert",
+        episodes,
+        0,
+        2,
+        None,
+        None,
+        &mut macca_behaviour::qmix::Silent,
+    )?;
+    let data = macca_learn::discrete::EpisodeData::new(&ds)?;
+    let steps: usize = data.episodes.iter().map(|e| e.len()).sum();
+    say!(
+        "bench train: {}; {env} Expert, {} episodes of {:.1} steps on average",
+        cpu_summary(),
+        data.episodes.len(),
+        steps as f64 / data.episodes.len() as f64
+    );
+    for &t in threads {
+        macca_nn::set_threads(t);
+        for algo in [Algo::Icql, Algo::Omar, Algo::Maicq] {
+            // A budget the rounds use up, one evaluation at the start (timed
+            // apart, as the first round) and one after the last.
+            let budget = rounds * 128 * steps / data.episodes.len();
+            let sets = vec![
+                format!("episodes.transitions={budget}"),
+                format!("episodes.eval_transitions={}", budget * 10),
+                "episodes.final_battles=0".to_string(),
+            ];
+            let cfg = TrainConfig::resolve(Flags::all(algo, RewardMode::Team, 0), &ds.card, None, &sets)?;
+            let opts = macca_learn::RunOptions {
+                out: None,
+                dataset_label: "bench".into(),
+                fresh: true,
+                stop_after: None,
+                causal_init: None,
+            };
+            let _ = macca_learn::phases::take();
+            let start = Instant::now();
+            let mut clock = RoundClock {
+                start,
+                first: None,
+                rounds: 0,
+            };
+            let s = macca_learn::run::train_episodes(&data, &cfg, &opts, &mut clock)?;
+            let secs = start.elapsed().as_secs_f64();
+            let phases = macca_learn::phases::take();
+            let eval: f64 = phases
+                .iter()
+                .filter(|(p, _)| *p == macca_learn::phases::Phase::Eval)
+                .map(|(_, x)| x)
+                .sum::<f64>()
+                / 2.0;
+            let n = clock.rounds;
+            let per_round = (secs - 2.0 * eval) / n as f64;
+            let per_transition = per_round * n as f64 / budget.max(1) as f64;
+            let run = |total: f64| total * per_transition + (total / 10_000.0) * eval;
+            let ms = |x: f64| x * 1e3 / n as f64;
+            let mut parts: Vec<String> = phases
+                .iter()
+                .filter(|(p, x)| *x != 0.0 && *p != macca_learn::phases::Phase::Eval)
+                .map(|(p, x)| format!("{} {:.1}", p.name(), ms(*x)))
+                .collect();
+            let known: f64 = phases
+                .iter()
+                .filter(|(p, _)| *p != macca_learn::phases::Phase::Eval)
+                .map(|(_, x)| x)
+                .sum();
+            parts.push(format!(
+                "the learner's update {:.1}",
+                ms((per_round * n as f64 - known).max(0.0))
+            ));
+            say!(
+                "bench train: {} on {env}, {t} thread(s): {n} rounds of about {} transitions, {:.0} ms per round ({}); an evaluation of 32 battles {:.2} s; 2M transitions {:.1} min, 10M {:.1} min",
+                s.column,
+                budget / n.max(1),
+                per_round * 1e3,
+                parts.join(", "),
+                eval,
+                run(2e6) / 60.0,
+                run(1e7) / 60.0,
+            );
         }
     }
     Ok(())

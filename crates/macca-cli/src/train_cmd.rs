@@ -79,7 +79,11 @@ impl TrainProgress for Bar {
         self.pb.set_position(done as u64);
     }
     fn eval(&mut self, r: &EvalRow) {
-        let s = r.score.map(|s| format!("score {s:6.1}")).unwrap_or_default();
+        let s = match (r.score, r.win_rate) {
+            (Some(s), _) => format!("score {s:6.1}"),
+            (None, Some(w)) => format!("win rate {w:.3}"),
+            (None, None) => String::new(),
+        };
         self.pb.set_message(format!("return {:.1} {s}", r.ret));
         if !self.quiet {
             let line = format!("round {:>5}: return {:9.3} {s}", r.round, r.ret);
@@ -103,9 +107,11 @@ impl TrainProgress for Bar {
 /// returns its summary and whether it was finished already.
 pub(crate) fn train_run(args: &TrainArgs) -> Result<(RunSummary, bool)> {
     args.options.set_threads()?;
-    // The bar's length is set by the first round's report.
+    // The bar's length is set by the first round's report: rounds, or on a
+    // SMAC map's dataset the transitions its budget counts.
+    let discrete = macca_data::Dataset::load_card(&args.dataset).is_ok_and(|c| c.action_space.n_discrete().is_some());
     let mut progress = Bar {
-        pb: bar(0, "rounds"),
+        pb: bar(0, if discrete { "transitions" } else { "rounds" }),
         quiet: args.quiet,
     };
     let r = macca_learn::run::train_request(&args.request(), &mut progress);

@@ -342,6 +342,35 @@ fn bench_train_repeats_take_turns_and_report_medians() {
         "--threads: expected distinct counts, got 1 twice (at positions 1 and 3)",
     );
     assert_bad_input(&macca(&["bench", "cores", "--threads", "2,2"]), "got 2 twice");
+    // On a SMAC map: the three discrete learners, by phase, projected to the budgets.
+    let o = macca(&[
+        "bench",
+        "train",
+        "--env",
+        "smac:3m",
+        "--rounds",
+        "2",
+        "--episodes",
+        "20",
+        "--threads",
+        "1",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    for col in ["I-CQL", "OMAR", "MA-ICQ"] {
+        let line = out
+            .lines()
+            .find(|l| l.starts_with(&format!("bench train: {col} on smac:3m, 1 thread(s): ")))
+            .unwrap_or_else(|| panic!("{col}: {out}"));
+        assert!(
+            line.contains(" ms per round (") && line.contains("2M transitions") && line.contains("sample"),
+            "{line}"
+        );
+    }
+    assert_bad_input(
+        &macca(&["bench", "train", "--env", "pp"]),
+        "--env pp: expected cn or a SMAC map",
+    );
 }
 
 #[test]

@@ -39,6 +39,8 @@ use crate::LearnError;
 
 /// Progress reports of a run.
 pub trait TrainProgress {
+    /// After every round: how much of the budget is done, of how much (rounds,
+    /// or the transitions a SMAC map's budget counts).
     fn round(&mut self, done: usize, total: usize);
     fn eval(&mut self, row: &EvalRow);
     fn note(&mut self, msg: &str);
