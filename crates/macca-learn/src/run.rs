@@ -392,50 +392,27 @@ pub fn train_episodes(
     };
     let mut src = RewardSource::for_episodes(cfg, data)?;
     tch::manual_seed(cfg.seed as i64 ^ 0x5EED);
-    let no_causal = |_: &RewardSource, _: &mut dyn TrainProgress| Ok(None);
+    // One driver, whichever learner: the batch kind of episodes, no causal model.
+    macro_rules! drive_with {
+        ($learner:expr) => {
+            drive(
+                Episodes::new(data, cfg),
+                $learner,
+                &mut src,
+                saved,
+                &run_cfg,
+                cfg,
+                opts,
+                progress,
+                |_, _| Ok(None),
+            )
+        };
+    }
+    use crate::discrete::{icql::DiscreteIcql, maicq::DiscreteMaicq, omar::DiscreteOmar};
     match cfg.algo {
-        crate::Algo::Icql => {
-            let learner = crate::discrete::icql::DiscreteIcql::new(cfg, data);
-            drive(
-                Episodes::new(data, cfg),
-                learner,
-                &mut src,
-                saved,
-                &run_cfg,
-                cfg,
-                opts,
-                progress,
-                no_causal,
-            )
-        }
-        crate::Algo::Omar => {
-            let learner = crate::discrete::omar::DiscreteOmar::new(cfg, data);
-            drive(
-                Episodes::new(data, cfg),
-                learner,
-                &mut src,
-                saved,
-                &run_cfg,
-                cfg,
-                opts,
-                progress,
-                no_causal,
-            )
-        }
-        crate::Algo::Maicq => {
-            let learner = crate::discrete::maicq::DiscreteMaicq::new(cfg, data);
-            drive(
-                Episodes::new(data, cfg),
-                learner,
-                &mut src,
-                saved,
-                &run_cfg,
-                cfg,
-                opts,
-                progress,
-                no_causal,
-            )
-        }
+        crate::Algo::Icql => drive_with!(DiscreteIcql::new(cfg, data)),
+        crate::Algo::Omar => drive_with!(DiscreteOmar::new(cfg, data)),
+        crate::Algo::Maicq => drive_with!(DiscreteMaicq::new(cfg, data)),
     }
 }
 

@@ -13,7 +13,6 @@
 
 use macca_behaviour::discrete::{masked, td_lambda_returns, EpisodeBatch};
 use macca_nn::checkpoint::{self, CheckpointError, PolicyMeta};
-use macca_nn::nets::clip_grad_norm_per_group;
 use macca_nn::optim::Adam;
 use macca_nn::qnets::RnnAgent;
 use tch::{Kind, Tensor};
@@ -29,8 +28,7 @@ pub struct DiscreteIcql {
     target: RnnAgent,
     adam: Adam,
     n: usize,
-    /// Updates done (a tensor, so the checkpoint keeps it).
-    updates: Tensor,
+    updates: super::Updates,
 }
 
 impl DiscreteIcql {
@@ -46,12 +44,8 @@ impl DiscreteIcql {
             target,
             adam,
             n: data.n,
-            updates: Tensor::from_slice(&[0i64]),
+            updates: super::Updates::new(),
         }
-    }
-
-    fn updates(&self) -> i64 {
-        i64::try_from(&self.updates).expect("an int64 counter")
     }
 }
 
@@ -87,15 +81,13 @@ impl OfflineLearner for DiscreteIcql {
         let lse = masked(&qt, &b.avail.narrow(0, 0, t)).logsumexp([2], false);
         let cql = ((lse - &chosen) * &mask).sum(Kind::Float) / &count;
         let loss = &td_loss + self.cfg.cql.alpha * &cql;
-        self.adam.zero_grad();
-        loss.backward();
-        let params = self.agent.vs.trainable_variables();
-        let refs: Vec<&Tensor> = params.iter().collect();
-        clip_grad_norm_per_group(&refs, 1, self.cfg.grad_clip);
-        self.adam.step();
-        let done = self.updates() + 1;
-        let _ = tch::no_grad(|| self.updates.fill_(done));
-        if done % self.cfg.episodes.target_every as i64 == 0 {
+        super::step(
+            &mut self.adam,
+            &loss,
+            &self.agent.vs.trainable_variables(),
+            self.cfg.grad_clip,
+        );
+        if self.updates.tick(self.cfg.episodes.target_every) {
             self.target.copy_from(&self.agent);
         }
         let q_mean = tch::no_grad(|| (&chosen * &mask).sum(Kind::Float) / &count);
@@ -119,7 +111,7 @@ impl OfflineLearner for DiscreteIcql {
                 .map(|(k, t)| (format!("target.{k}"), t)),
         );
         v.extend(self.adam.state("adam"));
-        v.push(("updates".into(), self.updates.shallow_clone()));
+        v.push(("updates".into(), self.updates.0.shallow_clone()));
         v
     }
 

@@ -24,14 +24,13 @@
 //! rounds; the critic has its own learning rate (`episodes.critic_lr`). Unlike
 //! their code, both optimisers are Adam (their MA-ICQ uses RMSprop).
 
-use macca_behaviour::discrete::{masked, td_lambda_returns, EpisodeBatch};
+use macca_behaviour::discrete::{td_lambda_returns, EpisodeBatch};
 use macca_nn::checkpoint::{self, CheckpointError, PolicyMeta};
-use macca_nn::nets::clip_grad_norm_per_group;
 use macca_nn::optim::Adam;
 use macca_nn::qnets::{QMixer, RnnAgent};
 use tch::{Kind, Tensor};
 
-use super::{agent_mask, critic_input, DiscretePolicy, EpisodeData, StateCritic};
+use super::{agent_mask, critic_input, policy, step, DiscretePolicy, EpisodeData, StateCritic, Updates};
 use crate::config::{RewardMode, TrainConfig};
 use crate::learner::OfflineLearner;
 use crate::plumbing::{scalar, Terms};
@@ -57,7 +56,7 @@ pub struct DiscreteMaicq {
     obs: usize,
     actions: usize,
     state: usize,
-    updates: Tensor,
+    updates: Updates,
 }
 
 /// `B_t · softmax(v / τ)` over the episodes a step has (dimension 1 of `v`
@@ -109,7 +108,7 @@ impl DiscreteMaicq {
             obs: data.obs,
             actions: data.actions,
             state: data.state,
-            updates: Tensor::from_slice(&[0i64]),
+            updates: Updates::new(),
         }
     }
 
@@ -189,24 +188,13 @@ impl OfflineLearner for DiscreteMaicq {
         let count = mask.sum(Kind::Float);
         // The critic.
         let td = self.critic_step(b, &cin, r, &mask);
-        self.critic_adam.zero_grad();
-        td.backward();
         let mut params = self.critic.vs.trainable_variables();
         if let Some(m) = &self.mixers {
             params.extend(m.online.vs.trainable_variables());
         }
-        clip_grad_norm_per_group(&params.iter().collect::<Vec<_>>(), 1, self.cfg.grad_clip);
-        self.critic_adam.step();
+        step(&mut self.critic_adam, &td, &params, self.cfg.grad_clip);
         // The actor, on the updated critic's values at the data's actions.
-        let avail_t = b.avail.narrow(0, 0, t);
-        let logits = self.actor.unroll(&b.x).narrow(0, 0, t);
-        let pi = masked(&logits, &avail_t).softmax(2, Kind::Float);
-        let log_pi = masked(&logits, &avail_t).log_softmax(2, Kind::Float);
-        // (Padding steps hold action 0, which the last observation may not allow.)
-        let log_pi_data = log_pi
-            .gather(2, &b.actions, false)
-            .squeeze_dim(2)
-            .masked_fill(&mask.eq(0.0), 0.0);
+        let (pi, log_pi_data) = policy(&self.actor, b, &mask);
         let advantage = tch::no_grad(|| {
             let q = self.critic.both(&cin.narrow(0, 0, t)).squeeze_dim(0);
             let q_data = q.gather(2, &b.actions, false).squeeze_dim(2);
@@ -232,14 +220,13 @@ impl OfflineLearner for DiscreteMaicq {
             batch_weights(&(advantage / self.cfg.icq.beta).view([t, bsz, n]), &steps, 1.0).view([t, bsz * n])
         });
         let actor_loss = -(weights * log_pi_data).sum(Kind::Float) / &count;
-        self.actor_adam.zero_grad();
-        actor_loss.backward();
-        let params = self.actor.vs.trainable_variables();
-        clip_grad_norm_per_group(&params.iter().collect::<Vec<_>>(), 1, self.cfg.grad_clip);
-        self.actor_adam.step();
-        let done = i64::try_from(&self.updates).expect("an int64 counter") + 1;
-        let _ = tch::no_grad(|| self.updates.fill_(done));
-        if done % self.cfg.episodes.target_every as i64 == 0 {
+        step(
+            &mut self.actor_adam,
+            &actor_loss,
+            &self.actor.vs.trainable_variables(),
+            self.cfg.grad_clip,
+        );
+        if self.updates.tick(self.cfg.episodes.target_every) {
             self.target_critic.copy_from(&self.critic);
             if let Some(m) = self.mixers.as_mut() {
                 m.target.copy_from(&m.online);
@@ -278,7 +265,7 @@ impl OfflineLearner for DiscreteMaicq {
         }
         v.extend(self.actor_adam.state("actor_adam"));
         v.extend(self.critic_adam.state("critic_adam"));
-        v.push(("updates".into(), self.updates.shallow_clone()));
+        v.push(("updates".into(), self.updates.0.shallow_clone()));
         v
     }
 

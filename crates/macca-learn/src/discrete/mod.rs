@@ -8,14 +8,17 @@ pub mod icql;
 pub mod maicq;
 pub mod omar;
 
+use macca_behaviour::discrete::masked;
 use macca_behaviour::discrete::{sample_without_replacement, EpisodeBatch};
 use macca_data::smac::{dataset_episodes, Episode};
 use macca_data::{Card, Dataset};
 use macca_envs::smac::SmacMap;
 use macca_envs::Rng;
+use macca_nn::nets::clip_grad_norm_per_group;
+use macca_nn::optim::Adam;
 use macca_nn::qnets::RnnAgent;
 use tch::nn::{self, Module};
-use tch::{Device, Tensor};
+use tch::{Device, Kind, Tensor};
 
 use crate::LearnError;
 
@@ -163,5 +166,45 @@ impl StateCritic {
 
     pub(crate) fn copy_from(&mut self, src: &StateCritic) {
         self.vs.copy(&src.vs).expect("critics of one shape");
+    }
+}
+
+/// The recurrent softmax policy of `actor` over the available actions of the
+/// batch's steps: `π` `[T, B·N, A]` and the log-probability of the data's
+/// actions `[T, B·N]` (0 on padding, whose action 0 the last observation may
+/// not allow: −∞ there, which the mask would turn into 0 · ∞).
+pub(crate) fn policy(actor: &RnnAgent, b: &EpisodeBatch, mask: &Tensor) -> (Tensor, Tensor) {
+    let t = b.t as i64;
+    let logits = masked(&actor.unroll(&b.x).narrow(0, 0, t), &b.avail.narrow(0, 0, t));
+    let pi = logits.softmax(2, Kind::Float);
+    let log_pi_data = logits
+        .log_softmax(2, Kind::Float)
+        .gather(2, &b.actions, false)
+        .squeeze_dim(2)
+        .masked_fill(&mask.eq(0.0), 0.0);
+    (pi, log_pi_data)
+}
+
+/// One optimiser step of `loss` over `params`, their gradient's global norm
+/// clipped to `clip`.
+pub(crate) fn step(adam: &mut Adam, loss: &Tensor, params: &[Tensor], clip: f64) {
+    adam.zero_grad();
+    loss.backward();
+    clip_grad_norm_per_group(&params.iter().collect::<Vec<_>>(), 1, clip);
+    adam.step();
+}
+
+/// Updates done, as a tensor the checkpoint keeps; `tick` counts one and
+/// says whether the target networks are due a copy (every `every`).
+pub(crate) struct Updates(pub(crate) Tensor);
+
+impl Updates {
+    pub(crate) fn new() -> Updates {
+        Updates(Tensor::from_slice(&[0i64]))
+    }
+    pub(crate) fn tick(&mut self, every: usize) -> bool {
+        let done = i64::try_from(&self.0).expect("an int64 counter") + 1;
+        let _ = tch::no_grad(|| self.0.fill_(done));
+        done % every as i64 == 0
     }
 }

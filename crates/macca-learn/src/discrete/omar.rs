@@ -19,12 +19,11 @@
 
 use macca_behaviour::discrete::{masked, td_lambda_returns, EpisodeBatch};
 use macca_nn::checkpoint::{self, CheckpointError, PolicyMeta};
-use macca_nn::nets::clip_grad_norm_per_group;
 use macca_nn::optim::Adam;
 use macca_nn::qnets::RnnAgent;
 use tch::{Kind, Tensor};
 
-use super::{agent_mask, critic_input, DiscretePolicy, EpisodeData, StateCritic};
+use super::{agent_mask, critic_input, policy, step, DiscretePolicy, EpisodeData, StateCritic, Updates};
 use crate::config::TrainConfig;
 use crate::learner::OfflineLearner;
 use crate::plumbing::{scalar, Terms};
@@ -40,7 +39,7 @@ pub struct DiscreteOmar {
     n: usize,
     obs: usize,
     actions: usize,
-    updates: Tensor,
+    updates: Updates,
 }
 
 impl DiscreteOmar {
@@ -66,7 +65,7 @@ impl DiscreteOmar {
             n: data.n,
             obs: data.obs,
             actions: data.actions,
-            updates: Tensor::from_slice(&[0i64]),
+            updates: Updates::new(),
         }
     }
 }
@@ -113,39 +112,31 @@ impl OfflineLearner for DiscreteOmar {
         let lse = masked(&q, &avail2).logsumexp([3], false);
         let cql = mean(&(lse - &chosen).sum_dim_intlist([0i64].as_slice(), false, Kind::Float));
         let critic_loss = &td + self.cfg.cql.alpha * &cql;
-        self.critic_adam.zero_grad();
-        critic_loss.backward();
-        let params = self.critic.vs.trainable_variables();
-        clip_grad_norm_per_group(&params.iter().collect::<Vec<_>>(), 1, self.cfg.grad_clip);
-        self.critic_adam.step();
+        step(
+            &mut self.critic_adam,
+            &critic_loss,
+            &self.critic.vs.trainable_variables(),
+            self.cfg.grad_clip,
+        );
         // The actor, on the updated critic's values.
         let qmin = tch::no_grad(|| self.critic.both(&cin.narrow(0, 0, t)).min_dim(0, false).0); // [T, B·N, A]
-        let logits = self.actor.unroll(&b.x).narrow(0, 0, t);
-        let pi = masked(&logits, &avail_t).softmax(2, Kind::Float);
-        let log_pi = masked(&logits, &avail_t).log_softmax(2, Kind::Float);
+        let (pi, log_pi_data) = policy(&self.actor, b, &mask);
         let q_data = qmin.gather(2, &b.actions, false).squeeze_dim(2);
         let baseline = (&pi * &qmin).sum_dim_intlist([2i64].as_slice(), false, Kind::Float);
         let advantage = (q_data - baseline).detach();
-        // (Padding steps hold action 0, which the last observation may not
-        // allow: its log-probability is −∞ there, and the mask would give 0 · ∞.)
-        let log_pi_data = log_pi
-            .gather(2, &b.actions, false)
-            .squeeze_dim(2)
-            .masked_fill(&mask.eq(0.0), 0.0);
         let pg = mean(&(-log_pi_data * advantage));
         let best = masked(&qmin, &avail_t).argmax(2, true);
         let onehot = Tensor::zeros_like(&pi).scatter_value(2, &best, 1.0);
         let mimic = mean(&(&pi - onehot).square().mean_dim([2i64].as_slice(), false, Kind::Float));
         let c = self.cfg.omar.coe;
         let actor_loss = (1.0 - c) * &pg + c * &mimic;
-        self.actor_adam.zero_grad();
-        actor_loss.backward();
-        let params = self.actor.vs.trainable_variables();
-        clip_grad_norm_per_group(&params.iter().collect::<Vec<_>>(), 1, self.cfg.grad_clip);
-        self.actor_adam.step();
-        let done = i64::try_from(&self.updates).expect("an int64 counter") + 1;
-        let _ = tch::no_grad(|| self.updates.fill_(done));
-        if done % self.cfg.episodes.target_every as i64 == 0 {
+        step(
+            &mut self.actor_adam,
+            &actor_loss,
+            &self.actor.vs.trainable_variables(),
+            self.cfg.grad_clip,
+        );
+        if self.updates.tick(self.cfg.episodes.target_every) {
             self.target_actor.copy_from(&self.actor);
             self.target_critic
                 .vs
@@ -178,7 +169,7 @@ impl OfflineLearner for DiscreteOmar {
         }
         v.extend(self.actor_adam.state("actor_adam"));
         v.extend(self.critic_adam.state("critic_adam"));
-        v.push(("updates".into(), self.updates.shallow_clone()));
+        v.push(("updates".into(), self.updates.0.shallow_clone()));
         v
     }
 
