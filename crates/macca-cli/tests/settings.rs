@@ -46,6 +46,56 @@ fn cn_dataset(root: &Path) -> PathBuf {
     dir
 }
 
+/// 40 battles of 3m by the shipped expert.
+fn smac_dataset(root: &Path) -> PathBuf {
+    let dir = root.join("3m-expert");
+    let ds = macca_behaviour::tiers::collect_smac(
+        "smac:3m",
+        "expert",
+        40,
+        1,
+        1,
+        None,
+        None,
+        &mut macca_behaviour::qmix::Silent,
+    )
+    .unwrap();
+    ds.save(&dir, true).unwrap();
+    dir
+}
+
+/// A checkpoint file (named tensors and a `checkpoint.meta` JSON entry) as
+/// what the job did: every tensor's bytes, and the meta without its timings
+/// and its copy of the configuration.
+fn checkpoint_contents(bytes: &[u8]) -> Option<Vec<u8>> {
+    let n = u64::from_le_bytes(bytes.get(..8)?.try_into().ok()?) as usize;
+    let header: Value = serde_json::from_slice(bytes.get(8..8 + n)?).ok()?;
+    let data = &bytes[8 + n..];
+    let mut out = Vec::new();
+    for (name, info) in header.as_object()? {
+        if name == "__metadata__" {
+            continue;
+        }
+        let (a, b) = (
+            info["data_offsets"][0].as_u64()? as usize,
+            info["data_offsets"][1].as_u64()? as usize,
+        );
+        let part = data.get(a..b)?;
+        out.extend(name.as_bytes());
+        if name == macca_nn::checkpoint::META {
+            let mut v: Value = serde_json::from_slice(part).ok()?;
+            strip_timings(&mut v);
+            if let Value::Object(m) = &mut v {
+                m.remove("config");
+            }
+            out.extend(v.to_string().into_bytes());
+        } else {
+            out.extend(part);
+        }
+    }
+    Some(out)
+}
+
 fn strip_timings(v: &mut Value) {
     match v {
         Value::Object(m) => {
@@ -102,6 +152,7 @@ fn behaviour(out: &Path, config: &str, reports: &[String]) -> Behaviour {
                         .collect();
                     lines.join("\n").into_bytes()
                 }
+                _ if rel.ends_with(".safetensors") => checkpoint_contents(&bytes).unwrap_or(bytes),
                 _ => bytes,
             };
             m.insert(rel, kept);
@@ -340,13 +391,28 @@ struct Train<'a> {
 impl Context for Train<'_> {
     fn name(&self) -> String {
         format!(
-            "train {} {}{}",
+            "train {} {}{} on {}",
             self.algo.name(),
             self.reward.name(),
-            if self.tcb { " tcb" } else { "" }
+            if self.tcb { " tcb" } else { "" },
+            self.card.env
         )
     }
     fn base(&self) -> Vec<String> {
+        if self.card.action_space.n_discrete().is_some() {
+            // (3m's expert battles last about 26 steps: 8 of them about 200 transitions a round.)
+            return [
+                "episodes.transitions=1600",
+                "batch=8",
+                "episodes.eval_transitions=800",
+                "eval_episodes=2",
+                "hidden=16",
+                "episodes.final_battles=2",
+            ]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        }
         let mut v = vec!["rounds=4", "batch=32", "eval_every=2", "eval_episodes=2", "hidden=16"];
         if self.reward == RewardMode::Macca {
             // The masks train from the second round (the warm-up would otherwise
@@ -383,11 +449,6 @@ impl Context for Train<'_> {
             let (cfg, _) = TrainConfig::resolve_all(Flags::all(self.algo, self.reward, 0), self.card, None, &sets)
                 .map_err(|e| e.to_string())?;
             cfg.validate().map_err(|e| e.to_string())?;
-            let data = macca_learn::OfflineData::new(macca_causal::DatasetTensors::new(
-                macca_data::Dataset::load(self.ds).unwrap(),
-            ))
-            .unwrap();
-            let mut env = macca_behaviour::eval_env(self.card.env_id().unwrap(), cfg.eval_episodes, cfg.seed).unwrap();
             let opts = macca_learn::RunOptions {
                 out: Some(&self.out),
                 dataset_label: self.ds.display().to_string(),
@@ -396,6 +457,22 @@ impl Context for Train<'_> {
                 causal_init: None,
             };
             let mut rec = Recorder::default();
+            if cfg.discrete {
+                let ds = macca_data::Dataset::load(self.ds).unwrap();
+                let data = macca_learn::discrete::EpisodeData::new(&ds)
+                    .unwrap()
+                    .subset(cfg.episodes.subset, cfg.seed);
+                macca_learn::run::train_episodes(&data, &cfg, &opts, &mut rec).map_err(|e| e.to_string())?;
+                return Ok((
+                    serde_json::to_value(cfg).unwrap(),
+                    behaviour(&self.out, "config.json", &rec.0),
+                ));
+            }
+            let data = macca_learn::OfflineData::new(macca_causal::DatasetTensors::new(
+                macca_data::Dataset::load(self.ds).unwrap(),
+            ))
+            .unwrap();
+            let mut env = macca_behaviour::eval_env(self.card.env_id().unwrap(), cfg.eval_episodes, cfg.seed).unwrap();
             macca_learn::train(&data, &cfg, &mut env, &opts, &mut rec).map_err(|e| e.to_string())?;
             return Ok((
                 serde_json::to_value(cfg).unwrap(),
@@ -428,6 +505,8 @@ fn every_train_key_changes_the_saved_config_and_the_run_or_is_refused() {
     let root = scratch("train");
     let ds = cn_dataset(&root);
     let card = macca_data::Dataset::load_card(&ds).unwrap();
+    let smac = smac_dataset(&root);
+    let smac_card = macca_data::Dataset::load_card(&smac).unwrap();
     let ctx = |algo, reward, tcb| Train {
         ds: &ds,
         card: &card,
@@ -436,19 +515,30 @@ fn every_train_key_changes_the_saved_config_and_the_run_or_is_refused() {
         reward,
         tcb,
     };
+    let on_smac = |algo, reward| Train {
+        ds: &smac,
+        card: &smac_card,
+        out: root.join("run"),
+        algo,
+        reward,
+        tcb: false,
+    };
     let contexts = [
         ctx(Algo::Icql, RewardMode::Team, false),
         ctx(Algo::Omar, RewardMode::Team, false),
         ctx(Algo::Maicq, RewardMode::Individual, false),
         ctx(Algo::Omar, RewardMode::Macca, false),
         ctx(Algo::Omar, RewardMode::Macca, true),
+        on_smac(Algo::Icql, RewardMode::Team),
+        on_smac(Algo::Maicq, RewardMode::Individual),
     ];
     let mut all = Vec::new();
     let cfg = TrainConfig::for_task(Algo::Omar, RewardMode::Macca, card.env_id(), card.tier);
     keys(&serde_json::to_value(&cfg).unwrap(), "", &mut all);
     let refs: Vec<&dyn Context> = contexts.iter().map(|c| c as &dyn Context).collect();
-    // The flags' keys have a test of their own (below).
-    let (failures, exercised) = walk(&all, &["algo", "reward", "seed"], &refs, &root);
+    // The flags' keys have a test of their own (below); `discrete` is the
+    // dataset card's, never an option (its refusal: macca-learn's discrete tests).
+    let (failures, exercised) = walk(&all, &["algo", "reward", "seed", "discrete"], &refs, &root);
     assert!(
         failures.is_empty(),
         "{} keys fail:\n{}",

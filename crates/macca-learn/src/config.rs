@@ -448,6 +448,9 @@ impl TrainConfig {
             |preset| macca_data::settings::resolve(defaults(preset), file, sets),
             |c: &TrainConfig| c.causal.preset,
         )?;
+        // Whether the actions are discrete is the dataset's, whatever was set.
+        let mut cfg = cfg;
+        cfg.discrete = card.action_space.n_discrete().is_some();
         // The other options' defaults are the preset's; the preset's own is the default preset.
         let mut base = defaults(cfg.causal.preset);
         base.causal.preset = Preset::default();
