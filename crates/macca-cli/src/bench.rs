@@ -540,7 +540,7 @@ fn bench_train_smac(env: &str, threads: &[usize], rounds: usize, episodes: usize
         for algo in [Algo::Icql, Algo::Omar, Algo::Maicq] {
             // A budget the rounds use up, one evaluation at the start (timed
             // apart, as the first round) and one after the last.
-            let budget = rounds * 128 * steps / data.episodes.len();
+            let budget = rounds * 128.min(data.episodes.len()) * steps / data.episodes.len();
             let sets = vec![
                 format!("episodes.transitions={budget}"),
                 format!("episodes.eval_transitions={}", budget * 10),

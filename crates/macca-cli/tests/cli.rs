@@ -363,7 +363,9 @@ fn bench_train_repeats_take_turns_and_report_medians() {
             .find(|l| l.starts_with(&format!("bench train: {col} on smac:3m, 1 thread(s): ")))
             .unwrap_or_else(|| panic!("{col}: {out}"));
         assert!(
-            line.contains(" ms per round (") && line.contains("2M transitions") && line.contains("sample"),
+            line.contains(" ms per round (")
+                && line.contains("2M transitions")
+                && line.contains("the learner's update"),
             "{line}"
         );
     }
