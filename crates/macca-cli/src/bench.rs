@@ -370,6 +370,27 @@ struct RoundClock {
     rounds: usize,
 }
 
+impl RoundClock {
+    fn start() -> RoundClock {
+        RoundClock {
+            start: Instant::now(),
+            first: None,
+            rounds: 0,
+        }
+    }
+}
+
+/// A timed run's options: no run directory.
+fn bench_options() -> macca_learn::RunOptions<'static> {
+    macca_learn::RunOptions {
+        out: None,
+        dataset_label: "bench".into(),
+        fresh: true,
+        stop_after: None,
+        causal_init: None,
+    }
+}
+
 impl macca_learn::TrainProgress for RoundClock {
     fn round(&mut self, _: usize, _: usize) {
         self.rounds += 1;
@@ -416,20 +437,10 @@ fn bench_train(threads: &[usize], rounds: usize, transitions: usize, repeat: usi
             let mut cfg = TrainConfig::for_task(Algo::Omar, reward, Some(EnvId::Cn), Tier::Expert);
             cfg.rounds = rounds;
             let mut env = macca_behaviour::eval_env(EnvId::Cn, cfg.eval_episodes, 0)?;
-            let opts = macca_learn::RunOptions {
-                out: None,
-                dataset_label: "bench".into(),
-                fresh: true,
-                stop_after: None,
-                causal_init: None,
-            };
+            let opts = bench_options();
             let _ = macca_learn::phases::take();
-            let start = Instant::now();
-            let mut clock = RoundClock {
-                start,
-                first: None,
-                rounds: 0,
-            };
+            let mut clock = RoundClock::start();
+            let start = clock.start;
             let s = macca_learn::train(&data, &cfg, &mut env, &opts, &mut clock)?;
             let secs = start.elapsed().as_secs_f64();
             let phases = macca_learn::phases::take();
@@ -547,20 +558,10 @@ fn bench_train_smac(env: &str, threads: &[usize], rounds: usize, episodes: usize
                 "episodes.final_battles=0".to_string(),
             ];
             let cfg = TrainConfig::resolve(Flags::all(algo, RewardMode::Team, 0), &ds.card, None, &sets)?;
-            let opts = macca_learn::RunOptions {
-                out: None,
-                dataset_label: "bench".into(),
-                fresh: true,
-                stop_after: None,
-                causal_init: None,
-            };
+            let opts = bench_options();
             let _ = macca_learn::phases::take();
-            let start = Instant::now();
-            let mut clock = RoundClock {
-                start,
-                first: None,
-                rounds: 0,
-            };
+            let mut clock = RoundClock::start();
+            let start = clock.start;
             let s = macca_learn::run::train_episodes(&data, &cfg, &opts, &mut clock)?;
             let secs = start.elapsed().as_secs_f64();
             let phases = macca_learn::phases::take();

@@ -287,12 +287,7 @@ pub fn train(
     opts: &RunOptions,
     progress: &mut dyn TrainProgress,
 ) -> Result<RunSummary, LearnError> {
-    cfg.validate()?;
-    if opts.stop_after == Some(0) {
-        return Err(LearnError::BadInput(
-            "--stop-after: expected at least 1 round (0 would stop before the first)".into(),
-        ));
-    }
+    check_run(cfg, opts)?;
     let card = &data.tensors.card;
     if cfg.reward == RewardMode::Individual && data.individual().is_none() {
         return Err(LearnError::BadInput(format!(
@@ -373,12 +368,7 @@ pub fn train_episodes(
     opts: &RunOptions,
     progress: &mut dyn TrainProgress,
 ) -> Result<RunSummary, LearnError> {
-    cfg.validate()?;
-    if opts.stop_after == Some(0) {
-        return Err(LearnError::BadInput(
-            "--stop-after: expected at least 1 round (0 would stop before the first)".into(),
-        ));
-    }
+    check_run(cfg, opts)?;
     if opts.causal_init.is_some() {
         return Err(LearnError::BadInput(
             "--causal: the causal model on discrete actions is not built yet".into(),
@@ -414,6 +404,17 @@ pub fn train_episodes(
         crate::Algo::Omar => drive_with!(DiscreteOmar::new(cfg, data)),
         crate::Algo::Maicq => drive_with!(DiscreteMaicq::new(cfg, data)),
     }
+}
+
+/// Refuses a configuration or options a run cannot start with.
+fn check_run(cfg: &TrainConfig, opts: &RunOptions) -> Result<(), LearnError> {
+    cfg.validate()?;
+    if opts.stop_after == Some(0) {
+        return Err(LearnError::BadInput(
+            "--stop-after: expected at least 1 round (0 would stop before the first)".into(),
+        ));
+    }
+    Ok(())
 }
 
 /// Phase 1: opens the run directory of `run_cfg` (none: a fresh run).
