@@ -251,14 +251,7 @@ impl EpisodeBatch {
 /// (PyMARL's `build_td_lambda_targets`; terminals cut the bootstrap):
 ///   G_T = Q'(T) (0 after a terminal step),
 ///   G_t = λγ G_{t+1} + m_t (r_t + (1 − λ) γ (1 − d_t) Q'(t + 1)).
-pub(crate) fn td_lambda_targets(
-    batch: &EpisodeBatch,
-    target_tot: &[f32],
-    b: usize,
-    gamma: f64,
-    lambda: f64,
-) -> Vec<f32> {
-    debug_assert_eq!(b, batch.b);
+pub(crate) fn td_lambda_targets(batch: &EpisodeBatch, target_tot: &[f32], gamma: f64, lambda: f64) -> Vec<f32> {
     td_lambda_returns(batch, &batch.reward, target_tot, 1, gamma, lambda)
 }
 
@@ -345,7 +338,7 @@ mod tests {
         // target Q_tot [T+1, B]: rows t, columns (a, b)
         let tq = [10.0, 20.0, 11.0, 21.0, 12.0, 22.0, 13.0, 23.0];
         let (g, l) = (0.9f64, 0.5f64);
-        let out = td_lambda_targets(&batch, &tq, 2, g, l);
+        let out = td_lambda_targets(&batch, &tq, g, l);
         // a: G1 = 2 (terminal); G0 = r0 + γ((1−λ) Q'(1) + λ G1)
         let a1 = 2.0;
         let a0 = 1.0 + g * ((1.0 - l) * 11.0 + l * a1);

@@ -308,17 +308,13 @@ fn read_record(dir: &Path, map: SmacMap) -> Result<(CheckpointRecord, PathBuf), 
 
 /// Reads the checkpoint in `dir` whole: its record, path and tensors.
 fn read_checkpoint(dir: &Path, map: SmacMap) -> Result<(CheckpointRecord, PathBuf, Checkpoint), BehaviourError> {
-    let ck = dir.join(CHECKPOINT);
-    let bad = |e: checkpoint::CheckpointError| BehaviourError::BadInput(e.to_string());
-    let p = ck.join(CHECKPOINT_FILE);
-    let (rec, nets) = if p.is_file() {
-        let nets = Checkpoint::read(&p, &[]).map_err(bad)?;
-        (nets.meta("a QMIX run's checkpoint").map_err(bad)?, nets)
+    let (rec, p) = read_record(dir, map)?;
+    let tensors = if p.is_file() {
+        p.clone()
     } else {
-        let rec = read_legacy_record(&ck.join(LEGACY_RECORD))?;
-        (rec, Checkpoint::read(&ck.join(LEGACY_NETS), &[]).map_err(bad)?)
+        dir.join(CHECKPOINT).join(LEGACY_NETS)
     };
-    check_map(&rec, &p, map)?;
+    let nets = Checkpoint::read(&tensors, &[]).map_err(|e| BehaviourError::BadInput(e.to_string()))?;
     Ok((rec, p, nets))
 }
 
@@ -427,7 +423,7 @@ impl Qmix {
             let tmax = tq.gather(2, &choice, false).view([t1 * b, n as i64]);
             let ttot = self.target_mixer.forward(&tmax, &batch.state.view([t1 * b, s as i64]));
             let ttot = Vec::<f32>::try_from(ttot).expect("float target");
-            td_lambda_targets(&batch, &ttot, bsz, self.cfg.gamma, self.cfg.td_lambda)
+            td_lambda_targets(&batch, &ttot, self.cfg.gamma, self.cfg.td_lambda)
         });
         lap(&mut ph.target);
         let chosen = q

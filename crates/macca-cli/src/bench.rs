@@ -461,15 +461,7 @@ fn bench_train(threads: &[usize], rounds: usize, transitions: usize, repeat: usi
                 rounds.div_ceil(cfg.eval_every) + 1,
                 per_round * 1e3,
             );
-            let ms = |x: f64| x * 1e3 / rounds as f64;
-            let known: f64 = phases.iter().map(|(_, x)| x).sum();
-            let mut parts: Vec<String> = phases
-                .iter()
-                .filter(|(_, x)| *x != 0.0)
-                .map(|(p, x)| format!("{} {:.1}", p.name(), ms(*x)))
-                .collect();
-            parts.push(format!("other {:.1}", ms((secs - known).max(0.0))));
-            say!("  ms per round by phase: {}", parts.join(", "));
+            say!("  ms per round by phase: {}", by_phase(&phases, secs, rounds, "other"));
             if phases
                 .iter()
                 .any(|(p, x)| *p == macca_learn::phases::Phase::Overlap && *x != 0.0)
@@ -575,27 +567,17 @@ fn bench_train_smac(env: &str, threads: &[usize], rounds: usize, episodes: usize
             let per_round = (secs - 2.0 * eval) / n as f64;
             let per_transition = per_round * n as f64 / budget.max(1) as f64;
             let run = |total: f64| total * per_transition + (total / 10_000.0) * eval;
-            let ms = |x: f64| x * 1e3 / n as f64;
-            let mut parts: Vec<String> = phases
-                .iter()
-                .filter(|(p, x)| *x != 0.0 && *p != macca_learn::phases::Phase::Eval)
-                .map(|(p, x)| format!("{} {:.1}", p.name(), ms(*x)))
-                .collect();
-            let known: f64 = phases
-                .iter()
+            let timed: Vec<_> = phases
+                .into_iter()
                 .filter(|(p, _)| *p != macca_learn::phases::Phase::Eval)
-                .map(|(_, x)| x)
-                .sum();
-            parts.push(format!(
-                "the learner's update {:.1}",
-                ms((per_round * n as f64 - known).max(0.0))
-            ));
+                .collect();
+            let parts = by_phase(&timed, per_round * n as f64, n, "the learner's update");
             say!(
                 "bench train: {} on {env}, {t} thread(s): {n} rounds of about {} transitions, {:.0} ms per round ({}); an evaluation of 32 battles {:.2} s; 2M transitions {:.1} min, 10M {:.1} min",
                 s.column,
                 budget / n.max(1),
                 per_round * 1e3,
-                parts.join(", "),
+                parts,
                 eval,
                 run(2e6) / 60.0,
                 run(1e7) / 60.0,
@@ -603,6 +585,20 @@ fn bench_train_smac(env: &str, threads: &[usize], rounds: usize, episodes: usize
         }
     }
     Ok(())
+}
+
+/// Each phase's milliseconds per round of `rounds`, and what `total` seconds
+/// leave beside them, as `rest`.
+fn by_phase(phases: &[(macca_learn::phases::Phase, f64)], total: f64, rounds: usize, rest: &str) -> String {
+    let ms = |x: f64| x * 1e3 / rounds as f64;
+    let known: f64 = phases.iter().map(|(_, x)| x).sum();
+    let mut parts: Vec<String> = phases
+        .iter()
+        .filter(|(_, x)| *x != 0.0)
+        .map(|(p, x)| format!("{} {:.1}", p.name(), ms(*x)))
+        .collect();
+    parts.push(format!("{rest} {:.1}", ms((total - known).max(0.0))));
+    parts.join(", ")
 }
 
 /// Refuses a thread count given twice (`--repeat` is the way to time one again).

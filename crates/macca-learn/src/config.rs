@@ -498,7 +498,6 @@ impl TrainConfig {
         if key == "discrete" {
             return Some("set by the dataset's action space, not an option".into());
         }
-        let space = if self.discrete { "discrete" } else { "continuous" };
         let continuous_only = [
             "target_tau",
             "input_norm",
@@ -511,16 +510,17 @@ impl TrainConfig {
             "icq.max_weight",
         ];
         if self.discrete && continuous_only.contains(&key) {
-            return Some(format!(
-                "only for the continuous learners (this dataset's actions are {space}: the recurrent learners \
+            return Some(
+                "only for the continuous learners (this dataset's actions are discrete: the recurrent learners \
                  copy their target network every episodes.target_every rounds, take CQL(H) over every \
                  available action, and OMAR imitates the critic's best available action without a search)"
-            ));
+                    .into(),
+            );
         }
         if !self.discrete && section == "episodes" {
-            return Some(format!(
-                "only for the recurrent learners of discrete datasets (this dataset's actions are {space})"
-            ));
+            return Some(
+                "only for the recurrent learners of discrete datasets (this dataset's actions are continuous)".into(),
+            );
         }
         if self.discrete && (key == "rounds" || key == "eval_every") {
             return Some(
@@ -529,7 +529,7 @@ impl TrainConfig {
                     .into(),
             );
         }
-        if key == "episodes.critic_lr" && self.algo != Algo::Maicq {
+        if key == "episodes.critic_lr" {
             return only(&[Algo::Maicq]);
         }
         match section {

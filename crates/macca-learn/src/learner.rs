@@ -57,23 +57,6 @@ pub struct Learner {
     pub mixer: Option<Mixer>,
 }
 
-impl OfflineLearner for Learner {
-    type Batch = Batch;
-    type Part = BeforeReward;
-    fn before_reward(&mut self, b: &Batch) -> BeforeReward {
-        Learner::before_reward(self, b)
-    }
-    fn after_reward(&mut self, part: BeforeReward, b: &Batch, r: &Tensor) -> Terms {
-        Learner::after_reward(self, part, b, r)
-    }
-    fn state(&self) -> Vec<(String, Tensor)> {
-        Learner::state(self)
-    }
-    fn save_policy(&self, path: &Path, meta: &PolicyMeta) -> Result<(), CheckpointError> {
-        self.ac.actors.save(path, meta)
-    }
-}
-
 impl Learner {
     pub fn new(cfg: &TrainConfig, data: &OfflineData) -> Learner {
         let ac = ActorCritic::new(cfg, data.n, data.obs_dim, data.act_dim);
@@ -85,17 +68,16 @@ impl Learner {
             mixer,
         }
     }
+}
 
-    /// One update round of every agent on rewards `r` `[N, B]`.
-    pub fn update(&mut self, b: &Batch, r: &Tensor) -> Terms {
-        let part = self.before_reward(b);
-        self.after_reward(part, b, r)
-    }
+impl OfflineLearner for Learner {
+    type Batch = Batch;
+    type Part = BeforeReward;
 
     /// The part of an update round on batch `b` that does not need its
     /// rewards (I-CQL and OMAR: the critics' loss without its TD term; MA-ICQ:
     /// none); it changes no parameter, so the rewards may be computed beside it.
-    pub(crate) fn before_reward(&mut self, b: &Batch) -> BeforeReward {
+    fn before_reward(&mut self, b: &Batch) -> BeforeReward {
         BeforeReward(match self.cfg.algo {
             Algo::Icql | Algo::Omar => Some(icql::critic_before_reward(&mut self.ac, &self.cfg, b)),
             Algo::Maicq => None,
@@ -103,7 +85,7 @@ impl Learner {
     }
 
     /// The rest of the update round on batch `b` and its rewards `r` `[N, B]`.
-    pub(crate) fn after_reward(&mut self, part: BeforeReward, b: &Batch, r: &Tensor) -> Terms {
+    fn after_reward(&mut self, part: BeforeReward, b: &Batch, r: &Tensor) -> Terms {
         match (self.cfg.algo, part.0) {
             (Algo::Icql, Some(p)) => icql::update(&mut self.ac, &self.cfg, b, p, r),
             (Algo::Omar, Some(p)) => omar::update(&mut self.ac, &self.cfg, b, p, r),
@@ -112,11 +94,14 @@ impl Learner {
         }
     }
 
-    pub fn state(&self) -> Vec<(String, Tensor)> {
+    fn state(&self) -> Vec<(String, Tensor)> {
         let mut v = self.ac.state();
         if let Some(m) = &self.mixer {
             v.extend(m.state());
         }
         v
+    }
+    fn save_policy(&self, path: &Path, meta: &PolicyMeta) -> Result<(), CheckpointError> {
+        self.ac.actors.save(path, meta)
     }
 }

@@ -449,7 +449,6 @@ fn drive<K: BatchKind>(
     // Phase 3: the update rounds (the dataset is in tensors by now: see tune_allocator).
     macca_nn::tune_allocator();
     let mut rounds = Rounds {
-        refs: kind.card().reference_scores,
         kind: &mut kind,
         cfg,
         metrics: match opts.out {
@@ -585,23 +584,29 @@ impl BatchKind for Transitions<'_> {
 /// battles of its map (over the available actions of the learner's agent network).
 struct Episodes<'a, L> {
     data: &'a EpisodeData,
-    batch: usize,
-    seed: u64,
-    eval_episodes: usize,
-    final_battles: usize,
+    cfg: &'a TrainConfig,
     _learner: std::marker::PhantomData<L>,
 }
 
-impl<'a, L> Episodes<'a, L> {
-    fn new(data: &'a EpisodeData, cfg: &TrainConfig) -> Episodes<'a, L> {
+impl<'a, L: DiscretePolicy> Episodes<'a, L> {
+    fn new(data: &'a EpisodeData, cfg: &'a TrainConfig) -> Episodes<'a, L> {
         Episodes {
             data,
-            batch: cfg.batch,
-            seed: cfg.seed,
-            eval_episodes: cfg.eval_episodes,
-            final_battles: cfg.episodes.final_battles,
+            cfg,
             _learner: std::marker::PhantomData,
         }
+    }
+
+    /// `battles` greedy battles of the learner's agent network, those of `seed`.
+    fn battles(&self, learner: &L, battles: usize, seed: u64) -> Result<macca_behaviour::discrete::Greedy, LearnError> {
+        let threads = tch::get_num_threads().max(1) as usize;
+        Ok(macca_behaviour::discrete::evaluate(
+            self.data.map,
+            learner.agent(),
+            battles,
+            seed,
+            threads,
+        )?)
     }
 }
 
@@ -620,21 +625,15 @@ where
         }
     }
     fn round(&mut self, k: usize, learner: &mut L, src: &mut RewardSource) -> Result<(Terms, usize), LearnError> {
-        macca_nn::seed_step(self.seed, k);
-        let b = timed(Phase::Sample, || self.data.sample(self.batch, self.seed, k));
+        let seed = self.cfg.seed;
+        macca_nn::seed_step(seed, k);
+        let b = timed(Phase::Sample, || self.data.sample(self.cfg.batch, seed, k));
         let r = timed(Phase::Causal, || src.episode_rewards(&b, self.data.n as i64))?;
         let consumed = b.mask.iter().filter(|&&m| m > 0.0).count();
         Ok((learner.update(&b, &r), consumed))
     }
     fn evaluate(&mut self, learner: &L) -> Result<(f64, Option<f64>), LearnError> {
-        let threads = tch::get_num_threads().max(1) as usize;
-        let g = macca_behaviour::discrete::evaluate(
-            self.data.map,
-            learner.agent(),
-            self.eval_episodes,
-            self.seed,
-            threads,
-        )?;
+        let g = self.battles(learner, self.cfg.eval_episodes, self.cfg.seed)?;
         Ok((g.mean_return, Some(g.win_rate)))
     }
     fn densities(&self, _src: &mut RewardSource) -> Result<Option<(f64, f64)>, LearnError> {
@@ -642,12 +641,14 @@ where
     }
     /// `episodes.final_battles` greedy battles on battles no evaluation saw.
     fn final_test(&mut self, learner: &L) -> Result<Option<FinalTest>, LearnError> {
-        if self.final_battles == 0 {
+        if self.cfg.episodes.final_battles == 0 {
             return Ok(None);
         }
-        let threads = tch::get_num_threads().max(1) as usize;
-        let seed = self.seed ^ FINAL_TEST_SALT;
-        let g = macca_behaviour::discrete::evaluate(self.data.map, learner.agent(), self.final_battles, seed, threads)?;
+        let g = self.battles(
+            learner,
+            self.cfg.episodes.final_battles,
+            self.cfg.seed ^ FINAL_TEST_SALT,
+        )?;
         Ok(Some(FinalTest {
             battles: g.episodes,
             win_rate: g.win_rate,
@@ -696,7 +697,6 @@ where
 /// `checkpoint_every` rounds, and `metrics.jsonl` appended to.
 struct Rounds<'a, K: BatchKind> {
     kind: &'a mut K,
-    refs: macca_data::ReferenceScores,
     cfg: &'a TrainConfig,
     metrics: Option<Metrics>,
     started: Instant,
@@ -776,7 +776,7 @@ impl<K: BatchKind> Rounds<'_, K> {
             )));
         }
         let (rho_sr, rho_ar) = self.kind.densities(src)?.unzip();
-        let refs = self.refs;
+        let refs = self.kind.card().reference_scores;
         let row = EvalRow {
             round,
             ret,

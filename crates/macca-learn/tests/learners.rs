@@ -8,7 +8,7 @@ use macca_causal::DatasetTensors;
 use macca_data::{ActionSpace, Arrays, Card, Dataset, EnvId, Metric, Tier, FORMAT_NAME, FORMAT_VERSION};
 use macca_envs::{BatchEnv, Scenario};
 use macca_learn::data::{Batch, OfflineData};
-use macca_learn::learner::Learner;
+use macca_learn::learner::{Learner, OfflineLearner};
 use macca_learn::records::{read_curve, CHECKPOINT_FILE, CHECKPOINT_META};
 use macca_learn::rewards::RewardSource;
 use macca_learn::{Algo, EvalRow, LearnError, RewardMode, RunOptions, TrainConfig};

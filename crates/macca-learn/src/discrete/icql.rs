@@ -11,7 +11,7 @@
 //! target network at the online network's arg-max over the available actions
 //! (double Q). The target network is copied every `episodes.target_every` rounds.
 
-use macca_behaviour::discrete::{masked, td_lambda_returns, EpisodeBatch};
+use macca_behaviour::discrete::{masked, EpisodeBatch};
 use macca_nn::checkpoint::{self, CheckpointError, PolicyMeta};
 use macca_nn::optim::Adam;
 use macca_nn::qnets::RnnAgent;
@@ -65,18 +65,17 @@ impl OfflineLearner for DiscreteIcql {
     fn after_reward(&mut self, _part: (), b: &EpisodeBatch, r: &Tensor) -> Terms {
         let (t, bn, n) = (b.t as i64, (b.b * self.n) as i64, self.n);
         let q = self.agent.unroll(&b.x); // [T + 1, B·N, A]
-        let returns = tch::no_grad(|| {
+        let g = tch::no_grad(|| {
             let tq = self.target.unroll(&b.x);
             let choice = masked(&q.detach(), &b.avail).argmax(2, true);
-            let next = Vec::<f32>::try_from(tq.gather(2, &choice, false).view([-1])).expect("float values");
-            let rewards = Vec::<f32>::try_from(r.contiguous().view([-1])).expect("float rewards");
-            td_lambda_returns(b, &rewards, &next, n, self.cfg.gamma, self.cfg.episodes.td_lambda)
+            let next = tq.gather(2, &choice, false);
+            super::returns(b, r, &next, n, self.cfg.gamma, self.cfg.episodes.td_lambda)
         });
         let qt = q.narrow(0, 0, t);
         let chosen = qt.gather(2, &b.actions, false).squeeze_dim(2); // [T, B·N]
         let mask = super::agent_mask(b, n);
         let count = mask.sum(Kind::Float);
-        let td = (&chosen - Tensor::from_slice(&returns).view([t, bn])) * &mask;
+        let td = (&chosen - g.view([t, bn])) * &mask;
         let td_loss = td.square().sum(Kind::Float) / &count;
         let lse = masked(&qt, &b.avail.narrow(0, 0, t)).logsumexp([2], false);
         let cql = ((lse - &chosen) * &mask).sum(Kind::Float) / &count;

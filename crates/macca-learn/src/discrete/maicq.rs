@@ -24,13 +24,13 @@
 //! rounds; the critic has its own learning rate (`episodes.critic_lr`). Unlike
 //! their code, both optimisers are Adam (their MA-ICQ uses RMSprop).
 
-use macca_behaviour::discrete::{td_lambda_returns, EpisodeBatch};
+use macca_behaviour::discrete::EpisodeBatch;
 use macca_nn::checkpoint::{self, CheckpointError, PolicyMeta};
 use macca_nn::optim::Adam;
 use macca_nn::qnets::{QMixer, RnnAgent};
 use tch::{Kind, Tensor};
 
-use super::{agent_mask, critic_input, policy, step, DiscretePolicy, EpisodeData, StateCritic, Updates};
+use super::{agent_mask, critic_input, policy, returns, step, DiscretePolicy, EpisodeData, StateCritic, Updates};
 use crate::config::{RewardMode, TrainConfig};
 use crate::learner::OfflineLearner;
 use crate::plumbing::{scalar, Terms};
@@ -134,34 +134,30 @@ impl DiscreteMaicq {
         let (gamma, lambda) = (self.cfg.gamma, self.cfg.episodes.td_lambda);
         let q = self.critic.both(&cin.narrow(0, 0, t)).squeeze_dim(0); // [T, B·N, A]
         let chosen = q.gather(2, &b.actions, false).squeeze_dim(2); // [T, B·N]
+                                                                    // The target critic at the data's actions `[T + 1, B·N, 1]`.
+        let tq = tch::no_grad(|| self.target_critic.both(cin).squeeze_dim(0).gather(2, &acts, false));
         match &self.mixers {
             Some(m) => {
-                let returns = tch::no_grad(|| {
-                    let tq = self.target_critic.both(cin).squeeze_dim(0).gather(2, &acts, false);
+                let g = tch::no_grad(|| {
                     let tot = m.target.forward(&tq.view([t1 * bsz, n]), &b.state.view([t1 * bsz, s]));
                     let tot = tot.view([t1, bsz, 1]);
-                    let next = Vec::<f32>::try_from((batch_weights(&tot, &valid, CRITIC_TAU) * &tot).view([-1]))
-                        .expect("float");
-                    let team = Vec::<f32>::try_from(r.narrow(2, 0, 1).contiguous().view([-1])).expect("float");
-                    td_lambda_returns(b, &team, &next, 1, gamma, lambda)
+                    let next = batch_weights(&tot, &valid, CRITIC_TAU) * &tot;
+                    returns(b, &r.narrow(2, 0, 1), &next, 1, gamma, lambda)
                 });
                 let tot = m
                     .online
                     .forward(&chosen.view([t * bsz, n]), &b.state.narrow(0, 0, t).view([t * bsz, s]));
                 let step_mask = Tensor::from_slice(&b.mask);
-                let td = (tot - Tensor::from_slice(&returns)) * &step_mask;
+                let td = (tot - g) * &step_mask;
                 td.square().sum(Kind::Float) / step_mask.sum(Kind::Float)
             }
             None => {
-                let returns = tch::no_grad(|| {
-                    let tq = self.target_critic.both(cin).squeeze_dim(0).gather(2, &acts, false);
+                let g = tch::no_grad(|| {
                     let tq = tq.view([t1, bsz, n]);
-                    let next =
-                        Vec::<f32>::try_from((batch_weights(&tq, &valid, CRITIC_TAU) * &tq).view([-1])).expect("float");
-                    let rewards = Vec::<f32>::try_from(r.contiguous().view([-1])).expect("float");
-                    td_lambda_returns(b, &rewards, &next, self.n, gamma, lambda)
+                    let next = batch_weights(&tq, &valid, CRITIC_TAU) * &tq;
+                    returns(b, r, &next, self.n, gamma, lambda)
                 });
-                let td = (&chosen - Tensor::from_slice(&returns).view([t, bsz * n])) * mask;
+                let td = (&chosen - g.view([t, bsz * n])) * mask;
                 td.square().sum(Kind::Float) / mask.sum(Kind::Float)
             }
         }
@@ -195,9 +191,13 @@ impl OfflineLearner for DiscreteMaicq {
         step(&mut self.critic_adam, &td, &params, self.cfg.grad_clip);
         // The actor, on the updated critic's values at the data's actions.
         let (pi, log_pi_data) = policy(&self.actor, b, &mask);
-        let advantage = tch::no_grad(|| {
+        // (The actor's step changes no critic value: `q_data` is also what is reported.)
+        let (q, q_data) = tch::no_grad(|| {
             let q = self.critic.both(&cin.narrow(0, 0, t)).squeeze_dim(0);
             let q_data = q.gather(2, &b.actions, false).squeeze_dim(2);
+            (q, q_data)
+        });
+        let advantage = tch::no_grad(|| {
             let adv = &q_data - (&pi * &q).sum_dim_intlist([2i64].as_slice(), false, Kind::Float);
             match &self.mixers {
                 // The mixer's slope in each agent's value: ∂Q_tot/∂Q_i.
@@ -232,10 +232,7 @@ impl OfflineLearner for DiscreteMaicq {
                 m.target.copy_from(&m.online);
             }
         }
-        let q_mean = tch::no_grad(|| {
-            let q = self.critic.both(&cin.narrow(0, 0, t)).squeeze_dim(0);
-            (q.gather(2, &b.actions, false).squeeze_dim(2) * &mask).sum(Kind::Float) / &count
-        });
+        let q_mean = tch::no_grad(|| (&q_data * &mask).sum(Kind::Float) / &count);
         Terms {
             critic: scalar(&td),
             actor: scalar(&actor_loss),

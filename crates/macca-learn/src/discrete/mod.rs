@@ -1,15 +1,15 @@
 //! The discrete half: learners on the SMAC maps' datasets, over padded
 //! episode batches (`macca_behaviour::discrete::EpisodeBatch`) with their
 //! available-action masks. [`EpisodeData`] is the dataset as episodes and the
-//! batch kind the driver samples; each algorithm is one file ([`icql`], [`omar`], [`maicq`]), on the pieces
-//! they share here (the fill mask per agent row, the critics on the state).
+//! batch kind the driver samples; each algorithm is one file ([`icql`],
+//! [`omar`], [`maicq`]), on the pieces they share here (the fill mask per
+//! agent row, the critics on the state, the policy, the optimiser step).
 
 pub mod icql;
 pub mod maicq;
 pub mod omar;
 
-use macca_behaviour::discrete::masked;
-use macca_behaviour::discrete::{sample_without_replacement, EpisodeBatch};
+use macca_behaviour::discrete::{masked, sample_without_replacement, td_lambda_returns, EpisodeBatch};
 use macca_data::smac::{dataset_episodes, Episode};
 use macca_data::{Card, Dataset};
 use macca_envs::smac::SmacMap;
@@ -82,11 +82,13 @@ impl EpisodeData {
     /// drawn from the stream of `seed`, in the dataset's order.
     pub fn subset(mut self, n: usize, seed: u64) -> EpisodeData {
         if self.episodes.len() > n {
+            let mut keep = vec![false; self.episodes.len()];
             let mut rng = Rng::new(seed, SUBSET_SALT);
-            let mut keep = sample_without_replacement(self.episodes.len(), n, &mut rng);
-            keep.sort_unstable();
-            let mut all: Vec<Option<Episode>> = self.episodes.into_iter().map(Some).collect();
-            self.episodes = keep.into_iter().map(|k| all[k].take().expect("drawn once")).collect();
+            for k in sample_without_replacement(self.episodes.len(), n, &mut rng) {
+                keep[k] = true;
+            }
+            let mut kept = keep.into_iter();
+            self.episodes.retain(|_| kept.next().unwrap_or(false));
         }
         self
     }
@@ -107,6 +109,15 @@ impl EpisodeData {
 /// outputs: Q values, or a policy's logits).
 pub trait DiscretePolicy {
     fn agent(&self) -> &RnnAgent;
+}
+
+/// TD(λ) returns of the rewards `r` `[T, B, n]` bootstrapped from the target
+/// values `next` `[T + 1, B, n]` (`macca_behaviour::discrete::td_lambda_returns`),
+/// flat, in `r`'s order.
+pub(crate) fn returns(b: &EpisodeBatch, r: &Tensor, next: &Tensor, n: usize, gamma: f64, lambda: f64) -> Tensor {
+    let next = Vec::<f32>::try_from(next.contiguous().view([-1])).expect("float values");
+    let r = Vec::<f32>::try_from(r.contiguous().view([-1])).expect("float rewards");
+    Tensor::from_slice(&td_lambda_returns(b, &r, &next, n, gamma, lambda))
 }
 
 /// The fill mask per agent row `[T, B·N]` of `b` (agents of a batch row share it).

@@ -17,13 +17,13 @@
 //! networks are copied every `episodes.target_every` rounds. Unlike their code,
 //! the critic takes one step on the whole batch (theirs, one per time step).
 
-use macca_behaviour::discrete::{masked, td_lambda_returns, EpisodeBatch};
+use macca_behaviour::discrete::{masked, EpisodeBatch};
 use macca_nn::checkpoint::{self, CheckpointError, PolicyMeta};
 use macca_nn::optim::Adam;
 use macca_nn::qnets::RnnAgent;
 use tch::{Kind, Tensor};
 
-use super::{agent_mask, critic_input, policy, step, DiscretePolicy, EpisodeData, StateCritic, Updates};
+use super::{agent_mask, critic_input, policy, returns, step, DiscretePolicy, EpisodeData, StateCritic, Updates};
 use crate::config::TrainConfig;
 use crate::learner::OfflineLearner;
 use crate::plumbing::{scalar, Terms};
@@ -91,15 +91,14 @@ impl OfflineLearner for DiscreteOmar {
         let count = mask.sum(Kind::Float);
         let mean = |x: &Tensor| (x * &mask).sum(Kind::Float) / &count;
         // The critic.
-        let returns = tch::no_grad(|| {
+        let g = tch::no_grad(|| {
             let logits = self.target_actor.unroll(&b.x);
             let choice = masked(&logits, &b.avail).argmax(2, true); // [T + 1, B·N, 1]
             let tq = self.target_critic.both(&cin).min_dim(0, false).0;
-            let next = Vec::<f32>::try_from(tq.gather(2, &choice, false).view([-1])).expect("float values");
-            let rewards = Vec::<f32>::try_from(r.contiguous().view([-1])).expect("float rewards");
-            td_lambda_returns(b, &rewards, &next, n, self.cfg.gamma, self.cfg.episodes.td_lambda)
+            let next = tq.gather(2, &choice, false);
+            returns(b, r, &next, n, self.cfg.gamma, self.cfg.episodes.td_lambda)
         });
-        let g = Tensor::from_slice(&returns).view([1, t, bn]);
+        let g = g.view([1, t, bn]);
         let q = self.critic.both(&cin.narrow(0, 0, t)); // [2, T, B·N, A]
         let acts = b.actions.unsqueeze(0).expand([2, t, bn, 1], false);
         let chosen = q.gather(3, &acts, false).squeeze_dim(3); // [2, T, B·N]
@@ -138,10 +137,7 @@ impl OfflineLearner for DiscreteOmar {
         );
         if self.updates.tick(self.cfg.episodes.target_every) {
             self.target_actor.copy_from(&self.actor);
-            self.target_critic
-                .vs
-                .copy(&self.critic.vs)
-                .expect("critics of one shape");
+            self.target_critic.copy_from(&self.critic);
         }
         let q_mean = tch::no_grad(|| mean(&chosen.min_dim(0, false).0));
         Terms {
