@@ -6,7 +6,8 @@
 #                                  pp-credit / world-credit tables (curves-credit.json.gz) from the
 #                                  committed record of every run's curve, curves.json.gz; with run
 #                                  directories under runs/sweep (runs/sweep-credit), their runs are added to the record
-#                                  first (a run already in it must be identical). Byte for byte
+#                                  first (a run already in it must be identical); likewise the
+#                                  SMAC tables of results/smac-first/ from their records. Byte for byte
 #                                  what is committed (a test checks it).
 #   sh results/regen.sh figures    as above, then the figures and marl-eval JSON, on demand, into
 #                                  results/generated/ (not committed): a learning-curve PNG per
@@ -41,6 +42,18 @@ if [ -d runs/sweep-credit ]; then
 fi
 $M table "$RC" --layout mpe --out results/table1-credit
 $M table "$RC" --layout rewards --out results/table1-credit-rewards
+# The first SMAC results (issue 43; results/smac-first/README.md): the nine methods on 2s3z and
+# 5m_vs_6m Expert, seed 0, the causal model's joint inputs; and MACCA with its own-first inputs.
+RS=results/smac-first/record.json.gz
+if [ -d runs/smac-first ]; then
+  $M record "$RS" runs/smac-first --out "$RS"
+fi
+$M table "$RS" --layout rewards --out results/smac-first/table
+RO=results/smac-first/record-own-first.json.gz
+if [ -d runs/smac-macca-own-first ]; then
+  if [ -f "$RO" ]; then $M record "$RO" runs/smac-macca-own-first --out "$RO"; else $M record runs/smac-macca-own-first --out "$RO"; fi
+fi
+$M table "$RO" --layout rewards --out results/smac-first/table-own-first
 case "${1:-}" in
 figures)
   G=results/generated

@@ -59,6 +59,7 @@ pub fn bench(cfg: &CausalConfig, threads: usize, iterations: usize) -> Result<Be
         state_dim: 54,
         action_dim: 6,
         agent_action_dim: 2,
+        discrete: false,
     };
     let names = |p: &str, n: usize| (0..n).map(|k| format!("{p}{k}")).collect::<Vec<_>>();
     let mut model = CausalModel::new(dims, cfg, names("s", 54), names("a", 6))?;

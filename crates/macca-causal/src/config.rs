@@ -19,6 +19,22 @@ pub enum Graph {
     TrueParents,
 }
 
+/// What each agent's masks and psi_r see.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Inputs {
+    /// The joint state and the joint action, the same for every agent (the
+    /// paper's definition).
+    #[default]
+    Joint,
+    /// The joint state in the agent's own frame (its own block first, then
+    /// the other agents' in order; the agents' last-action blocks likewise)
+    /// and its own action: MACCA's SMAC code (`reorder_state_v2`; its own
+    /// action tiled `N` times there, which a first linear layer cannot tell
+    /// from the action once).
+    OwnFirst,
+}
+
 impl Graph {
     pub fn name(self) -> &'static str {
         match self {
@@ -123,6 +139,10 @@ pub struct CausalConfig {
     pub batch_size: usize,
     /// `dynamic`, `fixed`, `full` or `true-parents`.
     pub graph: Graph,
+    /// `joint` (every agent's masks over the joint state and action) or
+    /// `own-first` (over the state in the agent's frame and its own action).
+    #[serde(default)]
+    pub inputs: Inputs,
     /// `team` or `individual`.
     pub supervision: Supervision,
     /// Binarise the masks at `threshold` for inference (the paper's h clipping).
@@ -316,6 +336,7 @@ impl CausalConfig {
             steps: 20_000,
             batch_size: 1024,
             graph: Graph::Dynamic,
+            inputs: Inputs::Joint,
             supervision: Supervision::Team,
             h_clip: true,
             threshold: 0.1,
@@ -408,6 +429,14 @@ impl CausalConfig {
     /// Checks every option; the error names the option and the expected value.
     pub fn validate(&self) -> Result<(), CausalError> {
         let bad = |k: &str, msg: String| Err(CausalError::BadInput(format!("configuration '{k}': {msg}")));
+        if self.inputs == Inputs::OwnFirst && self.graph == Graph::TrueParents {
+            return bad(
+                "inputs",
+                "expected 'joint' with graph 'true-parents' (true parents are named in the joint frame), got \
+                 'own-first'"
+                    .into(),
+            );
+        }
         if !(self.threshold > 0.0 && self.threshold < 1.0) {
             return bad(
                 "threshold",

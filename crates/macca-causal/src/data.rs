@@ -20,18 +20,26 @@ pub struct ModelDims {
     pub state_dim: usize,
     /// `D_a = N * A`, the joint-action width.
     pub action_dim: usize,
-    /// `A`, one agent's action size.
+    /// `A`, one agent's action size (a discrete space's number of actions).
     pub agent_action_dim: usize,
+    /// Whether actions are discrete: each agent's enters as `A` one-hot
+    /// entries, `-1` marking an action the agent could not take
+    /// ([`crate::discrete_action_input`]).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub discrete: bool,
 }
 
 impl ModelDims {
     /// The dimensions of a dataset with this card.
     pub(crate) fn of(card: &Card) -> ModelDims {
+        let discrete = card.action_space.n_discrete();
+        let a = discrete.unwrap_or(card.action_space.dim);
         ModelDims {
             n_agents: card.n_agents,
             state_dim: card.joint_state_dim(),
-            action_dim: card.n_agents * card.action_space.dim,
-            agent_action_dim: card.action_space.dim,
+            action_dim: card.n_agents * a,
+            agent_action_dim: a,
+            discrete: discrete.is_some(),
         }
     }
 
@@ -42,8 +50,12 @@ impl ModelDims {
 
     pub(crate) fn describe(&self) -> String {
         format!(
-            "{} agents, joint state {}, joint action {} ({} per agent)",
-            self.n_agents, self.state_dim, self.action_dim, self.agent_action_dim
+            "{} agents, joint state {}, joint action {} ({} per agent{})",
+            self.n_agents,
+            self.state_dim,
+            self.action_dim,
+            self.agent_action_dim,
+            if self.discrete { ", one-hot" } else { "" }
         )
     }
 }
@@ -65,30 +77,68 @@ impl Prepared {
         if data.is_empty() {
             return Err(CausalError::BadInput("the dataset has no transitions".into()));
         }
-        if data.card.action_space.n_discrete().is_some() {
+        Prepared::of_rows(
+            &data.card,
+            data.state.shallow_clone(),
+            data.joint_action(),
+            data.team.shallow_clone(),
+            data.individual.as_ref().map(Tensor::shallow_clone),
+        )
+    }
+
+    /// Rows of a dataset with `card` (the joint states `[T, D_s]`, the joint
+    /// actions `[T, D_a]` in the model's input form, the team rewards `[T]`
+    /// and the individual ones `[T, N]`), as a learner holding the data in
+    /// another form builds them; refuses rows without a usable team reward.
+    pub fn of_rows(
+        card: &Card,
+        state: Tensor,
+        action: Tensor,
+        team: Tensor,
+        individual: Option<Tensor>,
+    ) -> Result<Prepared, CausalError> {
+        let dims = ModelDims::of(card);
+        let t = team.size()[0];
+        if t == 0 {
+            return Err(CausalError::BadInput("the dataset has no transitions".into()));
+        }
+        let want = |x: &Tensor, w: usize| x.size() == [t, w as i64];
+        if !want(&state, dims.state_dim)
+            || !want(&action, dims.action_dim)
+            || individual.as_ref().is_some_and(|x| !want(x, dims.n_agents))
+        {
             return Err(CausalError::BadInput(format!(
-                "the dataset ({} {}) has discrete actions: the causal model on discrete actions (one-hot joint \
-                 actions, the SMAC wave) is not built yet",
-                data.card.env, data.card.tier
+                "causal model rows: expected {t} rows of state {}, action {} and individual rewards {} ({}), got \
+                 {:?}, {:?} and {:?}",
+                dims.state_dim,
+                dims.action_dim,
+                dims.n_agents,
+                dims.describe(),
+                state.size(),
+                action.size(),
+                individual.as_ref().map(Tensor::size)
             )));
         }
-        if let Some((k, v)) = data.non_finite_team() {
+        let bad = team.isfinite().logical_not().nonzero();
+        if bad.size()[0] > 0 {
+            let k = bad.int64_value(&[0, 0]);
             return Err(CausalError::BadInput(format!(
-                "the dataset has no usable team reward (team_reward[{k}] is {v})"
+                "the dataset has no usable team reward (team_reward[{k}] is {})",
+                team.double_value(&[k])
             )));
         }
-        if data.team_is_constant() {
+        if team.max().double_value(&[]) == team.min().double_value(&[]) {
             return Err(CausalError::BadInput(format!(
                 "the dataset has no team reward to assign (team_reward is {} in every transition)",
-                data.team.double_value(&[0]) as f32
+                team.double_value(&[0]) as f32
             )));
         }
         Ok(Prepared {
-            dims: ModelDims::of(&data.card),
-            state: data.state.shallow_clone(),
-            action: data.joint_action(),
-            team: data.team.shallow_clone(),
-            individual: data.individual.as_ref().map(Tensor::shallow_clone),
+            dims,
+            state,
+            action,
+            team,
+            individual,
         })
     }
 

@@ -467,6 +467,63 @@ pub fn evaluate_run(
     )
 }
 
+/// How close a model's split is to a dataset's true individual rewards,
+/// beside the equal split `R / N` (a dataset without known parents whose
+/// simulator records each agent's credit, e.g. a SMAC map's): the figures of
+/// `macca causal eval` there. Per agent, in the model's own agent order.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CreditReport {
+    pub run: String,
+    pub dataset: String,
+    pub env: String,
+    pub tier: String,
+    pub rows: usize,
+    pub team_mse: f64,
+    pub per_agent_mse: Vec<f64>,
+    pub per_agent_mae: Vec<f64>,
+    pub equal_split_mse: Vec<f64>,
+    pub equal_split_mae: Vec<f64>,
+}
+
+impl CreditReport {
+    /// The mean over agents of a per-agent figure.
+    pub fn mean(v: &[f64]) -> f64 {
+        v.iter().sum::<f64>() / v.len().max(1) as f64
+    }
+}
+
+/// The [`CreditReport`] of `model` on every row of `ds`, which must hold
+/// individual rewards.
+pub fn credit_errors(
+    model: &CausalModel,
+    ds: &DatasetTensors,
+    labels: (&str, &str),
+) -> Result<CreditReport, CausalError> {
+    let (run_l, ds_l) = labels;
+    model.check_dataset(&ds.card, ds_l)?;
+    let data = Prepared::new(ds)?;
+    if data.individual.is_none() {
+        return Err(CausalError::BadInput(format!(
+            "{ds_l}: the dataset has neither true_parents nor individual_rewards to score against"
+        )));
+    }
+    let (team_mse, ind) = crate::fit::reward_errors(model, &data)?;
+    let (mse, mae) = ind.expect("individual rewards checked");
+    let (emse, emae) = crate::fit::equal_split_errors(&data).expect("individual rewards checked");
+    Ok(CreditReport {
+        run: run_l.to_string(),
+        dataset: ds_l.to_string(),
+        env: ds.card.env.clone(),
+        tier: ds.card.tier.to_string(),
+        rows: data.len(),
+        team_mse,
+        per_agent_mse: mse,
+        per_agent_mae: mae,
+        equal_split_mse: emse,
+        equal_split_mae: emae,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -99,6 +99,12 @@ pub struct MaskReport {
     /// Per agent, mean of `|r_hat^i_t - r^i_t|`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub individual_mae: Option<Vec<f64>>,
+    /// Per agent, the MSE and MAE of the equal split `R_t / N` against the
+    /// true individual rewards: what a split without a causal model achieves.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub equal_split_mse: Option<Vec<f64>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub equal_split_mae: Option<Vec<f64>>,
     /// Mean soft masks over training (on `snapshot_rows` evenly spaced transitions).
     pub snapshots: Vec<Snapshot>,
 }
@@ -128,6 +134,26 @@ fn snapshot(model: &CausalModel, s: &Tensor, a: &Tensor) -> Result<Snapshot, Cau
     })
 }
 
+/// Per-agent MSE and MAE of rewards `r` `[T, N]` against `truth` `[T, N]`.
+fn errors(r: &Tensor, truth: &Tensor) -> (Vec<f64>, Vec<f64>) {
+    let d = r.to_kind(Kind::Double) - truth.to_kind(Kind::Double);
+    (
+        to_vec(&d.square().mean_dim(0, false, Kind::Double)),
+        to_vec(&d.abs().mean_dim(0, false, Kind::Double)),
+    )
+}
+
+/// The equal split's per-agent MSE and MAE on `data` (with individual rewards).
+pub(crate) fn equal_split_errors(data: &Prepared) -> Option<(Vec<f64>, Vec<f64>)> {
+    let n = data.dims.n_agents as i64;
+    data.individual.as_ref().map(|truth| {
+        let equal = (data.team.to_kind(Kind::Double) / n as f64)
+            .unsqueeze(1)
+            .expand([-1, n], false);
+        errors(&equal, truth)
+    })
+}
+
 /// Reward errors of `model` on `data`: team MSE, and per-agent MSE and MAE
 /// against the true individual rewards when present.
 pub(crate) fn reward_errors(
@@ -142,13 +168,7 @@ pub(crate) fn reward_errors(
             .mean(Kind::Double),
     )
     .unwrap_or(f64::NAN);
-    let ind = data.individual.as_ref().map(|truth| {
-        let d = &r - truth.to_kind(Kind::Double);
-        (
-            to_vec(&d.square().mean_dim(0, false, Kind::Double)),
-            to_vec(&d.abs().mean_dim(0, false, Kind::Double)),
-        )
-    });
+    let ind = data.individual.as_ref().map(|truth| errors(&r, truth));
     Ok((team_mse, ind))
 }
 
@@ -158,6 +178,7 @@ pub fn mask_report(model: &CausalModel, data: &Prepared, snapshots: Vec<Snapshot
     let m = model.mask_stats(&data.state, &data.action)?;
     let (s, a) = (MaskMatrix::new(m.state, h), MaskMatrix::new(m.action, h));
     let (team_mse, ind) = reward_errors(model, data)?;
+    let equal = equal_split_errors(data);
     let (env, tier) = model.origin();
     Ok(MaskReport {
         threshold: h,
@@ -177,6 +198,8 @@ pub fn mask_report(model: &CausalModel, data: &Prepared, snapshots: Vec<Snapshot
         team_mse,
         individual_mse: ind.as_ref().map(|(m, _)| m.clone()),
         individual_mae: ind.map(|(_, m)| m),
+        equal_split_mse: equal.as_ref().map(|(m, _)| m.clone()),
+        equal_split_mae: equal.map(|(_, m)| m),
         snapshots,
     })
 }

@@ -268,6 +268,18 @@ pub fn fit_on(
     }
 }
 
+/// [`fit`] on rows a caller built (a learner's episodes), with no run directory.
+pub fn fit_rows(
+    card: &macca_data::Card,
+    rows: &Prepared,
+    cfg: &CausalConfig,
+    progress: &mut dyn FitProgress,
+) -> Result<FitResult, CausalError> {
+    cfg.validate()?;
+    let model = CausalModel::for_dataset(card, rows, cfg)?;
+    run_steps(rows, cfg, model, None, &mut NoSink, progress)
+}
+
 /// A fresh fit of `data` in run directory `dir`: a checkpoint at step 0, every
 /// `checkpoint_every` steps and at the end, `metrics.jsonl`, `config.toml` and
 /// `masks.json`. A non-finite loss stops training with [`CausalError::Diverged`];

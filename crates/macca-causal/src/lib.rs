@@ -169,16 +169,16 @@ pub mod tensors;
 mod names;
 
 pub use bench::*;
-pub use config::{CausalConfig, Graph, MaskTrain, Preset, RewardLoss, Supervision};
+pub use config::{CausalConfig, Graph, Inputs, MaskTrain, Preset, RewardLoss, Supervision};
 pub use data::{ModelDims, Prepared};
 pub use eval::*;
 pub use fit::{FitProgress, FitResult, MaskReport, NoProgress};
-pub use fit_run::{fit, fit_on, resumable, resume_fit};
+pub use fit_run::{fit, fit_on, fit_rows, resumable, resume_fit};
 pub use macca_nn::set_threads;
 pub use model::{CausalModel, StepMetrics};
 pub use names::{action_feature_names, state_feature_names};
 pub use synth::*;
-pub use tensors::DatasetTensors;
+pub use tensors::{discrete_action_input, DatasetTensors};
 
 use macca_data::DataError;
 use macca_envs::ErrorKind;

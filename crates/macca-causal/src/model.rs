@@ -8,7 +8,7 @@ use macca_nn::optim::Adam;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
 
-use crate::config::{CausalConfig, Graph, MaskTrain, RewardLoss, Supervision};
+use crate::config::{CausalConfig, Graph, Inputs as InputForm, MaskTrain, RewardLoss, Supervision};
 use crate::data::{ModelDims, Prepared};
 use crate::tensors::DatasetTensors;
 use crate::CausalError;
@@ -112,6 +112,9 @@ pub struct CausalModel {
     fixed_logits: Option<Tensor>,
     /// `[1, N, D]` 0/1: the dimensions each agent's masks may use (`own_actions`).
     allowed: Option<Tensor>,
+    /// Inputs `own-first`: the joint-state dimensions in each agent's frame,
+    /// `[N * D_s]` (agent-major), and the inverse `[N, D_s]`.
+    frame: Option<(Tensor, Tensor)>,
     /// Binary masks `[N, D_s + D_a]` (graph `true-parents`).
     given: Option<Tensor>,
     /// psi_r.
@@ -127,8 +130,26 @@ pub struct CausalModel {
     pub(crate) steps_done: usize,
 }
 
+/// The model's standardised input rows and, for discrete actions, the
+/// entries their masks may use.
+struct Inputs {
+    /// `[B, D_s + D_a]`.
+    x: Tensor,
+    /// `[B, 1, D_s + D_a]` 0/1 (discrete actions only).
+    avail: Option<Tensor>,
+}
+
 fn logit(p: f64) -> f64 {
     (p / (1.0 - p)).ln()
+}
+
+/// The width of an agent's action block in the masks: the joint action's, or
+/// (inputs `own-first`) one agent's.
+fn action_width(dims: &ModelDims, cfg: &CausalConfig) -> usize {
+    match cfg.inputs {
+        InputForm::Joint => dims.action_dim,
+        InputForm::OwnFirst => dims.agent_action_dim,
+    }
 }
 
 fn scalar(t: &Tensor) -> f64 {
@@ -151,10 +172,36 @@ impl CausalModel {
                 dims.describe()
             )));
         }
+        let frame = match cfg.inputs {
+            InputForm::Joint => None,
+            InputForm::OwnFirst => {
+                let order = crate::names::own_first_order(&state_features, dims.n_agents).ok_or_else(|| {
+                    CausalError::BadInput(format!(
+                        "causal inputs 'own-first': the joint state's features ({} of them) are not agents' blocks \
+                         named ally<i>.* or agent<i>.* (use inputs = \"joint\")",
+                        state_features.len()
+                    ))
+                })?;
+                let inverse: Vec<i64> = order
+                    .iter()
+                    .flat_map(|o| {
+                        let mut inv = vec![0i64; o.len()];
+                        for (k, &j) in o.iter().enumerate() {
+                            inv[j] = k as i64;
+                        }
+                        inv
+                    })
+                    .collect();
+                let flat: Vec<i64> = order.concat().into_iter().map(|j| j as i64).collect();
+                let (n, ds) = (dims.n_agents as i64, dims.state_dim as i64);
+                Some((Tensor::from_slice(&flat), Tensor::from_slice(&inverse).view([n, ds])))
+            }
+        };
         tch::manual_seed(cfg.seed as i64);
         let vs = nn::VarStore::new(Device::Cpu);
         let n = dims.n_agents as i64;
-        let d = dims.mask_dim() as i64;
+        let aw = action_width(&dims, cfg) as i64;
+        let d = dims.state_dim as i64 + aw;
         let root = vs.root();
         let rp = root.set_group(0).sub("reward");
         let hid = cfg.hidden as i64;
@@ -184,7 +231,7 @@ impl CausalModel {
             Graph::Full => (None, None, None),
             Graph::TrueParents => (None, None, Some(root.sub("given").ones_no_train("masks", &[n, d]))),
         };
-        let allowed = cfg.own_actions.then(|| {
+        let allowed = (cfg.own_actions && frame.is_none()).then(|| {
             let (ds, a) = (dims.state_dim, dims.agent_action_dim);
             let mut v = vec![0f32; dims.n_agents * dims.mask_dim()];
             for i in 0..dims.n_agents {
@@ -204,9 +251,7 @@ impl CausalModel {
         tch::no_grad(|| {
             let w = l1_weight.shallow_clone();
             let _ = w.narrow(1, 0, dims.state_dim as i64).fill_(cfg.lambda1);
-            let _ = w
-                .narrow(1, dims.state_dim as i64, dims.action_dim as i64)
-                .fill_(cfg.lambda2);
+            let _ = w.narrow(1, dims.state_dim as i64, aw).fill_(cfg.lambda2);
         });
         tch::no_grad(|| {
             let _ = r_affine.shallow_clone().get(1).fill_(1.0);
@@ -240,6 +285,7 @@ impl CausalModel {
             mask_net,
             fixed_logits,
             allowed,
+            frame,
             given,
             reward_net,
             s_mean,
@@ -277,10 +323,15 @@ impl CausalModel {
                     .shallow_clone()
                     .copy_(&data.state.mean_dim(0, false, Kind::Float));
                 m.s_std.shallow_clone().copy_(&std(&data.state));
-                m.a_mean
-                    .shallow_clone()
-                    .copy_(&data.action.mean_dim(0, false, Kind::Float));
-                m.a_std.shallow_clone().copy_(&std(&data.action));
+                // Discrete actions: the one-hot part of the input (-1, not
+                // available, reads as 0, not taken).
+                let action = if dims.discrete {
+                    data.action.clamp_min(0.0)
+                } else {
+                    data.action.shallow_clone()
+                };
+                m.a_mean.shallow_clone().copy_(&action.mean_dim(0, false, Kind::Float));
+                m.a_std.shallow_clone().copy_(&std(&action));
             }
             let n = dims.n_agents as f64;
             let (mean, spread) = match cfg.supervision {
@@ -300,7 +351,7 @@ impl CausalModel {
                 .shallow_clone()
                 .copy_(&Tensor::from_slice(&[mean as f32, spread as f32]));
         });
-        if cfg.other_obs_scale != 1.0 && card.state_dim.is_none() {
+        if cfg.other_obs_scale != 1.0 && card.state_dim.is_none() && m.frame.is_none() {
             let w = m.l1_weight.shallow_clone();
             tch::no_grad(|| {
                 let mut start = 0i64;
@@ -387,23 +438,86 @@ impl CausalModel {
         self.steps_done
     }
 
-    /// Standardised `[state, action]` `[B, D_s + D_a]`.
-    fn inputs(&self, state: &Tensor, action: &Tensor) -> Tensor {
+    /// Standardised `[state, action]` `[B, D_s + D_a]`, and for discrete
+    /// actions the entries each row's masks may use (`[B, 1, D]` 0/1: every
+    /// state entry and the actions that were available).
+    fn inputs(&self, state: &Tensor, action: &Tensor) -> Inputs {
         let s = (state - &self.s_mean) / &self.s_std;
-        let a = (action - &self.a_mean) / &self.a_std;
-        Tensor::cat(&[s, a], 1)
+        let (a, avail) = if self.dims.discrete {
+            (action.clamp_min(0.0), Some(action.ge(0.0).to_kind(Kind::Float)))
+        } else {
+            (action.shallow_clone(), None)
+        };
+        let a = (a - &self.a_mean) / &self.a_std;
+        let b = s.size()[0];
+        let ds = self.dims.state_dim as i64;
+        match &self.frame {
+            None => Inputs {
+                x: Tensor::cat(&[s, a], 1).unsqueeze(1),
+                avail: avail.map(|v| {
+                    let ones = Tensor::ones([b, ds], (Kind::Float, Device::Cpu));
+                    Tensor::cat(&[ones, v], 1).unsqueeze(1)
+                }),
+            },
+            Some((order, _)) => {
+                let (n, aw) = (self.dims.n_agents as i64, self.dims.agent_action_dim as i64);
+                let s = s.index_select(1, order).view([b, n, ds]);
+                Inputs {
+                    x: Tensor::cat(&[s, a.view([b, n, aw])], 2),
+                    avail: avail.map(|v| {
+                        let ones = Tensor::ones([b, n, ds], (Kind::Float, Device::Cpu));
+                        Tensor::cat(&[ones, v.view([b, n, aw])], 2)
+                    }),
+                }
+            }
+        }
+    }
+
+    /// The width `D` of an agent's masks: `D_s + D_a`, or (inputs `own-first`) `D_s + A`.
+    fn width(&self) -> usize {
+        self.dims.state_dim + action_width(&self.dims, &self.cfg)
+    }
+
+    /// Masks `[B, N, D]` in the joint frame `[B, N, D_s + D_a]` (inputs
+    /// `own-first`: agent i's state entries back in the joint order, its
+    /// action entries in its own block of the joint action, 0 elsewhere).
+    fn to_joint(&self, m: Tensor) -> Tensor {
+        let Some((_, inverse)) = &self.frame else { return m };
+        let (b, n) = (m.size()[0], self.dims.n_agents as i64);
+        let (ds, aw) = (self.dims.state_dim as i64, self.dims.agent_action_dim as i64);
+        let m = m.expand([b, n, ds + aw], false);
+        let s = m
+            .narrow(2, 0, ds)
+            .gather(2, &inverse.unsqueeze(0).expand([b, n, ds], false), false);
+        let eye = Tensor::eye(n, (m.kind(), Device::Cpu)).view([1, n, n, 1]);
+        let a = (m.narrow(2, ds, aw).unsqueeze(2) * eye).view([b, n, n * aw]);
+        Tensor::cat(&[s, a], 2)
+    }
+
+    /// `m` `[B or 1, N, D]` restricted to the entries the masks may use: the
+    /// action prior (`own_actions`) and, for discrete actions, the available ones.
+    fn allow(&self, m: Tensor, inp: &Inputs) -> Tensor {
+        let m = match &self.allowed {
+            Some(a) => m * a,
+            None => m,
+        };
+        match &inp.avail {
+            Some(v) => m * v,
+            None => m,
+        }
     }
 
     /// Mask logits `[B, N, D_s + D_a]` (graph `dynamic`) or `[1, N, D]`
     /// (graph `fixed`); `None` for graphs with given masks.
-    fn mask_logits(&self, x: &Tensor) -> Option<Tensor> {
+    fn mask_logits(&self, inp: &Inputs) -> Option<Tensor> {
+        let x = &inp.x;
         let b = x.size()[0];
         let n = self.dims.n_agents as i64;
-        let d = self.dims.mask_dim() as i64;
+        let d = self.width() as i64;
         let l = match self.cfg.graph {
             Graph::Dynamic => {
                 let net = self.mask_net.as_ref().expect("dynamic graph");
-                let h = net.first_with_agent(&x.unsqueeze(1), n);
+                let h = net.first_with_agent(x, n);
                 net.rest(h).view([b, n, d])
             }
             Graph::Fixed => self.fixed_logits.as_ref().expect("fixed graph").unsqueeze(0),
@@ -413,35 +527,37 @@ impl CausalModel {
         Some(if m > 0.0 { (l / m).tanh() * m } else { l })
     }
 
-    /// Soft masks `[B, N, D_s + D_a]` for standardised inputs `x` (for graphs
+    /// Soft masks `[B, N, D_s + D_a]` for standardised inputs `inp` (for graphs
     /// without a psi_g, an expanded view of `[1, N, D]`).
-    fn soft_masks(&self, x: &Tensor) -> Tensor {
-        let b = x.size()[0];
+    fn soft_masks(&self, inp: &Inputs) -> Tensor {
+        let b = inp.x.size()[0];
         let n = self.dims.n_agents as i64;
-        let d = self.dims.mask_dim() as i64;
-        let allow = |m: Tensor| match &self.allowed {
-            Some(a) => m * a,
-            None => m,
-        };
-        match self.cfg.graph {
-            Graph::Dynamic => allow(self.mask_logits(x).expect("dynamic").sigmoid()),
-            Graph::Fixed => allow(self.mask_logits(x).expect("fixed").sigmoid()).expand([b, n, d], false),
-            Graph::Full => match &self.allowed {
-                Some(a) => a.expand([b, n, d], false),
-                None => Tensor::ones([1, n, d], (Kind::Float, Device::Cpu)).expand([b, n, d], false),
+        let d = self.width() as i64;
+        let m = match self.cfg.graph {
+            Graph::Dynamic => self.allow(self.mask_logits(inp).expect("dynamic").sigmoid(), inp),
+            Graph::Fixed => self.allow(self.mask_logits(inp).expect("fixed").sigmoid(), inp),
+            Graph::Full => match (&self.allowed, &inp.avail) {
+                (Some(a), None) => a.shallow_clone(),
+                (None, None) => Tensor::ones([1, n, d], (Kind::Float, Device::Cpu)),
+                _ => self.allow(Tensor::ones([1, n, d], (Kind::Float, Device::Cpu)), inp),
             },
             Graph::TrueParents => {
-                let g = self.given.as_ref().expect("true-parents graph");
-                g.unsqueeze(0).expand([b, n, d], false)
+                let g = self.given.as_ref().expect("true-parents graph").unsqueeze(0);
+                match &inp.avail {
+                    Some(v) => g * v,
+                    None => g,
+                }
             }
-        }
+        };
+        m.expand([b, n, d], false)
     }
 
     /// The masks psi_r sees in training, from the logits `[B or 1, N, D]`
     /// (see [`MaskTrain`]), expanded to `[b, N, D]`.
-    fn training_masks(&self, logits: &Tensor, b: i64, noise: Option<&Tensor>) -> Tensor {
+    fn training_masks(&self, logits: &Tensor, inp: &Inputs, noise: Option<&Tensor>) -> Tensor {
+        let b = inp.x.size()[0];
         let n = self.dims.n_agents as i64;
-        let d = self.dims.mask_dim() as i64;
+        let d = self.width() as i64;
         let soft = logits.sigmoid();
         let m = match self.cfg.mask_train {
             MaskTrain::Soft => soft,
@@ -459,21 +575,18 @@ impl CausalModel {
                 hard + &relaxed - relaxed.detach()
             }
         };
-        let m = match &self.allowed {
-            Some(a) => m * a,
-            None => m,
-        };
-        m.expand([b, n, d], false)
+        self.allow(m, inp).expand([b, n, d], false)
     }
 
     /// psi_r on masked inputs: `x` `[B, D]`, masks `[B, N, D]` → `[B, N]`.
-    fn rewards(&self, x: &Tensor, masks: &Tensor) -> Tensor {
+    fn rewards(&self, inp: &Inputs, masks: &Tensor) -> Tensor {
+        let x = &inp.x;
         let b = x.size()[0];
         let n = self.dims.n_agents as i64;
-        let xm = if self.cfg.graph == Graph::Full && self.allowed.is_none() {
-            x.unsqueeze(1).expand([b, n, x.size()[1]], false)
+        let xm = if self.cfg.graph == Graph::Full && self.allowed.is_none() && inp.avail.is_none() {
+            x.expand([b, n, x.size()[2]], false)
         } else {
-            x.unsqueeze(1) * masks
+            x * masks
         };
         let h = self.reward_net.first_with_agent(&xm, n);
         let out = self.reward_net.rest(h).view([b, n]);
@@ -543,7 +656,7 @@ impl CausalModel {
     pub fn soft_mask_batch(&self, state: &Tensor, action: &Tensor) -> Result<(Tensor, Tensor), CausalError> {
         self.check_batch(state, action)?;
         Ok(tch::no_grad(|| {
-            let m = self.soft_masks(&self.inputs(state, action));
+            let m = self.to_joint(self.soft_masks(&self.inputs(state, action)));
             let ds = self.dims.state_dim as i64;
             (
                 m.narrow(2, 0, ds).contiguous(),
@@ -558,19 +671,31 @@ impl CausalModel {
         let t = self.check_batch(state, action)?;
         let n = self.dims.n_agents as i64;
         let d = self.dims.mask_dim() as i64;
-        let (soft_sum, used_sum) = tch::no_grad(|| {
+        let (soft_sum, used_sum, allowed_sum) = tch::no_grad(|| {
             let opts = (Kind::Double, Device::Cpu);
             let (mut soft_sum, mut used_sum) = (Tensor::zeros([n, d], opts), Tensor::zeros([n, d], opts));
+            let mut allowed_sum = Tensor::zeros([n, d], opts);
             let mut start = 0;
             while start < t {
                 let len = CHUNK.min(t - start);
                 let x = self.inputs(&state.narrow(0, start, len), &action.narrow(0, start, len));
                 let soft = self.soft_masks(&x);
-                soft_sum += soft.to_kind(Kind::Double).sum_dim_intlist(0, false, Kind::Double);
-                used_sum += self.used_entries(&soft).sum_dim_intlist(0, false, Kind::Double);
+                let used = self.used_entries(&soft, &x);
+                soft_sum += self
+                    .to_joint(soft.to_kind(Kind::Double))
+                    .sum_dim_intlist(0, false, Kind::Double);
+                used_sum += self.to_joint(used).sum_dim_intlist(0, false, Kind::Double);
+                if self.dims.discrete || self.frame.is_some() {
+                    let one = Tensor::ones([1, n, self.width() as i64], (Kind::Float, Device::Cpu));
+                    let a = self.allow(one, &x).expand([len, n, self.width() as i64], false);
+                    allowed_sum += self
+                        .to_joint(a.to_kind(Kind::Double))
+                        .sum_dim_intlist(0, false, Kind::Double);
+                }
                 start += len;
             }
-            (soft_sum / (t.max(1) as f64), used_sum / (t.max(1) as f64))
+            let rows = t.max(1) as f64;
+            (soft_sum / rows, used_sum / rows, allowed_sum / rows)
         });
         let rows = |m: &Tensor| -> Result<Vec<Vec<f64>>, CausalError> {
             let flat = Vec::<f64>::try_from(m.reshape([-1])).map_err(|e| CausalError::Internal(e.to_string()))?;
@@ -578,7 +703,10 @@ impl CausalModel {
         };
         let (soft, used) = (rows(&soft_sum)?, rows(&used_sum)?);
         let ds = self.dims.state_dim;
+        // The entries the masks may use (for discrete actions, the mean over
+        // rows of the available ones).
         let allowed = match &self.allowed {
+            _ if self.dims.discrete || self.frame.is_some() => rows(&allowed_sum)?,
             Some(a) => rows(&a.view([n, d]).to_kind(Kind::Double))?,
             None => vec![vec![1.0; d as usize]; n as usize],
         };
@@ -603,14 +731,18 @@ impl CausalModel {
     /// 1 where the masks inference uses (from the soft masks `[B, N, D]`) keep an
     /// allowed entry: soft mask `>= h` with h clipping, any allowed entry without
     /// it (inference then uses every soft mask as it is). `Double`, `[B, N, D]`.
-    fn used_entries(&self, soft: &Tensor) -> Tensor {
+    fn used_entries(&self, soft: &Tensor, inp: &Inputs) -> Tensor {
         let used = if self.cfg.h_clip {
             soft.ge(self.cfg.threshold).to_kind(Kind::Double)
         } else {
             soft.ones_like().to_kind(Kind::Double)
         };
-        match &self.allowed {
+        let used = match &self.allowed {
             Some(a) => used * a.to_kind(Kind::Double),
+            None => used,
+        };
+        match &inp.avail {
+            Some(v) => used * v.to_kind(Kind::Double),
             None => used,
         }
     }
@@ -664,7 +796,7 @@ impl CausalModel {
     fn step_noise_shape(&self, b: i64) -> Option<Vec<i64>> {
         let open_warmup = self.cfg.warmup_open && self.steps_done < self.cfg.l1_warmup;
         let has_logits = matches!(self.cfg.graph, Graph::Dynamic | Graph::Fixed);
-        let (n, d) = (self.dims.n_agents as i64, self.dims.mask_dim() as i64);
+        let (n, d) = (self.dims.n_agents as i64, self.width() as i64);
         (has_logits && !open_warmup && self.cfg.mask_train == MaskTrain::Gumbel).then(|| vec![b, n, d])
     }
 
@@ -724,23 +856,17 @@ impl CausalModel {
     ) -> Result<StepMetrics, CausalError> {
         let x = self.inputs(state, action);
         let logits = self.mask_logits(&x);
-        let soft = match (&logits, &self.allowed) {
-            (Some(l), None) if self.cfg.graph == Graph::Dynamic => l.sigmoid(),
-            (Some(l), Some(a)) if self.cfg.graph == Graph::Dynamic => l.sigmoid() * a,
+        let soft = match &logits {
+            Some(l) if self.cfg.graph == Graph::Dynamic => self.allow(l.sigmoid(), &x),
             _ => self.soft_masks(&x),
         };
         let open_warmup = self.cfg.warmup_open && self.steps_done < self.cfg.l1_warmup;
         let used = match &logits {
-            Some(_) if open_warmup => {
-                let ones = Tensor::ones_like(&soft.detach());
-                match &self.allowed {
-                    Some(a) => ones * a,
-                    None => ones,
-                }
-            }
-            Some(l) => self.training_masks(l, b, noise.as_ref()),
+            Some(_) if open_warmup => self.allow(Tensor::ones_like(&soft.detach()), &x),
+            Some(l) => self.training_masks(l, &x, noise.as_ref()),
             None => soft.shallow_clone(),
         };
+        debug_assert_eq!(used.size()[0], b);
         let r = self.rewards(&x, &used);
         let mse = match self.cfg.supervision {
             Supervision::Team => (target - r.sum_dim_intlist(1, false, Kind::Float))
@@ -752,7 +878,7 @@ impl CausalModel {
                 .mean(Kind::Float),
         };
         let ds = self.dims.state_dim as i64;
-        let da = self.dims.action_dim as i64;
+        let da = action_width(&self.dims, &self.cfg) as i64;
         let (reg, ms, ma) = match self.cfg.graph {
             Graph::Dynamic => {
                 let s = soft.narrow(2, 0, ds);
@@ -763,7 +889,7 @@ impl CausalModel {
                 (reg, s.mean(Kind::Float), a.mean(Kind::Float))
             }
             Graph::Fixed => {
-                let m = self.mask_logits(&x).expect("fixed").squeeze_dim(0).sigmoid();
+                let m = logits.as_ref().expect("fixed").squeeze_dim(0).sigmoid();
                 let m = match &self.allowed {
                     Some(a) => m * a.squeeze_dim(0),
                     None => m,
@@ -848,6 +974,7 @@ mod tests {
             state_dim: 5,
             action_dim: 6,
             agent_action_dim: 2,
+            discrete: false,
         }
     }
 
@@ -863,6 +990,88 @@ mod tests {
         let d = dims();
         let (s, a) = names(&d);
         CausalModel::new(d, cfg, s, a).unwrap()
+    }
+
+    /// A discrete model of 2 agents with 3 actions, states of named blocks
+    /// (`ally0.*`, `ally1.*`, `enemy0.*`) for the `own-first` frame.
+    fn discrete_model(cfg: &CausalConfig) -> CausalModel {
+        macca_nn::set_threads(1);
+        let d = ModelDims {
+            n_agents: 2,
+            state_dim: 5,
+            action_dim: 6,
+            agent_action_dim: 3,
+            discrete: true,
+        };
+        let s = ["ally0.health", "ally0.x", "ally1.health", "ally1.x", "enemy0.health"]
+            .iter()
+            .map(|x| x.to_string())
+            .collect();
+        let a = (0..2)
+            .flat_map(|i| (0..3).map(move |k| format!("agent{i}.a{k}")))
+            .collect();
+        CausalModel::new(d, cfg, s, a).unwrap()
+    }
+
+    /// Discrete actions: every row's masks are 0 on the actions that were not
+    /// available (never a cause), and the fraction of kept entries counts
+    /// only the available ones; in the `own-first` frame the masks come back
+    /// in the joint frame, each agent's action mask inside its own block.
+    #[test]
+    fn unavailable_actions_are_never_causes_and_own_first_masks_read_in_the_joint_frame() {
+        // Row 0: agent 0 took action 1, action 2 unavailable; agent 1 took 0, all available.
+        // Row 1: agent 0 took 0 (all available); agent 1 took 2, action 1 unavailable.
+        let action =
+            Tensor::from_slice(&[0.0f32, 1.0, -1.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0, 1.0]).view([2, 6]);
+        let state = Tensor::from_slice(&[0.5f32, 0.1, 0.2, 0.3, 0.9, 0.4, 0.2, 0.8, 0.1, 0.7]).view([2, 5]);
+        let unavailable = action.lt(0.0).view([2, 1, 6]).expand([2, 2, 6], false);
+        for inputs in [InputForm::Joint, InputForm::OwnFirst] {
+            for graph in [Graph::Dynamic, Graph::Fixed, Graph::Full] {
+                let cfg = CausalConfig {
+                    graph,
+                    inputs,
+                    ..CausalConfig::for_tier(macca_data::Tier::Expert)
+                };
+                let m = discrete_model(&cfg);
+                let (ms, ma) = m.soft_mask_batch(&state, &action).unwrap();
+                assert_eq!(ms.size(), [2, 2, 5]);
+                assert_eq!(ma.size(), [2, 2, 6]);
+                let on_unavailable = f64::try_from(ma.masked_select(&unavailable).abs().max()).unwrap();
+                assert_eq!(on_unavailable, 0.0, "{inputs:?} {graph:?}");
+                // Agent i's action mask stays in its own block (both forms: the
+                // own-action prior, or the frame itself).
+                for (i, other) in [(0, 1), (1, 0)] {
+                    let v = f64::try_from(ma.narrow(1, i, 1).narrow(2, other * 3, 3).abs().max()).unwrap();
+                    assert_eq!(v, 0.0, "{inputs:?} {graph:?}: agent {i} in agent {other}'s block");
+                }
+                if graph == Graph::Full {
+                    // Every state entry, every available own action: 5 + 2 of 6 per agent over both rows... once each.
+                    assert_eq!(f64::try_from(ms.min()).unwrap(), 1.0, "{inputs:?}");
+                    let st = m.mask_stats(&state, &action).unwrap();
+                    assert_eq!((st.rho_sr, st.rho_ar), (1.0, 1.0), "{inputs:?}");
+                    // Agent 0's own block, rows averaged: action 2 available in one row of two.
+                    assert_eq!(st.action[0][..3], [1.0, 1.0, 0.5], "{inputs:?}");
+                    assert_eq!(st.action[1][3..], [1.0, 0.5, 1.0], "{inputs:?}");
+                }
+                let r = m.try_assign(&state, &action).unwrap();
+                assert_eq!(r.size(), [2, 2]);
+            }
+        }
+        // The own-first frame itself: agent 1 sees ally1's block first.
+        let cfg = CausalConfig {
+            inputs: InputForm::OwnFirst,
+            ..CausalConfig::for_tier(macca_data::Tier::Expert)
+        };
+        let m = discrete_model(&cfg);
+        let x = m.inputs(&state, &action).x;
+        assert_eq!(x.size(), [2, 2, 8]);
+        let v = Vec::<f32>::try_from(x.get(0).get(1).narrow(0, 0, 5)).unwrap();
+        assert_eq!(v, [0.2, 0.3, 0.5, 0.1, 0.9]);
+        // Names that are no agent's blocks cannot be put in an agent's frame.
+        let e = CausalModel::new(dims(), &cfg, names(&dims()).0, names(&dims()).1)
+            .err()
+            .unwrap();
+        assert!(e.to_string().contains("inputs 'own-first'"), "{e}");
     }
 
     fn batch(b: i64) -> (Tensor, Tensor) {

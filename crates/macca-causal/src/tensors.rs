@@ -11,7 +11,9 @@ use tch::Tensor;
 /// `[T, N, A]`, `state`, `next_state` `[T, S]`, `team` `[T]`, `individual`
 /// `[T, N]` (when the dataset has finite individual rewards), `terminals` and
 /// `episode_end` `[T]` (float 0/1: an episode ends where a transition is
-/// terminal or truncated, and at the last transition).
+/// terminal or truncated, and at the last transition). A discrete dataset's
+/// `actions` are `[T, N, 1]` action indices (as floats) and `avail` `[T, N,
+/// n_actions]` (uint8 0/1) the actions each agent could take.
 pub struct DatasetTensors {
     pub card: Card,
     pub n: i64,
@@ -28,6 +30,26 @@ pub struct DatasetTensors {
     pub individual: Option<Tensor>,
     pub terminals: Tensor,
     pub episode_end: Tensor,
+    pub avail: Option<Tensor>,
+}
+
+/// The causal model's input for discrete actions `[B, N * A]`, agent-major:
+/// each agent's action one-hot over its `A` actions, with `-1` where an
+/// action was not available (the model masks those entries: an action the
+/// agent could not take is never a cause). `actions` `[B, N]` are indices
+/// (any numeric kind), `avail` `[B, N, A]` 0/1.
+pub fn discrete_action_input(actions: &Tensor, avail: &Tensor) -> Tensor {
+    let (b, n, a) = {
+        let s = avail.size();
+        (s[0], s[1], s[2])
+    };
+    let one_hot = actions
+        .to_kind(tch::Kind::Int64)
+        .view([b, n])
+        .one_hot(a)
+        .to_kind(tch::Kind::Float);
+    let ok = avail.to_kind(tch::Kind::Bool);
+    one_hot.where_self(&ok, &one_hot.full_like(-1.0)).view([b, n * a])
 }
 
 /// A tensor of `v`'s values; `v` is freed on return.
@@ -48,6 +70,8 @@ impl DatasetTensors {
             *last = 1.0;
         }
         let Dataset { card, arrays: x } = ds;
+        let n_discrete = card.action_space.n_discrete();
+        let avail = x.discrete.map(|d| d.avail_actions);
         let (obs, next_obs, actions, team_reward) = (x.obs, x.next_obs, x.actions, x.team_reward);
         let (individual_rewards, terminals, state, next_state) =
             (x.individual_rewards, x.terminals, x.state, x.next_state);
@@ -87,6 +111,9 @@ impl DatasetTensors {
             individual,
             terminals: take(terminals),
             episode_end: take(end),
+            avail: n_discrete
+                .zip(avail)
+                .map(|(k, v)| Tensor::from_slice(&v).view([ti, ni, k as i64])),
         }
     }
 
@@ -104,9 +131,14 @@ impl DatasetTensors {
         self.len == 0
     }
 
-    /// The joint action `[T, N * A]` (agent-major), a view of `actions`.
+    /// The joint action `[T, N * A]` (agent-major): a view of `actions`, or
+    /// for discrete actions the causal model's one-hot input
+    /// ([`discrete_action_input`]).
     pub fn joint_action(&self) -> Tensor {
-        self.actions.view([self.len, self.n * self.act_dim])
+        match &self.avail {
+            Some(avail) => discrete_action_input(&self.actions, avail),
+            None => self.actions.view([self.len, self.n * self.act_dim]),
+        }
     }
 
     /// Bytes the tensors hold (a view counts once).
@@ -141,16 +173,18 @@ impl DatasetTensors {
     }
 
     /// Whether the team reward is the same in every transition.
+    #[cfg(test)]
     pub(crate) fn team_is_constant(&self) -> bool {
         self.len > 0 && self.team.max().double_value(&[]) == self.team.min().double_value(&[])
     }
 
     /// Rows `idx` (an index tensor) of the joint state and action.
     pub fn rows(&self, idx: &Tensor) -> (Tensor, Tensor) {
-        (
-            self.state.index_select(0, idx),
-            self.joint_action().index_select(0, idx),
-        )
+        let action = match &self.avail {
+            Some(avail) => discrete_action_input(&self.actions.index_select(0, idx), &avail.index_select(0, idx)),
+            None => self.joint_action().index_select(0, idx),
+        };
+        (self.state.index_select(0, idx), action)
     }
 }
 

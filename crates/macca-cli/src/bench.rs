@@ -36,7 +36,7 @@ pub(crate) enum BenchCommand {
     /// Seconds for OMAR and MACCA-OMAR runs on a CN-Expert dataset (evaluations
     /// included), by phase, at each thread count, and the fused kernels' path
     /// (`MACCA_KERNEL=avx512|avx2|portable` forces one). With `--env smac:MAP`:
-    /// the discrete I-CQL, OMAR and MA-ICQ on the map's Expert episodes
+    /// the discrete I-CQL, OMAR, MA-ICQ and MACCA-OMAR on the map's Expert episodes
     /// (batches of 128), milliseconds per round by phase and the time of a run
     /// of 2M and 10M transitions.
     Train {
@@ -514,7 +514,7 @@ fn bench_train(threads: &[usize], rounds: usize, transitions: usize, repeat: usi
     Ok(())
 }
 
-/// Times the discrete learners (team reward) for `rounds` rounds of 128
+/// Times the discrete learners (team reward, and MACCA-OMAR) for `rounds` rounds of 128
 /// episodes of `episodes` Expert battles of `env` at each thread count: ms per
 /// round by phase, transitions per round, and the projected time of runs of
 /// 2M and 10M transitions (evaluations every 10,000 at the measured cost).
@@ -540,7 +540,12 @@ fn bench_train_smac(env: &str, threads: &[usize], rounds: usize, episodes: usize
     );
     for &t in threads {
         macca_nn::set_threads(t);
-        for algo in [Algo::Icql, Algo::Omar, Algo::Maicq] {
+        for (algo, reward) in [
+            (Algo::Icql, RewardMode::Team),
+            (Algo::Omar, RewardMode::Team),
+            (Algo::Maicq, RewardMode::Team),
+            (Algo::Omar, RewardMode::Macca),
+        ] {
             // A budget the rounds use up, one evaluation at the start (timed
             // apart, as the first round) and one after the last.
             let budget = rounds * 128.min(data.episodes.len()) * steps / data.episodes.len();
@@ -549,7 +554,7 @@ fn bench_train_smac(env: &str, threads: &[usize], rounds: usize, episodes: usize
                 format!("episodes.eval_transitions={}", budget * 10),
                 "episodes.final_battles=0".to_string(),
             ];
-            let cfg = TrainConfig::resolve(Flags::all(algo, RewardMode::Team, 0), &ds.card, None, &sets)?;
+            let cfg = TrainConfig::resolve(Flags::all(algo, reward, 0), &ds.card, None, &sets)?;
             let opts = bench_options();
             let _ = macca_learn::phases::take();
             let mut clock = RoundClock::start();

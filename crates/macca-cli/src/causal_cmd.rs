@@ -230,9 +230,21 @@ fn fit(
         }
     };
     let m = &r.masks;
-    let ind = match &m.individual_mse {
-        Some(v) => format!(", individual mse {}", fmt_list(v)),
-        None => String::new(),
+    let ind = match (
+        &m.individual_mse,
+        &m.individual_mae,
+        &m.equal_split_mse,
+        &m.equal_split_mae,
+    ) {
+        (Some(v), Some(a), Some(ev), Some(ea)) => format!(
+            ", individual mse {} (equal split {}), mae {} (equal split {})",
+            fmt_list(v),
+            fmt_list(ev),
+            fmt_list(a),
+            fmt_list(ea)
+        ),
+        (Some(v), ..) => format!(", individual mse {}", fmt_list(v)),
+        _ => String::new(),
     };
     say!(
         "causal fit {} ({} {}): {} steps of {} in {:.1} s ({:.2} ms/step), graph {}, last loss {:.5}; \
@@ -415,10 +427,47 @@ fn assign(run: PathBuf, dataset: PathBuf, out: PathBuf, threads: usize) -> Resul
     Ok(ExitCode::SUCCESS)
 }
 
+/// `macca causal eval` on a dataset without known parents whose simulator
+/// records each agent's credit (a SMAC map's): the per-agent errors of the
+/// model's split beside the equal split's.
+fn eval_credit(run: PathBuf, dataset: PathBuf, data: DatasetTensors, out: Option<PathBuf>) -> Result<ExitCode> {
+    let model = macca_causal::fit_run::load_fitted(&run)?;
+    let r = macca_causal::credit_errors(
+        &model,
+        &data,
+        (&run.display().to_string(), &dataset.display().to_string()),
+    )?;
+    let out = out.unwrap_or_else(|| run.join("eval.json"));
+    let mut text = serde_json::to_string_pretty(&r)?;
+    text.push('\n');
+    macca_data::write_atomic(&out, text.as_bytes())?;
+    let mean = macca_causal::CreditReport::mean;
+    say!(
+        "{} {} ({} rows; no true parents: scored against the simulator's per-agent credit): per-agent mse {:.6} \
+         (equal split R/N {:.6}), mae {:.6} (equal split {:.6}); team mse {:.6}; per agent mse {} (equal split {}); \
+         written to {}",
+        r.env,
+        r.tier,
+        r.rows,
+        mean(&r.per_agent_mse),
+        mean(&r.equal_split_mse),
+        mean(&r.per_agent_mae),
+        mean(&r.equal_split_mae),
+        r.team_mse,
+        fmt_list(&r.per_agent_mse),
+        fmt_list(&r.equal_split_mse),
+        out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
 /// `macca causal eval`: a fitted model scored against the true parents.
 fn eval(run: PathBuf, dataset: PathBuf, out: Option<PathBuf>, threads: usize) -> Result<ExitCode> {
     check_threads(threads)?;
     let data = DatasetTensors::new(Dataset::load(&dataset)?);
+    if data.card.true_parents.is_none() && data.individual.is_some() {
+        return eval_credit(run, dataset, data, out);
+    }
     let pb = bar(0, "steps");
     pb.set_message("fitting the true-parents reference");
     let mut progress = FitBar { pb, stop_after: None };

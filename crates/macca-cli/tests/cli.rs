@@ -342,7 +342,7 @@ fn bench_train_repeats_take_turns_and_report_medians() {
         "--threads: expected distinct counts, got 1 twice (at positions 1 and 3)",
     );
     assert_bad_input(&macca(&["bench", "cores", "--threads", "2,2"]), "got 2 twice");
-    // On a SMAC map: the three discrete learners, by phase, projected to the budgets.
+    // On a SMAC map: the three discrete learners and MACCA-OMAR, by phase, projected to the budgets.
     let o = macca(&[
         "bench",
         "train",
@@ -357,7 +357,7 @@ fn bench_train_repeats_take_turns_and_report_medians() {
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = stdout(&o);
-    for col in ["I-CQL", "OMAR", "MA-ICQ"] {
+    for col in ["I-CQL", "OMAR", "MA-ICQ", "MACCA-OMAR"] {
         let line = out
             .lines()
             .find(|l| l.starts_with(&format!("bench train: {col} on smac:3m, 1 thread(s): ")))
@@ -365,7 +365,8 @@ fn bench_train_repeats_take_turns_and_report_medians() {
         assert!(
             line.contains(" ms per round (")
                 && line.contains("2M transitions")
-                && line.contains("the learner's update"),
+                && line.contains("the learner's update")
+                && (col != "MACCA-OMAR" || line.contains("causal step")),
             "{line}"
         );
     }
@@ -2028,34 +2029,150 @@ fn the_help_examples_of_set_are_accepted() {
         macca_causal::CausalConfig::resolve_options(card.tier, None, std::slice::from_ref(kv))
             .unwrap_or_else(|e| panic!("causal fit's help example --set {kv}: {e}"));
     }
-    // train on a SMAC dataset says why it cannot.
-    let smac = d.join("3m");
-    assert!(macca(&[
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+/// A one-seed smoke sweep of the nine SMAC methods (I-CQL, OMAR and MA-ICQ on
+/// team, oracle and MACCA rewards) on a few 2s3z Expert battles at a tiny
+/// budget: every run finishes with its metrics and final test, and the table
+/// reads them as win rates.
+#[test]
+fn a_smoke_sweep_of_the_nine_smac_methods_runs_and_the_table_reads_it() {
+    let d = tmpdir("smac-smoke");
+    let data = d.join("2s3z-expert");
+    let o = macca(&[
         "collect",
         "--env",
-        "smac:3m",
+        "smac:2s3z",
         "--tier",
-        "random",
+        "expert",
         "--episodes",
-        "3",
+        "12",
+        "--seed",
+        "0",
         "--out",
-        smac.to_str().unwrap()
-    ])
-    .status
-    .success());
-    assert_bad_input(
-        &macca(&[
-            "train",
-            "--algo",
-            "omar",
-            "--reward",
-            "macca",
+        data.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let grid = d.join("grid.toml");
+    let runs = d.join("runs");
+    std::fs::write(
+        &grid,
+        format!(
+            "algos = [\"icql\", \"omar\", \"maicq\"]\nrewards = [\"team\", \"individual\", \"macca\"]\n\
+             datasets = [\"{}\"]\nseeds = [0]\nout = \"{}\"\n[set]\nbatch = 4\neval_episodes = 2\n\
+             [set.episodes]\ntransitions = 1200\neval_transitions = 600\nfinal_battles = 4\n",
+            data.display(),
+            runs.display()
+        ),
+    )
+    .unwrap();
+    let o = macca(&["sweep", grid.to_str().unwrap(), "--workers", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut found = 0;
+    for algo in ["icql", "omar", "maicq"] {
+        for reward in ["team", "individual", "macca"] {
+            let run = runs.join(format!("smac:2s3z-expert/{algo}-{reward}/seed0"));
+            let s: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+            assert_eq!(s["final_test"]["battles"], 4, "{algo}-{reward}");
+            assert!(s["final_win_rate"].is_number(), "{algo}-{reward}");
+            let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
+            assert!(metrics.lines().count() >= 2, "{algo}-{reward}: {metrics}");
+            assert_eq!(run.join("causal/masks.json").is_file(), reward == "macca");
+            found += 1;
+        }
+    }
+    assert_eq!(found, 9);
+    let out = d.join("table");
+    let o = macca(&[
+        "table",
+        "--layout",
+        "rewards",
+        runs.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let md = std::fs::read_to_string(out.with_extension("md")).unwrap();
+    let header = md.lines().next().unwrap();
+    for col in [
+        "I-CQL",
+        "GT-CQL",
+        "MACCA-CQL",
+        "OMAR",
+        "GT-OMAR",
+        "MACCA-OMAR",
+        "MA-ICQ",
+        "GT-ICQ",
+        "MACCA-ICQ",
+    ] {
+        assert!(header.contains(&format!(" {col} |")), "{header}");
+    }
+    // The compact record holds the win rates and final tests: its table is the same.
+    let record = d.join("record.json.gz");
+    let o = macca(&["record", "--out", record.to_str().unwrap(), runs.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = macca(&["table", "--layout", "rewards", record.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(stdout(&o).trim(), md.trim(), "the record's table");
+    // One row, nine cells of win rates in [0, 1] with two decimals.
+    let row = md.lines().nth(2).unwrap();
+    let cells: Vec<&str> = row
+        .split('|')
+        .map(str::trim)
+        .filter(|c| !c.is_empty())
+        .skip(1)
+        .collect();
+    assert_eq!(cells.len(), 9, "{row}");
+    for c in cells {
+        let v: f64 = c.split(" ± ").next().unwrap().parse().unwrap();
+        assert!(
+            (0.0..=1.0).contains(&v) && c.split(" ± ").next().unwrap().len() == 4,
+            "{row}"
+        );
+    }
+    // The causal model alone on the same battles, in both input forms: fitted,
+    // drawn, and scored against the simulator's credit beside the equal split.
+    for form in ["joint", "own-first"] {
+        let fit = d.join(format!("fit-{form}"));
+        let o = macca(&[
+            "causal",
+            "fit",
             "--dataset",
-            smac.to_str().unwrap(),
+            data.to_str().unwrap(),
             "--out",
-            d.join("r").to_str().unwrap(),
-        ]),
-        "config: reward must be team or individual on a discrete dataset (the causal model on discrete actions is not built yet), got macca",
-    );
+            fit.to_str().unwrap(),
+            "--set",
+            "steps=30",
+            "--set",
+            "batch_size=64",
+            "--set",
+            &format!("inputs={form}"),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(stdout(&o).contains("(equal split ["), "{}", stdout(&o));
+        let o = macca(&["causal", "plot", fit.to_str().unwrap()]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let o = macca(&[
+            "causal",
+            "eval",
+            fit.to_str().unwrap(),
+            "--dataset",
+            data.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(
+            stdout(&o).contains("no true parents: scored against the simulator's per-agent credit"),
+            "{}",
+            stdout(&o)
+        );
+        let e: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(fit.join("eval.json")).unwrap()).unwrap();
+        assert_eq!(e["per_agent_mse"].as_array().unwrap().len(), 5);
+        assert_eq!(e["equal_split_mae"].as_array().unwrap().len(), 5);
+        let masks = std::fs::read_to_string(fit.join("masks.json")).unwrap();
+        assert!(masks.contains("\"ally3.health\"") && masks.contains("\"agent4.attack.enemy2\""));
+    }
     std::fs::remove_dir_all(&d).unwrap();
 }

@@ -378,8 +378,15 @@ impl TrainConfig {
     /// budget of 2,000,000 transitions (their example scripts' `t_max`; the
     /// paper's 10M with `--set episodes.transitions=10000000`), 32 greedy
     /// battles every 10,000 and 640 after the last round; MA-ICQ: actor 5e-4,
-    /// critic 1e-4, TD(λ 0.8), target every 600 rounds, β 0.1.
-    fn on_episodes(mut self) -> TrainConfig {
+    /// critic 1e-4, TD(λ 0.8), target every 600 rounds, β 0.1. MACCA-OMAR's
+    /// imitation weight is 0.2 (their `macca_omar` config). The causal model
+    /// (reward mode macca) takes as many steps as the default budget has
+    /// rounds on episodes `mean_len` long (one per round under TCPA; under
+    /// TCB all before the first, on batches of as many steps as a round's),
+    /// its warm-up and ramp at the same fractions of them as on the particle
+    /// scenarios. `preset = "paper"`: the paper's SMAC settings (λ1 = λ2 =
+    /// 7e-3 on Expert, 5e-3 otherwise, both learning rates 5e-2).
+    fn on_episodes(mut self, mean_len: f64, tier: Tier) -> TrainConfig {
         self.discrete = true;
         self.hidden = 64;
         self.lr = 1e-3;
@@ -392,6 +399,20 @@ impl TrainConfig {
         // OMAR's imitation weight: their OMAR's 0.5 (MACCA-OMAR's is 0.2).
         self.omar.coe = 0.5;
         self.episodes = EpisodesConfig::default();
+        if self.algo == Algo::Omar && self.reward == RewardMode::Macca {
+            self.omar.coe = 0.2;
+        }
+        if self.causal.preset == Preset::Paper {
+            // The paper's SMAC table: λ1 = λ2 = 7e-3 on Expert, 5e-3 on Medium
+            // and Medium-Replay; r_lr = s_lr = 5e-2 (h 0.1 as everywhere).
+            let l = if tier == Tier::Expert { 7e-3 } else { 5e-3 };
+            (self.causal.lambda1, self.causal.lambda2) = (l, l);
+            (self.causal.lr_mask, self.causal.lr_reward) = (5e-2, 5e-2);
+        }
+        let steps_per_round = (self.batch as f64 * mean_len.max(1.0)).round();
+        let rounds = (self.episodes.transitions as f64 / steps_per_round).ceil() as usize;
+        self.causal = self.causal.clone().with_steps(rounds.max(1));
+        self.causal.batch_size = steps_per_round as usize;
         if self.algo == Algo::Maicq {
             // Their ICQ: actor 5e-4, critic 1e-4, TD(λ 0.8), target every 600 critic steps, β 0.1.
             self.lr = 5e-4;
@@ -438,7 +459,7 @@ impl TrainConfig {
         let defaults = |preset| {
             let mut d = TrainConfig::for_task_preset(algo, reward, card.env_id(), card.tier, preset);
             if card.action_space.n_discrete().is_some() {
-                d = d.on_episodes();
+                d = d.on_episodes(card.transitions as f64 / card.episodes.max(1) as f64, card.tier);
             }
             d.seed = seed;
             d.causal.seed = seed;
@@ -628,14 +649,6 @@ impl TrainConfig {
             }
         }
         if self.discrete {
-            if self.reward == RewardMode::Macca {
-                return bad(
-                    "reward",
-                    "team or individual on a discrete dataset (the causal model on discrete actions is not built \
-                     yet)",
-                    "macca".into(),
-                );
-            }
             if !(0.0..=1.0).contains(&self.episodes.td_lambda) {
                 return bad("episodes.td_lambda", "in [0, 1]", self.episodes.td_lambda.to_string());
             }

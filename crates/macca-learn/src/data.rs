@@ -28,8 +28,8 @@ impl OfflineData {
         let t = tensors.len;
         if tensors.card.action_space.n_discrete().is_some() {
             return Err(LearnError::BadInput(format!(
-                "the dataset ({} {}) has discrete actions: the SMAC learners are not built yet (I-CQL, OMAR and \
-                 MA-ICQ here act in continuous action spaces)",
+                "the dataset ({} {}) has discrete actions: the continuous learners' transitions cannot hold it \
+                 (the discrete learners read its episodes: discrete::EpisodeData)",
                 tensors.card.env, tensors.card.tier
             )));
         }

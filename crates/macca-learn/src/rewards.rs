@@ -8,8 +8,11 @@ use std::path::Path;
 use macca_causal::{CausalModel, FitProgress, Prepared, Supervision};
 use tch::Tensor;
 
+use macca_behaviour::discrete::EpisodeBatch;
+
 use crate::config::{RewardMode, Schedule, TrainConfig};
 use crate::data::{Batch, OfflineData};
+use crate::discrete::{BatchRows, EpisodeData};
 use crate::LearnError;
 
 /// Dataset rows behind the density rates logged at every evaluation.
@@ -20,12 +23,21 @@ pub enum RewardSource {
     Individual,
     Macca {
         model: Box<CausalModel>,
-        /// TCB: `r_hat` for every dataset row `[T, N]`, from the frozen model.
-        assigned: Option<Tensor>,
+        assigned: Assigned,
         /// Mean `L_m` reward term of the causal steps since the last report (TCPA).
         mse_sum: f64,
         mse_count: usize,
     },
+}
+
+/// How the causal model gives a batch its rewards.
+pub enum Assigned {
+    /// TCPA: the model takes one step on every batch, then assigns its rewards.
+    Trained,
+    /// TCB: `r_hat` for every dataset row `[T, N]`, from the frozen model.
+    Rows(Tensor),
+    /// TCB on episode batches: the frozen model assigns each batch's rewards.
+    Frozen,
 }
 
 /// What one TCPA causal-model step takes: the batch's joint states, joint
@@ -69,10 +81,10 @@ impl RewardSource {
                     m.check_dataset(card, &label)?;
                 }
                 let (model, assigned) = match (cfg.schedule, init) {
-                    (Schedule::Tcpa, Some(m)) => (m, None),
+                    (Schedule::Tcpa, Some(m)) => (m, Assigned::Trained),
                     (Schedule::Tcpa, None) => {
                         let prepared = Prepared::new(&data.tensors)?;
-                        (CausalModel::for_dataset(card, &prepared, &ccfg)?, None)
+                        (CausalModel::for_dataset(card, &prepared, &ccfg)?, Assigned::Trained)
                     }
                     (Schedule::Tcb, init) => {
                         let fitted = match (init, causal_dir) {
@@ -91,7 +103,7 @@ impl RewardSource {
                             (None, dir) => macca_causal::fit_on(&data.tensors, &ccfg, dir, progress)?.model,
                         };
                         let r = fitted.assign_all(&data.tensors.state, &data.tensors.joint_action())?;
-                        (fitted, Some(r))
+                        (fitted, Assigned::Rows(r))
                     }
                 };
                 RewardSource::Macca {
@@ -105,18 +117,62 @@ impl RewardSource {
     }
 
     /// The source for `cfg` on the episodes of a discrete dataset: the team
-    /// reward, or each agent's own (the oracle), which the episodes must hold.
-    pub fn for_episodes(cfg: &TrainConfig, data: &crate::discrete::EpisodeData) -> Result<RewardSource, LearnError> {
-        match cfg.reward {
-            RewardMode::Team => Ok(RewardSource::Team),
-            RewardMode::Individual if data.has_individual => Ok(RewardSource::Individual),
-            RewardMode::Individual => Err(LearnError::BadInput(format!(
-                "--reward individual needs the dataset's individual_rewards, which dataset ({} {}) does not have",
-                data.card.env, data.card.tier
+    /// reward, each agent's own (the oracle), which the episodes must hold, or
+    /// the causal model's on `rows` (the episodes' steps,
+    /// [`EpisodeData::causal_rows`]): built fresh or from `init` (TCPA, trained
+    /// on every batch), or fitted on `rows` (TCB: taken from the run's
+    /// `causal_dir` where an earlier process of the run left it, else fitted
+    /// and kept there).
+    pub fn for_episodes(
+        cfg: &TrainConfig,
+        data: &EpisodeData,
+        rows: Option<&Prepared>,
+        causal_dir: Option<&Path>,
+        init: Option<CausalModel>,
+        progress: &mut dyn FitProgress,
+    ) -> Result<RewardSource, LearnError> {
+        let card = &data.card;
+        let label = format!("{} {}", card.env, card.tier);
+        match (cfg.reward, rows) {
+            (RewardMode::Team, _) => Ok(RewardSource::Team),
+            (RewardMode::Individual, _) if data.has_individual => Ok(RewardSource::Individual),
+            (RewardMode::Individual, _) => Err(LearnError::BadInput(format!(
+                "--reward individual needs the dataset's individual_rewards, which dataset ({label}) does not have"
             ))),
-            RewardMode::Macca => Err(LearnError::BadInput(
-                "--reward macca: the causal model on discrete actions is not built yet".into(),
+            (RewardMode::Macca, None) => Err(LearnError::BadInput(
+                "reward mode macca needs the episodes' causal rows".into(),
             )),
+            (RewardMode::Macca, Some(rows)) => {
+                if let Some(m) = &init {
+                    m.check_dataset(card, &label)?;
+                }
+                let kept = causal_dir.filter(|d| d.join("model.json").is_file() && d.join("masks.json").is_file());
+                let (model, assigned) = match (cfg.schedule, init, kept) {
+                    (Schedule::Tcpa, Some(m), _) => (m, Assigned::Trained),
+                    (Schedule::Tcpa, None, _) => {
+                        (CausalModel::for_dataset(card, rows, &cfg.causal)?, Assigned::Trained)
+                    }
+                    (Schedule::Tcb, Some(m), _) => (m, Assigned::Frozen),
+                    (Schedule::Tcb, None, Some(dir)) => {
+                        let m = CausalModel::load(dir)?;
+                        m.check_dataset(card, &label)?;
+                        (m, Assigned::Frozen)
+                    }
+                    (Schedule::Tcb, None, None) => {
+                        let fit = macca_causal::fit_rows(card, rows, &cfg.causal, progress)?;
+                        if let Some(dir) = causal_dir {
+                            keep_fit(&fit, dir)?;
+                        }
+                        (fit.model, Assigned::Frozen)
+                    }
+                };
+                Ok(RewardSource::Macca {
+                    model: Box::new(model),
+                    assigned,
+                    mse_sum: 0.0,
+                    mse_count: 0,
+                })
+            }
         }
     }
 
@@ -127,27 +183,46 @@ impl RewardSource {
             None => match self {
                 RewardSource::Team => b.team.unsqueeze(0).expand([n, -1], false),
                 RewardSource::Individual => b.individual.as_ref().expect("checked at construction").transpose(0, 1),
-                RewardSource::Macca { assigned: Some(r), .. } => r.index_select(0, &b.rows).transpose(0, 1),
-                RewardSource::Macca { assigned: None, .. } => unreachable!("TCPA has step inputs"),
+                RewardSource::Macca {
+                    assigned: Assigned::Rows(r),
+                    ..
+                } => r.index_select(0, &b.rows).transpose(0, 1),
+                RewardSource::Macca { .. } => unreachable!("TCPA has step inputs; TCB on transitions has rows"),
             },
         })
     }
 
     /// The rewards `[T, B, N]` of a padded episode batch (the discrete learners'
-    /// batch kind): the team reward for every agent, or each agent's own (the
-    /// oracle; the episodes hold the simulator's credit). Zero on padding.
-    pub fn episode_rewards(&self, b: &macca_behaviour::discrete::EpisodeBatch, n: i64) -> Result<Tensor, LearnError> {
+    /// batch kind): the team reward for every agent, each agent's own (the
+    /// oracle; the episodes hold the simulator's credit), or the causal
+    /// model's (TCPA: after one step on the batch's steps). Zero on padding.
+    pub fn episode_rewards(&mut self, b: &EpisodeBatch, n: i64) -> Result<Tensor, LearnError> {
         let (t, bsz) = (b.t as i64, b.b as i64);
         match self {
             RewardSource::Team => Ok(Tensor::from_slice(&b.reward)
                 .view([t, bsz, 1])
                 .expand([t, bsz, n], false)),
             RewardSource::Individual => Ok(Tensor::from_slice(&b.credit).view([t, bsz, n])),
-            RewardSource::Macca { .. } => Err(LearnError::BadInput(
-                "reward mode macca on episode batches needs the causal model on discrete actions, which is not \
-                 built yet"
-                    .into(),
-            )),
+            RewardSource::Macca { model, assigned, .. } => {
+                let rows = BatchRows::of(b, n as usize);
+                match assigned {
+                    Assigned::Trained => {
+                        let target = match model.cfg.supervision {
+                            Supervision::Team => rows.team.shallow_clone(),
+                            Supervision::Individual => rows.credit.shallow_clone(),
+                        };
+                        let inputs = StepInputs {
+                            noise: model.step_noise(rows.state.size()[0]),
+                            state: rows.state.shallow_clone(),
+                            action: rows.action.shallow_clone(),
+                            target,
+                        };
+                        let r = self.step(inputs)?.transpose(0, 1);
+                        Ok(rows.scatter(b, &r))
+                    }
+                    _ => Ok(rows.scatter(b, &model.try_assign(&rows.state, &rows.action)?)),
+                }
+            }
         }
     }
 
@@ -156,7 +231,9 @@ impl RewardSource {
     /// draws them); `None` for every other source.
     pub(crate) fn step_inputs(&self, b: &Batch) -> Result<Option<StepInputs>, LearnError> {
         let RewardSource::Macca {
-            model, assigned: None, ..
+            model,
+            assigned: Assigned::Trained,
+            ..
         } = self
         else {
             return Ok(None);
@@ -180,7 +257,7 @@ impl RewardSource {
     pub(crate) fn step(&mut self, inputs: StepInputs) -> Result<Tensor, LearnError> {
         let RewardSource::Macca {
             model,
-            assigned: None,
+            assigned: Assigned::Trained,
             mse_sum,
             mse_count,
         } = self
@@ -247,6 +324,14 @@ impl RewardSource {
         Ok(Some((m.rho_sr, m.rho_ar)))
     }
 
+    /// [`RewardSource::densities`] over [`DENSITY_ROWS`] evenly spaced rows of `rows`.
+    pub(crate) fn densities_on(&self, rows: &Prepared) -> Result<Option<(f64, f64)>, LearnError> {
+        let Some(model) = self.model() else { return Ok(None) };
+        let p = rows.sample(DENSITY_ROWS);
+        let m = model.mask_stats(&p.state, &p.action)?;
+        Ok(Some((m.rho_sr, m.rho_ar)))
+    }
+
     pub fn model(&self) -> Option<&CausalModel> {
         match self {
             RewardSource::Macca { model, .. } => Some(model),
@@ -259,7 +344,9 @@ impl RewardSource {
     pub(crate) fn trained_model(&self) -> Option<&CausalModel> {
         match self {
             RewardSource::Macca {
-                model, assigned: None, ..
+                model,
+                assigned: Assigned::Trained,
+                ..
             } => Some(model),
             _ => None,
         }
@@ -268,9 +355,22 @@ impl RewardSource {
     pub(crate) fn trained_model_mut(&mut self) -> Option<&mut CausalModel> {
         match self {
             RewardSource::Macca {
-                model, assigned: None, ..
+                model,
+                assigned: Assigned::Trained,
+                ..
             } => Some(model),
             _ => None,
         }
     }
+}
+
+/// Keeps a TCB fit of a run in its `causal_dir` (the model and its masks), so a
+/// resumed run takes it instead of fitting again.
+fn keep_fit(fit: &macca_causal::FitResult, dir: &Path) -> Result<(), LearnError> {
+    std::fs::create_dir_all(dir).map_err(|e| LearnError::io(dir, e))?;
+    fit.model.save(dir)?;
+    let mut text = serde_json::to_string_pretty(&fit.masks).expect("masks serialise");
+    text.push('\n');
+    macca_data::write_atomic(&dir.join(macca_causal::fit_run::MASKS_FILE), text.as_bytes())?;
+    Ok(())
 }

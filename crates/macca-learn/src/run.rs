@@ -309,21 +309,7 @@ pub fn train(
             eval_env.obs_dim()
         )));
     }
-    let (init_model, init) = match opts.causal_init {
-        Some(dir) if cfg.reward == RewardMode::Macca => {
-            let (m, rec) = load_causal_init(dir)?;
-            m.check_dataset(card, &format!("{} ({} {})", opts.dataset_label, card.env, card.tier))?;
-            (Some(m), Some(rec))
-        }
-        Some(dir) => {
-            return Err(LearnError::BadInput(format!(
-                "--causal {}: only reward mode macca uses a causal model (this run's is {})",
-                dir.display(),
-                cfg.reward.name()
-            )))
-        }
-        None => (None, None),
-    };
+    let (init_model, init) = causal_init(cfg, card, opts)?;
     let run_cfg = run_config(cfg, card, &opts.dataset_label, init);
     // Phase 1: the run directory.
     let saved = match open(&run_cfg, opts, progress)? {
@@ -354,10 +340,37 @@ pub fn train(
         opts,
         progress,
         |src, progress| match src.model() {
-            Some(model) => Ok(Some(causal_report(model, data, causal_dir.as_deref(), progress)?)),
+            Some(model) => {
+                let rows = Prepared::new(&data.tensors)?.sample(macca_causal::fit::REPORT_ROWS);
+                Ok(Some(causal_report(model, &rows, causal_dir.as_deref(), progress)?))
+            }
             None => Ok(None),
         },
     )
+}
+
+/// The fitted causal model a run starts from (`--causal`), checked against the
+/// dataset, and its record for the run's configuration.
+fn causal_init(
+    cfg: &TrainConfig,
+    card: &Card,
+    opts: &RunOptions,
+) -> Result<(Option<CausalModel>, Option<CausalInit>), LearnError> {
+    Ok(match opts.causal_init {
+        Some(dir) if cfg.reward == RewardMode::Macca => {
+            let (m, rec) = load_causal_init(dir)?;
+            m.check_dataset(card, &format!("{} ({} {})", opts.dataset_label, card.env, card.tier))?;
+            (Some(m), Some(rec))
+        }
+        Some(dir) => {
+            return Err(LearnError::BadInput(format!(
+                "--causal {}: only reward mode macca uses a causal model (this run's is {})",
+                dir.display(),
+                cfg.reward.name()
+            )))
+        }
+        None => (None, None),
+    })
 }
 
 /// Trains `cfg.algo` (a discrete learner) on the episodes of a SMAC dataset,
@@ -369,24 +382,37 @@ pub fn train_episodes(
     progress: &mut dyn TrainProgress,
 ) -> Result<RunSummary, LearnError> {
     check_run(cfg, opts)?;
-    if opts.causal_init.is_some() {
-        return Err(LearnError::BadInput(
-            "--causal: the causal model on discrete actions is not built yet".into(),
-        ));
-    }
-    let run_cfg = run_config(cfg, &data.card, &opts.dataset_label, None);
+    let card = &data.card;
+    let (init_model, init) = causal_init(cfg, card, opts)?;
+    let run_cfg = run_config(cfg, card, &opts.dataset_label, init);
     let saved = match open(&run_cfg, opts, progress)? {
         Opened::Finished(s) => return Ok(*s),
         Opened::Fresh => None,
         Opened::Resume(saved) => saved.map(|s| *s),
     };
-    let mut src = RewardSource::for_episodes(cfg, data)?;
+    tch::manual_seed(cfg.seed as i64);
+    let causal_dir: Option<PathBuf> = opts.out.map(|d| d.join(CAUSAL_DIR));
+    // The causal model's rows: every step of the episodes the run learns from.
+    let rows = match cfg.reward {
+        RewardMode::Macca => Some(data.causal_rows()?),
+        _ => None,
+    };
+    let mut src = RewardSource::for_episodes(
+        cfg,
+        data,
+        rows.as_ref(),
+        causal_dir.as_deref(),
+        init_model,
+        &mut FitNotes(progress),
+    )?;
+    // Past the fit, the masks' figures need only a sample of the rows.
+    let rows = rows.map(|r| r.sample(macca_causal::fit::REPORT_ROWS.max(crate::rewards::DENSITY_ROWS)));
     tch::manual_seed(cfg.seed as i64 ^ 0x5EED);
-    // One driver, whichever learner: the batch kind of episodes, no causal model.
+    // One driver, whichever learner: the batch kind of episodes.
     macro_rules! drive_with {
         ($learner:expr) => {
             drive(
-                Episodes::new(data, cfg),
+                Episodes::new(data, cfg, rows.as_ref()),
                 $learner,
                 &mut src,
                 saved,
@@ -394,7 +420,15 @@ pub fn train_episodes(
                 cfg,
                 opts,
                 progress,
-                |_, _| Ok(None),
+                |src, progress| match (src.model(), &rows) {
+                    (Some(model), Some(rows)) => Ok(Some(causal_report(
+                        model,
+                        &rows.sample(macca_causal::fit::REPORT_ROWS),
+                        causal_dir.as_deref(),
+                        progress,
+                    )?)),
+                    _ => Ok(None),
+                },
             )
         };
     }
@@ -585,14 +619,17 @@ impl BatchKind for Transitions<'_> {
 struct Episodes<'a, L> {
     data: &'a EpisodeData,
     cfg: &'a TrainConfig,
+    /// A sample of the episodes' steps as the causal model's rows (reward mode macca).
+    rows: Option<&'a Prepared>,
     _learner: std::marker::PhantomData<L>,
 }
 
 impl<'a, L: DiscretePolicy> Episodes<'a, L> {
-    fn new(data: &'a EpisodeData, cfg: &'a TrainConfig) -> Episodes<'a, L> {
+    fn new(data: &'a EpisodeData, cfg: &'a TrainConfig, rows: Option<&'a Prepared>) -> Episodes<'a, L> {
         Episodes {
             data,
             cfg,
+            rows,
             _learner: std::marker::PhantomData,
         }
     }
@@ -636,8 +673,11 @@ where
         let g = self.battles(learner, self.cfg.eval_episodes, self.cfg.seed)?;
         Ok((g.mean_return, Some(g.win_rate)))
     }
-    fn densities(&self, _src: &mut RewardSource) -> Result<Option<(f64, f64)>, LearnError> {
-        Ok(None)
+    fn densities(&self, src: &mut RewardSource) -> Result<Option<(f64, f64)>, LearnError> {
+        match self.rows {
+            Some(rows) => src.densities_on(rows),
+            None => Ok(None),
+        }
     }
     /// `episodes.final_battles` greedy battles on battles no evaluation saw.
     fn final_test(&mut self, learner: &L) -> Result<Option<FinalTest>, LearnError> {
@@ -971,11 +1011,10 @@ impl Metrics {
 /// kept in the run's `causal/` (with the mask snapshots a TCB fit left there).
 fn causal_report(
     model: &CausalModel,
-    data: &OfflineData,
+    prepared: &Prepared,
     causal_dir: Option<&Path>,
     progress: &mut dyn TrainProgress,
 ) -> Result<CausalSummary, LearnError> {
-    let prepared = Prepared::new(&data.tensors)?.sample(macca_causal::fit::REPORT_ROWS);
     progress.note(&format!(
         "computing the causal model's masks and reward errors over {} dataset rows",
         prepared.len()
@@ -984,7 +1023,7 @@ fn causal_report(
         .and_then(|d| macca_causal::MaskReport::load(d).ok())
         .map(|r| r.snapshots)
         .unwrap_or_default();
-    let report = macca_causal::fit::mask_report(model, &prepared, snapshots)?;
+    let report = macca_causal::fit::mask_report(model, prepared, snapshots)?;
     if let Some(dir) = causal_dir {
         std::fs::create_dir_all(dir).map_err(|e| LearnError::io(dir, e))?;
         model.save(dir)?;

@@ -82,6 +82,9 @@ fn the_three_learners_win_3m_after_learning_from_expert_battles_on_team_and_orac
         (Algo::Omar, RewardMode::Individual),
         (Algo::Maicq, RewardMode::Team),
         (Algo::Maicq, RewardMode::Individual),
+        (Algo::Icql, RewardMode::Macca),
+        (Algo::Omar, RewardMode::Macca),
+        (Algo::Maicq, RewardMode::Macca),
     ] {
         let sets = [
             "episodes.transitions=250000",
@@ -108,6 +111,17 @@ fn the_three_learners_win_3m_after_learning_from_expert_battles_on_team_and_orac
         assert!(curve.last().unwrap().transitions.unwrap() >= 250_000 && curve.len() >= 7);
         let test = s.final_test.as_ref().expect("a final test");
         assert!(test.battles == 64 && (0.0..=1.0).contains(&test.win_rate));
+        if reward == RewardMode::Macca {
+            // The causal model's report, its masks over SMAC's named features.
+            let c = s.causal.as_ref().expect("a causal report");
+            assert!(c.team_mse.is_finite() && c.individual_mse.as_ref().is_some_and(|v| v.len() == 3));
+            let masks = std::fs::read_to_string(dir.join("causal/masks.json")).unwrap();
+            assert!(masks.contains("ally0.health") && masks.contains("agent2.attack.enemy1"));
+            assert!(
+                curve.iter().all(|r| r.rho_sr.is_some()),
+                "densities at every evaluation"
+            );
+        }
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
@@ -118,17 +132,27 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
     macca_nn::set_threads(1);
     let ds = expert_3m();
     let data = EpisodeData::new(&ds).unwrap();
-    for algo in [Algo::Icql, Algo::Omar, Algo::Maicq] {
-        let sets = [
+    for (algo, reward, schedule) in [
+        (Algo::Icql, RewardMode::Team, "tcpa"),
+        (Algo::Omar, RewardMode::Team, "tcpa"),
+        (Algo::Maicq, RewardMode::Team, "tcpa"),
+        (Algo::Icql, RewardMode::Macca, "tcpa"),
+        (Algo::Omar, RewardMode::Macca, "tcpa"),
+        (Algo::Maicq, RewardMode::Macca, "tcpa"),
+        (Algo::Omar, RewardMode::Macca, "tcb"),
+    ] {
+        let mut sets = vec![
             "episodes.transitions=50000",
             "episodes.eval_transitions=16000",
             "checkpoint_every=20",
         ];
-        let cfg = config_of(&ds, algo, RewardMode::Team, &sets).unwrap();
-        let (a, b) = (
-            tmpdir(&format!("whole-{}", algo.name())),
-            tmpdir(&format!("resumed-{}", algo.name())),
-        );
+        let schedule_set = format!("schedule={schedule}");
+        if reward == RewardMode::Macca {
+            sets.push(&schedule_set);
+        }
+        let cfg = config_of(&ds, algo, reward, &sets).unwrap();
+        let name = format!("{}-{}-{schedule}", algo.name(), reward.name());
+        let (a, b) = (tmpdir(&format!("whole-{name}")), tmpdir(&format!("resumed-{name}")));
         let whole = train_episodes(&data, &cfg, &options(Some(&a), None), &mut Quiet).unwrap();
         let e = train_episodes(&data, &cfg, &options(Some(&b), Some(30)), &mut Quiet).unwrap_err();
         assert!(matches!(e, LearnError::Interrupted(_)), "{e}");
@@ -160,7 +184,19 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
         assert_eq!(x.len(), y.len());
         for ((k, u), (l, v)) in x.iter().zip(&y) {
             assert_eq!(k, l);
-            assert!(u.equal(v), "{algo:?}: {k} differs after resuming");
+            assert!(u.equal(v), "{name}: {k} differs after resuming");
+        }
+        if reward == RewardMode::Macca {
+            // The causal models too (TCPA: trained on to the end; TCB: the fit
+            // the first process kept, taken by the second).
+            let model = |d: &PathBuf| {
+                let mut v = tch::Tensor::read_safetensors(d.join("causal/model.safetensors")).unwrap();
+                v.sort_by(|a, b| a.0.cmp(&b.0));
+                v
+            };
+            for ((k, u), (_, v)) in model(&a).iter().zip(&model(&b)) {
+                assert!(u.equal(v), "{name}: causal {k} differs after resuming");
+            }
         }
         // Asked again, the finished run is returned as it is.
         let again = train_episodes(&data, &cfg, &options(Some(&a), None), &mut Quiet).unwrap();
@@ -194,15 +230,26 @@ fn options_of_the_other_action_space_and_macca_rewards_are_refused() {
             .to_string();
         assert!(e.contains(what) && !e.contains('\n'), "{set}: {e}");
     }
+    // MACCA on the episodes: MACCA-OMAR's imitation weight is their 0.2; the
+    // causal model takes a step per round of the default budget.
     for algo in [Algo::Icql, Algo::Omar, Algo::Maicq] {
-        let e = TrainConfig::resolve(Flags::all(algo, RewardMode::Macca, 0), &ds.card, None, &[])
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("reward must be team or individual on a discrete dataset"),
-            "{e}"
-        );
+        let cfg = TrainConfig::resolve(Flags::all(algo, RewardMode::Macca, 0), &ds.card, None, &[]).unwrap();
+        let team = TrainConfig::resolve(Flags::all(algo, RewardMode::Team, 0), &ds.card, None, &[]).unwrap();
+        let mean_len = ds.card.transitions as f64 / ds.card.episodes as f64;
+        let rounds = (2_000_000.0 / (128.0 * mean_len).round()).ceil() as usize;
+        assert_eq!(cfg.causal.steps, rounds, "{algo:?}");
+        assert_eq!(cfg.causal.batch_size, (128.0 * mean_len).round() as usize);
+        let coe = if algo == Algo::Omar { 0.2 } else { team.omar.coe };
+        assert_eq!(cfg.omar.coe, coe, "{algo:?}");
     }
+    // The paper's SMAC settings on an Expert dataset.
+    let flags = Flags::all(Algo::Omar, RewardMode::Macca, 0);
+    let paper = TrainConfig::resolve(flags, &ds.card, None, &["causal.preset=paper".to_string()]).unwrap();
+    let c = &paper.causal;
+    assert_eq!(
+        (c.lambda1, c.lambda2, c.lr_mask, c.lr_reward, c.threshold),
+        (7e-3, 7e-3, 5e-2, 5e-2, 0.1)
+    );
     let e = config(&ds, RewardMode::Team, &["episodes.td_lambda=1.5"])
         .unwrap_err()
         .to_string();
@@ -286,7 +333,7 @@ fn each_learner_finds_the_best_available_joint_action_of_a_matrix_game() {
         mut learner: L,
         game: &EpisodeData,
         rounds: usize,
-        src: &RewardSource,
+        src: &mut RewardSource,
     ) -> L {
         for k in 0..rounds {
             let b = game.sample(64, 0, k);
@@ -300,24 +347,24 @@ fn each_learner_finds_the_best_available_joint_action_of_a_matrix_game() {
         learner
     }
     for reward in [RewardMode::Team, RewardMode::Individual] {
-        let src = match reward {
+        let mut src = match reward {
             RewardMode::Team => RewardSource::Team,
             _ => RewardSource::Individual,
         };
         for algo in [Algo::Icql, Algo::Omar, Algo::Maicq] {
             let cfg = config_of(&ds, algo, reward, &[]).unwrap();
-            let greedy_of = |rounds_scale: usize| {
+            let mut greedy_of = |rounds_scale: usize| {
                 tch::manual_seed(3);
                 let out_of = |agent: &macca_nn::qnets::RnnAgent| tch::no_grad(|| agent.unroll(&x).view([2, 3]));
                 let out = match algo {
                     Algo::Icql => {
-                        out_of(train(DiscreteIcql::new(&cfg, &game), &game, 300 * rounds_scale, &src).agent())
+                        out_of(train(DiscreteIcql::new(&cfg, &game), &game, 300 * rounds_scale, &mut src).agent())
                     }
                     Algo::Omar => {
-                        out_of(train(DiscreteOmar::new(&cfg, &game), &game, 300 * rounds_scale, &src).agent())
+                        out_of(train(DiscreteOmar::new(&cfg, &game), &game, 300 * rounds_scale, &mut src).agent())
                     }
                     Algo::Maicq => {
-                        out_of(train(DiscreteMaicq::new(&cfg, &game), &game, 1500 * rounds_scale, &src).agent())
+                        out_of(train(DiscreteMaicq::new(&cfg, &game), &game, 1500 * rounds_scale, &mut src).agent())
                     }
                 };
                 let masked = macca_behaviour::discrete::masked(&out, &avail);

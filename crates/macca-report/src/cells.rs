@@ -40,8 +40,17 @@ impl Pick {
             .map(|v| v.iter().sum::<f64>() / v.len() as f64)
     }
 
-    /// The normalised score of a run with evaluation curve `curve`.
+    /// The score of a run with evaluation curve `curve`: the normalised
+    /// return, or on a SMAC map the win rate (`Final`: of the final test's
+    /// battles where the run had one, else of the last evaluation).
     pub(crate) fn score(self, s: &RunSummary, curve: &[EvalRow]) -> Option<f64> {
+        if s.final_win_rate.is_some() {
+            return match self {
+                Pick::Final => s.final_test.as_ref().map(|t| t.win_rate).or(s.final_win_rate),
+                Pick::Best => s.best_win_rate,
+                Pick::Last(k) => Self::mean_last(k, curve, |r| r.win_rate),
+            };
+        }
         match self {
             Pick::Final => s.final_score,
             Pick::Best => s.best_score,

@@ -9,6 +9,10 @@
 //!   {"env": "cn", "tier": "expert", "algo": "omar", "reward": "macca", "schedule": "tcpa",
 //!    "seed": 0, "round": [0, 10, ...], "return": [...], "score": [..., null]}, ...]}
 //! ```
+//!
+//! A run on a SMAC map adds its evaluations' win rates and consumed
+//! transitions, and its final test (`"win_rate": [...], "transitions": [...],
+//! "final_test": {"battles": 640, "win_rate": .., "mean_return": ..}`).
 
 use std::collections::BTreeMap;
 use std::io::{Read, Write};
@@ -48,6 +52,12 @@ struct Entry {
     #[serde(rename = "return")]
     ret: Vec<f64>,
     score: Vec<Option<f64>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    win_rate: Option<Vec<Option<f64>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    transitions: Option<Vec<Option<usize>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    final_test: Option<macca_learn::records::FinalTest>,
 }
 
 impl Entry {
@@ -64,6 +74,11 @@ impl Entry {
             round: run.curve.iter().map(|r| r.round).collect(),
             ret: run.curve.iter().map(|r| r.ret).collect(),
             score: run.curve.iter().map(|r| r.score).collect(),
+            win_rate: s.final_win_rate.map(|_| run.curve.iter().map(|r| r.win_rate).collect()),
+            transitions: s
+                .final_win_rate
+                .map(|_| run.curve.iter().map(|r| r.transitions).collect()),
+            final_test: s.final_test.clone(),
         })
     }
 
@@ -149,6 +164,18 @@ pub fn read(path: &Path) -> Result<Vec<Run>, ReportError> {
                     e.score.len()
                 )));
             }
+            for (f, len) in [
+                ("win_rate", e.win_rate.as_ref().map(Vec::len)),
+                ("transitions", e.transitions.as_ref().map(Vec::len)),
+            ] {
+                if len.is_some_and(|l| l != n) {
+                    return Err(ReportError::BadInput(format!(
+                        "{}: expected {n} values (as many as round), got {}",
+                        field(f),
+                        len.unwrap_or(0)
+                    )));
+                }
+            }
             if e.schedule != "tcpa" && e.schedule != "tcb" {
                 return Err(ReportError::BadInput(format!(
                     "{}: expected \"tcpa\" or \"tcb\", got \"{}\"",
@@ -157,10 +184,15 @@ pub fn read(path: &Path) -> Result<Vec<Run>, ReportError> {
                 )));
             }
             let curve: Vec<EvalRow> = (0..n)
-                .map(|i| EvalRow::point(e.round[i], e.ret[i], e.score[i]))
+                .map(|i| {
+                    let mut row = EvalRow::point(e.round[i], e.ret[i], e.score[i]);
+                    row.win_rate = e.win_rate.as_ref().and_then(|w| w[i]);
+                    row.transitions = e.transitions.as_ref().and_then(|t| t[i]);
+                    row
+                })
                 .collect();
             let schedule: &'static str = if e.schedule == "tcb" { "tcb" } else { "tcpa" };
-            let summary = summary_of_curve(
+            let mut summary = summary_of_curve(
                 &curve,
                 (e.algo, e.reward, schedule),
                 (&e.env, e.tier),
@@ -168,6 +200,11 @@ pub fn read(path: &Path) -> Result<Vec<Run>, ReportError> {
                 &shown.to_string(),
             )
             .ok_or_else(|| ReportError::BadInput(format!("{}: expected at least one evaluation", field("round"))))?;
+            if e.win_rate.is_some() {
+                summary.final_win_rate = curve.last().and_then(|r| r.win_rate);
+                summary.best_win_rate = curve.iter().filter_map(|r| r.win_rate).max_by(f64::total_cmp);
+                summary.final_test = e.final_test;
+            }
             Ok(Run {
                 label: format!("{shown}: {} {} {} seed {}", e.env, e.tier, summary.column, e.seed),
                 summary,

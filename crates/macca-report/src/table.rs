@@ -108,6 +108,12 @@ pub(crate) fn build(runs: &[Run], layout: &str, pick: Pick, tasks: Option<&[Stri
             entries.sort_by_key(|e| e.0);
         }
     }
+    // Win rates (the SMAC maps') with two decimals, normalised scores with one.
+    let digits = if runs.iter().any(|r| r.summary.final_win_rate.is_some()) {
+        2
+    } else {
+        1
+    };
     let mut md = format!("| | {} |\n|---|{}\n", columns.join(" | "), "---|".repeat(columns.len()));
     let mut csv = format!("row,{}\n", columns.join(","));
     let mut rows = Vec::new();
@@ -121,7 +127,7 @@ pub(crate) fn build(runs: &[Run], layout: &str, pick: Pick, tasks: Option<&[Stri
         for c in &columns {
             let entries: &[Entry] = by_col.get(c).map(|v| v.as_slice()).unwrap_or(&[]);
             let vals: Vec<f64> = entries.iter().map(|e| e.1).collect();
-            shown.push(mean_pm_std(&vals, 1));
+            shown.push(mean_pm_std(&vals, digits));
             if !vals.is_empty() {
                 let algo: serde_json::Map<String, Value> = entries
                     .iter()

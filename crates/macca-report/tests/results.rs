@@ -56,6 +56,18 @@ fn the_committed_tables_regenerate_from_the_committed_record() {
         assert_eq!(t.markdown, committed(&format!("{name}.md")), "{name}.md");
         assert_eq!(t.csv, committed(&format!("{name}.csv")), "{name}.csv");
     }
+    // The first SMAC results (issue 43): win rates of the final tests.
+    for (name, runs) in [("smac-first/table", 18), ("smac-first/table-own-first", 3 * 2)] {
+        let record = name.replace("table", "record") + ".json.gz";
+        let smac = record::read(&results().join(record)).unwrap();
+        assert_eq!(smac.len(), runs, "{name}");
+        assert!(smac
+            .iter()
+            .all(|r| r.summary.final_test.as_ref().is_some_and(|t| t.battles == 640)));
+        let t = build(&smac, "rewards", Pick::Final, None).unwrap();
+        assert_eq!(t.markdown, committed(&format!("{name}.md")), "{name}.md");
+        assert_eq!(t.csv, committed(&format!("{name}.csv")), "{name}.csv");
+    }
 }
 
 fn scratch(tag: &str) -> PathBuf {

@@ -10,6 +10,7 @@ pub mod maicq;
 pub mod omar;
 
 use macca_behaviour::discrete::{masked, sample_without_replacement, td_lambda_returns, EpisodeBatch};
+use macca_causal::{discrete_action_input, Prepared};
 use macca_data::smac::{dataset_episodes, Episode};
 use macca_data::{Card, Dataset};
 use macca_envs::smac::SmacMap;
@@ -101,6 +102,80 @@ impl EpisodeData {
         let idx = sample_without_replacement(self.episodes.len(), size, &mut rng);
         let eps: Vec<&Episode> = idx.iter().map(|&i| &self.episodes[i]).collect();
         EpisodeBatch::of(&eps, self.n, self.obs, self.actions, self.state)
+    }
+}
+
+impl EpisodeData {
+    /// Every step of the episodes as the causal model's rows: the states, the
+    /// joint actions one-hot over the available actions, the team rewards and
+    /// (where the episodes hold them) the simulator's credit.
+    pub fn causal_rows(&self) -> Result<Prepared, LearnError> {
+        let (n, na, s) = (self.n, self.actions, self.state);
+        let t: usize = self.episodes.iter().map(Episode::len).sum();
+        let (mut state, mut actions) = (Vec::with_capacity(t * s), Vec::with_capacity(t * n));
+        let (mut avail, mut team) = (Vec::with_capacity(t * n * na), Vec::with_capacity(t));
+        let mut credit = Vec::with_capacity(if self.has_individual { t * n } else { 0 });
+        for e in &self.episodes {
+            let l = e.len();
+            state.extend_from_slice(&e.state[..l * s]);
+            actions.extend(e.actions.iter().map(|&a| a as i64));
+            avail.extend_from_slice(&e.avail[..l * n * na]);
+            team.extend_from_slice(&e.team);
+            if self.has_individual {
+                credit.extend_from_slice(&e.credit);
+            }
+        }
+        let (ti, ni) = (t as i64, n as i64);
+        let action = discrete_action_input(
+            &Tensor::from_slice(&actions).view([ti, ni]),
+            &Tensor::from_slice(&avail).view([ti, ni, na as i64]),
+        );
+        let individual = self.has_individual.then(|| Tensor::from_slice(&credit).view([ti, ni]));
+        Ok(Prepared::of_rows(
+            &self.card,
+            Tensor::from_slice(&state).view([ti, s as i64]),
+            action,
+            Tensor::from_slice(&team),
+            individual,
+        )?)
+    }
+}
+
+/// The steps of batch `b` that belong to an episode, as the causal model's
+/// rows: their flat positions `t * B + j` `[R]`, states `[R, S]`, joint
+/// actions `[R, N * A]` (one-hot over the available actions), team rewards
+/// `[R]` and the simulator's credit `[R, N]`.
+pub struct BatchRows {
+    pub idx: Tensor,
+    pub state: Tensor,
+    pub action: Tensor,
+    pub team: Tensor,
+    pub credit: Tensor,
+}
+
+impl BatchRows {
+    pub fn of(b: &EpisodeBatch, n: usize) -> BatchRows {
+        let (t, bsz) = (b.t as i64, b.b as i64);
+        let (ni, na, s) = (n as i64, b.avail.size()[2], b.state.size()[2]);
+        let idx = Tensor::from_slice(&b.mask).gt(0.0).nonzero().view([-1]);
+        let state = b.state.narrow(0, 0, t).reshape([t * bsz, s]).index_select(0, &idx);
+        let actions = b.actions.reshape([t * bsz, ni]).index_select(0, &idx);
+        let avail = b.avail.narrow(0, 0, t).reshape([t * bsz, ni, na]).index_select(0, &idx);
+        BatchRows {
+            state,
+            action: discrete_action_input(&actions, &avail),
+            team: Tensor::from_slice(&b.reward).index_select(0, &idx),
+            credit: Tensor::from_slice(&b.credit).view([t * bsz, ni]).index_select(0, &idx),
+            idx,
+        }
+    }
+
+    /// Per-row rewards `r` `[R, N]` back in the batch's layout `[T, B, N]`, 0 on padding.
+    pub fn scatter(&self, b: &EpisodeBatch, r: &Tensor) -> Tensor {
+        let (t, bsz, n) = (b.t as i64, b.b as i64, r.size()[1]);
+        Tensor::zeros([t * bsz, n], (Kind::Float, Device::Cpu))
+            .index_copy(0, &self.idx, r)
+            .view([t, bsz, n])
     }
 }
 
