@@ -1646,7 +1646,7 @@ fn smac_random_tier_collects_a_discrete_dataset_and_other_tiers_say_why_not() {
         &macca(&["env", "rollouts", "--scenario", "smac:3m", "--episodes", "0"]),
         "--episodes: expected at least 1",
     );
-    // OMAR's layout is continuous: a discrete dataset is refused, and learners say why not.
+    // OMAR's layout is continuous: a discrete dataset is refused.
     assert_bad_input(
         &macca(&[
             "dataset",
@@ -1658,7 +1658,11 @@ fn smac_random_tier_collects_a_discrete_dataset_and_other_tiers_say_why_not() {
         ]),
         "OMAR's layout holds continuous actions",
     );
-    assert_bad_input(&causal_fit(&out, &e, &[], &[]), "discrete actions");
+    // The causal model fits it (one-hot actions over the available ones).
+    let o = causal_fit(&out, &e, &["steps=20", "batch_size=64"], &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let masks = std::fs::read_to_string(e.join("masks.json")).unwrap();
+    assert!(masks.contains("\"agent2.attack.enemy1\""), "SMAC's action names");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
