@@ -201,6 +201,7 @@ fn candidates(key: &str, v: &Value) -> Vec<String> {
         "reward_loss" => &["\"mse\"", "\"variance\"", "\"log\""],
         "preset" => &["\"paper\"", "\"robust\""],
         "schedule" => &["\"tcb\"", "\"tcpa\""],
+        "inputs" => &["\"own-first\"", "\"joint\""],
         "prey_freeze_at" => &["1000", "null"],
         _ => &[],
     };
@@ -1198,7 +1199,8 @@ fn every_grid_key_changes_the_runs_or_is_refused_before_anything_starts() {
         refused(&o, what, &sweep_out);
         assert!(!String::from_utf8_lossy(&o.stdout).contains("results in"));
     }
-    // A SMAC dataset: refused before any worker starts.
+    // A SMAC dataset with an option of the continuous learners' budget:
+    // refused before any worker starts.
     let smac = root.join("3m");
     let o = macca(&[
         "collect",
@@ -1214,13 +1216,14 @@ fn every_grid_key_changes_the_runs_or_is_refused_before_anything_starts() {
     assert!(o.status.success());
     std::fs::write(
         &grid,
-        with(&format!("[\"{}\"]", ds.display()), &format!("[\"{}\"]", smac.display())),
+        with(&format!("[\"{}\"]", ds.display()), &format!("[\"{}\"]", smac.display())) + "[set]\nrounds = 7\n",
     )
     .unwrap();
     let o = macca(&["sweep", grid.to_str().unwrap()]);
     refused(
         &o,
-        "reward must be team or individual on a discrete dataset",
+        "set rounds: applies to none of the grid's runs (the recurrent learners' budget and evaluations are \
+         counted in transitions",
         &sweep_out,
     );
     std::fs::remove_dir_all(&root).unwrap();
