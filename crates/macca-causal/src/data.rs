@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use crate::config::Supervision;
-use crate::tensors::DatasetTensors;
+use crate::tensors::{first_non_finite, is_constant, DatasetTensors};
 use crate::CausalError;
 
 /// The sizes the model is built for.
@@ -119,15 +119,12 @@ impl Prepared {
                 individual.as_ref().map(Tensor::size)
             )));
         }
-        let bad = team.isfinite().logical_not().nonzero();
-        if bad.size()[0] > 0 {
-            let k = bad.int64_value(&[0, 0]);
+        if let Some((k, v)) = first_non_finite(&team) {
             return Err(CausalError::BadInput(format!(
-                "the dataset has no usable team reward (team_reward[{k}] is {})",
-                team.double_value(&[k])
+                "the dataset has no usable team reward (team_reward[{k}] is {v})"
             )));
         }
-        if team.max().double_value(&[]) == team.min().double_value(&[]) {
+        if is_constant(&team) {
             return Err(CausalError::BadInput(format!(
                 "the dataset has no team reward to assign (team_reward is {} in every transition)",
                 team.double_value(&[0]) as f32

@@ -52,6 +52,20 @@ pub fn discrete_action_input(actions: &Tensor, avail: &Tensor) -> Tensor {
     one_hot.where_self(&ok, &one_hot.full_like(-1.0)).view([b, n * a])
 }
 
+/// The first index of a non-finite value of `x` `[T]`, and the value.
+pub(crate) fn first_non_finite(x: &Tensor) -> Option<(usize, f64)> {
+    let bad = x.isfinite().logical_not().nonzero();
+    (bad.size()[0] > 0).then(|| {
+        let k = bad.int64_value(&[0, 0]);
+        (k as usize, x.double_value(&[k]))
+    })
+}
+
+/// Whether every value of `x` (not empty) is the same.
+pub(crate) fn is_constant(x: &Tensor) -> bool {
+    x.max().double_value(&[]) == x.min().double_value(&[])
+}
+
 /// A tensor of `v`'s values; `v` is freed on return.
 fn take(v: Vec<f32>) -> Tensor {
     Tensor::from_slice(&v)
@@ -165,17 +179,13 @@ impl DatasetTensors {
 
     /// The first index of a non-finite team reward, and its value.
     pub fn non_finite_team(&self) -> Option<(usize, f64)> {
-        let bad = self.team.isfinite().logical_not().nonzero();
-        (bad.size()[0] > 0).then(|| {
-            let k = bad.int64_value(&[0, 0]);
-            (k as usize, self.team.double_value(&[k]))
-        })
+        first_non_finite(&self.team)
     }
 
     /// Whether the team reward is the same in every transition.
     #[cfg(test)]
     pub(crate) fn team_is_constant(&self) -> bool {
-        self.len > 0 && self.team.max().double_value(&[]) == self.team.min().double_value(&[])
+        self.len > 0 && is_constant(&self.team)
     }
 
     /// Rows `idx` (an index tensor) of the joint state and action.

@@ -50,6 +50,32 @@ pub struct StepInputs {
     noise: Option<Tensor>,
 }
 
+impl StepInputs {
+    /// The step on rows `state`, `action` with the target of the model's
+    /// supervision (`team`, or `individual`, which the rows must have), its
+    /// random numbers drawn now.
+    fn of(
+        model: &CausalModel,
+        state: &Tensor,
+        action: &Tensor,
+        team: &Tensor,
+        individual: Option<&Tensor>,
+    ) -> Result<StepInputs, LearnError> {
+        let target = match model.cfg.supervision {
+            Supervision::Team => team,
+            Supervision::Individual => individual.ok_or_else(|| {
+                LearnError::BadInput("causal.supervision = individual needs the dataset's individual_rewards".into())
+            })?,
+        };
+        Ok(StepInputs {
+            state: state.shallow_clone(),
+            action: action.shallow_clone(),
+            target: target.shallow_clone(),
+            noise: model.step_noise(state.size()[0]),
+        })
+    }
+}
+
 impl RewardSource {
     /// Builds the source for `cfg`. Reward mode `macca` starts from the fitted
     /// model `init` when given (TCB assigns with it as it is; TCPA trains on from
@@ -146,6 +172,12 @@ impl RewardSource {
                 if let Some(m) = &init {
                     m.check_dataset(card, &label)?;
                 }
+                let supervision = init.as_ref().map_or(cfg.causal.supervision, |m| m.cfg.supervision);
+                if supervision == Supervision::Individual && !data.has_individual {
+                    return Err(LearnError::BadInput(
+                        "causal.supervision = individual needs the dataset's individual_rewards".into(),
+                    ));
+                }
                 let kept = causal_dir.filter(|d| d.join("model.json").is_file() && d.join("masks.json").is_file());
                 let (model, assigned) = match (cfg.schedule, init, kept) {
                     (Schedule::Tcpa, Some(m), _) => (m, Assigned::Trained),
@@ -207,16 +239,7 @@ impl RewardSource {
                 let rows = BatchRows::of(b, n as usize);
                 match assigned {
                     Assigned::Trained => {
-                        let target = match model.cfg.supervision {
-                            Supervision::Team => rows.team.shallow_clone(),
-                            Supervision::Individual => rows.credit.shallow_clone(),
-                        };
-                        let inputs = StepInputs {
-                            noise: model.step_noise(rows.state.size()[0]),
-                            state: rows.state.shallow_clone(),
-                            action: rows.action.shallow_clone(),
-                            target,
-                        };
+                        let inputs = StepInputs::of(model, &rows.state, &rows.action, &rows.team, Some(&rows.credit))?;
                         let r = self.step(inputs)?.transpose(0, 1);
                         Ok(rows.scatter(b, &r))
                     }
@@ -238,18 +261,7 @@ impl RewardSource {
         else {
             return Ok(None);
         };
-        let target = match model.cfg.supervision {
-            Supervision::Team => &b.team,
-            Supervision::Individual => b.individual.as_ref().ok_or_else(|| {
-                LearnError::BadInput("causal.supervision = individual needs the dataset's individual_rewards".into())
-            })?,
-        };
-        Ok(Some(StepInputs {
-            state: b.state.shallow_clone(),
-            action: b.joint_action.shallow_clone(),
-            target: target.shallow_clone(),
-            noise: model.step_noise(b.state.size()[0]),
-        }))
+        StepInputs::of(model, &b.state, &b.joint_action, &b.team, b.individual.as_ref()).map(Some)
     }
 
     /// TCPA: one causal-model step on `inputs`, then its rewards `[N, B]` for
