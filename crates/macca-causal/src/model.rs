@@ -681,16 +681,19 @@ impl CausalModel {
                 let x = self.inputs(&state.narrow(0, start, len), &action.narrow(0, start, len));
                 let soft = self.soft_masks(&x);
                 let used = self.used_entries(&soft, &x);
-                soft_sum += self
-                    .to_joint(soft.to_kind(Kind::Double))
-                    .sum_dim_intlist(0, false, Kind::Double);
-                used_sum += self.to_joint(used).sum_dim_intlist(0, false, Kind::Double);
+                soft_sum += self.to_joint(soft).sum_dim_intlist(0, false, Kind::Double);
+                // 0/1 entries: their float sums over a chunk are exact.
+                used_sum += self
+                    .to_joint(used.sum_dim_intlist(0, true, Kind::Float))
+                    .squeeze_dim(0)
+                    .to_kind(Kind::Double);
                 if self.dims.discrete || self.frame.is_some() {
                     let one = Tensor::ones([1, n, self.width() as i64], (Kind::Float, Device::Cpu));
-                    let a = self.allow(one, &x).expand([len, n, self.width() as i64], false);
+                    let a = self.allow(one, &x).sum_dim_intlist(0, true, Kind::Float);
                     allowed_sum += self
-                        .to_joint(a.to_kind(Kind::Double))
-                        .sum_dim_intlist(0, false, Kind::Double);
+                        .to_joint(a.expand([1, n, self.width() as i64], false))
+                        .squeeze_dim(0)
+                        .to_kind(Kind::Double);
                 }
                 start += len;
             }
@@ -730,21 +733,14 @@ impl CausalModel {
 
     /// 1 where the masks inference uses (from the soft masks `[B, N, D]`) keep an
     /// allowed entry: soft mask `>= h` with h clipping, any allowed entry without
-    /// it (inference then uses every soft mask as it is). `Double`, `[B, N, D]`.
+    /// it (inference then uses every soft mask as it is). 0/1, `[B, N, D]`.
     fn used_entries(&self, soft: &Tensor, inp: &Inputs) -> Tensor {
         let used = if self.cfg.h_clip {
-            soft.ge(self.cfg.threshold).to_kind(Kind::Double)
+            soft.ge(self.cfg.threshold).to_kind(Kind::Float)
         } else {
-            soft.ones_like().to_kind(Kind::Double)
+            soft.ones_like()
         };
-        let used = match &self.allowed {
-            Some(a) => used * a.to_kind(Kind::Double),
-            None => used,
-        };
-        match &inp.avail {
-            Some(v) => used * v.to_kind(Kind::Double),
-            None => used,
-        }
+        self.allow(used, inp)
     }
 
     /// [`CausalModel::assign`] over many rows in chunks: `[T, N]`.

@@ -61,6 +61,9 @@ pub(crate) enum BenchCommand {
         /// all of them alike; the speed-ups are of the median times.
         #[arg(long, default_value_t = 1)]
         repeat: usize,
+        /// On a SMAC map: a setting for every timed run (`causal.*` for MACCA-OMAR's), e.g. `--set causal.hidden=64`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
     },
     /// The cores' arithmetic together: fused multiply-adds per second on one
     /// thread and on each thread count at once (the ceiling of an arithmetic-bound
@@ -162,6 +165,7 @@ pub(crate) fn run(cmd: BenchCommand) -> Result<ExitCode> {
             episodes,
             transitions,
             repeat,
+            sets,
         } => {
             if env.starts_with("smac:") {
                 let rounds = rounds.unwrap_or(20);
@@ -171,7 +175,7 @@ pub(crate) fn run(cmd: BenchCommand) -> Result<ExitCode> {
                     ));
                 }
                 distinct_threads(&threads)?;
-                bench_train_smac(&env, &threads, rounds, episodes)?;
+                bench_train_smac(&env, &threads, rounds, episodes, &sets)?;
                 return Ok(ExitCode::SUCCESS);
             }
             if env != "cn" {
@@ -517,8 +521,9 @@ fn bench_train(threads: &[usize], rounds: usize, transitions: usize, repeat: usi
 /// Times the discrete learners (team reward, and MACCA-OMAR) for `rounds` rounds of 128
 /// episodes of `episodes` Expert battles of `env` at each thread count: ms per
 /// round by phase, transitions per round, and the projected time of runs of
-/// 2M and 10M transitions (evaluations every 10,000 at the measured cost).
-fn bench_train_smac(env: &str, threads: &[usize], rounds: usize, episodes: usize) -> Result<()> {
+/// 2M and 10M transitions (evaluations every 10,000 at the measured cost),
+/// with the settings `extra` on every run (those of the causal model on MACCA-OMAR's).
+fn bench_train_smac(env: &str, threads: &[usize], rounds: usize, episodes: usize, extra: &[String]) -> Result<()> {
     use macca_learn::{Algo, Flags, RewardMode, TrainConfig};
     let ds = macca_behaviour::tiers::collect_smac(
         env,
@@ -554,6 +559,9 @@ fn bench_train_smac(env: &str, threads: &[usize], rounds: usize, episodes: usize
                 format!("episodes.eval_transitions={}", budget * 10),
                 "episodes.final_battles=0".to_string(),
             ];
+            let causal = |k: &String| k.starts_with("causal.");
+            let ours = extra.iter().filter(|k| reward == RewardMode::Macca || !causal(k));
+            let sets: Vec<String> = sets.into_iter().chain(ours.cloned()).collect();
             let cfg = TrainConfig::resolve(Flags::all(algo, reward, 0), &ds.card, None, &sets)?;
             let opts = bench_options();
             let _ = macca_learn::phases::take();
@@ -568,21 +576,25 @@ fn bench_train_smac(env: &str, threads: &[usize], rounds: usize, episodes: usize
                 .map(|(_, x)| x)
                 .sum::<f64>()
                 / 2.0;
+            // Rounds after the first: the set-up (the episodes' causal rows, the
+            // models) and the first evaluation come before the first round ends.
             let n = clock.rounds;
-            let per_round = (secs - 2.0 * eval) / n as f64;
+            let setup = clock.first.unwrap_or(0.0);
+            let per_round = (secs - setup - eval) / (n.max(2) - 1) as f64;
             let per_transition = per_round * n as f64 / budget.max(1) as f64;
-            let run = |total: f64| total * per_transition + (total / 10_000.0) * eval;
+            let run = |total: f64| setup + total * per_transition + (total / 10_000.0) * eval;
             let timed: Vec<_> = phases
                 .into_iter()
                 .filter(|(p, _)| *p != macca_learn::phases::Phase::Eval)
                 .collect();
             let parts = by_phase(&timed, per_round * n as f64, n, "the learner's update");
             say!(
-                "bench train: {} on {env}, {t} thread(s): {n} rounds of about {} transitions, {:.0} ms per round ({}); an evaluation of 32 battles {:.2} s; 2M transitions {:.1} min, 10M {:.1} min",
+                "bench train: {} on {env}, {t} thread(s): {n} rounds of about {} transitions, {:.0} ms per round ({}); set-up and the first round {:.2} s; an evaluation of 32 battles {:.2} s; 2M transitions {:.1} min, 10M {:.1} min",
                 s.column,
                 budget / n.max(1),
                 per_round * 1e3,
                 parts,
+                setup,
                 eval,
                 run(2e6) / 60.0,
                 run(1e7) / 60.0,

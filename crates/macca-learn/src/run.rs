@@ -815,7 +815,8 @@ impl<K: BatchKind> Rounds<'_, K> {
                 "evaluation return is {ret} at round {round}; training stopped"
             )));
         }
-        let (rho_sr, rho_ar) = self.kind.densities(src)?.unzip();
+        // The masks' density rates are part of the evaluation's cost.
+        let (rho_sr, rho_ar) = timed(Phase::Eval, || self.kind.densities(src))?.unzip();
         let refs = self.kind.card().reference_scores;
         let row = EvalRow {
             round,

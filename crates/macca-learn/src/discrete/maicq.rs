@@ -30,7 +30,7 @@ use macca_nn::optim::Adam;
 use macca_nn::qnets::{QMixer, RnnAgent};
 use tch::{Kind, Tensor};
 
-use super::{agent_mask, critic_input, policy, returns, step, DiscretePolicy, EpisodeData, StateCritic, Updates};
+use super::{agent_mask, policy, returns, step, At, CriticInputs, DiscretePolicy, EpisodeData, StateCritic, Updates};
 use crate::config::{RewardMode, TrainConfig};
 use crate::learner::OfflineLearner;
 use crate::plumbing::{scalar, Terms};
@@ -126,16 +126,21 @@ impl DiscreteMaicq {
     }
 
     /// The critic's step: its TD loss.
-    fn critic_step(&mut self, b: &EpisodeBatch, cin: &Tensor, r: &Tensor, mask: &Tensor) -> Tensor {
+    fn critic_step(&mut self, b: &EpisodeBatch, cin: &CriticInputs, r: &Tensor, mask: &Tensor) -> Tensor {
         let (t, t1, bsz, n) = (b.t as i64, b.t as i64 + 1, b.b as i64, self.n as i64);
         let s = self.state as i64;
         let acts = Self::actions_to_end(b);
         let valid = bootstrap_steps(b);
         let (gamma, lambda) = (self.cfg.gamma, self.cfg.episodes.td_lambda);
-        let q = self.critic.both(&cin.narrow(0, 0, t)).squeeze_dim(0); // [T, B·N, A]
+        let q = self.critic.at(cin, At::Steps).squeeze_dim(0); // [T, B·N, A]
         let chosen = q.gather(2, &b.actions, false).squeeze_dim(2); // [T, B·N]
                                                                     // The target critic at the data's actions `[T + 1, B·N, 1]`.
-        let tq = tch::no_grad(|| self.target_critic.both(cin).squeeze_dim(0).gather(2, &acts, false));
+        let tq = tch::no_grad(|| {
+            self.target_critic
+                .at(cin, At::Next)
+                .squeeze_dim(0)
+                .gather(2, &acts, false)
+        });
         match &self.mixers {
             Some(m) => {
                 let g = tch::no_grad(|| {
@@ -179,7 +184,7 @@ impl OfflineLearner for DiscreteMaicq {
     /// One update of the critic, then the actor, on `b` with rewards `r` `[T, B, N]`.
     fn after_reward(&mut self, _part: (), b: &EpisodeBatch, r: &Tensor) -> Terms {
         let (t, bsz, n) = (b.t as i64, b.b as i64, self.n as i64);
-        let cin = critic_input(b, self.n, self.obs, self.actions);
+        let cin = CriticInputs::of(b, self.n, self.obs, self.actions);
         let mask = agent_mask(b, self.n);
         let count = mask.sum(Kind::Float);
         // The critic.
@@ -193,7 +198,7 @@ impl OfflineLearner for DiscreteMaicq {
         let (pi, log_pi_data) = policy(&self.actor, b, &mask);
         // (The actor's step changes no critic value: `q_data` is also what is reported.)
         let (q, q_data) = tch::no_grad(|| {
-            let q = self.critic.both(&cin.narrow(0, 0, t)).squeeze_dim(0);
+            let q = self.critic.at(&cin, At::Steps).squeeze_dim(0);
             let q_data = q.gather(2, &b.actions, false).squeeze_dim(2);
             (q, q_data)
         });

@@ -204,17 +204,64 @@ pub(crate) fn agent_mask(b: &EpisodeBatch, n: usize) -> Tensor {
         .reshape([t, bsz * n as i64])
 }
 
-/// A critic's input `[T + 1, B·N, S + O + N]`: the state, each agent's
-/// observation and its id (taken from the agent rows of `b`).
-pub(crate) fn critic_input(b: &EpisodeBatch, n: usize, obs: usize, actions: usize) -> Tensor {
-    let (t1, s) = (b.t as i64 + 1, b.state.size()[2]);
-    let (o, na, n) = (obs as i64, actions as i64, n as i64);
-    let state = b
-        .state
-        .unsqueeze(2)
-        .expand([t1, b.b as i64, n, s], false)
-        .reshape([t1, b.b as i64 * n, s]);
-    Tensor::cat(&[state, b.x.narrow(2, 0, o), b.x.narrow(2, o + na, n)], 2)
+/// What the critics on the state read of a batch, and at which agent rows:
+/// only the rows of the episodes' steps are computed (a batch of episodes
+/// padded to the longest is about a quarter padding on the SMAC maps), and the
+/// state's share of the first layer once per step rather than once per agent.
+pub(crate) struct CriticInputs {
+    /// Every step's state `[(T + 1)·B, S]`.
+    state: Tensor,
+    /// Every agent row's observation and id `[(T + 1)·B·N, O + N]`.
+    own: Tensor,
+    /// The steps in the layout (`T`) and the agent rows per step (`B·N`).
+    t: i64,
+    bn: i64,
+    /// Positions `t·B·N + j·N + i` of the agent rows of the episodes' steps `[R]`,
+    /// and the positions `t·B + j` of their steps.
+    rows: Tensor,
+    row_steps: Tensor,
+    /// The same one step on (`t + 1`): the rows a TD target bootstraps from.
+    next: Tensor,
+    next_steps: Tensor,
+}
+
+/// Which agent rows [`StateCritic::at`] computes.
+#[derive(Clone, Copy)]
+pub(crate) enum At {
+    /// The episodes' steps, in a layout of `T` steps.
+    Steps,
+    /// The step after each of them, in a layout of `T + 1` steps.
+    Next,
+}
+
+impl CriticInputs {
+    /// The state, each agent's observation and its id (taken from the agent
+    /// rows of `b`), and the rows that hold a step.
+    pub(crate) fn of(b: &EpisodeBatch, n: usize, obs: usize, actions: usize) -> CriticInputs {
+        let (t1, bsz, s) = (b.t as i64 + 1, b.b as i64, b.state.size()[2]);
+        let (o, na, ni) = (obs as i64, actions as i64, n as i64);
+        let x = b.x.reshape([t1 * bsz * ni, -1]);
+        let own = Tensor::cat(&[x.narrow(1, 0, o), x.narrow(1, o + na, ni)], 1);
+        let filled = b.mask.iter().filter(|&&m| m > 0.0).count();
+        let (mut rows, mut row_steps) = (Vec::with_capacity(filled * n), Vec::with_capacity(filled * n));
+        for (p, _) in b.mask.iter().enumerate().filter(|(_, &m)| m > 0.0) {
+            for i in 0..n {
+                rows.push((p * n + i) as i64);
+                row_steps.push(p as i64);
+            }
+        }
+        let (rows, row_steps) = (Tensor::from_slice(&rows), Tensor::from_slice(&row_steps));
+        CriticInputs {
+            state: b.state.reshape([t1 * bsz, s]),
+            own,
+            t: b.t as i64,
+            bn: bsz * ni,
+            next: &rows + bsz * ni,
+            next_steps: &row_steps + bsz,
+            rows,
+            row_steps,
+        }
+    }
 }
 
 /// The hidden width of the critics on the state (their `DoubleMLPNetwork`
@@ -222,10 +269,11 @@ pub(crate) fn critic_input(b: &EpisodeBatch, n: usize, obs: usize, actions: usiz
 const CRITIC_HIDDEN: i64 = 256;
 
 /// `Q_i(s, o_i, ·)` for every agent, one network shared by the agents: two
-/// layers of 256 and `heads` output heads over the actions.
+/// layers of 256 on `[s, o_i, i]` and `heads` output heads over the actions.
 pub(crate) struct StateCritic {
     pub(crate) vs: nn::VarStore,
-    trunk: nn::Sequential,
+    fc1: nn::Linear,
+    fc2: nn::Linear,
     heads: Vec<nn::Linear>,
 }
 
@@ -233,21 +281,38 @@ impl StateCritic {
     pub(crate) fn new(input: i64, n_actions: i64, heads: usize) -> StateCritic {
         let vs = nn::VarStore::new(Device::Cpu);
         let p = vs.root();
-        let trunk = nn::seq()
-            .add(nn::linear(&p / "fc1", input, CRITIC_HIDDEN, Default::default()))
-            .add_fn(|x| x.relu())
-            .add(nn::linear(&p / "fc2", CRITIC_HIDDEN, CRITIC_HIDDEN, Default::default()))
-            .add_fn(|x| x.relu());
+        let fc1 = nn::linear(&p / "fc1", input, CRITIC_HIDDEN, Default::default());
+        let fc2 = nn::linear(&p / "fc2", CRITIC_HIDDEN, CRITIC_HIDDEN, Default::default());
         let heads = (0..heads)
             .map(|k| nn::linear(&p / format!("q{}", k + 1), CRITIC_HIDDEN, n_actions, Default::default()))
             .collect();
-        StateCritic { vs, trunk, heads }
+        StateCritic { vs, fc1, fc2, heads }
     }
 
-    /// Every head `[H, ..., A]`.
-    pub(crate) fn both(&self, x: &Tensor) -> Tensor {
-        let h = self.trunk.forward(x);
-        Tensor::stack(&self.heads.iter().map(|l| l.forward(&h)).collect::<Vec<_>>(), 0)
+    /// Every head `[H, T | T + 1, B·N, A]` at the rows `at` of `x`, 0 on the
+    /// other rows (padding). The first layer is split by its inputs,
+    /// `W [s, o, i] = W_s s + W_oi [o, i]`, the state's term taken once per step.
+    pub(crate) fn at(&self, x: &CriticInputs, at: At) -> Tensor {
+        let (rows, steps, t) = match at {
+            At::Steps => (&x.rows, &x.row_steps, x.t),
+            At::Next => (&x.next, &x.next_steps, x.t + 1),
+        };
+        let (w, s) = (&self.fc1.ws, x.state.size()[1]);
+        let by_state = x.state.matmul(&w.narrow(1, 0, s).tr());
+        let by_own = x
+            .own
+            .index_select(0, rows)
+            .matmul(&w.narrow(1, s, w.size()[1] - s).tr());
+        let mut h = by_state.index_select(0, steps) + by_own;
+        if let Some(bias) = &self.fc1.bs {
+            h += bias;
+        }
+        let h = self.fc2.forward(&h.relu()).relu();
+        let q = Tensor::stack(&self.heads.iter().map(|l| l.forward(&h)).collect::<Vec<_>>(), 0);
+        let (heads, a) = (q.size()[0], q.size()[2]);
+        Tensor::zeros([heads, t * x.bn, a], (Kind::Float, Device::Cpu))
+            .index_copy(1, rows, &q)
+            .view([heads, t, x.bn, a])
     }
 
     pub(crate) fn copy_from(&mut self, src: &StateCritic) {

@@ -23,7 +23,7 @@ use macca_nn::optim::Adam;
 use macca_nn::qnets::RnnAgent;
 use tch::{Kind, Tensor};
 
-use super::{agent_mask, critic_input, policy, returns, step, DiscretePolicy, EpisodeData, StateCritic, Updates};
+use super::{agent_mask, policy, returns, step, At, CriticInputs, DiscretePolicy, EpisodeData, StateCritic, Updates};
 use crate::config::TrainConfig;
 use crate::learner::OfflineLearner;
 use crate::plumbing::{scalar, Terms};
@@ -85,7 +85,7 @@ impl OfflineLearner for DiscreteOmar {
     /// One update of the critic, then the actor, on `b` with rewards `r` `[T, B, N]`.
     fn after_reward(&mut self, _part: (), b: &EpisodeBatch, r: &Tensor) -> Terms {
         let (t, bn, n) = (b.t as i64, (b.b * self.n) as i64, self.n);
-        let cin = critic_input(b, n, self.obs, self.actions);
+        let cin = CriticInputs::of(b, n, self.obs, self.actions);
         let avail_t = b.avail.narrow(0, 0, t);
         let mask = agent_mask(b, n);
         let count = mask.sum(Kind::Float);
@@ -94,12 +94,12 @@ impl OfflineLearner for DiscreteOmar {
         let g = tch::no_grad(|| {
             let logits = self.target_actor.unroll(&b.x);
             let choice = masked(&logits, &b.avail).argmax(2, true); // [T + 1, B·N, 1]
-            let tq = self.target_critic.both(&cin).min_dim(0, false).0;
+            let tq = self.target_critic.at(&cin, At::Next).min_dim(0, false).0;
             let next = tq.gather(2, &choice, false);
             returns(b, r, &next, n, self.cfg.gamma, self.cfg.episodes.td_lambda)
         });
         let g = g.view([1, t, bn]);
-        let q = self.critic.both(&cin.narrow(0, 0, t)); // [2, T, B·N, A]
+        let q = self.critic.at(&cin, At::Steps); // [2, T, B·N, A]
         let acts = b.actions.unsqueeze(0).expand([2, t, bn, 1], false);
         let chosen = q.gather(3, &acts, false).squeeze_dim(3); // [2, T, B·N]
         let td = mean(
@@ -118,7 +118,7 @@ impl OfflineLearner for DiscreteOmar {
             self.cfg.grad_clip,
         );
         // The actor, on the updated critic's values.
-        let qmin = tch::no_grad(|| self.critic.both(&cin.narrow(0, 0, t)).min_dim(0, false).0); // [T, B·N, A]
+        let qmin = tch::no_grad(|| self.critic.at(&cin, At::Steps).min_dim(0, false).0); // [T, B·N, A]
         let (pi, log_pi_data) = policy(&self.actor, b, &mask);
         let q_data = qmin.gather(2, &b.actions, false).squeeze_dim(2);
         let baseline = (&pi * &qmin).sum_dim_intlist([2i64].as_slice(), false, Kind::Float);
