@@ -170,6 +170,9 @@ fn main() -> ExitCode {
         eprintln!("error: {e}");
         return ExitCode::from(ErrorKind::BadInput.exit_code());
     }
+    if matches!(cli.command, Command::Train(_) | Command::Sweep(_) | Command::Bench(_)) {
+        macca_nn::strict_blas();
+    }
     let result = match cli.command {
         Command::Quickstart(a) => quickstart::quickstart(a),
         Command::Env(c) => env_cmd::run(c),

@@ -2036,6 +2036,70 @@ fn the_help_examples_of_set_are_accepted() {
     std::fs::remove_dir_all(&d).unwrap();
 }
 
+/// The discrete learners give the same numbers on one and two threads (MKL's
+/// strict mode for the matrix products, the gradient norm summed in an order
+/// the thread count does not change): batches big enough that libtorch would
+/// split their sums (128 of 5,000 Expert episodes, where the critic's gradient
+/// is clipped and its 256 x 256 layer's square norm was a sum libtorch splits).
+#[test]
+fn discrete_learners_give_one_threads_numbers_on_two() {
+    let d = tmpdir("smac-threads");
+    let data = d.join("2s3z-expert");
+    let o = macca(&[
+        "collect",
+        "--env",
+        "smac:2s3z",
+        "--tier",
+        "expert",
+        "--seed",
+        "0",
+        "--out",
+        data.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for (algo, reward) in [
+        ("icql", "team"),
+        ("omar", "team"),
+        ("maicq", "team"),
+        ("omar", "individual"),
+    ] {
+        let actors = |threads: &str| {
+            let run = d.join(format!("{algo}-{reward}-{threads}"));
+            let mut args = vec![
+                "train",
+                "--algo",
+                algo,
+                "--reward",
+                reward,
+                "--dataset",
+                data.to_str().unwrap(),
+                "--out",
+                run.to_str().unwrap(),
+                "--threads",
+                threads,
+                "--quiet",
+            ];
+            for s in [
+                "batch=128",
+                "eval_episodes=2",
+                "episodes.transitions=13000",
+                "episodes.eval_transitions=6500",
+                "episodes.final_battles=2",
+            ] {
+                args.extend(["--set", s]);
+            }
+            let o = macca(&args);
+            assert!(o.status.success(), "{algo} {reward} on {threads}: {}", stderr(&o));
+            std::fs::read(run.join("actors.safetensors")).unwrap()
+        };
+        assert!(
+            actors("1") == actors("2"),
+            "{algo} on {reward} rewards: 2 threads changed the agents"
+        );
+    }
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
 /// A one-seed smoke sweep of the nine SMAC methods (I-CQL, OMAR and MA-ICQ on
 /// team, oracle and MACCA rewards) on a few 2s3z Expert battles at a tiny
 /// budget: every run finishes with its metrics and final test, and the table

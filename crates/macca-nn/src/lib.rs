@@ -63,6 +63,21 @@ fn set_kept_memory() {
 /// 2.1 GB of resident memory that way, 1.0 GB on the settings of this
 /// function alone). It lasts for the rest of the process; [`TunedAllocator`]
 /// is the same for a stretch of a job.
+/// Asks Intel MKL, libtorch's matrix library, for its strict reproducibility
+/// mode (`MKL_CBWR=AUTO,STRICT`), in which its matrix products give the same
+/// bits on any thread count: without it a product with a long inner dimension
+/// (a layer's weight gradient over a batch of episodes) is split across the
+/// threads and summed in another order. It must come before the first tensor
+/// operation, and a user's own `MKL_CBWR` is kept. The offline learners'
+/// commands (`macca train`, `sweep`, `bench`) call it; behaviour training does
+/// not, so a Medium-Replay re-run of a shipped QMIX or MATD3 run keeps the
+/// numbers the shipped policies were trained with.
+pub fn strict_blas() {
+    if std::env::var_os("MKL_CBWR").is_none() {
+        std::env::set_var("MKL_CBWR", "AUTO,STRICT");
+    }
+}
+
 pub fn tune_allocator() {
     TUNED_FOREVER.store(true, std::sync::atomic::Ordering::SeqCst);
     set_kept_memory();

@@ -380,6 +380,46 @@ pub fn clip_grad_norm_per_group(params: &[&Tensor], owners: i64, max_norm: f64) 
     });
 }
 
+/// Clips the gradients of `params` to a global norm of `max_norm`, as
+/// [`clip_grad_norm_per_group`] with one owner, with the norm summed in an
+/// order that does not depend on the thread count: libtorch splits a sum over
+/// all of a tensor's entries (past 32,768) across its threads, so each
+/// gradient's squares are summed in rows of at most [`NORM_ROW`] first, a
+/// reduction per row, then over the rows.
+pub fn clip_grad_norm_exact(params: &[&Tensor], max_norm: f64) {
+    tch::no_grad(|| {
+        let grads: Vec<Tensor> = params.iter().map(|p| p.grad()).filter(|g| g.defined()).collect();
+        let mut total: Option<Tensor> = None;
+        for g in &grads {
+            let sq = exact_sum(&g.square());
+            total = Some(match total {
+                None => sq,
+                Some(t) => t + sq,
+            });
+        }
+        let Some(total) = total else { return };
+        let coef = (total.sqrt() + 1e-6).reciprocal().g_mul_scalar(max_norm).clamp_max(1.0);
+        for g in grads {
+            let _ = g.shallow_clone().g_mul_(&coef);
+        }
+    });
+}
+
+/// The entries of a row of [`exact_sum`].
+pub const NORM_ROW: i64 = 4096;
+
+/// The sum of all of `x`'s entries `[]`, in an order that does not depend on
+/// the thread count (rows of [`NORM_ROW`], zero-padded, summed each, then the
+/// row sums: every reduction has several outputs or fewer entries than
+/// libtorch splits).
+pub fn exact_sum(x: &Tensor) -> Tensor {
+    let flat = x.reshape([-1]);
+    let pad = (NORM_ROW - flat.numel() as i64 % NORM_ROW) % NORM_ROW;
+    let rows = flat.constant_pad_nd([0, pad]).view([-1, NORM_ROW]);
+    let sums = rows.sum_dim_intlist([1i64].as_slice(), false, Kind::Float);
+    sums.sum(Kind::Float)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

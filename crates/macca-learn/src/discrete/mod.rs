@@ -15,7 +15,7 @@ use macca_data::smac::{dataset_episodes, Episode};
 use macca_data::{Card, Dataset};
 use macca_envs::smac::SmacMap;
 use macca_envs::Rng;
-use macca_nn::nets::clip_grad_norm_per_group;
+use macca_nn::nets::clip_grad_norm_exact;
 use macca_nn::optim::Adam;
 use macca_nn::qnets::RnnAgent;
 use tch::nn::{self, Module};
@@ -337,11 +337,11 @@ pub(crate) fn policy(actor: &RnnAgent, b: &EpisodeBatch, mask: &Tensor) -> (Tens
 }
 
 /// One optimiser step of `loss` over `params`, their gradient's global norm
-/// clipped to `clip`.
+/// clipped to `clip` (summed in an order the thread count does not change).
 pub(crate) fn step(adam: &mut Adam, loss: &Tensor, params: &[Tensor], clip: f64) {
     adam.zero_grad();
     loss.backward();
-    clip_grad_norm_per_group(&params.iter().collect::<Vec<_>>(), 1, clip);
+    clip_grad_norm_exact(&params.iter().collect::<Vec<_>>(), clip);
     adam.step();
 }
 
