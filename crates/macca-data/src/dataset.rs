@@ -324,6 +324,12 @@ impl Dataset {
 
     /// [`Dataset::validate`], with errors naming the files inside `dir`.
     pub(crate) fn validate_in(&self, dir: &Path) -> Result<(), DataError> {
+        self.validate_except(dir, &[])
+    }
+
+    /// [`Dataset::validate_in`] with the float arrays `streamed` left
+    /// unchecked (they are empty; [`Streamed::rows`] checks their values).
+    fn validate_except(&self, dir: &Path, streamed: &[&str]) -> Result<(), DataError> {
         let card_l = dir.join(CARD_FILE).display().to_string();
         let npz_l = dir.join(DATA_FILE).display().to_string();
         let c = &self.card;
@@ -338,7 +344,12 @@ impl Dataset {
             self.discrete.is_some(),
             self.discrete.as_ref().is_some_and(|d| d.battle_won.is_some()),
         )?;
-        let (floats, flags) = (self.float_arrays(), self.flag_arrays());
+        let (mut floats, flags) = (self.float_arrays(), self.flag_arrays());
+        for (name, v) in floats.iter_mut() {
+            if streamed.contains(name) {
+                *v = None;
+            }
+        }
         for (name, len) in floats
             .iter()
             .filter_map(|(n, v)| v.map(|v| (*n, v.len())))
@@ -370,7 +381,9 @@ impl Dataset {
             }
         }
         for (name, v) in [("obs", &self.obs), ("next_obs", &self.next_obs)] {
-            self.check_padding(name, v, &npz_l)?;
+            if !streamed.contains(&name) {
+                self.check_padding(name, v, 0, &npz_l)?;
+            }
         }
         for (name, v) in &flags {
             if let Some(k) = v.iter().position(|&x| x > 1) {
@@ -444,7 +457,8 @@ impl Dataset {
         Ok(())
     }
 
-    fn check_padding(&self, name: &str, v: &[f32], label: &str) -> Result<(), DataError> {
+    /// Each agent's observation padding in `v` is 0 (rows from index `first`).
+    fn check_padding(&self, name: &str, v: &[f32], first: usize, label: &str) -> Result<(), DataError> {
         let (n, o) = (self.n_agents(), self.obs_width());
         let dims = &self.card.obs_dims;
         if dims.iter().all(|&d| d == o) {
@@ -457,7 +471,7 @@ impl Dataset {
                     return Err(DataError::Padding {
                         path: label.to_string(),
                         array: name.to_string(),
-                        index: vec![u(t), u(i), u(d + j)],
+                        index: vec![u(first + t), u(i), u(d + j)],
                         value: pad[j],
                         agent: i,
                         size: d,
@@ -593,6 +607,21 @@ impl Dataset {
     /// Reads and validates the dataset in directory `dir`: its card, then
     /// the arrays' headers against it, then the arrays.
     pub fn load(dir: &Path) -> Result<Dataset, DataError> {
+        Ok(Dataset::load_streamed(dir, &[])?.dataset)
+    }
+
+    /// [`Dataset::load`] without holding the float arrays `streamed` (of
+    /// [`STREAMABLE`]): the dataset comes back with them empty, checked from
+    /// their headers, and [`Streamed::rows`] reads each a transition at a time
+    /// with the checks `load` makes of its values. A learner that copies the
+    /// observations into episodes thus never holds `obs` and `next_obs` whole.
+    pub fn load_streamed(dir: &Path, streamed: &[&'static str]) -> Result<Streamed, DataError> {
+        if let Some(bad) = streamed.iter().find(|n| !STREAMABLE.contains(n)) {
+            return Err(DataError::Invalid(format!(
+                "array '{bad}' cannot be streamed, expected one of {}",
+                STREAMABLE.join(", ")
+            )));
+        }
         let card = Dataset::load_card(dir)?;
         let card_l = dir.join(CARD_FILE).display().to_string();
         let npz_p = dir.join(DATA_FILE);
@@ -613,10 +642,15 @@ impl Dataset {
             });
         }
         Dataset::check_headers(&card, &mut z, &card_l, &npz_l)?;
-        let arrays = Dataset::read_arrays(&mut z, card.action_space.n_discrete().is_some())?;
-        let ds = Dataset { card, arrays };
-        ds.validate_in(dir)?;
-        Ok(ds)
+        let arrays = Dataset::read_arrays(&mut z, card.action_space.n_discrete().is_some(), streamed)?;
+        let dataset = Dataset { card, arrays };
+        dataset.validate_except(dir, streamed)?;
+        Ok(Streamed {
+            dataset,
+            z,
+            npz_l,
+            streamed: streamed.to_vec(),
+        })
     }
 
     /// Every array's dtype and shape against `card` (`card_l` and `npz_l`
@@ -708,9 +742,16 @@ impl Dataset {
         Ok(())
     }
 
-    /// The arrays of `z` (its headers checked), the discrete ones where `discrete`.
-    fn read_arrays(z: &mut NpzReader, discrete: bool) -> Result<Arrays, DataError> {
-        let mut f32s = |name: &str| -> Result<Option<Vec<f32>>, DataError> { Ok(z.read_f32(name)?.map(|(_, v)| v)) };
+    /// The arrays of `z` (its headers checked), the discrete ones where
+    /// `discrete`; those in `skip` are left empty.
+    fn read_arrays(z: &mut NpzReader, discrete: bool, skip: &[&str]) -> Result<Arrays, DataError> {
+        let mut f32s = |name: &str| -> Result<Option<Vec<f32>>, DataError> {
+            if skip.contains(&name) {
+                // Streamed: present (the headers say so) but not held.
+                return Ok(z.info(name)?.map(|_| Vec::new()));
+            }
+            Ok(z.read_f32(name)?.map(|(_, v)| v))
+        };
         let mut arrays = Arrays {
             obs: f32s("obs")?.unwrap_or_default(),
             next_obs: f32s("next_obs")?.unwrap_or_default(),
@@ -733,6 +774,55 @@ impl Dataset {
             });
         }
         Ok(arrays)
+    }
+}
+
+/// The float arrays [`Dataset::load_streamed`] can leave on disk.
+pub const STREAMABLE: [&str; 4] = ["obs", "next_obs", "state", "next_state"];
+
+/// A dataset read by [`Dataset::load_streamed`]: what it holds, and the
+/// archive its streamed arrays are read from.
+pub struct Streamed {
+    pub dataset: Dataset,
+    z: NpzReader,
+    npz_l: String,
+    streamed: Vec<&'static str>,
+}
+
+impl Streamed {
+    /// The streamed array `name`, one transition's values at a time (`[N, O]`
+    /// of `obs`, `[S]` of `state`), passed to `sink` with the transition's
+    /// index after the checks [`Dataset::load`] makes: every value finite,
+    /// each agent's observation padding 0. An array the dataset lacks gives
+    /// no rows.
+    pub fn rows(
+        &mut self,
+        name: &str,
+        sink: &mut dyn FnMut(usize, &[f32]) -> Result<(), DataError>,
+    ) -> Result<(), DataError> {
+        if !self.streamed.contains(&name) {
+            return Err(DataError::Invalid(format!("array '{name}' was not streamed")));
+        }
+        let ds = &self.dataset;
+        let shape = ds.expected_shape(name);
+        let width = shape.iter().skip(1).product::<u64>() as usize;
+        let padded = name == "obs" || name == "next_obs";
+        let npz_l = self.npz_l.clone();
+        self.z.read_f32_rows(name, width, &mut |t, row| {
+            if let Some(k) = row.iter().position(|x| !x.is_finite()) {
+                return Err(DataError::NonFinite {
+                    path: npz_l.clone(),
+                    array: name.to_string(),
+                    index: unravel(t * width + k, &shape),
+                    value: row[k] as f64,
+                });
+            }
+            if padded {
+                ds.check_padding(name, row, t, &npz_l)?;
+            }
+            sink(t, row)
+        })?;
+        Ok(())
     }
 }
 

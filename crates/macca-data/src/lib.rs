@@ -81,7 +81,7 @@ pub use card::{
     FORMAT_VERSION, FORMAT_VERSION_DISCRETE,
 };
 pub use collect::{card_for, collect, CollectMeta};
-pub use dataset::{joint_state, joint_state_into, Arrays, Dataset, Discrete};
+pub use dataset::{joint_state, joint_state_into, Arrays, Dataset, Discrete, Streamed, STREAMABLE};
 pub use error::DataError;
 pub use macca_envs::{EnvId, ErrorKind};
 pub use omar::{export_omar, import_omar, ImportOptions};

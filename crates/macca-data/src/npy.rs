@@ -203,11 +203,11 @@ fn read_chunked<T>(r: &mut dyn Read, n: usize, item: usize, mut conv: impl FnMut
     Ok(out)
 }
 
-fn body_f32(r: &mut dyn Read, info: &ArrayInfo) -> io::Result<Vec<f32>> {
-    let n = info.len() as usize;
-    let big = info.big_endian;
-    match info.elem {
-        Elem::F32 => read_chunked(r, n, 4, |c| {
+/// The item size of `info`'s dtype and how one item becomes float32 (float64,
+/// uint8, bool and the integer action indices converted).
+fn f32_decoder(info: &ArrayInfo) -> io::Result<(usize, fn(&[u8], bool) -> f32)> {
+    Ok(match info.elem {
+        Elem::F32 => (4, |c, big| {
             let b = [c[0], c[1], c[2], c[3]];
             if big {
                 f32::from_be_bytes(b)
@@ -215,7 +215,7 @@ fn body_f32(r: &mut dyn Read, info: &ArrayInfo) -> io::Result<Vec<f32>> {
                 f32::from_le_bytes(b)
             }
         }),
-        Elem::F64 => read_chunked(r, n, 8, |c| {
+        Elem::F64 => (8, |c, big| {
             let b = [c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]];
             (if big {
                 f64::from_be_bytes(b)
@@ -223,9 +223,9 @@ fn body_f32(r: &mut dyn Read, info: &ArrayInfo) -> io::Result<Vec<f32>> {
                 f64::from_le_bytes(b)
             }) as f32
         }),
-        Elem::U8 | Elem::Bool => read_chunked(r, n, 1, |c| c[0] as f32),
+        Elem::U8 | Elem::Bool => (1, |c, _| c[0] as f32),
         // Action indices: exact in float32 below 2^24 (the validation bounds them).
-        Elem::I64 => read_chunked(r, n, 8, |c| {
+        Elem::I64 => (8, |c, big| {
             let b = [c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]];
             (if big {
                 i64::from_be_bytes(b)
@@ -233,7 +233,7 @@ fn body_f32(r: &mut dyn Read, info: &ArrayInfo) -> io::Result<Vec<f32>> {
                 i64::from_le_bytes(b)
             }) as f32
         }),
-        Elem::I32 => read_chunked(r, n, 4, |c| {
+        Elem::I32 => (4, |c, big| {
             let b = [c[0], c[1], c[2], c[3]];
             (if big {
                 i32::from_be_bytes(b)
@@ -241,8 +241,14 @@ fn body_f32(r: &mut dyn Read, info: &ArrayInfo) -> io::Result<Vec<f32>> {
                 i32::from_le_bytes(b)
             }) as f32
         }),
-        Elem::Other => Err(io::Error::new(io::ErrorKind::InvalidData, "unsupported dtype")),
-    }
+        Elem::Other => return Err(io::Error::new(io::ErrorKind::InvalidData, "unsupported dtype")),
+    })
+}
+
+fn body_f32(r: &mut dyn Read, info: &ArrayInfo) -> io::Result<Vec<f32>> {
+    let (item, conv) = f32_decoder(info)?;
+    let big = info.big_endian;
+    read_chunked(r, info.len() as usize, item, |c| conv(c, big))
 }
 
 fn body_u8(r: &mut dyn Read, info: &ArrayInfo) -> io::Result<Vec<u8>> {
@@ -335,8 +341,12 @@ impl NpzReader {
         self.zip.by_name(&file).map(Some).map_err(|e| corrupt(&label, name, e))
     }
 
-    /// The header of array `name`, or `None` if the archive has no such array.
-    pub fn info(&mut self, name: &str) -> Result<Option<ArrayInfo>, DataError> {
+    /// Array `name`'s entry, past its header, and the header (checked
+    /// readable); `None` if the archive has no such array.
+    fn open_array(
+        &mut self,
+        name: &str,
+    ) -> Result<Option<(zip::read::ZipFile<'_, BufReader<File>>, ArrayInfo)>, DataError> {
         let label = self.label.clone();
         let Some(mut f) = self.entry(name)? else {
             return Ok(None);
@@ -344,7 +354,12 @@ impl NpzReader {
         let stored = f.size();
         let info = read_info(&mut f).map_err(|e| corrupt(&label, name, format!("bad .npy header: {e}")))?;
         check_readable(&info, Some(stored), &label, name)?;
-        Ok(Some(info))
+        Ok(Some((f, info)))
+    }
+
+    /// The header of array `name`, or `None` if the archive has no such array.
+    pub fn info(&mut self, name: &str) -> Result<Option<ArrayInfo>, DataError> {
+        Ok(self.open_array(name)?.map(|(_, info)| info))
     }
 
     /// Reads array `name` as float32 (float64, uint8 and bool are converted),
@@ -358,18 +373,52 @@ impl NpzReader {
         self.read_with(name, body_u8)
     }
 
+    /// Reads array `name` as float32 (as [`NpzReader::read_f32`]) a row of
+    /// `width` values at a time, each passed to `sink` with its index, without
+    /// holding the array; `None` if absent. An error of `sink` stops the read.
+    pub fn read_f32_rows(
+        &mut self,
+        name: &str,
+        width: usize,
+        sink: &mut dyn FnMut(usize, &[f32]) -> Result<(), DataError>,
+    ) -> Result<Option<ArrayInfo>, DataError> {
+        let label = self.label.clone();
+        let Some((mut f, info)) = self.open_array(name)? else {
+            return Ok(None);
+        };
+        let cannot = |e: io::Error| corrupt(&label, name, format!("cannot read data: {e}"));
+        let (item, conv) = f32_decoder(&info).map_err(cannot)?;
+        let n = info.len() as usize;
+        if width == 0 || !n.is_multiple_of(width) {
+            return Err(corrupt(&label, name, format!("{n} values do not make rows of {width}")));
+        }
+        let (big, mut bytes, mut row) = (info.big_endian, vec![0u8; width * item], Vec::with_capacity(width));
+        for t in 0..n / width {
+            f.read_exact(&mut bytes).map_err(cannot)?;
+            row.clear();
+            row.extend(bytes.chunks_exact(item).map(|c| conv(c, big)));
+            sink(t, &row)?;
+        }
+        // Reaching the end also makes zip check the entry's CRC.
+        let mut one = [0u8; 1];
+        if f.read(&mut one).map_err(cannot)? != 0 {
+            return Err(cannot(io::Error::new(
+                io::ErrorKind::InvalidData,
+                "more bytes than the header's shape",
+            )));
+        }
+        Ok(Some(info))
+    }
+
     fn read_with<T>(
         &mut self,
         name: &str,
         body: fn(&mut dyn Read, &ArrayInfo) -> io::Result<Vec<T>>,
     ) -> Result<Option<(ArrayInfo, Vec<T>)>, DataError> {
         let label = self.label.clone();
-        let Some(mut f) = self.entry(name)? else {
+        let Some((mut f, info)) = self.open_array(name)? else {
             return Ok(None);
         };
-        let stored = f.size();
-        let info = read_info(&mut f).map_err(|e| corrupt(&label, name, format!("bad .npy header: {e}")))?;
-        check_readable(&info, Some(stored), &label, name)?;
         let data = body(&mut f, &info).map_err(|e| corrupt(&label, name, format!("cannot read data: {e}")))?;
         Ok(Some((info, data)))
     }
@@ -415,7 +464,7 @@ impl NpzWriter {
 
     /// Adds an int64 array (little-endian `'<i8'`) of whole numbers held as
     /// float32 (action indices).
-    pub(crate) fn add_i64_from_f32(&mut self, name: &str, shape: &[u64], data: &[f32]) -> Result<(), DataError> {
+    pub fn add_i64_from_f32(&mut self, name: &str, shape: &[u64], data: &[f32]) -> Result<(), DataError> {
         check_len(&self.label, name, shape, data.len())?;
         self.start(name, data.len() as u64 * 8)?;
         let label = self.label.clone();

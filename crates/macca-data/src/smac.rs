@@ -398,47 +398,121 @@ pub fn episodes_dataset(
 /// dataset does not tell a loss from a draw), one cut at the limit
 /// [`Outcome::Timeout`]; without individual rewards, `credit` is empty.
 pub fn dataset_episodes(ds: &Dataset) -> Result<Vec<Episode>, DataError> {
-    let bad = |what: &str| DataError::Invalid(format!("{} {}: {what}", ds.card.env, ds.card.tier));
-    let (Some(d), Some(state), Some(next_state)) = (&ds.discrete, &ds.state, &ds.next_state) else {
-        return Err(bad("not a discrete dataset with states (format version 2)"));
-    };
-    let k = ds
-        .card
-        .action_space
-        .n_discrete()
-        .ok_or_else(|| bad("its action space is not discrete"))?;
-    let (n, o) = (ds.n_agents(), ds.obs_width());
-    let s = ds.card.state_dim.unwrap_or(0);
-    let won = d.battle_won.as_deref();
-    let mut out = Vec::new();
-    for (e, r) in ds.episodes().into_iter().enumerate() {
+    let (n, o, s, _) = episode_dims(ds)?;
+    let (state, next_state) = (
+        ds.state.as_deref().unwrap_or(&[]),
+        ds.next_state.as_deref().unwrap_or(&[]),
+    );
+    let ranges = ds.episodes();
+    let mut out = Vec::with_capacity(ranges.len());
+    for (e, r) in ranges.iter().enumerate() {
         let (a, b) = (r.start, r.end);
         let rows = |v: &[f32], w: usize, next: &[f32]| -> Vec<f32> {
             let mut x = v[a * w..b * w].to_vec();
             x.extend_from_slice(&next[(b - 1) * w..b * w]);
             x
         };
-        let mut avail = d.avail_actions[a * n * k..b * n * k].to_vec();
-        avail.extend_from_slice(&d.next_avail_actions[(b - 1) * n * k..b * n * k]);
-        let terminal = ds.terminals[b - 1] != 0;
-        out.push(Episode {
-            obs: rows(&ds.obs, n * o, &ds.next_obs),
-            state: rows(state, s, next_state),
-            avail,
-            actions: ds.actions[a * n..b * n].iter().map(|&x| x as u16).collect(),
-            team: ds.team_reward[a..b].to_vec(),
-            credit: ds
-                .individual_rewards
-                .as_ref()
-                .map_or_else(Vec::new, |v| v[a * n..b * n].to_vec()),
-            outcome: match (won.and_then(|w| w.get(e)), terminal) {
-                (Some(1), _) => Outcome::Won,
-                (_, true) => Outcome::Lost,
-                (_, false) => Outcome::Timeout,
-            },
-        });
+        out.push(episode_of(
+            ds,
+            e,
+            r.clone(),
+            rows(&ds.obs, n * o, &ds.next_obs),
+            rows(state, s, next_state),
+        ));
     }
     Ok(out)
+}
+
+/// The episodes of the discrete dataset in directory `dir`, as
+/// [`dataset_episodes`] gives them, read without holding its observations
+/// and states whole ([`Dataset::load_streamed`]): each transition's `obs` and
+/// `state` go straight into its episode, and of `next_obs` and `next_state`
+/// only each episode's last row is kept. What is held at the peak is about
+/// the episodes themselves, half the arrays on disk (MMM2 Expert: the
+/// observations are 3.4 GB as episodes, 6.8 GB in the file).
+pub fn load_episodes(dir: &std::path::Path) -> Result<(Card, Vec<Episode>), DataError> {
+    let mut st = Dataset::load_streamed(dir, &crate::dataset::STREAMABLE)?;
+    let ds = &st.dataset;
+    let (n, o, s, _) = episode_dims(ds)?;
+    let ranges = ds.episodes();
+    let mut eps: Vec<Episode> = ranges
+        .iter()
+        .enumerate()
+        .map(|(e, r)| {
+            let l = r.len() + 1;
+            episode_of(
+                ds,
+                e,
+                r.clone(),
+                Vec::with_capacity(l * n * o),
+                Vec::with_capacity(l * s),
+            )
+        })
+        .collect();
+    // The episode of each transition, and whether it is the episode's last.
+    let mut owner = Vec::with_capacity(ds.len());
+    for (e, r) in ranges.iter().enumerate() {
+        owner.extend(r.clone().map(|t| (e as u32, t + 1 == r.end)));
+    }
+    let card = ds.card.clone();
+    for (name, last_only, obs) in [
+        ("obs", false, true),
+        ("next_obs", true, true),
+        ("state", false, false),
+        ("next_state", true, false),
+    ] {
+        st.rows(name, &mut |t, row| {
+            let (e, last) = owner[t];
+            if last || !last_only {
+                let ep = &mut eps[e as usize];
+                if obs { &mut ep.obs } else { &mut ep.state }.extend_from_slice(row);
+            }
+            Ok(())
+        })?;
+    }
+    Ok((card, eps))
+}
+
+/// Agents, observation width, state width and actions of a discrete dataset
+/// with states, or the error saying what it is not.
+fn episode_dims(ds: &Dataset) -> Result<(usize, usize, usize, usize), DataError> {
+    let bad = |what: &str| DataError::Invalid(format!("{} {}: {what}", ds.card.env, ds.card.tier));
+    if ds.discrete.is_none() || ds.card.state_dim.is_none() {
+        return Err(bad("not a discrete dataset with states (format version 2)"));
+    }
+    let k = ds
+        .card
+        .action_space
+        .n_discrete()
+        .ok_or_else(|| bad("its action space is not discrete"))?;
+    Ok((ds.n_agents(), ds.obs_width(), ds.card.state_dim.unwrap_or(0), k))
+}
+
+/// Episode `e` of `ds` (transitions `r`) with its observations and states
+/// `[len + 1, ...]` (or room for them) and the rest from `ds`'s arrays.
+fn episode_of(ds: &Dataset, e: usize, r: std::ops::Range<usize>, obs: Vec<f32>, state: Vec<f32>) -> Episode {
+    let (n, k) = (ds.n_agents(), ds.card.action_space.n_discrete().unwrap_or(0));
+    let d = ds.discrete.as_ref().expect("checked by episode_dims");
+    let (a, b) = (r.start, r.end);
+    let mut avail = d.avail_actions[a * n * k..b * n * k].to_vec();
+    avail.extend_from_slice(&d.next_avail_actions[(b - 1) * n * k..b * n * k]);
+    let terminal = ds.terminals[b - 1] != 0;
+    Episode {
+        obs,
+        state,
+        avail,
+        actions: ds.actions[a * n..b * n].iter().map(|&x| x as u16).collect(),
+        team: ds.team_reward[a..b].to_vec(),
+        credit: ds
+            .individual_rewards
+            .as_ref()
+            .map_or_else(Vec::new, |v| v[a * n..b * n].to_vec()),
+        outcome: match (d.battle_won.as_deref().and_then(|w| w.get(e)), terminal) {
+            (Some(1), _) => Outcome::Won,
+            (_, true) => Outcome::Lost,
+            (_, false) => Outcome::Timeout,
+        },
+    }
 }
 
 /// A dataset's arrays, built episode by episode (format v2's discrete layout),

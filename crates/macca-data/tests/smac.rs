@@ -287,3 +287,63 @@ fn the_cfcql_layout_round_trips_what_it_holds() {
         .to_string();
     assert!(e.contains("missing"), "{e}");
 }
+
+/// Rewrites `dir`'s data.npz with value `k` of float array `array` set to NaN.
+fn poison(dir: &std::path::Path, array: &str, k: usize) {
+    let tmp = dir.join("poisoned.npz");
+    let mut z = NpzReader::open(&dir.join("data.npz"), "x").unwrap();
+    let mut w = macca_data::npy::NpzWriter::create(&tmp, "x").unwrap();
+    for name in z.array_names() {
+        let info = z.info(&name).unwrap().unwrap();
+        match info.elem {
+            Elem::U8 => w
+                .add_u8(&name, &info.shape, &z.read_u8(&name).unwrap().unwrap().1)
+                .unwrap(),
+            Elem::I64 => w
+                .add_i64_from_f32(&name, &info.shape, &z.read_f32(&name).unwrap().unwrap().1)
+                .unwrap(),
+            _ => {
+                let mut v = z.read_f32(&name).unwrap().unwrap().1;
+                if name == array {
+                    v[k] = f32::NAN;
+                }
+                w.add_f32(&name, &info.shape, &v).unwrap();
+            }
+        }
+    }
+    w.finish().unwrap();
+    std::fs::rename(tmp, dir.join("data.npz")).unwrap();
+}
+
+#[test]
+fn episodes_streamed_from_disk_are_the_loaded_datasets_and_a_bad_value_is_named_alike() {
+    let ds = collect_random(map("smac:3m"), 12, 4, 1).unwrap();
+    let s = Scratch::new("streamed");
+    let dir = s.path("ds");
+    ds.save(&dir, false).unwrap();
+    let loaded = Dataset::load(&dir).unwrap();
+    let (card, eps) = macca_data::smac::load_episodes(&dir).unwrap();
+    assert_eq!(card.to_json(), loaded.card.to_json());
+    assert!(
+        eps == macca_data::smac::dataset_episodes(&loaded).unwrap(),
+        "the streamed episodes are the loaded dataset's"
+    );
+    // A NaN in a streamed array: both readers stop with the same one-line error.
+    let (n, o, st) = (3, ds.obs_width(), ds.card.state_dim.unwrap());
+    for (array, k) in [
+        ("obs", 5 * n * o + 7),
+        ("next_obs", (ds.len() - 1) * n * o + 2),
+        ("state", 3 * st + 1),
+        ("next_state", 10 * st),
+    ] {
+        ds.save(&dir, true).unwrap();
+        poison(&dir, array, k);
+        let want = Dataset::load(&dir).unwrap_err().to_string();
+        let got = macca_data::smac::load_episodes(&dir).unwrap_err().to_string();
+        assert_eq!(got, want, "{array}");
+        assert!(
+            got.contains(&format!("array '{array}'")) && got.contains("NaN"),
+            "{got}"
+        );
+    }
+}

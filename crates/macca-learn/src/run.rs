@@ -265,7 +265,7 @@ pub fn train_request(req: &TrainRequest, progress: &mut dyn TrainProgress) -> Re
     };
     trainable(&card, req.dataset)?;
     if cfg.discrete {
-        let data = EpisodeData::new(&macca_data::Dataset::load(req.dataset)?)?.subset(cfg.episodes.subset, cfg.seed);
+        let data = EpisodeData::load(req.dataset)?.subset(cfg.episodes.subset, cfg.seed);
         return Ok((train_episodes(&data, &cfg, &opts, progress)?, false));
     }
     let env = card.env_id().expect("trainable: a particle scenario");
@@ -665,8 +665,11 @@ where
         let seed = self.cfg.seed;
         macca_nn::seed_step(seed, k);
         let b = timed(Phase::Sample, || self.data.sample(self.cfg.batch, seed, k));
-        let r = timed(Phase::Causal, || src.episode_rewards(&b, self.data.n as i64))?;
         let consumed = b.mask.iter().filter(|&&m| m > 0.0).count();
+        // Under TCPA the causal step runs before the update, not beside its
+        // first part as on transitions: two streams of libtorch's ops on its
+        // two threads took MACCA-OMAR's round on 5m_vs_6m from 400 to 580 ms.
+        let r = timed(Phase::Causal, || src.episode_rewards(&b, self.data.n as i64))?;
         Ok((learner.update(&b, &r), consumed))
     }
     fn evaluate(&mut self, learner: &L) -> Result<(f64, Option<f64>), LearnError> {

@@ -360,12 +360,29 @@ pub fn hard_update(target: &GroupMlp, source: &GroupMlp) {
 /// owner `g % owners` (twin-major layouts: an agent's two twin critics are groups
 /// `i` and `owners + i`).
 pub fn clip_grad_norm_per_group(params: &[&Tensor], owners: i64, max_norm: f64) {
+    clip_with(params, owners, max_norm, |sq, owners| {
+        let sq = sq.reshape([-1, owners, sq.numel() as i64 / sq.size()[0]]);
+        sq.sum_dim_intlist(&[0i64, 2][..], false, Kind::Float)
+    });
+}
+
+/// Clips the gradients of `params` to a global norm of `max_norm`, as
+/// [`clip_grad_norm_per_group`] with one owner, with the norm summed in an
+/// order that does not depend on the thread count: libtorch splits a sum over
+/// all of a tensor's entries (past 32,768) across its threads, so each
+/// gradient's squares are summed by [`exact_sum`].
+pub fn clip_grad_norm_exact(params: &[&Tensor], max_norm: f64) {
+    clip_with(params, 1, max_norm, |sq, _| exact_sum(sq).view([1]));
+}
+
+/// Scales the gradients of `params` so that each owner's norm is at most
+/// `max_norm`, each gradient's squared entries summed per owner by `sum`.
+fn clip_with(params: &[&Tensor], owners: i64, max_norm: f64, sum: impl Fn(&Tensor, i64) -> Tensor) {
     tch::no_grad(|| {
         let grads: Vec<Tensor> = params.iter().map(|p| p.grad()).filter(|g| g.defined()).collect();
         let mut total: Option<Tensor> = None;
         for g in &grads {
-            let sq = g.square().reshape([-1, owners, g.numel() as i64 / g.size()[0]]);
-            let sq = sq.sum_dim_intlist(&[0i64, 2][..], false, Kind::Float);
+            let sq = sum(&g.square(), owners);
             total = Some(match total {
                 None => sq,
                 Some(t) => t + sq,
@@ -376,31 +393,6 @@ pub fn clip_grad_norm_per_group(params: &[&Tensor], owners: i64, max_norm: f64) 
         for g in grads {
             let per = g.numel() as i64 / g.size()[0];
             let _ = g.view([-1, owners, per]).g_mul_(&coef.view([1, owners, 1]));
-        }
-    });
-}
-
-/// Clips the gradients of `params` to a global norm of `max_norm`, as
-/// [`clip_grad_norm_per_group`] with one owner, with the norm summed in an
-/// order that does not depend on the thread count: libtorch splits a sum over
-/// all of a tensor's entries (past 32,768) across its threads, so each
-/// gradient's squares are summed in rows of at most [`NORM_ROW`] first, a
-/// reduction per row, then over the rows.
-pub fn clip_grad_norm_exact(params: &[&Tensor], max_norm: f64) {
-    tch::no_grad(|| {
-        let grads: Vec<Tensor> = params.iter().map(|p| p.grad()).filter(|g| g.defined()).collect();
-        let mut total: Option<Tensor> = None;
-        for g in &grads {
-            let sq = exact_sum(&g.square());
-            total = Some(match total {
-                None => sq,
-                Some(t) => t + sq,
-            });
-        }
-        let Some(total) = total else { return };
-        let coef = (total.sqrt() + 1e-6).reciprocal().g_mul_scalar(max_norm).clamp_max(1.0);
-        for g in grads {
-            let _ = g.shallow_clone().g_mul_(&coef);
         }
     });
 }

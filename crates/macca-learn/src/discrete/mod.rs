@@ -9,9 +9,11 @@ pub mod icql;
 pub mod maicq;
 pub mod omar;
 
+use std::path::Path;
+
 use macca_behaviour::discrete::{masked, sample_without_replacement, td_lambda_returns, EpisodeBatch};
 use macca_causal::{discrete_action_input, Prepared};
-use macca_data::smac::{dataset_episodes, Episode};
+use macca_data::smac::{dataset_episodes, load_episodes, Episode};
 use macca_data::{Card, Dataset};
 use macca_envs::smac::SmacMap;
 use macca_envs::Rng;
@@ -45,7 +47,18 @@ pub struct EpisodeData {
 impl EpisodeData {
     /// The episodes of `ds`, a discrete dataset of one of the SMAC maps.
     pub fn new(ds: &Dataset) -> Result<EpisodeData, LearnError> {
-        let card = ds.card.clone();
+        EpisodeData::of(ds.card.clone(), dataset_episodes(ds)?)
+    }
+
+    /// The episodes of the discrete dataset in directory `dir`, read without
+    /// holding its observations whole ([`macca_data::smac::load_episodes`]).
+    pub fn load(dir: &Path) -> Result<EpisodeData, LearnError> {
+        let (card, episodes) = load_episodes(dir)?;
+        EpisodeData::of(card, episodes)
+    }
+
+    /// `episodes` of the dataset with `card`, which must be of a SMAC map.
+    fn of(card: Card, episodes: Vec<Episode>) -> Result<EpisodeData, LearnError> {
         let map = SmacMap::parse(&card.env).map_err(|e| {
             LearnError::BadInput(format!(
                 "dataset card: env '{}': {e} (the discrete learners evaluate on a SMAC map)",
@@ -54,18 +67,17 @@ impl EpisodeData {
         })?;
         let info = map.info();
         let actions = card.action_space.n_discrete().unwrap_or(0);
-        if (ds.n_agents(), ds.obs_width(), actions) != (info.n_agents, info.obs_size, info.n_actions) {
+        if (card.n_agents, card.obs_width(), actions) != (info.n_agents, info.obs_size, info.n_actions) {
             return Err(LearnError::BadInput(format!(
                 "dataset card: {} agents, observations of {} and {actions} actions, but {} has {}, {} and {}",
-                ds.n_agents(),
-                ds.obs_width(),
+                card.n_agents,
+                card.obs_width(),
                 card.env,
                 info.n_agents,
                 info.obs_size,
                 info.n_actions
             )));
         }
-        let episodes = dataset_episodes(ds)?;
         let has_individual = episodes.iter().all(|e| !e.credit.is_empty());
         Ok(EpisodeData {
             map,
@@ -112,12 +124,18 @@ impl EpisodeData {
     pub fn causal_rows(&self) -> Result<Prepared, LearnError> {
         let (n, na, s) = (self.n, self.actions, self.state);
         let t: usize = self.episodes.iter().map(Episode::len).sum();
-        let (mut state, mut actions) = (Vec::with_capacity(t * s), Vec::with_capacity(t * n));
-        let (mut avail, mut team) = (Vec::with_capacity(t * n * na), Vec::with_capacity(t));
+        // The states go straight into their tensor, an episode at a time (on
+        // MMM2 Expert they are 0.6 GB).
+        let state = Tensor::zeros([t as i64, s as i64], (Kind::Float, Device::Cpu));
+        let (mut actions, mut avail) = (Vec::with_capacity(t * n), Vec::with_capacity(t * n * na));
+        let mut team = Vec::with_capacity(t);
         let mut credit = Vec::with_capacity(if self.has_individual { t * n } else { 0 });
+        let mut start = 0;
         for e in &self.episodes {
             let l = e.len();
-            state.extend_from_slice(&e.state[..l * s]);
+            let mut rows = state.narrow(0, start as i64, l as i64);
+            rows.copy_(&Tensor::from_slice(&e.state[..l * s]).view([l as i64, s as i64]));
+            start += l;
             actions.extend(e.actions.iter().map(|&a| a as i64));
             avail.extend_from_slice(&e.avail[..l * n * na]);
             team.extend_from_slice(&e.team);
@@ -133,7 +151,7 @@ impl EpisodeData {
         let individual = self.has_individual.then(|| Tensor::from_slice(&credit).view([ti, ni]));
         Ok(Prepared::of_rows(
             &self.card,
-            Tensor::from_slice(&state).view([ti, s as i64]),
+            state,
             action,
             Tensor::from_slice(&team),
             individual,
