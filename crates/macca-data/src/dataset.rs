@@ -371,14 +371,7 @@ impl Dataset {
             }
         }
         for (name, v) in floats.iter().filter_map(|(n, v)| v.map(|v| (*n, v))) {
-            if let Some(k) = v.iter().position(|x| !x.is_finite()) {
-                return Err(DataError::NonFinite {
-                    path: npz_l.clone(),
-                    array: name.to_string(),
-                    index: unravel(k, &self.expected_shape(name)),
-                    value: v[k] as f64,
-                });
-            }
+            check_finite(name, v, 0, &self.expected_shape(name), &npz_l)?;
         }
         for (name, v) in [("obs", &self.obs), ("next_obs", &self.next_obs)] {
             if !streamed.contains(&name) {
@@ -809,20 +802,27 @@ impl Streamed {
         let padded = name == "obs" || name == "next_obs";
         let npz_l = self.npz_l.clone();
         self.z.read_f32_rows(name, width, &mut |t, row| {
-            if let Some(k) = row.iter().position(|x| !x.is_finite()) {
-                return Err(DataError::NonFinite {
-                    path: npz_l.clone(),
-                    array: name.to_string(),
-                    index: unravel(t * width + k, &shape),
-                    value: row[k] as f64,
-                });
-            }
+            check_finite(name, row, t * width, &shape, &npz_l)?;
             if padded {
                 ds.check_padding(name, row, t, &npz_l)?;
             }
             sink(t, row)
         })?;
         Ok(())
+    }
+}
+
+/// Every value of `v` is finite; `v` starts at flat index `first` of array
+/// `name` of `shape` (the error names the whole index).
+fn check_finite(name: &str, v: &[f32], first: usize, shape: &[u64], label: &str) -> Result<(), DataError> {
+    match v.iter().position(|x| !x.is_finite()) {
+        Some(k) => Err(DataError::NonFinite {
+            path: label.to_string(),
+            array: name.to_string(),
+            index: unravel(first + k, shape),
+            value: v[k] as f64,
+        }),
+        None => Ok(()),
     }
 }
 

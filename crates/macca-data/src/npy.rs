@@ -192,7 +192,13 @@ fn read_chunked<T>(r: &mut dyn Read, n: usize, item: usize, mut conv: impl FnMut
         out.extend(buf[..k].chunks_exact(item).map(&mut conv));
         left -= k;
     }
-    // Reaching the end also makes zip check the entry's CRC.
+    at_end(r)?;
+    Ok(out)
+}
+
+/// Nothing follows the data the header promised. Reaching the end also makes
+/// zip check the entry's CRC.
+fn at_end(r: &mut dyn Read) -> io::Result<()> {
     let mut one = [0u8; 1];
     if r.read(&mut one)? != 0 {
         return Err(io::Error::new(
@@ -200,7 +206,7 @@ fn read_chunked<T>(r: &mut dyn Read, n: usize, item: usize, mut conv: impl FnMut
             "more bytes than the header's shape",
         ));
     }
-    Ok(out)
+    Ok(())
 }
 
 /// The item size of `info`'s dtype and how one item becomes float32 (float64,
@@ -399,14 +405,7 @@ impl NpzReader {
             row.extend(bytes.chunks_exact(item).map(|c| conv(c, big)));
             sink(t, &row)?;
         }
-        // Reaching the end also makes zip check the entry's CRC.
-        let mut one = [0u8; 1];
-        if f.read(&mut one).map_err(cannot)? != 0 {
-            return Err(cannot(io::Error::new(
-                io::ErrorKind::InvalidData,
-                "more bytes than the header's shape",
-            )));
-        }
+        at_end(&mut f).map_err(cannot)?;
         Ok(Some(info))
     }
 

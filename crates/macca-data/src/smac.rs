@@ -398,7 +398,7 @@ pub fn episodes_dataset(
 /// dataset does not tell a loss from a draw), one cut at the limit
 /// [`Outcome::Timeout`]; without individual rewards, `credit` is empty.
 pub fn dataset_episodes(ds: &Dataset) -> Result<Vec<Episode>, DataError> {
-    let (n, o, s, _) = episode_dims(ds)?;
+    let (n, o, s) = episode_dims(ds)?;
     let (state, next_state) = (
         ds.state.as_deref().unwrap_or(&[]),
         ds.next_state.as_deref().unwrap_or(&[]),
@@ -433,7 +433,7 @@ pub fn dataset_episodes(ds: &Dataset) -> Result<Vec<Episode>, DataError> {
 pub fn load_episodes(dir: &std::path::Path) -> Result<(Card, Vec<Episode>), DataError> {
     let mut st = Dataset::load_streamed(dir, &crate::dataset::STREAMABLE)?;
     let ds = &st.dataset;
-    let (n, o, s, _) = episode_dims(ds)?;
+    let (n, o, s) = episode_dims(ds)?;
     let ranges = ds.episodes();
     let mut eps: Vec<Episode> = ranges
         .iter()
@@ -473,19 +473,18 @@ pub fn load_episodes(dir: &std::path::Path) -> Result<(Card, Vec<Episode>), Data
     Ok((card, eps))
 }
 
-/// Agents, observation width, state width and actions of a discrete dataset
-/// with states, or the error saying what it is not.
-fn episode_dims(ds: &Dataset) -> Result<(usize, usize, usize, usize), DataError> {
+/// Agents, observation width and state width of a discrete dataset with
+/// states, or the error saying what it is not.
+fn episode_dims(ds: &Dataset) -> Result<(usize, usize, usize), DataError> {
     let bad = |what: &str| DataError::Invalid(format!("{} {}: {what}", ds.card.env, ds.card.tier));
-    if ds.discrete.is_none() || ds.card.state_dim.is_none() {
+    // (Streamed, the state arrays are present but empty.)
+    if ds.discrete.is_none() || ds.state.is_none() || ds.next_state.is_none() {
         return Err(bad("not a discrete dataset with states (format version 2)"));
     }
-    let k = ds
-        .card
-        .action_space
-        .n_discrete()
-        .ok_or_else(|| bad("its action space is not discrete"))?;
-    Ok((ds.n_agents(), ds.obs_width(), ds.card.state_dim.unwrap_or(0), k))
+    if ds.card.action_space.n_discrete().is_none() {
+        return Err(bad("its action space is not discrete"));
+    }
+    Ok((ds.n_agents(), ds.obs_width(), ds.card.state_dim.unwrap_or(0)))
 }
 
 /// Episode `e` of `ds` (transitions `r`) with its observations and states

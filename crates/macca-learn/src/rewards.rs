@@ -63,9 +63,7 @@ impl StepInputs {
     ) -> Result<StepInputs, LearnError> {
         let target = match model.cfg.supervision {
             Supervision::Team => team,
-            Supervision::Individual => individual.ok_or_else(|| {
-                LearnError::BadInput("causal.supervision = individual needs the dataset's individual_rewards".into())
-            })?,
+            Supervision::Individual => individual.ok_or_else(no_individual_rewards)?,
         };
         Ok(StepInputs {
             state: state.shallow_clone(),
@@ -74,6 +72,11 @@ impl StepInputs {
             noise: model.step_noise(state.size()[0]),
         })
     }
+}
+
+/// The refusal of a causal model supervised by individual rewards on data without them.
+fn no_individual_rewards() -> LearnError {
+    LearnError::BadInput("causal.supervision = individual needs the dataset's individual_rewards".into())
 }
 
 impl RewardSource {
@@ -174,9 +177,7 @@ impl RewardSource {
                 }
                 let supervision = init.as_ref().map_or(cfg.causal.supervision, |m| m.cfg.supervision);
                 if supervision == Supervision::Individual && !data.has_individual {
-                    return Err(LearnError::BadInput(
-                        "causal.supervision = individual needs the dataset's individual_rewards".into(),
-                    ));
+                    return Err(no_individual_rewards());
                 }
                 let kept = causal_dir.filter(|d| d.join("model.json").is_file() && d.join("masks.json").is_file());
                 let (model, assigned) = match (cfg.schedule, init, kept) {

@@ -52,17 +52,6 @@ fn set_kept_memory() {
     }
 }
 
-/// Keeps freed memory in the process (glibc: no `mmap` for blocks under 1 GiB,
-/// no trimming): the learners allocate and free the same large tensors every
-/// update, and fresh pages from the kernel cost about 8% of an update round.
-/// Call it once a job's dataset is in tensors, not before: with glibc's default
-/// thresholds the dataset's arrays are mapped and unmapped whole, so that
-/// turning them into tensors one by one holds at most one array twice; under
-/// this setting their freed blocks, one alignment short of the next tensor's,
-/// would stay in the heap beside the tensors (a 1M-transition CN run peaked at
-/// 2.1 GB of resident memory that way, 1.0 GB on the settings of this
-/// function alone). It lasts for the rest of the process; [`TunedAllocator`]
-/// is the same for a stretch of a job.
 /// Asks Intel MKL, libtorch's matrix library, for its strict reproducibility
 /// mode (`MKL_CBWR=AUTO,STRICT`), in which its matrix products give the same
 /// bits on any thread count: without it a product with a long inner dimension
@@ -78,6 +67,17 @@ pub fn strict_blas() {
     }
 }
 
+/// Keeps freed memory in the process (glibc: no `mmap` for blocks under 1 GiB,
+/// no trimming): the learners allocate and free the same large tensors every
+/// update, and fresh pages from the kernel cost about 8% of an update round.
+/// Call it once a job's dataset is in tensors, not before: with glibc's default
+/// thresholds the dataset's arrays are mapped and unmapped whole, so that
+/// turning them into tensors one by one holds at most one array twice; under
+/// this setting their freed blocks, one alignment short of the next tensor's,
+/// would stay in the heap beside the tensors (a 1M-transition CN run peaked at
+/// 2.1 GB of resident memory that way, 1.0 GB on the settings of this
+/// function alone). It lasts for the rest of the process; [`TunedAllocator`]
+/// is the same for a stretch of a job.
 pub fn tune_allocator() {
     TUNED_FOREVER.store(true, std::sync::atomic::Ordering::SeqCst);
     set_kept_memory();

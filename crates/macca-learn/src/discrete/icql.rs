@@ -57,20 +57,16 @@ impl DiscretePolicy for DiscreteIcql {
 
 impl OfflineLearner for DiscreteIcql {
     type Batch = EpisodeBatch;
-    /// The agent network's values `[T + 1, B·N, A]` (with their graph) and
-    /// the target network's.
-    type Part = (Tensor, Tensor);
+    type Part = ();
 
-    fn before_reward(&mut self, b: &EpisodeBatch) -> (Tensor, Tensor) {
-        let q = self.agent.unroll(&b.x);
-        let tq = tch::no_grad(|| self.target.unroll(&b.x));
-        (q, tq)
-    }
+    fn before_reward(&mut self, _b: &EpisodeBatch) {}
 
     /// One update on `b` with rewards `r` `[T, B, N]`.
-    fn after_reward(&mut self, (q, tq): (Tensor, Tensor), b: &EpisodeBatch, r: &Tensor) -> Terms {
+    fn after_reward(&mut self, _part: (), b: &EpisodeBatch, r: &Tensor) -> Terms {
         let (t, bn, n) = (b.t as i64, (b.b * self.n) as i64, self.n);
+        let q = self.agent.unroll(&b.x); // [T + 1, B·N, A]
         let g = tch::no_grad(|| {
+            let tq = self.target.unroll(&b.x);
             let choice = masked(&q.detach(), &b.avail).argmax(2, true);
             let next = tq.gather(2, &choice, false);
             super::returns(b, r, &next, n, self.cfg.gamma, self.cfg.episodes.td_lambda)

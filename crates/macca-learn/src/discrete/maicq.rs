@@ -125,43 +125,30 @@ impl DiscreteMaicq {
         )
     }
 
-    /// The weighted target values the TD(λ) returns bootstrap from, before
-    /// the rewards: the target mixer's `Q'_tot` `[T + 1, B, 1]` (team reward)
-    /// or each agent's `Q'_i` `[T + 1, B, N]`, at the data's next actions, times
-    /// ICQ's batch weights.
-    fn targets(&self, b: &EpisodeBatch, cin: &CriticInputs) -> Tensor {
-        let (t1, bsz, n) = (b.t as i64 + 1, b.b as i64, self.n as i64);
+    /// The critic's step: its TD loss.
+    fn critic_step(&mut self, b: &EpisodeBatch, cin: &CriticInputs, r: &Tensor, mask: &Tensor) -> Tensor {
+        let (t, t1, bsz, n) = (b.t as i64, b.t as i64 + 1, b.b as i64, self.n as i64);
         let s = self.state as i64;
         let acts = Self::actions_to_end(b);
         let valid = bootstrap_steps(b);
-        tch::no_grad(|| {
-            // The target critic at the data's actions `[T + 1, B·N, 1]`.
-            let tq = self
-                .target_critic
-                .at(cin, At::Next)
-                .squeeze_dim(0)
-                .gather(2, &acts, false);
-            let v = match &self.mixers {
-                Some(m) => m
-                    .target
-                    .forward(&tq.view([t1 * bsz, n]), &b.state.view([t1 * bsz, s]))
-                    .view([t1, bsz, 1]),
-                None => tq.view([t1, bsz, n]),
-            };
-            batch_weights(&v, &valid, CRITIC_TAU) * &v
-        })
-    }
-
-    /// The critic's TD loss on the rewards `r` and the weighted targets `next`.
-    fn critic_loss(&self, b: &EpisodeBatch, cin: &CriticInputs, r: &Tensor, next: &Tensor, mask: &Tensor) -> Tensor {
-        let (t, bsz, n) = (b.t as i64, b.b as i64, self.n as i64);
-        let s = self.state as i64;
         let (gamma, lambda) = (self.cfg.gamma, self.cfg.episodes.td_lambda);
         let q = self.critic.at(cin, At::Steps).squeeze_dim(0); // [T, B·N, A]
         let chosen = q.gather(2, &b.actions, false).squeeze_dim(2); // [T, B·N]
+                                                                    // The target critic at the data's actions `[T + 1, B·N, 1]`.
+        let tq = tch::no_grad(|| {
+            self.target_critic
+                .at(cin, At::Next)
+                .squeeze_dim(0)
+                .gather(2, &acts, false)
+        });
         match &self.mixers {
             Some(m) => {
-                let g = tch::no_grad(|| returns(b, &r.narrow(2, 0, 1), next, 1, gamma, lambda));
+                let g = tch::no_grad(|| {
+                    let tot = m.target.forward(&tq.view([t1 * bsz, n]), &b.state.view([t1 * bsz, s]));
+                    let tot = tot.view([t1, bsz, 1]);
+                    let next = batch_weights(&tot, &valid, CRITIC_TAU) * &tot;
+                    returns(b, &r.narrow(2, 0, 1), &next, 1, gamma, lambda)
+                });
                 let tot = m
                     .online
                     .forward(&chosen.view([t * bsz, n]), &b.state.narrow(0, 0, t).view([t * bsz, s]));
@@ -170,19 +157,16 @@ impl DiscreteMaicq {
                 td.square().sum(Kind::Float) / step_mask.sum(Kind::Float)
             }
             None => {
-                let g = tch::no_grad(|| returns(b, r, next, self.n, gamma, lambda));
+                let g = tch::no_grad(|| {
+                    let tq = tq.view([t1, bsz, n]);
+                    let next = batch_weights(&tq, &valid, CRITIC_TAU) * &tq;
+                    returns(b, r, &next, self.n, gamma, lambda)
+                });
                 let td = (&chosen - g.view([t, bsz * n])) * mask;
                 td.square().sum(Kind::Float) / mask.sum(Kind::Float)
             }
         }
     }
-}
-
-/// What an update computes before the rewards: the critic's inputs and the
-/// weighted target values ([`DiscreteMaicq::targets`]).
-pub struct Targets {
-    cin: CriticInputs,
-    next: Tensor,
 }
 
 impl DiscretePolicy for DiscreteMaicq {
@@ -193,22 +177,18 @@ impl DiscretePolicy for DiscreteMaicq {
 
 impl OfflineLearner for DiscreteMaicq {
     type Batch = EpisodeBatch;
-    type Part = Targets;
+    type Part = ();
 
-    fn before_reward(&mut self, b: &EpisodeBatch) -> Targets {
-        let cin = CriticInputs::of(b, self.n, self.obs, self.actions);
-        let next = self.targets(b, &cin);
-        Targets { cin, next }
-    }
+    fn before_reward(&mut self, _b: &EpisodeBatch) {}
 
     /// One update of the critic, then the actor, on `b` with rewards `r` `[T, B, N]`.
-    fn after_reward(&mut self, part: Targets, b: &EpisodeBatch, r: &Tensor) -> Terms {
+    fn after_reward(&mut self, _part: (), b: &EpisodeBatch, r: &Tensor) -> Terms {
         let (t, bsz, n) = (b.t as i64, b.b as i64, self.n as i64);
-        let Targets { cin, next } = part;
+        let cin = CriticInputs::of(b, self.n, self.obs, self.actions);
         let mask = agent_mask(b, self.n);
         let count = mask.sum(Kind::Float);
         // The critic.
-        let td = self.critic_loss(b, &cin, r, &next, &mask);
+        let td = self.critic_step(b, &cin, r, &mask);
         let mut params = self.critic.vs.trainable_variables();
         if let Some(m) = &self.mixers {
             params.extend(m.online.vs.trainable_variables());

@@ -76,39 +76,28 @@ impl DiscretePolicy for DiscreteOmar {
     }
 }
 
-/// What an update computes before the rewards: the critic's inputs and the
-/// target networks' values at the next steps `[T + 1, B·N, 1]`.
-pub struct Targets {
-    cin: CriticInputs,
-    next: Tensor,
-}
-
 impl OfflineLearner for DiscreteOmar {
     type Batch = EpisodeBatch;
-    type Part = Targets;
+    type Part = ();
 
-    /// The target critic's minimum at the target actor's arg-max of every next step.
-    fn before_reward(&mut self, b: &EpisodeBatch) -> Targets {
-        let cin = CriticInputs::of(b, self.n, self.obs, self.actions);
-        let next = tch::no_grad(|| {
-            let logits = self.target_actor.unroll(&b.x);
-            let choice = masked(&logits, &b.avail).argmax(2, true); // [T + 1, B·N, 1]
-            let tq = self.target_critic.at(&cin, At::Next).min_dim(0, false).0;
-            tq.gather(2, &choice, false)
-        });
-        Targets { cin, next }
-    }
+    fn before_reward(&mut self, _b: &EpisodeBatch) {}
 
     /// One update of the critic, then the actor, on `b` with rewards `r` `[T, B, N]`.
-    fn after_reward(&mut self, part: Targets, b: &EpisodeBatch, r: &Tensor) -> Terms {
+    fn after_reward(&mut self, _part: (), b: &EpisodeBatch, r: &Tensor) -> Terms {
         let (t, bn, n) = (b.t as i64, (b.b * self.n) as i64, self.n);
-        let Targets { cin, next } = part;
+        let cin = CriticInputs::of(b, n, self.obs, self.actions);
         let avail_t = b.avail.narrow(0, 0, t);
         let mask = agent_mask(b, n);
         let count = mask.sum(Kind::Float);
         let mean = |x: &Tensor| (x * &mask).sum(Kind::Float) / &count;
         // The critic.
-        let g = tch::no_grad(|| returns(b, r, &next, n, self.cfg.gamma, self.cfg.episodes.td_lambda));
+        let g = tch::no_grad(|| {
+            let logits = self.target_actor.unroll(&b.x);
+            let choice = masked(&logits, &b.avail).argmax(2, true); // [T + 1, B·N, 1]
+            let tq = self.target_critic.at(&cin, At::Next).min_dim(0, false).0;
+            let next = tq.gather(2, &choice, false);
+            returns(b, r, &next, n, self.cfg.gamma, self.cfg.episodes.td_lambda)
+        });
         let g = g.view([1, t, bn]);
         let q = self.critic.at(&cin, At::Steps); // [2, T, B·N, A]
         let acts = b.actions.unsqueeze(0).expand([2, t, bn, 1], false);
