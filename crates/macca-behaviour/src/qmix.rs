@@ -87,6 +87,12 @@ pub struct QmixConfig {
     #[serde(default = "default_episode_log")]
     pub episode_log: bool,
     pub seed: u64,
+    /// Episode counts at which the buffer was emptied: where a run was carried
+    /// to another machine without its buffer (`macca behaviour carry`). A
+    /// re-run with the same list empties it at the same points, so it
+    /// reproduces the carried run exactly.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub buffer_drops: Vec<usize>,
 }
 
 fn default_finalists() -> usize {
@@ -123,6 +129,7 @@ impl Default for QmixConfig {
             tier_finalists: default_finalists(),
             episode_log: default_episode_log(),
             seed: 0,
+            buffer_drops: Vec::new(),
         }
     }
 }
@@ -518,6 +525,9 @@ impl Qmix {
                 }
                 return Ok(true);
             }
+            if self.cfg.buffer_drops.contains(&self.counters.episodes) {
+                self.buffer.clear();
+            }
             let epsilon = self.cfg.epsilon(self.counters.steps);
             let mut policy = QPolicy::new(&self.agent, epsilon);
             let round = run_round(
@@ -679,6 +689,7 @@ impl Qmix {
         want.tier_screen = rec.config.tier_screen;
         want.tier_finalists = rec.config.tier_finalists;
         want.episode_log = rec.config.episode_log;
+        want.buffer_drops.clone_from(&rec.config.buffer_drops);
         if want != rec.config {
             let (a, b) = (serde_json::to_value(&rec.config).ok(), serde_json::to_value(cfg).ok());
             let field = match (a, b) {
@@ -715,6 +726,96 @@ impl Qmix {
         q.log = rec.log;
         Ok(q)
     }
+}
+
+/// What [`carry`] wrote.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Carried {
+    /// The run's steps and episodes at its checkpoint.
+    pub steps: usize,
+    pub episodes: usize,
+    /// The snapshots kept, of the run's evaluation points.
+    pub snapshots: usize,
+    pub points: usize,
+    /// The buffer's episodes left behind.
+    pub dropped: usize,
+}
+
+/// Writes the QMIX run checkpointed in `dir` into `out` as a run directory
+/// that travels: its checkpoint without the buffer (the episodes at which the
+/// buffer was emptied, `buffer_drops`, gain the checkpoint's), and of its
+/// snapshots the first at or after every `keep_every` steps, the `best` best
+/// by the curve's win rate (then return) and the last. Training into `out`
+/// resumes there with an empty buffer, as a re-run with the same
+/// `buffer_drops` does; the tiers are chosen among the snapshots kept.
+pub fn carry(dir: &Path, map: SmacMap, out: &Path, keep_every: usize, best: usize) -> Result<Carried, BehaviourError> {
+    if keep_every == 0 {
+        return Err(BehaviourError::BadInput(
+            "--keep-every: expected at least 1 step, got 0".into(),
+        ));
+    }
+    if macca_data::store::holds_something(out) {
+        return Err(BehaviourError::BadInput(format!(
+            "{}: exists and is not empty (expected a new directory for the carried run)",
+            out.display()
+        )));
+    }
+    let (rec, _) = read_record(dir, map)?;
+    let mut q = Qmix::resume(dir, map, &rec.config)?;
+    let dropped = q.buffer.len();
+    q.buffer.clear();
+    q.log = None;
+    if !q.cfg.buffer_drops.contains(&q.counters.episodes) {
+        q.cfg.buffer_drops.push(q.counters.episodes);
+    }
+    // Which snapshots travel.
+    let mut keep = vec![false; q.curve.len()];
+    let mut next = 0;
+    for (k, p) in q.curve.iter().enumerate() {
+        if p.steps >= next {
+            keep[k] = true;
+            next = (p.steps / keep_every + 1) * keep_every;
+        }
+    }
+    let mut order: Vec<usize> = (0..q.curve.len()).collect();
+    order.sort_by(|&a, &b| {
+        let (x, y) = (&q.curve[a], &q.curve[b]);
+        y.win_rate
+            .total_cmp(&x.win_rate)
+            .then(y.mean_return.total_cmp(&x.mean_return))
+            .then(a.cmp(&b))
+    });
+    for &k in order.iter().take(best) {
+        keep[k] = true;
+    }
+    if let Some(last) = keep.last_mut() {
+        *last = true;
+    }
+    let staged = out.with_extension("carrying");
+    let _ = std::fs::remove_dir_all(&staged);
+    let snaps = staged.join(SNAPSHOTS);
+    std::fs::create_dir_all(&snaps).map_err(|e| io_err(&snaps, e))?;
+    let mut kept = 0;
+    for (p, _) in q.curve.iter().zip(&keep).filter(|(_, &k)| k) {
+        let from = snapshot_path(dir, p.steps);
+        if from.is_file() {
+            let to = snapshot_path(&staged, p.steps);
+            std::fs::copy(&from, &to).map_err(|e| io_err(&to, e))?;
+            kept += 1;
+        }
+    }
+    q.checkpoint(&staged, rec.threads)?;
+    if out.is_dir() {
+        std::fs::remove_dir(out).map_err(|e| io_err(out, e))?;
+    }
+    std::fs::rename(&staged, out).map_err(|e| io_err(out, e))?;
+    Ok(Carried {
+        steps: q.counters.steps,
+        episodes: q.counters.episodes,
+        snapshots: kept,
+        points: q.curve.len(),
+        dropped,
+    })
 }
 
 /// A run directory's resumable state: [`CHECKPOINT_FILE`] (the networks, Adam

@@ -133,7 +133,11 @@ fn write_medium_replay(q: &Qmix, b: &SmacBehaviour, dir: &Path) -> Result<(), Be
     let path = dir.join(MEDIUM_REPLAY_FILE);
     let medium = b.record.medium.steps;
     let at = q.curve.iter().find(|p| p.steps == medium).map(|p| p.episodes);
-    let window = at.map(|e| (e.saturating_sub(q.cfg.buffer), e));
+    // The buffer holds the last `buffer` episodes, none from before a drop.
+    let window = at.map(|e| {
+        let dropped = q.cfg.buffer_drops.iter().copied().filter(|&d| d <= e).max();
+        (e.saturating_sub(q.cfg.buffer).max(dropped.unwrap_or(0)), e)
+    });
     let logged = dir.join(crate::episode_log::LOG_FILE).is_file();
     match (&q.log, window) {
         (Some(log), Some((from, to))) if logged && to > 0 && log.holds(from, to) => {
@@ -356,20 +360,26 @@ fn choose_tiers(
 ) -> Result<SmacBehaviour, BehaviourError> {
     let (map, cfg) = (q.map, &q.cfg);
     let seed = cfg.seed ^ TIER_SALT;
-    let agent_at = |k: usize| load_agent(map, cfg, &snapshot_path(dir, q.curve[k].steps));
-    let picked = pick_tiers(q.curve.len(), cfg, |k, episodes| {
+    // The evaluation points whose snapshot is there: all of them, except in a
+    // run carried across machines (`macca behaviour carry` keeps some).
+    let kept: Vec<&QmixPoint> = q
+        .curve
+        .iter()
+        .filter(|p| snapshot_path(dir, p.steps).is_file())
+        .collect();
+    let agent_at = |k: usize| load_agent(map, cfg, &snapshot_path(dir, kept[k].steps));
+    let picked = pick_tiers(kept.len(), cfg, |k, episodes| {
         if progress.interrupted() {
             return Err(BehaviourError::Interrupted(
                 "interrupted while choosing the tiers".into(),
             ));
         }
         let g = evaluate(map, &agent_at(k)?, episodes, seed, threads)?;
-        progress.measured(q.curve[k].steps, &g);
+        progress.measured(kept[k].steps, &g);
         Ok(g)
     })?;
     let random = run_rounds(map, seed, cfg.tier_episodes, &mut RandomPolicy, &pool(threads)?);
-    let snaps: Vec<Measured> = q
-        .curve
+    let snaps: Vec<Measured> = kept
         .iter()
         .zip(&picked.snapshots)
         .map(|(p, &greedy)| Measured { steps: p.steps, greedy })

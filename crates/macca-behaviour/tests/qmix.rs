@@ -352,3 +352,60 @@ fn shipped_smac_tiers_are_ordered_in_win_rate_or_return() {
     }
     assert!(maps.contains(&"smac:3m"), "the shipped 3m policies are missing");
 }
+
+/// A run carried to another machine (`macca behaviour carry`: the checkpoint
+/// without its buffer, some snapshots) trains on to the numbers of an
+/// uninterrupted run whose buffer is emptied at the same episode, and its
+/// tiers are chosen among the snapshots it kept.
+#[test]
+fn a_carried_run_goes_on_as_a_run_whose_buffer_was_dropped_there() {
+    let _one = ONE.lock().unwrap_or_else(|e| e.into_inner());
+    let m = map("smac:3m");
+    let (a, c, b, w) = (
+        tmpdir("carry-from"),
+        tmpdir("carried"),
+        tmpdir("dropped"),
+        tmpdir("carry-whole"),
+    );
+    assert!(train_smac(m, &tiny(), 1, &a, &mut StopAfter(19)).unwrap().is_none());
+    let carried = macca_behaviour::qmix::carry(&a, m, &c, 1200, 0).unwrap();
+    assert!(carried.dropped > 0 && carried.episodes > 0);
+    assert!(carried.snapshots < carried.points, "{carried:?}");
+    assert!(!c.join("episodes.log").exists());
+    // Into a directory that holds something: refused, nothing written.
+    let e = macca_behaviour::qmix::carry(&a, m, &c, 1200, 0)
+        .expect_err("refused")
+        .to_string();
+    assert!(e.contains("exists and is not empty"), "{e}");
+    let on = train_smac(m, &tiny(), 1, &c, &mut Silent).unwrap().expect("finished");
+    assert_eq!(on.record.config.buffer_drops, vec![carried.episodes]);
+    let dropped_cfg = QmixConfig {
+        buffer_drops: vec![carried.episodes],
+        ..tiny()
+    };
+    let dropped = train_smac(m, &dropped_cfg, 1, &b, &mut Silent)
+        .unwrap()
+        .expect("finished");
+    assert_eq!(
+        without_seconds(on.record.curve.clone()),
+        without_seconds(dropped.record.curve.clone())
+    );
+    // The drop changed the run: fewer updates than without it.
+    let whole = train_smac(m, &tiny(), 1, &w, &mut Silent).unwrap().expect("finished");
+    let updates = |r: &macca_behaviour::smac_tiers::SmacBehaviour| r.record.curve.last().unwrap().updates;
+    assert!(updates(&on) < updates(&whole), "{} {}", updates(&on), updates(&whole));
+    // The carried run measured the snapshots it kept as the other measured them.
+    assert!(on.record.snapshots.len() < dropped.record.snapshots.len());
+    for s in &on.record.snapshots {
+        let same = dropped
+            .record
+            .snapshots
+            .iter()
+            .find(|d| d.steps == s.steps)
+            .expect("a kept snapshot");
+        assert_eq!(same, s);
+    }
+    for d in [a, b, c, w] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}

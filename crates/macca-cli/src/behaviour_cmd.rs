@@ -26,6 +26,27 @@ pub(crate) enum BehaviourCommand {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Copies a SMAC QMIX run in training (`behaviour train --out RUN`) into a
+    /// small run directory that can be committed and moved to another machine:
+    /// its checkpoint without the replay buffer, and some of its snapshots.
+    /// `behaviour train --out` on a copy of it trains on from there with an
+    /// empty buffer (recorded in the config's `buffer_drops`, so a re-run
+    /// reproduces it); the tiers are chosen among the snapshots kept.
+    Carry {
+        /// The run directory (its checkpoint/ and snapshots/).
+        run: PathBuf,
+        #[arg(long)]
+        env: String,
+        /// A new directory for the carried run.
+        #[arg(long)]
+        out: PathBuf,
+        /// Keep the first snapshot at or after every this many steps.
+        #[arg(long, default_value_t = 200_000)]
+        keep_every: usize,
+        /// Keep also this many snapshots with the best curve win rate (then return).
+        #[arg(long, default_value_t = 5)]
+        best: usize,
+    },
     /// Trains behaviour policies online (MATD3; QMIX on the SMAC maps) and
     /// chooses the tier checkpoints. A SMAC run checkpoints into --out as it
     /// goes; the same command resumes it.
@@ -61,6 +82,28 @@ pub(crate) fn run(cmd: BehaviourCommand) -> Result<ExitCode> {
                 "learning curve of {}{state} ({} points) written to {}",
                 map.id(),
                 curve.len(),
+                out.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        BehaviourCommand::Carry {
+            run,
+            env,
+            out,
+            keep_every,
+            best,
+        } => {
+            let map = macca_envs::smac::SmacMap::parse(&env)?;
+            let c = macca_behaviour::qmix::carry(&run, map, &out, keep_every, best)?;
+            say!(
+                "carried {} at {} steps ({} episodes): {} of {} snapshots, the checkpoint without its {} buffered \
+                 episodes; written to {} (train into a copy of it to go on)",
+                map.id(),
+                c.steps,
+                c.episodes,
+                c.snapshots,
+                c.points,
+                c.dropped,
                 out.display()
             );
             Ok(ExitCode::SUCCESS)

@@ -64,6 +64,10 @@ pub(crate) enum BenchCommand {
         /// On a SMAC map: a setting for every timed run (`causal.*` for MACCA-OMAR's), e.g. `--set causal.hidden=64`.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         sets: Vec<String>,
+        /// On a SMAC map: the learners to time, comma-separated (team reward;
+        /// `macca-omar` is OMAR on MACCA's rewards), e.g. `--algo shaq,qmix-cql`.
+        #[arg(long = "algo", value_delimiter = ',', default_value = "icql,omar,maicq,macca-omar")]
+        algos: Vec<String>,
     },
     /// The cores' arithmetic together: fused multiply-adds per second on one
     /// thread and on each thread count at once (the ceiling of an arithmetic-bound
@@ -166,6 +170,7 @@ pub(crate) fn run(cmd: BenchCommand) -> Result<ExitCode> {
             transitions,
             repeat,
             sets,
+            algos,
         } => {
             if env.starts_with("smac:") {
                 let rounds = rounds.unwrap_or(20);
@@ -175,7 +180,16 @@ pub(crate) fn run(cmd: BenchCommand) -> Result<ExitCode> {
                     ));
                 }
                 distinct_threads(&threads)?;
-                bench_train_smac(&env, &threads, rounds, episodes, &sets)?;
+                let algos = algos
+                    .iter()
+                    .map(|a| match a.as_str() {
+                        "macca-omar" => Ok((macca_learn::Algo::Omar, macca_learn::RewardMode::Macca)),
+                        _ => macca_learn::Algo::parse(a)
+                            .map(|a| (a, macca_learn::RewardMode::Team))
+                            .map_err(|e| bad_input(format!("--algo: {e}"))),
+                    })
+                    .collect::<Result<Vec<_>>>()?;
+                bench_train_smac(&env, &threads, rounds, episodes, &sets, &algos)?;
                 return Ok(ExitCode::SUCCESS);
             }
             if env != "cn" {
@@ -518,13 +532,21 @@ fn bench_train(threads: &[usize], rounds: usize, transitions: usize, repeat: usi
     Ok(())
 }
 
-/// Times the discrete learners (team reward, and MACCA-OMAR) for `rounds` rounds of 128
+/// Times the discrete learners `algos` (by default the paper's three on the
+/// team reward, and MACCA-OMAR) for `rounds` rounds of 128
 /// episodes of `episodes` Expert battles of `env` at each thread count: ms per
 /// round by phase, transitions per round, and the projected time of runs of
 /// 2M and 10M transitions (evaluations every 10,000 at the measured cost),
 /// with the settings `extra` on every run (those of the causal model on MACCA-OMAR's).
-fn bench_train_smac(env: &str, threads: &[usize], rounds: usize, episodes: usize, extra: &[String]) -> Result<()> {
-    use macca_learn::{Algo, Flags, RewardMode, TrainConfig};
+fn bench_train_smac(
+    env: &str,
+    threads: &[usize],
+    rounds: usize,
+    episodes: usize,
+    extra: &[String],
+    algos: &[(macca_learn::Algo, macca_learn::RewardMode)],
+) -> Result<()> {
+    use macca_learn::{Flags, RewardMode, TrainConfig};
     let ds = macca_behaviour::tiers::collect_smac(
         env,
         "expert",
@@ -545,12 +567,7 @@ fn bench_train_smac(env: &str, threads: &[usize], rounds: usize, episodes: usize
     );
     for &t in threads {
         macca_nn::set_threads(t);
-        for (algo, reward) in [
-            (Algo::Icql, RewardMode::Team),
-            (Algo::Omar, RewardMode::Team),
-            (Algo::Maicq, RewardMode::Team),
-            (Algo::Omar, RewardMode::Macca),
-        ] {
+        for &(algo, reward) in algos {
             // A budget the rounds use up, one evaluation at the start (timed
             // apart, as the first round) and one after the last.
             let budget = rounds * 128.min(data.episodes.len()) * steps / data.episodes.len();

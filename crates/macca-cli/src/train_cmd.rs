@@ -15,7 +15,8 @@ use crate::progress::bar;
 
 #[derive(Args, Clone)]
 pub(crate) struct TrainArgs {
-    /// icql, omar or maicq (or `algo` in --config or --set).
+    /// icql, omar or maicq; on a SMAC map also the credit baselines qmix-cql,
+    /// shaq, shaq-cql and sqddpg (or `algo` in --config or --set).
     #[arg(long)]
     pub algo: Option<String>,
     /// team (every agent gets the team reward; the default), individual (oracle:

@@ -2062,6 +2062,10 @@ fn discrete_learners_give_one_threads_numbers_on_two() {
         ("omar", "team"),
         ("maicq", "team"),
         ("omar", "individual"),
+        ("qmix-cql", "team"),
+        ("shaq", "team"),
+        ("shaq-cql", "team"),
+        ("sqddpg", "team"),
     ] {
         let actors = |threads: &str| {
             let run = d.join(format!("{algo}-{reward}-{threads}"));

@@ -9,7 +9,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::LearnError;
 
-/// The offline learner.
+/// The offline learner: the paper's three (continuous and discrete), and the
+/// credit-assignment baselines of its Table 3 (discrete only, team reward).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Algo {
@@ -18,6 +19,12 @@ pub enum Algo {
     Omar,
     #[serde(alias = "ma-icq", alias = "icq")]
     Maicq,
+    #[serde(rename = "qmix-cql", alias = "qmix_cql")]
+    QmixCql,
+    Shaq,
+    #[serde(rename = "shaq-cql", alias = "shaq_cql")]
+    ShaqCql,
+    Sqddpg,
 }
 
 impl Algo {
@@ -26,33 +33,54 @@ impl Algo {
             "icql" | "i-cql" | "cql" => Ok(Algo::Icql),
             "omar" => Ok(Algo::Omar),
             "maicq" | "ma-icq" | "icq" => Ok(Algo::Maicq),
+            "qmix-cql" | "qmix_cql" => Ok(Algo::QmixCql),
+            "shaq" => Ok(Algo::Shaq),
+            "shaq-cql" | "shaq_cql" => Ok(Algo::ShaqCql),
+            "sqddpg" => Ok(Algo::Sqddpg),
             _ => Err(LearnError::BadInput(format!(
-                "unknown algorithm '{s}' (expected icql, omar or maicq)"
+                "unknown algorithm '{s}' (expected icql, omar, maicq, qmix-cql, shaq, shaq-cql or sqddpg)"
             ))),
         }
     }
+    /// The paper's three learners (Table 1 and Table 2).
     pub const ALL: [Algo; 3] = [Algo::Icql, Algo::Omar, Algo::Maicq];
+    /// The credit-assignment baselines (Table 3): discrete datasets, team reward.
+    pub const CREDIT: [Algo; 4] = [Algo::QmixCql, Algo::Shaq, Algo::ShaqCql, Algo::Sqddpg];
+
+    /// Whether it is one of the credit-assignment baselines ([`Algo::CREDIT`]).
+    pub fn is_credit(self) -> bool {
+        Algo::CREDIT.contains(&self)
+    }
 
     pub fn name(self) -> &'static str {
         match self {
             Algo::Icql => "icql",
             Algo::Omar => "omar",
             Algo::Maicq => "maicq",
+            Algo::QmixCql => "qmix-cql",
+            Algo::Shaq => "shaq",
+            Algo::ShaqCql => "shaq-cql",
+            Algo::Sqddpg => "sqddpg",
         }
     }
-    /// The paper's column name with team rewards (`I-CQL`) and with MACCA (`MACCA-CQL`).
+    /// The paper's column name with team rewards (`I-CQL`) and with MACCA
+    /// (`MACCA-CQL`); a credit baseline's is its own (`SHAQ`).
     pub fn column(self, reward: RewardMode) -> String {
         let base = match self {
             Algo::Icql => "CQL",
             Algo::Omar => "OMAR",
             Algo::Maicq => "ICQ",
+            Algo::QmixCql => return "QMIX-CQL".into(),
+            Algo::Shaq => return "SHAQ".into(),
+            Algo::ShaqCql => return "SHAQ-CQL".into(),
+            Algo::Sqddpg => return "SQDDPG".into(),
         };
         match (reward, self) {
             (RewardMode::Macca, _) => format!("MACCA-{base}"),
             (RewardMode::Individual, _) => format!("GT-{base}"),
             (RewardMode::Team, Algo::Icql) => "I-CQL".into(),
             (RewardMode::Team, Algo::Omar) => "OMAR".into(),
-            (RewardMode::Team, Algo::Maicq) => "MA-ICQ".into(),
+            _ => "MA-ICQ".into(),
         }
     }
 }
@@ -141,6 +169,55 @@ pub struct TrainConfig {
     /// The recurrent learners on episodes (`[episodes]`; discrete datasets).
     #[serde(default)]
     pub episodes: EpisodesConfig,
+    /// The Shapley-value credit baselines (`[shapley]`: SHAQ, SHAQ-CQL, SQDDPG).
+    #[serde(default)]
+    pub shapley: ShapleyConfig,
+}
+
+/// SHAQ's and SQDDPG's sampled coalitions and their second network
+/// (`[shapley]`), as their code (`shapley-q-learning`'s configs).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShapleyConfig {
+    /// Random orders of the agents per transition (their `sample_size` M).
+    pub samples: usize,
+    /// The learning rate of SHAQ's α network (`alpha_lr`) or of SQDDPG's
+    /// critic (`critic_lr`); `lr` is the agents'.
+    pub mixer_lr: f64,
+    /// SQDDPG: the weight of the policies' entropy in the actor's loss.
+    pub entropy: f64,
+    /// SQDDPG: the soft-update rate of its target networks, applied every
+    /// `episodes.target_every` rounds (their `target_lr` every 200 episodes).
+    pub target_tau: f64,
+    /// SHAQ-CQL: how its conservative term draws its `cql.samples` actions.
+    #[serde(default)]
+    pub cql_draws: CqlDraws,
+}
+
+/// SHAQ-CQL's draws for its conservative term.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CqlDraws {
+    /// Uniformly among each agent's available actions (the issue's form).
+    #[default]
+    Available,
+    /// As MACCA's `shaq_cql_learner`: uniformly among all actions, and every
+    /// drawn value multiplied by the minimum of the draws' availability, so
+    /// that one unavailable draw (nearly always, with 100 draws) turns the
+    /// log-sum-exp into the constant log K and the term into −Q_i(a_i).
+    MaccaCode,
+}
+
+impl Default for ShapleyConfig {
+    fn default() -> Self {
+        ShapleyConfig {
+            samples: 10,
+            mixer_lr: 1e-3,
+            entropy: 0.005,
+            target_tau: 0.01,
+            cql_draws: CqlDraws::Available,
+        }
+    }
 }
 
 /// The recurrent learners of the discrete datasets (`[episodes]`): their
@@ -367,6 +444,7 @@ impl TrainConfig {
             causal,
             discrete: false,
             episodes: EpisodesConfig::default(),
+            shapley: ShapleyConfig::default(),
         }
     }
 
@@ -421,6 +499,29 @@ impl TrainConfig {
             self.episodes.target_every = 600;
             self.icq.beta = 0.1;
         }
+        // The credit baselines, as their code: QMIX-CQL (CFCQL's `cql_qmix`:
+        // Adam 1e-3, TD(λ 0.6), weight 50); SHAQ (RMSprop, agents 5e-4, α
+        // network 1e-3, 1-step targets); SHAQ-CQL (1e-3, weight 0.05 over 100
+        // sampled actions); SQDDPG (RMSprop 5e-4 both, 1-step, entropy 0.005,
+        // soft targets 0.01).
+        match self.algo {
+            Algo::QmixCql => self.cql.alpha = 50.0,
+            Algo::Shaq => {
+                self.lr = 5e-4;
+                self.episodes.td_lambda = 0.0;
+            }
+            Algo::ShaqCql => {
+                self.episodes.td_lambda = 0.0;
+                self.cql.alpha = 0.05;
+                self.cql.samples = 100;
+            }
+            Algo::Sqddpg => {
+                self.lr = 5e-4;
+                self.shapley.mixer_lr = 5e-4;
+                self.episodes.td_lambda = 0.0;
+            }
+            _ => {}
+        }
         self
     }
 
@@ -450,7 +551,10 @@ impl TrainConfig {
     ) -> Result<(TrainConfig, TrainConfig), LearnError> {
         use macca_data::settings::flag_or_setting as fixed;
         let algo = fixed(flags.algo, "--algo", "algo", file, sets)?.ok_or_else(|| {
-            LearnError::BadInput("--algo: required (icql, omar or maicq), or 'algo' in --config or --set".to_string())
+            LearnError::BadInput(
+                "--algo: required (icql, omar, maicq, qmix-cql, shaq, shaq-cql or sqddpg), or 'algo' in --config or --set"
+                    .to_string(),
+            )
         })?;
         let reward = fixed(flags.reward, "--reward", "reward", file, sets)?.unwrap_or(RewardMode::Team);
         let seed = fixed(flags.seed, "--seed", "seed", file, sets)?.unwrap_or(0);
@@ -530,6 +634,12 @@ impl TrainConfig {
             "icq.expectile",
             "icq.max_weight",
         ];
+        if self.discrete && key == "cql.samples" && self.algo != Algo::ShaqCql {
+            return Some(format!(
+                "only for --algo shaq-cql on a discrete dataset (this run's is {algo}, whose CQL(H) takes every \
+                 available action)"
+            ));
+        }
         if self.discrete && continuous_only.contains(&key) {
             return Some(
                 "only for the continuous learners (this dataset's actions are discrete: the recurrent learners \
@@ -553,8 +663,15 @@ impl TrainConfig {
         if key == "episodes.critic_lr" {
             return only(&[Algo::Maicq]);
         }
+        if key == "shapley.cql_draws" && self.algo != Algo::ShaqCql {
+            return only(&[Algo::ShaqCql]);
+        }
+        if key == "shapley.entropy" || key == "shapley.target_tau" {
+            return only(&[Algo::Sqddpg]);
+        }
         match section {
-            "cql" => return only(&[Algo::Icql, Algo::Omar]),
+            "cql" => return only(&[Algo::Icql, Algo::Omar, Algo::QmixCql, Algo::ShaqCql]),
+            "shapley" => return only(&[Algo::Shaq, Algo::ShaqCql, Algo::Sqddpg]),
             "omar" => return only(&[Algo::Omar]),
             "icq" => return only(&[Algo::Maicq]),
             _ => {}
@@ -646,6 +763,38 @@ impl TrainConfig {
         ] {
             if v == 0 {
                 return bad(k, ">= 1", "0".into());
+            }
+        }
+        if self.algo.is_credit() && !self.discrete {
+            return bad(
+                "algo",
+                "icql, omar or maicq on a dataset of continuous actions (the credit baselines learn on the SMAC maps)",
+                self.algo.name().into(),
+            );
+        }
+        if self.algo.is_credit() && self.reward != RewardMode::Team {
+            return bad(
+                "reward",
+                &format!(
+                    "team for --algo {} (a credit-assignment method: it splits the team reward itself)",
+                    self.algo.name()
+                ),
+                self.reward.name().into(),
+            );
+        }
+        if self.algo.is_credit() {
+            let sh = &self.shapley;
+            if sh.samples == 0 {
+                return bad("shapley.samples", ">= 1", "0".into());
+            }
+            if !(sh.mixer_lr > 0.0 && sh.mixer_lr.is_finite()) {
+                return bad("shapley.mixer_lr", "a positive number", sh.mixer_lr.to_string());
+            }
+            if !(sh.entropy >= 0.0 && sh.entropy.is_finite()) {
+                return bad("shapley.entropy", ">= 0", sh.entropy.to_string());
+            }
+            if !(sh.target_tau > 0.0 && sh.target_tau <= 1.0) {
+                return bad("shapley.target_tau", "in (0, 1]", sh.target_tau.to_string());
             }
         }
         if self.discrete {

@@ -80,7 +80,8 @@ impl OfflineLearner for Learner {
     fn before_reward(&mut self, b: &Batch) -> BeforeReward {
         BeforeReward(match self.cfg.algo {
             Algo::Icql | Algo::Omar => Some(icql::critic_before_reward(&mut self.ac, &self.cfg, b)),
-            Algo::Maicq => None,
+            // (The credit baselines are discrete only: `TrainConfig::validate` refuses them here.)
+            _ => None,
         })
     }
 

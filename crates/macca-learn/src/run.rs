@@ -188,7 +188,7 @@ pub(crate) fn load_causal_init(dir: &Path) -> Result<(CausalModel, CausalInit), 
 /// A run of one learner on a dataset directory, as `macca train` and the
 /// Python package's `macca.train` start it.
 pub struct TrainRequest<'a> {
-    /// icql, omar or maicq (`None`: from the configuration file or a `--set`).
+    /// icql, omar, maicq, qmix-cql, shaq, shaq-cql or sqddpg (`None`: from the configuration file or a `--set`).
     pub algo: Option<&'a str>,
     /// team, individual or macca (`None`: from the file or a `--set`, else team).
     pub reward: Option<&'a str>,
@@ -433,10 +433,14 @@ pub fn train_episodes(
         };
     }
     use crate::discrete::{icql::DiscreteIcql, maicq::DiscreteMaicq, omar::DiscreteOmar};
+    use crate::discrete::{qmix_cql::DiscreteQmixCql, shaq::DiscreteShaq, sqddpg::DiscreteSqddpg};
     match cfg.algo {
         crate::Algo::Icql => drive_with!(DiscreteIcql::new(cfg, data)),
         crate::Algo::Omar => drive_with!(DiscreteOmar::new(cfg, data)),
         crate::Algo::Maicq => drive_with!(DiscreteMaicq::new(cfg, data)),
+        crate::Algo::QmixCql => drive_with!(DiscreteQmixCql::new(cfg, data)),
+        crate::Algo::Shaq | crate::Algo::ShaqCql => drive_with!(DiscreteShaq::new(cfg, data)),
+        crate::Algo::Sqddpg => drive_with!(DiscreteSqddpg::new(cfg, data)),
     }
 }
 

@@ -140,6 +140,10 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
         (Algo::Omar, RewardMode::Macca, "tcpa"),
         (Algo::Maicq, RewardMode::Macca, "tcpa"),
         (Algo::Omar, RewardMode::Macca, "tcb"),
+        (Algo::QmixCql, RewardMode::Team, "tcpa"),
+        (Algo::Shaq, RewardMode::Team, "tcpa"),
+        (Algo::ShaqCql, RewardMode::Team, "tcpa"),
+        (Algo::Sqddpg, RewardMode::Team, "tcpa"),
     ] {
         let mut sets = vec![
             "episodes.transitions=50000",
@@ -213,7 +217,10 @@ fn options_of_the_other_action_space_and_macca_rewards_are_refused() {
     for (set, what) in [
         ("target_tau=0.1", "target_tau: only for the continuous learners"),
         ("input_norm=false", "input_norm: only for the continuous learners"),
-        ("cql.samples=20", "cql.samples: only for the continuous learners"),
+        (
+            "cql.samples=20",
+            "cql.samples: only for --algo shaq-cql on a discrete dataset (this run's is icql",
+        ),
         ("omar.samples=5", "omar.samples: only for the continuous learners"),
         ("discrete=false", "discrete: set by the dataset's action space"),
         ("icq.expectile=0.5", "icq.expectile: only for the continuous learners"),
@@ -254,6 +261,103 @@ fn options_of_the_other_action_space_and_macca_rewards_are_refused() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("episodes.td_lambda must be in [0, 1]"), "{e}");
+    // The credit baselines: their settings are checked, they learn from the
+    // team reward only, and only on discrete data.
+    for (algo, reward, set, what) in [
+        (
+            Algo::Shaq,
+            RewardMode::Team,
+            "shapley.samples=0",
+            "config: shapley.samples must be >= 1, got 0",
+        ),
+        (
+            Algo::Sqddpg,
+            RewardMode::Team,
+            "shapley.mixer_lr=-1",
+            "config: shapley.mixer_lr must be a positive number",
+        ),
+        (
+            Algo::Sqddpg,
+            RewardMode::Team,
+            "shapley.entropy=-0.1",
+            "config: shapley.entropy must be >= 0, got -0.1",
+        ),
+        (
+            Algo::ShaqCql,
+            RewardMode::Team,
+            "cql.alpha=-0.05",
+            "config: cql.alpha must be >= 0, got -0.05",
+        ),
+        (
+            Algo::QmixCql,
+            RewardMode::Team,
+            "cql.alpha=-50",
+            "config: cql.alpha must be >= 0, got -50",
+        ),
+        (
+            Algo::Shaq,
+            RewardMode::Team,
+            "shapley.entropy=0.1",
+            "shapley.entropy: only for --algo sqddpg",
+        ),
+        (
+            Algo::QmixCql,
+            RewardMode::Team,
+            "shapley.samples=5",
+            "shapley.samples: only for --algo shaq or shaq-cql or sqddpg",
+        ),
+        (
+            Algo::Shaq,
+            RewardMode::Team,
+            "cql.alpha=1",
+            "cql.alpha: only for --algo icql or omar or qmix-cql or shaq-cql",
+        ),
+        (
+            Algo::QmixCql,
+            RewardMode::Team,
+            "cql.samples=10",
+            "cql.samples: only for --algo shaq-cql",
+        ),
+        (
+            Algo::Shaq,
+            RewardMode::Team,
+            "shapley.cql_draws=macca-code",
+            "shapley.cql_draws: only for --algo shaq-cql",
+        ),
+        (
+            Algo::ShaqCql,
+            RewardMode::Team,
+            "shapley.cql_draws=all",
+            "shapley.cql_draws",
+        ),
+        (
+            Algo::Shaq,
+            RewardMode::Individual,
+            "seed=0",
+            "config: reward must be team for --algo shaq",
+        ),
+        (
+            Algo::Sqddpg,
+            RewardMode::Macca,
+            "seed=0",
+            "config: reward must be team for --algo sqddpg",
+        ),
+    ] {
+        let e = TrainConfig::resolve(Flags::all(algo, reward, 0), &ds.card, None, &[set.to_string()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(what) && !e.contains('\n'), "{algo:?} {set}: {e}");
+    }
+    let shaq = TrainConfig::resolve(Flags::all(Algo::ShaqCql, RewardMode::Team, 0), &ds.card, None, &[]).unwrap();
+    assert_eq!(
+        (shaq.lr, shaq.cql.alpha, shaq.cql.samples, shaq.episodes.td_lambda),
+        (1e-3, 0.05, 100, 0.0)
+    );
+    let sq = TrainConfig::resolve(Flags::all(Algo::Sqddpg, RewardMode::Team, 0), &ds.card, None, &[]).unwrap();
+    assert_eq!(
+        (sq.lr, sq.shapley.mixer_lr, sq.shapley.samples, sq.shapley.entropy),
+        (5e-4, 5e-4, 10, 0.005)
+    );
     // And on a continuous dataset, the recurrent learners' section.
     let cn = macca_causal::synth(macca_causal::SynthTask::Linear, 100, 1, 0.0).unwrap();
     let e = TrainConfig::resolve(
@@ -266,6 +370,13 @@ fn options_of_the_other_action_space_and_macca_rewards_are_refused() {
     .to_string();
     assert!(
         e.contains("episodes.target_every: only for the recurrent learners"),
+        "{e}"
+    );
+    let e = TrainConfig::resolve(Flags::all(Algo::Shaq, RewardMode::Team, 0), &cn.card, None, &[])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("config: algo must be icql, omar or maicq on a dataset of continuous actions"),
         "{e}"
     );
 }
@@ -319,6 +430,7 @@ fn matrix_game(ds: &Dataset, episodes: usize) -> EpisodeData {
 #[test]
 fn each_learner_finds_the_best_available_joint_action_of_a_matrix_game() {
     use macca_learn::discrete::{icql::DiscreteIcql, maicq::DiscreteMaicq, omar::DiscreteOmar, DiscretePolicy};
+    use macca_learn::discrete::{qmix_cql::DiscreteQmixCql, shaq::DiscreteShaq, sqddpg::DiscreteSqddpg};
     use macca_learn::learner::OfflineLearner;
     use macca_learn::rewards::RewardSource;
     use tch::{Kind, Tensor};
@@ -346,40 +458,63 @@ fn each_learner_finds_the_best_available_joint_action_of_a_matrix_game() {
         }
         learner
     }
-    for reward in [RewardMode::Team, RewardMode::Individual] {
+    let runs = [Algo::Icql, Algo::Omar, Algo::Maicq]
+        .into_iter()
+        .flat_map(|a| [(a, RewardMode::Team), (a, RewardMode::Individual)])
+        .chain([Algo::QmixCql, Algo::Shaq, Algo::ShaqCql, Algo::Sqddpg].map(|a| (a, RewardMode::Team)));
+    for (algo, reward) in runs {
         let mut src = match reward {
             RewardMode::Team => RewardSource::Team,
             _ => RewardSource::Individual,
         };
-        for algo in [Algo::Icql, Algo::Omar, Algo::Maicq] {
-            let cfg = config_of(&ds, algo, reward, &[]).unwrap();
-            let mut greedy_of = |rounds_scale: usize| {
-                tch::manual_seed(3);
-                let out_of = |agent: &macca_nn::qnets::RnnAgent| tch::no_grad(|| agent.unroll(&x).view([2, 3]));
-                let out = match algo {
-                    Algo::Icql => {
-                        out_of(train(DiscreteIcql::new(&cfg, &game), &game, 300 * rounds_scale, &mut src).agent())
-                    }
-                    Algo::Omar => {
-                        out_of(train(DiscreteOmar::new(&cfg, &game), &game, 300 * rounds_scale, &mut src).agent())
-                    }
-                    Algo::Maicq => {
-                        out_of(train(DiscreteMaicq::new(&cfg, &game), &game, 1500 * rounds_scale, &mut src).agent())
-                    }
-                };
-                let masked = macca_behaviour::discrete::masked(&out, &avail);
-                let p = Vec::<f32>::try_from(masked.softmax(1, Kind::Float).view([-1])).unwrap();
-                assert_eq!(
-                    p[5], 0.0,
-                    "{algo:?} {reward:?}: the masked action has probability {}",
-                    p[5]
-                );
-                (Vec::<i64>::try_from(masked.argmax(1, false)).unwrap(), out)
+        let cfg = config_of(&ds, algo, reward, &[]).unwrap();
+        let mut sqddpg_value = None;
+        let mut greedy_of = |rounds_scale: usize| {
+            tch::manual_seed(3);
+            let out_of = |agent: &macca_nn::qnets::RnnAgent| tch::no_grad(|| agent.unroll(&x).view([2, 3]));
+            let out = match algo {
+                Algo::Icql => {
+                    out_of(train(DiscreteIcql::new(&cfg, &game), &game, 300 * rounds_scale, &mut src).agent())
+                }
+                Algo::Omar => {
+                    out_of(train(DiscreteOmar::new(&cfg, &game), &game, 300 * rounds_scale, &mut src).agent())
+                }
+                Algo::Maicq => {
+                    out_of(train(DiscreteMaicq::new(&cfg, &game), &game, 1500 * rounds_scale, &mut src).agent())
+                }
+                Algo::QmixCql => {
+                    out_of(train(DiscreteQmixCql::new(&cfg, &game), &game, 300 * rounds_scale, &mut src).agent())
+                }
+                Algo::Shaq | Algo::ShaqCql => {
+                    out_of(train(DiscreteShaq::new(&cfg, &game), &game, 600 * rounds_scale, &mut src).agent())
+                }
+                Algo::Sqddpg => {
+                    let l = train(DiscreteSqddpg::new(&cfg, &game), &game, 600 * rounds_scale, &mut src);
+                    sqddpg_value = Some(f64::try_from(l.team_value(&game.sample(64, 0, 0)).mean(Kind::Float)).unwrap());
+                    out_of(l.agent())
+                }
             };
-            let (untrained, _) = greedy_of(0);
-            let (greedy, out) = greedy_of(1);
-            assert_ne!(untrained, vec![1, 1], "{algo:?}: the untrained networks would pass");
-            assert_eq!(greedy, vec![1, 1], "{algo:?} {reward:?}: outputs {out}");
+            let masked = macca_behaviour::discrete::masked(&out, &avail);
+            let p = Vec::<f32>::try_from(masked.softmax(1, Kind::Float).view([-1])).unwrap();
+            assert_eq!(
+                p[5], 0.0,
+                "{algo:?} {reward:?}: the masked action has probability {}",
+                p[5]
+            );
+            (Vec::<i64>::try_from(masked.argmax(1, false)).unwrap(), out)
+        };
+        let (untrained, _) = greedy_of(0);
+        let (greedy, out) = greedy_of(1);
+        if algo == Algo::Sqddpg {
+            // SQDDPG's critic reads the policies' probabilities, never the
+            // data's actions: offline it learns the data's mean team reward
+            // (uniform play: 14/6) as the value of whatever policy it holds,
+            // which then has nothing to climb (docs/learners.md).
+            let v = sqddpg_value.unwrap();
+            assert!((v - 14.0 / 6.0).abs() < 0.35, "SQDDPG's value of its policy: {v}");
+            continue;
         }
+        assert_ne!(untrained, vec![1, 1], "{algo:?}: the untrained networks would pass");
+        assert_eq!(greedy, vec![1, 1], "{algo:?} {reward:?}: outputs {out}");
     }
 }

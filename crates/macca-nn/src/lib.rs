@@ -3,8 +3,9 @@
 //! macca's networks on tch (libtorch 2.11), and nothing else: groups of MLPs
 //! batched over agents with their BatchNorm ([`nets`]), per-agent actors
 //! ([`actors`]) and twin critics ([`critic`]), whose many-action passes run in
-//! `macca-kernels`' fused kernels, Adam ([`optim`]), and the discrete
-//! learners' recurrent agent and QMIX mixer ([`qnets`]), and the one
+//! `macca-kernels`' fused kernels, Adam and RMSprop ([`optim`]), the discrete
+//! learners' recurrent agent and QMIX mixer ([`qnets`]) and the Shapley-value
+//! credit learners' networks ([`shapley`]), and the one
 //! checkpoint format ([`checkpoint`]): named tensors and a JSON meta.
 //! It knows nothing of environments or datasets; saving and loading report
 //! libtorch's errors, which the callers put in context.
@@ -15,6 +16,7 @@ pub mod critic;
 pub mod nets;
 pub mod optim;
 pub mod qnets;
+pub mod shapley;
 
 /// Sets libtorch's intra-op thread count (call once, early).
 pub fn set_threads(threads: usize) {

@@ -1,13 +1,28 @@
-//! Adam with PyTorch's update rule, whose state (moments and step count) is
-//! plain tensors, so a checkpoint can hold it and a resumed run continues
-//! bit for bit (tch's `nn::Optimizer` keeps its state inside libtorch).
+//! Adam and RMSprop with PyTorch's update rules, whose state (moments and
+//! step count) is plain tensors, so a checkpoint can hold it and a resumed run
+//! continues bit for bit (tch's `nn::Optimizer` keeps its state inside libtorch).
 //!
+//! Adam:
 //! For every parameter `p` with gradient `g`, at step `t`:
 //!   m ← β1 m + (1 − β1) g,   v ← β2 v + (1 − β2) g²
 //!   p ← p − (lr / (1 − β1^t)) · m / (sqrt(v) / sqrt(1 − β2^t) + ε)
 //! (`torch.optim.Adam` with its defaults β = (0.9, 0.999), ε = 1e-8, no weight decay).
+//!
+//! RMSprop, PyMARL's optimiser (`torch.optim.RMSprop` with α = 0.99, ε = 1e-5,
+//! no momentum, not centred):
+//!   v ← α v + (1 − α) g²,   p ← p − lr · g / (sqrt(v) + ε)
 
 use tch::Tensor;
+
+/// What a learner asks of its optimiser: clear the gradients, take a step on
+/// them, and hand over its state for a checkpoint.
+pub trait Optimizer {
+    fn zero_grad(&mut self);
+    fn step(&mut self);
+    /// The state tensors by name under `prefix`, shallow, for saving or for
+    /// loading into in place.
+    fn state(&self, prefix: &str) -> Vec<(String, Tensor)>;
+}
 
 pub struct Adam {
     params: Vec<Tensor>,
@@ -92,6 +107,77 @@ impl Adam {
     }
 }
 
+impl Optimizer for Adam {
+    fn zero_grad(&mut self) {
+        Adam::zero_grad(self)
+    }
+    fn step(&mut self) {
+        Adam::step(self)
+    }
+    fn state(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        Adam::state(self, prefix)
+    }
+}
+
+pub struct RmsProp {
+    params: Vec<Tensor>,
+    lr: f64,
+    /// The running mean of the squared gradient, and scratch for its root.
+    v: Vec<Tensor>,
+    denom: Vec<Tensor>,
+    pub alpha: f64,
+    pub eps: f64,
+}
+
+impl RmsProp {
+    /// Every variable of `vars` at learning rate `lr`, PyMARL's α 0.99 and ε 1e-5.
+    pub fn for_vars(vars: Vec<Tensor>, lr: f64) -> RmsProp {
+        let zeros = |p: &Tensor| p.zeros_like().detach();
+        RmsProp {
+            v: vars.iter().map(zeros).collect(),
+            denom: vars.iter().map(zeros).collect(),
+            params: vars,
+            lr,
+            alpha: 0.99,
+            eps: 1e-5,
+        }
+    }
+}
+
+impl Optimizer for RmsProp {
+    fn zero_grad(&mut self) {
+        for p in &mut self.params {
+            p.zero_grad();
+        }
+    }
+
+    fn step(&mut self) {
+        tch::no_grad(|| {
+            for k in 0..self.params.len() {
+                let g = self.params[k].grad();
+                if !g.defined() {
+                    continue;
+                }
+                let _ = self.v[k].g_mul_scalar_(self.alpha);
+                let _ = self.v[k].addcmul_(&(&g * (1.0 - self.alpha)), &g);
+                let _ = self.v[k].sqrt_out(&self.denom[k]);
+                let _ = self.denom[k].g_add_scalar_(self.eps);
+                let upd = (&g / &self.denom[k]) * self.lr;
+                let _ = self.params[k].g_sub_(&upd);
+            }
+        });
+    }
+
+    /// `prefix.v{k}`: the running mean of each parameter's squared gradient.
+    fn state(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        self.v
+            .iter()
+            .enumerate()
+            .map(|(k, v)| (format!("{prefix}.v{k}"), v.shallow_clone()))
+            .collect()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -120,5 +206,29 @@ mod tests {
         let diff = f64::try_from((&wa - &wb).abs().max()).unwrap();
         assert!(diff < 1e-6, "max difference {diff}");
         assert_eq!(ours.steps(), 10);
+    }
+
+    /// Ten steps of ours and of libtorch's RMSprop (α 0.99, ε 1e-5) give the same parameters.
+    #[test]
+    fn matches_libtorch_rmsprop() {
+        tch::manual_seed(4);
+        let vs_a = nn::VarStore::new(Device::Cpu);
+        let wa = vs_a.root().randn("w", &[4, 3], 0.0, 1.0);
+        let mut vs_b = nn::VarStore::new(Device::Cpu);
+        let wb = vs_b.root().randn("w", &[4, 3], 0.0, 1.0);
+        vs_b.copy(&vs_a).unwrap();
+        let mut ours = RmsProp::for_vars(vs_a.trainable_variables(), 0.01);
+        let mut theirs = nn::rms_prop(0.99, 1e-5, 0.0, 0.0, false).build(&vs_b, 0.01).unwrap();
+        let x = Tensor::randn([8, 4], (Kind::Float, Device::Cpu));
+        for _ in 0..10 {
+            Optimizer::zero_grad(&mut ours);
+            x.matmul(&wa).square().sum(Kind::Float).backward();
+            Optimizer::step(&mut ours);
+            theirs.zero_grad();
+            x.matmul(&wb).square().sum(Kind::Float).backward();
+            theirs.step();
+        }
+        let diff = f64::try_from((&wa - &wb).abs().max()).unwrap();
+        assert!(diff < 1e-6, "max difference {diff}");
     }
 }

@@ -175,6 +175,18 @@ impl QMixer {
         (hidden.bmm(&w2) + v).view([-1])
     }
 
+    /// Q_tot `[R, K]` of `K` sets of agents' Q `[R, K, N]` per state `[R, S]`
+    /// (the hypernetworks run once per state, not once per set).
+    pub fn forward_many(&self, q: &Tensor, s: &Tensor) -> Tensor {
+        let (n, e, k) = (self.n_agents, self.embed, q.size()[1]);
+        let w1 = self.w1.forward(s).abs().view([-1, n, e]);
+        let b1 = self.b1.forward(s).view([-1, 1, e]);
+        let hidden = (q.bmm(&w1) + b1).elu();
+        let w2 = self.w2.forward(s).abs().view([-1, e, 1]);
+        let v = self.v.forward(s).view([-1, 1, 1]);
+        (hidden.bmm(&w2) + v).view([-1, k])
+    }
+
     pub fn copy_from(&mut self, src: &QMixer) {
         self.vs.copy(&src.vs).expect("mixers of one shape");
     }
@@ -216,6 +228,14 @@ mod tests {
             let diff = m.forward(&up, &s) - &base;
             let min = f64::try_from(diff.min()).unwrap();
             assert!(min >= 0.0, "agent {i}: Q_tot fell by {min}");
+        }
+        // Many sets at once are each set on its own.
+        let sets = Tensor::randn([10, 4, 3], (Kind::Float, Device::Cpu));
+        let many = m.forward_many(&sets, &s);
+        for k in 0..4 {
+            let one = m.forward(&sets.select(1, k), &s);
+            let d = f64::try_from((many.select(1, k) - one).abs().max()).unwrap();
+            assert!(d < 1e-6, "set {k}: {d}");
         }
     }
 }

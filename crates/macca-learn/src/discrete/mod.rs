@@ -1,13 +1,18 @@
 //! The discrete half: learners on the SMAC maps' datasets, over padded
 //! episode batches (`macca_behaviour::discrete::EpisodeBatch`) with their
 //! available-action masks. [`EpisodeData`] is the dataset as episodes and the
-//! batch kind the driver samples; each algorithm is one file ([`icql`],
-//! [`omar`], [`maicq`]), on the pieces they share here (the fill mask per
-//! agent row, the critics on the state, the policy, the optimiser step).
+//! batch kind the driver samples; each algorithm is one file: the paper's
+//! three ([`icql`], [`omar`], [`maicq`]) and the credit-assignment baselines
+//! of its Table 3 ([`qmix_cql`], [`shaq`] with SHAQ-CQL, [`sqddpg`]), on the
+//! pieces they share here (the fill mask per agent row, the critics on the
+//! state, the policy, the sampled coalitions, the optimiser step).
 
 pub mod icql;
 pub mod maicq;
 pub mod omar;
+pub mod qmix_cql;
+pub mod shaq;
+pub mod sqddpg;
 
 use std::path::Path;
 
@@ -18,7 +23,7 @@ use macca_data::{Card, Dataset};
 use macca_envs::smac::SmacMap;
 use macca_envs::Rng;
 use macca_nn::nets::clip_grad_norm_exact;
-use macca_nn::optim::Adam;
+use macca_nn::optim::Optimizer;
 use macca_nn::qnets::RnnAgent;
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
@@ -356,11 +361,21 @@ pub(crate) fn policy(actor: &RnnAgent, b: &EpisodeBatch, mask: &Tensor) -> (Tens
 
 /// One optimiser step of `loss` over `params`, their gradient's global norm
 /// clipped to `clip` (summed in an order the thread count does not change).
-pub(crate) fn step(adam: &mut Adam, loss: &Tensor, params: &[Tensor], clip: f64) {
-    adam.zero_grad();
+pub(crate) fn step(opt: &mut dyn Optimizer, loss: &Tensor, params: &[Tensor], clip: f64) {
+    opt.zero_grad();
     loss.backward();
     clip_grad_norm_exact(&params.iter().collect::<Vec<_>>(), clip);
-    adam.step();
+    opt.step();
+}
+
+/// `M` random orders of the `N` agents for each of `rows` rows, as the
+/// coalitions the Shapley learners read (`macca_nn::shapley`): `[R, M, N, N]`,
+/// 1 where agent `j` comes before agent `i`. Each order ranks `N` uniform
+/// draws of libtorch's generator (the driver seeds it per round).
+pub(crate) fn coalitions(rows: i64, m: usize, n: usize) -> Tensor {
+    let u = Tensor::rand([rows, m as i64, n as i64], (Kind::Float, Device::Cpu));
+    // [r, k, i, j]: u_j < u_i.
+    u.unsqueeze(2).lt_tensor(&u.unsqueeze(3)).to_kind(Kind::Float)
 }
 
 /// Updates done, as a tensor the checkpoint keeps; `tick` counts one and
@@ -375,5 +390,42 @@ impl Updates {
         let done = i64::try_from(&self.0).expect("an int64 counter") + 1;
         let _ = tch::no_grad(|| self.0.fill_(done));
         done % every as i64 == 0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Each sample is one order of the agents (agent `j` precedes `i` or `i`
+    /// precedes `j`, never both, never itself), and the six orders of three
+    /// agents come up about equally often.
+    #[test]
+    fn coalitions_are_uniform_random_orders() {
+        tch::manual_seed(7);
+        let (rows, m, n) = (6000, 2, 3);
+        let before = coalitions(rows, m, n);
+        assert_eq!(before.size(), [rows, m as i64, n as i64, n as i64]);
+        let both = &before + before.transpose(2, 3);
+        let eye = Tensor::eye(n as i64, (Kind::Float, Device::Cpu));
+        let want = eye.ones_like().g_sub(&eye).expand_as(&both);
+        assert!(both.equal(&want), "exactly one of i, j precedes the other");
+        // The position of agent i is the size of its coalition: an order is its positions.
+        let pos =
+            Vec::<f32>::try_from(before.sum_dim_intlist([3i64].as_slice(), false, Kind::Float).view([-1])).unwrap();
+        let mut counts = std::collections::HashMap::new();
+        for p in pos.chunks(n) {
+            *counts
+                .entry(p.iter().map(|&x| x as u8).collect::<Vec<_>>())
+                .or_insert(0usize) += 1;
+        }
+        assert_eq!(counts.len(), 6);
+        let expect = (rows as usize * m) as f64 / 6.0;
+        for (order, c) in counts {
+            assert!(
+                (c as f64 - expect).abs() < 5.0 * expect.sqrt(),
+                "{order:?}: {c} of {expect}"
+            );
+        }
     }
 }
