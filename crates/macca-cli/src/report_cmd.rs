@@ -21,7 +21,9 @@ pub(crate) struct TableArgs {
     pub runs: Vec<PathBuf>,
     /// mpe (the paper's Table 1 columns), rewards (every reward mode found), or an
     /// ablation: lambda1, lambda2 (scores over training with density rates), h,
-    /// graph, schedule (TCB vs TCPA), sparse (cn-sparse returns).
+    /// graph, schedule (TCB vs TCPA), sparse (cn-sparse returns); on SMAC runs
+    /// credit-baselines (the paper's Table 3: win rates beside the paper's) and
+    /// credit-baselines-returns (its mean returns).
     #[arg(long, default_value = "mpe")]
     pub layout: String,
     /// Only these rows, as ENV-TIER names (comma-separated, e.g. cn-expert,pp-expert).

@@ -3,7 +3,8 @@
 //! Reports of finished runs, apart from the training loop: the runs a report
 //! reads ([`runs`]: run directories, marl-eval JSON, the compact record), what
 //! every table shares ([`cells`]), the paper's Table 1 and reward-mode layouts
-//! ([`table`]), the ablation layouts ([`ablation`]), marl-eval JSON
+//! ([`table`]), the ablation layouts ([`ablation`]), the SMAC tables
+//! ([`smac`]), marl-eval JSON
 //! ([`marl_eval`]), the compact record of every run's curve ([`record`]) and
 //! learning-curve figures ([`plot`]).
 
@@ -14,6 +15,7 @@ pub mod marl_eval;
 pub mod plot;
 pub mod record;
 pub mod runs;
+pub mod smac;
 pub mod table;
 
 pub use cells::{Pick, Table};
@@ -26,6 +28,7 @@ use macca_envs::ErrorKind;
 pub(crate) fn layouts() -> Vec<&'static str> {
     let mut v = vec!["mpe", "rewards"];
     v.extend(ablation::LAYOUTS);
+    v.extend(smac::LAYOUTS);
     v
 }
 
@@ -37,6 +40,7 @@ pub fn build(runs: &[Run], layout: &str, pick: Pick, tasks: Option<&[String]>) -
     match layout {
         "mpe" | "rewards" => table::build(runs, layout, pick, tasks),
         l if ablation::LAYOUTS.contains(&l) => ablation::build(runs, layout, pick),
+        l if smac::LAYOUTS.contains(&l) => smac::build(runs, layout, pick),
         _ => Err(ReportError::BadInput(format!(
             "unknown table layout '{layout}' (expected one of: {})",
             layouts().join(", ")
