@@ -31,7 +31,7 @@ use macca_envs::smac::SmacMap;
 use macca_envs::Rng;
 use macca_nn::checkpoint::{self, Checkpoint};
 use macca_nn::nets::clip_grad_norm_per_group;
-use macca_nn::optim::Adam;
+use macca_nn::optim::{Adam, Optimizer, RmsProp};
 use macca_nn::qnets::{QMixer, RnnAgent};
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
@@ -93,7 +93,20 @@ pub struct QmixConfig {
     /// reproduces the carried run exactly.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub buffer_drops: Vec<usize>,
+    /// Adam (PyMARL2's, the default) or RMSprop (PyMARL's: α 0.99, ε 1e-5).
+    #[serde(default)]
+    pub optimizer: QmixOptimizer,
 }
+
+/// The optimiser of a QMIX run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum QmixOptimizer {
+    #[default]
+    Adam,
+    Rmsprop,
+}
+
 
 fn default_finalists() -> usize {
     5
@@ -130,6 +143,7 @@ impl Default for QmixConfig {
             episode_log: default_episode_log(),
             seed: 0,
             buffer_drops: Vec::new(),
+            optimizer: QmixOptimizer::Adam,
         }
     }
 }
@@ -233,7 +247,8 @@ pub struct Qmix {
     target_agent: RnnAgent,
     mixer: QMixer,
     target_mixer: QMixer,
-    adam: Adam,
+    /// Adam or RMSprop over the agent's and the mixer's variables.
+    opt: Box<dyn Optimizer + Send>,
     pub buffer: VecDeque<Episode>,
     pub counters: Counters,
     pub curve: Vec<QmixPoint>,
@@ -364,7 +379,7 @@ pub struct Phases {
     /// The online mixer and the loss (forward).
     pub mixer: f64,
     pub backward: f64,
-    /// Gradient clipping and Adam.
+    /// Gradient clipping and the optimiser's step.
     pub optimiser: f64,
     pub updates: usize,
     /// Padded episode steps (T × batch) summed over the updates.
@@ -385,7 +400,10 @@ impl Qmix {
         target_mixer.copy_from(&mixer);
         let mut vars = agent.vs.trainable_variables();
         vars.extend(mixer.vs.trainable_variables());
-        let adam = Adam::for_vars(vars, cfg.lr);
+        let opt: Box<dyn Optimizer + Send> = match cfg.optimizer {
+            QmixOptimizer::Adam => Box::new(Adam::for_vars(vars, cfg.lr)),
+            QmixOptimizer::Rmsprop => Box::new(RmsProp::for_vars(vars, cfg.lr)),
+        };
         Ok(Qmix {
             map,
             cfg: cfg.clone(),
@@ -393,7 +411,7 @@ impl Qmix {
             target_agent,
             mixer,
             target_mixer,
-            adam,
+            opt,
             buffer: VecDeque::with_capacity(cfg.buffer),
             counters: Counters::default(),
             curve: Vec::new(),
@@ -445,14 +463,14 @@ impl Qmix {
         let td = (qtot - Tensor::from_slice(&targets)) * &mask;
         let loss = td.square().sum(Kind::Float) / mask.sum(Kind::Float);
         lap(&mut ph.mixer);
-        self.adam.zero_grad();
+        self.opt.zero_grad();
         loss.backward();
         lap(&mut ph.backward);
         let mut params = self.agent.vs.trainable_variables();
         params.extend(self.mixer.vs.trainable_variables());
         let refs: Vec<&Tensor> = params.iter().collect();
         clip_grad_norm_per_group(&refs, 1, self.cfg.grad_clip);
-        self.adam.step();
+        self.opt.step();
         self.counters.updates += 1;
         let loss = f64::try_from(loss).expect("scalar loss");
         lap(&mut ph.optimiser);
@@ -628,7 +646,7 @@ impl Qmix {
             .map_err(|e| BehaviourError::Internal(format!("{}: cannot write snapshot: {e}", path.display())))
     }
 
-    /// The four networks' and Adam's tensors, named (shallow: for saving, or for loading into in place).
+    /// The four networks' and the optimiser's tensors, named (shallow: for saving, or for loading into in place).
     fn state_tensors(&self) -> Vec<(String, Tensor)> {
         let mut named: Vec<(String, Tensor)> = Vec::new();
         for (prefix, vs) in [
@@ -641,7 +659,11 @@ impl Qmix {
                 named.push((format!("{prefix}.{k}"), v));
             }
         }
-        named.extend(self.adam.state("adam"));
+        let prefix = match self.cfg.optimizer {
+            QmixOptimizer::Adam => "adam",
+            QmixOptimizer::Rmsprop => "rmsprop",
+        };
+        named.extend(self.opt.state(prefix));
         named
     }
 

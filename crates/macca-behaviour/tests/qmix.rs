@@ -409,3 +409,36 @@ fn a_carried_run_goes_on_as_a_run_whose_buffer_was_dropped_there() {
         let _ = std::fs::remove_dir_all(d);
     }
 }
+
+/// PyMARL's optimiser (`--set optimizer=rmsprop`): a run resumed from its
+/// checkpoint (RMSprop's state in it) ends where an uninterrupted one does,
+/// and it is not Adam's run.
+#[test]
+fn an_rmsprop_run_resumes_exactly_and_differs_from_adams() {
+    let _one = ONE.lock().unwrap_or_else(|e| e.into_inner());
+    let m = map("smac:3m");
+    let cfg = QmixConfig {
+        optimizer: macca_behaviour::qmix::QmixOptimizer::Rmsprop,
+        lr: 5e-4,
+        ..tiny()
+    };
+    let (a, b) = (tmpdir("rms-whole"), tmpdir("rms-resumed"));
+    let whole = train_smac(m, &cfg, 1, &a, &mut Silent).unwrap().expect("finished");
+    assert!(train_smac(m, &cfg, 1, &b, &mut StopAfter(11)).unwrap().is_none());
+    let names = macca_nn::checkpoint::Checkpoint::read(&b.join("checkpoint/checkpoint.safetensors"), &[]).unwrap();
+    assert!(names.get("rmsprop.v0").is_ok() && names.get("adam.m0").is_err());
+    let resumed = train_smac(m, &cfg, 1, &b, &mut Silent).unwrap().expect("finished");
+    assert_eq!(
+        without_seconds(whole.record.curve.clone()),
+        without_seconds(resumed.record.curve.clone())
+    );
+    let adam = Qmix::new(m, &QmixConfig { lr: 5e-4, ..tiny() }).unwrap();
+    let mut adam = adam;
+    adam.train(tiny().steps, 1, None, &mut Silent).unwrap();
+    let last = |c: &[QmixPoint]| c.last().unwrap().loss;
+    assert_ne!(last(&adam.curve), last(&whole.record.curve));
+    assert!(serde_json::to_string(&cfg).unwrap().contains("\"optimizer\":\"rmsprop\""));
+    for d in [a, b] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
