@@ -107,7 +107,6 @@ pub enum QmixOptimizer {
     Rmsprop,
 }
 
-
 fn default_finalists() -> usize {
     5
 }

@@ -437,7 +437,9 @@ fn an_rmsprop_run_resumes_exactly_and_differs_from_adams() {
     adam.train(tiny().steps, 1, None, &mut Silent).unwrap();
     let last = |c: &[QmixPoint]| c.last().unwrap().loss;
     assert_ne!(last(&adam.curve), last(&whole.record.curve));
-    assert!(serde_json::to_string(&cfg).unwrap().contains("\"optimizer\":\"rmsprop\""));
+    assert!(serde_json::to_string(&cfg)
+        .unwrap()
+        .contains("\"optimizer\":\"rmsprop\""));
     for d in [a, b] {
         let _ = std::fs::remove_dir_all(d);
     }

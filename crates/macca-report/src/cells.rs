@@ -4,7 +4,7 @@
 
 use macca_data::Tier;
 use macca_learn::{EvalRow, RunSummary};
-use serde_json::Value;
+use serde_json::{Map, Value};
 
 use crate::ReportError;
 
@@ -115,4 +115,34 @@ pub struct Table {
     pub marl_eval: Value,
     /// Per cell with values: (file stem, title, the seeds' curves), for figures.
     pub curves: Vec<(String, String, Vec<Vec<EvalRow>>)>,
+}
+
+/// One cell's run: its seed, value, source label and curve.
+pub(crate) type Entry<'a> = (u64, f64, &'a str, &'a [EvalRow]);
+
+/// A table's figures: per cell, the file stem, the title and the seeds' curves.
+pub(crate) type Curves = Vec<(String, String, Vec<Vec<EvalRow>>)>;
+
+/// Puts the runs of cell (`row`, `column`) into the marl-eval `task` (a seed
+/// each) and into `curves` (one figure), where it has any.
+pub(crate) fn export_cell(
+    row: &str,
+    column: &str,
+    entries: &[Entry],
+    task: &mut Map<String, Value>,
+    curves: &mut Curves,
+) {
+    if entries.is_empty() {
+        return;
+    }
+    let algo: Map<String, Value> = entries
+        .iter()
+        .map(|&(seed, v, _, curve)| (format!("seed_{seed}"), crate::marl_eval::seed_entry(curve, v)))
+        .collect();
+    task.insert(column.to_string(), Value::Object(algo));
+    curves.push((
+        format!("{}_{column}", row.replace(['(', ')', '@'], "_")),
+        format!("{column} on {row}"),
+        entries.iter().map(|e| e.3.to_vec()).collect(),
+    ));
 }

@@ -11,10 +11,9 @@
 use std::collections::BTreeMap;
 
 use macca_data::Tier;
-use macca_learn::EvalRow;
 use serde_json::{json, Value};
 
-use crate::cells::{mean_pm_std, Pick, Table};
+use crate::cells::{export_cell, mean_pm_std, Entry, Pick, Table};
 use crate::runs::Run;
 use crate::ReportError;
 
@@ -30,32 +29,74 @@ const PAPER_TABLE3: [(&str, Tier, [(f64, f64); 6]); 6] = [
     (
         "2s3z",
         Tier::Expert,
-        [(0.10, 0.03), (0.05, 0.01), (0.79, 0.03), (0.73, 0.02), (0.70, 0.09), (0.88, 0.07)],
+        [
+            (0.10, 0.03),
+            (0.05, 0.01),
+            (0.79, 0.03),
+            (0.73, 0.02),
+            (0.70, 0.09),
+            (0.88, 0.07),
+        ],
     ),
     (
         "2s3z",
         Tier::Medium,
-        [(0.05, 0.03), (0.07, 0.01), (0.24, 0.01), (0.22, 0.03), (0.20, 0.03), (0.27, 0.02)],
+        [
+            (0.05, 0.03),
+            (0.07, 0.01),
+            (0.24, 0.01),
+            (0.22, 0.03),
+            (0.20, 0.03),
+            (0.27, 0.02),
+        ],
     ),
     (
         "5m_vs_6m",
         Tier::Expert,
-        [(0.02, 0.01), (0.00, 0.00), (0.10, 0.03), (0.03, 0.01), (0.02, 0.02), (0.63, 0.02)],
+        [
+            (0.02, 0.01),
+            (0.00, 0.00),
+            (0.10, 0.03),
+            (0.03, 0.01),
+            (0.02, 0.02),
+            (0.63, 0.02),
+        ],
     ),
     (
         "5m_vs_6m",
         Tier::Medium,
-        [(0.00, 0.00), (0.00, 0.00), (0.06, 0.01), (0.01, 0.01), (0.01, 0.00), (0.19, 0.01)],
+        [
+            (0.00, 0.00),
+            (0.00, 0.00),
+            (0.06, 0.01),
+            (0.01, 0.01),
+            (0.01, 0.00),
+            (0.19, 0.01),
+        ],
     ),
     (
         "6h_vs_8z",
         Tier::Expert,
-        [(0.00, 0.00), (0.00, 0.00), (0.02, 0.01), (0.00, 0.00), (0.00, 0.00), (0.59, 0.01)],
+        [
+            (0.00, 0.00),
+            (0.00, 0.00),
+            (0.02, 0.01),
+            (0.00, 0.00),
+            (0.00, 0.00),
+            (0.59, 0.01),
+        ],
     ),
     (
         "6h_vs_8z",
         Tier::Medium,
-        [(0.00, 0.00), (0.00, 0.00), (0.04, 0.02), (0.00, 0.00), (0.01, 0.01), (0.17, 0.00)],
+        [
+            (0.00, 0.00),
+            (0.00, 0.00),
+            (0.04, 0.02),
+            (0.00, 0.00),
+            (0.01, 0.01),
+            (0.17, 0.00),
+        ],
     ),
 ];
 
@@ -81,7 +122,6 @@ pub fn paper_table3(map: &str, tier: Tier, column: &str) -> Option<(f64, f64)> {
 pub(crate) fn build(runs: &[Run], layout: &str, pick: Pick) -> Result<Table, ReportError> {
     let returns = layout.ends_with("-returns");
     let columns: Vec<String> = CREDIT_COLUMNS.iter().map(|s| s.to_string()).collect();
-    type Entry<'a> = (u64, f64, &'a str, &'a [EvalRow]);
     // (map order, tier, map id) → column → entries
     let mut cells: BTreeMap<(usize, Tier, String), BTreeMap<&str, Vec<Entry>>> = BTreeMap::new();
     let mut base_of: BTreeMap<String, String> = BTreeMap::new();
@@ -156,8 +196,7 @@ pub(crate) fn build(runs: &[Run], layout: &str, pick: Pick) -> Result<Table, Rep
         let mut seeds: Vec<u64> = Vec::new();
         let mut task = serde_json::Map::new();
         for c in &columns {
-            let entries = by_col.get_mut(c.as_str()).map(std::mem::take).unwrap_or_default();
-            let mut entries = entries;
+            let mut entries = by_col.get_mut(c.as_str()).map(std::mem::take).unwrap_or_default();
             entries.sort_by_key(|e| e.0);
             let vals: Vec<f64> = entries.iter().map(|e| e.1).collect();
             seeds.extend(entries.iter().map(|e| e.0));
@@ -173,18 +212,7 @@ pub(crate) fn build(runs: &[Run], layout: &str, pick: Pick) -> Result<Table, Rep
             if !returns {
                 csv_cells.push(paper_text);
             }
-            if !vals.is_empty() {
-                let algo: serde_json::Map<String, Value> = entries
-                    .iter()
-                    .map(|&(seed, v, _, curve)| (format!("seed_{seed}"), crate::marl_eval::seed_entry(curve, v)))
-                    .collect();
-                task.insert(c.clone(), Value::Object(algo));
-                curves.push((
-                    format!("{}_{}", name.replace(['(', ')', '@'], "_"), c),
-                    format!("{c} on {name}"),
-                    entries.iter().map(|e| e.3.to_vec()).collect(),
-                ));
-            }
+            export_cell(&name, c, &entries, &mut task, &mut curves);
             vals_row.push(vals);
         }
         seeds.sort_unstable();
@@ -262,10 +290,23 @@ mod tests {
             lines[2],
             "| Exp(2s3z) | 0.20 ± 0.10 (0.10) | – (0.05) | – (0.79) | 0.50 ± 0.00 (0.73) | – (0.70) | – (0.88) | 0 1 |"
         );
-        assert!(lines[3].starts_with("| Exp(5m_vs_6m) | 0.10 ± 0.00 (0.02) |"), "{}", lines[3]);
-        assert!(t.csv.lines().nth(1).unwrap().starts_with("Exp(2s3z),0.20 ± 0.10,0.10 ± 0.03,,0.05 ± 0.01,"));
+        assert!(
+            lines[3].starts_with("| Exp(5m_vs_6m) | 0.10 ± 0.00 (0.02) |"),
+            "{}",
+            lines[3]
+        );
+        assert!(t
+            .csv
+            .lines()
+            .nth(1)
+            .unwrap()
+            .starts_with("Exp(2s3z),0.20 ± 0.10,0.10 ± 0.03,,0.05 ± 0.01,"));
         let r = build(&runs, "credit-baselines-returns", Pick::Final).unwrap();
-        assert!(r.markdown.contains("| Exp(2s3z) | 11.00 ± 1.00 |  |  | 15.00 ± 0.00 |"), "{}", r.markdown);
+        assert!(
+            r.markdown.contains("| Exp(2s3z) | 11.00 ± 1.00 |  |  | 15.00 ± 0.00 |"),
+            "{}",
+            r.markdown
+        );
         // Best evaluation instead of the final test.
         let b = build(&runs, "credit-baselines", Pick::Best).unwrap();
         assert!(b.markdown.contains("| Exp(2s3z) | 0.20 ± 0.10 (0.10)"));
@@ -273,11 +314,17 @@ mod tests {
         let mut two = runs.clone();
         two.push(run("smac:2s3z@2", Tier::Expert, "SHAQ", 0, 0.0, 1.0));
         let t = build(&two, "credit-baselines", Pick::Final).unwrap();
-        assert!(t.markdown.contains("| Exp(2s3z@2) | 0.00 ± 0.00 (0.10) |"), "{}", t.markdown);
+        assert!(
+            t.markdown.contains("| Exp(2s3z@2) | 0.00 ± 0.00 (0.10) |"),
+            "{}",
+            t.markdown
+        );
         two.push(run("smac:2s3z", Tier::Expert, "SHAQ", 0, 0.0, 1.0));
         let e = build(&two, "credit-baselines", Pick::Final).unwrap_err().to_string();
         assert!(e.contains("Exp(2s3z) SHAQ seed 0: given twice"), "{e}");
-        let e = build(&runs[4..], "credit-baselines", Pick::Final).unwrap_err().to_string();
+        let e = build(&runs[4..], "credit-baselines", Pick::Final)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("no run of a SMAC map"), "{e}");
     }
 }

@@ -5,10 +5,9 @@
 
 use std::collections::BTreeMap;
 
-use macca_learn::EvalRow;
 use serde_json::{json, Value};
 
-use crate::cells::{env_order, mean_pm_std, row_name, Pick, Table};
+use crate::cells::{env_order, export_cell, mean_pm_std, row_name, Entry, Pick, Table};
 use crate::runs::{column_of, Run};
 use crate::ReportError;
 
@@ -73,7 +72,6 @@ pub(crate) fn build(runs: &[Run], layout: &str, pick: Pick, tasks: Option<&[Stri
         columns.sort_by_key(|c| order(c));
     }
     // (tier, env order, env) → column → [(seed, value, source label, curve)]
-    type Entry<'a> = (u64, f64, &'a str, &'a [EvalRow]);
     let mut cells: BTreeMap<(macca_data::Tier, usize, String), BTreeMap<String, Vec<Entry>>> = BTreeMap::new();
     for r in &runs {
         let s = &r.summary;
@@ -128,18 +126,7 @@ pub(crate) fn build(runs: &[Run], layout: &str, pick: Pick, tasks: Option<&[Stri
             let entries: &[Entry] = by_col.get(c).map(|v| v.as_slice()).unwrap_or(&[]);
             let vals: Vec<f64> = entries.iter().map(|e| e.1).collect();
             shown.push(mean_pm_std(&vals, digits));
-            if !vals.is_empty() {
-                let algo: serde_json::Map<String, Value> = entries
-                    .iter()
-                    .map(|&(seed, v, _, curve)| (format!("seed_{seed}"), crate::marl_eval::seed_entry(curve, v)))
-                    .collect();
-                task.insert(c.clone(), Value::Object(algo));
-                curves.push((
-                    format!("{}_{}", name.replace(['(', ')'], "_"), c),
-                    format!("{c} on {name}"),
-                    entries.iter().map(|e| e.3.to_vec()).collect(),
-                ));
-            }
+            export_cell(&name, c, entries, &mut task, &mut curves);
             vals_row.push(vals);
         }
         md.push_str(&format!("| {name} | {} |\n", shown.join(" | ")));

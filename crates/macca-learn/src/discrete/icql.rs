@@ -12,12 +12,12 @@
 //! (double Q). The target network is copied every `episodes.target_every` rounds.
 
 use macca_behaviour::discrete::{masked, EpisodeBatch};
-use macca_nn::checkpoint::{self, CheckpointError, PolicyMeta};
+use macca_nn::checkpoint::{CheckpointError, PolicyMeta};
 use macca_nn::optim::Adam;
 use macca_nn::qnets::RnnAgent;
 use tch::{Kind, Tensor};
 
-use super::{DiscretePolicy, EpisodeData};
+use super::{learner_state, DiscretePolicy, EpisodeData};
 use crate::config::TrainConfig;
 use crate::learner::OfflineLearner;
 use crate::plumbing::{scalar, Terms};
@@ -100,18 +100,11 @@ impl OfflineLearner for DiscreteIcql {
     }
 
     fn state(&self) -> Vec<(String, Tensor)> {
-        let mut v = checkpoint::variables(&self.agent.vs)
-            .into_iter()
-            .map(|(k, t)| (format!("agent.{k}"), t))
-            .collect::<Vec<_>>();
-        v.extend(
-            checkpoint::variables(&self.target.vs)
-                .into_iter()
-                .map(|(k, t)| (format!("target.{k}"), t)),
-        );
-        v.extend(self.adam.state("adam"));
-        v.push(("updates".into(), self.updates.0.shallow_clone()));
-        v
+        learner_state(
+            &[("agent", &self.agent.vs), ("target", &self.target.vs)],
+            &[("adam", &self.adam)],
+            &self.updates,
+        )
     }
 
     fn save_policy(&self, path: &std::path::Path, meta: &PolicyMeta) -> Result<(), CheckpointError> {

@@ -25,12 +25,15 @@
 //! their code, both optimisers are Adam (their MA-ICQ uses RMSprop).
 
 use macca_behaviour::discrete::EpisodeBatch;
-use macca_nn::checkpoint::{self, CheckpointError, PolicyMeta};
+use macca_nn::checkpoint::{CheckpointError, PolicyMeta};
 use macca_nn::optim::Adam;
 use macca_nn::qnets::{QMixer, RnnAgent};
 use tch::{Kind, Tensor};
 
-use super::{agent_mask, policy, returns, step, At, CriticInputs, DiscretePolicy, EpisodeData, StateCritic, Updates};
+use super::{
+    agent_mask, learner_state, policy, returns, step, At, CriticInputs, DiscretePolicy, EpisodeData, StateCritic,
+    Updates,
+};
 use crate::config::{RewardMode, TrainConfig};
 use crate::learner::OfflineLearner;
 use crate::plumbing::{scalar, Terms};
@@ -248,27 +251,20 @@ impl OfflineLearner for DiscreteMaicq {
     }
 
     fn state(&self) -> Vec<(String, Tensor)> {
-        let mut stores = vec![
+        let mut nets = vec![
             ("actor", &self.actor.vs),
             ("critic", &self.critic.vs),
             ("target_critic", &self.target_critic.vs),
         ];
         if let Some(m) = &self.mixers {
-            stores.push(("mixer", &m.online.vs));
-            stores.push(("target_mixer", &m.target.vs));
+            nets.push(("mixer", &m.online.vs));
+            nets.push(("target_mixer", &m.target.vs));
         }
-        let mut v = Vec::new();
-        for (prefix, vs) in stores {
-            v.extend(
-                checkpoint::variables(vs)
-                    .into_iter()
-                    .map(|(k, t)| (format!("{prefix}.{k}"), t)),
-            );
-        }
-        v.extend(self.actor_adam.state("actor_adam"));
-        v.extend(self.critic_adam.state("critic_adam"));
-        v.push(("updates".into(), self.updates.0.shallow_clone()));
-        v
+        learner_state(
+            &nets,
+            &[("actor_adam", &self.actor_adam), ("critic_adam", &self.critic_adam)],
+            &self.updates,
+        )
     }
 
     fn save_policy(&self, path: &std::path::Path, meta: &PolicyMeta) -> Result<(), CheckpointError> {

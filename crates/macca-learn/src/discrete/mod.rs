@@ -393,6 +393,28 @@ impl Updates {
     }
 }
 
+/// A learner's checkpoint tensors: each network's variables under its name
+/// (`agent.…`), each optimiser's state under its name, and the update counter.
+pub(crate) fn learner_state(
+    nets: &[(&str, &tch::nn::VarStore)],
+    opts: &[(&str, &dyn Optimizer)],
+    updates: &Updates,
+) -> Vec<(String, Tensor)> {
+    let mut v = Vec::new();
+    for (prefix, vs) in nets {
+        v.extend(
+            macca_nn::checkpoint::variables(vs)
+                .into_iter()
+                .map(|(k, t)| (format!("{prefix}.{k}"), t)),
+        );
+    }
+    for (prefix, o) in opts {
+        v.extend(o.state(prefix));
+    }
+    v.push(("updates".into(), updates.0.shallow_clone()));
+    v
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -18,12 +18,15 @@
 //! the critic takes one step on the whole batch (theirs, one per time step).
 
 use macca_behaviour::discrete::{masked, EpisodeBatch};
-use macca_nn::checkpoint::{self, CheckpointError, PolicyMeta};
+use macca_nn::checkpoint::{CheckpointError, PolicyMeta};
 use macca_nn::optim::Adam;
 use macca_nn::qnets::RnnAgent;
 use tch::{Kind, Tensor};
 
-use super::{agent_mask, policy, returns, step, At, CriticInputs, DiscretePolicy, EpisodeData, StateCritic, Updates};
+use super::{
+    agent_mask, learner_state, policy, returns, step, At, CriticInputs, DiscretePolicy, EpisodeData, StateCritic,
+    Updates,
+};
 use crate::config::TrainConfig;
 use crate::learner::OfflineLearner;
 use crate::plumbing::{scalar, Terms};
@@ -150,23 +153,16 @@ impl OfflineLearner for DiscreteOmar {
     }
 
     fn state(&self) -> Vec<(String, Tensor)> {
-        let mut v = Vec::new();
-        for (prefix, vs) in [
-            ("actor", &self.actor.vs),
-            ("target_actor", &self.target_actor.vs),
-            ("critic", &self.critic.vs),
-            ("target_critic", &self.target_critic.vs),
-        ] {
-            v.extend(
-                checkpoint::variables(vs)
-                    .into_iter()
-                    .map(|(k, t)| (format!("{prefix}.{k}"), t)),
-            );
-        }
-        v.extend(self.actor_adam.state("actor_adam"));
-        v.extend(self.critic_adam.state("critic_adam"));
-        v.push(("updates".into(), self.updates.0.shallow_clone()));
-        v
+        learner_state(
+            &[
+                ("actor", &self.actor.vs),
+                ("target_actor", &self.target_actor.vs),
+                ("critic", &self.critic.vs),
+                ("target_critic", &self.target_critic.vs),
+            ],
+            &[("actor_adam", &self.actor_adam), ("critic_adam", &self.critic_adam)],
+            &self.updates,
+        )
     }
 
     fn save_policy(&self, path: &std::path::Path, meta: &PolicyMeta) -> Result<(), CheckpointError> {

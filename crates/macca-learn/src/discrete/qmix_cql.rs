@@ -15,12 +15,12 @@
 //! mixer; both targets are copied every `episodes.target_every` rounds.
 
 use macca_behaviour::discrete::{masked, EpisodeBatch};
-use macca_nn::checkpoint::{self, CheckpointError, PolicyMeta};
+use macca_nn::checkpoint::{CheckpointError, PolicyMeta};
 use macca_nn::optim::Adam;
 use macca_nn::qnets::{QMixer, RnnAgent};
 use tch::{Device, Kind, Tensor};
 
-use super::{returns, step, DiscretePolicy, EpisodeData, Updates};
+use super::{learner_state, returns, step, DiscretePolicy, EpisodeData, Updates};
 use crate::config::TrainConfig;
 use crate::learner::OfflineLearner;
 use crate::plumbing::{scalar, Terms};
@@ -142,22 +142,16 @@ impl OfflineLearner for DiscreteQmixCql {
     }
 
     fn state(&self) -> Vec<(String, Tensor)> {
-        let mut v = Vec::new();
-        for (prefix, vs) in [
-            ("agent", &self.agent.vs),
-            ("target", &self.target.vs),
-            ("mixer", &self.mixer.vs),
-            ("target_mixer", &self.target_mixer.vs),
-        ] {
-            v.extend(
-                checkpoint::variables(vs)
-                    .into_iter()
-                    .map(|(k, t)| (format!("{prefix}.{k}"), t)),
-            );
-        }
-        v.extend(self.adam.state("adam"));
-        v.push(("updates".into(), self.updates.0.shallow_clone()));
-        v
+        learner_state(
+            &[
+                ("agent", &self.agent.vs),
+                ("target", &self.target.vs),
+                ("mixer", &self.mixer.vs),
+                ("target_mixer", &self.target_mixer.vs),
+            ],
+            &[("adam", &self.adam)],
+            &self.updates,
+        )
     }
 
     fn save_policy(&self, path: &std::path::Path, meta: &PolicyMeta) -> Result<(), CheckpointError> {

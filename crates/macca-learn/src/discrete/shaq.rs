@@ -25,14 +25,14 @@
 //! every `episodes.target_every` rounds.
 
 use macca_behaviour::discrete::{masked, EpisodeBatch};
-use macca_nn::checkpoint::{self, CheckpointError, PolicyMeta};
+use macca_nn::checkpoint::{CheckpointError, PolicyMeta};
 use macca_nn::nets::clip_grad_norm_exact;
 use macca_nn::optim::{Optimizer, RmsProp};
 use macca_nn::qnets::RnnAgent;
 use macca_nn::shapley::ShapleyAlpha;
 use tch::{Kind, Tensor};
 
-use super::{agent_mask, coalitions, returns, DiscretePolicy, EpisodeData, Updates};
+use super::{agent_mask, coalitions, learner_state, returns, DiscretePolicy, EpisodeData, Updates};
 use crate::config::{Algo, CqlDraws, TrainConfig};
 use crate::learner::OfflineLearner;
 use crate::plumbing::{scalar, Terms};
@@ -187,22 +187,15 @@ impl OfflineLearner for DiscreteShaq {
     }
 
     fn state(&self) -> Vec<(String, Tensor)> {
-        let mut v = Vec::new();
-        for (prefix, vs) in [
-            ("agent", &self.agent.vs),
-            ("target", &self.target.vs),
-            ("alpha", &self.alpha.vs),
-        ] {
-            v.extend(
-                checkpoint::variables(vs)
-                    .into_iter()
-                    .map(|(k, t)| (format!("{prefix}.{k}"), t)),
-            );
-        }
-        v.extend(self.agent_opt.state("agent_rmsprop"));
-        v.extend(self.alpha_opt.state("alpha_rmsprop"));
-        v.push(("updates".into(), self.updates.0.shallow_clone()));
-        v
+        learner_state(
+            &[
+                ("agent", &self.agent.vs),
+                ("target", &self.target.vs),
+                ("alpha", &self.alpha.vs),
+            ],
+            &[("agent_rmsprop", &self.agent_opt), ("alpha_rmsprop", &self.alpha_opt)],
+            &self.updates,
+        )
     }
 
     fn save_policy(&self, path: &std::path::Path, meta: &PolicyMeta) -> Result<(), CheckpointError> {

@@ -26,13 +26,13 @@
 //! states and rewards, whatever actions earned them (docs/learners.md).
 
 use macca_behaviour::discrete::{masked, EpisodeBatch};
-use macca_nn::checkpoint::{self, CheckpointError, PolicyMeta};
-use macca_nn::optim::{Optimizer, RmsProp};
+use macca_nn::checkpoint::{CheckpointError, PolicyMeta};
+use macca_nn::optim::RmsProp;
 use macca_nn::qnets::RnnAgent;
 use macca_nn::shapley::{soft_update, MarginalCritic};
 use tch::{Kind, Tensor};
 
-use super::{coalitions, returns, step, DiscretePolicy, EpisodeData, Updates};
+use super::{coalitions, learner_state, returns, step, DiscretePolicy, EpisodeData, Updates};
 use crate::config::TrainConfig;
 use crate::learner::OfflineLearner;
 use crate::plumbing::{scalar, Terms};
@@ -174,23 +174,16 @@ impl OfflineLearner for DiscreteSqddpg {
     }
 
     fn state(&self) -> Vec<(String, Tensor)> {
-        let mut v = Vec::new();
-        for (prefix, vs) in [
-            ("actor", &self.actor.vs),
-            ("target_actor", &self.target_actor.vs),
-            ("critic", &self.critic.vs),
-            ("target_critic", &self.target_critic.vs),
-        ] {
-            v.extend(
-                checkpoint::variables(vs)
-                    .into_iter()
-                    .map(|(k, t)| (format!("{prefix}.{k}"), t)),
-            );
-        }
-        v.extend(self.actor_opt.state("actor_rmsprop"));
-        v.extend(self.critic_opt.state("critic_rmsprop"));
-        v.push(("updates".into(), self.updates.0.shallow_clone()));
-        v
+        learner_state(
+            &[
+                ("actor", &self.actor.vs),
+                ("target_actor", &self.target_actor.vs),
+                ("critic", &self.critic.vs),
+                ("target_critic", &self.target_critic.vs),
+            ],
+            &[("actor_rmsprop", &self.actor_opt), ("critic_rmsprop", &self.critic_opt)],
+            &self.updates,
+        )
     }
 
     fn save_policy(&self, path: &std::path::Path, meta: &PolicyMeta) -> Result<(), CheckpointError> {
