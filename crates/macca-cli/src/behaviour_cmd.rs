@@ -149,13 +149,13 @@ fn train_smac(env: &str, seed: Option<u64>, out: &Path, options: &config::Option
     let cfg = macca_behaviour::resolve_qmix(map, seed, options.config.as_deref(), &options.sets)?;
     let pb = bar(cfg.steps as u64, "steps");
     let mut progress = TrainBar { pb, quiet: false };
-    // Ctrl-C and TERM: a checkpoint after the current round, then exit 130.
+    // Ctrl-C and TERM: a checkpoint after the current round, then the stopped exit code.
     crate::signals::stop_on_signals(&[crate::signals::SIGINT, crate::signals::SIGTERM]);
     let b = macca_behaviour::smac_tiers::train_smac(map, &cfg, options.threads, out, &mut progress)?;
     progress.pb.finish_and_clear();
     let Some(b) = b else {
         say!("interrupted; resume with the same command ({})", out.display());
-        return Ok(ExitCode::from(130));
+        return Ok(ExitCode::from(macca_envs::STOPPED_EXIT));
     };
     let r = &b.record;
     plot_smac(&r.env, &r.config, &r.curve, "", &out.join("curve.png"))?;

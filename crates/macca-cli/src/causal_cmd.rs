@@ -131,6 +131,10 @@ impl FitProgress for FitBar {
     fn stop_after_checkpoint(&mut self, step: usize) -> bool {
         self.stop_after.is_some_and(|s| step >= s)
     }
+    /// After Ctrl-C or TERM, the fit checkpoints and stops.
+    fn interrupted(&mut self) -> bool {
+        macca_learn::run::stop_requested()
+    }
 }
 
 pub(crate) fn check_threads(threads: usize) -> Result<()> {
@@ -204,6 +208,8 @@ fn fit(
     stop_after: Option<usize>,
 ) -> Result<ExitCode> {
     options.set_threads()?;
+    // Ctrl-C and TERM: a checkpoint at the next logged step, then the stopped exit code.
+    crate::signals::stop_on_signals(&[crate::signals::SIGINT, crate::signals::SIGTERM]);
     let ds = Dataset::load(&dataset)?;
     let cfg = CausalConfig::resolve_options(ds.card.tier, options.config.as_deref(), &options.sets)?;
     let data = DatasetTensors::new(ds);

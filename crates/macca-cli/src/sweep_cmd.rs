@@ -75,6 +75,9 @@ impl PoolProgress for SweepBar {
         self.0.println(format!("{}: FAILED: {error}", job.out.display()));
         self.0.inc(1);
     }
+    fn interrupted(&self) -> bool {
+        macca_learn::run::stop_requested()
+    }
 }
 
 /// `macca sweep`: expands the grid, skips finished runs, resumes interrupted
@@ -134,7 +137,10 @@ pub(crate) fn sweep(args: SweepArgs) -> Result<ExitCode> {
     let pb = SweepBar(bar(todo.len() as u64, "runs"));
     let start = Instant::now();
     let exe = std::env::current_exe()?;
-    let failures = macca_sweep::run_local(
+    // Ctrl-C and TERM: no run is started after them, the running ones
+    // checkpoint and stop, and the sweep exits with the stopped code.
+    crate::signals::stop_on_signals(&[crate::signals::SIGINT, crate::signals::SIGTERM]);
+    let outcome = macca_sweep::run_local(
         todo.into_iter().map(|(j, _)| j).collect(),
         args.workers,
         &exe,
@@ -142,7 +148,10 @@ pub(crate) fn sweep(args: SweepArgs) -> Result<ExitCode> {
         &pb,
     );
     pb.0.finish_and_clear();
-    if results.is_file() {
+    let stopped = !outcome.stopped.is_empty() || macca_learn::run::stop_requested();
+    if stopped {
+        // Said below, after any failure.
+    } else if results.is_file() {
         say!(
             "sweep: done in {:.0} s; results in {}",
             start.elapsed().as_secs_f64(),
@@ -151,10 +160,18 @@ pub(crate) fn sweep(args: SweepArgs) -> Result<ExitCode> {
     } else {
         say!("sweep: done in {:.0} s; no run finished", start.elapsed().as_secs_f64());
     }
-    match failures.first() {
-        None => Ok(ExitCode::SUCCESS),
-        Some(first) => Err(anyhow::anyhow!("{} runs failed; first: {first}", failures.len())),
+    let failures = &outcome.failures;
+    if let Some(first) = failures.first() {
+        return Err(anyhow::anyhow!("{} runs failed; first: {first}", failures.len()));
     }
+    if stopped {
+        say!(
+            "sweep: stopped; {} runs at a checkpoint; rerun the same command to resume",
+            outcome.stopped.len()
+        );
+        return Ok(ExitCode::from(macca_envs::STOPPED_EXIT));
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 /// A run directory's error, as a sweep's user can act on it (a sweep has no

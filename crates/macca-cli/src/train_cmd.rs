@@ -130,6 +130,8 @@ pub(crate) fn fmt_score(s: Option<f64>) -> String {
 }
 
 pub(crate) fn train(args: TrainArgs) -> Result<ExitCode> {
+    // Ctrl-C and TERM: a checkpoint after the current round, then the stopped exit code.
+    crate::signals::stop_on_signals(&[crate::signals::SIGINT, crate::signals::SIGTERM]);
     let (s, finished) = train_run(&args)?;
     if finished {
         say!(

@@ -40,6 +40,134 @@ fn assert_bad_input(o: &Output, needle: &str) {
     assert!(!err.contains("panicked"), "{err}");
 }
 
+/// A job stopped at a checkpoint as asked: the stopped exit code (75), and no error.
+fn assert_stopped(o: &Output) {
+    assert_eq!(o.status.code(), Some(75), "stdout: {} stderr: {}", stdout(o), stderr(o));
+    assert!(!stderr(o).contains("error:"), "{}", stderr(o));
+}
+
+/// Starts `macca ARGS`, waits until `ready()` holds (at most two minutes, and
+/// failing if the job ends first), sends it `signal`, and returns its output.
+fn signal_when(args: &[&str], ready: impl Fn() -> bool, signal: &str) -> Output {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_macca"))
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    while !ready() {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "{args:?} ended before it could be signalled"
+        );
+        assert!(start.elapsed().as_secs() < 120, "{args:?}: never ready");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    Command::new("kill")
+        .args([&format!("-{signal}"), &child.id().to_string()])
+        .status()
+        .unwrap();
+    child.wait_with_output().unwrap()
+}
+
+/// Ctrl-C (INT) and TERM mean one thing in `train`, `causal fit` and `sweep`:
+/// a checkpoint now, stop, and exit with the stopped code; the same command
+/// then resumes (`train`: to the numbers of an uninterrupted run).
+#[test]
+fn ctrl_c_and_term_stop_train_fit_and_sweep_at_a_checkpoint() {
+    let (d, data) = tiny_cn_random("signals");
+    let train_args = |out: &std::path::Path| -> Vec<String> {
+        let mut a: Vec<String> = ["train", "--algo", "omar", "--reward", "team", "--dataset"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        a.extend([data.display().to_string(), "--out".into(), out.display().to_string()]);
+        for kv in ["rounds=1500", "eval_every=10", "batch=64", "eval_episodes=2"] {
+            a.extend(["--set".to_string(), kv.to_string()]);
+        }
+        a
+    };
+    let (whole, stopped) = (d.join("whole"), d.join("stopped"));
+    let args = train_args(&stopped);
+    let args: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
+    let o = signal_when(&args, || stopped.join("metrics.jsonl").is_file(), "INT");
+    assert_stopped(&o);
+    assert!(stdout(&o).contains("stopped after round"), "{}", stdout(&o));
+    assert!(stopped.join("checkpoint.safetensors").is_file() && !stopped.join("summary.json").exists());
+    let o = macca(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let w = train_args(&whole);
+    let o = macca(&w.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let metrics = |dir: &std::path::Path| -> Vec<serde_json::Value> {
+        std::fs::read_to_string(dir.join("metrics.jsonl"))
+            .unwrap()
+            .lines()
+            .map(|l| {
+                let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+                v.as_object_mut().unwrap().remove("seconds");
+                v
+            })
+            .collect()
+    };
+    assert_eq!(metrics(&whole), metrics(&stopped));
+    // causal fit: TERM at a logged step.
+    let fit = d.join("fit");
+    let fit_args = [
+        "causal",
+        "fit",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--out",
+        fit.to_str().unwrap(),
+        "--set",
+        "steps=200000",
+        "--set",
+        "checkpoint_every=20",
+        "--set",
+        "batch_size=64",
+        "--set",
+        "hidden=16",
+        "--set",
+        "mask_hidden=16",
+    ];
+    let o = signal_when(&fit_args, || fit.join("fit-state.json").is_file(), "TERM");
+    assert_stopped(&o);
+    assert!(stdout(&o).contains("interrupted after step"), "{}", stdout(&o));
+    assert!(fit.join("fit-state.json").is_file() && !fit.join("masks.json").exists());
+    // sweep: INT to the sweep alone; it asks its running run to stop, starts no other.
+    let grid = d.join("grid.toml");
+    let out = d.join("sweep");
+    std::fs::write(
+        &grid,
+        format!(
+            "algos = [\"omar\"]\nrewards = [\"team\"]\ndatasets = [{:?}]\nseeds = [0, 1]\nout = {:?}\n\
+             set = {{ rounds = 100000, eval_every = 10, batch = 64, eval_episodes = 2 }}\n",
+            data.display().to_string(),
+            out.display().to_string()
+        ),
+    )
+    .unwrap();
+    let first = out.join("cn-random/omar-team/seed0");
+    let o = signal_when(
+        &["sweep", grid.to_str().unwrap(), "--workers", "1"],
+        || first.join("metrics.jsonl").is_file(),
+        "INT",
+    );
+    assert_stopped(&o);
+    assert!(
+        stdout(&o).contains("sweep: stopped; 1 runs at a checkpoint"),
+        "{}",
+        stdout(&o)
+    );
+    assert!(first.join("checkpoint.safetensors").is_file());
+    assert!(!out.join("cn-random/omar-team/seed1").exists());
+    let o = macca(&["sweep", grid.to_str().unwrap(), "--status"]);
+    assert!(stdout(&o).contains("1 at a checkpoint"), "{}", stdout(&o));
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
 #[test]
 fn env_check_passes_on_the_committed_reference() {
     let _ = reference();
@@ -683,7 +811,7 @@ fn train_resume_sweep_table_and_bad_inputs() {
     );
     assert!(!run.exists());
     let o = train(&["--stop-after", "10"]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    assert_stopped(&o);
     assert!(stdout(&o).contains("stopped after round 10"), "{}", stdout(&o));
     // Resuming with another configuration is refused.
     assert_bad_input(&train(&["--set", "lr=0.02"]), "different configuration");
@@ -754,7 +882,7 @@ fn train_resume_sweep_table_and_bad_inputs() {
         argv.extend(["--set", kv]);
     }
     let o = macca(&argv);
-    assert!(o.status.success(), "{}", stderr(&o));
+    assert_stopped(&o);
     // (The round comes from the checkpoint file itself, not its copy checkpoint.json.)
     std::fs::remove_file(job.join("checkpoint.json")).unwrap();
     let o = macca(&["sweep", grid.to_str().unwrap(), "--status"]);
@@ -1182,7 +1310,7 @@ fn causal_fit_resumes_and_overwrites_atomically() {
     // Stopped at the checkpoint of step 40, then resumed by the same command.
     let split = d.join("split");
     let o = fit(&split, &["--stop-after", "30"]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    assert_stopped(&o);
     assert!(stdout(&o).contains("stopped after step 40 of 60"), "{}", stdout(&o));
     assert!(split.join("fit-state.json").is_file() && !split.join("masks.json").exists());
     // An unfinished fit is not a fitted model: assign, eval and train refuse it.
@@ -1220,26 +1348,20 @@ fn causal_fit_resumes_and_overwrites_atomically() {
     );
     // An unfinished fit of another configuration is refused.
     let third = d.join("third");
-    assert!(fit(&third, &["--stop-after", "1"]).status.success());
+    assert_stopped(&fit(&third, &["--stop-after", "1"]));
     assert_bad_input(&fit(&third, &["--set", "lambda1=0.5"]), "another configuration");
     // With --overwrite it starts afresh there, and the same command resumes it.
     let o = fit(&third, &["--overwrite", "--set", "lambda1=0.5", "--stop-after", "20"]);
-    assert!(
-        o.status.success() && stdout(&o).contains("stopped after step 20"),
-        "{}",
-        stderr(&o)
-    );
+    assert_stopped(&o);
+    assert!(stdout(&o).contains("stopped after step 20"), "{}", stdout(&o));
     let o = fit(&third, &["--overwrite", "--set", "lambda1=0.5", "--stop-after", "40"]);
-    assert!(
-        o.status.success() && stdout(&o).contains("stopped after step 40"),
-        "{}",
-        stderr(&o)
-    );
+    assert_stopped(&o);
+    assert!(stdout(&o).contains("stopped after step 40"), "{}", stdout(&o));
     assert!(fit(&third, &["--overwrite", "--set", "lambda1=0.5"]).status.success());
     // --overwrite keeps the old run until the new one is complete, and resumes too.
     let before = masks(&split);
     let o = fit(&split, &["--overwrite", "--set", "lambda1=0.5", "--stop-after", "20"]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    assert_stopped(&o);
     assert_eq!(
         masks(&split),
         before,
@@ -1810,7 +1932,7 @@ fn smac_behaviour_trains_resumes_and_collects_every_tier() {
     for k in ["episodes", "transitions", "returns"] {
         assert_eq!(card[k], logged[k], "{k}");
     }
-    // Ctrl-C: a checkpoint, then exit 130 with how to resume.
+    // Ctrl-C: a checkpoint, then the stopped exit code with how to resume.
     let long = dir.join("qmix-3m-long");
     let mut a: Vec<String> = args(&long);
     let at = a.iter().position(|s| s == "steps=1600").unwrap();
@@ -1831,7 +1953,7 @@ fn smac_behaviour_trains_resumes_and_collects_every_tier() {
         .status()
         .unwrap();
     let o = child.wait_with_output().unwrap();
-    assert_eq!(o.status.code(), Some(130), "{}", stdout(&o));
+    assert_stopped(&o);
     assert!(
         stdout(&o).contains("interrupted; resume with the same command"),
         "{}",

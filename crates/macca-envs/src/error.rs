@@ -8,7 +8,8 @@ pub enum ErrorKind {
     BadInput,
     /// Two inputs disagree: a checkpoint and a configuration, a model and a dataset (exit 2).
     Mismatch,
-    /// A job stopped at a checkpoint as asked; it resumes from there (exit 0).
+    /// A job stopped at a checkpoint as asked (`--stop-after`, Ctrl-C, TERM);
+    /// it resumes from there ([`STOPPED_EXIT`]).
     Stopped,
     /// Training produced a non-finite number (exit 1).
     Diverged,
@@ -18,12 +19,19 @@ pub enum ErrorKind {
     Internal,
 }
 
+/// The exit code of every long command that stopped at a checkpoint and
+/// resumes with the same command: 75, `EX_TEMPFAIL` of sysexits.h ("a
+/// temporary failure; the user is invited to retry"), so that `a && b` does
+/// not go on to `b` with a job half done, and a wrapper can tell it from a
+/// failure (1, 2) and from death by a signal (128 + N).
+pub const STOPPED_EXIT: u8 = 75;
+
 impl ErrorKind {
     /// The exit code of a command that failed with this kind.
     pub fn exit_code(self) -> u8 {
         match self {
             ErrorKind::BadInput | ErrorKind::Mismatch => 2,
-            ErrorKind::Stopped => 0,
+            ErrorKind::Stopped => STOPPED_EXIT,
             ErrorKind::Diverged | ErrorKind::Write | ErrorKind::Internal => 1,
         }
     }

@@ -11,7 +11,7 @@ pub mod pool;
 pub mod slurm;
 
 pub use grid::{Grid, Job};
-pub use pool::{run_local, PoolProgress};
+pub use pool::{run_local, PoolOutcome, PoolProgress};
 
 use macca_envs::ErrorKind;
 

@@ -3,7 +3,7 @@
 //! per finished run).
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::Mutex;
 
 use macca_learn::records::read_summary;
@@ -12,10 +12,50 @@ use macca_learn::RunSummary;
 use crate::grid::Job;
 use crate::SweepError;
 
-/// What the pool tells its caller as runs end.
+/// What the pool tells its caller as runs end, and asks it between them.
 pub trait PoolProgress: Sync {
     fn finished(&self, job: &Job, summary: &RunSummary);
     fn failed(&self, job: &Job, error: &str);
+    /// Whether to stop (Ctrl-C or TERM): no run is started after it, and the
+    /// running ones are asked (TERM) to checkpoint and stop.
+    fn interrupted(&self) -> bool {
+        false
+    }
+}
+
+/// How a pool's runs ended, of those that did not finish.
+#[derive(Debug, Default)]
+pub struct PoolOutcome {
+    /// `run: last line of stderr` of each run that failed.
+    pub failures: Vec<String>,
+    /// The runs that stopped at a checkpoint as asked (they resume).
+    pub stopped: Vec<PathBuf>,
+}
+
+/// Waits for `child`, polling `stop`; once it says stop, asks the child to
+/// checkpoint and stop (TERM, once). Returns the exit status and its stderr.
+fn wait_for(mut child: Child, stop: &dyn Fn() -> bool) -> std::io::Result<(ExitStatus, String)> {
+    let mut stderr = child.stderr.take().expect("stderr is piped");
+    let reader = std::thread::spawn(move || {
+        let mut text = String::new();
+        let _ = std::io::Read::read_to_string(&mut stderr, &mut text);
+        text
+    });
+    let mut asked = false;
+    let status = loop {
+        if let Some(st) = child.try_wait()? {
+            break st;
+        }
+        if !asked && stop() {
+            asked = true;
+            let _ = Command::new("kill")
+                .args(["-TERM", &child.id().to_string()])
+                .stderr(Stdio::null())
+                .status();
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    Ok((status, reader.join().unwrap_or_default()))
 }
 
 /// Appends one line `{"run": out, "summary": s}` to `results`, holding an
@@ -59,37 +99,44 @@ pub fn record_finished(results: &Path, finished: &[&Job]) -> Result<(), SweepErr
 }
 
 /// Runs `jobs`, `workers` at a time, each as `exe train ...`; appends each
-/// finished run to `results`. Returns the failures (`run: last line of stderr`).
+/// finished run to `results`. A run that exits with
+/// [`macca_envs::STOPPED_EXIT`] stopped at its checkpoint (asked by
+/// [`PoolProgress::interrupted`], or signalled with the pool).
 pub fn run_local(
     jobs: Vec<Job>,
     workers: usize,
     exe: &Path,
     results: &Path,
     progress: &dyn PoolProgress,
-) -> Vec<String> {
+) -> PoolOutcome {
     let queue = Mutex::new(jobs.into_iter());
-    let failures = Mutex::new(Vec::<String>::new());
+    let outcome = Mutex::new(PoolOutcome::default());
     let writer = Mutex::new(());
     std::thread::scope(|sc| {
         for _ in 0..workers.max(1) {
             sc.spawn(|| loop {
+                if progress.interrupted() {
+                    break;
+                }
                 let Some(job) = queue.lock().expect("queue").next() else {
                     break;
                 };
                 let fail = |e: String| {
                     progress.failed(&job, &e);
-                    failures
+                    outcome
                         .lock()
-                        .expect("failures")
+                        .expect("outcome")
+                        .failures
                         .push(format!("{}: {e}", job.out.display()));
                 };
-                let status = Command::new(exe)
+                let ended = Command::new(exe)
                     .args(job.argv())
                     .stdout(Stdio::null())
                     .stderr(Stdio::piped())
-                    .output();
-                match status {
-                    Ok(o) if o.status.success() => {
+                    .spawn()
+                    .and_then(|c| wait_for(c, &|| progress.interrupted()));
+                match ended {
+                    Ok((st, _)) if st.success() => {
                         let recorded = read_summary(&job.out).map_err(|e| e.to_string()).and_then(|s| {
                             let _g = writer.lock().expect("writer");
                             append_result(results, &job.out, &s)
@@ -101,8 +148,10 @@ pub fn run_local(
                             Err(e) => fail(e),
                         }
                     }
-                    Ok(o) => {
-                        let err = String::from_utf8_lossy(&o.stderr);
+                    Ok((st, _)) if st.code() == Some(i32::from(macca_envs::STOPPED_EXIT)) => {
+                        outcome.lock().expect("outcome").stopped.push(job.out.clone());
+                    }
+                    Ok((_, err)) => {
                         let last = err.lines().rfind(|l| !l.trim().is_empty()).unwrap_or("").to_string();
                         fail(last);
                     }
@@ -111,7 +160,7 @@ pub fn run_local(
             });
         }
     });
-    failures.into_inner().expect("failures")
+    outcome.into_inner().expect("outcome")
 }
 
 /// `OUT/results.jsonl` of a grid.
