@@ -68,6 +68,8 @@ pub mod cfcql;
 pub mod collect;
 pub mod dataset;
 pub mod error;
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod npy;
 pub mod omar;
 pub mod rundir;

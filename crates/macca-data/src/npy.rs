@@ -85,25 +85,65 @@ impl ArrayInfo {
     }
 }
 
-/// Counts the bytes read through it (to learn a header's length).
-struct Counting<'a, R> {
-    inner: &'a mut R,
-    n: u64,
-}
+/// The longest header read (numpy writes under 100 bytes for our arrays).
+const MAX_HEADER: usize = 1 << 16;
 
-impl<R: Read> Read for Counting<'_, R> {
-    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
-        let k = self.inner.read(buf)?;
-        self.n += k as u64;
-        Ok(k)
+/// Reads a `.npy` preamble and header text, and refuses a header that is
+/// longer than [`MAX_HEADER`] or nests brackets beyond a dict holding one
+/// shape tuple (a structured dtype, or damage: the header parser takes time
+/// exponential in the nesting). Returns the bytes read.
+fn read_header_bytes<R: Read>(r: &mut R) -> io::Result<Vec<u8>> {
+    let bad = |m: String| io::Error::new(io::ErrorKind::InvalidData, m);
+    let mut pre = [0u8; 8];
+    r.read_exact(&mut pre)?;
+    if &pre[..6] != b"\x93NUMPY" {
+        return Err(bad("not a .npy file (no \\x93NUMPY magic)".into()));
     }
+    let mut bytes = pre.to_vec();
+    let len = match pre[6] {
+        1 => {
+            let mut b = [0u8; 2];
+            r.read_exact(&mut b)?;
+            bytes.extend_from_slice(&b);
+            u16::from_le_bytes(b) as usize
+        }
+        2 | 3 => {
+            let mut b = [0u8; 4];
+            r.read_exact(&mut b)?;
+            bytes.extend_from_slice(&b);
+            u32::from_le_bytes(b) as usize
+        }
+        v => return Err(bad(format!("format version {v} (expected 1, 2 or 3)"))),
+    };
+    if len > MAX_HEADER {
+        return Err(bad(format!("a header of {len} bytes (at most {MAX_HEADER})")));
+    }
+    let start = bytes.len();
+    bytes.resize(start + len, 0);
+    r.read_exact(&mut bytes[start..])?;
+    let mut depth = 0usize;
+    for &c in &bytes[start..] {
+        match c {
+            b'{' | b'(' | b'[' => {
+                depth += 1;
+                if depth > 2 || c == b'[' {
+                    return Err(bad(
+                        "header: expected a dict of descr, fortran_order and a shape tuple (a plain dtype)".into(),
+                    ));
+                }
+            }
+            b'}' | b')' | b']' => depth = depth.saturating_sub(1),
+            _ => {}
+        }
+    }
+    Ok(bytes)
 }
 
 /// Reads a `.npy` header; the reader is left at the first data byte.
 pub(crate) fn read_info<R: Read>(r: &mut R) -> io::Result<ArrayInfo> {
-    let mut c = Counting { inner: r, n: 0 };
-    let h = NpyHeader::from_reader(&mut c)?;
-    let header_len = c.n;
+    let bytes = read_header_bytes(r)?;
+    let h = NpyHeader::from_reader(&mut bytes.as_slice())?;
+    let header_len = bytes.len() as u64;
     let descr = h.dtype().descr();
     let (elem, big_endian) = match h.dtype() {
         DType::Plain(ts) => classify(&ts),

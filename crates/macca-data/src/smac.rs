@@ -184,9 +184,17 @@ impl Episode {
     /// Reads what [`Episode::write_to`] wrote.
     pub fn read_from(r: &mut impl Read) -> std::io::Result<Episode> {
         let (outcome, lens) = Self::read_header(r)?;
+        // Read as the bytes come, never a buffer of the length the header
+        // claims before they are there (a damaged header may claim 16 GB).
         let bytes = |r: &mut dyn Read, n: usize| -> std::io::Result<Vec<u8>> {
-            let mut v = vec![0u8; n];
-            r.read_exact(&mut v)?;
+            let mut v = Vec::new();
+            r.take(n as u64).read_to_end(&mut v)?;
+            if v.len() != n {
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::UnexpectedEof,
+                    format!("a record cut short: {} of {n} bytes", v.len()),
+                ));
+            }
             Ok(v)
         };
         let f32s = |r: &mut dyn Read, n: usize| -> std::io::Result<Vec<f32>> {

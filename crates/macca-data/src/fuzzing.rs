@@ -1,0 +1,95 @@
+//! The readers of outside bytes, as the fuzz targets (`fuzz/`, run with
+//! cargo-fuzz; docs/reliability.md) and the test that replays their committed
+//! corpora (`tests/fuzz_corpus.rs`) call them: each entry takes arbitrary
+//! bytes, hands them to one reader the way a file on disk would reach it, and
+//! says whether the reader accepted them. An error is a correct answer; a
+//! panic, an abort, a hang or a huge allocation is the bug.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use crate::card::Card;
+use crate::dataset::Dataset;
+
+/// The fuzz targets, by name (`fuzz/fuzz_targets/NAME.rs`, `fuzz/corpus/NAME/`).
+pub const TARGETS: [&str; 4] = ["dataset", "npy", "card", "episodes"];
+
+/// Runs target `name` on `data`; `None` for an unknown name.
+pub fn run(name: &str, data: &[u8]) -> Option<bool> {
+    Some(match name {
+        "dataset" => dataset(data),
+        "npy" => npy(data),
+        "card" => card(data),
+        "episodes" => episodes(data),
+        _ => return None,
+    })
+}
+
+/// A scratch directory of this process (and thread), made once.
+fn scratch(what: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!(
+        "macca-fuzz-{}-{:?}-{what}",
+        std::process::id(),
+        std::thread::current().id()
+    ));
+    std::fs::create_dir_all(&d).expect("the scratch directory");
+    d
+}
+
+fn write(path: &std::path::Path, bytes: &[u8]) {
+    let mut f = std::fs::File::create(path).expect("a scratch file");
+    f.write_all(bytes).expect("a scratch file");
+}
+
+/// The two files of a dataset directory in one input: its first four bytes
+/// (little-endian) are the length of `card.json`, which follows; the rest is
+/// `data.npz`. Loaded as `macca train` loads it (card, arrays, cross-checks).
+pub fn dataset(data: &[u8]) -> bool {
+    let n = data
+        .get(..4)
+        .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
+        .unwrap_or(0);
+    let rest = data.get(4..).unwrap_or(&[]);
+    let (card, npz) = rest.split_at(n.min(rest.len()));
+    let dir = scratch("dataset");
+    write(&dir.join("card.json"), card);
+    write(&dir.join("data.npz"), npz);
+    Dataset::load(&dir).is_ok()
+}
+
+/// Joins `card.json` and `data.npz` into one [`dataset`] input (the corpus's seeds).
+pub fn dataset_input(card: &[u8], npz: &[u8]) -> Vec<u8> {
+    let mut v = (card.len() as u32).to_le_bytes().to_vec();
+    v.extend_from_slice(card);
+    v.extend_from_slice(npz);
+    v
+}
+
+/// One `.npy` file, as the OMAR import reads its arrays.
+pub fn npy(data: &[u8]) -> bool {
+    let p = scratch("npy").join("array.npy");
+    write(&p, data);
+    crate::npy::read_npy_f32(&p, "array.npy", "array").is_ok()
+}
+
+/// `card.json` text, parsed and checked.
+pub fn card(data: &[u8]) -> bool {
+    let Ok(text) = std::str::from_utf8(data) else {
+        return false;
+    };
+    Card::from_json(text, "card.json").is_ok_and(|c| c.check("card.json").is_ok())
+}
+
+/// Episode records, as a QMIX checkpoint's buffer and its episode log hold
+/// them: read one after another to the end.
+pub fn episodes(data: &[u8]) -> bool {
+    let mut r = data;
+    let mut all = true;
+    while !r.is_empty() {
+        if crate::smac::Episode::read_from(&mut r).is_err() {
+            all = false;
+            break;
+        }
+    }
+    all
+}
