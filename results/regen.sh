@@ -54,6 +54,14 @@ if [ -d runs/smac-macca-own-first ]; then
   if [ -f "$RO" ]; then $M record "$RO" runs/smac-macca-own-first --out "$RO"; else $M record runs/smac-macca-own-first --out "$RO"; fi
 fi
 $M table "$RO" --layout rewards --out results/smac-first/table-own-first
+# Table 3's first pass (issue 47; results/smac-first/README.md): the four credit-assignment
+# baselines on the same datasets and seed, beside the I-CQL and MACCA-CQL runs above.
+RT=results/smac-first/record-credit.json.gz
+if [ -d runs/sweep-smac-credit-first ]; then
+  if [ -f "$RT" ]; then $M record "$RT" runs/sweep-smac-credit-first --out "$RT"; else $M record runs/sweep-smac-credit-first --out "$RT"; fi
+fi
+$M table "$RT" "$RS" --layout credit-baselines --out results/smac-first/table3
+$M table "$RT" "$RS" --layout credit-baselines-returns --out results/smac-first/table3-returns
 case "${1:-}" in
 figures)
   G=results/generated
