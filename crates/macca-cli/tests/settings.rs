@@ -203,6 +203,8 @@ fn candidates(key: &str, v: &Value) -> Vec<String> {
         "schedule" => &["\"tcb\"", "\"tcpa\""],
         "inputs" => &["\"own-first\"", "\"joint\""],
         "prey_freeze_at" => &["1000", "null"],
+        "cql_draws" => &["\"macca-code\"", "\"available\""],
+        "optimizer" => &["\"rmsprop\"", "\"adam\""],
         _ => &[],
     };
     if !named.is_empty() {
@@ -409,6 +411,8 @@ impl Context for Train<'_> {
                 "eval_episodes=2",
                 "hidden=16",
                 "episodes.final_battles=2",
+                // Target updates (and SQDDPG's soft ones) inside so short a run.
+                "episodes.target_every=3",
             ]
             .iter()
             .map(|s| s.to_string())
@@ -532,6 +536,8 @@ fn every_train_key_changes_the_saved_config_and_the_run_or_is_refused() {
         ctx(Algo::Omar, RewardMode::Macca, true),
         on_smac(Algo::Icql, RewardMode::Team),
         on_smac(Algo::Maicq, RewardMode::Individual),
+        on_smac(Algo::ShaqCql, RewardMode::Team),
+        on_smac(Algo::Sqddpg, RewardMode::Team),
     ];
     let mut all = Vec::new();
     let cfg = TrainConfig::for_task(Algo::Omar, RewardMode::Macca, card.env_id(), card.tier);

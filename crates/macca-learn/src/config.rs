@@ -640,7 +640,8 @@ impl TrainConfig {
                  available action)"
             ));
         }
-        if self.discrete && continuous_only.contains(&key) {
+        let shaq_cql_samples = self.algo == Algo::ShaqCql && key == "cql.samples";
+        if self.discrete && continuous_only.contains(&key) && !shaq_cql_samples {
             return Some(
                 "only for the continuous learners (this dataset's actions are discrete: the recurrent learners \
                  copy their target network every episodes.target_every rounds, take CQL(H) over every \
