@@ -697,8 +697,22 @@ impl Qmix {
     /// Resumes the run checkpointed in `dir`, which must have been started with
     /// `cfg` on `map` (a different configuration is an error naming the field).
     pub(crate) fn resume(dir: &Path, map: SmacMap, cfg: &QmixConfig) -> Result<Qmix, BehaviourError> {
+        let (mut q, episodes) = Qmix::resume_without_buffer(dir, map, cfg)?;
+        let p = dir.join(CHECKPOINT).join("buffer.bin");
+        let f = std::fs::File::open(&p).map_err(|e| io_err(&p, e))?;
+        let mut r = BufReader::new(f);
+        for _ in 0..episodes {
+            let e = Episode::read_from(&mut r)
+                .map_err(|e| BehaviourError::BadInput(format!("{}: truncated or corrupt episode: {e}", p.display())))?;
+            q.buffer.push_back(e);
+        }
+        Ok(q)
+    }
+
+    /// [`Qmix::resume`] but for the buffer, which it leaves empty; also the
+    /// count of episodes the checkpoint's buffer holds.
+    fn resume_without_buffer(dir: &Path, map: SmacMap, cfg: &QmixConfig) -> Result<(Qmix, usize), BehaviourError> {
         cfg.check()?;
-        let ck = dir.join(CHECKPOINT);
         let (rec, p, nets) = read_checkpoint(dir, map)?;
         // How long to train and how to measure the snapshots afterwards may
         // change; every setting of the training itself may not.
@@ -734,18 +748,10 @@ impl Qmix {
         q.cfg.episode_log = cfg.episode_log;
         nets.load_into(&q.state_tensors(), "QMIX run")
             .map_err(|e| BehaviourError::BadInput(e.to_string()))?;
-        let p = ck.join("buffer.bin");
-        let f = std::fs::File::open(&p).map_err(|e| io_err(&p, e))?;
-        let mut r = BufReader::new(f);
-        for _ in 0..rec.buffer_episodes {
-            let e = Episode::read_from(&mut r)
-                .map_err(|e| BehaviourError::BadInput(format!("{}: truncated or corrupt episode: {e}", p.display())))?;
-            q.buffer.push_back(e);
-        }
         q.counters = rec.counters;
         q.curve = rec.curve;
         q.log = rec.log;
-        Ok(q)
+        Ok((q, rec.buffer_episodes))
     }
 }
 
@@ -782,9 +788,9 @@ pub fn carry(dir: &Path, map: SmacMap, out: &Path, keep_every: usize, best: usiz
         )));
     }
     let (rec, _) = read_record(dir, map)?;
-    let mut q = Qmix::resume(dir, map, &rec.config)?;
-    let dropped = q.buffer.len();
-    q.buffer.clear();
+    // The networks and counters only: the buffer stays behind, unread.
+    let (mut q, _) = Qmix::resume_without_buffer(dir, map, &rec.config)?;
+    let dropped = rec.buffer_episodes;
     q.log = None;
     if !q.cfg.buffer_drops.contains(&q.counters.episodes) {
         q.cfg.buffer_drops.push(q.counters.episodes);

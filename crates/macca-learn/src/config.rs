@@ -626,7 +626,6 @@ impl TrainConfig {
         let continuous_only = [
             "target_tau",
             "input_norm",
-            "cql.samples",
             "omar.iters",
             "omar.samples",
             "omar.mu",
@@ -640,8 +639,7 @@ impl TrainConfig {
                  available action)"
             ));
         }
-        let shaq_cql_samples = self.algo == Algo::ShaqCql && key == "cql.samples";
-        if self.discrete && continuous_only.contains(&key) && !shaq_cql_samples {
+        if self.discrete && continuous_only.contains(&key) {
             return Some(
                 "only for the continuous learners (this dataset's actions are discrete: the recurrent learners \
                  copy their target network every episodes.target_every rounds, take CQL(H) over every \
