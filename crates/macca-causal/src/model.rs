@@ -4,6 +4,7 @@
 use macca_nn::checkpoint::Checkpoint;
 
 use macca_data::Card;
+use macca_nn::nets;
 use macca_nn::optim::Adam;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
@@ -70,10 +71,16 @@ impl Mlp {
     }
 
     /// The layers after the first, from the first layer's pre-activation `h` `[M, H]`.
+    /// A one-output last layer (psi_r) adds its bias by `add_bias_exact`, so its
+    /// gradient is the same on any thread count past libtorch's grain.
     fn rest(&self, h: Tensor) -> Tensor {
         let mut h = h;
         for k in 1..self.ws.len() {
-            h = self.bs[k].addmm(&h.relu(), &self.ws[k]);
+            h = if self.ws[k].size()[1] == 1 && h.size()[0] > nets::TORCH_GRAIN {
+                nets::add_bias_exact(&h.relu().matmul(&self.ws[k]), &self.bs[k])
+            } else {
+                self.bs[k].addmm(&h.relu(), &self.ws[k])
+            };
         }
         h
     }

@@ -2162,7 +2162,8 @@ fn the_help_examples_of_set_are_accepted() {
 /// strict mode for the matrix products, the gradient norm summed in an order
 /// the thread count does not change): batches big enough that libtorch would
 /// split their sums (128 of 5,000 Expert episodes, where the critic's gradient
-/// is clipped and its 256 x 256 layer's square norm was a sum libtorch splits).
+/// is clipped and its 256 x 256 layer's square norm was a sum libtorch splits),
+/// and under MACCA rewards the causal model too (psi_r's output bias).
 #[test]
 fn discrete_learners_give_one_threads_numbers_on_two() {
     let d = tmpdir("smac-threads");
@@ -2188,7 +2189,11 @@ fn discrete_learners_give_one_threads_numbers_on_two() {
         ("shaq", "team"),
         ("shaq-cql", "team"),
         ("sqddpg", "team"),
+        ("omar", "macca"),
     ] {
+        // MACCA's causal batches pass libtorch's 32,768-entry grain after a
+        // few rounds (psi_r's output bias summed over agent rows): 8 rounds.
+        let transitions = if reward == "macca" { "episodes.transitions=52000" } else { "episodes.transitions=13000" };
         let actors = |threads: &str| {
             let run = d.join(format!("{algo}-{reward}-{threads}"));
             let mut args = vec![
@@ -2208,7 +2213,7 @@ fn discrete_learners_give_one_threads_numbers_on_two() {
             for s in [
                 "batch=128",
                 "eval_episodes=2",
-                "episodes.transitions=13000",
+                transitions,
                 "episodes.eval_transitions=6500",
                 "episodes.final_battles=2",
             ] {
@@ -2216,11 +2221,17 @@ fn discrete_learners_give_one_threads_numbers_on_two() {
             }
             let o = macca(&args);
             assert!(o.status.success(), "{algo} {reward} on {threads}: {}", stderr(&o));
-            std::fs::read(run.join("actors.safetensors")).unwrap()
+            let mut files = vec![std::fs::read(run.join("actors.safetensors")).unwrap()];
+            if reward == "macca" {
+                for f in ["causal/model.safetensors", "causal/optim.safetensors"] {
+                    files.push(std::fs::read(run.join(f)).unwrap());
+                }
+            }
+            files
         };
         assert!(
             actors("1") == actors("2"),
-            "{algo} on {reward} rewards: 2 threads changed the agents"
+            "{algo} on {reward} rewards: 2 threads changed the agents or the causal model"
         );
     }
     std::fs::remove_dir_all(&d).unwrap();

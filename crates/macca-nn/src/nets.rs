@@ -412,10 +412,47 @@ pub fn exact_sum(x: &Tensor) -> Tensor {
     sums.sum(Kind::Float)
 }
 
+/// The number of entries past which libtorch sums a tensor into one number on
+/// several threads, in an order that depends on their count (its `GRAIN_SIZE`).
+pub const TORCH_GRAIN: i64 = 32_768;
+
+/// `b + x` for `x` `[M, 1]` and a one-entry bias `b`, whose gradient with
+/// respect to `b` does not depend on the thread count. Autograd sums that
+/// gradient over the `M` rows into one number, which libtorch splits across
+/// threads past [`TORCH_GRAIN`] entries. Past it, the bias is broadcast in two
+/// steps (to a row of [`NORM_ROW`], then to rows), so the backward pass sums
+/// columns, with many outputs, and then one row, below the grain.
+pub fn add_bias_exact(x: &Tensor, b: &Tensor) -> Tensor {
+    let m = x.size()[0];
+    let rows = (m + NORM_ROW - 1) / NORM_ROW;
+    let full = b.view([1, 1]).expand([1, NORM_ROW], false).expand([rows, NORM_ROW], false);
+    x + full.reshape([-1]).narrow(0, 0, m).view([m, 1])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use tch::Device;
+
+    #[test]
+    fn a_bias_added_exactly_has_one_gradient_on_any_thread_count() {
+        let m = 3 * TORCH_GRAIN + 17;
+        let x = Tensor::randn([m, 1], (Kind::Float, Device::Cpu));
+        let up = Tensor::randn([m, 1], (Kind::Float, Device::Cpu));
+        let grad = |threads: i32| {
+            tch::set_num_threads(threads);
+            let b = Tensor::from_slice(&[0.5f32]).set_requires_grad(true);
+            let y = add_bias_exact(&x, &b);
+            assert!((&y - &x - 0.5).abs().max().double_value(&[]) < 1e-6);
+            (&y * &up).sum(Kind::Float).backward();
+            b.grad().double_value(&[0])
+        };
+        let (one, two) = (grad(1), grad(2));
+        tch::set_num_threads(1);
+        assert_eq!(one.to_bits(), two.to_bits());
+        let want: f64 = Vec::<f32>::try_from(&up.view([-1])).unwrap().iter().map(|&v| v as f64).sum();
+        assert!((one - want).abs() < 1e-2, "{one} against {want}");
+    }
 
     #[test]
     fn groups_are_independent_networks() {
