@@ -187,6 +187,13 @@ impl EpisodeBatch {
     /// The batch of `eps` on a map of `n` agents, observations of `o`, `na`
     /// actions and states of `s`.
     pub fn of(eps: &[&Episode], n: usize, o: usize, na: usize, s: usize) -> EpisodeBatch {
+        let obs: Vec<&[f32]> = eps.iter().map(|e| e.obs.as_slice()).collect();
+        EpisodeBatch::of_with(eps, &obs, n, o, na, s)
+    }
+
+    /// [`EpisodeBatch::of`] with each episode's observations `[len + 1, N, O]`
+    /// given apart (an episode whose observations were left on disk has none).
+    pub fn of_with(eps: &[&Episode], obs: &[&[f32]], n: usize, o: usize, na: usize, s: usize) -> EpisodeBatch {
         let b = eps.len();
         let t = eps.iter().map(|e| e.len()).max().unwrap_or(0);
         let inp = o + na + n;
@@ -196,14 +203,14 @@ impl EpisodeBatch {
         let mut state = vec![0.0f32; (t + 1) * b * s];
         let (mut reward, mut mask, mut terminal) = (vec![0.0; t * b], vec![0.0; t * b], vec![0.0; t * b]);
         let mut credit = vec![0.0f32; t * b * n];
-        for (j, e) in eps.iter().enumerate() {
+        for (j, (e, eo)) in eps.iter().zip(obs).enumerate() {
             let l = e.len();
             for k in 0..=l {
                 for i in 0..n {
                     let r = (k * b + j) * n + i;
                     let last = (k > 0).then(|| e.actions[(k - 1) * n + i]);
                     input_row(
-                        &e.obs[(k * n + i) * o..(k * n + i + 1) * o],
+                        &eo[(k * n + i) * o..(k * n + i + 1) * o],
                         last,
                         i,
                         na,

@@ -2193,7 +2193,11 @@ fn discrete_learners_give_one_threads_numbers_on_two() {
     ] {
         // MACCA's causal batches pass libtorch's 32,768-entry grain after a
         // few rounds (psi_r's output bias summed over agent rows): 8 rounds.
-        let transitions = if reward == "macca" { "episodes.transitions=52000" } else { "episodes.transitions=13000" };
+        let transitions = if reward == "macca" {
+            "episodes.transitions=52000"
+        } else {
+            "episodes.transitions=13000"
+        };
         let actors = |threads: &str| {
             let run = d.join(format!("{algo}-{reward}-{threads}"));
             let mut args = vec![

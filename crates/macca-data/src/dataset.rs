@@ -139,7 +139,7 @@ pub fn joint_state_into(obs: &[f32], n: usize, o: usize, dims: &[usize], out: &m
 }
 
 /// Row-major index of flat position `k` in `shape`.
-fn unravel(mut k: usize, shape: &[u64]) -> Vec<u64> {
+pub(crate) fn unravel(mut k: usize, shape: &[u64]) -> Vec<u64> {
     let mut idx = vec![0u64; shape.len()];
     for d in (0..shape.len()).rev() {
         let s = shape[d].max(1) as usize;
@@ -783,6 +783,17 @@ pub struct Streamed {
 }
 
 impl Streamed {
+    /// The streamed array `name` left in the dataset's file, read a
+    /// transition's rows at a time ([`crate::npy::ArrayOnDisk`]); `None` where
+    /// its entry is compressed (it must then be read into memory).
+    pub fn on_disk(&mut self, name: &str) -> Result<Option<crate::npy::ArrayOnDisk>, DataError> {
+        if !self.streamed.contains(&name) {
+            return Err(DataError::Invalid(format!("array '{name}' was not streamed")));
+        }
+        let width = self.dataset.expected_shape(name).iter().skip(1).product::<u64>() as usize;
+        self.z.locate_f32(name, width)
+    }
+
     /// The streamed array `name`, one transition's values at a time (`[N, O]`
     /// of `obs`, `[S]` of `state`), passed to `sink` with the transition's
     /// index after the checks [`Dataset::load`] makes: every value finite,

@@ -9,7 +9,8 @@
 
 use std::fs::File;
 use std::io::{self, BufReader, BufWriter, Read, Write};
-use std::path::Path;
+use std::os::unix::fs::FileExt;
+use std::path::{Path, PathBuf};
 
 use npyz::{DType, Endianness, NpyHeader, Order, TypeChar, TypeStr, WriterBuilder};
 use zip::write::SimpleFileOptions;
@@ -341,8 +342,65 @@ fn check_len(label: &str, array: &str, shape: &[u64], len: usize) -> Result<(), 
 
 /// Reads the arrays of an `.npz` file.
 pub struct NpzReader {
+    path: PathBuf,
     label: String,
     zip: ZipArchive<BufReader<File>>,
+}
+
+/// A float array of an `.npz` file left in the file and read a range of rows
+/// at a time with positioned reads of its own handle: its entry must be stored
+/// uncompressed (as macca and `numpy.savez` write them). The handle is opened
+/// when the array is located, so a dataset replaced afterwards (macca writes a
+/// new file and renames it) is not seen.
+pub struct ArrayOnDisk {
+    file: File,
+    label: String,
+    name: String,
+    /// The file offset of the first value.
+    start: u64,
+    /// The values of a row, and all of them.
+    width: usize,
+    len: u64,
+    shape: Vec<u64>,
+    item: usize,
+    big_endian: bool,
+    conv: fn(&[u8], bool) -> f32,
+}
+
+impl ArrayOnDisk {
+    /// The file offset of value `k` (row-major), as `numpy.memmap` would take it.
+    pub fn offset_of(&self, k: usize) -> u64 {
+        self.start + (k * self.item) as u64
+    }
+
+    /// Rows `first .. first + count` (of the array's width) as float32,
+    /// appended to `out`; a value that is not finite is refused, naming its
+    /// index, as [`crate::Dataset::load`] would.
+    pub fn read_rows(&self, first: usize, count: usize, out: &mut Vec<f32>) -> Result<(), DataError> {
+        let (lo, n) = (first * self.width, count * self.width);
+        if (lo + n) as u64 > self.len {
+            return Err(corrupt(
+                &self.label,
+                &self.name,
+                format!("rows {first}..{} past its {} values", first + count, self.len),
+            ));
+        }
+        let mut bytes = vec![0u8; n * self.item];
+        self.file
+            .read_exact_at(&mut bytes, self.start + (lo * self.item) as u64)
+            .map_err(|e| corrupt(&self.label, &self.name, format!("cannot read data: {e}")))?;
+        let at = out.len();
+        out.extend(bytes.chunks_exact(self.item).map(|c| (self.conv)(c, self.big_endian)));
+        if let Some(k) = out[at..].iter().position(|x| !x.is_finite()) {
+            return Err(DataError::NonFinite {
+                path: self.label.clone(),
+                array: self.name.clone(),
+                index: crate::dataset::unravel(lo + k, &self.shape),
+                value: out[at + k] as f64,
+            });
+        }
+        Ok(())
+    }
 }
 
 impl NpzReader {
@@ -354,9 +412,45 @@ impl NpzReader {
             msg: e.to_string(),
         })?;
         Ok(NpzReader {
+            path: path.to_path_buf(),
             label: label.to_string(),
             zip,
         })
+    }
+
+    /// Float array `name` (rows of `width` values) as an [`ArrayOnDisk`];
+    /// `None` if the archive lacks it or its entry is compressed.
+    pub fn locate_f32(&mut self, name: &str, width: usize) -> Result<Option<ArrayOnDisk>, DataError> {
+        let label = self.label.clone();
+        let Some((f, info)) = self.open_array(name)? else {
+            return Ok(None);
+        };
+        if f.compression() != CompressionMethod::Stored {
+            return Ok(None);
+        }
+        let start = f.data_start() + info.header_len;
+        drop(f);
+        let (item, conv) = f32_decoder(&info).map_err(|e| corrupt(&label, name, e))?;
+        if width == 0 || !info.len().is_multiple_of(width as u64) {
+            return Err(corrupt(
+                &label,
+                name,
+                format!("{} values do not make rows of {width}", info.len()),
+            ));
+        }
+        let file = File::open(&self.path).map_err(|e| DataError::io(&label, e))?;
+        Ok(Some(ArrayOnDisk {
+            file,
+            label,
+            name: name.to_string(),
+            start,
+            width,
+            len: info.len(),
+            shape: info.shape.clone(),
+            item,
+            big_endian: info.big_endian,
+            conv,
+        }))
     }
 
     /// The file names in the archive, as stored (directory entries left out).

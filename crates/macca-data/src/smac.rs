@@ -439,10 +439,75 @@ pub fn dataset_episodes(ds: &Dataset) -> Result<Vec<Episode>, DataError> {
 /// the episodes themselves, half the arrays on disk (MMM2 Expert: the
 /// observations are 3.4 GB as episodes, 6.8 GB in the file).
 pub fn load_episodes(dir: &std::path::Path) -> Result<(Card, Vec<Episode>), DataError> {
+    let (card, eps, _) = load_episodes_with(dir, false)?;
+    Ok((card, eps))
+}
+
+/// [`load_episodes`] with the observations left in the dataset's file where
+/// its `obs` entry is stored uncompressed (as macca writes it): the episodes
+/// come back with `obs` empty, and [`EpisodeObs`] reads an episode's when it
+/// is asked for (MMM2 Expert: 3.4 GB not held). Every observation is still
+/// read once here, and checked as [`Dataset::load`] checks it. A compressed
+/// entry gives the episodes with their observations, and `None`.
+pub fn load_episodes_obs_on_disk(dir: &std::path::Path) -> Result<(Card, Vec<Episode>, Option<EpisodeObs>), DataError> {
+    load_episodes_with(dir, true)
+}
+
+/// The observations of a dataset's episodes left in its file
+/// ([`load_episodes_obs_on_disk`]): each episode's transitions' `obs` rows
+/// are read from the file when asked for, and its last observation (its last
+/// transition's `next_obs`) is held.
+pub struct EpisodeObs {
+    array: crate::npy::ArrayOnDisk,
+    /// Each episode's first transition and steps.
+    first: Vec<usize>,
+    len: Vec<usize>,
+    /// `[E, N·O]`: each episode's last observation.
+    last: Vec<f32>,
+    /// `N·O`.
+    row: usize,
+}
+
+impl EpisodeObs {
+    /// Episode `e`'s observations `[len + 1, N, O]` into `out` (replacing what
+    /// it held), as [`Episode::obs`] would hold them.
+    pub fn read(&self, e: usize, out: &mut Vec<f32>) -> Result<(), DataError> {
+        out.clear();
+        self.array.read_rows(self.first[e], self.len[e], out)?;
+        out.extend_from_slice(&self.last[e * self.row..(e + 1) * self.row]);
+        Ok(())
+    }
+
+    /// The file offset of episode `e`'s first observation value.
+    pub fn offset_of(&self, e: usize) -> u64 {
+        self.array.offset_of(self.first[e] * self.row)
+    }
+
+    /// Keeps the episodes whose `keep` is true, in order (as `Vec::retain`
+    /// does to the episodes themselves).
+    pub fn retain(&mut self, keep: &[bool]) {
+        let row = self.row;
+        let mut last = Vec::with_capacity(self.last.len());
+        for (e, _) in keep.iter().enumerate().filter(|(_, &k)| k) {
+            last.extend_from_slice(&self.last[e * row..(e + 1) * row]);
+        }
+        let pick = |v: &[usize]| v.iter().zip(keep).filter(|(_, &k)| k).map(|(&x, _)| x).collect();
+        self.first = pick(&self.first);
+        self.len = pick(&self.len);
+        self.last = last;
+    }
+}
+
+fn load_episodes_with(
+    dir: &std::path::Path,
+    obs_on_disk: bool,
+) -> Result<(Card, Vec<Episode>, Option<EpisodeObs>), DataError> {
     let mut st = Dataset::load_streamed(dir, &crate::dataset::STREAMABLE)?;
+    let array = if obs_on_disk { st.on_disk("obs")? } else { None };
     let ds = &st.dataset;
     let (n, o, s) = episode_dims(ds)?;
     let ranges = ds.episodes();
+    let held = if array.is_some() { 0 } else { n * o };
     let mut eps: Vec<Episode> = ranges
         .iter()
         .enumerate()
@@ -452,7 +517,7 @@ pub fn load_episodes(dir: &std::path::Path) -> Result<(Card, Vec<Episode>), Data
                 ds,
                 e,
                 r.clone(),
-                Vec::with_capacity(l * n * o),
+                Vec::with_capacity(l * held),
                 Vec::with_capacity(l * s),
             )
         })
@@ -463,22 +528,37 @@ pub fn load_episodes(dir: &std::path::Path) -> Result<(Card, Vec<Episode>), Data
         owner.extend(r.clone().map(|t| (e as u32, t + 1 == r.end)));
     }
     let card = ds.card.clone();
+    let mut last = Vec::with_capacity(if array.is_some() { ranges.len() * n * o } else { 0 });
     for (name, last_only, obs) in [
         ("obs", false, true),
         ("next_obs", true, true),
         ("state", false, false),
         ("next_state", true, false),
     ] {
+        let on_disk = obs && array.is_some();
         st.rows(name, &mut |t, row| {
-            let (e, last) = owner[t];
-            if last || !last_only {
-                let ep = &mut eps[e as usize];
-                if obs { &mut ep.obs } else { &mut ep.state }.extend_from_slice(row);
+            let (e, is_last) = owner[t];
+            match (on_disk, last_only) {
+                // Checked, and left in the file.
+                (true, false) => {}
+                (true, true) if is_last => last.extend_from_slice(row),
+                _ if is_last || !last_only => {
+                    let ep = &mut eps[e as usize];
+                    if obs { &mut ep.obs } else { &mut ep.state }.extend_from_slice(row);
+                }
+                _ => {}
             }
             Ok(())
         })?;
     }
-    Ok((card, eps))
+    let obs = array.map(|array| EpisodeObs {
+        array,
+        first: ranges.iter().map(|r| r.start).collect(),
+        len: ranges.iter().map(|r| r.len()).collect(),
+        last,
+        row: n * o,
+    });
+    Ok((card, eps, obs))
 }
 
 /// Agents, observation width and state width of a discrete dataset with

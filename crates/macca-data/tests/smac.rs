@@ -347,3 +347,65 @@ fn episodes_streamed_from_disk_are_the_loaded_datasets_and_a_bad_value_is_named_
         );
     }
 }
+
+/// `load_episodes_obs_on_disk`: the observations read from the file are the
+/// ones `load_episodes` holds (after `retain` too), the rest of each episode
+/// is the same; a compressed archive's are held instead; and a value changed
+/// in place after loading is refused when read, naming the file.
+#[test]
+fn episodes_left_on_disk_read_as_the_held_ones_and_a_value_changed_in_place_is_refused() {
+    use macca_data::smac::{load_episodes, load_episodes_obs_on_disk};
+    let ds = collect_random(map("smac:3m"), 12, 4, 1).unwrap();
+    let s = Scratch::new("on-disk");
+    let dir = s.path("ds");
+    ds.save(&dir, false).unwrap();
+    let (_, held) = load_episodes(&dir).unwrap();
+    let (_, eps, obs) = load_episodes_obs_on_disk(&dir).unwrap();
+    let mut obs = obs.expect("a stored entry stays on disk");
+    let mut buf = Vec::new();
+    for (e, h) in held.iter().enumerate() {
+        assert!(eps[e].obs.is_empty());
+        obs.read(e, &mut buf).unwrap();
+        assert!(buf == h.obs, "episode {e}'s observations");
+        let mut rest = h.clone();
+        rest.obs.clear();
+        assert!(rest == eps[e], "episode {e}'s other fields");
+    }
+    let keep: Vec<bool> = (0..held.len()).map(|e| e % 3 != 1).collect();
+    obs.retain(&keep);
+    for (j, e) in (0..held.len()).filter(|e| e % 3 != 1).enumerate() {
+        obs.read(j, &mut buf).unwrap();
+        assert!(buf == held[e].obs, "kept episode {e}");
+    }
+    // The same archive with deflated entries (numpy.savez_compressed).
+    let path = dir.join("data.npz");
+    let bytes = std::fs::read(&path).unwrap();
+    let mut z = zip::ZipArchive::new(std::io::Cursor::new(bytes)).unwrap();
+    let mut w = zip::ZipWriter::new(std::fs::File::create(&path).unwrap());
+    let opts = zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Deflated);
+    for i in 0..z.len() {
+        let mut f = z.by_index(i).unwrap();
+        let mut data = Vec::new();
+        std::io::Read::read_to_end(&mut f, &mut data).unwrap();
+        w.start_file(f.name().to_string(), opts).unwrap();
+        std::io::Write::write_all(&mut w, &data).unwrap();
+    }
+    w.finish().unwrap();
+    let (_, eps, obs) = load_episodes_obs_on_disk(&dir).unwrap();
+    assert!(
+        obs.is_none() && eps == held,
+        "a compressed archive's observations are held"
+    );
+    // A NaN written over episode 2's first observation after loading.
+    ds.save(&dir, true).unwrap();
+    let (_, _, obs) = load_episodes_obs_on_disk(&dir).unwrap();
+    let obs = obs.unwrap();
+    let f = std::fs::OpenOptions::new().write(true).open(&path).unwrap();
+    std::os::unix::fs::FileExt::write_all_at(&f, &f32::NAN.to_le_bytes(), obs.offset_of(2)).unwrap();
+    obs.read(1, &mut buf).unwrap();
+    let err = obs.read(2, &mut buf).unwrap_err().to_string();
+    assert!(
+        err.contains("data.npz") && err.contains("array 'obs'") && err.contains("NaN") && !err.contains('\n'),
+        "{err}"
+    );
+}

@@ -668,7 +668,7 @@ where
     fn round(&mut self, k: usize, learner: &mut L, src: &mut RewardSource) -> Result<(Terms, usize), LearnError> {
         let seed = self.cfg.seed;
         macca_nn::seed_step(seed, k);
-        let b = timed(Phase::Sample, || self.data.sample(self.cfg.batch, seed, k));
+        let b = timed(Phase::Sample, || self.data.sample(self.cfg.batch, seed, k))?;
         let consumed = b.mask.iter().filter(|&&m| m > 0.0).count();
         // Under TCPA the causal step runs before the update, not beside its
         // first part as on transitions: two streams of libtorch's ops on its

@@ -421,6 +421,7 @@ fn matrix_game(ds: &Dataset, episodes: usize) -> EpisodeData {
         actions: 3,
         state: 1,
         has_individual: true,
+        obs_on_disk: None,
     }
 }
 
@@ -448,7 +449,7 @@ fn each_learner_finds_the_best_available_joint_action_of_a_matrix_game() {
         src: &mut RewardSource,
     ) -> L {
         for k in 0..rounds {
-            let b = game.sample(64, 0, k);
+            let b = game.sample(64, 0, k).unwrap();
             let r = src.episode_rewards(&b, 2).unwrap();
             let terms = learner.update(&b, &r);
             assert!(
@@ -490,7 +491,8 @@ fn each_learner_finds_the_best_available_joint_action_of_a_matrix_game() {
                 }
                 Algo::Sqddpg => {
                     let l = train(DiscreteSqddpg::new(&cfg, &game), &game, 600 * rounds_scale, &mut src);
-                    sqddpg_value = Some(f64::try_from(l.team_value(&game.sample(64, 0, 0)).mean(Kind::Float)).unwrap());
+                    sqddpg_value =
+                        Some(f64::try_from(l.team_value(&game.sample(64, 0, 0).unwrap()).mean(Kind::Float)).unwrap());
                     out_of(l.agent())
                 }
             };
@@ -517,4 +519,28 @@ fn each_learner_finds_the_best_available_joint_action_of_a_matrix_game() {
         assert_ne!(untrained, vec![1, 1], "{algo:?}: the untrained networks would pass");
         assert_eq!(greedy, vec![1, 1], "{algo:?} {reward:?}: outputs {out}");
     }
+}
+
+/// A run that leaves the observations in the dataset's file samples the
+/// batches the held episodes give, and a subset keeps the same episodes.
+#[test]
+fn batches_of_observations_left_on_disk_are_the_held_episodes_batches() {
+    let ds = expert_3m();
+    let dir = tmpdir("on-disk");
+    ds.save(&dir, false).unwrap();
+    let held = EpisodeData::new(&ds).unwrap().subset(150, 3);
+    let disk = EpisodeData::load(&dir).unwrap().subset(150, 3);
+    assert!(disk.obs_on_disk.is_some() && held.obs_on_disk.is_none());
+    for k in 0..3 {
+        let (a, b) = (held.sample(64, 0, k).unwrap(), disk.sample(64, 0, k).unwrap());
+        assert!(
+            a.x.equal(&b.x) && a.state.equal(&b.state) && a.avail.equal(&b.avail),
+            "round {k}"
+        );
+        assert!(
+            a.reward == b.reward && a.mask == b.mask && a.credit == b.credit,
+            "round {k}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -425,7 +425,10 @@ pub const TORCH_GRAIN: i64 = 32_768;
 pub fn add_bias_exact(x: &Tensor, b: &Tensor) -> Tensor {
     let m = x.size()[0];
     let rows = (m + NORM_ROW - 1) / NORM_ROW;
-    let full = b.view([1, 1]).expand([1, NORM_ROW], false).expand([rows, NORM_ROW], false);
+    let full = b
+        .view([1, 1])
+        .expand([1, NORM_ROW], false)
+        .expand([rows, NORM_ROW], false);
     x + full.reshape([-1]).narrow(0, 0, m).view([m, 1])
 }
 
@@ -450,7 +453,11 @@ mod tests {
         let (one, two) = (grad(1), grad(2));
         tch::set_num_threads(1);
         assert_eq!(one.to_bits(), two.to_bits());
-        let want: f64 = Vec::<f32>::try_from(&up.view([-1])).unwrap().iter().map(|&v| v as f64).sum();
+        let want: f64 = Vec::<f32>::try_from(&up.view([-1]))
+            .unwrap()
+            .iter()
+            .map(|&v| v as f64)
+            .sum();
         assert!((one - want).abs() < 1e-2, "{one} against {want}");
     }
 

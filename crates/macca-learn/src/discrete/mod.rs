@@ -18,7 +18,7 @@ use std::path::Path;
 
 use macca_behaviour::discrete::{masked, sample_without_replacement, td_lambda_returns, EpisodeBatch};
 use macca_causal::{discrete_action_input, Prepared};
-use macca_data::smac::{dataset_episodes, load_episodes, Episode};
+use macca_data::smac::{dataset_episodes, load_episodes_obs_on_disk, Episode, EpisodeObs};
 use macca_data::{Card, Dataset};
 use macca_envs::smac::SmacMap;
 use macca_envs::Rng;
@@ -47,6 +47,9 @@ pub struct EpisodeData {
     pub state: usize,
     /// Whether the episodes hold each agent's own reward (the simulator's credit).
     pub has_individual: bool,
+    /// The episodes' observations where they were left in the dataset's file
+    /// (the episodes' `obs` are then empty): read for each batch.
+    pub obs_on_disk: Option<EpisodeObs>,
 }
 
 impl EpisodeData {
@@ -56,10 +59,14 @@ impl EpisodeData {
     }
 
     /// The episodes of the discrete dataset in directory `dir`, read without
-    /// holding its observations whole ([`macca_data::smac::load_episodes`]).
+    /// holding its observations: they stay in its file and each batch reads
+    /// its episodes' ([`macca_data::smac::load_episodes_obs_on_disk`]; a
+    /// compressed file's are held, an observation once).
     pub fn load(dir: &Path) -> Result<EpisodeData, LearnError> {
-        let (card, episodes) = load_episodes(dir)?;
-        EpisodeData::of(card, episodes)
+        let (card, episodes, obs) = load_episodes_obs_on_disk(dir)?;
+        let mut data = EpisodeData::of(card, episodes)?;
+        data.obs_on_disk = obs;
+        Ok(data)
     }
 
     /// `episodes` of the dataset with `card`, which must be of a SMAC map.
@@ -93,6 +100,7 @@ impl EpisodeData {
             has_individual,
             episodes,
             card,
+            obs_on_disk: None,
         })
     }
 
@@ -105,6 +113,9 @@ impl EpisodeData {
             for k in sample_without_replacement(self.episodes.len(), n, &mut rng) {
                 keep[k] = true;
             }
+            if let Some(o) = &mut self.obs_on_disk {
+                o.retain(&keep);
+            }
             let mut kept = keep.into_iter();
             self.episodes.retain(|_| kept.next().unwrap_or(false));
         }
@@ -113,12 +124,23 @@ impl EpisodeData {
 
     /// Round `k`'s batch of `size` episodes, drawn without replacement from
     /// the stream of `seed` and `k` (so a resumed run draws what it would have).
-    pub fn sample(&self, size: usize, seed: u64, k: usize) -> EpisodeBatch {
+    /// Observations left on disk are read here; an unreadable or non-finite
+    /// one is an error naming the file.
+    pub fn sample(&self, size: usize, seed: u64, k: usize) -> Result<EpisodeBatch, LearnError> {
         let mut rng = Rng::new(seed, BATCH_SALT ^ k as u64);
         let size = size.min(self.episodes.len());
         let idx = sample_without_replacement(self.episodes.len(), size, &mut rng);
         let eps: Vec<&Episode> = idx.iter().map(|&i| &self.episodes[i]).collect();
-        EpisodeBatch::of(&eps, self.n, self.obs, self.actions, self.state)
+        let (n, o, na, s) = (self.n, self.obs, self.actions, self.state);
+        let Some(disk) = &self.obs_on_disk else {
+            return Ok(EpisodeBatch::of(&eps, n, o, na, s));
+        };
+        let mut read = vec![Vec::new(); idx.len()];
+        for (out, &i) in read.iter_mut().zip(&idx) {
+            disk.read(i, out)?;
+        }
+        let obs: Vec<&[f32]> = read.iter().map(Vec::as_slice).collect();
+        Ok(EpisodeBatch::of_with(&eps, &obs, n, o, na, s))
     }
 }
 
