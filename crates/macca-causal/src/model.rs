@@ -565,10 +565,10 @@ impl CausalModel {
         let b = inp.x.size()[0];
         let n = self.dims.n_agents as i64;
         let d = self.width() as i64;
-        let soft = logits.sigmoid();
         let m = match self.cfg.mask_train {
-            MaskTrain::Soft => soft,
+            MaskTrain::Soft => logits.sigmoid(),
             MaskTrain::StraightThrough => {
+                let soft = logits.sigmoid();
                 let hard = soft.ge(self.cfg.threshold).to_kind(Kind::Float);
                 hard + &soft - soft.detach()
             }
@@ -576,7 +576,14 @@ impl CausalModel {
                 // One Bernoulli draw per transition, agent and dimension.
                 let l = logits.expand([b, n, d], false);
                 let u = noise.expect("checked in train_step_with");
-                let z = &l + u.log() - (-u).log1p();
+                // z = l + log u - log(1 - u), as written but in place on the
+                // terms that need no gradient (one [b, N, D] tensor, not four).
+                let mut z = u.log();
+                let _ = z.g_add_(&l);
+                let mut tail = -u;
+                let _ = tail.log1p_();
+                let _ = z.g_sub_(&tail);
+                drop(tail);
                 let relaxed = (z.shallow_clone() / self.cfg.gumbel_tau).sigmoid();
                 let hard = z.gt(0.0).to_kind(Kind::Float);
                 hard + &relaxed - relaxed.detach()
@@ -870,7 +877,13 @@ impl CausalModel {
             None => soft.shallow_clone(),
         };
         debug_assert_eq!(used.size()[0], b);
+        // Past this point only autograd's own references are needed: the
+        // noise, the masks psi_r saw and (below) the soft masks and the
+        // logits are let go before the backward pass (on MMM2 each is a
+        // 249 MB tensor of a round's agent rows by inputs).
+        drop(noise);
         let r = self.rewards(&x, &used);
+        drop(used);
         let mse = match self.cfg.supervision {
             Supervision::Team => (target - r.sum_dim_intlist(1, false, Kind::Float))
                 .square()
@@ -909,6 +922,7 @@ impl CausalModel {
                 (z, s, a)
             }
         };
+        drop((soft, logits));
         // The reward term (see `RewardLoss`): the output scale was set from the
         // target's spread, so n · spread² is its variance.
         let spread = scalar(&self.r_affine.get(1));

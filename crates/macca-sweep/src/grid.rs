@@ -185,7 +185,7 @@ impl Grid {
     }
 
     /// (tag, overrides) per variant; without variants, the grid's own tag.
-    fn variants(&self) -> Vec<(Option<String>, Vec<String>)> {
+    pub(crate) fn variants(&self) -> Vec<(Option<String>, Vec<String>)> {
         let mut base = Vec::new();
         macca_data::settings::flatten(&self.set, "", &mut base);
         if self.variants.is_empty() {

@@ -6,6 +6,7 @@
 //! processes and records each finished run in `results.jsonl` ([`pool`]); the
 //! Slurm backend runs each job as a task of one job array ([`slurm`]).
 
+pub mod fuzzing;
 pub mod grid;
 pub mod pool;
 pub mod slurm;

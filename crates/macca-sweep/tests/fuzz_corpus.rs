@@ -1,0 +1,48 @@
+//! Replays the settings and run-directory fuzz targets' committed inputs
+//! (`fuzz/seeds/TARGET/`: files the project wrote or reads; `fuzz/regressions/TARGET/`:
+//! what a fuzzer found, fixed since) through the entry points the fuzzer calls
+//! (`macca_sweep::fuzzing`), so that `cargo test` catches a regression without
+//! a fuzzer. Each must return, not panic.
+
+use std::path::PathBuf;
+
+use macca_sweep::fuzzing;
+
+fn inputs(kind: &str, target: &str) -> Vec<PathBuf> {
+    let d = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fuzz")
+        .join(kind)
+        .join(target);
+    let Ok(rd) = std::fs::read_dir(&d) else {
+        return Vec::new();
+    };
+    let mut v: Vec<PathBuf> = rd.map(|e| e.unwrap().path()).filter(|p| p.is_file()).collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn every_committed_settings_fuzz_input_is_answered_without_a_panic() {
+    for t in fuzzing::TARGETS {
+        let seeds = inputs("seeds", t);
+        assert!(!seeds.is_empty(), "fuzz/seeds/{t}/ is empty");
+        for p in &seeds {
+            assert!(
+                fuzzing::run(t, &std::fs::read(p).unwrap()).unwrap(),
+                "{t}: seed {} is refused",
+                p.display()
+            );
+        }
+        for p in inputs("regressions", t) {
+            let _ = fuzzing::run(t, &std::fs::read(&p).unwrap()).unwrap();
+        }
+    }
+    assert_eq!(fuzzing::run("nothing", b""), None);
+    // A damaged seed is an answer, not a panic: each seed cut in half.
+    for t in fuzzing::TARGETS {
+        for p in inputs("seeds", t) {
+            let b = std::fs::read(&p).unwrap();
+            let _ = fuzzing::run(t, &b[..b.len() / 2]);
+        }
+    }
+}
