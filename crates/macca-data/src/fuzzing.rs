@@ -25,8 +25,26 @@ pub fn run(name: &str, data: &[u8]) -> Option<bool> {
     })
 }
 
+/// The committed inputs of fuzz target `target` (`fuzz/KIND/TARGET/`, KIND
+/// `seeds` or `regressions`), sorted; none where the folder is absent.
+pub fn committed_inputs(kind: &str, target: &str) -> Vec<PathBuf> {
+    let d = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fuzz")
+        .join(kind)
+        .join(target);
+    let Ok(rd) = std::fs::read_dir(&d) else {
+        return Vec::new();
+    };
+    let mut v: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file())
+        .collect();
+    v.sort();
+    v
+}
+
 /// A scratch directory of this process (and thread), made once.
-fn scratch(what: &str) -> PathBuf {
+pub fn scratch(what: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!(
         "macca-fuzz-{}-{:?}-{what}",
         std::process::id(),
@@ -36,7 +54,8 @@ fn scratch(what: &str) -> PathBuf {
     d
 }
 
-fn write(path: &std::path::Path, bytes: &[u8]) {
+/// Writes `bytes` to scratch file `path`.
+pub fn write(path: &std::path::Path, bytes: &[u8]) {
     let mut f = std::fs::File::create(path).expect("a scratch file");
     f.write_all(bytes).expect("a scratch file");
 }

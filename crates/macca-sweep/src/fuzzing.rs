@@ -6,9 +6,7 @@
 //! resumed run would meet them, and says whether they were accepted. An error
 //! is a correct answer; a panic, an abort, a hang or a huge allocation is the bug.
 
-use std::io::Write;
-use std::path::{Path, PathBuf};
-
+use macca_data::fuzzing::{scratch, write};
 use macca_data::Card;
 use macca_learn::{Algo, Flags, RewardMode, TrainConfig};
 
@@ -37,21 +35,6 @@ fn cards() -> Vec<Card> {
     .iter()
     .map(|t| Card::from_json(t, "card.json").expect("the committed seed cards parse"))
     .collect()
-}
-
-fn scratch(what: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!(
-        "macca-fuzz-{}-{:?}-{what}",
-        std::process::id(),
-        std::thread::current().id()
-    ));
-    std::fs::create_dir_all(&d).expect("the scratch directory");
-    d
-}
-
-fn write(path: &Path, bytes: &[u8]) {
-    let mut f = std::fs::File::create(path).expect("a scratch file");
-    f.write_all(bytes).expect("a scratch file");
 }
 
 /// Every algorithm and reward `--set` options are resolved for.

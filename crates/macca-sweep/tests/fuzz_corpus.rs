@@ -9,16 +9,7 @@ use std::path::PathBuf;
 use macca_sweep::fuzzing;
 
 fn inputs(kind: &str, target: &str) -> Vec<PathBuf> {
-    let d = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../fuzz")
-        .join(kind)
-        .join(target);
-    let Ok(rd) = std::fs::read_dir(&d) else {
-        return Vec::new();
-    };
-    let mut v: Vec<PathBuf> = rd.map(|e| e.unwrap().path()).filter(|p| p.is_file()).collect();
-    v.sort();
-    v
+    macca_data::fuzzing::committed_inputs(kind, target)
 }
 
 #[test]
