@@ -10,6 +10,7 @@
 
 pub mod ablation;
 pub mod cells;
+pub mod fuzzing;
 pub mod inputs;
 pub mod marl_eval;
 pub mod plot;

@@ -134,14 +134,25 @@ pub fn write(path: &Path, runs: &[Run]) -> Result<usize, ReportError> {
     Ok(n)
 }
 
+/// The most a record may decompress to: a small file must not make the
+/// reader allocate gigabytes (deflate expands up to about 1,000 times).
+pub const MAX_RECORD_BYTES: u64 = 256 << 20;
+
 /// The runs of record `path`.
 pub fn read(path: &Path) -> Result<Vec<Run>, ReportError> {
     let shown = path.display();
     let bytes = std::fs::read(path).map_err(|e| ReportError::BadInput(format!("{shown}: {e}")))?;
     let mut text = Vec::new();
     GzDecoder::new(&bytes[..])
+        .take(MAX_RECORD_BYTES + 1)
         .read_to_end(&mut text)
         .map_err(|e| ReportError::BadInput(format!("{shown}: not a gzip'd curve record: {e}")))?;
+    if text.len() as u64 > MAX_RECORD_BYTES {
+        return Err(ReportError::BadInput(format!(
+            "{shown}: decompresses past {} MB, expected a curve record (the largest committed is 3.7 MB)",
+            MAX_RECORD_BYTES >> 20
+        )));
+    }
     let file: File = serde_json::from_slice(&text)
         .map_err(|e| ReportError::BadInput(format!("{shown}: not a curve record: {e}")))?;
     if file.format != FORMAT || file.version != VERSION {
