@@ -787,11 +787,19 @@ impl Streamed {
     /// transition's rows at a time ([`crate::npy::ArrayOnDisk`]); `None` where
     /// its entry is compressed (it must then be read into memory).
     pub fn on_disk(&mut self, name: &str) -> Result<Option<crate::npy::ArrayOnDisk>, DataError> {
+        let (_, width) = self.streamed_shape(name)?;
+        self.z.locate_f32(name, width)
+    }
+
+    /// The shape streamed array `name` has and the values of one of its rows;
+    /// an error for an array that was not streamed.
+    fn streamed_shape(&self, name: &str) -> Result<(Vec<u64>, usize), DataError> {
         if !self.streamed.contains(&name) {
             return Err(DataError::Invalid(format!("array '{name}' was not streamed")));
         }
-        let width = self.dataset.expected_shape(name).iter().skip(1).product::<u64>() as usize;
-        self.z.locate_f32(name, width)
+        let shape = self.dataset.expected_shape(name);
+        let width = shape.iter().skip(1).product::<u64>() as usize;
+        Ok((shape, width))
     }
 
     /// The streamed array `name`, one transition's values at a time (`[N, O]`
@@ -804,12 +812,8 @@ impl Streamed {
         name: &str,
         sink: &mut dyn FnMut(usize, &[f32]) -> Result<(), DataError>,
     ) -> Result<(), DataError> {
-        if !self.streamed.contains(&name) {
-            return Err(DataError::Invalid(format!("array '{name}' was not streamed")));
-        }
+        let (shape, width) = self.streamed_shape(name)?;
         let ds = &self.dataset;
-        let shape = ds.expected_shape(name);
-        let width = shape.iter().skip(1).product::<u64>() as usize;
         let padded = name == "obs" || name == "next_obs";
         let npz_l = self.npz_l.clone();
         self.z.read_f32_rows(name, width, &mut |t, row| {

@@ -60,27 +60,46 @@ pub fn write(path: &std::path::Path, bytes: &[u8]) {
     f.write_all(bytes).expect("a scratch file");
 }
 
-/// The two files of a dataset directory in one input: its first four bytes
-/// (little-endian) are the length of `card.json`, which follows; the rest is
-/// `data.npz`. Loaded as `macca train` loads it (card, arrays, cross-checks).
+/// The two files of a dataset directory in one input ([`split_parts`]:
+/// `card.json` after its length, then `data.npz`). Loaded as `macca train`
+/// loads it (card, arrays, cross-checks).
 pub fn dataset(data: &[u8]) -> bool {
-    let n = data
-        .get(..4)
-        .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
-        .unwrap_or(0);
-    let rest = data.get(4..).unwrap_or(&[]);
-    let (card, npz) = rest.split_at(n.min(rest.len()));
+    let parts = split_parts(data, 2);
     let dir = scratch("dataset");
-    write(&dir.join("card.json"), card);
-    write(&dir.join("data.npz"), npz);
+    write(&dir.join("card.json"), parts[0]);
+    write(&dir.join("data.npz"), parts[1]);
     Dataset::load(&dir).is_ok()
 }
 
-/// Joins `card.json` and `data.npz` into one [`dataset`] input (the corpus's seeds).
-pub fn dataset_input(card: &[u8], npz: &[u8]) -> Vec<u8> {
-    let mut v = (card.len() as u32).to_le_bytes().to_vec();
-    v.extend_from_slice(card);
-    v.extend_from_slice(npz);
+/// The `k` files of one fuzz input: each but the last after its length (four
+/// bytes, little-endian), the last the rest; a part cut short takes what is
+/// there, and the parts after it are empty.
+pub fn split_parts(data: &[u8], k: usize) -> Vec<&[u8]> {
+    let mut rest = data;
+    let mut parts = Vec::with_capacity(k);
+    for _ in 1..k {
+        let n = rest
+            .get(..4)
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
+            .unwrap_or(0);
+        rest = rest.get(4..).unwrap_or(&[]);
+        let (part, tail) = rest.split_at(n.min(rest.len()));
+        parts.push(part);
+        rest = tail;
+    }
+    parts.push(rest);
+    parts
+}
+
+/// Joins files into one input that [`split_parts`] takes apart (the seeds).
+pub fn join_parts(parts: &[&[u8]]) -> Vec<u8> {
+    let mut v = Vec::new();
+    for (k, part) in parts.iter().enumerate() {
+        if k + 1 < parts.len() {
+            v.extend_from_slice(&(part.len() as u32).to_le_bytes());
+        }
+        v.extend_from_slice(part);
+    }
     v
 }
 

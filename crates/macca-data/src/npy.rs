@@ -329,6 +329,14 @@ fn write_f32_body<W: Write>(w: &mut W, data: &[f32]) -> io::Result<()> {
     Ok(())
 }
 
+/// `n` values make whole rows of `width`.
+fn check_rows(label: &str, array: &str, n: u64, width: usize) -> Result<(), DataError> {
+    if width == 0 || !n.is_multiple_of(width as u64) {
+        return Err(corrupt(label, array, format!("{n} values do not make rows of {width}")));
+    }
+    Ok(())
+}
+
 fn check_len(label: &str, array: &str, shape: &[u64], len: usize) -> Result<(), DataError> {
     if shape.iter().product::<u64>() != len as u64 {
         return Err(corrupt(
@@ -431,13 +439,7 @@ impl NpzReader {
         let start = f.data_start() + info.header_len;
         drop(f);
         let (item, conv) = f32_decoder(&info).map_err(|e| corrupt(&label, name, e))?;
-        if width == 0 || !info.len().is_multiple_of(width as u64) {
-            return Err(corrupt(
-                &label,
-                name,
-                format!("{} values do not make rows of {width}", info.len()),
-            ));
-        }
+        check_rows(&label, name, info.len(), width)?;
         let file = File::open(&self.path).map_err(|e| DataError::io(&label, e))?;
         Ok(Some(ArrayOnDisk {
             file,
@@ -528,10 +530,8 @@ impl NpzReader {
         };
         let cannot = |e: io::Error| corrupt(&label, name, format!("cannot read data: {e}"));
         let (item, conv) = f32_decoder(&info).map_err(cannot)?;
+        check_rows(&label, name, info.len(), width)?;
         let n = info.len() as usize;
-        if width == 0 || !n.is_multiple_of(width) {
-            return Err(corrupt(&label, name, format!("{n} values do not make rows of {width}")));
-        }
         let (big, mut bytes, mut row) = (info.big_endian, vec![0u8; width * item], Vec::with_capacity(width));
         for t in 0..n / width {
             f.read_exact(&mut bytes).map_err(cannot)?;

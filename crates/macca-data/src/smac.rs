@@ -538,15 +538,17 @@ fn load_episodes_with(
         let on_disk = obs && array.is_some();
         st.rows(name, &mut |t, row| {
             let (e, is_last) = owner[t];
+            if last_only && !is_last {
+                return Ok(());
+            }
             match (on_disk, last_only) {
                 // Checked, and left in the file.
                 (true, false) => {}
-                (true, true) if is_last => last.extend_from_slice(row),
-                _ if is_last || !last_only => {
+                (true, true) => last.extend_from_slice(row),
+                (false, _) => {
                     let ep = &mut eps[e as usize];
                     if obs { &mut ep.obs } else { &mut ep.state }.extend_from_slice(row);
                 }
-                _ => {}
             }
             Ok(())
         })?;

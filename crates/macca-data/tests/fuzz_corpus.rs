@@ -8,14 +8,10 @@ use std::path::PathBuf;
 
 use macca_data::fuzzing;
 
-fn inputs(kind: &str, target: &str) -> Vec<PathBuf> {
-    macca_data::fuzzing::committed_inputs(kind, target)
-}
-
 #[test]
 fn every_committed_fuzz_input_is_answered_without_a_panic() {
     for t in fuzzing::TARGETS {
-        let seeds = inputs("seeds", t);
+        let seeds = fuzzing::committed_inputs("seeds", t);
         assert!(!seeds.is_empty(), "fuzz/seeds/{t}/ is empty");
         // The seeds are files the project wrote: the reader takes at least one.
         let accepted = seeds
@@ -23,7 +19,7 @@ fn every_committed_fuzz_input_is_answered_without_a_panic() {
             .filter(|p| fuzzing::run(t, &std::fs::read(p).unwrap()).unwrap())
             .count();
         assert!(accepted > 0, "{t}: no seed is accepted");
-        for p in inputs("regressions", t) {
+        for p in fuzzing::committed_inputs("regressions", t) {
             let _ = fuzzing::run(t, &std::fs::read(&p).unwrap()).unwrap();
         }
     }

@@ -6,7 +6,7 @@
 //! resumed run would meet them, and says whether they were accepted. An error
 //! is a correct answer; a panic, an abort, a hang or a huge allocation is the bug.
 
-use macca_data::fuzzing::{scratch, write};
+use macca_data::fuzzing::{scratch, split_parts, write};
 use macca_data::Card;
 use macca_learn::{Algo, Flags, RewardMode, TrainConfig};
 
@@ -26,15 +26,18 @@ pub fn run(name: &str, data: &[u8]) -> Option<bool> {
 }
 
 /// The cards settings are resolved against: a particle scenario's and a SMAC
-/// map's (the continuous and the discrete learners' keys differ).
-fn cards() -> Vec<Card> {
-    [
-        include_str!("../../../fuzz/seeds/card/cn-random.json"),
-        include_str!("../../../fuzz/seeds/card/smac-3m-random.json"),
-    ]
-    .iter()
-    .map(|t| Card::from_json(t, "card.json").expect("the committed seed cards parse"))
-    .collect()
+/// map's (the continuous and the discrete learners' keys differ), parsed once.
+fn cards() -> &'static [Card] {
+    static CARDS: std::sync::OnceLock<Vec<Card>> = std::sync::OnceLock::new();
+    CARDS.get_or_init(|| {
+        [
+            include_str!("../../../fuzz/seeds/card/cn-random.json"),
+            include_str!("../../../fuzz/seeds/card/smac-3m-random.json"),
+        ]
+        .iter()
+        .map(|t| Card::from_json(t, "card.json").expect("the committed seed cards parse"))
+        .collect()
+    })
 }
 
 /// Every algorithm and reward `--set` options are resolved for.
@@ -54,7 +57,7 @@ fn resolve(sets: &[String]) -> bool {
     let mut any = false;
     for card in cards() {
         for f in flag_sets() {
-            any |= TrainConfig::resolve(f, &card, None, sets).is_ok();
+            any |= TrainConfig::resolve(f, card, None, sets).is_ok();
         }
     }
     any
@@ -80,38 +83,21 @@ pub fn settings(data: &[u8]) -> bool {
 }
 
 /// A run directory a user hands back (to resume, to `macca table`): its
-/// `config.json`, `metrics.jsonl` and `summary.json`, in one input as three
-/// parts, each after its length (four bytes, little-endian); read as the
-/// resume and the tables read them.
+/// `config.json`, `metrics.jsonl` and `summary.json` in one input
+/// ([`macca_data::fuzzing::split_parts`]); read as the resume and the tables
+/// read them.
 pub fn run_dir(data: &[u8]) -> bool {
-    let mut rest = data;
     let dir = scratch("run");
-    for name in [
+    let files = [
         macca_learn::records::CONFIG_FILE,
         macca_learn::records::METRICS_FILE,
         macca_learn::records::SUMMARY_FILE,
-    ] {
-        let n = rest
-            .get(..4)
-            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
-            .unwrap_or(0);
-        rest = rest.get(4..).unwrap_or(&[]);
-        let (part, tail) = rest.split_at(n.min(rest.len()));
+    ];
+    for (name, part) in files.iter().zip(split_parts(data, files.len())) {
         write(&dir.join(name), part);
-        rest = tail;
     }
     let config = macca_learn::records::read_config(&dir).is_ok();
     let curve = macca_learn::records::read_curve(&dir).is_ok();
     let summary = macca_learn::records::read_summary(&dir).is_ok();
     config && curve && summary
-}
-
-/// Joins a run directory's three files into one [`run_dir`] input (the seeds).
-pub fn run_input(config: &[u8], metrics: &[u8], summary: &[u8]) -> Vec<u8> {
-    let mut v = Vec::new();
-    for part in [config, metrics, summary] {
-        v.extend_from_slice(&(part.len() as u32).to_le_bytes());
-        v.extend_from_slice(part);
-    }
-    v
 }

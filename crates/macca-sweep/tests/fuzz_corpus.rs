@@ -4,18 +4,12 @@
 //! (`macca_sweep::fuzzing`), so that `cargo test` catches a regression without
 //! a fuzzer. Each must return, not panic.
 
-use std::path::PathBuf;
-
 use macca_sweep::fuzzing;
-
-fn inputs(kind: &str, target: &str) -> Vec<PathBuf> {
-    macca_data::fuzzing::committed_inputs(kind, target)
-}
 
 #[test]
 fn every_committed_settings_fuzz_input_is_answered_without_a_panic() {
     for t in fuzzing::TARGETS {
-        let seeds = inputs("seeds", t);
+        let seeds = macca_data::fuzzing::committed_inputs("seeds", t);
         assert!(!seeds.is_empty(), "fuzz/seeds/{t}/ is empty");
         for p in &seeds {
             assert!(
@@ -24,14 +18,14 @@ fn every_committed_settings_fuzz_input_is_answered_without_a_panic() {
                 p.display()
             );
         }
-        for p in inputs("regressions", t) {
+        for p in macca_data::fuzzing::committed_inputs("regressions", t) {
             let _ = fuzzing::run(t, &std::fs::read(&p).unwrap()).unwrap();
         }
     }
     assert_eq!(fuzzing::run("nothing", b""), None);
     // A damaged seed is an answer, not a panic: each seed cut in half.
     for t in fuzzing::TARGETS {
-        for p in inputs("seeds", t) {
+        for p in macca_data::fuzzing::committed_inputs("seeds", t) {
             let b = std::fs::read(&p).unwrap();
             let _ = fuzzing::run(t, &b[..b.len() / 2]);
         }
