@@ -111,6 +111,7 @@ pub fn train_smac(
     progress: &mut dyn QmixProgress,
 ) -> Result<Option<SmacBehaviour>, BehaviourError> {
     macca_nn::set_threads(threads);
+    let _lock = macca_data::DirLock::take(dir)?;
     let mut q = resume_or_new(dir, map, cfg, "a new or empty directory, or a run to resume")?;
     if !q.train(cfg.steps, threads, Some(dir), progress)? {
         return Ok(None);
@@ -472,6 +473,7 @@ impl SmacBehaviour {
             episode_log: false,
             ..r.config.clone()
         };
+        let _lock = work.map(macca_data::DirLock::take).transpose()?;
         let mut q = match work {
             Some(w) => resume_or_new(w, map, &cfg, expected)?,
             None => Qmix::new(map, &cfg)?,

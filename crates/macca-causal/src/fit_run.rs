@@ -460,6 +460,7 @@ pub fn fit_run_dir(
     overwrite: bool,
     progress: &mut dyn FitProgress,
 ) -> Result<FitOutcome, CausalError> {
+    let _lock = macca_data::DirLock::take(out)?;
     if !overwrite {
         if let Some(done) = finished_fit(data, cfg, out)? {
             return Ok(done);

@@ -279,6 +279,7 @@ pub(crate) fn collect(a: CollectArgs) -> Result<ExitCode> {
     };
     macca_behaviour::tiers::check_collect_options(&a.env, &a.tier, given)?;
     crate::causal_cmd::refuse_existing(&a.out, a.overwrite)?;
+    let _lock = macca_data::DirLock::take(&a.out)?;
     if a.env.starts_with("smac:") {
         return collect_smac(&a);
     }

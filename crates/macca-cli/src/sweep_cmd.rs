@@ -121,6 +121,8 @@ pub(crate) fn sweep(args: SweepArgs) -> Result<ExitCode> {
         return sweep_slurm(&args, &grid, &jobs, &statuses);
     }
     std::fs::create_dir_all(&grid.out).map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", grid.out.display()))?;
+    // One local sweep of a grid at a time (Slurm's tasks, one run each, cooperate).
+    let _lock = macca_data::DirLock::take(&grid.out)?;
     let results = macca_sweep::pool::results_file(&grid.out);
     let (finished, todo): (Vec<(Job, RunStatus)>, Vec<(Job, RunStatus)>) = jobs
         .into_iter()
@@ -328,6 +330,8 @@ fn sweep_task(grid: &Grid, jobs: Vec<Job>, k: usize) -> Result<ExitCode> {
     };
     stop_on_signals(&[SIGUSR1, SIGTERM]);
     std::fs::create_dir_all(&grid.out).map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", grid.out.display()))?;
+    // One local sweep of a grid at a time (Slurm's tasks, one run each, cooperate).
+    let _lock = macca_data::DirLock::take(&grid.out)?;
     let results = macca_sweep::pool::results_file(&grid.out);
     let args = TrainArgs {
         algo: Some(job.algo.name().into()),

@@ -1,33 +1,16 @@
 //! The `macca` binary as a user runs it: outputs, exit codes, one-line errors.
 
+mod common;
+
+use common::{collect_tiny, macca, stderr, stdout, tiny_cn_random, tmpdir};
 use std::path::PathBuf;
 use std::process::{Command, Output};
-
-fn macca(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_macca"))
-        .args(args)
-        .output()
-        .expect("macca runs")
-}
 
 /// The reference trajectories committed in the repository (a missing file fails).
 fn reference() -> PathBuf {
     let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../assets/reference/mpe/omar_fork_trajectories.json");
     assert!(p.is_file(), "{} is missing from the checkout", p.display());
     p
-}
-
-fn tmpdir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("macca-cli-{tag}-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
 /// A bad-input failure: exit 2, exactly one line on stderr, no panic.
@@ -1171,30 +1154,6 @@ fn ablation_variants_and_layouts() {
 }
 
 /// `macca collect` of a few transitions with the shipped policies.
-fn collect_tiny(env: &str, tier: &str, transitions: usize, out: &std::path::Path) -> Output {
-    let t = transitions.to_string();
-    macca(&[
-        "collect",
-        "--env",
-        env,
-        "--tier",
-        tier,
-        "--transitions",
-        &t,
-        "--out",
-        out.to_str().unwrap(),
-    ])
-}
-
-/// A fresh `DIR` for `tag` and `DIR/cn-random`, 2,500 Random-tier CN transitions.
-fn tiny_cn_random(tag: &str) -> (PathBuf, PathBuf) {
-    let d = tmpdir(tag);
-    let data = d.join("cn-random");
-    let o = collect_tiny("cn", "random", 2500, &data);
-    assert!(o.status.success(), "{}", stderr(&o));
-    (d, data)
-}
-
 /// A 30-step causal fit of a small model on `data` into `out` (`seed`: `seed=N`).
 fn tiny_fit(data: &std::path::Path, out: &std::path::Path, seed: &str) -> Output {
     let sets = [

@@ -122,6 +122,9 @@ pub enum DataError {
     /// A run directory holds another run than the one asked for.
     #[error("{path}: {msg}")]
     Mismatch { path: String, msg: String },
+    /// Another job holds the output's lock ([`crate::lock::DirLock`]).
+    #[error("{path}: in use by {holder}; wait for it to end, or write elsewhere")]
+    Busy { path: String, holder: String },
     /// An error of the simulator.
     #[error(transparent)]
     Env(#[from] EnvError),
@@ -148,6 +151,7 @@ impl DataError {
             DataError::Write { .. } => ErrorKind::Write,
             DataError::Env(e) => e.kind(),
             DataError::Mismatch { .. } => ErrorKind::Mismatch,
+            DataError::Busy { .. } => ErrorKind::Busy,
             _ => ErrorKind::BadInput,
         }
     }

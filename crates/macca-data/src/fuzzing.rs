@@ -12,7 +12,7 @@ use crate::card::Card;
 use crate::dataset::Dataset;
 
 /// The fuzz targets, by name (`fuzz/fuzz_targets/NAME.rs`, `fuzz/corpus/NAME/`).
-pub const TARGETS: [&str; 4] = ["dataset", "npy", "card", "episodes"];
+pub const TARGETS: [&str; 6] = ["dataset", "npy", "card", "episodes", "omar", "h5"];
 
 /// Runs target `name` on `data`; `None` for an unknown name.
 pub fn run(name: &str, data: &[u8]) -> Option<bool> {
@@ -21,6 +21,8 @@ pub fn run(name: &str, data: &[u8]) -> Option<bool> {
         "npy" => npy(data),
         "card" => card(data),
         "episodes" => episodes(data),
+        "omar" => omar(data),
+        "h5" => h5(data),
         _ => return None,
     })
 }
@@ -130,4 +132,50 @@ pub fn episodes(data: &[u8]) -> bool {
         }
     }
     all
+}
+
+/// The files of a three-agent OMAR directory, in the order of an `omar` input.
+pub const OMAR_FILES: [&str; 16] = [
+    "obs_0.npy",
+    "acs_0.npy",
+    "rews_0.npy",
+    "next_obs_0.npy",
+    "dones_0.npy",
+    "obs_1.npy",
+    "acs_1.npy",
+    "rews_1.npy",
+    "next_obs_1.npy",
+    "dones_1.npy",
+    "obs_2.npy",
+    "acs_2.npy",
+    "rews_2.npy",
+    "next_obs_2.npy",
+    "dones_2.npy",
+    crate::omar::EXPORT_NOTE,
+];
+
+/// An OMAR dataset directory ([`OMAR_FILES`], each part [`split_parts`] gives;
+/// an empty part is a file that is not there), imported as `macca dataset
+/// import --format omar` imports it: every array, the export note, and the
+/// cross-checks between the agents' files.
+pub fn omar(data: &[u8]) -> bool {
+    let dir = scratch("omar");
+    for (name, part) in OMAR_FILES.iter().zip(split_parts(data, OMAR_FILES.len())) {
+        let p = dir.join(name);
+        if part.is_empty() {
+            let _ = std::fs::remove_file(&p);
+        } else {
+            write(&p, part);
+        }
+    }
+    crate::omar::import_omar(&dir, &crate::omar::ImportOptions::default()).is_ok()
+}
+
+/// A CFCQL / MACCA SMAC `.h5` file, imported as `macca dataset import
+/// --format cfcql` imports it (through the HDF5 C library), its map and tier
+/// named by the file name as theirs are.
+pub fn h5(data: &[u8]) -> bool {
+    let p = scratch("h5").join("3m_medium.h5");
+    write(&p, data);
+    crate::cfcql::import_cfcql(&p, &crate::cfcql::CfcqlImport::default()).is_ok()
 }

@@ -70,6 +70,7 @@ pub mod dataset;
 pub mod error;
 #[doc(hidden)]
 pub mod fuzzing;
+pub mod lock;
 pub mod npy;
 pub mod omar;
 pub mod rundir;
@@ -85,6 +86,7 @@ pub use card::{
 pub use collect::{card_for, collect, CollectMeta};
 pub use dataset::{joint_state, joint_state_into, Arrays, Dataset, Discrete, Streamed, STREAMABLE};
 pub use error::DataError;
+pub use lock::DirLock;
 pub use macca_envs::{EnvId, ErrorKind};
 pub use omar::{export_omar, import_omar, ImportOptions};
 pub use rundir::{RunLayout, RunState};

@@ -8,7 +8,7 @@
 //! dtypes are read.
 
 use std::fs::File;
-use std::io::{self, BufReader, BufWriter, Read, Write};
+use std::io::{self, BufReader, BufWriter, Read, Seek, SeekFrom, Write};
 use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 
@@ -560,7 +560,76 @@ impl NpzReader {
 /// Writes arrays into a new `.npz` file (entries stored uncompressed).
 pub struct NpzWriter {
     label: String,
-    zip: ZipWriter<BufWriter<File>>,
+    zip: ZipWriter<Guarded>,
+}
+
+/// The file under an [`NpzWriter`]. Once a write or seek of it failed (a full
+/// disk), it takes everything else without writing it: the archive is then
+/// garbage its caller removes, and the zip crate, which finishes an archive
+/// dropped unfinished and prints to stderr when that fails, prints nothing
+/// beside the one-line error the caller reports.
+struct Guarded {
+    file: BufWriter<File>,
+    failed: bool,
+    /// The position the archive's writer believes in.
+    pos: u64,
+}
+
+impl Guarded {
+    fn into_file(self) -> Result<File, std::io::Error> {
+        if self.failed {
+            return Err(std::io::Error::other("an earlier write failed"));
+        }
+        self.file.into_inner().map_err(|e| e.into_error())
+    }
+}
+
+impl Write for Guarded {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if self.failed {
+            self.pos += buf.len() as u64;
+            return Ok(buf.len());
+        }
+        match self.file.write(buf) {
+            Ok(n) => {
+                self.pos += n as u64;
+                Ok(n)
+            }
+            Err(e) => {
+                self.failed = true;
+                Err(e)
+            }
+        }
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        if self.failed {
+            return Ok(());
+        }
+        self.file.flush().inspect_err(|_| self.failed = true)
+    }
+}
+
+impl Seek for Guarded {
+    fn seek(&mut self, to: SeekFrom) -> std::io::Result<u64> {
+        if self.failed {
+            self.pos = match to {
+                SeekFrom::Start(p) => p,
+                SeekFrom::Current(d) | SeekFrom::End(d) => self.pos.saturating_add_signed(d),
+            };
+            return Ok(self.pos);
+        }
+        match self.file.seek(to) {
+            Ok(p) => {
+                self.pos = p;
+                Ok(p)
+            }
+            Err(e) => {
+                self.failed = true;
+                Err(e)
+            }
+        }
+    }
 }
 
 impl NpzWriter {
@@ -569,7 +638,11 @@ impl NpzWriter {
         let f = File::create(path).map_err(|e| DataError::write(label, e))?;
         Ok(NpzWriter {
             label: label.to_string(),
-            zip: ZipWriter::new(BufWriter::with_capacity(1 << 20, f)),
+            zip: ZipWriter::new(Guarded {
+                file: BufWriter::with_capacity(1 << 20, f),
+                failed: false,
+                pos: 0,
+            }),
         })
     }
 
@@ -636,7 +709,7 @@ impl NpzWriter {
                 msg: format!("cannot finish: {e}"),
             },
         })?;
-        let f = w.into_inner().map_err(|e| DataError::write(&label, e.into_error()))?;
+        let f = w.into_file().map_err(|e| DataError::write(&label, e))?;
         f.sync_all().map_err(|e| DataError::write(&label, e))
     }
 }

@@ -47,7 +47,7 @@ use crate::npy::{npy_info, read_npy_f32, write_npy_f32, ArrayInfo, Elem};
 use crate::store::{read_file, write_dir_atomically, write_file};
 
 /// The name of the note written beside an export.
-pub(crate) const EXPORT_NOTE: &str = "macca_export.json";
+pub const EXPORT_NOTE: &str = "macca_export.json";
 const PER_AGENT: [&str; 5] = ["obs", "acs", "rews", "next_obs", "dones"];
 const LAYOUT: &str = "an OMAR dataset directory holds obs_i.npy, acs_i.npy, rews_i.npy, next_obs_i.npy and \
                       dones_i.npy for every agent i from 0";

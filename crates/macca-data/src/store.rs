@@ -16,7 +16,7 @@ static COUNTER: AtomicU64 = AtomicU64::new(0);
 /// This host's name as temporary names carry it (`@HOST`: letters, digits
 /// and `-`, anything else `_`), so that a writer's liveness is judged only on
 /// the host that can see its process.
-fn host_tag() -> &'static str {
+pub(crate) fn host_tag() -> &'static str {
     static TAG: std::sync::OnceLock<String> = std::sync::OnceLock::new();
     TAG.get_or_init(|| {
         let name = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
@@ -275,10 +275,28 @@ pub fn write_atomic_with<E: std::fmt::Display>(
         let _ = std::fs::remove_file(&tmp);
         return Err(DataError::write(
             path.display(),
-            std::io::Error::other(e.to_string().replace('\n', " ")),
+            writer_cause(&e.to_string(), &tmp, path),
         ));
     }
     sync_and_rename(&tmp, path).map_err(|e| DataError::write(path.display(), e))
+}
+
+/// The cause in a writer's message, as an I/O error: the operating system's
+/// error where the message carries one (libtorch's safetensors writer says
+/// `IoError(Os { code: 28, .. })` for a full disk), else the message with the
+/// temporary `tmp` named as the output `path`.
+fn writer_cause(msg: &str, tmp: &Path, path: &Path) -> std::io::Error {
+    let code = msg.split("Os { code: ").nth(1).and_then(|rest| {
+        let digits: String = rest.chars().take_while(char::is_ascii_digit).collect();
+        digits.parse::<i32>().ok()
+    });
+    match code {
+        Some(c) => std::io::Error::from_raw_os_error(c),
+        None => std::io::Error::other(
+            msg.replace('\n', " ")
+                .replace(&tmp.display().to_string(), &path.display().to_string()),
+        ),
+    }
 }
 
 /// Flushes the finished temporary file `tmp` to disk and renames it to `path`

@@ -17,6 +17,9 @@ pub enum ErrorKind {
     Write,
     /// A failure inside a library (libtorch, plotting) or of the machine (exit 1).
     Internal,
+    /// Another job is writing the same output: it holds the output's lock
+    /// ([`BUSY_EXIT`]).
+    Busy,
 }
 
 /// The exit code of every long command that stopped at a checkpoint and
@@ -26,12 +29,19 @@ pub enum ErrorKind {
 /// failure (1, 2) and from death by a signal (128 + N).
 pub const STOPPED_EXIT: u8 = 75;
 
+/// The exit code of a command refused because another job holds its output:
+/// 73, `EX_CANTCREAT` of sysexits.h ("a (user specified) output file cannot
+/// be created"), so that a sweep can tell a run that is another's from one
+/// that failed.
+pub const BUSY_EXIT: u8 = 73;
+
 impl ErrorKind {
     /// The exit code of a command that failed with this kind.
     pub fn exit_code(self) -> u8 {
         match self {
             ErrorKind::BadInput | ErrorKind::Mismatch => 2,
             ErrorKind::Stopped => STOPPED_EXIT,
+            ErrorKind::Busy => BUSY_EXIT,
             ErrorKind::Diverged | ErrorKind::Write | ErrorKind::Internal => 1,
         }
     }

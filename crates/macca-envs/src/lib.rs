@@ -21,7 +21,7 @@ pub mod scenarios;
 pub mod smac;
 
 pub use batch::{AgentPolicy, BatchEnv, RandomPolicy, SingleEnv, ZeroPolicy};
-pub use error::{EnvError, ErrorKind, STOPPED_EXIT};
+pub use error::{EnvError, ErrorKind, BUSY_EXIT, STOPPED_EXIT};
 pub use id::EnvId;
 pub use rng::Rng;
 pub use scenarios::{Scenario, ScenarioInfo, EPISODE_LENGTH};

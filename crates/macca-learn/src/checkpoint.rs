@@ -90,7 +90,7 @@ impl SavedCheckpoint {
 }
 
 /// Reads the checkpoint of `dir`; `None` when there is none to resume from.
-pub(crate) fn read_checkpoint(dir: &Path) -> Result<Option<SavedCheckpoint>, LearnError> {
+pub fn read_checkpoint(dir: &Path) -> Result<Option<SavedCheckpoint>, LearnError> {
     let path = dir.join(CHECKPOINT_FILE);
     let meta_p = dir.join(CHECKPOINT_META);
     if !path.is_file() {
@@ -139,7 +139,7 @@ pub(crate) fn read_checkpoint(dir: &Path) -> Result<Option<SavedCheckpoint>, Lea
 /// The round of the checkpoint in run directory `dir`, if it has one: read from
 /// the checkpoint file's meta entry alone (through the safetensors header), or,
 /// for checkpoints of the older format, from `checkpoint.json`.
-pub(crate) fn checkpoint_round(dir: &Path) -> Option<usize> {
+pub fn checkpoint_round(dir: &Path) -> Option<usize> {
     let from_file = || checkpoint::read_meta::<CheckpointMeta>(&dir.join(CHECKPOINT_FILE)).map(|m| m.round);
     from_file().or_else(|| {
         let text = std::fs::read_to_string(dir.join(CHECKPOINT_META)).ok()?;

@@ -17,7 +17,7 @@ use std::time::Instant;
 use macca_behaviour::discrete::EpisodeBatch;
 use macca_behaviour::evaluate;
 use macca_causal::{CausalModel, FitProgress, Prepared};
-use macca_data::{normalised_score, write_atomic, Card, DataError, RunState};
+use macca_data::{normalised_score, write_atomic, Card, DataError, DirLock, RunState};
 use macca_envs::BatchEnv;
 use macca_nn::checkpoint::PolicyMeta;
 
@@ -312,7 +312,8 @@ pub fn train(
     let (init_model, init) = causal_init(cfg, card, opts)?;
     let run_cfg = run_config(cfg, card, &opts.dataset_label, init);
     // Phase 1: the run directory.
-    let saved = match open(&run_cfg, opts, progress)? {
+    let (opened, _lock) = open(&run_cfg, opts, progress)?;
+    let saved = match opened {
         Opened::Finished(s) => return Ok(*s),
         Opened::Fresh => None,
         Opened::Resume(saved) => saved.map(|s| *s),
@@ -385,7 +386,8 @@ pub fn train_episodes(
     let card = &data.card;
     let (init_model, init) = causal_init(cfg, card, opts)?;
     let run_cfg = run_config(cfg, card, &opts.dataset_label, init);
-    let saved = match open(&run_cfg, opts, progress)? {
+    let (opened, _lock) = open(&run_cfg, opts, progress)?;
+    let saved = match opened {
         Opened::Finished(s) => return Ok(*s),
         Opened::Fresh => None,
         Opened::Resume(saved) => saved.map(|s| *s),
@@ -455,11 +457,19 @@ fn check_run(cfg: &TrainConfig, opts: &RunOptions) -> Result<(), LearnError> {
     Ok(())
 }
 
-/// Phase 1: opens the run directory of `run_cfg` (none: a fresh run).
-fn open(run_cfg: &RunConfig, opts: &RunOptions, progress: &mut dyn TrainProgress) -> Result<Opened, LearnError> {
+/// Phase 1: opens the run directory of `run_cfg` (none: a fresh run), and
+/// holds its lock for as long as the run writes there.
+fn open(
+    run_cfg: &RunConfig,
+    opts: &RunOptions,
+    progress: &mut dyn TrainProgress,
+) -> Result<(Opened, Option<DirLock>), LearnError> {
     match opts.out {
-        Some(dir) => open_run(dir, run_cfg, opts.fresh, progress),
-        None => Ok(Opened::Fresh),
+        Some(dir) => {
+            let lock = DirLock::take(dir)?;
+            Ok((open_run(dir, run_cfg, opts.fresh, progress)?, Some(lock)))
+        }
+        None => Ok((Opened::Fresh, None)),
     }
 }
 

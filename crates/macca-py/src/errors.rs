@@ -11,7 +11,7 @@ pub(crate) fn to_py(kind: ErrorKind, msg: impl std::fmt::Display) -> PyErr {
     match kind {
         ErrorKind::BadInput | ErrorKind::Mismatch => PyValueError::new_err(msg),
         ErrorKind::Stopped => PyKeyboardInterrupt::new_err(msg),
-        ErrorKind::Diverged | ErrorKind::Write | ErrorKind::Internal => PyRuntimeError::new_err(msg),
+        ErrorKind::Diverged | ErrorKind::Write | ErrorKind::Internal | ErrorKind::Busy => PyRuntimeError::new_err(msg),
     }
 }
 

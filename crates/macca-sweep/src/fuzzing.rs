@@ -13,7 +13,7 @@ use macca_learn::{Algo, Flags, RewardMode, TrainConfig};
 use crate::grid::Grid;
 
 /// The fuzz targets, by name (`fuzz/fuzz_targets/NAME.rs`, `fuzz/corpus/NAME/`).
-pub const TARGETS: [&str; 3] = ["grid", "settings", "run"];
+pub const TARGETS: [&str; 6] = ["grid", "settings", "run", "results", "masks", "checkpoint"];
 
 /// Runs target `name` on `data`; `None` for an unknown name.
 pub fn run(name: &str, data: &[u8]) -> Option<bool> {
@@ -21,6 +21,9 @@ pub fn run(name: &str, data: &[u8]) -> Option<bool> {
         "grid" => grid(data),
         "settings" => settings(data),
         "run" => run_dir(data),
+        "results" => results(data),
+        "masks" => masks(data),
+        "checkpoint" => checkpoint(data),
         _ => return None,
     })
 }
@@ -100,4 +103,35 @@ pub fn run_dir(data: &[u8]) -> bool {
     let curve = macca_learn::records::read_curve(&dir).is_ok();
     let summary = macca_learn::records::read_summary(&dir).is_ok();
     config && curve && summary
+}
+
+/// A sweep's `results.jsonl`, read as a resumed sweep reads it (the runs it
+/// lists already).
+pub fn results(data: &[u8]) -> bool {
+    let p = crate::pool::results_file(&scratch("results"));
+    write(&p, data);
+    !crate::pool::listed(&p).is_empty()
+}
+
+/// A causal fit's `masks.json`, read as `macca causal plot` and a run's report read it.
+pub fn masks(data: &[u8]) -> bool {
+    let dir = scratch("masks");
+    write(&dir.join(macca_causal::fit_run::MASKS_FILE), data);
+    macca_causal::MaskReport::load(&dir).is_ok()
+}
+
+/// A learner run's checkpoint, `checkpoint.safetensors` then its copy
+/// `checkpoint.json` ([`split_parts`]), read as a resumed run and `macca sweep
+/// --status` read them (the tensors through libtorch's safetensors reader).
+pub fn checkpoint(data: &[u8]) -> bool {
+    let dir = scratch("checkpoint");
+    let files = [
+        macca_learn::records::CHECKPOINT_FILE,
+        macca_learn::records::CHECKPOINT_META,
+    ];
+    for (name, part) in files.iter().zip(split_parts(data, files.len())) {
+        write(&dir.join(name), part);
+    }
+    let round = macca_learn::checkpoint::checkpoint_round(&dir);
+    matches!(macca_learn::checkpoint::read_checkpoint(&dir), Ok(Some(_))) && round.is_some()
 }
