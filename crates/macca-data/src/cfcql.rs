@@ -75,8 +75,37 @@ fn read<T: hdf5::H5Type + Clone>(file: &hdf5::File, path: &str, key: &str) -> Re
         why: format!("the CFCQL layout holds {}", KEYS.join(", ")),
     })?;
     let shape = ds.shape();
+    check_stored(&ds, &shape, path, key)?;
     let v: Vec<T> = ds.read_raw().map_err(|e| h5err(path, key, e))?;
     Ok((shape, v))
+}
+
+/// Deflate's largest ratio of data to its compressed form (258 bytes per
+/// 2-bit code, rounded up).
+const MAX_FILTER_RATIO: u64 = 1032;
+
+/// Refuses a dataset whose shape claims more data than the file holds for it
+/// (before anything is allocated for it): without filters it stores every
+/// element, with them at most [`MAX_FILTER_RATIO`] times what it stores.
+fn check_stored(ds: &hdf5::Dataset, shape: &[usize], path: &str, key: &str) -> Result<(), DataError> {
+    let elem = ds.dtype().map_err(|e| h5err(path, key, e))?.size() as u64;
+    let declared = shape
+        .iter()
+        .try_fold(elem, |acc, &d| acc.checked_mul(d as u64))
+        .unwrap_or(u64::MAX);
+    let stored = ds.storage_size();
+    let ratio = if ds.filters().is_empty() { 1 } else { MAX_FILTER_RATIO };
+    if declared <= stored.saturating_mul(ratio) {
+        return Ok(());
+    }
+    Err(DataError::CorruptArray {
+        path: path.to_string(),
+        array: key.to_string(),
+        msg: format!(
+            "shape {shape:?} holds {declared} bytes but the file stores {stored} bytes of it{} (truncated or corrupt)",
+            if ratio > 1 { " compressed" } else { "" }
+        ),
+    })
 }
 
 fn shape_err(path: &str, key: &str, want: &[usize], got: &[usize]) -> DataError {
