@@ -49,3 +49,23 @@ fn a_header_of_nested_brackets_is_refused_before_it_is_parsed() {
         .to_string();
     assert!(e.contains("a plain dtype") && !e.contains('\n'), "{e}");
 }
+
+/// What the `h5` target found: a CFCQL file whose `obs` claims 4.5e15 steps
+/// made the import allocate for them and abort; the shape is now checked
+/// against the bytes the file stores, and refused in one line.
+#[test]
+fn an_h5_shape_beyond_what_the_file_stores_is_refused_before_allocating() {
+    let src = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/h5/shape-beyond-storage-oom");
+    let dir = std::env::temp_dir().join(format!("macca-h5-regression-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("3m_medium.h5");
+    std::fs::copy(&src, &p).unwrap();
+    let e = macca_data::cfcql::import_cfcql(&p, &Default::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("array 'obs'") && e.contains("but the file stores 43920 bytes") && !e.contains('\n'),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
