@@ -375,6 +375,16 @@ fn assert_whole(dir: &Path) {
     }
 }
 
+/// Removes what `w` wrote (the record and the table share a directory: their files alone).
+fn clear(w: &Writer) {
+    for f in &w.compare {
+        let _ = std::fs::remove_file(w.out.join(f));
+    }
+    if w.name != "record" && w.name != "table" {
+        let _ = std::fs::remove_dir_all(&w.out);
+    }
+}
+
 /// What the uninterrupted job left: the compared files' bytes and lines.
 fn outcome(w: &Writer) -> (Vec<Vec<u8>>, Vec<Vec<serde_json::Value>>) {
     let bytes = w
@@ -392,10 +402,11 @@ fn outcome(w: &Writer) -> (Vec<Vec<u8>>, Vec<Vec<serde_json::Value>>) {
 
 /// SIGKILL at random moments of every writer (dataset save, checkpoints,
 /// causal fit output, QMIX's snapshots, episode log and checkpoint, a sweep's
-/// results.jsonl, record and table regeneration). After each kill every file
-/// on disk is whole, and the same command then finishes to the uninterrupted
-/// job's bytes. `MACCA_KILLS` kills per writer (3 unless set; 29 gives the
-/// 203 of docs/reliability.md).
+/// results.jsonl, record and table regeneration), at a moment drawn uniformly
+/// over the job's uninterrupted duration, until `MACCA_KILLS` kills per writer
+/// (3 unless set; 29 for the 203 of docs/reliability.md) came while the job
+/// ran. After each kill every file on disk is whole, and the same command then
+/// finishes to the uninterrupted job's bytes.
 #[test]
 fn sigkill_anywhere_leaves_whole_files_and_the_rerun_finishes_as_an_uninterrupted_job() {
     let kills: usize = std::env::var("MACCA_KILLS")
@@ -578,22 +589,29 @@ fn sigkill_anywhere_leaves_whole_files_and_the_rerun_finishes_as_an_uninterrupte
     let mut rng = 0x9E37_79B9_7F4A_7C15u64;
     let mut total = 0;
     for w in &writers {
-        // The uninterrupted job, and how long it takes.
+        // The uninterrupted job, then again from nothing, timed with the
+        // machine's caches warm (the same bytes both times).
+        let o = macca(&strs(&w.args));
+        assert!(o.status.success(), "{}: {}", w.name, stderr(&o));
+        let want = outcome(w);
+        clear(w);
         let start = Instant::now();
         let o = macca(&strs(&w.args));
         let took = start.elapsed();
-        assert!(o.status.success(), "{}: {}", w.name, stderr(&o));
-        let want = outcome(w);
-        let mut mid_job = 0;
-        for k in 0..kills {
-            for f in &w.compare {
-                let _ = std::fs::remove_file(w.out.join(f));
-            }
-            if w.name != "record" && w.name != "table" {
-                let _ = std::fs::remove_dir_all(&w.out);
-            }
+        assert!(
+            o.status.success() && outcome(w) == want,
+            "{} (again): {}",
+            w.name,
+            stderr(&o)
+        );
+        // Kills until `kills` of them came while the job ran.
+        let (mut mid_job, mut k) = (0, 0);
+        while mid_job < kills {
+            assert!(k < 4 * kills + 4, "{}: {k} kills, only {mid_job} while it ran", w.name);
+            k += 1;
+            clear(w);
             rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            let at = took.mul_f64(((rng >> 33) as f64 / (1u64 << 31) as f64) * 1.1);
+            let at = took.mul_f64((rng >> 33) as f64 / (1u64 << 31) as f64);
             let mut child = spawn(&w.args);
             let started = Instant::now();
             while started.elapsed() < at && child.try_wait().unwrap().is_none() {
@@ -627,11 +645,11 @@ fn sigkill_anywhere_leaves_whole_files_and_the_rerun_finishes_as_an_uninterrupte
             );
         }
         eprintln!(
-            "kills: {}: {kills} kills, {mid_job} while the job ran (it takes {:.2} s uninterrupted)",
+            "kills: {}: {k} kills, {mid_job} while the job ran (it takes {:.2} s uninterrupted)",
             w.name,
             took.as_secs_f64()
         );
     }
-    assert_eq!(total, kills * writers.len());
+    assert!(total >= kills * writers.len());
     std::fs::remove_dir_all(&d).unwrap();
 }
