@@ -653,3 +653,55 @@ fn sigkill_anywhere_leaves_whole_files_and_the_rerun_finishes_as_an_uninterrupte
     assert!(total >= kills * writers.len());
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+/// A sweep's line that does not fit (a file-size limit, as a full disk) is
+/// taken back: `results.jsonl` keeps whole lines, and the next sweep, with
+/// room, records the run that finished.
+#[test]
+fn a_results_line_that_does_not_fit_is_taken_back_whole() {
+    let (d, data) = tiny_cn_random("results-full");
+    let out = d.join("sweep");
+    std::fs::create_dir_all(&out).unwrap();
+    let grid = d.join("grid.toml");
+    std::fs::write(
+        &grid,
+        format!(
+            "algos = [\"icql\"]\nrewards = [\"team\"]\ndatasets = [{:?}]\nseeds = [0]\nout = {:?}\n\
+             set = {{ rounds = 10, eval_every = 10, batch = 64, eval_episodes = 2, hidden = 16 }}\n",
+            data.display().to_string(),
+            out.display().to_string()
+        ),
+    )
+    .unwrap();
+    // Whole lines of other runs up to 150 bytes below a 400-block limit.
+    let limit = 400u64;
+    let mut filler = String::new();
+    let mut k = 0;
+    while filler.len() < (limit * 512 - 150) as usize {
+        let room = (limit * 512 - 150) as usize - filler.len();
+        let head = format!("{{\"run\":\"elsewhere/{k}\",\"pad\":\"");
+        let pad = room.saturating_sub(head.len() + 3).min(900);
+        filler.push_str(&format!("{head}{}\"}}\n", "x".repeat(pad)));
+        k += 1;
+    }
+    let results = out.join("results.jsonl");
+    std::fs::write(&results, &filler).unwrap();
+    let o = macca_limited(limit, &["sweep", grid.to_str().unwrap(), "--workers", "1"]);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("results.jsonl") && err.contains("File too large"), "{err}");
+    assert_eq!(
+        std::fs::read_to_string(&results).unwrap(),
+        filler,
+        "only whole lines remain"
+    );
+    let o = macca(&["sweep", grid.to_str().unwrap(), "--workers", "1"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&results).unwrap();
+    assert!(
+        text.starts_with(&filler) && text[filler.len()..].lines().count() == 1,
+        "{text}"
+    );
+    assert!(text[filler.len()..].contains("icql-team/seed0"), "{text}");
+    std::fs::remove_dir_all(&d).unwrap();
+}

@@ -70,8 +70,13 @@ pub fn append_result(results: &Path, out: &Path, s: &RunSummary) -> std::io::Res
         .open(results.with_extension("lock"))?;
     lock.lock()?;
     let mut f = std::fs::OpenOptions::new().create(true).append(true).open(results)?;
-    std::io::Write::write_all(&mut f, format!("{line}\n").as_bytes())?;
-    f.sync_data()
+    // A line cut short (a full disk) is taken back, so that the file holds whole lines.
+    let before = f.metadata()?.len();
+    let written = std::io::Write::write_all(&mut f, format!("{line}\n").as_bytes()).and_then(|()| f.sync_data());
+    if written.is_err() {
+        let _ = f.set_len(before);
+    }
+    written
 }
 
 /// The runs `results` lists.
