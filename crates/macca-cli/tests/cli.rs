@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{collect_tiny, macca, stderr, stdout, tiny_cn_random, tmpdir};
+use common::{collect_tiny, macca, stderr, stdout, tiny_cn_random, tiny_qmix_3m, tmpdir};
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
@@ -1753,39 +1753,7 @@ fn smac_random_tier_collects_a_discrete_dataset_and_other_tiers_say_why_not() {
 fn smac_behaviour_trains_resumes_and_collects_every_tier() {
     let dir = tmpdir("smac-behaviour");
     let run = dir.join("qmix-3m");
-    let args = |out: &std::path::Path| -> Vec<String> {
-        [
-            "behaviour",
-            "train",
-            "--env",
-            "smac:3m",
-            "--seed",
-            "2",
-            "--threads",
-            "1",
-            "--set",
-            "steps=1600",
-            "--set",
-            "n_envs=4",
-            "--set",
-            "batch=8",
-            "--set",
-            "buffer=16",
-            "--set",
-            "eval_every=400",
-            "--set",
-            "eval_episodes=4",
-            "--set",
-            "checkpoint_every=400",
-            "--set",
-            "tier_episodes=8",
-            "--out",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .chain([out.to_str().unwrap().to_string()])
-        .collect()
-    };
+    let args = |out: &std::path::Path| -> Vec<String> { tiny_qmix_3m(out, 400) };
     let a: Vec<String> = args(&run);
     let a: Vec<&str> = a.iter().map(String::as_str).collect();
     let o = macca(&a);

@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{macca, stderr, stdout, tiny_cn_random};
+use common::{macca, stderr, stdout, tiny_cn_random, tiny_qmix_3m};
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -509,34 +509,7 @@ fn sigkill_anywhere_leaves_whole_files_and_the_rerun_finishes_as_an_uninterrupte
         },
         Writer {
             name: "behaviour train (QMIX)",
-            args: owned(&[
-                "behaviour",
-                "train",
-                "--env",
-                "smac:3m",
-                "--seed",
-                "2",
-                "--threads",
-                "1",
-                "--set",
-                "steps=1600",
-                "--set",
-                "n_envs=4",
-                "--set",
-                "batch=8",
-                "--set",
-                "buffer=16",
-                "--set",
-                "eval_every=400",
-                "--set",
-                "eval_episodes=4",
-                "--set",
-                "checkpoint_every=200",
-                "--set",
-                "tier_episodes=8",
-                "--out",
-                &path(&qmix),
-            ]),
+            args: tiny_qmix_3m(&qmix, 200),
             out: qmix.clone(),
             compare: vec![
                 "expert.safetensors",

@@ -49,3 +49,40 @@ pub fn tiny_cn_random(tag: &str) -> (PathBuf, PathBuf) {
     assert!(o.status.success(), "{}", stderr(&o));
     (d, data)
 }
+
+/// `macca behaviour train` of a tiny QMIX run on 3m into `out` (1,600 steps,
+/// a checkpoint every `checkpoint_every`, tiers over 8 battles).
+pub fn tiny_qmix_3m(out: &Path, checkpoint_every: usize) -> Vec<String> {
+    let every = format!("checkpoint_every={checkpoint_every}");
+    [
+        "behaviour",
+        "train",
+        "--env",
+        "smac:3m",
+        "--seed",
+        "2",
+        "--threads",
+        "1",
+        "--set",
+        "steps=1600",
+        "--set",
+        "n_envs=4",
+        "--set",
+        "batch=8",
+        "--set",
+        "buffer=16",
+        "--set",
+        "eval_every=400",
+        "--set",
+        "eval_episodes=4",
+        "--set",
+        &every,
+        "--set",
+        "tier_episodes=8",
+        "--out",
+        out.to_str().unwrap(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
+}
