@@ -173,9 +173,12 @@ impl CausalModel {
         action_features: Vec<String>,
     ) -> Result<CausalModel, CausalError> {
         cfg.validate()?;
-        if dims.n_agents == 0 || dims.state_dim + dims.action_dim == 0 {
+        if dims.n_agents == 0
+            || dims.state_dim + dims.action_dim == 0
+            || dims.n_agents.checked_mul(dims.agent_action_dim) != Some(dims.action_dim)
+        {
             return Err(CausalError::BadInput(format!(
-                "cannot build a causal model for {}",
+                "cannot build a causal model for {} (expected a joint action of every agent's)",
                 dims.describe()
             )));
         }

@@ -125,14 +125,39 @@ impl CausalModel {
                 side.dims.describe()
             )));
         }
+        if !weights_p.is_file() {
+            return Err(CausalError::BadInput(format!("{}: missing", weights_p.display())));
+        }
+        // A sidecar that describes more weights than the weights file holds is
+        // refused before the model is built (and its memory taken): ψ_r's first
+        // two layers alone hold (D_s + N)·H + H·H floats.
+        let held = std::fs::metadata(&weights_p)
+            .map_err(|e| CausalError::io(&weights_p, e))?
+            .len();
+        let (ds, n, h) = (
+            side.dims.state_dim as u64,
+            side.dims.n_agents as u64,
+            side.config.hidden as u64,
+        );
+        let least = ds
+            .checked_add(n)
+            .and_then(|x| x.checked_mul(h))
+            .and_then(|x| x.checked_add(h.checked_mul(h)?))
+            .and_then(|x| x.checked_mul(4))
+            .unwrap_or(u64::MAX);
+        if least > held {
+            return Err(CausalError::Mismatch(format!(
+                "{}: describes a model of at least {least} bytes of weights ({}, hidden {h}); {} holds {held}",
+                side_p.display(),
+                side.dims.describe(),
+                weights_p.display()
+            )));
+        }
         let mut m = CausalModel::new(side.dims, &side.config, side.state_features, side.action_features)
             .map_err(|e| CausalError::BadInput(format!("{}: {e}", side_p.display())))?;
         m.env = side.env;
         m.tier = side.tier;
         m.steps_done = side.steps_done;
-        if !weights_p.is_file() {
-            return Err(CausalError::BadInput(format!("{}: missing", weights_p.display())));
-        }
         if let Some([w, o]) = &side.digests {
             let opath = dir.join(OPTIM_FILE);
             // The optimiser file is optional (a copied model may leave it out).

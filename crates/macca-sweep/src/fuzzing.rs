@@ -13,7 +13,7 @@ use macca_learn::{Algo, Flags, RewardMode, TrainConfig};
 use crate::grid::Grid;
 
 /// The fuzz targets, by name (`fuzz/fuzz_targets/NAME.rs`, `fuzz/corpus/NAME/`).
-pub const TARGETS: [&str; 6] = ["grid", "settings", "run", "results", "masks", "checkpoint"];
+pub const TARGETS: [&str; 7] = ["grid", "settings", "run", "results", "masks", "checkpoint", "causal"];
 
 /// Runs target `name` on `data`; `None` for an unknown name.
 pub fn run(name: &str, data: &[u8]) -> Option<bool> {
@@ -24,6 +24,7 @@ pub fn run(name: &str, data: &[u8]) -> Option<bool> {
         "results" => results(data),
         "masks" => masks(data),
         "checkpoint" => checkpoint(data),
+        "causal" => causal(data),
         _ => return None,
     })
 }
@@ -134,4 +135,16 @@ pub fn checkpoint(data: &[u8]) -> bool {
     }
     let round = macca_learn::checkpoint::checkpoint_round(&dir);
     matches!(macca_learn::checkpoint::read_checkpoint(&dir), Ok(Some(_))) && round.is_some()
+}
+
+/// A fitted causal model's directory as `macca train --causal DIR` and
+/// `macca causal assign` read it: `model.json` (its sidecar) after its length,
+/// then `model.safetensors` ([`split_parts`]).
+pub fn causal(data: &[u8]) -> bool {
+    let dir = scratch("causal");
+    let files = [macca_causal::store::SIDECAR_FILE, macca_causal::store::WEIGHTS_FILE];
+    for (name, part) in files.iter().zip(split_parts(data, files.len())) {
+        write(&dir.join(name), part);
+    }
+    macca_causal::fit_run::load_fitted(&dir).is_ok()
 }

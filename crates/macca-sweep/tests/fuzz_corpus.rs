@@ -31,3 +31,19 @@ fn every_committed_settings_fuzz_input_is_answered_without_a_panic() {
         }
     }
 }
+
+/// What the `causal` target found: a sidecar whose joint-action width was not
+/// its agent count times one agent's action size made the model's
+/// construction index past a slice (a panic); such a sidecar is now refused.
+#[test]
+fn a_causal_sidecar_whose_action_dims_disagree_is_refused() {
+    let p = macca_data::fuzzing::committed_inputs("regressions", "causal");
+    assert!(!p.is_empty());
+    for p in p {
+        assert!(
+            !fuzzing::run("causal", &std::fs::read(&p).unwrap()).unwrap(),
+            "{}",
+            p.display()
+        );
+    }
+}
