@@ -66,11 +66,17 @@ pub fn write(path: &std::path::Path, bytes: &[u8]) {
 /// `card.json` after its length, then `data.npz`). Loaded as `macca train`
 /// loads it (card, arrays, cross-checks).
 pub fn dataset(data: &[u8]) -> bool {
-    let parts = split_parts(data, 2);
     let dir = scratch("dataset");
-    write(&dir.join("card.json"), parts[0]);
-    write(&dir.join("data.npz"), parts[1]);
+    write_parts(&dir, &["card.json", "data.npz"], data);
     Dataset::load(&dir).is_ok()
+}
+
+/// Writes the parts of one input ([`split_parts`]) into `dir`, one file of
+/// `files` each, in order.
+pub fn write_parts(dir: &std::path::Path, files: &[&str], data: &[u8]) {
+    for (name, part) in files.iter().zip(split_parts(data, files.len())) {
+        write(&dir.join(name), part);
+    }
 }
 
 /// The `k` files of one fuzz input: each but the last after its length (four

@@ -6,7 +6,7 @@
 //! resumed run would meet them, and says whether they were accepted. An error
 //! is a correct answer; a panic, an abort, a hang or a huge allocation is the bug.
 
-use macca_data::fuzzing::{scratch, split_parts, write};
+use macca_data::fuzzing::{scratch, write, write_parts};
 use macca_data::Card;
 use macca_learn::{Algo, Flags, RewardMode, TrainConfig};
 
@@ -97,9 +97,7 @@ pub fn run_dir(data: &[u8]) -> bool {
         macca_learn::records::METRICS_FILE,
         macca_learn::records::SUMMARY_FILE,
     ];
-    for (name, part) in files.iter().zip(split_parts(data, files.len())) {
-        write(&dir.join(name), part);
-    }
+    write_parts(&dir, &files, data);
     let config = macca_learn::records::read_config(&dir).is_ok();
     let curve = macca_learn::records::read_curve(&dir).is_ok();
     let summary = macca_learn::records::read_summary(&dir).is_ok();
@@ -122,7 +120,7 @@ pub fn masks(data: &[u8]) -> bool {
 }
 
 /// A learner run's checkpoint, `checkpoint.safetensors` then its copy
-/// `checkpoint.json` ([`split_parts`]), read as a resumed run and `macca sweep
+/// `checkpoint.json` ([`macca_data::fuzzing::split_parts`]), read as a resumed run and `macca sweep
 /// --status` read them (the tensors through libtorch's safetensors reader).
 pub fn checkpoint(data: &[u8]) -> bool {
     let dir = scratch("checkpoint");
@@ -130,21 +128,17 @@ pub fn checkpoint(data: &[u8]) -> bool {
         macca_learn::records::CHECKPOINT_FILE,
         macca_learn::records::CHECKPOINT_META,
     ];
-    for (name, part) in files.iter().zip(split_parts(data, files.len())) {
-        write(&dir.join(name), part);
-    }
+    write_parts(&dir, &files, data);
     let round = macca_learn::checkpoint::checkpoint_round(&dir);
     matches!(macca_learn::checkpoint::read_checkpoint(&dir), Ok(Some(_))) && round.is_some()
 }
 
 /// A fitted causal model's directory as `macca train --causal DIR` and
 /// `macca causal assign` read it: `model.json` (its sidecar) after its length,
-/// then `model.safetensors` ([`split_parts`]).
+/// then `model.safetensors` ([`macca_data::fuzzing::split_parts`]).
 pub fn causal(data: &[u8]) -> bool {
     let dir = scratch("causal");
     let files = [macca_causal::store::SIDECAR_FILE, macca_causal::store::WEIGHTS_FILE];
-    for (name, part) in files.iter().zip(split_parts(data, files.len())) {
-        write(&dir.join(name), part);
-    }
+    write_parts(&dir, &files, data);
     macca_causal::fit_run::load_fitted(&dir).is_ok()
 }
