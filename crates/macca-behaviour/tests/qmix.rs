@@ -319,6 +319,7 @@ fn shipped_smac_tiers_are_ordered_in_win_rate_or_return() {
         "smac:5m_vs_6m@2",
         "smac:2s3z@2",
         "smac:3m@2",
+        "smac:6h_vs_8z@2",
     ] {
         let m = map(id);
         let dir = macca_behaviour::smac_tiers::shipped(m);
