@@ -33,6 +33,33 @@ pub enum Inputs {
     /// action tiled `N` times there, which a first linear layer cannot tell
     /// from the action once).
     OwnFirst,
+    /// The `own-first` frame through one psi_g and one psi_r for every agent,
+    /// with no agent index among their inputs: agent i's reward is
+    /// `g(own_i, others_i)` for one function `g`, so the team reward
+    /// `sum_i g(own_i, others_i)` pins the split down far more tightly than
+    /// `N` free functions do. Its masks (graph `fixed`: one set) are read per
+    /// agent in the joint frame, as `own-first`'s are.
+    Shared,
+}
+
+impl Inputs {
+    pub fn name(self) -> &'static str {
+        match self {
+            Inputs::Joint => "joint",
+            Inputs::OwnFirst => "own-first",
+            Inputs::Shared => "shared",
+        }
+    }
+
+    /// Whether each agent sees the state in its own frame.
+    pub(crate) fn own_frame(self) -> bool {
+        self != Inputs::Joint
+    }
+
+    /// Whether psi_g and psi_r are told which agent they score.
+    pub(crate) fn agent_index(self) -> bool {
+        self != Inputs::Shared
+    }
 }
 
 impl Graph {
@@ -139,8 +166,9 @@ pub struct CausalConfig {
     pub batch_size: usize,
     /// `dynamic`, `fixed`, `full` or `true-parents`.
     pub graph: Graph,
-    /// `joint` (every agent's masks over the joint state and action) or
-    /// `own-first` (over the state in the agent's frame and its own action).
+    /// `joint` (every agent's masks over the joint state and action),
+    /// `own-first` (over the state in the agent's frame and its own action)
+    /// or `shared` (`own-first` through one function for every agent).
     #[serde(default)]
     pub inputs: Inputs,
     /// `team` or `individual`.
@@ -169,7 +197,8 @@ pub struct CausalConfig {
     pub own_actions: bool,
     /// Multiplier of `lambda1` for agent `i`'s masks over the other agents'
     /// observation dimensions (1: the paper's uniform L1; only when the joint
-    /// state is the concatenated observations).
+    /// state is the concatenated observations; in an agent's own frame, every
+    /// dimension after its own observation).
     pub other_obs_scale: f64,
     /// How the masks enter psi_r in training: `soft`, `gumbel` or `straight-through`.
     pub mask_train: MaskTrain,
@@ -429,12 +458,13 @@ impl CausalConfig {
     /// Checks every option; the error names the option and the expected value.
     pub fn validate(&self) -> Result<(), CausalError> {
         let bad = |k: &str, msg: String| Err(CausalError::BadInput(format!("configuration '{k}': {msg}")));
-        if self.inputs == Inputs::OwnFirst && self.graph == Graph::TrueParents {
+        if self.inputs.own_frame() && self.graph == Graph::TrueParents {
             return bad(
                 "inputs",
-                "expected 'joint' with graph 'true-parents' (true parents are named in the joint frame), got \
-                 'own-first'"
-                    .into(),
+                format!(
+                    "expected 'joint' with graph 'true-parents' (true parents are named in the joint frame), got '{}'",
+                    self.inputs.name()
+                ),
             );
         }
         if !(self.threshold > 0.0 && self.threshold < 1.0) {

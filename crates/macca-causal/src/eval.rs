@@ -30,7 +30,7 @@ use macca_data::{Identifiability, TrueParents};
 use serde::{Deserialize, Serialize};
 use tch::Kind;
 
-use crate::config::{CausalConfig, Graph, Supervision};
+use crate::config::{CausalConfig, Graph, Inputs, Supervision};
 use crate::data::Prepared;
 use crate::fit::{FitProgress, MaskReport};
 use crate::fit_run::fit_on;
@@ -400,8 +400,11 @@ pub fn evaluate(
     let own_order_parents: Vec<Prf> = (0..n).map(|i| parents_of(i, i)).collect();
     let per_agent_parents: Vec<Prf> = (0..n).map(|i| parents_of(i, perm[i])).collect();
     let individual = data.individual.is_some();
+    // The true parents are named in the joint frame: the reference reads it
+    // whatever frame the scored model used.
     let rcfg = CausalConfig {
         graph: Graph::TrueParents,
+        inputs: Inputs::Joint,
         supervision: if individual {
             Supervision::Individual
         } else {

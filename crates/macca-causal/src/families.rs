@@ -23,6 +23,24 @@
 //! | `cross-product` | `2 p_i u_(i+1)`: agent `i`'s state feature times the next agent's action, neither with any effect alone | union |
 //! | `d-own` | `(p_i - 0.8 q_i + 1) s(a_i)` with discrete actions | per-agent |
 //! | `d-cross-product` | `2 p_i s(a_(i+1))` with discrete actions | union |
+//! | `offsets` | `-‖g_i‖ + 0.5 u_i`: the agent's own offset to a common target | per-agent (by symmetry) |
+//! | `spikes` | `5 [‖g_i‖ < 0.2] - 0.1 ‖g_i‖`: a rare bonus near the target | per-agent (by symmetry) |
+//! | `d-offsets` | `-‖g_i‖ + 0.5 s(a_i)` with discrete actions | per-agent (by symmetry) |
+//! | `d-spikes` | `5 [‖g_i‖ < 0.2] [a_i = 1] - 0.1 ‖g_i‖` with discrete actions | per-agent (by symmetry) |
+//!
+//! **The symmetric families** (`offsets`, `spikes` and their `d-` forms) have
+//! observations in each agent's own frame, as a particle world's are: every
+//! step draws a target `c` and positions `y_j`, i.i.d. uniform in [-1, 1]²,
+//! and agent i observes its own offset to the target `g_i = y_i - c`
+//! (`target.dx`, `target.dy`), the two other agents' positions relative to
+//! its own (`other0.*`, `other1.*`, in index order) and two uniform
+//! distractors (`z0`, `z1`). Every agent's reward is the same function of its
+//! own frame, and the features are tied: agent j's offset is agent i's plus
+//! i's view of j, so a model that may credit any state feature to any agent
+//! finds many splits that fit the team reward equally well. One function
+//! shared by the agents, with sparsity, finds the one that uses the fewest
+//! features; a state-only part (`spikes`) is otherwise unidentified. The
+//! rewards are scored per agent.
 //!
 //! In the two discrete families (`d-`) each agent has 5 actions. Actions 0-3
 //! are always available and drawn uniformly; action 4 never is, so it must
@@ -77,6 +95,14 @@ pub enum Family {
     DiscreteOwn,
     /// Discrete actions: the state feature times the next agent's action.
     DiscreteCross,
+    /// The own offset to a common target, plus the own action.
+    Offsets,
+    /// A rare bonus near the common target.
+    Spikes,
+    /// [`Family::Offsets`] with discrete actions.
+    DiscreteOffsets,
+    /// [`Family::Spikes`] with discrete actions (the bonus needs action 1).
+    DiscreteSpikes,
 }
 
 /// Actions per agent in the discrete families (the last never available).
@@ -90,6 +116,46 @@ fn action_sign(a: usize) -> f64 {
         2 => -1.0,
         _ => 0.0,
     }
+}
+
+/// The symmetric families' bonus radius around the target.
+const SPIKE_RADIUS: f64 = 0.2;
+
+/// The symmetric families' observations, in words.
+const FRAME: &str = "g_i = y_i - c, agent i's offset to a target c, with y_j, c i.i.d. uniform in [-1, 1]^2 at every \
+                     step; agent i observes g_i, y_j - y_i of the other agents j in index order, and 2 uniform \
+                     distractors; u_i = act.x of agent i";
+
+/// Agent `i`'s observation in a symmetric family: its offset to the target,
+/// the others' positions relative to its own, two distractors.
+fn frame_observation(i: usize, target: [f64; 2], pos: &[[f64; 2]], distract: [f64; 2]) -> [f64; 8] {
+    let mut x = [0.0; 8];
+    x[0] = pos[i][0] - target[0];
+    x[1] = pos[i][1] - target[1];
+    for (k, j) in (0..pos.len()).filter(|&j| j != i).enumerate() {
+        x[2 + 2 * k] = pos[j][0] - pos[i][0];
+        x[3 + 2 * k] = pos[j][1] - pos[i][1];
+    }
+    x[6] = distract[0];
+    x[7] = distract[1];
+    x
+}
+
+/// The names of a symmetric family's observation features.
+fn frame_features() -> Vec<String> {
+    [
+        "target.dx",
+        "target.dy",
+        "other0.dx",
+        "other0.dy",
+        "other1.dx",
+        "other1.dy",
+        "z0",
+        "z1",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
 }
 
 /// The benchmark's default noise standard deviation (per agent).
@@ -118,12 +184,28 @@ impl Family {
             Family::CrossProduct,
             Family::DiscreteOwn,
             Family::DiscreteCross,
+            Family::Offsets,
+            Family::Spikes,
+            Family::DiscreteOffsets,
+            Family::DiscreteSpikes,
         ]
     }
 
     /// Whether the family's actions are discrete.
     pub fn discrete(self) -> bool {
-        matches!(self, Family::DiscreteOwn | Family::DiscreteCross)
+        matches!(
+            self,
+            Family::DiscreteOwn | Family::DiscreteCross | Family::DiscreteOffsets | Family::DiscreteSpikes
+        )
+    }
+
+    /// Whether the observations are in each agent's frame around a common
+    /// target (the symmetric families).
+    fn symmetric(self) -> bool {
+        matches!(
+            self,
+            Family::Offsets | Family::Spikes | Family::DiscreteOffsets | Family::DiscreteSpikes
+        )
     }
 
     /// Its name: `linear`, `weak-3`, `scale-0.01`, ...
@@ -140,6 +222,10 @@ impl Family {
             Family::CrossProduct => "cross-product".into(),
             Family::DiscreteOwn => "d-own".into(),
             Family::DiscreteCross => "d-cross-product".into(),
+            Family::Offsets => "offsets".into(),
+            Family::Spikes => "spikes".into(),
+            Family::DiscreteOffsets => "d-offsets".into(),
+            Family::DiscreteSpikes => "d-spikes".into(),
         }
     }
 
@@ -155,6 +241,10 @@ impl Family {
             "cross-product" => Some(Family::CrossProduct),
             "d-own" => Some(Family::DiscreteOwn),
             "d-cross-product" => Some(Family::DiscreteCross),
+            "offsets" => Some(Family::Offsets),
+            "spikes" => Some(Family::Spikes),
+            "d-offsets" => Some(Family::DiscreteOffsets),
+            "d-spikes" => Some(Family::DiscreteSpikes),
             n => {
                 if let Some(s) = n.strip_prefix("weak-") {
                     num(s).map(Family::Weak)
@@ -168,7 +258,8 @@ impl Family {
         f.ok_or_else(|| {
             CausalError::BadInput(format!(
                 "unknown benchmark task '{name}' (expected one of: linear, nonlinear, interaction, nonadditive, \
-                 product, mixed, weak-S, cross, wide, scale-K, small, cross-product, d-own, d-cross-product)"
+                 product, mixed, weak-S, cross, wide, scale-K, small, cross-product, d-own, d-cross-product, \
+                 offsets, spikes, d-offsets, d-spikes)"
             ))
         })
     }
@@ -238,6 +329,16 @@ impl Family {
             Family::DiscreteCross => "r_i = 2 p_i s(a_(i+1 mod N)) + noise; s(a) = [a = 1] - [a = 2], 5 actions \
                                       (0-3 available, uniform; 4 never available); p_i = x[2i mod O]"
                 .into(),
+            Family::Offsets => format!("r_i = -|g_i| + 0.5 u_i + noise; {FRAME}"),
+            Family::Spikes => format!("r_i = 5 [|g_i| < {SPIKE_RADIUS}] - 0.1 |g_i| + noise; {FRAME}"),
+            Family::DiscreteOffsets => format!(
+                "r_i = -|g_i| + 0.5 s(a_i) + noise; s(a) = [a = 1] - [a = 2], 5 actions (0-3 available, uniform; \
+                 4 never available); {FRAME}"
+            ),
+            Family::DiscreteSpikes => format!(
+                "r_i = 5 [|g_i| < {SPIKE_RADIUS}] [a_i = 1] - 0.1 |g_i| + noise; 5 actions (0-3 available, uniform; \
+                 4 never available); {FRAME}"
+            ),
         }
     }
 
@@ -254,7 +355,12 @@ impl Family {
             let (u, v) = (2 * i, 2 * i + 1);
             let next = (i + 1) % n;
             let k = DISCRETE_ACTIONS;
+            let offset = vec![o * i, o * i + 1];
             let (s, a) = match self {
+                Family::Offsets => (offset, vec![u]),
+                Family::Spikes => (offset, vec![]),
+                Family::DiscreteOffsets => (offset, vec![k * i + 1, k * i + 2]),
+                Family::DiscreteSpikes => (offset, vec![k * i + 1]),
                 Family::CrossProduct => (vec![p], vec![2 * next]),
                 Family::DiscreteOwn => (vec![p, q], vec![k * i + 1, k * i + 2]),
                 Family::DiscreteCross => (vec![p], vec![k * next + 1, k * next + 2]),
@@ -284,7 +390,14 @@ impl Family {
                     (u[2 * i], u[2 * i + 1])
                 };
                 let b = (p - 0.8 * q + 1.0) * ui;
+                // The symmetric families: the own offset to the target, first in the frame.
+                let g = x[o * i].hypot(x[o * i + 1]);
+                let spike = if g < SPIKE_RADIUS { 5.0 } else { 0.0 };
                 match self {
+                    Family::Offsets => -g + 0.5 * ui,
+                    Family::Spikes => spike - 0.1 * g,
+                    Family::DiscreteOffsets => -g + 0.5 * action_sign(u[i] as usize),
+                    Family::DiscreteSpikes => spike * f64::from(u[i] as usize == 1) - 0.1 * g,
                     Family::Product => p * ui,
                     Family::CrossProduct => 2.0 * p * u[2 * ((i + 1) % n)],
                     Family::DiscreteOwn => (p - 0.8 * q + 1.0) * action_sign(u[i] as usize),
@@ -340,6 +453,22 @@ fn generate(family: Family, transitions: usize, seed: u64, noise: f64) -> Result
     let discrete = family.discrete();
     let d = if discrete { 1 } else { 2 };
     let mut draw = |len: usize| -> Vec<f64> { (0..len).map(|_| rng.uniform(-1.0, 1.0)).collect() };
+    let symmetric = family.symmetric();
+    // One step's joint observation: i.i.d. uniform, or (the symmetric families)
+    // the agents' frames of one draw of target, positions and distractors.
+    let state = |draw: &mut dyn FnMut(usize) -> Vec<f64>| -> Vec<f64> {
+        if !symmetric {
+            return draw(n * o);
+        }
+        let v = draw(2 + 2 * n + 2 * n);
+        let pos: Vec<[f64; 2]> = (0..n).map(|j| [v[2 + 2 * j], v[3 + 2 * j]]).collect();
+        (0..n)
+            .flat_map(|i| {
+                let z = [v[2 + 2 * n + 2 * i], v[3 + 2 * n + 2 * i]];
+                frame_observation(i, [v[0], v[1]], &pos, z)
+            })
+            .collect()
+    };
     let (mut obs, mut next_obs, mut actions) = (
         Vec::with_capacity(t * n * o),
         Vec::with_capacity(t * n * o),
@@ -347,7 +476,7 @@ fn generate(family: Family, transitions: usize, seed: u64, noise: f64) -> Result
     );
     let (mut team, mut ind) = (Vec::with_capacity(t), Vec::with_capacity(t * n));
     for _ in 0..episodes {
-        let states: Vec<Vec<f64>> = (0..=SYNTH_EPISODE).map(|_| draw(n * o)).collect();
+        let states: Vec<Vec<f64>> = (0..=SYNTH_EPISODE).map(|_| state(&mut draw)).collect();
         for k in 0..SYNTH_EPISODE {
             // Discrete: an index in 0..4 from the same uniform draw.
             let u: Vec<f64> = if discrete {
@@ -387,6 +516,9 @@ fn generate(family: Family, transitions: usize, seed: u64, noise: f64) -> Result
         individual_rewards: Some(ind),
         ..Arrays::new(obs, next_obs, actions, team)
     };
+    if symmetric {
+        card.obs_features = vec![frame_features(); n];
+    }
     if discrete {
         let k = DISCRETE_ACTIONS;
         card.version = macca_data::FORMAT_VERSION_DISCRETE;
@@ -428,6 +560,55 @@ mod tests {
         let wide = family_dataset(Family::Wide, 50, 0, NOISE).unwrap();
         assert_eq!((wide.n_agents(), wide.card.joint_state_dim()), (5, 60));
         assert!(Family::parse("weak-0").is_err() && Family::parse("bogus").is_err());
+    }
+
+    /// The symmetric families: agent j's offset to the target is agent i's plus
+    /// i's view of j, every reward is the formula of the agent's own offset
+    /// (and action), and the bonus is rare.
+    #[test]
+    fn the_symmetric_families_tie_the_frames_and_their_bonus_is_rare() {
+        for f in [
+            Family::Offsets,
+            Family::Spikes,
+            Family::DiscreteOffsets,
+            Family::DiscreteSpikes,
+        ] {
+            let d = family_dataset(f, 20_000, 2, 0.0).unwrap();
+            let (n, o) = (3, 8);
+            assert_eq!(d.card.obs_features[1][..2], ["target.dx", "target.dy"]);
+            let ind = d.individual_rewards.as_ref().unwrap();
+            let k = if f.discrete() { 1 } else { 2 };
+            let mut spikes = 0;
+            for t in 0..d.len() {
+                let x = &d.obs[t * n * o..(t + 1) * n * o];
+                for i in 0..n {
+                    for (slot, j) in (0..n).filter(|&j| j != i).enumerate() {
+                        for c in 0..2 {
+                            let via_i = x[o * i + c] + x[o * i + 2 + 2 * slot + c];
+                            assert!((via_i - x[o * j + c]).abs() < 1e-5, "{} row {t}", f.name());
+                        }
+                    }
+                    let g = (x[o * i] as f64).hypot(x[o * i + 1] as f64);
+                    let a = d.actions[t * n * k + k * i] as f64;
+                    let bonus = if g < SPIKE_RADIUS { 5.0 } else { 0.0 };
+                    let want = match f {
+                        Family::Offsets => -g + 0.5 * a,
+                        Family::Spikes => bonus - 0.1 * g,
+                        Family::DiscreteOffsets => -g + 0.5 * action_sign(a as usize),
+                        _ => bonus * f64::from(a == 1.0) - 0.1 * g,
+                    };
+                    let r = ind[t * n + i] as f64;
+                    assert!((r - want).abs() < 1e-5, "{} row {t} agent {i}: {r} vs {want}", f.name());
+                    spikes += usize::from(r > 2.0);
+                }
+            }
+            let rate = spikes as f64 / (d.len() * n) as f64;
+            match f {
+                Family::Spikes => assert!((0.01..0.05).contains(&rate), "{rate}"),
+                Family::DiscreteSpikes => assert!((0.002..0.015).contains(&rate), "{rate}"),
+                _ => assert_eq!(rate, 0.0),
+            }
+        }
     }
 
     #[test]

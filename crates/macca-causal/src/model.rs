@@ -88,14 +88,19 @@ impl Mlp {
     /// First layer for an input `[x (per agent), one-hot i]` without building the
     /// one-hot: `x` `[B, N, D]` (or `[B, 1, D]` shared by the agents) gives
     /// `[B * N, H]`; rows of the weight past `D` are the agents' one-hot rows.
+    /// A weight of `D` rows (inputs `shared`) has no agent index: `x` is then
+    /// `[B, N, D]`, every agent through the same layer.
     fn first_with_agent(&self, x: &Tensor, n: i64) -> Tensor {
         let d = x.size()[2];
         let w = &self.ws[0];
         let h = w.size()[1];
-        let wx = w.narrow(0, 0, d);
-        let agent = w.narrow(0, d, n) + &self.bs[0]; // [N, H]
         let b = x.size()[0];
         let xm = x.size()[1];
+        if w.size()[0] == d {
+            return self.bs[0].addmm(&x.reshape([b * xm, d]), w);
+        }
+        let wx = w.narrow(0, 0, d);
+        let agent = w.narrow(0, d, n) + &self.bs[0]; // [N, H]
         let hx = x.reshape([b * xm, d]).matmul(&wx).view([b, xm, h]);
         (hx + agent.unsqueeze(0)).reshape([b * n, h])
     }
@@ -155,7 +160,7 @@ fn logit(p: f64) -> f64 {
 fn action_width(dims: &ModelDims, cfg: &CausalConfig) -> usize {
     match cfg.inputs {
         InputForm::Joint => dims.action_dim,
-        InputForm::OwnFirst => dims.agent_action_dim,
+        InputForm::OwnFirst | InputForm::Shared => dims.agent_action_dim,
     }
 }
 
@@ -184,11 +189,12 @@ impl CausalModel {
         }
         let frame = match cfg.inputs {
             InputForm::Joint => None,
-            InputForm::OwnFirst => {
+            InputForm::OwnFirst | InputForm::Shared => {
                 let order = crate::names::own_first_order(&state_features, dims.n_agents).ok_or_else(|| {
                     CausalError::BadInput(format!(
-                        "causal inputs 'own-first': the joint state's features ({} of them) are not agents' blocks \
+                        "causal inputs '{}': the joint state's features ({} of them) are not agents' blocks \
                          named ally<i>.* or agent<i>.* (use inputs = \"joint\")",
+                        cfg.inputs.name(),
                         state_features.len()
                     ))
                 })?;
@@ -215,7 +221,9 @@ impl CausalModel {
         let root = vs.root();
         let rp = root.set_group(0).sub("reward");
         let hid = cfg.hidden as i64;
-        let reward_net = Mlp::new(&rp, &[d + n, hid, hid, hid, 1]);
+        // The agent's one-hot index among the inputs (none when shared).
+        let id = if cfg.inputs.agent_index() { n } else { 0 };
+        let reward_net = Mlp::new(&rp, &[d + id, hid, hid, hid, 1]);
         let mp = root.set_group(1).sub("mask");
         let init_logit = match cfg.max_logit {
             m if m > 0.0 => m * (logit(cfg.mask_init) / m).clamp(-0.999, 0.999).atanh(),
@@ -224,7 +232,7 @@ impl CausalModel {
         let (mask_net, fixed_logits, given) = match cfg.graph {
             Graph::Dynamic => {
                 let mh = cfg.mask_hidden as i64;
-                let net = Mlp::new(&mp, &[d + n, mh, mh, d]);
+                let net = Mlp::new(&mp, &[d + id, mh, mh, d]);
                 tch::no_grad(|| {
                     // Every mask starts near mask_init: small last-layer weights.
                     let mut w = net.ws[2].shallow_clone();
@@ -235,7 +243,7 @@ impl CausalModel {
                 (Some(net), None, None)
             }
             Graph::Fixed => {
-                let l = mp.var("logits", &[n, d], nn::Init::Const(init_logit));
+                let l = mp.var("logits", &[if id > 0 { n } else { 1 }, d], nn::Init::Const(init_logit));
                 (None, Some(l), None)
             }
             Graph::Full => (None, None, None),
@@ -361,17 +369,23 @@ impl CausalModel {
                 .shallow_clone()
                 .copy_(&Tensor::from_slice(&[mean as f32, spread as f32]));
         });
-        if cfg.other_obs_scale != 1.0 && card.state_dim.is_none() && m.frame.is_none() {
+        if cfg.other_obs_scale != 1.0 && card.state_dim.is_none() {
             let w = m.l1_weight.shallow_clone();
+            let price = cfg.lambda1 * cfg.other_obs_scale;
             tch::no_grad(|| {
+                if m.frame.is_some() {
+                    // The agent's own frame: its own observation first, the others' after it.
+                    let ds = dims.state_dim as i64;
+                    for (i, &own) in card.obs_dims.iter().enumerate() {
+                        let _ = w.get(i as i64).narrow(0, own as i64, ds - own as i64).fill_(price);
+                    }
+                    return;
+                }
                 let mut start = 0i64;
                 for (j, &d) in card.obs_dims.iter().enumerate() {
                     for i in 0..dims.n_agents as i64 {
                         if i != j as i64 {
-                            let _ = w
-                                .get(i)
-                                .narrow(0, start, d as i64)
-                                .fill_(cfg.lambda1 * cfg.other_obs_scale);
+                            let _ = w.get(i).narrow(0, start, d as i64).fill_(price);
                         }
                     }
                     start += d as i64;
@@ -530,7 +544,12 @@ impl CausalModel {
                 let h = net.first_with_agent(x, n);
                 net.rest(h).view([b, n, d])
             }
-            Graph::Fixed => self.fixed_logits.as_ref().expect("fixed graph").unsqueeze(0),
+            Graph::Fixed => self
+                .fixed_logits
+                .as_ref()
+                .expect("fixed graph")
+                .unsqueeze(0)
+                .expand([1, n, d], false),
             Graph::Full | Graph::TrueParents => return None,
         };
         let m = self.cfg.max_logit;
@@ -706,7 +725,14 @@ impl CausalModel {
                     .to_kind(Kind::Double);
                 if self.dims.discrete || self.frame.is_some() {
                     let one = Tensor::ones([1, n, self.width() as i64], (Kind::Float, Device::Cpu));
-                    let a = self.allow(one, &x).sum_dim_intlist(0, true, Kind::Float);
+                    let a = self.allow(one, &x);
+                    // Entries that vary with the rows (available actions) are summed over
+                    // them; entries that do not stand for every row of the chunk.
+                    let a = if a.size()[0] == len {
+                        a.sum_dim_intlist(0, true, Kind::Float)
+                    } else {
+                        a * len as f64
+                    };
                     allowed_sum += self
                         .to_joint(a.expand([1, n, self.width() as i64], false))
                         .squeeze_dim(0)
@@ -1045,7 +1071,7 @@ mod tests {
             Tensor::from_slice(&[0.0f32, 1.0, -1.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0, 1.0]).view([2, 6]);
         let state = Tensor::from_slice(&[0.5f32, 0.1, 0.2, 0.3, 0.9, 0.4, 0.2, 0.8, 0.1, 0.7]).view([2, 5]);
         let unavailable = action.lt(0.0).view([2, 1, 6]).expand([2, 2, 6], false);
-        for inputs in [InputForm::Joint, InputForm::OwnFirst] {
+        for inputs in [InputForm::Joint, InputForm::OwnFirst, InputForm::Shared] {
             for graph in [Graph::Dynamic, Graph::Fixed, Graph::Full] {
                 let cfg = CausalConfig {
                     graph,
@@ -1092,6 +1118,80 @@ mod tests {
             .err()
             .unwrap();
         assert!(e.to_string().contains("inputs 'own-first'"), "{e}");
+    }
+
+    /// Inputs `shared`: one function scores every agent, so exchanging two
+    /// agents' blocks of the state and their actions exchanges their rewards
+    /// and masks; `own-first` (an agent index among the inputs) does not.
+    #[test]
+    fn shared_inputs_score_every_agent_with_one_function() {
+        let action =
+            Tensor::from_slice(&[0.0f32, 1.0, -1.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0, 1.0]).view([2, 6]);
+        let state = Tensor::from_slice(&[0.5f32, 0.1, 0.2, 0.3, 0.9, 0.4, 0.2, 0.8, 0.1, 0.7]).view([2, 5]);
+        let swap_state = Tensor::from_slice(&[2i64, 3, 0, 1, 4]);
+        let swap_action = Tensor::from_slice(&[3i64, 4, 5, 0, 1, 2]);
+        let (s2, a2) = (state.index_select(1, &swap_state), action.index_select(1, &swap_action));
+        let agents = Tensor::from_slice(&[1i64, 0]);
+        for graph in [Graph::Dynamic, Graph::Fixed, Graph::Full] {
+            let gap = |inputs| {
+                let cfg = CausalConfig {
+                    graph,
+                    inputs,
+                    h_clip: false,
+                    ..CausalConfig::for_tier(macca_data::Tier::Expert)
+                };
+                let m = discrete_model(&cfg);
+                let r = m.try_assign(&state, &action).unwrap();
+                let r2 = m.try_assign(&s2, &a2).unwrap();
+                let (ms, _) = m.soft_mask_batch(&state, &action).unwrap();
+                let (ms2, _) = m.soft_mask_batch(&s2, &a2).unwrap();
+                let masks = (ms2.index_select(1, &agents).index_select(2, &swap_state) - ms)
+                    .abs()
+                    .max();
+                let rewards = (r2.index_select(1, &agents) - r).abs().max();
+                (f64::try_from(rewards).unwrap(), f64::try_from(masks).unwrap())
+            };
+            let (rewards, masks) = gap(InputForm::Shared);
+            assert!(rewards < 1e-6 && masks < 1e-6, "{graph:?}: {rewards} {masks}");
+            assert!(
+                gap(InputForm::OwnFirst).0 > 1e-4,
+                "{graph:?}: own-first tells the agents apart"
+            );
+        }
+    }
+
+    /// Continuous actions in an agent's own frame: a full graph keeps every
+    /// entry an agent may use, so both density rates are 1 (they counted the
+    /// allowed entries once per chunk, not once per row, before).
+    #[test]
+    fn own_frame_density_rates_of_a_full_graph_are_one() {
+        macca_nn::set_threads(1);
+        let d = ModelDims {
+            n_agents: 2,
+            state_dim: 4,
+            action_dim: 4,
+            agent_action_dim: 2,
+            discrete: false,
+        };
+        let s: Vec<String> = ["agent0.x", "agent0.y", "agent1.x", "agent1.y"]
+            .iter()
+            .map(|x| x.to_string())
+            .collect();
+        let a: Vec<String> = (0..2)
+            .flat_map(|i| [format!("agent{i}.ax"), format!("agent{i}.ay")])
+            .collect();
+        for inputs in [InputForm::OwnFirst, InputForm::Shared] {
+            let cfg = CausalConfig {
+                graph: Graph::Full,
+                inputs,
+                ..CausalConfig::for_tier(macca_data::Tier::Expert)
+            };
+            let m = CausalModel::new(d, &cfg, s.clone(), a.clone()).unwrap();
+            let state = Tensor::randn([9, 4], (Kind::Float, Device::Cpu));
+            let action = Tensor::randn([9, 4], (Kind::Float, Device::Cpu));
+            let st = m.mask_stats(&state, &action).unwrap();
+            assert_eq!((st.rho_sr, st.rho_ar), (1.0, 1.0), "{inputs:?}");
+        }
     }
 
     fn batch(b: i64) -> (Tensor, Tensor) {
@@ -1394,6 +1494,31 @@ mod tests {
             let want = if k % d < ds { 0.01f32 } else { 0.03 };
             assert!((p - want).abs() < 1e-9, "entry {k}: {p}");
             assert!((s - 5.0 * want).abs() < 1e-7, "entry {k}: {s}");
+        }
+        // Pricing the other agents' observations: in the joint frame, agent i's
+        // entries over block j != i; in the agent's own frame, every entry after
+        // its own block (which comes first there).
+        let o = data.card.obs_dims[0];
+        for inputs in [InputForm::Joint, InputForm::OwnFirst, InputForm::Shared] {
+            let w = weights(&CausalConfig {
+                inputs,
+                other_obs_scale: 4.0,
+                ..base.clone()
+            });
+            let d = w.len() / data.card.n_agents;
+            for (k, &v) in w.iter().enumerate() {
+                let (i, j) = (k / d, k % d);
+                let own = match inputs {
+                    InputForm::Joint => j / o == i,
+                    _ => j < o,
+                };
+                let want = match () {
+                    _ if j >= ds => 0.03f32,
+                    _ if own => 0.01,
+                    _ => 0.04,
+                };
+                assert!((v - want).abs() < 1e-9, "{inputs:?} agent {i} entry {j}: {v}");
+            }
         }
     }
 }

@@ -45,8 +45,9 @@ pub(crate) enum CausalCommand {
     Synth {
         /// A benchmark family: linear, nonlinear, interaction, nonadditive,
         /// product, mixed, weak-S (S: signal-to-noise ratio), cross, wide,
-        /// scale-K, small, cross-product, or the discrete-action d-own and
-        /// d-cross-product.
+        /// scale-K, small, cross-product, the symmetric offsets and spikes
+        /// (each agent's reward one function of its own frame), or the
+        /// discrete-action d-own, d-cross-product, d-offsets and d-spikes.
         #[arg(long)]
         task: String,
         /// Dataset directory to create.

@@ -1184,6 +1184,17 @@ fn synth_linear(dir: &std::path::Path) -> PathBuf {
     data
 }
 
+/// `macca causal eval FIT --dataset DATA`.
+fn causal_eval(fit: &std::path::Path, data: &std::path::Path) -> Output {
+    macca(&[
+        "causal",
+        "eval",
+        fit.to_str().unwrap(),
+        "--dataset",
+        data.to_str().unwrap(),
+    ])
+}
+
 /// `macca causal fit --dataset DATA --out OUT`, each of `sets` as `--set`, then `extra`.
 fn causal_fit(data: &std::path::Path, out: &std::path::Path, sets: &[&str], extra: &[&str]) -> Output {
     let mut args = vec![
@@ -1202,45 +1213,45 @@ fn causal_fit(data: &std::path::Path, out: &std::path::Path, sets: &[&str], extr
 }
 
 /// `macca causal eval`: the report beside the model's split carries the equal
-/// split's (every agent given R / N) and the true-parents reference's.
+/// split's (every agent given R / N) and the true-parents reference's, for a
+/// model in any input form (the reference reads the joint frame, where the
+/// true parents are named).
 #[test]
 fn causal_eval_reports_the_equal_split_and_the_reference() {
     let d = tmpdir("causal-eval");
     let data = synth_linear(&d);
-    let fit = d.join("fit");
-    let o = causal_fit(
-        &data,
-        &fit,
-        &["steps=40", "batch_size=128", "hidden=32", "mask_hidden=32"],
-        &[],
-    );
-    assert!(o.status.success(), "{}", stderr(&o));
-    let o = macca(&[
-        "causal",
-        "eval",
-        fit.to_str().unwrap(),
-        "--dataset",
-        data.to_str().unwrap(),
-    ]);
-    let out = stdout(&o);
-    assert!(o.status.success(), "{out}{}", stderr(&o));
-    assert!(
-        out.contains("equal split (every agent given R / 3; same convention): mse "),
-        "{out}"
-    );
-    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(fit.join("eval.json")).unwrap()).unwrap();
-    let per: Vec<f64> = r["equal_split"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
-    let mean = r["equal_split_mse"].as_f64().unwrap();
-    assert_eq!(per.len(), 3);
-    // The linear task gives each agent its own terms: R/3 misses them all.
-    assert!(per.iter().all(|&v| v > 0.01), "{per:?}");
-    assert!((mean - per.iter().sum::<f64>() / 3.0).abs() < 1e-12, "{mean} {per:?}");
-    assert!(r["reference_mse"].as_f64().unwrap() > 0.0 && r["own_order"].as_array().unwrap().len() == 3);
+    for form in ["joint", "own-first", "shared"] {
+        let fit = d.join(format!("fit-{form}"));
+        let inputs = format!("inputs={form}");
+        let o = causal_fit(
+            &data,
+            &fit,
+            &["steps=40", "batch_size=128", "hidden=32", "mask_hidden=32", &inputs],
+            &[],
+        );
+        assert!(o.status.success(), "{}", stderr(&o));
+        let o = causal_eval(&fit, &data);
+        let out = stdout(&o);
+        assert!(o.status.success(), "{out}{}", stderr(&o));
+        assert!(
+            out.contains("equal split (every agent given R / 3; same convention): mse "),
+            "{out}"
+        );
+        let r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(fit.join("eval.json")).unwrap()).unwrap();
+        let per: Vec<f64> = r["equal_split"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        let mean = r["equal_split_mse"].as_f64().unwrap();
+        assert_eq!(per.len(), 3);
+        // The linear task gives each agent its own terms: R/3 misses them all.
+        assert!(per.iter().all(|&v| v > 0.01), "{per:?}");
+        assert!((mean - per.iter().sum::<f64>() / 3.0).abs() < 1e-12, "{mean} {per:?}");
+        assert!(r["reference_mse"].as_f64().unwrap() > 0.0 && r["own_order"].as_array().unwrap().len() == 3);
+    }
     std::fs::remove_dir_all(&d).unwrap();
 }
 
@@ -2270,7 +2281,7 @@ fn a_smoke_sweep_of_the_nine_smac_methods_runs_and_the_table_reads_it() {
     }
     // The causal model alone on the same battles, in both input forms: fitted,
     // drawn, and scored against the simulator's credit beside the equal split.
-    for form in ["joint", "own-first"] {
+    for form in ["joint", "own-first", "shared"] {
         let fit = d.join(format!("fit-{form}"));
         let o = macca(&[
             "causal",
@@ -2290,13 +2301,7 @@ fn a_smoke_sweep_of_the_nine_smac_methods_runs_and_the_table_reads_it() {
         assert!(stdout(&o).contains("(equal split ["), "{}", stdout(&o));
         let o = macca(&["causal", "plot", fit.to_str().unwrap()]);
         assert!(o.status.success(), "{}", stderr(&o));
-        let o = macca(&[
-            "causal",
-            "eval",
-            fit.to_str().unwrap(),
-            "--dataset",
-            data.to_str().unwrap(),
-        ]);
+        let o = causal_eval(&fit, &data);
         assert!(o.status.success(), "{}", stderr(&o));
         assert!(
             stdout(&o).contains("no true parents: scored against the simulator's per-agent credit"),

@@ -201,7 +201,7 @@ fn candidates(key: &str, v: &Value) -> Vec<String> {
         "reward_loss" => &["\"mse\"", "\"variance\"", "\"log\""],
         "preset" => &["\"paper\"", "\"robust\""],
         "schedule" => &["\"tcb\"", "\"tcpa\""],
-        "inputs" => &["\"own-first\"", "\"joint\""],
+        "inputs" => &["\"own-first\"", "\"shared\"", "\"joint\""],
         "prey_freeze_at" => &["1000", "null"],
         "cql_draws" => &["\"macca-code\"", "\"available\""],
         "optimizer" => &["\"rmsprop\"", "\"adam\""],
