@@ -1042,21 +1042,27 @@ mod tests {
     /// (`ally0.*`, `ally1.*`, `enemy0.*`) for the `own-first` frame.
     fn discrete_model(cfg: &CausalConfig) -> CausalModel {
         macca_nn::set_threads(1);
+        let states = ["ally0.health", "ally0.x", "ally1.health", "ally1.x", "enemy0.health"];
+        let actions = ["a0", "a1", "a2"];
+        let (d, s, a) = two_agents(&states, &actions, true);
+        CausalModel::new(d, cfg, s, a).unwrap()
+    }
+
+    /// The dimensions and feature names of two agents with the named state
+    /// features and, per agent, the named action parts (`agent{i}.{part}`).
+    fn two_agents(states: &[&str], actions: &[&str], discrete: bool) -> (ModelDims, Vec<String>, Vec<String>) {
         let d = ModelDims {
             n_agents: 2,
-            state_dim: 5,
-            action_dim: 6,
-            agent_action_dim: 3,
-            discrete: true,
+            state_dim: states.len(),
+            action_dim: 2 * actions.len(),
+            agent_action_dim: actions.len(),
+            discrete,
         };
-        let s = ["ally0.health", "ally0.x", "ally1.health", "ally1.x", "enemy0.health"]
-            .iter()
-            .map(|x| x.to_string())
-            .collect();
+        let s = states.iter().map(|x| x.to_string()).collect();
         let a = (0..2)
-            .flat_map(|i| (0..3).map(move |k| format!("agent{i}.a{k}")))
+            .flat_map(|i| actions.iter().map(move |k| format!("agent{i}.{k}")))
             .collect();
-        CausalModel::new(d, cfg, s, a).unwrap()
+        (d, s, a)
     }
 
     /// Discrete actions: every row's masks are 0 on the actions that were not
@@ -1166,20 +1172,7 @@ mod tests {
     #[test]
     fn own_frame_density_rates_of_a_full_graph_are_one() {
         macca_nn::set_threads(1);
-        let d = ModelDims {
-            n_agents: 2,
-            state_dim: 4,
-            action_dim: 4,
-            agent_action_dim: 2,
-            discrete: false,
-        };
-        let s: Vec<String> = ["agent0.x", "agent0.y", "agent1.x", "agent1.y"]
-            .iter()
-            .map(|x| x.to_string())
-            .collect();
-        let a: Vec<String> = (0..2)
-            .flat_map(|i| [format!("agent{i}.ax"), format!("agent{i}.ay")])
-            .collect();
+        let (d, s, a) = two_agents(&["agent0.x", "agent0.y", "agent1.x", "agent1.y"], &["ax", "ay"], false);
         for inputs in [InputForm::OwnFirst, InputForm::Shared] {
             let cfg = CausalConfig {
                 graph: Graph::Full,
