@@ -2279,24 +2279,12 @@ fn a_smoke_sweep_of_the_nine_smac_methods_runs_and_the_table_reads_it() {
             "{row}"
         );
     }
-    // The causal model alone on the same battles, in both input forms: fitted,
+    // The causal model alone on the same battles, in each input form: fitted,
     // drawn, and scored against the simulator's credit beside the equal split.
     for form in ["joint", "own-first", "shared"] {
         let fit = d.join(format!("fit-{form}"));
-        let o = macca(&[
-            "causal",
-            "fit",
-            "--dataset",
-            data.to_str().unwrap(),
-            "--out",
-            fit.to_str().unwrap(),
-            "--set",
-            "steps=30",
-            "--set",
-            "batch_size=64",
-            "--set",
-            &format!("inputs={form}"),
-        ]);
+        let inputs = format!("inputs={form}");
+        let o = causal_fit(&data, &fit, &["steps=30", "batch_size=64", &inputs], &[]);
         assert!(o.status.success(), "{}", stderr(&o));
         assert!(stdout(&o).contains("(equal split ["), "{}", stdout(&o));
         let o = macca(&["causal", "plot", fit.to_str().unwrap()]);
