@@ -379,16 +379,16 @@ impl CausalModel {
                     for (i, &own) in card.obs_dims.iter().enumerate() {
                         let _ = w.get(i as i64).narrow(0, own as i64, ds - own as i64).fill_(price);
                     }
-                    return;
-                }
-                let mut start = 0i64;
-                for (j, &d) in card.obs_dims.iter().enumerate() {
-                    for i in 0..dims.n_agents as i64 {
-                        if i != j as i64 {
-                            let _ = w.get(i).narrow(0, start, d as i64).fill_(price);
+                } else {
+                    let mut start = 0i64;
+                    for (j, &d) in card.obs_dims.iter().enumerate() {
+                        for i in 0..dims.n_agents as i64 {
+                            if i != j as i64 {
+                                let _ = w.get(i).narrow(0, start, d as i64).fill_(price);
+                            }
                         }
+                        start += d as i64;
                     }
-                    start += d as i64;
                 }
             });
         }
